@@ -1,0 +1,306 @@
+"""Benchmarks and profiles against OpenCV, measured in the same run.
+
+Usage::
+
+    python -m stitcher.bench ransac [--quick] [--profile] [--real-data DIR] [--repeats K]
+    stitcher bench ransac ...
+
+``ransac`` compares :func:`stitcher.ransac.find_homography` with ``cv2.findHomography`` (RANSAC
+and USAC_MAGSAC) at the same threshold, confidence and iteration cap, single-threaded, after a
+warm-up, methods interleaved case by case, reporting medians of repeats.  Synthetic cases have an
+exact ground-truth H; real cases are SIFT correspondences on the Adobe panorama pairs, judged
+against the dataset's homographies over the pair's overlap.
+"""
+
+from __future__ import annotations
+
+import argparse
+import cProfile
+import io as _io
+import math
+import os
+import pstats
+import re
+import sys
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from datasets_synth.correspondences import grid_error, make_correspondences
+
+from .homography import apply_homography
+from .ransac import find_homography
+
+__all__ = ["main", "adobe_pairs", "adobe_correspondences", "overlap_error"]
+
+#: A fit whose mean grid error exceeds this many pixels counts as a failure.
+FAIL_PX = 5.0
+METHODS = ("stitcher", "cv2_ransac", "cv2_magsac")
+
+
+# --------------------------------------------------------------------------------------------
+# Real data: Adobe panoramas with ground-truth homographies
+# --------------------------------------------------------------------------------------------
+def real_data_dir(explicit: str | None = None) -> Path | None:
+    """The real photo sets folder: ``explicit``, else ``$STITCHER_REAL_DATA``, else the
+    repository's ``../shared/data/real`` when it exists."""
+    for cand in (explicit, os.environ.get("STITCHER_REAL_DATA")):
+        if cand:
+            return Path(cand)
+    guess = Path(__file__).resolve().parents[2] / "shared" / "data" / "real"
+    return guess if guess.is_dir() else None
+
+
+def adobe_pairs(set_dir: Path) -> list[tuple[int, int, np.ndarray]]:
+    """``(nn, mm, H)`` for every ``homographies/HNNtoMM.txt``: H maps pixels of image NN to MM.
+
+    The dataset's matrices use pixel centres at integers, like this project (checked: the SIFT
+    fits agree best without a half-pixel shift).
+    """
+    out = []
+    for f in sorted((set_dir / "homographies").glob("H*to*.txt")):
+        m = re.fullmatch(r"H(\d+)to(\d+)\.txt", f.name)
+        if m:
+            out.append((int(m.group(1)), int(m.group(2)), np.loadtxt(f).reshape(3, 3)))
+    return out
+
+
+def adobe_image(set_dir: Path, k: int) -> np.ndarray:
+    import imageio.v3 as iio
+
+    return iio.imread(set_dir / f"{set_dir.name.removeprefix('adobe_')}-{k:02d}.png")
+
+
+def adobe_correspondences(set_dir: Path, detector: str = "sift"):
+    """Putative SIFT matches for every ground-truth pair of an Adobe set.
+
+    Yields ``(name, src, dst, scores, H_true, src_shape, dst_shape)``.
+    """
+    from .features import detect
+    from .matching import putative
+
+    pairs = adobe_pairs(set_dir)
+    images = {k: adobe_image(set_dir, k) for k in sorted({p[0] for p in pairs} | {p[1] for p in pairs})}
+    feats = {k: detect(img, k, detector=detector, work_megapix=0) for k, img in images.items()}
+    for nn, mm, H in pairs:
+        m = putative(feats[nn], feats[mm])
+        src, dst = m.points(feats[nn], feats[mm])
+        yield (f"{set_dir.name}:{nn:02d}->{mm:02d}", src, dst, m.scores, H, images[nn].shape, images[mm].shape)
+
+
+def overlap_error(H_est, H_true, src_shape, dst_shape, n: int = 20) -> float:
+    """Mean distance (px) between ``H_est`` and ``H_true`` over the grid points of the source
+    image that the true map sends inside the destination image (the overlap); ``inf`` when
+    ``H_est`` is missing."""
+    if H_est is None or not np.all(np.isfinite(H_est)):
+        return math.inf
+    h, w = src_shape[:2]
+    g = np.stack(np.meshgrid(np.linspace(0, w - 1, n), np.linspace(0, h - 1, n)), -1).reshape(-1, 2)
+    t = apply_homography(H_true, g)
+    inside = (t[:, 0] >= 0) & (t[:, 0] <= dst_shape[1] - 1) & (t[:, 1] >= 0) & (t[:, 1] <= dst_shape[0] - 1)
+    if inside.sum() < 4:
+        inside[:] = True
+    d = np.linalg.norm(apply_homography(H_est, g[inside]) - t[inside], axis=1)
+    return float(d.mean()) if np.all(np.isfinite(d)) else math.inf
+
+
+# --------------------------------------------------------------------------------------------
+# Running methods
+# --------------------------------------------------------------------------------------------
+@dataclass
+class Case:
+    group: str  # regime label used for the summary
+    name: str
+    src: np.ndarray
+    dst: np.ndarray
+    scores: np.ndarray | None
+    error: object  # callable H -> px
+
+
+def _run(method: str, case: Case, thr: float, conf: float, max_iters: int, seed: int):
+    import cv2
+
+    t0 = time.perf_counter()
+    if method == "stitcher":
+        fit = find_homography(
+            case.src, case.dst, threshold=thr, confidence=conf, max_iters=max_iters, scores=case.scores, seed=seed
+        )
+        H = fit.H
+    else:
+        flag = cv2.RANSAC if method == "cv2_ransac" else cv2.USAC_MAGSAC
+        H, _ = cv2.findHomography(case.src, case.dst, flag, thr, maxIters=max_iters, confidence=conf)
+    return time.perf_counter() - t0, H
+
+
+def synthetic_cases(quick: bool, seed: int = 0) -> list[Case]:
+    ns = (200, 1000) if quick else (200, 1000, 5000)
+    ratios = (0.6, 0.3) if quick else (0.6, 0.3, 0.15)
+    sigmas = (1.0,) if quick else (0.5, 1.0, 2.0)
+    cases = []
+    k = 0
+    for n in ns:
+        for w in ratios:
+            for s in sigmas:
+                for kind in ("uniform", "structured"):
+                    c = make_correspondences(n, w, s, outliers=kind, seed=seed + k)
+                    k += 1
+                    cases.append(
+                        Case(
+                            f"w={w:.2f}",
+                            f"N={n:<5d} w={w:.2f} s={s:.1f} {kind}",
+                            c.src,
+                            c.dst,
+                            None,  # synthetic scores would flatter PROSAC; cv2 gets none either
+                            lambda H, c=c: grid_error(H, c.H, c.size),
+                        )
+                    )
+    return cases
+
+
+def real_cases(root: Path, quick: bool) -> list[Case]:
+    sets = ("adobe_goldengate",) if quick else ("adobe_goldengate", "adobe_halfdome", "adobe_diamondhead")
+    cases = []
+    for s in sets:
+        d = root / s
+        if not d.is_dir():
+            continue
+        for name, src, dst, sc, H, ss, ds in adobe_correspondences(d):
+            if len(src) < 4:
+                continue
+            cases.append(Case(f"real:{s}", name, src, dst, sc, lambda Hx, H=H, ss=ss, ds=ds: overlap_error(Hx, H, ss, ds)))
+    return cases
+
+
+def _fmt_row(label: str, stats: dict) -> str:
+    cells = [f"{label:<34s}"]
+    for m in METHODS:
+        st = stats[m]
+        cells.append(f"{1e3 * np.median(st['t']):8.2f} {1e3 * np.mean(st['t']):8.2f} {_median_err(st['e']):7.3f} {st['fail']:3d}")
+    ours = np.array(stats["stitcher"]["t"])
+    for m in METHODS[1:]:
+        cells.append(f"{_geo(ours / np.array(stats[m]['t'])):6.2f}")
+    return " | ".join(cells)
+
+
+def _median_err(errs) -> float:
+    e = np.asarray(errs, float)
+    e = e[np.isfinite(e)]  # failed runs (no H) are counted in nf, not in the error
+    return float(np.median(e)) if len(e) else math.nan
+
+
+def _geo(x) -> float:
+    x = np.asarray(x, float)
+    return float(np.exp(np.mean(np.log(x)))) if len(x) else math.nan
+
+
+def bench_ransac(args) -> int:
+    import cv2
+
+    cv2.setNumThreads(1)
+    thr = math.sqrt(5.99) * args.sigma
+    conf, max_iters = 0.999, 10_000
+    cases = synthetic_cases(args.quick)
+    root = real_data_dir(args.real_data)
+    if root is not None and root.is_dir():
+        cases += real_cases(root, args.quick)
+    else:
+        print("# real data not found (set STITCHER_REAL_DATA): synthetic cases only", file=sys.stderr)
+    repeats = args.repeats or (3 if args.quick else 5)
+    # warm-up: every method once on the first case
+    for m in METHODS:
+        _run(m, cases[0], thr, conf, max_iters, 0)
+
+    per_case = []
+    prof = cProfile.Profile() if args.profile else None
+    for c in cases:
+        st = {m: {"t": [], "e": [], "fail": 0} for m in METHODS}
+        for r in range(repeats):
+            for m in METHODS:  # interleaved, so drift in machine speed hits all methods alike
+                if prof is not None and m == "stitcher":
+                    prof.enable()
+                dt, H = _run(m, c, thr, conf, max_iters, r)
+                if prof is not None and m == "stitcher":
+                    prof.disable()
+                e = c.error(H)
+                st[m]["t"].append(dt)
+                st[m]["e"].append(e if np.isfinite(e) else np.nan)
+                st[m]["fail"] += int(not (e <= FAIL_PX))
+        # per case: median time, error of the median run
+        per_case.append((c, {m: {"t": float(np.median(st[m]["t"])), "e": float(np.nanmedian(st[m]["e"]) if np.isfinite(st[m]["e"]).any() else np.nan), "fail": st[m]["fail"]} for m in METHODS}))
+
+    head = (
+        f"{'case / regime':<34s} | " + " | ".join(f"{m:^30s}" for m in METHODS)
+        + " | ours/ransac ours/magsac"
+    )
+    sub = f"{'':<34s} | " + " | ".join(f"{'med ms':>8s} {'mean ms':>8s} {'err px':>7s} {'nf':>3s}" for _ in METHODS)
+    print(f"# stitcher bench ransac: threshold {thr:.3f} px, confidence {conf}, max_iters {max_iters}, "
+          f"{repeats} repeats, single-threaded; err = median over repeats of the mean grid error vs ground truth; "
+          f"nf = runs with err > {FAIL_PX:g} px or no H")
+    print(head)
+    print(sub)
+
+    def agg(rows):
+        out = {}
+        for m in METHODS:
+            out[m] = {
+                "t": [r[m]["t"] for _, r in rows],
+                "e": [r[m]["e"] for _, r in rows if np.isfinite(r[m]["e"])],
+                "fail": sum(r[m]["fail"] for _, r in rows),
+            }
+        return out
+
+    if args.verbose:
+        for c, r in per_case:
+            print(_fmt_row(c.name, {m: {"t": [r[m]["t"]], "e": [r[m]["e"]], "fail": r[m]["fail"]} for m in METHODS}))
+        print()
+    groups = sorted({c.group for c, _ in per_case}, key=lambda g: (g.startswith("real"), g))
+    for g in groups:
+        rows = [x for x in per_case if x[0].group == g]
+        print(_fmt_row(f"{g} ({len(rows)} cases)", agg(rows)))
+    synth = [x for x in per_case if not x[0].group.startswith("real")]
+    real = [x for x in per_case if x[0].group.startswith("real")]
+    print(_fmt_row(f"synthetic ({len(synth)} cases)", agg(synth)))
+    if real:
+        print(_fmt_row(f"real ({len(real)} pairs)", agg(real)))
+    print(_fmt_row(f"overall ({len(per_case)} cases)", agg(per_case)))
+    ratio = _geo([r["stitcher"]["t"] / r["cv2_ransac"]["t"] for _, r in per_case])
+    ratio_m = _geo([r["stitcher"]["t"] / r["cv2_magsac"]["t"] for _, r in per_case])
+    print(f"geometric-mean time ratio: stitcher/cv2_RANSAC = {ratio:.3f} (target <= 0.5), stitcher/cv2_USAC_MAGSAC = {ratio_m:.3f}")
+    if real:
+        ours_e = _median_err([r["stitcher"]["e"] for _, r in real])
+        mag_e = _median_err([r["cv2_magsac"]["e"] for _, r in real])
+        nf = {m: sum(r[m]["fail"] for _, r in per_case) for m in METHODS}
+        ran_e = _median_err([r["cv2_ransac"]["e"] for _, r in real])
+        print(f"real pairs median error: stitcher {ours_e:.3f} px, cv2_RANSAC {ran_e:.3f} px, cv2_USAC_MAGSAC {mag_e:.3f} px; "
+              f"failures stitcher {nf['stitcher']}, cv2_RANSAC {nf['cv2_ransac']}, cv2_USAC_MAGSAC {nf['cv2_magsac']}")
+    if prof is not None:
+        s = _io.StringIO()
+        pstats.Stats(prof, stream=s).sort_stats("tottime").print_stats(15)
+        print("\n# profile of stitcher.find_homography over all cases (cProfile, by own time)")
+        print(s.getvalue())
+    return 0
+
+
+def build_parser(parser: argparse.ArgumentParser | None = None) -> argparse.ArgumentParser:
+    p = parser or argparse.ArgumentParser(prog="python -m stitcher.bench", description=__doc__.split("\n\n")[0])
+    sub = p.add_subparsers(dest="bench", required=True)
+    r = sub.add_parser("ransac", help="find_homography vs cv2.findHomography (RANSAC, USAC_MAGSAC)")
+    r.add_argument("--quick", action="store_true", help="a small subset (a few seconds)")
+    r.add_argument("--profile", action="store_true", help="print where stitcher's time goes (cProfile)")
+    r.add_argument("--real-data", default=None, help="real photo sets folder (default $STITCHER_REAL_DATA)")
+    r.add_argument("--repeats", type=int, default=0, help="repeats per case (default 5, quick 3)")
+    r.add_argument("--sigma", type=float, default=1.0, help="noise level that sets the threshold √5.99·σ")
+    r.add_argument("-v", "--verbose", action="store_true", help="one line per case as well")
+    r.set_defaults(func=bench_ransac)
+    return p
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    return args.func(args)
+
+
+if __name__ == "__main__":
+    sys.exit(main())

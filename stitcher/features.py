@@ -1,0 +1,109 @@
+"""Feature detection (OpenCV detectors) at a work resolution, keypoints in full-res (x, y)."""
+
+from __future__ import annotations
+
+import math
+
+import cv2
+import numpy as np
+
+from .errors import InputError
+from .types import Features
+
+__all__ = ["DETECTORS", "detect", "to_gray8", "work_scale_for"]
+
+#: Detector name → (factory, binary descriptors?)
+DETECTORS = {
+    "sift": (lambda n: cv2.SIFT_create(nfeatures=n), False),
+    "orb": (lambda n: cv2.ORB_create(nfeatures=n or 5000), True),
+    "akaze": (lambda n: cv2.AKAZE_create(), True),
+}
+
+
+def to_gray8(image: np.ndarray) -> np.ndarray:
+    """(H, W[, C]) image of any supported dtype → (H, W) uint8 for the detectors."""
+    img = np.asarray(image)
+    if img.ndim == 3:
+        if img.shape[2] == 4:
+            img = img[..., :3]
+        if img.shape[2] == 3:
+            img = img.astype(np.float32) @ np.array([0.299, 0.587, 0.114], np.float32)
+        else:
+            img = img[..., 0]
+    if img.dtype == np.uint8:
+        return img
+    if img.dtype == np.uint16:
+        return (img >> 8).astype(np.uint8)
+    img = img.astype(np.float32)
+    if np.issubdtype(np.asarray(image).dtype, np.floating) and img.max(initial=0) <= 1.0:
+        img = img * 255.0
+    return np.clip(img + 0.5, 0, 255).astype(np.uint8)
+
+
+def work_scale_for(shape: tuple[int, ...], work_megapix: float) -> float:
+    """Scale (≤ 1) that brings an image of ``shape`` to about ``work_megapix`` megapixels."""
+    h, w = shape[:2]
+    if work_megapix <= 0:
+        return 1.0
+    return min(1.0, math.sqrt(work_megapix * 1e6 / (h * w)))
+
+
+def detect(
+    image: np.ndarray,
+    index: int = 0,
+    *,
+    detector: str = "sift",
+    work_megapix: float = 1.0,
+    mask: np.ndarray | None = None,
+    max_features: int = 0,
+) -> Features:
+    """Detect keypoints and descriptors in one image.
+
+    Parameters
+    ----------
+    image : (H, W) or (H, W, C) ndarray
+        Full-resolution image, any of uint8/uint16/float.
+    index : int
+        Image index recorded in the result.
+    detector : {"sift", "orb", "akaze"}
+    work_megapix : float
+        Detection resolution in megapixels (≤ 0: full resolution).  Keypoints are mapped back to
+        full-resolution pixels with pixel centres at integers.
+    mask : (H, W) ndarray, optional
+        Non-zero where features may be detected (full resolution).
+    max_features : int
+        Cap on the number of features (0: the detector's default / unlimited for SIFT).
+
+    Returns
+    -------
+    Features
+        ``keypoints`` (N, 2) float64 (x, y) in full-resolution pixels.
+    """
+    if detector not in DETECTORS:
+        raise InputError(f"unknown detector {detector!r}; choose one of {sorted(DETECTORS)}")
+    gray = to_gray8(image)
+    scale = work_scale_for(gray.shape, work_megapix)
+    if scale < 1.0:
+        size = (max(1, round(gray.shape[1] * scale)), max(1, round(gray.shape[0] * scale)))
+        work = cv2.resize(gray, size, interpolation=cv2.INTER_AREA)
+    else:
+        work = gray
+    work_mask = None
+    if mask is not None:
+        m = np.asarray(mask)
+        if m.shape[:2] != gray.shape:
+            raise InputError(
+                f"feature mask of image {index} has size {m.shape[1]}x{m.shape[0]}, "
+                f"but the image is {gray.shape[1]}x{gray.shape[0]}; masks must match their image"
+            )
+        m = (to_gray8(m) > 0).astype(np.uint8) * 255
+        work_mask = cv2.resize(m, (work.shape[1], work.shape[0]), interpolation=cv2.INTER_NEAREST)
+    factory, binary = DETECTORS[detector]
+    kps, desc = factory(max_features).detectAndCompute(work, work_mask)
+    if desc is None or len(kps) == 0:
+        d = 61 if detector == "akaze" else (32 if binary else 128)
+        return Features(index, np.zeros((0, 2)), np.zeros((0, d), np.uint8 if binary else np.float32), scale, binary)
+    pts = np.array([kp.pt for kp in kps], dtype=np.float64)
+    # work pixel centre u maps to full-res ((u + 0.5) / s − 0.5) when centres sit at integers
+    pts = (pts + 0.5) / scale - 0.5
+    return Features(index, pts, desc, scale, binary)

@@ -1,0 +1,536 @@
+"""Homography estimation primitives, written here (no OpenCV / scikit-image estimators).
+
+Conventions
+-----------
+* Points are ``(N, 2)`` float64 arrays of pixel coordinates ``(x, y)``; pixel centres at integers.
+* A homography ``H`` is a ``(3, 3)`` float64 array mapping ``src -> dst``:
+  ``dst ~ H @ [x, y, 1]``. Stacks of hypotheses are ``(B, 3, 3)``.
+* Every residual function returns **squared** distances in the units of the input points
+  (pixels² for pixel input), shape ``(N,)`` for one ``H`` or ``(B, N)`` for a stack.
+
+Contents: Hartley normalisation, (weighted) normalised DLT, a batched 4-point minimal solver with
+degeneracy flags, residuals (one-way transfer, symmetric transfer, Sampson), and a
+Levenberg–Marquardt maximum-likelihood refinement of the symmetric transfer error.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from .errors import DegenerateError
+
+__all__ = [
+    "hartley_normalize",
+    "dlt",
+    "solve_minimal",
+    "transfer_error",
+    "symmetric_transfer_error",
+    "sampson_error",
+    "refine_lm",
+    "RefineResult",
+    "apply_homography",
+    "normalize_h",
+]
+
+SQRT2 = np.sqrt(2.0)
+
+#: Triangle determinants (twice the signed area, in Hartley-normalised units where the mean
+#: distance to the centroid is √2) below this count as collinear.  Normalised units make the
+#: tolerance independent of image size.
+COLLINEAR_TOL = 1e-9
+
+
+# --------------------------------------------------------------------------------------------
+# Small helpers
+# --------------------------------------------------------------------------------------------
+def apply_homography(H: np.ndarray, points: np.ndarray) -> np.ndarray:
+    """Map ``(N, 2)`` points by one ``(3, 3)`` homography; returns ``(N, 2)`` float64.
+
+    Points that map to infinity (third coordinate 0) come back as ``inf``/``nan``; callers that
+    care check ``np.isfinite``.
+    """
+    H = np.asarray(H, dtype=np.float64)
+    p = np.asarray(points, dtype=np.float64)
+    w = H[2, 0] * p[:, 0] + H[2, 1] * p[:, 1] + H[2, 2]
+    with np.errstate(divide="ignore", invalid="ignore"):
+        x = (H[0, 0] * p[:, 0] + H[0, 1] * p[:, 1] + H[0, 2]) / w
+        y = (H[1, 0] * p[:, 0] + H[1, 1] * p[:, 1] + H[1, 2]) / w
+    return np.stack([x, y], axis=1)
+
+
+def normalize_h(H: np.ndarray) -> np.ndarray | None:
+    """Scale ``H`` so that ``H[2, 2] == 1``; ``None`` when that is impossible or not finite."""
+    H = np.asarray(H, dtype=np.float64)
+    scale = np.abs(H).max()
+    if not np.isfinite(scale) or scale == 0 or abs(H[2, 2]) <= 1e-12 * scale:
+        return None
+    Hn = H / H[2, 2]
+    return Hn if np.all(np.isfinite(Hn)) else None
+
+
+# --------------------------------------------------------------------------------------------
+# Normalisation and DLT
+# --------------------------------------------------------------------------------------------
+def hartley_normalize(points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Hartley normalisation: centroid to the origin, mean distance to it √2.
+
+    Parameters
+    ----------
+    points : (N, 2) array_like
+        Pixel coordinates (x, y).
+
+    Returns
+    -------
+    normalized : (N, 2) ndarray
+        ``T`` applied to the points.
+    T : (3, 3) ndarray
+        The similarity with ``normalized ~ T @ [x, y, 1]``.
+
+    Raises
+    ------
+    DegenerateError
+        When all points coincide (the mean distance is zero), instead of dividing by zero.
+    """
+    p = np.asarray(points, dtype=np.float64)
+    c = p.mean(axis=0)
+    d = p - c
+    mean_dist = np.sqrt(d[:, 0] ** 2 + d[:, 1] ** 2).mean()
+    # Relative test: points that differ only by rounding at the magnitude of the coordinates are
+    # coincident for every practical purpose.
+    if not np.isfinite(mean_dist) or mean_dist <= 1e-12 * (1.0 + np.abs(c).max()):
+        raise DegenerateError(
+            f"all {len(p)} points coincide at ({c[0]:.6g}, {c[1]:.6g}); "
+            "a homography needs at least 4 distinct, non-collinear points"
+        )
+    s = SQRT2 / mean_dist
+    T = np.array([[s, 0.0, -s * c[0]], [0.0, s, -s * c[1]], [0.0, 0.0, 1.0]])
+    return d * s, T
+
+
+def _dlt_normalized(src: np.ndarray, dst: np.ndarray, w: np.ndarray | None) -> np.ndarray:
+    """DLT on already normalised points; returns a (3, 3) H (arbitrary scale).
+
+    Solves ``A h = 0`` through the eigenvector of ``AᵀA`` with the smallest eigenvalue; with
+    normalised coordinates ``AᵀA`` is well conditioned and a 9×9 ``eigh`` is far cheaper than an
+    SVD of the (2N, 9) matrix for thousands of points.
+    """
+    n = len(src)
+    # Aᵀ stored (9, 2N): the first N columns are the x-equations, the last N the y-equations;
+    # building it row by row keeps every operation on a contiguous length-N vector.
+    At = np.zeros((9, 2 * n))
+    x, y = src[:, 0], src[:, 1]
+    u, v = dst[:, 0], dst[:, 1]
+    At[0, :n] = At[3, n:] = -x
+    At[1, :n] = At[4, n:] = -y
+    At[2, :n] = At[5, n:] = -1.0
+    np.multiply(u, x, out=At[6, :n])
+    np.multiply(u, y, out=At[7, :n])
+    At[8, :n] = u
+    np.multiply(v, x, out=At[6, n:])
+    np.multiply(v, y, out=At[7, n:])
+    At[8, n:] = v
+    if w is not None:
+        sw = np.sqrt(w)
+        At[:, :n] *= sw
+        At[:, n:] *= sw
+    M = At @ At.T
+    evals, evecs = np.linalg.eigh(M)
+    # Rank test: a unique solution needs the second-smallest eigenvalue clearly above zero.
+    if not np.isfinite(evals).all() or evals[1] <= 1e-12 * max(evals[-1], 1e-300):
+        raise DegenerateError(
+            f"the {n} correspondences do not determine a homography "
+            "(points collinear or too few distinct points)"
+        )
+    return evecs[:, 0].reshape(3, 3)
+
+
+def dlt(src: np.ndarray, dst: np.ndarray, weights: np.ndarray | None = None) -> np.ndarray:
+    """Normalised (optionally weighted) direct linear transform for N ≥ 4 correspondences.
+
+    Parameters
+    ----------
+    src, dst : (N, 2) array_like
+        Corresponding pixel coordinates (x, y); ``dst ~ H src``.
+    weights : (N,) array_like, optional
+        Non-negative weight of each correspondence in the algebraic least squares.
+
+    Returns
+    -------
+    H : (3, 3) ndarray
+        float64, ``H[2, 2] == 1``.
+
+    Raises
+    ------
+    DegenerateError
+        Coincident or collinear points, or an ``H`` that maps the origin to infinity.
+    """
+    src = np.asarray(src, dtype=np.float64)
+    dst = np.asarray(dst, dtype=np.float64)
+    if src.shape != dst.shape or src.ndim != 2 or src.shape[1] != 2 or len(src) < 4:
+        raise DegenerateError(
+            f"dlt needs two (N, 2) arrays with N >= 4, got {src.shape} and {dst.shape}"
+        )
+    w = None if weights is None else np.asarray(weights, dtype=np.float64)
+    sn, Ts = hartley_normalize(src)
+    dn, Td = hartley_normalize(dst)
+    Hn = _dlt_normalized(sn, dn, w)
+    H = normalize_h(np.linalg.solve(Td, Hn @ Ts))
+    if H is None:
+        raise DegenerateError("the fitted homography maps the image origin to infinity")
+    return H
+
+
+# --------------------------------------------------------------------------------------------
+# Batched minimal solver
+# --------------------------------------------------------------------------------------------
+def _cross(a: np.ndarray, b: np.ndarray, out: np.ndarray) -> np.ndarray:
+    """Cross product over the last axis of two (B, 3) arrays into ``out`` (np.cross is slow)."""
+    out[:, 0] = a[:, 1] * b[:, 2] - a[:, 2] * b[:, 1]
+    out[:, 1] = a[:, 2] * b[:, 0] - a[:, 0] * b[:, 2]
+    out[:, 2] = a[:, 0] * b[:, 1] - a[:, 1] * b[:, 0]
+    return out
+
+
+def _basis(P: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Projective-basis data of 4 homogeneous points ``P`` (B, 4, 3).
+
+    Returns the four triangle determinants ``D`` (B, 4) for the triangles (234, 314, 124, 123)
+    and the rows of ``adj([p1 p2 p3])`` (B, 3, 3).  The map sending the canonical basis
+    e1, e2, e3, (1,1,1) to p1..p4 is ``M = [D0 p1, D1 p2, D2 p3]`` and
+    ``M⁻¹ ∝ diag(1/D0, 1/D1, 1/D2) adj([p1 p2 p3])``.
+    """
+    p1, p2, p3, p4 = P[:, 0], P[:, 1], P[:, 2], P[:, 3]
+    adj = np.empty((len(P), 3, 3))  # rows of adj([p1 p2 p3])
+    _cross(p2, p3, adj[:, 0])
+    _cross(p3, p1, adj[:, 1])
+    _cross(p1, p2, adj[:, 2])
+    lam = np.einsum("bij,bj->bi", adj, p4)  # det(p2,p3,p4), det(p3,p1,p4), det(p1,p2,p4)
+    d123 = np.einsum("bj,bj->b", adj[:, 2], p3)
+    return np.concatenate([lam, d123[:, None]], axis=1), adj
+
+
+def solve_minimal(src4: np.ndarray, dst4: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Solve B four-point homography problems at once.
+
+    Uses the projective-basis construction ``H = M_dst M_src⁻¹`` (each ``M`` maps the canonical
+    projective basis to the four points), which needs only cross and dot products: no SVD, no
+    Python loop over samples.
+
+    Parameters
+    ----------
+    src4, dst4 : (B, 4, 2) ndarray
+        Sample points (x, y).  Best passed Hartley-normalised so that :data:`COLLINEAR_TOL`
+        is meaningful.
+
+    Returns
+    -------
+    H : (B, 3, 3) ndarray
+        Homographies (arbitrary scale); rows of invalid samples are meaningless but finite.
+    valid : (B,) bool ndarray
+        False for degenerate samples: three collinear points in either image, or triangles whose
+        orientation is not consistent between the images (the sign of ``det(src triangle) ·
+        det(dst triangle)`` must agree for all four triangles, as it does for any homography with
+        all points in front of the camera).
+    """
+    src4 = np.asarray(src4, dtype=np.float64)
+    dst4 = np.asarray(dst4, dtype=np.float64)
+    B = src4.shape[0]
+    ones = np.ones((B, 4, 1))
+    Ds, adj_s = _basis(np.concatenate([src4, ones], axis=2))
+    Pd = np.concatenate([dst4, ones], axis=2)
+    Dd, _ = _basis(Pd)
+    prod = Ds * Dd
+    valid = (np.abs(Ds) > COLLINEAR_TOL).all(1) & (np.abs(Dd) > COLLINEAR_TOL).all(1)
+    valid &= (prod > 0).all(1) | (prod < 0).all(1)
+    denom = np.where(valid[:, None], Ds[:, :3], 1.0)
+    ratio = Dd[:, :3] / denom  # (B, 3)
+    # H = sum_k ratio_k * pd_k ⊗ adj_s[k]
+    H = np.einsum("bk,bki,bkj->bij", ratio, Pd[:, :3], adj_s)
+    return H, valid
+
+
+# --------------------------------------------------------------------------------------------
+# Residuals
+# --------------------------------------------------------------------------------------------
+def _project(H: np.ndarray, pts: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Project (N, 2) points by H of shape (3, 3) or (B, 3, 3); returns x, y of shape (N,)/(B, N)."""
+    x, y = pts[:, 0], pts[:, 1]
+    h = H[..., None]  # broadcast each entry against the points
+    w = h[..., 2, 0, :] * x + h[..., 2, 1, :] * y + h[..., 2, 2, :]
+    with np.errstate(divide="ignore", invalid="ignore"):
+        inv_w = 1.0 / w
+        px = (h[..., 0, 0, :] * x + h[..., 0, 1, :] * y + h[..., 0, 2, :]) * inv_w
+        py = (h[..., 1, 0, :] * x + h[..., 1, 1, :] * y + h[..., 1, 2, :]) * inv_w
+    return px, py
+
+
+def transfer_error(H: np.ndarray, src: np.ndarray, dst: np.ndarray) -> np.ndarray:
+    """One-way transfer error ``‖dst − π(H src)‖²`` (squared, in dst units).
+
+    Parameters
+    ----------
+    H : (3, 3) or (B, 3, 3) ndarray
+    src, dst : (N, 2) ndarray
+
+    Returns
+    -------
+    (N,) or (B, N) ndarray
+        Squared distances; ``inf`` where a point maps to infinity.
+    """
+    px, py = _project(np.asarray(H, dtype=np.float64), src)
+    e = (px - dst[:, 0]) ** 2 + (py - dst[:, 1]) ** 2
+    return np.where(np.isfinite(e), e, np.inf)
+
+
+def symmetric_transfer_error(H: np.ndarray, src: np.ndarray, dst: np.ndarray) -> np.ndarray:
+    """Symmetric transfer error ``‖dst − π(H src)‖² + ‖src − π(H⁻¹ dst)‖²`` (squared).
+
+    Shapes as in :func:`transfer_error`.  Singular hypotheses give ``inf``.
+    """
+    H = np.asarray(H, dtype=np.float64)
+    fwd = transfer_error(H, src, dst)
+    with np.errstate(all="ignore"):
+        try:
+            Hinv = np.linalg.inv(H)
+        except np.linalg.LinAlgError:
+            return np.full_like(fwd, np.inf)
+    return fwd + transfer_error(Hinv, dst, src)
+
+
+def sampson_error(H: np.ndarray, src: np.ndarray, dst: np.ndarray) -> np.ndarray:
+    """Sampson (first-order geometric) error of the homography constraint (squared).
+
+    For the two algebraic residuals ``e = (x' c − a, y' c − b)`` with ``(a, b, c) = H x``, this is
+    ``eᵀ (J Jᵀ)⁻¹ e`` where ``J`` is the 2×4 Jacobian of ``e`` with respect to ``(x, y, x', y')``
+    (Hartley & Zisserman, §4.2.6).  It approximates the Gold Standard (reprojection) error, which
+    distributes the error over both images.  Shapes as in :func:`transfer_error`.
+    """
+    H = np.asarray(H, dtype=np.float64)[..., None]
+    x, y = src[:, 0], src[:, 1]
+    xp, yp = dst[:, 0], dst[:, 1]
+    a = H[..., 0, 0, :] * x + H[..., 0, 1, :] * y + H[..., 0, 2, :]
+    b = H[..., 1, 0, :] * x + H[..., 1, 1, :] * y + H[..., 1, 2, :]
+    c = H[..., 2, 0, :] * x + H[..., 2, 1, :] * y + H[..., 2, 2, :]
+    e1 = xp * c - a
+    e2 = yp * c - b
+    j11 = xp * H[..., 2, 0, :] - H[..., 0, 0, :]
+    j12 = xp * H[..., 2, 1, :] - H[..., 0, 1, :]
+    j21 = yp * H[..., 2, 0, :] - H[..., 1, 0, :]
+    j22 = yp * H[..., 2, 1, :] - H[..., 1, 1, :]
+    c2 = c * c
+    m11 = j11 * j11 + j12 * j12 + c2
+    m22 = j21 * j21 + j22 * j22 + c2
+    m12 = j11 * j21 + j12 * j22
+    det = m11 * m22 - m12 * m12
+    with np.errstate(divide="ignore", invalid="ignore"):
+        err = (m22 * e1 * e1 - 2 * m12 * e1 * e2 + m11 * e2 * e2) / det
+    return np.where(np.isfinite(err), err, np.inf)
+
+
+# --------------------------------------------------------------------------------------------
+# Maximum-likelihood refinement
+# --------------------------------------------------------------------------------------------
+@dataclass(frozen=True)
+class RefineResult:
+    """Outcome of :func:`refine_lm`.
+
+    Attributes
+    ----------
+    H : (3, 3) ndarray
+        Refined homography, ``H[2, 2] == 1``.
+    cost_initial, cost_final : float
+        Sum of symmetric transfer errors (pixels²) before and after.
+    iterations : int
+        Accepted + rejected LM steps taken.
+    reason : str
+        Why it stopped: ``"converged"``, ``"max_iterations"``, ``"no_progress"`` or ``"skipped"``.
+    """
+
+    H: np.ndarray
+    cost_initial: float
+    cost_final: float
+    iterations: int
+    reason: str
+
+
+def _sym_residuals_and_jacobian(
+    h8: np.ndarray, src_t: np.ndarray, dst_t: np.ndarray, J: np.ndarray
+) -> np.ndarray | None:
+    """Residuals (4, N) of the symmetric transfer error; the Jacobian goes into ``J`` (9, 4, N).
+
+    Points come transposed, ``src_t``/``dst_t`` of shape (2, N), so that every array operation
+    runs over the long point axis (numpy is slow on short trailing axes).  ``H = [h8, 1]``;
+    residual rows are (forward x, forward y, backward x, backward y); ``J[k]`` is the derivative
+    by entry k of ``H`` (row-major), only ``J[:8]`` is meaningful.  The inverse part uses
+    ``d(H⁻¹) = −H⁻¹ dH H⁻¹``.  ``J`` is a caller-owned buffer reused across LM iterations.
+    Returns ``None`` when ``H`` is singular or a point maps to infinity.
+    """
+    H = np.append(h8, 1.0).reshape(3, 3)
+    try:
+        G = np.linalg.inv(H)
+    except np.linalg.LinAlgError:
+        return None
+    x, y = src_t
+    xp, yp = dst_t
+    p = H[:, :2] @ src_t + H[:, 2:3]  # (3, N)
+    q = G[:, :2] @ dst_t + G[:, 2:3]
+    with np.errstate(divide="ignore", invalid="ignore"):
+        inv_c = 1.0 / p[2]
+        inv_q = 1.0 / q[2]
+    if not (np.isfinite(inv_c).all() and np.isfinite(inv_q).all()):
+        return None
+    u = p[:2] * inv_c  # (2, N) forward-projected src
+    v = q[:2] * inv_q  # (2, N) backward-projected dst
+    r = np.empty((4, len(x)))
+    np.subtract(u, dst_t, out=r[:2])
+    np.subtract(v, src_t, out=r[2:])
+    Jk = J.reshape(3, 3, 4, -1)  # (row k of H, column l of H, residual, N)
+    Jk[:, :, :2] = 0.0
+    # forward: du/dH_0l = X_l/c, dv/dH_1l = X_l/c, d(u, v)/dH_2l = -(u, v) X_l/c
+    xc = (x * inv_c, y * inv_c, inv_c)
+    for l in range(3):  # three columns of H, not a loop over points
+        Jk[0, l, 0] = xc[l]
+        Jk[1, l, 1] = xc[l]
+        np.multiply(u, -xc[l], out=Jk[2, l, :2])
+    # backward: d v_i / d H_kl = -(G[i,k] - v_i G[2,k]) q_l / q2
+    qn = q * inv_q  # (3, N)
+    A = v[:, None, :] * G[2][None, :, None] - G[:2, :, None]  # (i, k, N), already negated
+    np.multiply(A.transpose(1, 0, 2)[:, None, :, :], qn[None, :, None, :], out=Jk[:, :, 2:])
+    return r
+
+
+def _refine_normalized(
+    Hn: np.ndarray,
+    sn: np.ndarray,
+    dn: np.ndarray,
+    s_src: float,
+    s_dst: float,
+    max_iterations: int,
+    rel_tol: float,
+) -> tuple[np.ndarray, float, float, int, str]:
+    """LM core on Hartley-normalised points (see :func:`refine_lm`).
+
+    ``s_src`` and ``s_dst`` are the normalisation scales; residuals are divided by them so that
+    the objective is the symmetric transfer error in *pixels*.
+    """
+    wcol = np.array([1.0 / s_dst, 1.0 / s_dst, 1.0 / s_src, 1.0 / s_src])
+
+    n = len(sn)
+    src_t = np.ascontiguousarray(sn.T)
+    dst_t = np.ascontiguousarray(dn.T)
+    buffers = [np.empty((9, 4, n)), np.empty((9, 4, n))]  # current and candidate Jacobians
+    wcol = wcol[:, None]
+
+    def evaluate(h8: np.ndarray, slot: int):
+        J = buffers[slot]
+        with np.errstate(all="ignore"):
+            r = _sym_residuals_and_jacobian(h8, src_t, dst_t, J)
+        if r is None:
+            return None
+        r *= wcol
+        cost = float(np.einsum("ij,ij->", r, r))
+        if not np.isfinite(cost):
+            return None
+        J *= wcol[None]
+        return r.ravel(), J.reshape(9, -1)[:8], cost
+
+    h = Hn.ravel()[:8] / Hn[2, 2]
+    slot = 0
+    cur = evaluate(h, slot)
+    if cur is None:
+        return Hn, np.nan, np.nan, 0, "skipped"
+    r, J, cost = cur
+    cost0 = cost
+    lam = 1e-3
+    reason = "max_iterations"
+    it = 0
+    while it < max_iterations:
+        if cost < 1e-24:
+            reason = "converged"
+            break
+        it += 1
+        JtJ = J @ J.T  # J is stored transposed, (8, 4N)
+        g = J @ r
+        diag = np.maximum(np.diag(JtJ), 1e-12)
+        try:
+            step = np.linalg.solve(JtJ + np.diag(lam * diag), -g)
+        except np.linalg.LinAlgError:
+            lam *= 10
+            continue
+        # Predicted decrease of the linearised cost: when even the model promises less than
+        # rel_tol, we are converged and need not pay for another evaluation.
+        predicted = -(2.0 * g @ step + step @ JtJ @ step)
+        if predicted < rel_tol * cost and lam <= 1e-3:
+            reason = "converged"
+            break
+        cand = evaluate(h + step, 1 - slot)
+        if cand is not None and cand[2] < cost:
+            improvement = (cost - cand[2]) / cost
+            h = h + step
+            r, J, cost = cand
+            slot = 1 - slot
+            lam = max(lam * 0.1, 1e-12)
+            if improvement < rel_tol:
+                reason = "converged"
+                break
+        else:
+            lam *= 10
+            if lam > 1e10:
+                # no step lowers the cost any more: we are at a (numerical) minimum
+                reason = "converged"
+                break
+    return np.append(h, 1.0).reshape(3, 3), cost0, cost, it, reason
+
+
+def refine_lm(
+    H: np.ndarray,
+    src: np.ndarray,
+    dst: np.ndarray,
+    *,
+    max_iterations: int = 10,
+    rel_tol: float = 1e-9,
+) -> RefineResult:
+    """Maximum-likelihood refinement: Levenberg–Marquardt on the symmetric transfer error.
+
+    Minimises ``Σ ‖dst − π(H src)‖² + ‖src − π(H⁻¹ dst)‖²`` (pixels²) over the 8 free entries
+    of ``H`` (``H[2, 2] = 1``), in Hartley-normalised coordinates of the given points for
+    conditioning, with an analytic Jacobian.
+
+    Stopping rule: stop when an accepted step lowers the cost by less than ``rel_tol`` of it, or
+    the Gauss–Newton model predicts less than that for the next step, when the cost is ~0, when the damping exceeds 1e10 without an improving step (a numerical
+    minimum), or after ``max_iterations`` steps.  The result is never worse than the input: a
+    rejected step leaves ``H`` unchanged.
+
+    Parameters
+    ----------
+    H : (3, 3) ndarray
+        Initial estimate mapping ``src -> dst``.
+    src, dst : (N, 2) ndarray
+        Inlier correspondences (x, y), N ≥ 4.
+
+    Returns
+    -------
+    RefineResult
+    """
+    src = np.asarray(src, dtype=np.float64)
+    dst = np.asarray(dst, dtype=np.float64)
+    H0 = normalize_h(H)
+    if H0 is None or len(src) < 4:
+        return RefineResult(np.asarray(H, float), np.nan, np.nan, 0, "skipped")
+    try:
+        sn, Ts = hartley_normalize(src)
+        dn, Td = hartley_normalize(dst)
+    except DegenerateError:
+        return RefineResult(H0, np.nan, np.nan, 0, "skipped")
+    Hn = normalize_h(Td @ H0 @ np.linalg.inv(Ts))
+    if Hn is None:
+        return RefineResult(H0, np.nan, np.nan, 0, "skipped")
+    Hr, c0, c1, it, reason = _refine_normalized(Hn, sn, dn, Ts[0, 0], Td[0, 0], max_iterations, rel_tol)
+    if reason == "skipped":
+        return RefineResult(H0, c0, c1, it, reason)
+    Hpix = normalize_h(np.linalg.solve(Td, Hr @ Ts))
+    if Hpix is None:
+        return RefineResult(H0, c0, c0, it, "no_progress")
+    return RefineResult(Hpix, c0, c1, it, reason)

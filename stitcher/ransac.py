@@ -1,0 +1,475 @@
+"""Robust homography estimation: a batched, vectorised RANSAC.
+
+Structure (after COLMAP's split): :class:`RansacOptions` (validated settings) → the estimator
+(:mod:`stitcher.homography`: minimal solver, DLT, residuals, LM) → the loop
+(:func:`find_homography`) → the report (:class:`HomographyFit`).
+
+The loop, per batch of B hypotheses (B grows 64 → 1024 while the run goes on):
+
+1. draw B 4-point samples at once (PROSAC order when ``scores`` are given, else uniform);
+2. solve all of them with the batched minimal solver, drop the degenerate ones;
+3. pre-test every hypothesis on a small random subset of the points and keep the few best;
+4. score those on all points (inlier count; ties → lower spread of inlier residuals);
+5. on a new best model run local optimisation (DLT refit on the inliers, repeated while the
+   support grows);
+6. stop when the adaptive bound ``log(1 − confidence) / log(1 − w⁴)`` is met.
+
+Finally the model is refit on all inliers by DLT, refined by Levenberg–Marquardt on the symmetric
+transfer error, and the inliers are recomputed once from the final ``H``.
+
+All work happens in Hartley-normalised coordinates (each point set normalised once); the inlier
+threshold is scaled by the destination's normalisation scale.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from .errors import DegenerateError, InputError
+from .homography import (
+    _dlt_normalized,
+    hartley_normalize,
+    normalize_h,
+    _refine_normalized,
+    solve_minimal,
+    transfer_error,
+)
+
+__all__ = ["find_homography", "HomographyFit", "RansacOptions", "required_iterations"]
+
+SAMPLE_SIZE = 4
+#: Squared threshold multipliers of the local optimisation: (3θ, 2θ, 1.5θ, θ, θ, θ).
+_LO_SCHEDULE = (9.0, 4.0, 2.25, 1.0, 1.0, 1.0)
+#: χ²(2 dof) 95 % quantile: the transfer error of an inlier with isotropic noise σ stays below
+#: √5.99 σ with probability 0.95 (Hartley & Zisserman, Table 4.2).
+CHI2_2DOF_95 = 5.99
+
+
+@dataclass(frozen=True)
+class RansacOptions:
+    """Validated RANSAC settings (see :func:`find_homography` for their meaning)."""
+
+    sigma: float = 1.0
+    threshold: float | None = None
+    confidence: float = 0.999
+    max_iters: int = 10_000
+    min_batch: int = 64
+    max_batch: int = 1024
+    pretest_size: int = 48
+    full_scores_per_batch: int = 6
+    lm_iterations: int = 10
+
+    def __post_init__(self) -> None:
+        if not (np.isfinite(self.sigma) and self.sigma > 0):
+            raise InputError(f"sigma must be a positive finite number of pixels, got {self.sigma!r}")
+        if self.threshold is not None and not (np.isfinite(self.threshold) and self.threshold > 0):
+            raise InputError(f"threshold must be positive and finite, got {self.threshold!r}")
+        if not (0.0 < self.confidence < 1.0):
+            raise InputError(f"confidence must lie strictly between 0 and 1, got {self.confidence!r}")
+        if int(self.max_iters) != self.max_iters or self.max_iters < 1:
+            raise InputError(f"max_iters must be a positive integer, got {self.max_iters!r}")
+        if not (1 <= self.min_batch <= self.max_batch):
+            raise InputError("need 1 <= min_batch <= max_batch")
+
+    @property
+    def inlier_threshold(self) -> float:
+        """Threshold on the one-way transfer error, pixels (not squared)."""
+        return self.threshold if self.threshold is not None else math.sqrt(CHI2_2DOF_95) * self.sigma
+
+
+@dataclass(frozen=True)
+class HomographyFit:
+    """Result of :func:`find_homography`.
+
+    Attributes
+    ----------
+    H : (3, 3) ndarray or None
+        float64, maps src (x, y) → dst (x, y), ``H[2, 2] == 1``; ``None`` when it failed.
+    inliers : (N,) bool ndarray
+        Correspondences whose one-way transfer error under the final ``H`` is below the threshold
+        (all False on failure).
+    success : bool
+    reason : str
+        ``"ok"`` or what went wrong, in words a user can act on.
+    iterations : int
+        Number of hypotheses (4-point samples) drawn.
+    inlier_rms : float
+        RMS one-way transfer error of the inliers, pixels (``nan`` on failure).
+    threshold : float
+        The inlier threshold that was used, pixels.
+    """
+
+    H: np.ndarray | None
+    inliers: np.ndarray
+    success: bool
+    reason: str
+    iterations: int
+    inlier_rms: float
+    threshold: float = field(default=np.nan)
+
+    @property
+    def num_inliers(self) -> int:
+        return int(np.count_nonzero(self.inliers))
+
+
+def required_iterations(inlier_ratio: float, confidence: float, sample_size: int = SAMPLE_SIZE) -> float:
+    """Samples needed to draw one all-inlier sample with probability ``confidence``.
+
+    ``k = log(1 − confidence) / log(1 − w^s)``; ``0`` when ``w == 1`` and ``inf`` when ``w == 0``.
+    """
+    w = float(inlier_ratio)
+    if w >= 1.0:
+        return 0.0
+    p = w**sample_size
+    if p <= 0.0:
+        return math.inf
+    return math.log(1.0 - confidence) / math.log1p(-p)
+
+
+def _validate_points(src: object, dst: object) -> tuple[np.ndarray, np.ndarray]:
+    try:
+        s = np.asarray(src, dtype=np.float64)
+        d = np.asarray(dst, dtype=np.float64)
+    except (TypeError, ValueError) as exc:
+        raise InputError(f"src and dst must be numeric (N, 2) arrays: {exc}") from None
+    for name, a in (("src", s), ("dst", d)):
+        if a.ndim != 2 or a.shape[1] != 2:
+            raise InputError(f"{name} must have shape (N, 2) of (x, y) pixel coordinates, got {a.shape}")
+    if s.shape != d.shape:
+        raise InputError(f"src and dst must have the same shape, got {s.shape} and {d.shape}")
+    if len(s) < SAMPLE_SIZE:
+        raise InputError(f"a homography needs at least 4 correspondences, got {len(s)}")
+    bad = ~(np.isfinite(s).all(1) & np.isfinite(d).all(1))
+    if bad.any():
+        idx = np.flatnonzero(bad)
+        raise InputError(
+            f"{len(idx)} of {len(s)} correspondences are not finite (first at index {idx[0]}); "
+            "drop NaN/inf points before fitting"
+        )
+    return s, d
+
+
+class _Sampler:
+    """Draws batches of 4 distinct indices; PROSAC order when points are sorted by quality.
+
+    PROSAC (Chum & Matas 2005): sample t draws 3 points from the best ``n_t − 1`` and always
+    includes point ``n_t − 1``, where ``n_t`` grows along the schedule ``T'_n``; after ``T_N``
+    samples it is plain uniform RANSAC, so uninformative scores only cost a little speed.
+    ``T_N`` is half the iteration budget (the paper's 200 000 at most): with a budget of
+    ``max_iters`` a fixed 200 000 would never reach the tail of the order, and scores that rank
+    outliers first would then never sample the inliers at all.
+    """
+
+    def __init__(self, n: int, rng: np.random.Generator, prosac: bool, max_iters: int) -> None:
+        self.n = n
+        self.rng = rng
+        self.prosac = prosac
+        if prosac:
+            m = SAMPLE_SIZE
+            ns = np.arange(m, n + 1, dtype=np.float64)
+            # T_n for n = m..N: T_m = T_N * prod (m-i)/(N-i), T_{n+1} = T_n (n+1)/(n+1-m)
+            growth_max = float(min(200_000, max(64, max_iters // 2)))
+            t_m = growth_max * np.prod((m - np.arange(m)) / (n - np.arange(m)))
+            growth = np.ones_like(ns)
+            growth[1:] = ns[1:] / (ns[1:] - m)
+            t_n = t_m * np.cumprod(growth)
+            increments = np.maximum(np.ceil(np.diff(t_n, prepend=0.0)), 1.0)
+            increments[0] = max(1.0, np.ceil(t_n[0]))
+            self.t_prime = np.cumsum(increments)  # T'_n: sample index at which n becomes n+1
+            self.t_prosac_end = float(self.t_prime[-1])
+
+    def subset_size(self, t: np.ndarray) -> np.ndarray:
+        """n_t for sample indices ``t`` (PROSAC only)."""
+        k = np.searchsorted(self.t_prime, t, side="right")
+        return np.minimum(k + SAMPLE_SIZE, self.n)
+
+    def draw(self, t0: int, count: int) -> tuple[np.ndarray, int]:
+        """Return ``(samples (B, 4) int, drawn)`` with distinct indices per row.
+
+        ``drawn`` ≥ B counts rejected rows (repeated indices) too, so iteration counts are honest.
+        """
+        rng = self.rng
+        out = []
+        got = 0
+        drawn = 0
+        while got < count:
+            want = count - got
+            extra = want + 8 + want // 4
+            t = t0 + drawn + np.arange(extra)
+            if self.prosac and t0 + drawn < self.t_prosac_end:
+                nt = self.subset_size(t)
+                first = (rng.random((extra, 3)) * (nt - 1)[:, None]).astype(np.int64)
+                # Early PROSAC samples have n_t = 4 or 5, which can make the 3 draws collide;
+                # those rows are rejected below like any other repeated sample.
+                idx = np.concatenate([first, (nt - 1)[:, None]], axis=1)
+                use_uniform = nt >= self.n
+                if use_uniform.any():
+                    idx[use_uniform] = rng.integers(0, self.n, (int(use_uniform.sum()), 4))
+            else:
+                idx = rng.integers(0, self.n, (extra, 4))
+            srt = np.sort(idx, axis=1)
+            ok = (srt[:, 1:] != srt[:, :-1]).all(1)
+            ok_idx = np.flatnonzero(ok)[:want]
+            # every row up to the last one taken counts as drawn
+            used = int(ok_idx[-1]) + 1 if len(ok_idx) == want else extra
+            drawn += used
+            out.append(idx[ok_idx])
+            got += len(ok_idx)
+            if self.n <= SAMPLE_SIZE and got == 0 and drawn > 1000:
+                break  # cannot happen with >= 4 points, guard against an endless loop
+        return np.concatenate(out, axis=0), drawn
+
+
+def _spread(err2: np.ndarray, inl: np.ndarray) -> float:
+    """Standard deviation of the inlier residuals (tie-breaker between equal supports)."""
+    return float(np.std(np.sqrt(err2[inl]))) if inl.any() else np.inf
+
+
+def _failure(n: int, reason: str, iterations: int, thr: float) -> HomographyFit:
+    return HomographyFit(None, np.zeros(n, dtype=bool), False, reason, iterations, np.nan, thr)
+
+
+def find_homography(
+    src: np.ndarray,
+    dst: np.ndarray,
+    *,
+    sigma: float = 1.0,
+    threshold: float | None = None,
+    confidence: float = 0.999,
+    max_iters: int = 10_000,
+    scores: np.ndarray | None = None,
+    seed: int | np.random.Generator | None = None,
+    options: RansacOptions | None = None,
+) -> HomographyFit:
+    """Robustly fit a homography mapping ``src`` → ``dst``.
+
+    Parameters
+    ----------
+    src, dst : (N, 2) array_like
+        Putative correspondences, pixel coordinates (x, y), N ≥ 4.
+    sigma : float
+        Expected noise of inlier coordinates, pixels.
+    threshold : float, optional
+        Inlier threshold on the one-way transfer error ``‖dst − π(H src)‖``, pixels.  Defaults
+        to ``√5.99 · sigma``, the 95 % χ² bound for 2 degrees of freedom.
+    confidence : float
+        Probability of having drawn at least one all-inlier sample when the loop stops.
+    max_iters : int
+        Upper bound on the number of 4-point samples.
+    scores : (N,) array_like, optional
+        Match quality, lower is better (e.g. Lowe's ratio).  When given, samples are drawn
+        progressively from the best matches first (PROSAC).
+    seed : int or numpy.random.Generator, optional
+        Same seed → same result.
+    options : RansacOptions, optional
+        Full settings; when given, it overrides ``sigma``, ``threshold``, ``confidence`` and
+        ``max_iters``.
+
+    Returns
+    -------
+    HomographyFit
+        On degenerate data (collinear, duplicated or identical points, no consensus) the result
+        has ``success=False`` and a ``reason``; it never contains NaN.
+
+    Raises
+    ------
+    InputError (a ValueError)
+        Fewer than 4 points, mismatched shapes or non-finite coordinates.
+    """
+    opts = options or RansacOptions(
+        sigma=sigma, threshold=threshold, confidence=confidence, max_iters=max_iters
+    )
+    src, dst = _validate_points(src, dst)
+    n = len(src)
+    thr = opts.inlier_threshold
+    rng = seed if isinstance(seed, np.random.Generator) else np.random.default_rng(seed)
+
+    order = None
+    if scores is not None:
+        sc = np.asarray(scores, dtype=np.float64).ravel()
+        if sc.shape != (n,) or not np.isfinite(sc).all():
+            raise InputError(f"scores must be {n} finite numbers (one per correspondence), got shape {sc.shape}")
+        order = np.argsort(sc, kind="stable")
+        src, dst = src[order], dst[order]
+
+    try:
+        sn, Ts = hartley_normalize(src)
+        dn, Td = hartley_normalize(dst)
+    except DegenerateError as exc:
+        return _failure(n, f"degenerate input: {exc}", 0, thr)
+    thr_n = thr * Td[0, 0]
+    thr2 = thr_n * thr_n
+
+    sampler = _Sampler(n, rng, prosac=order is not None, max_iters=int(opts.max_iters))
+    full_all = n <= 256  # scoring every hypothesis on every point is cheaper than a pre-test here
+    pre_m = min(n, opts.pretest_size)
+
+    best_H: np.ndarray | None = None
+    best_n, best_spread = 0, np.inf
+    best_err2: np.ndarray | None = None
+    t = 0
+    valid_seen = 0
+    k_needed = float(opts.max_iters)
+    batch = opts.min_batch
+
+    lo_cap = 512  # LO refits on at most this many inliers: enough for a stable DLT, and cheap
+
+    def consider(H: np.ndarray, err2: np.ndarray) -> bool:
+        """Make ``H`` the best model if it beats the current one; then locally optimise it."""
+        nonlocal best_H, best_err2, best_n, best_spread
+        inl = err2 < thr2
+        n_c = int(np.count_nonzero(inl))
+        if n_c < SAMPLE_SIZE:
+            return False
+        # A noisy all-inlier sample often explains only part of its inlier set, less than an
+        # already polished wrong model (a coherent outlier group); so a candidate with at least
+        # a third of the best support also gets local optimisation, and wins only if that lifts it.
+        challenger = n_c < best_n
+        if challenger and 3 * n_c < best_n:
+            return False
+        s_c = _spread(err2, inl) if n_c == best_n else np.inf
+        if n_c == best_n and not s_c < best_spread:
+            return False
+        # Local optimisation (iterative LO-RANSAC, Lebeda et al. 2012): refit on the inliers of
+        # a widened threshold that shrinks to the real one, so that a model seeing only part of
+        # its inlier set (a noisy sample) can reach all of it; keep the best support seen at θ.
+        H_lo, e_lo = H, err2
+        for mult2 in _LO_SCHEDULE:
+            idx = np.flatnonzero(e_lo < thr2 * mult2)
+            if len(idx) <= SAMPLE_SIZE:  # exactly 4 points: DLT would reproduce the sample
+                break
+            if len(idx) > lo_cap:
+                idx = rng.choice(idx, lo_cap, replace=False)
+            try:
+                H_lo = _dlt_normalized(sn[idx], dn[idx], None)
+            except DegenerateError:
+                break
+            e_lo = transfer_error(H_lo, sn, dn)
+            inl_lo = e_lo < thr2
+            n_lo = int(np.count_nonzero(inl_lo))
+            if n_lo > n_c:
+                H, err2, inl, n_c = H_lo, e_lo, inl_lo, n_lo
+            elif mult2 == 1.0:
+                break  # at the real threshold and no longer growing
+        if challenger and n_c <= best_n:
+            return False
+        best_H, best_err2, best_n = H, err2, n_c
+        best_spread = _spread(err2, inl)
+        return True
+
+    while t < min(k_needed, opts.max_iters):
+        count = int(min(batch, max(1, math.ceil(min(k_needed, opts.max_iters) - t))))
+        samples, drawn = sampler.draw(t, count)
+        t += drawn
+        Hs, valid = solve_minimal(sn[samples], dn[samples])
+        Hs = Hs[valid]
+        batch = min(batch * 2, opts.max_batch)
+        if len(Hs) == 0:
+            continue
+        valid_seen += len(Hs)
+        if full_all:
+            err_all = transfer_error(Hs, sn, dn)
+            counts = (err_all < thr2).sum(1)
+            top = np.argsort(-counts, kind="stable")[: opts.full_scores_per_batch]
+            cand = [(Hs[i], err_all[i]) for i in top if counts[i] >= max(best_n, SAMPLE_SIZE)]
+        else:
+            # Pre-test on a random subset; only the few best hypotheses are scored on all points.
+            # The subset must hold enough inliers to tell a good model from a lucky one:
+            # about 24 expected at the current (pessimistic, ≥ 8 %) inlier ratio.
+            m = min(n, max(pre_m, math.ceil(24.0 / max(best_n / n, 0.08))))
+            sub = rng.choice(n, m, replace=False) if m < n else np.arange(n)
+            pre = (transfer_error(Hs, sn[sub], dn[sub]) < thr2).sum(1)
+            top = np.argsort(-pre, kind="stable")[: opts.full_scores_per_batch]
+            cand = [(Hs[i], transfer_error(Hs[i], sn, dn)) for i in top]
+        improved = False
+        n_cand = [int(np.count_nonzero(e < thr2)) for _, e in cand]
+        for rank, c_i in enumerate(np.argsort(n_cand)[::-1]):
+            # beyond the batch's strongest candidate, only outright improvements are refined
+            if rank > 0 and n_cand[c_i] <= best_n:
+                break
+            H_c, e_c = cand[c_i]
+            improved |= consider(H_c, e_c)
+        if improved:
+            k_needed = required_iterations(best_n / n, opts.confidence)
+            if order is not None:
+                k_needed = min(k_needed, _prosac_bound(best_err2 < thr2, sampler, opts.confidence))
+
+    if best_H is None or best_n < SAMPLE_SIZE:
+        if valid_seen == 0:
+            return _failure(
+                n,
+                "every sample was degenerate: the points are collinear, duplicated or "
+                "otherwise cannot determine a homography",
+                t,
+                thr,
+            )
+        return _failure(
+            n, f"no consensus: no hypothesis had at least {SAMPLE_SIZE} inliers within {thr:.3g} px", t, thr
+        )
+
+    return _finish(src, dst, sn, dn, Ts, Td, best_H, best_err2 < thr2, thr, t, order, opts)
+
+
+def _prosac_bound(inl_sorted: np.ndarray, sampler: _Sampler, confidence: float) -> float:
+    """PROSAC's stopping rule (simplified maximality + non-randomness).
+
+    For every prefix ``n`` of the quality order with a clearly non-random share of inliers
+    ``ε_n``, ``k_n = log(1 − confidence) / log(1 − ε_n⁴)`` samples drawn *inside* that prefix
+    suffice.  Samples ``t < T'_{n}`` (where ``n_t ≤ n``) are guaranteed to lie inside it, so prefix
+    ``n`` allows stopping at ``k_n`` total samples when ``k_n ≤ T'_n``.  Returns the smallest such
+    count (``inf`` when no prefix qualifies); the plain RANSAC bound still applies besides it.
+    """
+    n = len(inl_sorted)
+    sizes = np.arange(1, n + 1)
+    in_prefix = np.cumsum(inl_sorted)
+    # Non-randomness: a wrong model is supported by chance by few points; ask for clearly more
+    # than a 10 % chance share plus a 3σ binomial margin, and at least 15 inliers.
+    beta = 0.1
+    min_in = np.maximum(15.0, beta * sizes + 3.0 * np.sqrt(sizes * beta * (1 - beta)))
+    ok = (in_prefix >= min_in) & (sizes >= 20)
+    if not ok.any():
+        return math.inf
+    eps = in_prefix / sizes
+    with np.errstate(divide="ignore"):
+        k_n = np.log(1 - confidence) / np.log1p(-(eps**SAMPLE_SIZE))
+    cap = np.full(n, math.inf)
+    cap[SAMPLE_SIZE - 1 : n - 1] = sampler.t_prime[: n - SAMPLE_SIZE]
+    usable = ok & (k_n <= cap)
+    return float(k_n[usable].min()) if usable.any() else math.inf
+
+
+def _finish(src, dst, sn, dn, Ts, Td, H_n, inl, thr, iterations, order, opts) -> HomographyFit:
+    """DLT on all inliers, LM on the symmetric transfer error, inliers recomputed once."""
+    n = len(src)
+    thr2_n = (thr * Td[0, 0]) ** 2
+    try:
+        Hn = _dlt_normalized(sn[inl], dn[inl], None) if inl.sum() > SAMPLE_SIZE else H_n
+    except DegenerateError:
+        return _failure(
+            n, "the inliers are collinear or coincident; they do not determine a homography", iterations, thr
+        )
+    # Keep the consensus model if the global refit (rarely) loses support.
+    if np.count_nonzero(transfer_error(Hn, sn, dn) < thr2_n) < inl.sum():
+        Hn = H_n
+    Hn = normalize_h(Hn)
+    if Hn is None:
+        return _failure(n, "the fitted homography maps the origin to infinity", iterations, thr)
+    Hr, *_ = _refine_normalized(Hn, sn[inl], dn[inl], Ts[0, 0], Td[0, 0], opts.lm_iterations, 1e-9)
+    H = normalize_h(np.linalg.solve(Td, Hr @ Ts))
+    if H is None:
+        return _failure(n, "the fitted homography is singular or maps the origin to infinity", iterations, thr)
+    err2 = transfer_error(H, src, dst)
+    final = err2 < thr * thr
+    if final.sum() < SAMPLE_SIZE:
+        return _failure(n, "refinement left fewer than 4 inliers", iterations, thr)
+    if abs(np.linalg.det(H)) < 1e-12 * np.abs(H).max() ** 3:
+        return _failure(n, "the fitted homography is singular", iterations, thr)
+    rms = float(np.sqrt(err2[final].mean()))
+    if order is not None:
+        unsorted = np.empty(n, dtype=bool)
+        unsorted[order] = final
+        final = unsorted
+    return HomographyFit(H, final, True, "ok", int(iterations), rms, thr)

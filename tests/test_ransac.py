@@ -1,0 +1,211 @@
+"""RANSAC against ground truth: exactness, planted outliers, stopping rule, determinism,
+degenerate and invalid input, property-based bounds, and real Adobe pairs."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
+
+from datasets_synth.correspondences import grid_error, make_correspondences, random_homography
+from stitcher.homography import apply_homography
+from stitcher.ransac import HomographyFit, RansacOptions, find_homography, required_iterations
+
+
+def test_exact_data_recovered():
+    rng = np.random.default_rng(0)
+    H = random_homography(rng)
+    src = rng.uniform(0, 999, (100, 2))
+    fit = find_homography(src, apply_homography(H, src), seed=0)
+    assert fit.success and fit.reason == "ok"
+    assert fit.H.dtype == np.float64 and fit.H.shape == (3, 3) and fit.H[2, 2] == 1.0
+    assert grid_error(fit.H, H) < 1e-9
+    assert fit.inliers.all() and fit.inlier_rms < 1e-9
+
+
+@pytest.mark.parametrize("ratio", [0.8, 0.5, 0.3])
+@pytest.mark.parametrize("kind", ["uniform", "structured"])
+def test_planted_outliers_found_exactly_noise_free(ratio, kind):
+    c = make_correspondences(400, ratio, 0.0, outliers=kind, seed=11)
+    fit = find_homography(c.src, c.dst, threshold=1.0, seed=1)
+    assert fit.success
+    assert np.array_equal(fit.inliers, c.inlier)
+    assert grid_error(fit.H, c.H) < 1e-8
+
+
+# hand-computed: k = ceil(log(1 - p) / log(1 - w^4))
+@pytest.mark.parametrize(
+    "w, p, k",
+    [
+        (0.5, 0.99, 72),  # log(0.01)/log(0.9375) = 71.36
+        (0.5, 0.999, 108),  # 107.03
+        (0.8, 0.99, 9),  # log(0.01)/log(0.5904) = 8.73
+        (0.3, 0.99, 567),  # log(0.01)/log(0.9919) = 566.2
+        (0.9, 0.95, 3),  # log(0.05)/log(0.3439) = 2.81
+    ],
+)
+def test_required_iterations_table(w, p, k):
+    assert math.ceil(required_iterations(w, p)) == k
+
+
+def test_required_iterations_edges():
+    assert required_iterations(1.0, 0.99) == 0
+    assert required_iterations(0.0, 0.99) == math.inf
+
+
+def test_adaptive_stop_uses_fewer_iterations_on_easy_data():
+    easy = make_correspondences(500, 0.9, 0.5, seed=2)
+    hard = make_correspondences(500, 0.3, 0.5, seed=2)
+    fe = find_homography(easy.src, easy.dst, seed=0)
+    fh = find_homography(hard.src, hard.dst, seed=0)
+    assert fe.iterations < 200 < fh.iterations <= 10_000 + 2048
+    assert fh.iterations >= required_iterations(0.3, 0.999) * 0.5
+
+
+def test_max_iters_is_respected():
+    c = make_correspondences(500, 0.15, 1.0, seed=4)
+    fit = find_homography(c.src, c.dst, seed=0, max_iters=300)
+    assert fit.iterations <= 300 + 64
+
+
+def test_deterministic_with_seed():
+    c = make_correspondences(1000, 0.3, 1.0, seed=5)
+    a = find_homography(c.src, c.dst, seed=42)
+    b = find_homography(c.src, c.dst, seed=42)
+    assert np.array_equal(a.H, b.H) and np.array_equal(a.inliers, b.inliers)
+    assert a.iterations == b.iterations
+
+
+def test_prosac_scores_speed_up_and_stay_correct():
+    c = make_correspondences(2000, 0.2, 1.0, seed=6)
+    plain = find_homography(c.src, c.dst, seed=0)
+    guided = find_homography(c.src, c.dst, scores=c.scores, seed=0)
+    assert guided.success and grid_error(guided.H, c.H) < 1.0
+    assert guided.iterations < plain.iterations
+    # uninformative scores: still correct
+    rnd = np.random.default_rng(0).random(len(c.src))
+    f = find_homography(c.src, c.dst, scores=rnd, seed=0)
+    assert f.success and grid_error(f.H, c.H) < 1.0
+    # adversarial scores (outliers ranked best) cost speed only
+    adv = np.where(c.inlier, 1.0, 0.0) + 0.01 * rnd
+    f = find_homography(c.src, c.dst, scores=adv, seed=0)
+    assert f.success and grid_error(f.H, c.H) < 1.0
+
+
+def test_inliers_reported_in_input_order_with_scores():
+    c = make_correspondences(300, 0.5, 0.0, seed=7)
+    fit = find_homography(c.src, c.dst, threshold=1.0, scores=c.scores, seed=0)
+    assert np.array_equal(fit.inliers, c.inlier)
+
+
+def test_default_threshold_is_chi2_bound():
+    c = make_correspondences(100, 0.9, 1.0, seed=8)
+    fit = find_homography(c.src, c.dst, sigma=2.0, seed=0)
+    assert math.isclose(fit.threshold, math.sqrt(5.99) * 2.0)
+
+
+def _assert_clean_failure(fit: HomographyFit, n: int):
+    assert not fit.success and fit.H is None and fit.reason and fit.reason != "ok"
+    assert fit.inliers.shape == (n,) and not fit.inliers.any()
+
+
+def test_degenerate_all_identical():
+    p = np.full((20, 2), 7.0)
+    _assert_clean_failure(find_homography(p, p + 1, seed=0), 20)
+
+
+def test_degenerate_all_collinear():
+    x = np.linspace(0, 500, 50)
+    src = np.stack([x, 0.5 * x + 3], 1)
+    fit = find_homography(src, src * 1.1 + 2, seed=0)
+    _assert_clean_failure(fit, 50)
+    assert "collinear" in fit.reason
+
+
+def test_degenerate_duplicated_points():
+    base = np.array([[0, 0], [100, 0], [0, 100]], float)
+    src = np.repeat(base, 10, axis=0)  # only 3 distinct points
+    fit = find_homography(src, src + 5, seed=0)
+    _assert_clean_failure(fit, 30)
+
+
+def test_no_consensus_pure_noise_fails_cleanly_or_has_tiny_support():
+    rng = np.random.default_rng(9)
+    src = rng.uniform(0, 1000, (200, 2))
+    dst = rng.uniform(0, 1000, (200, 2))
+    fit = find_homography(src, dst, seed=0)
+    # pure noise has no real model; whatever it returns, it must be well-formed
+    if fit.success:
+        assert np.isfinite(fit.H).all() and fit.num_inliers < 20
+    else:
+        _assert_clean_failure(fit, 200)
+
+
+@pytest.mark.parametrize(
+    "src, dst, match",
+    [
+        (np.zeros((3, 2)), np.zeros((3, 2)), "at least 4"),
+        (np.zeros((10, 3)), np.zeros((10, 3)), r"shape \(N, 2\)"),
+        (np.zeros((10, 2)), np.zeros((9, 2)), "same shape"),
+        (np.array([[0, 0], [1, np.nan], [2, 2], [3, 1], [4, 0]]), np.zeros((5, 2)), "not finite"),
+        ([["a", "b"]] * 5, np.zeros((5, 2)), "numeric"),
+    ],
+)
+def test_invalid_input_raises_value_error(src, dst, match):
+    with pytest.raises(ValueError, match=match):
+        find_homography(src, dst)
+
+
+@pytest.mark.parametrize("kw", [{"confidence": 1.0}, {"sigma": -1.0}, {"threshold": 0.0}, {"max_iters": 0}])
+def test_invalid_options_raise(kw):
+    with pytest.raises(ValueError):
+        RansacOptions(**kw)
+
+
+def test_bad_scores_shape_raises():
+    c = make_correspondences(50, 0.9, 1.0, seed=1)
+    with pytest.raises(ValueError, match="scores"):
+        find_homography(c.src, c.dst, scores=np.ones(10))
+
+
+@settings(max_examples=40, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(
+    seed=st.integers(0, 2**31 - 1),
+    outlier_ratio=st.floats(0.0, 0.7),
+    sigma=st.floats(0.0, 2.0),
+    n=st.integers(60, 600),
+    kind=st.sampled_from(["uniform", "structured"]),
+)
+def test_property_corner_error_bounded(seed, outlier_ratio, sigma, n, kind):
+    c = make_correspondences(n, 1.0 - outlier_ratio, sigma, outliers=kind, seed=seed)
+    fit = find_homography(c.src, c.dst, sigma=max(sigma, 0.1), seed=seed)
+    assert fit.success, fit.reason
+    w, h = c.size
+    corners = np.array([[0, 0], [w - 1, 0], [w - 1, h - 1], [0, h - 1]], float)
+    err = np.linalg.norm(apply_homography(fit.H, corners) - apply_homography(c.H, corners), axis=1)
+    n_in = int(c.inlier.sum())
+    # With n_in inliers of noise sigma a least-squares fit is good to ~ sigma * sqrt(8 / n_in)
+    # in the middle; corners extrapolate, so allow a generous multiple plus a floor.
+    bound = 0.05 + 12.0 * sigma * math.sqrt(8.0 / n_in)
+    assert err.max() < bound, (err, bound)
+
+
+# ------------------------------------------------------------------------------------------
+# Real correspondences with ground truth (Adobe panoramas)
+# ------------------------------------------------------------------------------------------
+@pytest.mark.parametrize("set_name", ["adobe_goldengate"])
+def test_real_adobe_pairs_match_ground_truth(real_data, set_name):
+    from stitcher.bench import adobe_correspondences, overlap_error
+
+    errors = []
+    for name, src, dst, scores, H, ss, ds in adobe_correspondences(real_data / set_name):
+        fit = find_homography(src, dst, scores=scores, seed=0)
+        assert fit.success, f"{name}: {fit.reason}"
+        errors.append(overlap_error(fit.H, H, ss, ds))
+    errors = np.array(errors)
+    assert len(errors) == 9
+    assert np.median(errors) < 1.0, errors
+    assert errors.max() < 5.0, errors
