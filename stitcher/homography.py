@@ -254,16 +254,34 @@ def solve_minimal(src4: np.ndarray, dst4: np.ndarray) -> tuple[np.ndarray, np.nd
 # --------------------------------------------------------------------------------------------
 # Residuals
 # --------------------------------------------------------------------------------------------
-def _project(H: np.ndarray, pts: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Project (N, 2) points by H of shape (3, 3) or (B, 3, 3); returns x, y of shape (N,)/(B, N)."""
-    x, y = pts[:, 0], pts[:, 1]
-    h = H[..., None]  # broadcast each entry against the points
-    w = h[..., 2, 0, :] * x + h[..., 2, 1, :] * y + h[..., 2, 2, :]
+def homogeneous_t(points: np.ndarray) -> np.ndarray:
+    """(N, 2) points → (3, N) homogeneous coordinates, transposed for :func:`transfer_error_t`."""
+    out = np.empty((3, len(points)))
+    out[:2] = points.T
+    out[2] = 1.0
+    return out
+
+
+def transfer_error_t(H: np.ndarray, src_h: np.ndarray, dst_t: np.ndarray) -> np.ndarray:
+    """Hot-path one-way transfer error on pre-transposed points.
+
+    ``H`` (B, 3, 3), ``src_h`` (3, N) from :func:`homogeneous_t`, ``dst_t`` (2, N); returns the
+    squared errors (B, N).  All B·3 projections are one (3B × 3) @ (3 × N) matrix product, and
+    the rest is done in place.  Points mapped to infinity give ``inf`` or ``nan``; both fail
+    every ``err < threshold`` test, which is all the RANSAC loop asks of them.
+    """
+    B = H.shape[0]
+    P = (H.reshape(3 * B, 3) @ src_h).reshape(B, 3, -1)
     with np.errstate(divide="ignore", invalid="ignore"):
-        inv_w = 1.0 / w
-        px = (h[..., 0, 0, :] * x + h[..., 0, 1, :] * y + h[..., 0, 2, :]) * inv_w
-        py = (h[..., 1, 0, :] * x + h[..., 1, 1, :] * y + h[..., 1, 2, :]) * inv_w
-    return px, py
+        inv_w = np.divide(1.0, P[:, 2])
+        ex = P[:, 0] * inv_w
+        ex -= dst_t[0]
+        ex *= ex
+        ey = np.multiply(P[:, 1], inv_w, out=inv_w)
+        ey -= dst_t[1]
+        ey *= ey
+        ex += ey
+    return ex
 
 
 def transfer_error(H: np.ndarray, src: np.ndarray, dst: np.ndarray) -> np.ndarray:
@@ -279,9 +297,12 @@ def transfer_error(H: np.ndarray, src: np.ndarray, dst: np.ndarray) -> np.ndarra
     (N,) or (B, N) ndarray
         Squared distances; ``inf`` where a point maps to infinity.
     """
-    px, py = _project(np.asarray(H, dtype=np.float64), src)
-    e = (px - dst[:, 0]) ** 2 + (py - dst[:, 1]) ** 2
-    return np.where(np.isfinite(e), e, np.inf)
+    H = np.asarray(H, dtype=np.float64)
+    src = np.asarray(src, dtype=np.float64)
+    dst = np.asarray(dst, dtype=np.float64)
+    e = transfer_error_t(H.reshape(-1, 3, 3), homogeneous_t(src), dst.T)
+    e = np.where(np.isfinite(e), e, np.inf)
+    return e[0] if H.ndim == 2 else e
 
 
 def symmetric_transfer_error(H: np.ndarray, src: np.ndarray, dst: np.ndarray) -> np.ndarray:

@@ -35,14 +35,19 @@ from .homography import (
     normalize_h,
     _refine_normalized,
     solve_minimal,
+    homogeneous_t,
     transfer_error,
+    transfer_error_t,
 )
 
 __all__ = ["find_homography", "HomographyFit", "RansacOptions", "required_iterations"]
 
 SAMPLE_SIZE = 4
-#: Squared threshold multipliers of the local optimisation: (3θ, 2θ, 1.5θ, θ, θ, θ).
-_LO_SCHEDULE = (9.0, 4.0, 2.25, 1.0, 1.0, 1.0)
+#: Squared threshold multipliers of the local optimisation: (3θ, 1.5θ, θ, θ).
+_LO_SCHEDULE = (9.0, 2.25, 1.0, 1.0)
+#: LM stops when a step would lower the symmetric transfer cost by less than this fraction; at
+#: 1e-6 the remaining change of H is far below 0.01 px, and each further step costs an evaluation.
+_LM_REL_TOL = 1e-6
 #: χ²(2 dof) 95 % quantile: the transfer error of an inlier with isotropic noise σ stays below
 #: √5.99 σ with probability 0.95 (Hartley & Zisserman, Table 4.2).
 CHI2_2DOF_95 = 5.99
@@ -302,6 +307,12 @@ def find_homography(
         return _failure(n, f"degenerate input: {exc}", 0, thr)
     thr_n = thr * Td[0, 0]
     thr2 = thr_n * thr_n
+    sh = homogeneous_t(sn)  # (3, N): the layout the hot-path residual wants
+    dt = np.ascontiguousarray(dn.T)
+
+    def err_of(H: np.ndarray) -> np.ndarray:
+        """Squared transfer errors (N,) of one normalised-frame model."""
+        return transfer_error_t(H[None], sh, dt)[0]
 
     sampler = _Sampler(n, rng, prosac=order is not None, max_iters=int(opts.max_iters))
     full_all = n <= 256  # scoring every hypothesis on every point is cheaper than a pre-test here
@@ -315,7 +326,7 @@ def find_homography(
     k_needed = float(opts.max_iters)
     batch = opts.min_batch
 
-    lo_cap = 512  # LO refits on at most this many inliers: enough for a stable DLT, and cheap
+    lo_cap = 256  # LO refits on at most this many inliers: enough for a stable DLT, and cheap
 
     def consider(H: np.ndarray, err2: np.ndarray) -> bool:
         """Make ``H`` the best model if it beats the current one; then locally optimise it."""
@@ -347,7 +358,7 @@ def find_homography(
                 H_lo = _dlt_normalized(sn[idx], dn[idx], None)
             except DegenerateError:
                 break
-            e_lo = transfer_error(H_lo, sn, dn)
+            e_lo = err_of(H_lo)
             inl_lo = e_lo < thr2
             n_lo = int(np.count_nonzero(inl_lo))
             if n_lo > n_c:
@@ -371,7 +382,7 @@ def find_homography(
             continue
         valid_seen += len(Hs)
         if full_all:
-            err_all = transfer_error(Hs, sn, dn)
+            err_all = transfer_error_t(Hs, sh, dt)
             counts = (err_all < thr2).sum(1)
             top = np.argsort(-counts, kind="stable")[: opts.full_scores_per_batch]
             cand = [(Hs[i], err_all[i]) for i in top if counts[i] >= max(best_n, SAMPLE_SIZE)]
@@ -381,9 +392,9 @@ def find_homography(
             # about 24 expected at the current (pessimistic, ≥ 8 %) inlier ratio.
             m = min(n, max(pre_m, math.ceil(24.0 / max(best_n / n, 0.08))))
             sub = rng.choice(n, m, replace=False) if m < n else np.arange(n)
-            pre = (transfer_error(Hs, sn[sub], dn[sub]) < thr2).sum(1)
+            pre = (transfer_error_t(Hs, sh[:, sub], dt[:, sub]) < thr2).sum(1)
             top = np.argsort(-pre, kind="stable")[: opts.full_scores_per_batch]
-            cand = [(Hs[i], transfer_error(Hs[i], sn, dn)) for i in top]
+            cand = list(zip(Hs[top], transfer_error_t(Hs[top], sh, dt)))
         improved = False
         n_cand = [int(np.count_nonzero(e < thr2)) for _, e in cand]
         for rank, c_i in enumerate(np.argsort(n_cand)[::-1]):
@@ -457,7 +468,7 @@ def _finish(src, dst, sn, dn, Ts, Td, H_n, inl, thr, iterations, order, opts) ->
     Hn = normalize_h(Hn)
     if Hn is None:
         return _failure(n, "the fitted homography maps the origin to infinity", iterations, thr)
-    Hr, *_ = _refine_normalized(Hn, sn[inl], dn[inl], Ts[0, 0], Td[0, 0], opts.lm_iterations, 1e-9)
+    Hr, *_ = _refine_normalized(Hn, sn[inl], dn[inl], Ts[0, 0], Td[0, 0], opts.lm_iterations, _LM_REL_TOL)
     H = normalize_h(np.linalg.solve(Td, Hr @ Ts))
     if H is None:
         return _failure(n, "the fitted homography is singular or maps the origin to infinity", iterations, thr)

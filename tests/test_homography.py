@@ -132,3 +132,21 @@ def test_refine_lm_exact_data_stays_exact():
     H, src, dst = _pair(n=30)
     res = refine_lm(H, src, dst)
     assert grid_error(res.H, H) < 1e-9
+
+
+def test_symmetric_jacobian_matches_finite_differences():
+    from stitcher.homography import _sym_residuals_and_jacobian
+
+    rng = np.random.default_rng(7)
+    src = rng.normal(size=(15, 2))
+    dst = src * 1.1 + 0.2 + rng.normal(0, 0.01, (15, 2))
+    h = np.array([1.1, 0.05, 0.2, -0.03, 1.08, 0.18, 0.01, -0.02])
+    st, dt = np.ascontiguousarray(src.T), np.ascontiguousarray(dst.T)
+    J = np.empty((9, 4, 15))
+    r0 = _sym_residuals_and_jacobian(h, st, dt, J)
+    eps = 1e-7
+    for k in range(8):
+        hp = h.copy()
+        hp[k] += eps
+        rp = _sym_residuals_and_jacobian(hp, st, dt, np.empty((9, 4, 15)))
+        assert np.allclose((rp - r0) / eps, J[k], atol=1e-5), k
