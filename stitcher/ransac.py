@@ -223,8 +223,6 @@ class _Sampler:
             drawn += used
             out.append(idx[ok_idx])
             got += len(ok_idx)
-            if self.n <= SAMPLE_SIZE and got == 0 and drawn > 1000:
-                break  # cannot happen with >= 4 points, guard against an endless loop
         return np.concatenate(out, axis=0), drawn
 
 
@@ -316,7 +314,6 @@ def find_homography(
 
     sampler = _Sampler(n, rng, prosac=order is not None, max_iters=int(opts.max_iters))
     full_all = n <= 256  # scoring every hypothesis on every point is cheaper than a pre-test here
-    pre_m = min(n, opts.pretest_size)
 
     best_H: np.ndarray | None = None
     best_n, best_spread = 0, np.inf
@@ -381,28 +378,28 @@ def find_homography(
         if len(Hs) == 0:
             continue
         valid_seen += len(Hs)
+        # Score: every hypothesis on every point when N is small, else a pre-test on a random
+        # subset; either way only the few best go on, with their full residuals (K, N).
         if full_all:
             err_all = transfer_error_t(Hs, sh, dt)
-            counts = (err_all < thr2).sum(1)
-            top = np.argsort(-counts, kind="stable")[: opts.full_scores_per_batch]
-            cand = [(Hs[i], err_all[i]) for i in top if counts[i] >= max(best_n, SAMPLE_SIZE)]
+            top = np.argsort(-(err_all < thr2).sum(1), kind="stable")[: opts.full_scores_per_batch]
+            err_top = err_all[top]
         else:
-            # Pre-test on a random subset; only the few best hypotheses are scored on all points.
             # The subset must hold enough inliers to tell a good model from a lucky one:
             # about 24 expected at the current (pessimistic, ≥ 8 %) inlier ratio.
-            m = min(n, max(pre_m, math.ceil(24.0 / max(best_n / n, 0.08))))
+            m = min(n, max(opts.pretest_size, math.ceil(24.0 / max(best_n / n, 0.08))))
             sub = rng.choice(n, m, replace=False) if m < n else np.arange(n)
             pre = (transfer_error_t(Hs, sh[:, sub], dt[:, sub]) < thr2).sum(1)
             top = np.argsort(-pre, kind="stable")[: opts.full_scores_per_batch]
-            cand = list(zip(Hs[top], transfer_error_t(Hs[top], sh, dt)))
+            err_top = transfer_error_t(Hs[top], sh, dt)
+        n_top = (err_top < thr2).sum(1)
         improved = False
-        n_cand = [int(np.count_nonzero(e < thr2)) for _, e in cand]
-        for rank, c_i in enumerate(np.argsort(n_cand)[::-1]):
-            # beyond the batch's strongest candidate, only outright improvements are refined
-            if rank > 0 and n_cand[c_i] <= best_n:
+        for rank, c_i in enumerate(np.argsort(-n_top, kind="stable")):
+            # the batch's strongest candidate may challenge the best (see consider); beyond it,
+            # only outright improvements are refined
+            if rank > 0 and n_top[c_i] <= best_n:
                 break
-            H_c, e_c = cand[c_i]
-            improved |= consider(H_c, e_c)
+            improved |= consider(Hs[top[c_i]], err_top[c_i])
         if improved:
             k_needed = required_iterations(best_n / n, opts.confidence)
             if order is not None:
