@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import argparse
 import cProfile
+import functools
 import io as _io
 import math
 import os
@@ -110,16 +111,30 @@ def overlap_error(H_est, H_true, src_shape, dst_shape, n: int = 20) -> float:
 # Running methods
 # --------------------------------------------------------------------------------------------
 @dataclass
-class Case:
-    group: str  # regime label used for the summary
-    name: str
+class Instance:
+    """One problem: correspondences, optional scores, and the error (px) of an H against truth."""
+
     src: np.ndarray
     dst: np.ndarray
     scores: np.ndarray | None
     error: object  # callable H -> px
 
 
-def _run(method: str, case: Case, thr: float, conf: float, max_iters: int, seed: int):
+@dataclass
+class Case:
+    """A benchmark case; repeat ``r`` runs every method on ``instances[r % len(instances)]``.
+
+    Synthetic cases hold one freshly drawn data set per repeat: OpenCV's RANSAC seeds its RNG
+    identically on every call, so repeating it on one data set would measure a single draw of
+    its luck five times, while ours would get five independent draws.
+    """
+
+    group: str  # regime label used for the summary
+    name: str
+    instances: list[Instance]
+
+
+def _run(method: str, case: Instance, thr: float, conf: float, max_iters: int, seed: int):
     import cv2
 
     t0 = time.perf_counter()
@@ -134,7 +149,7 @@ def _run(method: str, case: Case, thr: float, conf: float, max_iters: int, seed:
     return time.perf_counter() - t0, H
 
 
-def synthetic_cases(quick: bool, seed: int = 0) -> list[Case]:
+def synthetic_cases(quick: bool, repeats: int, seed: int = 0) -> list[Case]:
     ns = (200, 1000) if quick else (200, 1000, 5000)
     ratios = (0.6, 0.3) if quick else (0.6, 0.3, 0.15)
     sigmas = (1.0,) if quick else (0.5, 1.0, 2.0)
@@ -144,18 +159,14 @@ def synthetic_cases(quick: bool, seed: int = 0) -> list[Case]:
         for w in ratios:
             for s in sigmas:
                 for kind in ("uniform", "structured"):
-                    c = make_correspondences(n, w, s, outliers=kind, seed=seed + k)
+                    instances = []
+                    for r in range(repeats):
+                        c = make_correspondences(n, w, s, outliers=kind, seed=seed + k + 1000 * r)
+                        # no scores: synthetic ones would flatter PROSAC, and cv2 gets none either
+                        err = functools.partial(grid_error, H_true=c.H, size=c.size)
+                        instances.append(Instance(c.src, c.dst, None, err))
                     k += 1
-                    cases.append(
-                        Case(
-                            f"w={w:.2f}",
-                            f"N={n:<5d} w={w:.2f} s={s:.1f} {kind}",
-                            c.src,
-                            c.dst,
-                            None,  # synthetic scores would flatter PROSAC; cv2 gets none either
-                            lambda H, c=c: grid_error(H, c.H, c.size),
-                        )
-                    )
+                    cases.append(Case(f"w={w:.2f}", f"N={n:<5d} w={w:.2f} s={s:.1f} {kind}", instances))
     return cases
 
 
@@ -169,7 +180,8 @@ def real_cases(root: Path, quick: bool) -> list[Case]:
         for name, src, dst, sc, H, ss, ds in adobe_correspondences(d):
             if len(src) < 4:
                 continue
-            cases.append(Case(f"real:{s}", name, src, dst, sc, lambda Hx, H=H, ss=ss, ds=ds: overlap_error(Hx, H, ss, ds)))
+            err = functools.partial(overlap_error, H_true=H, src_shape=ss, dst_shape=ds)
+            cases.append(Case(f"real:{s}", name, [Instance(src, dst, sc, err)]))
     return cases
 
 
@@ -201,16 +213,16 @@ def bench_ransac(args) -> int:
     cv2.setNumThreads(1)
     thr = math.sqrt(5.99) * args.sigma
     conf, max_iters = 0.999, 10_000
-    cases = synthetic_cases(args.quick)
+    repeats = args.repeats or (3 if args.quick else 5)
+    cases = synthetic_cases(args.quick, repeats)
     root = real_data_dir(args.real_data)
     if root is not None and root.is_dir():
         cases += real_cases(root, args.quick)
     else:
         print("# real data not found (set STITCHER_REAL_DATA): synthetic cases only", file=sys.stderr)
-    repeats = args.repeats or (3 if args.quick else 5)
     # warm-up: every method once on the first case
     for m in METHODS:
-        _run(m, cases[0], thr, conf, max_iters, 0)
+        _run(m, cases[0].instances[0], thr, conf, max_iters, 0)
 
     per_case = []
     prof = cProfile.Profile() if args.profile else None
@@ -220,10 +232,11 @@ def bench_ransac(args) -> int:
             for m in METHODS:  # interleaved, so drift in machine speed hits all methods alike
                 if prof is not None and m == "stitcher":
                     prof.enable()
-                dt, H = _run(m, c, thr, conf, max_iters, r)
+                inst = c.instances[r % len(c.instances)]
+                dt, H = _run(m, inst, thr, conf, max_iters, r)
                 if prof is not None and m == "stitcher":
                     prof.disable()
-                e = c.error(H)
+                e = inst.error(H)
                 st[m]["t"].append(dt)
                 st[m]["e"].append(e if np.isfinite(e) else np.nan)
                 st[m]["fail"] += int(not (e <= FAIL_PX))

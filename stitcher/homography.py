@@ -185,30 +185,21 @@ def dlt(src: np.ndarray, dst: np.ndarray, weights: np.ndarray | None = None) -> 
 # --------------------------------------------------------------------------------------------
 # Batched minimal solver
 # --------------------------------------------------------------------------------------------
-def _cross(a: np.ndarray, b: np.ndarray, out: np.ndarray) -> np.ndarray:
-    """Cross product over the last axis of two (B, 3) arrays into ``out`` (np.cross is slow)."""
-    out[:, 0] = a[:, 1] * b[:, 2] - a[:, 2] * b[:, 1]
-    out[:, 1] = a[:, 2] * b[:, 0] - a[:, 0] * b[:, 2]
-    out[:, 2] = a[:, 0] * b[:, 1] - a[:, 1] * b[:, 0]
-    return out
+# Triangles of a 4-point sample whose determinants the solver needs, as (a, b, c) index triples:
+# det(p2,p3,p4), det(p3,p1,p4), det(p1,p2,p4), det(p1,p2,p3) (1-based in the names).
+_TRI_A, _TRI_B, _TRI_C = np.array([1, 2, 0, 0]), np.array([2, 0, 1, 1]), np.array([3, 3, 3, 2])
+# Rows of adj([p1 p2 p3]) are p2×p3, p3×p1, p1×p2.
+_ADJ_A, _ADJ_B = np.array([1, 2, 0]), np.array([2, 0, 1])
 
 
-def _basis(P: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Projective-basis data of 4 homogeneous points ``P`` (B, 4, 3).
+def _triangle_dets(x: np.ndarray, y: np.ndarray) -> np.ndarray:
+    """Determinants ``det(p_a, p_b, p_c)`` of (x, y, 1) points for the four triangles (B, 4).
 
-    Returns the four triangle determinants ``D`` (B, 4) for the triangles (234, 314, 124, 123)
-    and the rows of ``adj([p1 p2 p3])`` (B, 3, 3).  The map sending the canonical basis
-    e1, e2, e3, (1,1,1) to p1..p4 is ``M = [D0 p1, D1 p2, D2 p3]`` and
-    ``M⁻¹ ∝ diag(1/D0, 1/D1, 1/D2) adj([p1 p2 p3])``.
+    ``x``, ``y`` are (B, 4); for points with w = 1 the determinant is twice the signed area,
+    ``(x_b − x_a)(y_c − y_a) − (x_c − x_a)(y_b − y_a)``.
     """
-    p1, p2, p3, p4 = P[:, 0], P[:, 1], P[:, 2], P[:, 3]
-    adj = np.empty((len(P), 3, 3))  # rows of adj([p1 p2 p3])
-    _cross(p2, p3, adj[:, 0])
-    _cross(p3, p1, adj[:, 1])
-    _cross(p1, p2, adj[:, 2])
-    lam = np.einsum("bij,bj->bi", adj, p4)  # det(p2,p3,p4), det(p3,p1,p4), det(p1,p2,p4)
-    d123 = np.einsum("bj,bj->b", adj[:, 2], p3)
-    return np.concatenate([lam, d123[:, None]], axis=1), adj
+    xa, ya = x[:, _TRI_A], y[:, _TRI_A]
+    return (x[:, _TRI_B] - xa) * (y[:, _TRI_C] - ya) - (x[:, _TRI_C] - xa) * (y[:, _TRI_B] - ya)
 
 
 def solve_minimal(src4: np.ndarray, dst4: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -236,19 +227,26 @@ def solve_minimal(src4: np.ndarray, dst4: np.ndarray) -> tuple[np.ndarray, np.nd
     """
     src4 = np.asarray(src4, dtype=np.float64)
     dst4 = np.asarray(dst4, dtype=np.float64)
-    B = src4.shape[0]
-    ones = np.ones((B, 4, 1))
-    Ds, adj_s = _basis(np.concatenate([src4, ones], axis=2))
-    Pd = np.concatenate([dst4, ones], axis=2)
-    Dd, _ = _basis(Pd)
+    x, y = src4[..., 0], src4[..., 1]  # (B, 4) each: every operation runs over all samples
+    u, v = dst4[..., 0], dst4[..., 1]
+    Ds = _triangle_dets(x, y)
+    Dd = _triangle_dets(u, v)
     prod = Ds * Dd
     valid = (np.abs(Ds) > COLLINEAR_TOL).all(1) & (np.abs(Dd) > COLLINEAR_TOL).all(1)
     valid &= (prod > 0).all(1) | (prod < 0).all(1)
-    denom = np.where(valid[:, None], Ds[:, :3], 1.0)
-    ratio = Dd[:, :3] / denom  # (B, 3)
-    # H = sum_k ratio_k * pd_k ⊗ adj_s[k]
-    H = np.einsum("bk,bki,bkj->bij", ratio, Pd[:, :3], adj_s)
-    return H, valid
+    # M_src⁻¹ ∝ diag(1/Ds[:3]) adj([p1 p2 p3]) and M_dst = [Dd_k pd_k], so
+    # H = Σ_k (Dd_k / Ds_k) pd_k ⊗ adj_k, where adj_k = p_a × p_b for (a, b) in _ADJ_A/_ADJ_B.
+    ratio = Dd[:, :3] / np.where(valid[:, None], Ds[:, :3], 1.0)  # (B, 3)
+    xa, ya, xb, yb = x[:, _ADJ_A], y[:, _ADJ_A], x[:, _ADJ_B], y[:, _ADJ_B]
+    adj = np.empty((len(x), 3, 3))  # (B, k, j): row k of adj([p1 p2 p3])
+    adj[:, :, 0] = ya - yb
+    adj[:, :, 1] = xb - xa
+    adj[:, :, 2] = xa * yb - xb * ya
+    M = np.empty((len(x), 3, 3))  # (B, i, k): column k is ratio_k · (u_k, v_k, 1)
+    M[:, 0] = u[:, :3] * ratio
+    M[:, 1] = v[:, :3] * ratio
+    M[:, 2] = ratio
+    return M @ adj, valid
 
 
 # --------------------------------------------------------------------------------------------
@@ -377,15 +375,22 @@ class RefineResult:
 
 
 def _sym_residuals_and_jacobian(
-    h8: np.ndarray, src_t: np.ndarray, dst_t: np.ndarray, J: np.ndarray
+    h8: np.ndarray,
+    src_t: np.ndarray,
+    dst_t: np.ndarray,
+    J: np.ndarray,
+    w_fwd: float = 1.0,
+    w_bwd: float = 1.0,
 ) -> np.ndarray | None:
-    """Residuals (4, N) of the symmetric transfer error; the Jacobian goes into ``J`` (9, 4, N).
+    """Weighted residuals (4, N) of the symmetric transfer error; the Jacobian goes into ``J``.
 
     Points come transposed, ``src_t``/``dst_t`` of shape (2, N), so that every array operation
     runs over the long point axis (numpy is slow on short trailing axes).  ``H = [h8, 1]``;
-    residual rows are (forward x, forward y, backward x, backward y); ``J[k]`` is the derivative
-    by entry k of ``H`` (row-major), only ``J[:8]`` is meaningful.  The inverse part uses
-    ``d(H⁻¹) = −H⁻¹ dH H⁻¹``.  ``J`` is a caller-owned buffer reused across LM iterations.
+    residual rows are (forward x, forward y, backward x, backward y), the forward ones multiplied
+    by ``w_fwd`` and the backward ones by ``w_bwd``.  ``J`` (9, 4, N) receives the derivatives:
+    ``J[k]`` by entry k of ``H`` (row-major), only ``J[:8]`` meaningful.  It is a caller-owned
+    buffer reused across LM iterations and must start zeroed: the structurally zero entries
+    (e.g. ∂u/∂H_1l) are never written.  The inverse part uses ``d(H⁻¹) = −H⁻¹ dH H⁻¹``.
     Returns ``None`` when ``H`` is singular or a point maps to infinity.
     """
     H = np.append(h8, 1.0).reshape(3, 3)
@@ -394,7 +399,6 @@ def _sym_residuals_and_jacobian(
     except np.linalg.LinAlgError:
         return None
     x, y = src_t
-    xp, yp = dst_t
     p = H[:, :2] @ src_t + H[:, 2:3]  # (3, N)
     q = G[:, :2] @ dst_t + G[:, 2:3]
     with np.errstate(divide="ignore", invalid="ignore"):
@@ -407,16 +411,18 @@ def _sym_residuals_and_jacobian(
     r = np.empty((4, len(x)))
     np.subtract(u, dst_t, out=r[:2])
     np.subtract(v, src_t, out=r[2:])
+    r[:2] *= w_fwd
+    r[2:] *= w_bwd
     Jk = J.reshape(3, 3, 4, -1)  # (row k of H, column l of H, residual, N)
-    Jk[:, :, :2] = 0.0
     # forward: du/dH_0l = X_l/c, dv/dH_1l = X_l/c, d(u, v)/dH_2l = -(u, v) X_l/c
-    xc = (x * inv_c, y * inv_c, inv_c)
+    wc = w_fwd * inv_c
+    xc = (x * wc, y * wc, wc)
     for l in range(3):  # three columns of H, not a loop over points
         Jk[0, l, 0] = xc[l]
         Jk[1, l, 1] = xc[l]
         np.multiply(u, -xc[l], out=Jk[2, l, :2])
     # backward: d v_i / d H_kl = -(G[i,k] - v_i G[2,k]) q_l / q2
-    qn = q * inv_q  # (3, N)
+    qn = q * (w_bwd * inv_q)  # (3, N), weight folded in
     A = v[:, None, :] * G[2][None, :, None] - G[:2, :, None]  # (i, k, N), already negated
     np.multiply(A.transpose(1, 0, 2)[:, None, :, :], qn[None, :, None, :], out=Jk[:, :, 2:])
     return r
@@ -434,35 +440,33 @@ def _refine_normalized(
     """LM core on Hartley-normalised points (see :func:`refine_lm`).
 
     ``s_src`` and ``s_dst`` are the normalisation scales; residuals are divided by them so that
-    the objective is the symmetric transfer error in *pixels*.
+    the objective is the symmetric transfer error in *pixels*.  Only the normal equations
+    (``JᵀJ``, ``Jᵀr``) are kept between iterations, so one Jacobian buffer serves every
+    evaluation: a rejected step re-solves with a larger damping and needs no Jacobian.
     """
-    wcol = np.array([1.0 / s_dst, 1.0 / s_dst, 1.0 / s_src, 1.0 / s_src])
-
     n = len(sn)
     src_t = np.ascontiguousarray(sn.T)
     dst_t = np.ascontiguousarray(dn.T)
-    buffers = [np.empty((9, 4, n)), np.empty((9, 4, n))]  # current and candidate Jacobians
-    wcol = wcol[:, None]
+    J = np.zeros((9, 4, n))
+    J8 = J.reshape(9, -1)[:8]  # (8, 4N) view: the free parameters
+    w_fwd, w_bwd = 1.0 / s_dst, 1.0 / s_src
 
-    def evaluate(h8: np.ndarray, slot: int):
-        J = buffers[slot]
+    def evaluate(h8: np.ndarray):
         with np.errstate(all="ignore"):
-            r = _sym_residuals_and_jacobian(h8, src_t, dst_t, J)
+            r = _sym_residuals_and_jacobian(h8, src_t, dst_t, J, w_fwd, w_bwd)
         if r is None:
             return None
-        r *= wcol
-        cost = float(np.einsum("ij,ij->", r, r))
+        r = r.ravel()
+        cost = float(r @ r)
         if not np.isfinite(cost):
             return None
-        J *= wcol[None]
-        return r.ravel(), J.reshape(9, -1)[:8], cost
+        return cost, J8 @ J8.T, J8 @ r
 
     h = Hn.ravel()[:8] / Hn[2, 2]
-    slot = 0
-    cur = evaluate(h, slot)
+    cur = evaluate(h)
     if cur is None:
         return Hn, np.nan, np.nan, 0, "skipped"
-    r, J, cost = cur
+    cost, JtJ, g = cur
     cost0 = cost
     lam = 1e-3
     reason = "max_iterations"
@@ -472,8 +476,6 @@ def _refine_normalized(
             reason = "converged"
             break
         it += 1
-        JtJ = J @ J.T  # J is stored transposed, (8, 4N)
-        g = J @ r
         diag = np.maximum(np.diag(JtJ), 1e-12)
         try:
             step = np.linalg.solve(JtJ + np.diag(lam * diag), -g)
@@ -486,12 +488,11 @@ def _refine_normalized(
         if predicted < rel_tol * cost and lam <= 1e-3:
             reason = "converged"
             break
-        cand = evaluate(h + step, 1 - slot)
-        if cand is not None and cand[2] < cost:
-            improvement = (cost - cand[2]) / cost
+        cand = evaluate(h + step)
+        if cand is not None and cand[0] < cost:
+            improvement = (cost - cand[0]) / cost
             h = h + step
-            r, J, cost = cand
-            slot = 1 - slot
+            cost, JtJ, g = cand
             lam = max(lam * 0.1, 1e-12)
             if improvement < rel_tol:
                 reason = "converged"

@@ -402,7 +402,7 @@ def find_homography(
             improved |= consider(Hs[top[c_i]], err_top[c_i])
         if improved:
             k_needed = required_iterations(best_n / n, opts.confidence)
-            if order is not None:
+            if order is not None and k_needed > t:  # PROSAC's rule can only stop us earlier
                 k_needed = min(k_needed, _prosac_bound(best_err2 < thr2, sampler, opts.confidence))
 
     if best_H is None or best_n < SAMPLE_SIZE:

@@ -142,11 +142,11 @@ def test_symmetric_jacobian_matches_finite_differences():
     dst = src * 1.1 + 0.2 + rng.normal(0, 0.01, (15, 2))
     h = np.array([1.1, 0.05, 0.2, -0.03, 1.08, 0.18, 0.01, -0.02])
     st, dt = np.ascontiguousarray(src.T), np.ascontiguousarray(dst.T)
-    J = np.empty((9, 4, 15))
+    J = np.zeros((9, 4, 15))  # the function writes only the structurally non-zero entries
     r0 = _sym_residuals_and_jacobian(h, st, dt, J)
     eps = 1e-7
     for k in range(8):
         hp = h.copy()
         hp[k] += eps
-        rp = _sym_residuals_and_jacobian(hp, st, dt, np.empty((9, 4, 15)))
+        rp = _sym_residuals_and_jacobian(hp, st, dt, np.zeros((9, 4, 15)))
         assert np.allclose((rp - r0) / eps, J[k], atol=1e-5), k
