@@ -65,3 +65,109 @@ class Matches:
     def points(self, fi: Features, fj: Features) -> tuple[np.ndarray, np.ndarray]:
         """Matched (x, y) coordinates ``(src in i, dst in j)``, each (M, 2)."""
         return fi.keypoints[self.pairs[:, 0]], fj.keypoints[self.pairs[:, 1]]
+
+
+@dataclass(frozen=True)
+class PairGeometry:
+    """Verified (or rejected) geometry of an image pair.
+
+    Attributes
+    ----------
+    i, j : int
+        Image indices, ``i < j``.
+    H : (3, 3) float64 ndarray or None
+        Maps full-resolution pixels (x, y) of image ``i`` to image ``j``.
+    pairs : (K, 2) int64 ndarray
+        Inlier keypoint index pairs ``(index in i, index in j)`` under ``H``.
+    matches : int
+        Number of putative matches.
+    rounds : tuple of int
+        Inlier count after RANSAC on the putative matches, then after each guided round.
+    verified : bool
+        Passed the Brown & Lowe test and the geometric sanity checks.
+    reason : str
+        Why it was rejected (empty when verified).
+    """
+
+    i: int
+    j: int
+    H: np.ndarray | None
+    pairs: np.ndarray
+    matches: int
+    rounds: tuple[int, ...]
+    verified: bool
+    reason: str = ""
+
+    @property
+    def inliers(self) -> int:
+        return len(self.pairs)
+
+
+@dataclass(frozen=True)
+class Alignment:
+    """Global alignment of one connected set of images (one panorama).
+
+    Attributes
+    ----------
+    reference : int
+        Image whose pixel frame is the panorama's plane.
+    members : tuple of int
+        Images of this panorama, sorted.
+    homographies : dict int → (3, 3) ndarray
+        Maps full-resolution pixels of each member to pixels of the reference image.
+    projection : str
+        ``"plane"`` (the reference image plane).
+    rms : float
+        RMS distance (reference pixels) between matched inliers after joint refinement.
+    """
+
+    reference: int
+    members: tuple[int, ...]
+    homographies: dict
+    projection: str = "plane"
+    rms: float = float("nan")
+
+
+@dataclass(frozen=True)
+class Panorama:
+    """Result of :func:`stitcher.stitch`.
+
+    Attributes
+    ----------
+    image : (H, W[, C]) ndarray
+        The mosaic, in the input bit depth; RGBA when ``alpha`` was asked for.
+    mask : (H, W) bool ndarray
+        Pixels covered by at least one image.
+    alignment : Alignment
+        Geometry of the rendered panorama.
+    panoramas : tuple of Alignment
+        Every connected set found (the rendered one first).
+    excluded : dict int → str
+        Images left out of the rendered panorama, with the reason.
+    pairs : tuple of PairGeometry
+        Every pair that was examined.
+    names : tuple of str
+        Input names (file names, or ``array k``), by index.
+    offset : (2,) ndarray
+        Reference-pixel coordinates (x, y) of the panorama's pixel (0, 0).
+    timings : dict str → float
+        Seconds per stage.
+    """
+
+    image: np.ndarray
+    mask: np.ndarray
+    alignment: Alignment
+    panoramas: tuple
+    excluded: dict
+    pairs: tuple
+    names: tuple
+    offset: np.ndarray
+    timings: dict
+
+    def homography_to_panorama(self, index: int) -> np.ndarray | None:
+        """Map from image ``index`` pixels to pixels of :attr:`image`; None when excluded."""
+        H = self.alignment.homographies.get(index)
+        if H is None:
+            return None
+        T = np.array([[1.0, 0, -self.offset[0]], [0, 1.0, -self.offset[1]], [0, 0, 1.0]])
+        return T @ H

@@ -1,0 +1,77 @@
+"""All settings of :func:`stitcher.stitch`, in one validated place."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, fields
+
+from .errors import InputError
+from .features import DETECTORS
+
+__all__ = ["StitchConfig"]
+
+
+@dataclass(frozen=True)
+class StitchConfig:
+    """Settings of the stitching pipeline, with defaults that suit hand-held photo sets.
+
+    Attributes
+    ----------
+    detector : {"sift", "orb", "akaze"}
+        Feature detector.
+    work_megapix : float
+        Resolution at which features are detected (≤ 0: full resolution).
+    max_features : int
+        Cap on features per image, strongest first (0: the detector's own default); 4000 keeps
+        exhaustive matching of a pair at about a quarter second.
+    ratio : float
+        Lowe ratio threshold for putative matches.
+    sigma : float
+        Expected keypoint noise in full-resolution pixels; the RANSAC threshold is √5.99·sigma.
+    min_inliers : int
+        A pair needs at least this many verified inliers (besides Brown & Lowe's
+        ``inliers > 8 + 0.3 · matches``).
+    candidate_pairs : int
+        For sets larger than ``2 × candidate_pairs + 1`` images, each image is matched only with
+        this many partners chosen by cheap shared-feature votes.
+    guided_rounds : int
+        Maximum rounds of guided matching per pair.
+    max_canvas_megapix : float
+        Refuse to render a panorama larger than this (megapixels).
+    alpha : bool
+        Transparent uncovered area (PNG/TIFF output).
+    seed : int
+        Seeds every random choice, so the same input gives the same panorama.
+    """
+
+    detector: str = "sift"
+    work_megapix: float = 1.0
+    max_features: int = 4000
+    ratio: float = 0.8
+    sigma: float = 1.0
+    min_inliers: int = 15
+    candidate_pairs: int = 6
+    guided_rounds: int = 4
+    max_canvas_megapix: float = 200.0
+    alpha: bool = False
+    seed: int = 0
+
+    def __post_init__(self) -> None:
+        if self.detector not in DETECTORS:
+            raise InputError(f"detector must be one of {sorted(DETECTORS)}, got {self.detector!r}")
+        checks = [
+            ("work_megapix", self.work_megapix <= 1000),
+            ("max_features", self.max_features >= 0),
+            ("ratio", 0 < self.ratio <= 1),
+            ("sigma", self.sigma > 0),
+            ("min_inliers", self.min_inliers >= 4),
+            ("candidate_pairs", self.candidate_pairs >= 1),
+            ("guided_rounds", self.guided_rounds >= 0),
+            ("max_canvas_megapix", self.max_canvas_megapix > 0),
+        ]
+        for name, ok in checks:
+            if not ok:
+                raise InputError(f"invalid setting {name}={getattr(self, name)!r}")
+
+    @classmethod
+    def names(cls) -> list[str]:
+        return [f.name for f in fields(cls)]

@@ -1,0 +1,156 @@
+"""Reading images (EXIF orientation, 8/16-bit, gray/RGB/RGBA), listing folders, atomic writes.
+
+Every failure here is a :class:`~stitcher.errors.InputError` naming the file.  Inputs are never
+modified; outputs are written to a temporary file in the destination folder and renamed into place,
+so an interrupted or failed run never leaves a partial output behind.
+"""
+
+from __future__ import annotations
+
+import os
+import tempfile
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from .errors import InputError
+
+__all__ = ["Image", "IMAGE_SUFFIXES", "read_image", "as_image", "list_images", "write_image"]
+
+IMAGE_SUFFIXES = (".jpg", ".jpeg", ".png", ".tif", ".tiff", ".bmp", ".webp")
+
+
+@dataclass(frozen=True)
+class Image:
+    """One input image.
+
+    Attributes
+    ----------
+    index : int
+        Position in the input list.
+    name : str
+        File name (or ``"array <index>"`` for arrays passed in memory).
+    pixels : (H, W) or (H, W, C) ndarray
+        uint8, uint16 or float32; C is 3 (RGB) or 4 (RGBA).
+    path : Path or None
+    """
+
+    index: int
+    name: str
+    pixels: np.ndarray
+    path: Path | None = None
+
+    @property
+    def shape(self) -> tuple[int, int]:
+        """(height, width)."""
+        return self.pixels.shape[:2]
+
+    @property
+    def label(self) -> str:
+        """How messages name this image: ``image 4 (IMG_0042.jpg)``."""
+        return f"image {self.index} ({self.name})"
+
+
+def _check_pixels(a: np.ndarray, what: str) -> np.ndarray:
+    if a.ndim == 3 and a.shape[2] == 1:
+        a = a[..., 0]
+    if a.ndim not in (2, 3) or (a.ndim == 3 and a.shape[2] not in (3, 4)):
+        raise InputError(f"{what}: expected a gray, RGB or RGBA image, got an array of shape {a.shape}")
+    if a.shape[0] < 8 or a.shape[1] < 8:
+        raise InputError(f"{what}: image is only {a.shape[1]}x{a.shape[0]} pixels; too small to stitch")
+    if a.dtype == np.uint8 or a.dtype == np.uint16:
+        return a
+    if a.dtype == np.bool_:
+        return a.astype(np.uint8) * 255
+    if np.issubdtype(a.dtype, np.integer):
+        return np.clip(a, 0, 65535).astype(np.uint16)
+    if np.issubdtype(a.dtype, np.floating):
+        if not np.isfinite(a).all():
+            raise InputError(f"{what}: image contains NaN or infinite values")
+        return a.astype(np.float32)
+    raise InputError(f"{what}: unsupported pixel type {a.dtype}")
+
+
+def read_image(path: str | os.PathLike, index: int = 0) -> Image:
+    """Read one image file, applying its EXIF orientation.
+
+    Raises
+    ------
+    InputError
+        The file is missing, empty, not an image, or an unsupported layout — naming the file.
+    """
+    import imageio.v3 as iio
+
+    p = Path(path)
+    if not p.is_file():
+        raise InputError(f"image {index} ({p}): no such file")
+    if p.stat().st_size == 0:
+        raise InputError(f"image {index} ({p.name}): the file is empty")
+    try:
+        if p.suffix.lower() in (".tif", ".tiff"):
+            a = iio.imread(p)
+        else:
+            a = iio.imread(p, rotate=True)  # EXIF orientation, as a photo viewer shows it
+    except Exception as exc:  # imageio raises many types; all mean "not a readable image"
+        raise InputError(f"image {index} ({p.name}): cannot be read as an image ({exc.__class__.__name__}: {exc})") from None
+    a = np.asarray(a)
+    if a.ndim == 4:  # multi-frame (GIF, multi-page TIFF): the first frame
+        a = a[0]
+    return Image(index, p.name, _check_pixels(a, f"image {index} ({p.name})"), p)
+
+
+def as_image(item: object, index: int) -> Image:
+    """A path or an ndarray → :class:`Image`."""
+    if isinstance(item, Image):
+        return Image(index, item.name, item.pixels, item.path)
+    if isinstance(item, np.ndarray):
+        return Image(index, f"array {index}", _check_pixels(item, f"image {index} (array)"))
+    if isinstance(item, (str, os.PathLike)):
+        return read_image(item, index)
+    raise InputError(f"image {index}: expected a file path or a numpy array, got {type(item).__name__}")
+
+
+def list_images(folder: str | os.PathLike) -> list[Path]:
+    """Image files directly inside ``folder``, sorted by name."""
+    d = Path(folder)
+    if not d.is_dir():
+        raise InputError(f"{d}: not a folder")
+    return sorted(p for p in d.iterdir() if p.is_file() and p.suffix.lower() in IMAGE_SUFFIXES)
+
+
+def write_image(path: str | os.PathLike, pixels: np.ndarray, *, protect: tuple[Path, ...] = ()) -> Path:
+    """Write ``pixels`` to ``path`` atomically (temporary file in the same folder + rename).
+
+    ``protect`` lists input files; writing over one of them is refused.  The format follows the
+    suffix; JPEG output of 16-bit data is reduced to 8 bits, and alpha is dropped for JPEG.
+    """
+    import imageio.v3 as iio
+
+    out = Path(path)
+    target = out.resolve()
+    for q in protect:
+        if q is not None and Path(q).resolve() == target:
+            raise InputError(f"refusing to write the output over input file {q}; choose another output path")
+    suffix = out.suffix.lower()
+    if suffix not in IMAGE_SUFFIXES:
+        raise InputError(f"output {out}: unknown image format {out.suffix!r}; use one of {', '.join(IMAGE_SUFFIXES)}")
+    if not out.parent.exists():
+        raise InputError(f"output {out}: folder {out.parent} does not exist")
+    data = pixels
+    if suffix in (".jpg", ".jpeg"):
+        if data.dtype == np.uint16:
+            data = (data >> 8).astype(np.uint8)
+        if data.ndim == 3 and data.shape[2] == 4:
+            data = data[..., :3]
+    if data.dtype == np.float32:
+        data = np.clip(data * (255.0 if data.max(initial=0) <= 1.0 else 1.0), 0, 255).astype(np.uint8)
+    fd, tmp = tempfile.mkstemp(prefix=f".{out.name}.", suffix=out.suffix, dir=out.parent)
+    os.close(fd)
+    try:
+        iio.imwrite(tmp, data, extension=out.suffix)
+        os.replace(tmp, out)
+    except Exception as exc:
+        Path(tmp).unlink(missing_ok=True)
+        raise InputError(f"output {out}: could not be written ({exc})") from None
+    return out

@@ -1,0 +1,286 @@
+"""``stitch()``: the pipeline as one readable list of calls, and the JSON report.
+
+Images → features → candidate pairs → putative matches → verified pair geometry (RANSAC, ML,
+guided matching) → match graph components → global alignment → canvas → feather blending.
+The CLI and the batch job call :func:`stitch`; nothing else knows the stage order.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable, Sequence
+from pathlib import Path
+
+import numpy as np
+
+from .blending import FeatherBlender
+from .config import StitchConfig
+from .errors import InputError, RegistrationError
+from .features import detect, to_gray8
+from .io import Image, as_image
+from .registration import align_component, candidate_pairs, components, match_pair
+from .types import Alignment, Panorama, PairGeometry
+from .warping import plan_canvas
+
+__all__ = ["stitch", "report"]
+
+Progress = Callable[[str, int, int], None]
+
+
+def _noop(stage: str, done: int, total: int) -> None:
+    pass
+
+
+def stitch(
+    images: Sequence[object],
+    config: StitchConfig | None = None,
+    *,
+    masks: Sequence[object | None] | None = None,
+    progress: Progress | None = None,
+) -> Panorama:
+    """Stitch overlapping photos into one panorama on the plane of a reference image.
+
+    Parameters
+    ----------
+    images : sequence of paths or ndarrays
+        At least two images; order does not matter.
+    config : StitchConfig, optional
+    masks : sequence of (path, ndarray or None), optional
+        Per-image feature masks (non-zero where features may be detected), same size as the image.
+    progress : callable(stage, done, total), optional
+        Called as work advances (the CLI draws a progress bar with it).
+
+    Returns
+    -------
+    Panorama
+        The mosaic, its coverage mask, the geometry of every image, which images were excluded and
+        why, and timings.
+
+    Raises
+    ------
+    InputError
+        Unreadable input, fewer than two images, masks that do not fit.
+    RegistrationError
+        No pair of images could be verified.
+    CanvasTooLargeError
+        The panorama would exceed ``config.max_canvas_megapix`` or cross the plane's horizon.
+    """
+    cfg = config or StitchConfig()
+    report_progress = progress or _noop
+    timings: dict[str, float] = {}
+    clock = time.perf_counter()
+
+    def lap(stage: str) -> None:
+        nonlocal clock
+        now = time.perf_counter()
+        timings[stage] = round(now - clock, 4)
+        clock = now
+
+    imgs = _load(images)
+    fmasks = _load_masks(masks, imgs)
+    lap("read")
+
+    feats = []
+    for k, im in enumerate(imgs):
+        feats.append(detect(im.pixels, k, detector=cfg.detector, work_megapix=cfg.work_megapix,
+                            mask=fmasks[k], max_features=cfg.max_features))
+        report_progress("features", k + 1, len(imgs))
+    lap("features")
+
+    cands = candidate_pairs(feats, cfg.candidate_pairs, cfg.seed)
+    pairs: list[PairGeometry] = []
+    for done, (i, j) in enumerate(cands, 1):
+        pairs.append(match_pair(feats[i], feats[j], imgs[i].shape, cfg))
+        report_progress("matching", done, len(cands))
+    lap("matching")
+
+    shapes = {k: im.shape for k, im in enumerate(imgs)}
+    by_index = dict(enumerate(feats))
+    groups = [g for g in components(len(imgs), pairs) if len(g) > 1]
+    if not groups:
+        raise RegistrationError(_no_pair_message(imgs, pairs, cfg))
+    alignments = [align_component(g, pairs, by_index, shapes) for g in groups]
+    main = alignments[0]
+    excluded = _exclusions(imgs, pairs, main, alignments)
+    lap("alignment")
+
+    labels = {k: im.label for k, im in enumerate(imgs)}
+    canvas = plan_canvas(main.homographies, shapes, labels, cfg.max_canvas_megapix)
+    image, mask = _render(imgs, main, canvas, cfg.alpha, report_progress)
+    lap("blending")
+
+    return Panorama(
+        image=image,
+        mask=mask,
+        alignment=main,
+        panoramas=tuple(alignments),
+        excluded=excluded,
+        pairs=tuple(pairs),
+        names=tuple(im.name for im in imgs),
+        offset=np.array(canvas.offset),
+        timings=timings,
+    )
+
+
+# --------------------------------------------------------------------------------------------
+# Helpers of stitch()
+# --------------------------------------------------------------------------------------------
+def _load(images: Sequence[object]) -> list[Image]:
+    if isinstance(images, (str, Path, np.ndarray)):
+        raise InputError("stitch() takes a list of images (paths or arrays), not a single image")
+    imgs = [as_image(item, k) for k, item in enumerate(images)]
+    if len(imgs) < 2:
+        raise InputError(f"need at least 2 images to stitch, got {len(imgs)}")
+    return imgs
+
+
+def _load_masks(masks, imgs: list[Image]) -> list[np.ndarray | None]:
+    if masks is None:
+        return [None] * len(imgs)
+    masks = list(masks)
+    if len(masks) != len(imgs):
+        raise InputError(f"got {len(masks)} masks for {len(imgs)} images; give one mask (or None) per image")
+    out = []
+    for k, m in enumerate(masks):
+        if m is None:
+            out.append(None)
+            continue
+        mi = as_image(m, k).pixels
+        if mi.shape[:2] != imgs[k].shape:
+            raise InputError(
+                f"mask of {imgs[k].label} is {mi.shape[1]}x{mi.shape[0]}, but the image is "
+                f"{imgs[k].shape[1]}x{imgs[k].shape[0]}; a mask must have its image's size"
+            )
+        out.append(to_gray8(mi) > 0)
+    return out
+
+
+def _best_pair_of(k: int, pairs: list[PairGeometry]) -> PairGeometry | None:
+    mine = [p for p in pairs if k in (p.i, p.j)]
+    return max(mine, key=lambda p: (p.inliers, p.matches)) if mine else None
+
+
+def _no_pair_message(imgs: list[Image], pairs: list[PairGeometry], cfg: StitchConfig) -> str:
+    best = max(pairs, key=lambda p: (p.inliers, p.matches), default=None)
+    names = ", ".join(im.label for im in imgs)
+    detail = ""
+    if best is not None:
+        detail = (f"; the best pair, {imgs[best.i].label} and {imgs[best.j].label}, had "
+                  f"{best.matches} putative matches and was rejected: {best.reason}")
+    return (f"no two images share a verified overlap ({names}){detail}. Check that the photos overlap "
+            f"by at least ~20%, try --detector akaze or a higher --work-megapix (now {cfg.work_megapix:g})")
+
+
+def _exclusions(imgs, pairs, main: Alignment, alignments: list[Alignment]) -> dict[int, str]:
+    out = {}
+    for k, im in enumerate(imgs):
+        if k in main.members:
+            continue
+        other = next((a for a in alignments[1:] if k in a.members), None)
+        if other is not None:
+            mates = ", ".join(imgs[m].label for m in other.members if m != k)
+            out[k] = (f"{im.label} forms a separate panorama with {mates}, with no verified match "
+                      "to the main panorama")
+            continue
+        best = _best_pair_of(k, pairs)
+        if best is None:
+            out[k] = f"{im.label} was not matched with any image"
+        else:
+            partner = best.j if best.i == k else best.i
+            out[k] = (f"{im.label} shares no verified match with any other image; best candidate "
+                      f"{imgs[partner].label}: {best.reason}")
+    return out
+
+
+def _output_format(imgs: list[Image]) -> tuple[int, np.dtype, float]:
+    """Channels (1 or 3), dtype and white level of the output."""
+    colour = any(im.pixels.ndim == 3 for im in imgs)
+    dtypes = {im.pixels.dtype for im in imgs}
+    if np.dtype(np.float32) in dtypes:
+        return (3 if colour else 1), np.dtype(np.float32), 1.0
+    if np.dtype(np.uint16) in dtypes:
+        return (3 if colour else 1), np.dtype(np.uint16), 65535.0
+    return (3 if colour else 1), np.dtype(np.uint8), 255.0
+
+
+def _as_float(im: Image, channels: int, white: float) -> tuple[np.ndarray, np.ndarray | None]:
+    """Pixels as float32 (h, w, channels) in the output's range, and the alpha validity mask."""
+    a = im.pixels
+    valid = None
+    if a.ndim == 3 and a.shape[2] == 4:
+        valid = a[..., 3] > 0
+        a = a[..., :3]
+    scale = white / {np.dtype(np.uint8): 255.0, np.dtype(np.uint16): 65535.0}.get(a.dtype, white)
+    f = a.astype(np.float32) * np.float32(scale)
+    if f.ndim == 2:
+        f = f[..., None]
+    if f.shape[2] != channels:
+        f = np.repeat(f, channels, axis=2) if channels == 3 else f.mean(axis=2, keepdims=True)
+    return f, valid
+
+
+def _render(imgs, alignment: Alignment, canvas, alpha: bool, report_progress: Progress):
+    channels, dtype, white = _output_format(imgs)
+    blender = FeatherBlender(canvas, channels)
+    T = canvas.to_canvas()
+    members = alignment.members
+    for done, k in enumerate(members, 1):
+        pix, valid = _as_float(imgs[k], channels, white)
+        blender.feed(pix, valid, T @ alignment.homographies[k])
+        report_progress("blending", done, len(members))
+    out, mask = blender.blend()
+    if dtype != np.float32:
+        out = np.clip(np.rint(out), 0, white).astype(dtype)
+    if alpha:
+        a = (mask * (white if dtype != np.float32 else 1.0)).astype(dtype)[..., None]
+        out = np.concatenate([out, a], axis=2)
+    elif channels == 1:
+        out = out[..., 0]
+    return out, mask
+
+
+# --------------------------------------------------------------------------------------------
+# Report
+# --------------------------------------------------------------------------------------------
+def report(pano: Panorama, output: str | None = None, paths: Sequence[object] | None = None) -> dict:
+    """The JSON report (a plain dict): see README, "Report".
+
+    ``homography_to_reference`` maps full-resolution pixels (x, y) of an image (pixel centres
+    at integers) to full-resolution pixels of the reference image; null for excluded images.
+    """
+    def mat(H):
+        return None if H is None else [[float(v) for v in row] for row in H]
+
+    names = [str(p) for p in paths] if paths is not None else list(pano.names)
+    main = pano.alignment
+    images = []
+    for k, name in enumerate(names):
+        H = main.homographies.get(k)
+        images.append({
+            "path": name,
+            "included": k in main.members,
+            "reason": pano.excluded.get(k),
+            "homography_to_reference": mat(H),
+            "camera": None,
+        })
+    return {
+        "output": output,
+        "reference": main.reference,
+        "projection": main.projection,
+        "size": [int(pano.image.shape[1]), int(pano.image.shape[0])],
+        "offset": [float(pano.offset[0]), float(pano.offset[1])],
+        "alignment_rms_px": main.rms,
+        "images": images,
+        "pairs": [
+            {"i": p.i, "j": p.j, "matches": p.matches, "inliers": p.inliers, "rounds": list(p.rounds),
+             "verified": p.verified, "reason": p.reason or None}
+            for p in pano.pairs
+        ],
+        "panoramas": [
+            {"reference": a.reference, "members": list(a.members), "rms_px": a.rms,
+             "homographies_to_reference": {str(k): mat(H) for k, H in a.homographies.items()}}
+            for a in pano.panoramas
+        ],
+        "crop": None,
+        "timings": pano.timings,
+    }

@@ -1,0 +1,359 @@
+"""Pair geometry (RANSAC → ML refinement → guided matching, verified) and global alignment.
+
+Global alignment: the verified pairs form a match graph; each connected component is one panorama;
+its reference is the graph centre; homographies are chained along a maximum-weight spanning tree
+and then refined jointly over every verified inlier, so long chains do not drift and loops close.
+All coordinates are full-resolution pixels (x, y), pixel centres at integers.
+"""
+
+from __future__ import annotations
+
+from collections import deque
+
+import numpy as np
+
+from .config import StitchConfig
+from .matching import guided, pair_distances, putative
+from .ransac import find_homography
+from .types import Alignment, Features, Matches, PairGeometry
+
+__all__ = ["candidate_pairs", "pair_geometry", "components", "align_component"]
+
+
+# --------------------------------------------------------------------------------------------
+# Candidate pairs
+# --------------------------------------------------------------------------------------------
+def candidate_pairs(features: list[Features], k: int, seed: int = 0, per_image: int = 300) -> list[tuple[int, int]]:
+    """Pairs worth matching, ``(i, j)`` with ``i < j``.
+
+    Small sets (≤ 2k + 1 images): all pairs.  Larger sets: every image votes with up to
+    ``per_image`` of its features for the image holding each feature's nearest neighbour among a
+    pooled sample of all images' features; each image keeps its ``k`` most-voted partners
+    (as AutoStitch does), and a pair is kept if either side chose it.
+    """
+    n = len(features)
+    if n <= 2 * k + 1:
+        return [(i, j) for i in range(n) for j in range(i + 1, n)]
+    from .matching import _as_vectors, descriptor_distances
+
+    rng = np.random.default_rng(seed)
+    pooled, owner = [], []
+    for f in features:
+        take = rng.choice(len(f), min(len(f), per_image), replace=False) if len(f) else np.zeros(0, int)
+        pooled.append(_as_vectors(f.descriptors[take], f.binary))
+        owner.append(np.full(len(take), f.index))
+    V = np.concatenate(pooled)
+    own = np.concatenate(owner)
+    votes = np.zeros((n, n))
+    for s in range(0, len(V), 2048):  # chunks of rows, bounded memory
+        D = descriptor_distances(V[s : s + 2048], V)
+        same = own[s : s + 2048, None] == own[None, :]
+        D[same] = np.inf
+        nn = D.argmin(1)
+        np.add.at(votes, (own[s : s + 2048], own[nn]), 1.0)
+    votes = votes + votes.T
+    chosen = set()
+    for i in range(n):
+        for j in np.argsort(-votes[i], kind="stable")[:k]:
+            if j != i and votes[i, j] > 0:
+                chosen.add((min(i, int(j)), max(i, int(j))))
+    return sorted(chosen)
+
+
+# --------------------------------------------------------------------------------------------
+# Pair geometry
+# --------------------------------------------------------------------------------------------
+def _sane(H: np.ndarray, shape_i: tuple[int, int]) -> str:
+    """Empty when ``H`` is a plausible image-to-image map over image i, else why not.
+
+    A correct map between two photos of one scene keeps orientation (no mirror image) and does not
+    change local area by more than a factor 20 anywhere over the image.
+    """
+    h, w = shape_i
+    g = np.array([[x, y] for x in (0, w / 2, w - 1) for y in (0, h / 2, h - 1)], float)
+    wv = H[2, 0] * g[:, 0] + H[2, 1] * g[:, 1] + H[2, 2]
+    if np.any(wv <= 0):
+        return "the homography folds the image over the horizon"
+    # local area scale: det of the Jacobian of the projective map = det(H) / w³
+    area = np.linalg.det(H) / wv**3
+    if np.any(area <= 0):
+        return "the homography mirrors the image"
+    if area.max() / area.min() > 20 or area.max() > 20 or area.min() < 1 / 20:
+        return "the homography distorts the image implausibly (area change over 20x)"
+    return ""
+
+
+def pair_geometry(fi: Features, fj: Features, matches: Matches, shape_i: tuple[int, int], config: StitchConfig) -> PairGeometry:
+    """Verified homography of one pair: RANSAC on the putative matches, then guided matching
+    with the current H (radius from the threshold), refit, repeated until the number of
+    correspondences is stable or ``config.guided_rounds`` is reached.
+
+    Verification (Brown & Lowe 2007): ``inliers > 8 + 0.3 · putative matches`` and
+    ``inliers ≥ config.min_inliers``, plus :func:`_sane`.
+    """
+    i, j = fi.index, fj.index
+    n_put = len(matches)
+    none = np.zeros((0, 2), np.int64)
+    if n_put < 4:
+        return PairGeometry(i, j, None, none, n_put, (), False, f"only {n_put} putative matches")
+    src, dst = matches.points(fi, fj)
+    fit = find_homography(src, dst, sigma=config.sigma, scores=matches.scores, seed=config.seed)
+    if not fit.success:
+        return PairGeometry(i, j, None, none, n_put, (0,), False, fit.reason)
+    H = fit.H
+    pairs = matches.pairs[fit.inliers]
+    rounds = [len(pairs)]
+    # the search radius must cover the threshold plus the pose error at the work resolution
+    radius = 2.0 * fit.threshold / max(min(fi.work_scale, fj.work_scale), 1e-3) ** 0.5
+    # accept guided partners about as dissimilar as the verified matches, not more
+    max_distance = 1.25 * float(np.quantile(pair_distances(fi, fj, pairs), 0.95))
+    for _ in range(config.guided_rounds):
+        g = guided(fi, fj, H, radius=radius, max_distance=max_distance)
+        if len(g) < 4:
+            break
+        gs, gd = g.points(fi, fj)
+        gfit = find_homography(gs, gd, sigma=config.sigma, scores=g.scores, seed=config.seed)
+        if not gfit.success or gfit.num_inliers < len(pairs):
+            break
+        stable = abs(gfit.num_inliers - len(pairs)) <= max(1, 0.01 * len(pairs))
+        H, pairs = gfit.H, g.pairs[gfit.inliers]
+        rounds.append(len(pairs))
+        if stable:
+            break
+    n_in = len(pairs)
+    need = max(config.min_inliers, int(np.floor(8 + 0.3 * n_put)) + 1)
+    if n_in < need:
+        return PairGeometry(
+            i, j, H, pairs, n_put, tuple(rounds), False,
+            f"{n_in} inliers < {need} needed (8 + 0.3 x {n_put} matches, at least {config.min_inliers})",
+        )
+    why = _sane(H, shape_i)
+    if why:
+        return PairGeometry(i, j, H, pairs, n_put, tuple(rounds), False, why)
+    return PairGeometry(i, j, H, pairs, n_put, tuple(rounds), True)
+
+
+def match_pair(fi: Features, fj: Features, shape_i: tuple[int, int], config: StitchConfig) -> PairGeometry:
+    """Putative matching followed by :func:`pair_geometry`."""
+    return pair_geometry(fi, fj, putative(fi, fj, ratio=config.ratio), shape_i, config)
+
+
+# --------------------------------------------------------------------------------------------
+# Match graph
+# --------------------------------------------------------------------------------------------
+def components(n: int, pairs: list[PairGeometry]) -> list[tuple[int, ...]]:
+    """Connected components of the verified-pair graph, largest first (ties: lowest index)."""
+    parent = list(range(n))
+
+    def find(a: int) -> int:
+        while parent[a] != a:
+            parent[a] = parent[parent[a]]
+            a = parent[a]
+        return a
+
+    for p in pairs:
+        if p.verified:
+            parent[find(p.i)] = find(p.j)
+    groups: dict[int, list[int]] = {}
+    for a in range(n):
+        groups.setdefault(find(a), []).append(a)
+    return sorted((tuple(g) for g in groups.values()), key=lambda g: (-len(g), g[0]))
+
+
+def _spanning_tree(members: tuple[int, ...], edges: list[PairGeometry]) -> dict[int, list[int]]:
+    """Maximum-weight spanning tree (weight = inliers), Kruskal; adjacency lists."""
+    parent = {m: m for m in members}
+
+    def find(a: int) -> int:
+        while parent[a] != a:
+            parent[a] = parent[parent[a]]
+            a = parent[a]
+        return a
+
+    adj: dict[int, list[int]] = {m: [] for m in members}
+    for e in sorted(edges, key=lambda e: (-e.inliers, e.i, e.j)):
+        a, b = find(e.i), find(e.j)
+        if a != b:
+            parent[a] = b
+            adj[e.i].append(e.j)
+            adj[e.j].append(e.i)
+    return adj
+
+
+def _hops(adj: dict[int, list[int]], start: int) -> dict[int, int]:
+    dist = {start: 0}
+    q = deque([start])
+    while q:
+        a = q.popleft()
+        for b in adj[a]:
+            if b not in dist:
+                dist[b] = dist[a] + 1
+                q.append(b)
+    return dist
+
+
+def choose_reference(members: tuple[int, ...], edges: list[PairGeometry]) -> int:
+    """The graph centre: smallest eccentricity in the verified-pair graph; ties → most inliers."""
+    adj: dict[int, list[int]] = {m: [] for m in members}
+    weight = {m: 0 for m in members}
+    for e in edges:
+        adj[e.i].append(e.j)
+        adj[e.j].append(e.i)
+        weight[e.i] += e.inliers
+        weight[e.j] += e.inliers
+    return min(members, key=lambda m: (max(_hops(adj, m).values()), -weight[m], m))
+
+
+# --------------------------------------------------------------------------------------------
+# Joint refinement
+# --------------------------------------------------------------------------------------------
+def _conditioner(shape: tuple[int, int]) -> np.ndarray:
+    """Similarity taking an image's pixels to about [-1, 1]² (for a well-conditioned problem)."""
+    h, w = shape
+    s = 2.0 / max(h, w)
+    return np.array([[s, 0, -s * (w - 1) / 2], [0, s, -s * (h - 1) / 2], [0, 0, 1.0]])
+
+
+def _proj_and_jac(G: np.ndarray, X: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """π(G_m X_m) (M, 2) and its derivative by the 8 free entries of each G_m (M, 2, 8)."""
+    p = np.einsum("mij,mj->mi", G, X)
+    inv = 1.0 / p[:, 2]
+    u = p[:, :2] * inv[:, None]
+    Xc = X * inv[:, None]
+    J = np.zeros((len(X), 2, 8))
+    J[:, 0, 0:3] = Xc
+    J[:, 1, 3:6] = Xc
+    J[:, 0, 6:8] = -u[:, 0:1] * Xc[:, :2]
+    J[:, 1, 6:8] = -u[:, 1:2] * Xc[:, :2]
+    return u, J
+
+
+def refine_jointly(
+    reference: int,
+    initial: dict[int, np.ndarray],
+    edges: list[PairGeometry],
+    features: dict[int, Features],
+    shapes: dict[int, tuple[int, int]],
+    iterations: int = 20,
+) -> tuple[dict[int, np.ndarray], float]:
+    """Refine all homographies to the reference jointly (Levenberg–Marquardt).
+
+    Minimises Σ over verified pairs (i, j) and their inliers (a, b) of
+    ``‖π(H_i x_a) − π(H_j x_b)‖²`` in reference pixels, with ``H_reference = I`` fixed; every
+    other ``H_k`` has 8 free entries, in conditioned coordinates.
+
+    Returns the refined maps and the final RMS residual (reference pixels).
+    """
+    members = sorted(initial)
+    free = [m for m in members if m != reference]
+    col = {m: 8 * k for k, m in enumerate(free)}
+    Tr = _conditioner(shapes[reference])
+    T = {m: _conditioner(shapes[m]) for m in members}
+    # G_m = Tr H_m T_m⁻¹ maps conditioned image coords to conditioned reference coords
+    G = {m: Tr @ initial[m] @ np.linalg.inv(T[m]) for m in members}
+    G = {m: g / g[2, 2] for m, g in G.items()}
+    ia, ib, Xa, Xb = [], [], [], []
+    for e in edges:
+        pa = features[e.i].keypoints[e.pairs[:, 0]]
+        pb = features[e.j].keypoints[e.pairs[:, 1]]
+        Xa.append(np.c_[pa, np.ones(len(pa))] @ T[e.i].T)
+        Xb.append(np.c_[pb, np.ones(len(pb))] @ T[e.j].T)
+        ia.append(np.full(len(pa), e.i))
+        ib.append(np.full(len(pb), e.j))
+    ia, ib = np.concatenate(ia), np.concatenate(ib)
+    Xa, Xb = np.concatenate(Xa), np.concatenate(Xb)
+    M = len(ia)
+    P = 8 * len(free)
+    s_ref = Tr[0, 0]
+
+    lut = np.full(max(members) + 1, -1, np.int64)
+    lut[members] = np.arange(len(members))
+    pa_idx, pb_idx = lut[ia], lut[ib]  # member position of each inlier's image
+    col_of = np.array([col.get(m, -1) for m in members], np.int64)  # -1: the fixed reference
+    rows = np.arange(2 * M).reshape(M, 2)
+
+    def residual(Gd: dict[int, np.ndarray], want_jac: bool):
+        Garr = np.stack([Gd[m] for m in members])
+        ua, Ja = _proj_and_jac(Garr[pa_idx], Xa)
+        ub, Jb = _proj_and_jac(Garr[pb_idx], Xb)
+        r = ((ua - ub) / s_ref).ravel()
+        if not want_jac:
+            return r, None
+        J = np.zeros((2 * M, P))
+        for pidx, Jx, sign in ((pa_idx, Ja, 1.0), (pb_idx, Jb, -1.0)):
+            c0 = col_of[pidx]
+            f = c0 >= 0
+            cols = c0[f][:, None, None] + np.arange(8)[None, None, :]
+            J[rows[f][:, :, None], cols] += sign * Jx[f] / s_ref
+        return r, J
+
+    def unpack(x: np.ndarray) -> dict[int, np.ndarray]:
+        out = {reference: G[reference]}
+        for m in free:
+            out[m] = np.append(x[col[m] : col[m] + 8], 1.0).reshape(3, 3)
+        return out
+
+    x = np.concatenate([G[m].ravel()[:8] for m in free]) if free else np.zeros(0)
+    r, J = residual(unpack(x), True)
+    cost = float(r @ r)
+    lam = 1e-4
+    for _ in range(iterations):
+        if P == 0:
+            break
+        JtJ = J.T @ J
+        g = J.T @ r
+        try:
+            step = np.linalg.solve(JtJ + lam * np.diag(np.maximum(np.diag(JtJ), 1e-12)), -g)
+        except np.linalg.LinAlgError:
+            lam *= 10
+            continue
+        with np.errstate(all="ignore"):
+            r_new, J_new = residual(unpack(x + step), True)
+        c_new = float(r_new @ r_new)
+        if np.isfinite(c_new) and c_new < cost:
+            done = (cost - c_new) < 1e-10 * cost
+            x, r, J, cost = x + step, r_new, J_new, c_new
+            lam = max(lam / 10, 1e-12)
+            if done:
+                break
+        else:
+            lam *= 10
+            if lam > 1e8:
+                break
+    Gf = unpack(x)
+    out = {}
+    for m in members:
+        H = np.linalg.inv(Tr) @ Gf[m] @ T[m]
+        out[m] = H / H[2, 2]
+    rms = float(np.sqrt(cost / max(M, 1)))
+    return out, rms
+
+
+def align_component(
+    members: tuple[int, ...],
+    pairs: list[PairGeometry],
+    features: dict[int, Features],
+    shapes: dict[int, tuple[int, int]],
+) -> Alignment:
+    """Reference, spanning-tree chaining and joint refinement for one connected component."""
+    mset = set(members)
+    edges = [p for p in pairs if p.verified and p.i in mset and p.j in mset]
+    if len(members) == 1:
+        return Alignment(members[0], members, {members[0]: np.eye(3)}, "plane", 0.0)
+    ref = choose_reference(members, edges)
+    tree = _spanning_tree(members, edges)
+    by_pair = {(e.i, e.j): e.H for e in edges}
+    Hs = {ref: np.eye(3)}
+    q = deque([ref])
+    while q:
+        a = q.popleft()
+        for b in tree[a]:
+            if b in Hs:
+                continue
+            # H_{ref←b} = H_{ref←a} · H_{a←b}
+            H_ab = np.linalg.inv(by_pair[(a, b)]) if (a, b) in by_pair else by_pair[(b, a)]
+            Hb = Hs[a] @ H_ab
+            Hs[b] = Hb / Hb[2, 2]
+            q.append(b)
+    refined, rms = refine_jointly(ref, Hs, edges, features, shapes)
+    return Alignment(ref, tuple(sorted(members)), refined, "plane", rms)

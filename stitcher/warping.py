@@ -1,0 +1,124 @@
+"""Projection onto the reference plane: canvas from warped outlines, remap maps, memory estimate.
+
+Coordinates are full-resolution pixels (x, y) with pixel centres at integers.  The canvas is a
+window of the reference image's pixel plane: canvas pixel (c, r) is reference point
+``(offset_x + c, offset_y + r)``.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from .errors import CanvasTooLargeError
+
+__all__ = ["Canvas", "outline", "plan_canvas", "bbox_on_canvas", "remap_maps", "canvas_bytes"]
+
+
+@dataclass(frozen=True)
+class Canvas:
+    """Output raster: ``width`` × ``height`` pixels, pixel (0, 0) at reference point ``offset``."""
+
+    offset: tuple[float, float]
+    width: int
+    height: int
+
+    @property
+    def megapixels(self) -> float:
+        return self.width * self.height / 1e6
+
+    def to_canvas(self) -> np.ndarray:
+        """(3, 3) translation from reference pixels to canvas pixels."""
+        return np.array([[1.0, 0, -self.offset[0]], [0, 1.0, -self.offset[1]], [0, 0, 1.0]])
+
+
+def outline(shape: tuple[int, int], per_edge: int = 16) -> np.ndarray:
+    """Points (4·per_edge, 2) along the border of an image of ``shape`` (h, w), clockwise."""
+    h, w = shape
+    t = np.linspace(0.0, 1.0, per_edge, endpoint=False)
+    top = np.c_[t * (w - 1), np.zeros_like(t)]
+    right = np.c_[np.full_like(t, w - 1), t * (h - 1)]
+    bottom = np.c_[(1 - t) * (w - 1), np.full_like(t, h - 1)]
+    left = np.c_[np.zeros_like(t), (1 - t) * (h - 1)]
+    return np.concatenate([top, right, bottom, left])
+
+
+def _project(H: np.ndarray, pts: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    q = np.c_[pts, np.ones(len(pts))] @ H.T
+    return q[:, :2] / np.where(q[:, 2:] == 0, np.nan, q[:, 2:]), q[:, 2]
+
+
+def canvas_bytes(canvas: Canvas, channels: int) -> int:
+    """Memory the feather blender needs for the canvas: float32 colour sums plus weights."""
+    return canvas.width * canvas.height * 4 * (channels + 1)
+
+
+def plan_canvas(
+    homographies: dict[int, np.ndarray],
+    shapes: dict[int, tuple[int, int]],
+    labels: dict[int, str],
+    max_megapix: float,
+) -> Canvas:
+    """Bounding box of every member's warped outline on the reference plane.
+
+    Raises
+    ------
+    CanvasTooLargeError
+        When an image's outline crosses the reference plane's horizon (the set spans more than a
+        plane can hold), or the canvas would exceed ``max_megapix`` — before allocating anything.
+    """
+    lo = np.array([np.inf, np.inf])
+    hi = -lo
+    for k, H in homographies.items():
+        pts, w = _project(H, outline(shapes[k]))
+        if np.any(w <= 0) or not np.isfinite(pts).all():
+            raise CanvasTooLargeError(
+                f"{labels[k]} lies beyond the horizon of the reference image's plane: the images span "
+                "too wide a field of view for a flat (planar) panorama; stitch a narrower subset, or use "
+                "a rotating-camera projection (cylindrical/spherical) when available"
+            )
+        lo = np.minimum(lo, pts.min(0))
+        hi = np.maximum(hi, pts.max(0))
+    x0, y0 = np.floor(lo)
+    x1, y1 = np.ceil(hi)
+    width, height = int(x1 - x0) + 1, int(y1 - y0) + 1
+    mp = width * height / 1e6
+    if mp > max_megapix:
+        raise CanvasTooLargeError(
+            f"the panorama would be {width}x{height} pixels ({mp:.0f} MP), more than the limit of "
+            f"{max_megapix:g} MP: the images span too wide a view for a flat (planar) panorama, or the "
+            "alignment is wrong; stitch fewer images, or raise --max-canvas-megapix if you have the memory"
+        )
+    return Canvas((float(x0), float(y0)), width, height)
+
+
+def bbox_on_canvas(H_canvas: np.ndarray, shape: tuple[int, int], canvas: Canvas) -> tuple[int, int, int, int] | None:
+    """Pixel box ``(c0, r0, c1, r1)`` (exclusive ends) of the warped image on the canvas."""
+    pts, _ = _project(H_canvas, outline(shape))
+    c0, r0 = np.floor(pts.min(0)).astype(int)
+    c1, r1 = np.ceil(pts.max(0)).astype(int) + 1
+    c0, r0 = max(c0, 0), max(r0, 0)
+    c1, r1 = min(c1, canvas.width), min(r1, canvas.height)
+    if c0 >= c1 or r0 >= r1:
+        return None
+    return int(c0), int(r0), int(c1), int(r1)
+
+
+def remap_maps(H_canvas: np.ndarray, c0: int, r0: int, c1: int, r1: int) -> tuple[np.ndarray, np.ndarray]:
+    """Inverse-mapping tables for ``cv2.remap``: source (x, y) of canvas pixels [r0:r1, c0:c1].
+
+    Returns two float32 arrays of shape (r1 − r0, c1 − c0); pixels that map to infinity get −1
+    (outside every image).
+    """
+    Hi = np.linalg.inv(H_canvas)
+    cs = np.arange(c0, c1, dtype=np.float64)
+    rs = np.arange(r0, r1, dtype=np.float64)[:, None]
+    w = Hi[2, 0] * cs + Hi[2, 1] * rs + Hi[2, 2]
+    with np.errstate(divide="ignore", invalid="ignore"):
+        inv_w = np.where(w > 0, 1.0 / w, np.nan)
+        mx = (Hi[0, 0] * cs + Hi[0, 1] * rs + Hi[0, 2]) * inv_w
+        my = (Hi[1, 0] * cs + Hi[1, 1] * rs + Hi[1, 2]) * inv_w
+    mx = np.nan_to_num(mx, nan=-1.0).astype(np.float32)
+    my = np.nan_to_num(my, nan=-1.0).astype(np.float32)
+    return mx, my
