@@ -1,23 +1,124 @@
-"""Command-line front end: ``stitcher bench …`` (and, with the pipeline, ``stitcher stitch …``).
+"""Command-line front end: ``stitcher stitch …`` and ``stitcher bench …``.
 
-Exit codes: 0 success, 1 a stitching failure (:class:`StitchError`), 2 bad usage.
+Exit codes: 0 success, 1 a stitching failure (:class:`StitchError`: the message names the failing
+images and what to try), 2 bad usage.
 """
 
 from __future__ import annotations
 
 import argparse
+import json
+import os
 import sys
+import tempfile
+from pathlib import Path
 
 from . import __version__
-from .errors import StitchError
+from .errors import InputError, StitchError
 
 __all__ = ["main", "build_parser"]
+
+
+def _add_stitch(sub) -> None:
+    from .config import StitchConfig
+    from .features import DETECTORS
+
+    d = StitchConfig()
+    s = sub.add_parser("stitch", help="stitch overlapping photos into one panorama",
+                       description="Stitch overlapping photos (any order) into one panorama.")
+    s.add_argument("files", nargs="+", help="input images (JPEG, PNG, TIFF; 8/16-bit; gray/RGB/RGBA)")
+    s.add_argument("-o", "--output", required=True, help="output image (.jpg, .png, .tif)")
+    s.add_argument("--report", help="write a JSON report of the geometry to this file")
+    s.add_argument("--debug-dir", help="write pictures of matches, match graph and outlines here")
+    s.add_argument("--work-megapix", type=float, default=d.work_megapix, help=f"feature detection resolution (default {d.work_megapix})")
+    s.add_argument("--detector", choices=sorted(DETECTORS), default=d.detector, help=f"feature detector (default {d.detector})")
+    s.add_argument("--max-features", type=int, default=d.max_features, help=f"features per image (default {d.max_features})")
+    s.add_argument("--masks", nargs="+", help="feature masks, one per input image in the same order (white = use)")
+    s.add_argument("--min-inliers", type=int, default=d.min_inliers, help=f"inliers a pair needs (default {d.min_inliers})")
+    s.add_argument("--max-canvas-megapix", type=float, default=d.max_canvas_megapix,
+                   help=f"refuse panoramas larger than this (default {d.max_canvas_megapix:g} MP)")
+    s.add_argument("--alpha", action="store_true", help="transparent background (PNG/TIFF)")
+    s.add_argument("--seed", type=int, default=d.seed, help="seed of every random choice")
+    s.add_argument("-q", "--quiet", action="store_true", help="no progress bar")
+    s.set_defaults(func=_cmd_stitch)
+
+
+def _write_json_atomic(path: Path, data: dict, protect: list[Path]) -> None:
+    target = path.resolve()
+    if any(Path(p).resolve() == target for p in protect):
+        raise InputError(f"refusing to write the report over input file {path}")
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", dir=path.parent if str(path.parent) else ".")
+    with os.fdopen(fd, "w") as f:
+        json.dump(data, f, indent=2)
+    os.replace(tmp, path)
+
+
+def _cmd_stitch(args) -> int:
+    from .config import StitchConfig
+    from .io import write_image
+    from .pipeline import report, stitch
+
+    cfg = StitchConfig(detector=args.detector, work_megapix=args.work_megapix, max_features=args.max_features,
+                       min_inliers=args.min_inliers, max_canvas_megapix=args.max_canvas_megapix,
+                       alpha=args.alpha, seed=args.seed)
+    files = [Path(f) for f in args.files]
+    out = Path(args.output)
+    protect = files + [Path(m) for m in (args.masks or [])]
+    # refuse before any work, and again (atomically) at write time
+    if any(out.resolve() == p.resolve() for p in protect):
+        raise InputError(f"output {out} is one of the input files; choose another output path")
+    if not out.parent.exists():
+        raise InputError(f"output {out}: folder {out.parent} does not exist")
+    bar = None
+    if not args.quiet:
+        from tqdm import tqdm
+
+        bar = tqdm(total=0, file=sys.stderr, unit="step", leave=False, dynamic_ncols=True)
+    state = {"stage": None}
+
+    def progress(stage: str, done: int, total: int) -> None:
+        if bar is None:
+            return
+        if stage != state["stage"]:
+            state["stage"] = stage
+            bar.reset(total=total)
+            bar.set_description(stage)
+        bar.n = done
+        bar.refresh()
+
+    try:
+        pano = stitch(files, cfg, masks=args.masks, progress=progress)
+    finally:
+        if bar is not None:
+            bar.close()
+    write_image(out, pano.image, protect=tuple(protect))
+    if args.report:
+        _write_json_atomic(Path(args.report), report(pano, str(out), files), protect + [out])
+    if args.debug_dir:
+        from .debug import write_debug
+
+        write_debug(args.debug_dir, pano, [read for read in _pixels(files)], list(pano.features))
+    n_in = len(pano.alignment.members)
+    h, w = pano.image.shape[:2]
+    msg = f"stitched {n_in} of {len(files)} images into {out} ({w}x{h})"
+    if pano.excluded:
+        msg += "; left out: " + "; ".join(pano.excluded.values())
+    print(msg)
+    return 0
+
+
+def _pixels(files):
+    from .io import read_image
+
+    for k, f in enumerate(files):
+        yield read_image(f, k).pixels
 
 
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="stitcher", description="Panorama stitching.")
     p.add_argument("--version", action="version", version=f"stitcher {__version__}")
     sub = p.add_subparsers(dest="command", required=True)
+    _add_stitch(sub)
     from .bench import build_parser as bench_parser
 
     bench_parser(sub.add_parser("bench", help="benchmarks against OpenCV (see python -m stitcher.bench)"))

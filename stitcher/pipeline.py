@@ -119,6 +119,7 @@ def stitch(
         names=tuple(im.name for im in imgs),
         offset=np.array(canvas.offset),
         timings=timings,
+        features=tuple(feats),
     )
 
 

@@ -152,6 +152,8 @@ class Panorama:
         Reference-pixel coordinates (x, y) of the panorama's pixel (0, 0).
     timings : dict str → float
         Seconds per stage.
+    features : tuple of Features
+        The keypoints (full-resolution x, y) and descriptors of every image, by index.
     """
 
     image: np.ndarray
@@ -163,6 +165,7 @@ class Panorama:
     names: tuple
     offset: np.ndarray
     timings: dict
+    features: tuple = ()
 
     def homography_to_panorama(self, index: int) -> np.ndarray | None:
         """Map from image ``index`` pixels to pixels of :attr:`image`; None when excluded."""

@@ -1,0 +1,101 @@
+"""Pictures for ``--debug-dir``: matches per pair, the match graph, warped outlines on the canvas."""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+
+import cv2
+import numpy as np
+
+from .features import to_gray8
+from .io import write_image
+from .types import Features, Panorama
+from .warping import outline
+
+__all__ = ["write_debug"]
+
+_MAX_SIDE = 1200  # debug pictures are for looking at, not archiving
+
+
+def _small(gray: np.ndarray) -> tuple[np.ndarray, float]:
+    s = min(1.0, _MAX_SIDE / 2 / max(gray.shape))
+    return cv2.resize(gray, None, fx=s, fy=s, interpolation=cv2.INTER_AREA) if s < 1 else gray, s
+
+
+def _pair_picture(img_i, img_j, fi: Features, fj: Features, pg) -> np.ndarray:
+    a, sa = _small(to_gray8(img_i))
+    b, sb = _small(to_gray8(img_j))
+    h = max(a.shape[0], b.shape[0])
+    canvas = np.zeros((h, a.shape[1] + b.shape[1], 3), np.uint8)
+    canvas[: a.shape[0], : a.shape[1]] = a[..., None]
+    canvas[: b.shape[0], a.shape[1] :] = b[..., None]
+    inl = set(map(tuple, pg.pairs.tolist()))
+    # putative matches are not stored; show inliers green and the keypoints they came from
+    for ka, kb in inl:
+        pa = fi.keypoints[ka] * sa
+        pb = fj.keypoints[kb] * sb + [a.shape[1], 0]
+        cv2.line(canvas, tuple(int(v) for v in pa), tuple(int(v) for v in pb), (0, 200, 0), 1, cv2.LINE_AA)
+    colour = (0, 200, 0) if pg.verified else (0, 0, 230)
+    label = f"{pg.i}-{pg.j}: {pg.inliers} inliers / {pg.matches} matches, rounds {list(pg.rounds)}"
+    if not pg.verified:
+        label += f"  REJECTED: {pg.reason}"
+    cv2.putText(canvas, label[:140], (8, 22), cv2.FONT_HERSHEY_SIMPLEX, 0.55, colour, 2, cv2.LINE_AA)
+    return canvas
+
+
+def _graph_picture(pano: Panorama) -> np.ndarray:
+    n = len(pano.names)
+    size = 800
+    img = np.full((size, size, 3), 255, np.uint8)
+    c = size / 2
+    rad = size * 0.38
+    pos = {k: (int(c + rad * math.cos(2 * math.pi * k / n)), int(c + rad * math.sin(2 * math.pi * k / n))) for k in range(n)}
+    wmax = max((p.inliers for p in pano.pairs if p.verified), default=1)
+    for p in pano.pairs:
+        if p.verified:
+            cv2.line(img, pos[p.i], pos[p.j], (40, 140, 40), 1 + int(6 * p.inliers / wmax), cv2.LINE_AA)
+    for k in range(n):
+        inc = k in pano.alignment.members
+        col = (200, 60, 0) if k == pano.alignment.reference else ((60, 60, 60) if inc else (0, 0, 220))
+        cv2.circle(img, pos[k], 12, col, -1, cv2.LINE_AA)
+        cv2.putText(img, f"{k} {pano.names[k]}"[:30], (pos[k][0] + 14, pos[k][1] + 5), cv2.FONT_HERSHEY_SIMPLEX, 0.45, col, 1, cv2.LINE_AA)
+    return img
+
+
+def _outline_picture(pano: Panorama, shapes) -> np.ndarray:
+    img = pano.image
+    gray = to_gray8(img[..., :3] if img.ndim == 3 else img)
+    small, s = _small(gray)
+    small = cv2.resize(gray, None, fx=2 * s, fy=2 * s, interpolation=cv2.INTER_AREA) if 2 * s < 1 else gray
+    s = small.shape[1] / gray.shape[1]
+    out = np.repeat(small[..., None], 3, axis=2)
+    for k in pano.alignment.members:
+        H = pano.homography_to_panorama(k)
+        q = np.c_[outline(shapes[k]), np.ones(4 * 16)] @ H.T
+        pts = (q[:, :2] / q[:, 2:] * s).astype(np.int32)
+        col = (0, 80, 255) if k == pano.alignment.reference else (0, 200, 255)
+        cv2.polylines(out, [pts], True, col, 2, cv2.LINE_AA)
+        cx, cy = pts.mean(0).astype(int)
+        cv2.putText(out, str(k), (int(cx), int(cy)), cv2.FONT_HERSHEY_SIMPLEX, 0.8, col, 2, cv2.LINE_AA)
+    return out
+
+
+def write_debug(folder: str | Path, pano: Panorama, images: list, features: list[Features] | None = None) -> list[Path]:
+    """Write the debug pictures into ``folder`` (created if needed); returns the files written.
+
+    ``images`` are the input pixel arrays by index; ``features`` (optional) enable the
+    per-pair match pictures.
+    """
+    d = Path(folder)
+    d.mkdir(parents=True, exist_ok=True)
+    written = []
+    if features is not None:
+        for p in pano.pairs:
+            if p.inliers:
+                pic = _pair_picture(images[p.i], images[p.j], features[p.i], features[p.j], p)
+                written.append(write_image(d / f"pair_{p.i:03d}_{p.j:03d}.png", pic[..., ::-1].copy()))
+    written.append(write_image(d / "match_graph.png", _graph_picture(pano)[..., ::-1].copy()))
+    shapes = {k: images[k].shape[:2] for k in range(len(images))}
+    written.append(write_image(d / "outlines.png", _outline_picture(pano, shapes)[..., ::-1].copy()))
+    return written
