@@ -228,6 +228,12 @@ def _proj_and_jac(G: np.ndarray, X: np.ndarray) -> tuple[np.ndarray, np.ndarray]
     return u, J
 
 
+def _area_scale(G: np.ndarray, X: np.ndarray) -> np.ndarray:
+    """Local area magnification of each map G_m (M, 3, 3) at X_m (M, 3): det(G) / w³."""
+    w = np.einsum("mj,mj->m", G[:, 2], X)
+    return np.abs(np.linalg.det(G) / w**3)
+
+
 def refine_jointly(
     reference: int,
     initial: dict[int, np.ndarray],
@@ -264,11 +270,22 @@ def refine_jointly(
     Xa, Xb = np.concatenate(Xa), np.concatenate(Xb)
     M = len(ia)
     P = 8 * len(free)
+    T_scale = np.zeros(max(members) + 1)
+    for m in members:
+        T_scale[m] = T[m][0, 0]
     s_ref = Tr[0, 0]
 
     lut = np.full(max(members) + 1, -1, np.int64)
     lut[members] = np.arange(len(members))
     pa_idx, pb_idx = lut[ia], lut[ib]  # member position of each inlier's image
+    # A distance on the reference plane is the images' own pixel error magnified by the local
+    # scale of their maps (images far from the reference are stretched); dividing by that scale,
+    # taken from the initial maps, weights every correspondence like an error in its own images.
+    G0 = np.stack([G[m] for m in members])
+    # pixel-area magnification = conditioned magnification × s_image² / s_ref²
+    scale = 0.5 * (_area_scale(G0[pa_idx], Xa) * T_scale[ia] ** 2
+                   + _area_scale(G0[pb_idx], Xb) * T_scale[ib] ** 2) / (s_ref * s_ref)
+    wgt = (1.0 / (s_ref * np.sqrt(np.maximum(scale, 1e-12))))[:, None]
     col_of = np.array([col.get(m, -1) for m in members], np.int64)  # -1: the fixed reference
     rows = np.arange(2 * M).reshape(M, 2)
 
@@ -276,7 +293,7 @@ def refine_jointly(
         Garr = np.stack([Gd[m] for m in members])
         ua, Ja = _proj_and_jac(Garr[pa_idx], Xa)
         ub, Jb = _proj_and_jac(Garr[pb_idx], Xb)
-        r = ((ua - ub) / s_ref).ravel()
+        r = ((ua - ub) * wgt).ravel()
         if not want_jac:
             return r, None
         J = np.zeros((2 * M, P))
@@ -284,7 +301,7 @@ def refine_jointly(
             c0 = col_of[pidx]
             f = c0 >= 0
             cols = c0[f][:, None, None] + np.arange(8)[None, None, :]
-            J[rows[f][:, :, None], cols] += sign * Jx[f] / s_ref
+            J[rows[f][:, :, None], cols] += sign * Jx[f] * wgt[f][:, :, None]
         return r, J
 
     def unpack(x: np.ndarray) -> dict[int, np.ndarray]:

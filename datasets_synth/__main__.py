@@ -1,0 +1,56 @@
+"""``python -m datasets_synth rotating|planar --out DIR ...``: write a synthetic set + truth.json."""
+
+from __future__ import annotations
+
+import argparse
+import sys
+
+from .render import PlanarSpec, RotatingSpec, render_planar, render_rotating
+
+
+def _size(text: str) -> tuple[int, int]:
+    w, h = text.lower().split("x")
+    return int(w), int(h)
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = argparse.ArgumentParser(prog="python -m datasets_synth", description=__doc__)
+    sub = p.add_subparsers(dest="kind", required=True)
+    r = sub.add_parser("rotating", help="camera rotating about its centre: H = K R K^-1")
+    r.add_argument("--out", required=True)
+    r.add_argument("--views", type=int, default=RotatingSpec.views)
+    r.add_argument("--step-deg", type=float, default=RotatingSpec.step_deg, help="yaw between neighbours")
+    r.add_argument("--seed", type=int, default=0)
+    r.add_argument("--size", type=_size, default=RotatingSpec.size, help="WxH, e.g. 640x480")
+    r.add_argument("--focal", type=float, default=RotatingSpec.focal, help="focal length, pixels")
+    r.add_argument("--noise", type=float, default=RotatingSpec.noise, help="sensor noise sigma (0-255 scale)")
+    r.add_argument("--gain", type=float, nargs=2, default=RotatingSpec.gain_range, metavar=("LO", "HI"), help="per-view gain range")
+    r.add_argument("--jitter-deg", type=float, default=RotatingSpec.jitter_deg, help="random pitch/roll per view")
+    r.add_argument("--k1", type=float, default=0.0, help="radial distortion")
+    r.add_argument("--k2", type=float, default=0.0, help="radial distortion")
+    r.add_argument("--vignetting", type=float, default=0.0, help="corner darkening, 0..1")
+    r.add_argument("--distractor", action="store_true", help="add an image that belongs to no panorama")
+    q = sub.add_parser("planar", help="views of a flat document under general homographies")
+    q.add_argument("--out", required=True)
+    q.add_argument("--views", type=int, default=PlanarSpec.views)
+    q.add_argument("--seed", type=int, default=0)
+    q.add_argument("--size", type=_size, default=PlanarSpec.size)
+    q.add_argument("--overlap", type=float, default=PlanarSpec.overlap)
+    q.add_argument("--noise", type=float, default=PlanarSpec.noise)
+    q.add_argument("--distractor", action="store_true")
+    a = p.parse_args(argv)
+    if a.kind == "rotating":
+        spec = RotatingSpec(views=a.views, step_deg=a.step_deg, size=a.size, focal=a.focal, noise=a.noise,
+                            gain_range=tuple(a.gain), jitter_deg=a.jitter_deg, k1=a.k1, k2=a.k2,
+                            vignetting=a.vignetting, distractor=a.distractor, seed=a.seed)
+        truth = render_rotating(a.out, spec)
+    else:
+        spec = PlanarSpec(views=a.views, size=a.size, overlap=a.overlap, noise=a.noise, distractor=a.distractor, seed=a.seed)
+        truth = render_planar(a.out, spec)
+    n = len(truth["images"]) + (1 if "distractor" in truth else 0)
+    print(f"wrote {n} images and truth.json to {a.out}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

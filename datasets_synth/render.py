@@ -1,0 +1,237 @@
+"""Synthetic photo sets with ground truth.
+
+``rotating``: views of a textured world by a camera rotating about its centre, so that view k and
+the reference view are related by ``H_{k←ref} = K R_k K⁻¹``.  ``planar``: views of a flat document
+under general homographies.  Both write shuffled file names and ``truth.json`` with, per file,
+``homography_to_reference`` (maps that image's full-resolution pixels (x, y), centres at integers,
+to the reference view's pixels) and, for ``rotating``, ``K`` and ``R`` (x ~ K R X for a world
+direction X).  An optional distractor image shows unrelated content and belongs to no panorama.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from dataclasses import dataclass
+from pathlib import Path
+
+import cv2
+import numpy as np
+
+__all__ = ["RotatingSpec", "PlanarSpec", "world_texture", "render_rotating", "render_planar", "rotation"]
+
+
+def rotation(yaw_deg: float, pitch_deg: float = 0.0, roll_deg: float = 0.0) -> np.ndarray:
+    """Camera rotation R (world → camera) for yaw about y, pitch about x, roll about z."""
+    y, p, r = np.radians([yaw_deg, pitch_deg, roll_deg])
+    Ry = np.array([[math.cos(y), 0, math.sin(y)], [0, 1, 0], [-math.sin(y), 0, math.cos(y)]])
+    Rx = np.array([[1, 0, 0], [0, math.cos(p), -math.sin(p)], [0, math.sin(p), math.cos(p)]])
+    Rz = np.array([[math.cos(r), -math.sin(r), 0], [math.sin(r), math.cos(r), 0], [0, 0, 1]])
+    return Rz @ Rx @ Ry
+
+
+def _sources() -> list[np.ndarray]:
+    """RGB uint8 photos bundled with scikit-image (no download)."""
+    from skimage import data
+
+    out = []
+    for name in ("astronaut", "coffee", "chelsea", "rocket", "hubble_deep_field", "immunohistochemistry", "retina", "motorcycle_left"):
+        fn = getattr(data, name, None)
+        if fn is None:
+            continue
+        try:
+            a = np.asarray(fn())
+        except Exception:  # a data file that needs a download (pooch) is skipped
+            continue
+        if a.ndim == 2:
+            a = np.repeat(a[..., None], 3, axis=2)
+        out.append(a[..., :3].astype(np.uint8))
+    return out
+
+
+def world_texture(width: int, height: int, seed: int = 0) -> np.ndarray:
+    """A richly textured RGB uint8 world: a mosaic of scikit-image photos with procedural detail.
+
+    Every region has texture at several scales (the photos, coloured blobs, fine noise), so feature
+    detectors find points everywhere, and nothing repeats (unlike a tiled pattern).
+    """
+    rng = np.random.default_rng(seed)
+    world = np.zeros((height, width, 3), np.float32)
+    photos = _sources()
+    tile = max(64, min(width, height) // 3)
+    for y0 in range(0, height, tile):
+        for x0 in range(0, width, tile):
+            src = photos[rng.integers(len(photos))]
+            s = tile / min(src.shape[:2]) * rng.uniform(1.0, 1.6)
+            big = cv2.resize(src, None, fx=s, fy=s, interpolation=cv2.INTER_AREA if s < 1 else cv2.INTER_LINEAR)
+            oy = rng.integers(0, big.shape[0] - tile + 1)
+            ox = rng.integers(0, big.shape[1] - tile + 1)
+            patch = big[oy : oy + tile, ox : ox + tile].astype(np.float32)
+            if rng.random() < 0.5:
+                patch = patch[:, ::-1]
+            h = min(tile, height - y0)
+            w = min(tile, width - x0)
+            world[y0 : y0 + h, x0 : x0 + w] = patch[:h, :w]
+    # procedural detail: coloured blobs and two octaves of noise
+    n_blobs = width * height // 4000
+    for _ in range(n_blobs):
+        c = (int(rng.integers(width)), int(rng.integers(height)))
+        cv2.circle(world, c, int(rng.integers(2, 12)), tuple(float(v) for v in rng.uniform(0, 255, 3)), -1, cv2.LINE_AA)
+    for scale in (4, 16):
+        small = rng.normal(0, 18, (height // scale + 1, width // scale + 1, 3)).astype(np.float32)
+        world += cv2.resize(small, (width, height), interpolation=cv2.INTER_CUBIC)
+    return np.clip(world, 0, 255).astype(np.uint8)
+
+
+def _finish_view(img: np.ndarray, rng, noise: float, gain: float, vignetting: float, k1: float, k2: float) -> np.ndarray:
+    """Apply lens distortion, vignetting, exposure gain and sensor noise to a rendered view."""
+    h, w = img.shape[:2]
+    f = img.astype(np.float32)
+    if k1 or k2:
+        # distorted pixel (xd, yd) shows undistorted point x_u = x_d (1 + k1 r² + k2 r⁴) (normalised r)
+        ys, xs = np.mgrid[0:h, 0:w].astype(np.float32)
+        cx, cy, s = (w - 1) / 2, (h - 1) / 2, max(w, h) / 2
+        xn, yn = (xs - cx) / s, (ys - cy) / s
+        r2 = xn * xn + yn * yn
+        fac = 1 + k1 * r2 + k2 * r2 * r2
+        f = cv2.remap(f, xn * fac * s + cx, yn * fac * s + cy, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REFLECT)
+    if vignetting:
+        ys, xs = np.mgrid[0:h, 0:w].astype(np.float32)
+        r2 = ((xs - (w - 1) / 2) ** 2 + (ys - (h - 1) / 2) ** 2) / ((w / 2) ** 2 + (h / 2) ** 2)
+        f *= (1 - vignetting * r2)[..., None]
+    f = f * gain + rng.normal(0, noise, f.shape).astype(np.float32)
+    return np.clip(np.rint(f), 0, 255).astype(np.uint8)
+
+
+def _names(rng, n: int, prefix: str) -> list[str]:
+    return [f"{prefix}_{rng.integers(16**6):06x}.png" for _ in range(n)]
+
+
+@dataclass(frozen=True)
+class RotatingSpec:
+    """Parameters of :func:`render_rotating` (see the CLI for their meaning)."""
+
+    views: int = 4
+    step_deg: float = 18.0
+    size: tuple[int, int] = (640, 480)
+    focal: float = 600.0
+    noise: float = 2.0
+    gain_range: tuple[float, float] = (0.85, 1.15)
+    jitter_deg: float = 2.0
+    k1: float = 0.0
+    k2: float = 0.0
+    vignetting: float = 0.0
+    distractor: bool = False
+    seed: int = 0
+
+
+def render_rotating(out: str | Path, spec: RotatingSpec = RotatingSpec()) -> dict:
+    """Render a rotating-camera set into ``out``; returns (and writes) the truth dict."""
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    rng = np.random.default_rng(spec.seed)
+    w, h = spec.size
+    K = np.array([[spec.focal, 0, (w - 1) / 2], [0, spec.focal, (h - 1) / 2], [0, 0, 1.0]])
+    ref = spec.views // 2
+    yaws = (np.arange(spec.views) - ref) * spec.step_deg
+    Rs = []
+    for k, yaw in enumerate(yaws):
+        j = (0.0, 0.0) if k == ref else tuple(rng.uniform(-spec.jitter_deg, spec.jitter_deg, 2))
+        Rs.append(rotation(float(yaw), j[0], j[1]))
+    # the world lives on the reference view's image plane; find the extent every view needs
+    Kinv = np.linalg.inv(K)
+    corners = np.array([[0, 0, 1], [w - 1, 0, 1], [w - 1, h - 1, 1], [0, h - 1, 1]], float)
+    pts = []
+    for R in Rs:
+        q = corners @ (K @ R.T @ Kinv).T
+        pts.append(q[:, :2] / q[:, 2:])
+    pts = np.concatenate(pts)
+    lo = np.floor(pts.min(0)) - 8
+    hi = np.ceil(pts.max(0)) + 8
+    ww, wh = int(hi[0] - lo[0]), int(hi[1] - lo[1])
+    if ww * wh > 60e6:
+        raise ValueError("the views span too much of the reference plane; use fewer views or a smaller step")
+    world = world_texture(ww, wh, spec.seed)
+    T = np.array([[1, 0, -lo[0]], [0, 1, -lo[1]], [0, 0, 1.0]])  # reference pixels → world pixels
+    names = _names(rng, spec.views, "view")
+    truth = {"kind": "rotating", "reference": names[ref], "size": [w, h], "images": {}}
+    for k, R in enumerate(Rs):
+        H_to_ref = K @ R.T @ Kinv  # view k pixels → reference pixels
+        H_to_ref /= H_to_ref[2, 2]
+        img = cv2.warpPerspective(world, T @ H_to_ref, (w, h), flags=cv2.INTER_LINEAR | cv2.WARP_INVERSE_MAP,
+                                  borderMode=cv2.BORDER_REFLECT)
+        gain = float(rng.uniform(*spec.gain_range))
+        img = _finish_view(img, rng, spec.noise, gain, spec.vignetting, spec.k1, spec.k2)
+        cv2.imwrite(str(out / names[k]), img[..., ::-1])
+        truth["images"][names[k]] = {"K": K.tolist(), "R": R.tolist(), "homography_to_reference": H_to_ref.tolist(),
+                                     "gain": gain, "yaw_deg": float(yaws[k])}
+    if spec.distractor:
+        _write_distractor(out, rng, (w, h), truth)
+    (out / "truth.json").write_text(json.dumps(truth, indent=2))
+    return truth
+
+
+def _write_distractor(out: Path, rng, size, truth: dict) -> None:
+    """An image of unrelated content: purely procedural shapes and noise, none of the photos the
+    worlds are made of (a distractor sharing a photo would genuinely overlap the panorama)."""
+    w, h = size
+    img = np.zeros((h, w, 3), np.float32)
+    img += rng.uniform(40, 200, 3).astype(np.float32)
+    for _ in range(w * h // 1500):
+        pts = (rng.uniform(0, 1, (int(rng.integers(3, 7)), 2)) * [w, h]).astype(np.int32)
+        col = tuple(float(v) for v in rng.uniform(0, 255, 3))
+        if rng.random() < 0.5:
+            cv2.fillPoly(img, [pts], col, cv2.LINE_AA)
+        else:
+            cv2.polylines(img, [pts], True, col, int(rng.integers(1, 4)), cv2.LINE_AA)
+    small = rng.normal(0, 20, (h // 8 + 1, w // 8 + 1, 3)).astype(np.float32)
+    img += cv2.resize(small, (w, h), interpolation=cv2.INTER_CUBIC)
+    name = _names(rng, 1, "view")[0]
+    cv2.imwrite(str(out / name), np.clip(img, 0, 255).astype(np.uint8)[..., ::-1])
+    truth["distractor"] = name
+
+
+@dataclass(frozen=True)
+class PlanarSpec:
+    """Parameters of :func:`render_planar`."""
+
+    views: int = 3
+    size: tuple[int, int] = (640, 480)
+    overlap: float = 0.5
+    noise: float = 2.0
+    distractor: bool = False
+    seed: int = 0
+
+
+def render_planar(out: str | Path, spec: PlanarSpec = PlanarSpec()) -> dict:
+    """Views of a flat textured document under general (mild) homographies, in a row."""
+    from .correspondences import _homography_from_corners
+
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    rng = np.random.default_rng(spec.seed)
+    w, h = spec.size
+    step = w * (1 - spec.overlap)
+    W = int(w + step * (spec.views - 1) + 2 * w)
+    world = world_texture(W, 2 * h, spec.seed)
+    ref = spec.views // 2
+    names = _names(rng, spec.views, "scan")
+    truth = {"kind": "planar", "reference": names[ref], "size": [w, h], "images": {}}
+    corners = np.array([[0, 0], [w - 1, 0], [w - 1, h - 1], [0, h - 1]], float)
+    to_doc = []
+    for k in range(spec.views):
+        # where view k's corners land on the document (document pixels)
+        base = corners + [w + k * step, h / 2]
+        jit = rng.uniform(-0.06, 0.06, (4, 2)) * [w, h] if k != ref else np.zeros((4, 2))
+        to_doc.append(_homography_from_corners(corners, base + jit))
+    for k in range(spec.views):
+        img = cv2.warpPerspective(world, to_doc[k], (w, h), flags=cv2.INTER_LINEAR | cv2.WARP_INVERSE_MAP,
+                                  borderMode=cv2.BORDER_REFLECT)
+        img = _finish_view(img, rng, spec.noise, float(rng.uniform(0.9, 1.1)), 0.0, 0.0, 0.0)
+        cv2.imwrite(str(out / names[k]), img[..., ::-1])
+        H = np.linalg.inv(to_doc[ref]) @ to_doc[k]
+        truth["images"][names[k]] = {"homography_to_reference": (H / H[2, 2]).tolist()}
+    if spec.distractor:
+        _write_distractor(out, rng, (w, h), truth)
+    (out / "truth.json").write_text(json.dumps(truth, indent=2))
+    return truth
