@@ -88,10 +88,11 @@ def read_image(path: str | os.PathLike, index: int = 0) -> Image:
     if p.stat().st_size == 0:
         raise InputError(f"image {index} ({p.name}): the file is empty")
     try:
+        # name the plugin: letting imageio guess tries every format it knows (DICOM, …) on junk
         if p.suffix.lower() in (".tif", ".tiff"):
-            a = iio.imread(p)
+            a = iio.imread(p, plugin="tifffile")
         else:
-            a = iio.imread(p, rotate=True)  # EXIF orientation, as a photo viewer shows it
+            a = iio.imread(p, plugin="pillow", rotate=True)  # EXIF orientation, as a viewer shows it
     except Exception as exc:  # imageio raises many types; all mean "not a readable image"
         raise InputError(f"image {index} ({p.name}): cannot be read as an image ({exc.__class__.__name__}: {exc})") from None
     a = np.asarray(a)

@@ -1,0 +1,118 @@
+"""The command line, through main([...]): success, report, debug pictures, and clean failures
+that leave no partial output."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import imageio.v3 as iio
+import numpy as np
+import pytest
+
+from datasets_synth.render import RotatingSpec, render_rotating
+from stitcher.cli import main
+
+
+@pytest.fixture(scope="module")
+def views(tmp_path_factory):
+    d = tmp_path_factory.mktemp("cli_views")
+    truth = render_rotating(d, RotatingSpec(views=3, step_deg=15, seed=11))
+    return d, truth
+
+
+def test_stitch_writes_panorama_report_and_debug(views, tmp_path, capsys):
+    d, truth = views
+    files = sorted(str(p) for p in d.glob("*.png"))
+    out = tmp_path / "pano.png"
+    rep = tmp_path / "report.json"
+    dbg = tmp_path / "debug"
+    rc = main(["stitch", *files, "-o", str(out), "--report", str(rep), "--debug-dir", str(dbg), "-q"])
+    assert rc == 0
+    assert "stitched 3 of 3 images" in capsys.readouterr().out
+    img = iio.imread(out)
+    assert img.ndim == 3 and img.shape[2] == 3 and img.dtype == np.uint8
+    r = json.loads(rep.read_text())
+    assert r["output"] == str(out)
+    assert {"output", "reference", "images", "pairs", "timings", "projection", "panoramas"} <= r.keys()
+    assert all(i["included"] and len(i["homography_to_reference"]) == 3 for i in r["images"])
+    assert np.allclose(r["images"][r["reference"]]["homography_to_reference"], np.eye(3))
+    assert all(isinstance(p["rounds"], list) and p["inliers"] > 0 for p in r["pairs"] if p["verified"])
+    assert (dbg / "match_graph.png").is_file() and (dbg / "outlines.png").is_file()
+    assert any(dbg.glob("pair_*.png"))
+
+
+def test_alpha_png_is_transparent_outside(views, tmp_path):
+    d, _ = views
+    files = sorted(str(p) for p in d.glob("*.png"))
+    out = tmp_path / "pano.png"
+    assert main(["stitch", *files, "-o", str(out), "--alpha", "-q"]) == 0
+    img = iio.imread(out)
+    assert img.shape[2] == 4
+    assert (img[..., 3] == 0).any() and (img[..., 3] == 255).any()
+
+
+def _assert_failed_cleanly(rc: int, capsys, out: Path, *words: str) -> str:
+    err = capsys.readouterr().err
+    assert rc == 1
+    assert err.startswith("stitcher: error:") and "Traceback" not in err
+    for w in words:
+        assert w in err, err
+    assert not out.exists(), "no partial output"
+    assert not list(out.parent.glob(f".{out.name}*")), "no temporary file left behind"
+    return err
+
+
+def test_corrupt_file(views, tmp_path, capsys):
+    d, _ = views
+    bad = tmp_path / "broken.jpg"
+    bad.write_bytes(b"\xff\xd8\xff\xe0 this is not really a jpeg")
+    out = tmp_path / "o.jpg"
+    rc = main(["stitch", str(sorted(d.glob("*.png"))[0]), str(bad), "-o", str(out), "-q"])
+    _assert_failed_cleanly(rc, capsys, out, "broken.jpg")
+
+
+def test_empty_and_missing_files(tmp_path, capsys):
+    empty = tmp_path / "empty.png"
+    empty.write_bytes(b"")
+    out = tmp_path / "o.jpg"
+    _assert_failed_cleanly(main(["stitch", str(empty), str(tmp_path / "nope.jpg"), "-o", str(out), "-q"]), capsys, out, "empty")
+
+
+def test_one_image(views, tmp_path, capsys):
+    d, _ = views
+    out = tmp_path / "o.jpg"
+    rc = main(["stitch", str(sorted(d.glob("*.png"))[0]), "-o", str(out), "-q"])
+    _assert_failed_cleanly(rc, capsys, out, "at least 2 images")
+
+
+def test_two_non_overlapping_images(tmp_path, capsys):
+    rng = np.random.default_rng(0)
+    files = []
+    for k in range(2):
+        img = (rng.random((240, 320, 3)) * 255).astype(np.uint8)  # independent noise: nothing shared
+        p = tmp_path / f"noise{k}.png"
+        iio.imwrite(p, img)
+        files.append(str(p))
+    out = tmp_path / "o.png"
+    rc = main(["stitch", *files, "-o", str(out), "-q"])
+    err = _assert_failed_cleanly(rc, capsys, out, "noise0.png", "noise1.png")
+    assert "overlap" in err
+
+
+def test_output_equal_to_input_is_refused(views, tmp_path, capsys):
+    d, _ = views
+    files = sorted(d.glob("*.png"))
+    copy = tmp_path / files[0].name
+    copy.write_bytes(files[0].read_bytes())
+    before = copy.read_bytes()
+    rc = main(["stitch", str(copy), str(files[1]), "-o", str(copy), "-q"])
+    err = capsys.readouterr().err
+    assert rc == 1 and "input" in err
+    assert copy.read_bytes() == before, "the input was not modified"
+
+
+def test_bad_usage_exits_2(capsys):
+    with pytest.raises(SystemExit) as e:
+        main(["stitch", "a.jpg"])  # no -o
+    assert e.value.code == 2

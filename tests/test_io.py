@@ -1,0 +1,80 @@
+"""Input decoding (EXIF orientation, 16-bit, gray, RGBA) and atomic, input-safe writes."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from PIL import Image as PILImage
+
+from stitcher.errors import InputError
+from stitcher.io import as_image, list_images, read_image, write_image
+
+
+def test_exif_orientation_applied(tmp_path):
+    a = np.zeros((40, 80, 3), np.uint8)
+    a[:, :10] = 255  # a white band on the left
+    p = tmp_path / "rot.jpg"
+    im = PILImage.fromarray(a)
+    exif = im.getexif()
+    exif[0x0112] = 6  # "rotate 90° clockwise to display"
+    im.save(p, exif=exif, quality=95)
+    got = read_image(p).pixels
+    assert got.shape[:2] == (80, 40), "portrait after applying the orientation"
+    assert got[:10].mean() > 200 and got[-10:].mean() < 50, "the band is now at the top"
+
+
+def test_16bit_png_and_gray_roundtrip(tmp_path):
+    a = (np.arange(64 * 48, dtype=np.uint32).reshape(48, 64) * 20).astype(np.uint16)
+    p = tmp_path / "deep.png"
+    write_image(p, a)
+    b = read_image(p).pixels
+    assert b.dtype == np.uint16 and np.array_equal(a, b)
+
+
+def test_rgba_kept(tmp_path):
+    a = np.zeros((20, 30, 4), np.uint8)
+    a[..., 3] = 128
+    p = tmp_path / "a.png"
+    write_image(p, a)
+    assert read_image(p).pixels.shape == (20, 30, 4)
+
+
+def test_not_an_image(tmp_path):
+    p = tmp_path / "x.png"
+    p.write_text("hello")
+    with pytest.raises(InputError, match="x.png"):
+        read_image(p)
+
+
+def test_arrays_validated():
+    with pytest.raises(InputError, match="shape"):
+        as_image(np.zeros((10, 10, 5)), 0)
+    with pytest.raises(InputError, match="NaN"):
+        as_image(np.full((10, 10), np.nan, np.float32), 0)
+    with pytest.raises(InputError, match="too small"):
+        as_image(np.zeros((4, 4), np.uint8), 0)
+
+
+def test_write_refuses_input_and_leaves_nothing_on_error(tmp_path):
+    src = tmp_path / "in.png"
+    write_image(src, np.zeros((10, 10), np.uint8))
+    with pytest.raises(InputError, match="input"):
+        write_image(src, np.ones((10, 10), np.uint8), protect=(src,))
+    assert read_image(src).pixels.max() == 0
+    with pytest.raises(InputError, match="format"):
+        write_image(tmp_path / "o.xyz", np.zeros((10, 10), np.uint8))
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["in.png"]
+
+
+def test_list_images_sorted_and_filtered(tmp_path):
+    for n in ("b.JPG", "a.png", "notes.txt"):
+        (tmp_path / n).write_bytes(b"")
+    assert [p.name for p in list_images(tmp_path)] == ["a.png", "b.JPG"]
+
+
+def test_16bit_rgb_tiff(tmp_path):
+    a = (np.random.default_rng(0).random((30, 40, 3)) * 65535).astype(np.uint16)
+    p = tmp_path / "deep.tif"
+    write_image(p, a)
+    b = read_image(p).pixels
+    assert b.dtype == np.uint16 and np.array_equal(a, b)

@@ -1,0 +1,99 @@
+"""End-to-end stitching of synthetic sets against their ground truth."""
+
+from __future__ import annotations
+
+import json
+import random
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from datasets_synth.render import PlanarSpec, RotatingSpec, render_planar, render_rotating
+from helpers import grid_distance
+from stitcher import stitch
+from stitcher.pipeline import report
+
+
+def _truth_to(truth: dict, name: str, ref: str) -> np.ndarray:
+    Ht = {k: np.array(v["homography_to_reference"]) for k, v in truth["images"].items()}
+    return np.linalg.inv(Ht[ref]) @ Ht[name]
+
+
+def _check_against_truth(rep: dict, truth: dict, tol: float) -> list[float]:
+    names = [Path(i["path"]).name for i in rep["images"]]
+    ref = names[rep["reference"]]
+    w, h = truth["size"]
+    errors = []
+    for name, info in zip(names, rep["images"]):
+        if name == truth.get("distractor"):
+            assert not info["included"], "the distractor must be excluded"
+            assert name in info["reason"], "the exclusion reason names the image"
+            continue
+        assert info["included"], f"{name} was excluded: {info['reason']}"
+        err = grid_distance(info["homography_to_reference"], _truth_to(truth, name, ref), w, h)
+        errors.append(err)
+        assert err < tol, f"{name}: {err:.3f} px from the truth"
+    return errors
+
+
+@pytest.fixture(scope="module")
+def rotating_set(tmp_path_factory):
+    d = tmp_path_factory.mktemp("rotating")
+    truth = render_rotating(d, RotatingSpec(views=4, step_deg=18, distractor=True, seed=3))
+    return d, truth
+
+
+def test_rotating_set_matches_ground_truth(rotating_set):
+    d, truth = rotating_set
+    files = sorted(d.glob("*.png"))
+    pano = stitch(files)
+    rep = report(pano, None, files)
+    errors = _check_against_truth(rep, truth, tol=0.5)
+    assert len(errors) == 4
+    assert pano.image.dtype == np.uint8 and pano.image.ndim == 3
+    assert pano.mask.shape == pano.image.shape[:2] and 0.3 < pano.mask.mean() < 1.0
+    json.dumps(rep)  # the report is plain JSON
+
+
+def test_shuffled_order_gives_same_panorama(rotating_set):
+    d, truth = rotating_set
+    files = sorted(d.glob("*.png"))
+    shuffled = files[:]
+    random.Random(1).shuffle(shuffled)
+    assert shuffled != files
+    a = stitch(files)
+    b = stitch(shuffled)
+    ra, rb = report(a, None, files), report(b, None, shuffled)
+    name_a = Path(ra["images"][ra["reference"]]["path"]).name
+    name_b = Path(rb["images"][rb["reference"]]["path"]).name
+    assert name_a == name_b, "the reference image does not depend on input order"
+    Ha = {Path(i["path"]).name: i["homography_to_reference"] for i in ra["images"] if i["included"]}
+    Hb = {Path(i["path"]).name: i["homography_to_reference"] for i in rb["images"] if i["included"]}
+    assert Ha.keys() == Hb.keys()
+    w, h = truth["size"]
+    for k in Ha:
+        assert grid_distance(Ha[k], Hb[k], w, h) < 0.05
+    assert a.image.shape == b.image.shape
+    diff = np.abs(a.image.astype(int) - b.image.astype(int))
+    assert diff.mean() < 1.0
+
+
+def test_planar_set_matches_ground_truth(tmp_path):
+    truth = render_planar(tmp_path, PlanarSpec(views=3, distractor=True, seed=5))
+    files = sorted(tmp_path.glob("*.png"))
+    pano = stitch(files)
+    _check_against_truth(report(pano, None, files), truth, tol=0.5)
+
+
+def test_arrays_in_memory_and_gray_16bit(rotating_set):
+    import imageio.v3 as iio
+
+    d, truth = rotating_set
+    names = [n for n in truth["images"]][:3]
+    arrays = [(iio.imread(d / n).mean(axis=2) * 257).astype(np.uint16) for n in names]
+    pano = stitch(arrays)
+    assert pano.image.dtype == np.uint16 and pano.image.ndim == 2
+    assert pano.image.max() > 255, "16-bit depth is kept"
+    assert pano.names == ("array 0", "array 1", "array 2")
+    assert len(pano.alignment.members) == 3
