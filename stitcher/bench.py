@@ -296,6 +296,95 @@ def bench_ransac(args) -> int:
     return 0
 
 
+# --------------------------------------------------------------------------------------------
+# Pipeline benchmark: stitcher.stitch vs cv2.Stitcher on the real sets
+# --------------------------------------------------------------------------------------------
+PIPELINE_METHODS = ("stitcher", "cv2_stitcher")
+
+
+def _set_files(root: Path, name: str) -> list[Path]:
+    from .io import list_images
+
+    return [p for p in list_images(root / name) if not p.name.startswith("mask")]
+
+
+def _pipeline_worker(method: str, folder: str) -> dict:
+    """Run one method on one set in this process; returns what the parent prints."""
+    import cv2
+
+    from .errors import StitchError
+    from .pipeline import stitch
+
+    files = _set_files(Path(folder).parent, Path(folder).name)
+    t0 = time.perf_counter()
+    if method == "stitcher":
+        try:
+            pano = stitch(files)
+            out = {"included": len(pano.alignment.members), "ok": True, "size": list(pano.image.shape[:2])}
+        except StitchError as exc:
+            out = {"included": 0, "ok": False, "error": str(exc)[:100]}
+    else:
+        imgs = [cv2.imread(str(f), cv2.IMREAD_COLOR) for f in files]
+        st = cv2.Stitcher_create(cv2.Stitcher_PANORAMA)
+        status, pano = st.stitch(imgs)
+        if status == cv2.Stitcher_OK:
+            out = {"included": len(st.component()), "ok": True, "size": list(pano.shape[:2])}
+        else:
+            out = {"included": 0, "ok": False, "error": f"status {status}"}
+    out["seconds"] = time.perf_counter() - t0
+    return out
+
+
+def _run_isolated(method: str, folder: Path) -> dict:
+    """Run the worker in a fresh process, so peak memory (max RSS) is that run's alone."""
+    import json
+    import subprocess
+
+    cmd = [sys.executable, "-m", "stitcher.bench", "_pipeline_worker", method, str(folder)]
+    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.DEVNULL)
+    out_text = proc.stdout.read().decode()
+    _, status, usage = os.wait4(proc.pid, 0)
+    proc.returncode = os.waitstatus_to_exitcode(status)
+    try:
+        res = json.loads(out_text.strip().splitlines()[-1])
+    except (ValueError, IndexError):
+        res = {"included": 0, "ok": False, "error": f"crashed (exit {proc.returncode})", "seconds": math.nan}
+    res["peak_mb"] = usage.ru_maxrss / 1024.0  # Linux: kilobytes
+    return res
+
+
+def bench_pipeline(args) -> int:
+    root = real_data_dir(args.real_data)
+    if root is None or not root.is_dir():
+        print("real data not found: set STITCHER_REAL_DATA or pass --real-data", file=sys.stderr)
+        return 2
+    sets = args.sets or sorted(p.name for p in root.iterdir() if p.is_dir())
+    print("# stitcher bench pipeline: each run in its own process, both at their defaults (all cores),")
+    print("# time = wall seconds of the stitch call incl. reading the images; peak = max RSS of the process")
+    print(f"{'set':<20s} {'n':>3s} | {'stitcher: incl  time s  peak MB':>32s} | {'cv2.Stitcher: incl  time s  peak MB':>36s} | time ratio  mem ratio")
+    ratios_t, ratios_m = [], []
+    for name in sets:
+        n = len(_set_files(root, name))
+        if n < 2:
+            continue
+        r = {m: _run_isolated(m, root / name) for m in PIPELINE_METHODS}
+        a, b = r["stitcher"], r["cv2_stitcher"]
+        both = a["ok"] and b["ok"]
+        tr = a["seconds"] / b["seconds"] if both else math.nan
+        mr = a["peak_mb"] / b["peak_mb"] if both else math.nan
+        if both:
+            ratios_t.append(tr)
+            ratios_m.append(mr)
+        def cell(x):
+            if not x["ok"]:
+                return f"{'fail':>10s} {x['seconds']:7.1f} {x['peak_mb']:8.0f} ({x.get('error', '')[:24]})"
+            return f"{x['included']:>6d}/{n:<3d} {x['seconds']:7.1f} {x['peak_mb']:8.0f}"
+        print(f"{name:<20s} {n:>3d} | {cell(a):>32s} | {cell(b):>36s} | {tr:10.2f} {mr:10.2f}")
+    if ratios_t:
+        print(f"geometric mean over sets both stitched: time ratio {_geo(ratios_t):.2f}, memory ratio {_geo(ratios_m):.2f}")
+    return 0
+
+
 def build_parser(parser: argparse.ArgumentParser | None = None) -> argparse.ArgumentParser:
     p = parser or argparse.ArgumentParser(prog="python -m stitcher.bench", description=__doc__.split("\n\n")[0])
     sub = p.add_subparsers(dest="bench", required=True)
@@ -307,10 +396,20 @@ def build_parser(parser: argparse.ArgumentParser | None = None) -> argparse.Argu
     r.add_argument("--sigma", type=float, default=1.0, help="noise level that sets the threshold √5.99·σ")
     r.add_argument("-v", "--verbose", action="store_true", help="one line per case as well")
     r.set_defaults(func=bench_ransac)
+    q = sub.add_parser("pipeline", help="stitcher.stitch vs cv2.Stitcher on the real photo sets")
+    q.add_argument("--real-data", default=None, help="real photo sets folder (default $STITCHER_REAL_DATA)")
+    q.add_argument("sets", nargs="*", help="set names (default: all)")
+    q.set_defaults(func=bench_pipeline)
     return p
 
 
 def main(argv: list[str] | None = None) -> int:
+    argv = sys.argv[1:] if argv is None else argv
+    if argv[:1] == ["_pipeline_worker"]:  # internal: one isolated run of bench_pipeline
+        import json
+
+        print(json.dumps(_pipeline_worker(argv[1], argv[2])))
+        return 0
     args = build_parser().parse_args(argv)
     return args.func(args)
 

@@ -26,7 +26,7 @@ def _add_stitch(sub) -> None:
     d = StitchConfig()
     s = sub.add_parser("stitch", help="stitch overlapping photos into one panorama",
                        description="Stitch overlapping photos (any order) into one panorama.")
-    s.add_argument("files", nargs="+", help="input images (JPEG, PNG, TIFF; 8/16-bit; gray/RGB/RGBA)")
+    s.add_argument("files", nargs="+", help="input images (JPEG, PNG, TIFF; 8/16-bit; gray/RGB/RGBA) or a folder of them")
     s.add_argument("-o", "--output", required=True, help="output image (.jpg, .png, .tif)")
     s.add_argument("--report", help="write a JSON report of the geometry to this file")
     s.add_argument("--debug-dir", help="write pictures of matches, match graph and outlines here")
@@ -55,13 +55,15 @@ def _write_json_atomic(path: Path, data: dict, protect: list[Path]) -> None:
 
 def _cmd_stitch(args) -> int:
     from .config import StitchConfig
-    from .io import write_image
+    from .io import list_images, write_image
     from .pipeline import report, stitch
 
     cfg = StitchConfig(detector=args.detector, work_megapix=args.work_megapix, max_features=args.max_features,
                        min_inliers=args.min_inliers, max_canvas_megapix=args.max_canvas_megapix,
                        alpha=args.alpha, seed=args.seed)
-    files = [Path(f) for f in args.files]
+    files = []
+    for f in map(Path, args.files):  # a folder stands for the images in it
+        files.extend(list_images(f) if f.is_dir() else [f])
     out = Path(args.output)
     protect = files + [Path(m) for m in (args.masks or [])]
     # refuse before any work, and again (atomically) at write time

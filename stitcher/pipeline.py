@@ -7,8 +7,10 @@ The CLI and the batch job call :func:`stitch`; nothing else knows the stage orde
 
 from __future__ import annotations
 
+import os
 import time
 from collections.abc import Callable, Sequence
+from concurrent.futures import ThreadPoolExecutor, as_completed
 from pathlib import Path
 
 import numpy as np
@@ -80,19 +82,21 @@ def stitch(
     fmasks = _load_masks(masks, imgs)
     lap("read")
 
-    feats = []
-    for k, im in enumerate(imgs):
-        feats.append(detect(im.pixels, k, detector=cfg.detector, work_megapix=cfg.work_megapix,
-                            mask=fmasks[k], max_features=cfg.max_features))
-        report_progress("features", k + 1, len(imgs))
-    lap("features")
+    with ThreadPoolExecutor(max_workers=cfg.threads or os.cpu_count() or 1) as pool:
+        # OpenCV and NumPy release the GIL in the heavy parts, so threads use every core; each
+        # task is independent and seeded, so the result does not depend on the scheduling.
+        feats = _ordered(pool, [
+            (lambda k=k, im=im: detect(im.pixels, k, detector=cfg.detector, work_megapix=cfg.work_megapix,
+                                       mask=fmasks[k], max_features=cfg.max_features))
+            for k, im in enumerate(imgs)
+        ], "features", report_progress)
+        lap("features")
 
-    cands = candidate_pairs(feats, cfg.candidate_pairs, cfg.seed)
-    pairs: list[PairGeometry] = []
-    for done, (i, j) in enumerate(cands, 1):
-        pairs.append(match_pair(feats[i], feats[j], imgs[i].shape, cfg))
-        report_progress("matching", done, len(cands))
-    lap("matching")
+        cands = candidate_pairs(feats, cfg.candidate_pairs, cfg.seed)
+        pairs: list[PairGeometry] = _ordered(pool, [
+            (lambda i=i, j=j: match_pair(feats[i], feats[j], imgs[i].shape, cfg)) for i, j in cands
+        ], "matching", report_progress)
+        lap("matching")
 
     shapes = {k: im.shape for k, im in enumerate(imgs)}
     by_index = dict(enumerate(feats))
@@ -126,6 +130,14 @@ def stitch(
 # --------------------------------------------------------------------------------------------
 # Helpers of stitch()
 # --------------------------------------------------------------------------------------------
+def _ordered(pool: ThreadPoolExecutor, tasks: list, stage: str, report_progress: Progress) -> list:
+    """Run ``tasks`` (callables) on ``pool``; results in task order, progress as they finish."""
+    futures = [pool.submit(t) for t in tasks]
+    for done, _ in enumerate(as_completed(futures), 1):
+        report_progress(stage, done, len(futures))
+    return [f.result() for f in futures]
+
+
 def _load(images: Sequence[object]) -> list[Image]:
     if isinstance(images, (str, Path, np.ndarray)):
         raise InputError("stitch() takes a list of images (paths or arrays), not a single image")
