@@ -34,12 +34,16 @@ class Image:
     pixels : (H, W) or (H, W, C) ndarray
         uint8, uint16 or float32; C is 3 (RGB) or 4 (RGBA).
     path : Path or None
+    input_index : int or None
+        Position in the caller's list when ``index`` is a processing position (see
+        :func:`stitcher.pipeline.stitch`); messages always name the caller's position.
     """
 
     index: int
     name: str
     pixels: np.ndarray
     path: Path | None = None
+    input_index: int | None = None
 
     @property
     def shape(self) -> tuple[int, int]:
@@ -49,7 +53,7 @@ class Image:
     @property
     def label(self) -> str:
         """How messages name this image: ``image 4 (IMG_0042.jpg)``."""
-        return f"image {self.index} ({self.name})"
+        return f"image {self.index if self.input_index is None else self.input_index} ({self.name})"
 
 
 def _check_pixels(a: np.ndarray, what: str) -> np.ndarray:

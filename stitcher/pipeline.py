@@ -7,10 +7,12 @@ The CLI and the batch job call :func:`stitch`; nothing else knows the stage orde
 
 from __future__ import annotations
 
+import hashlib
 import os
 import time
 from collections.abc import Callable, Sequence
 from concurrent.futures import ThreadPoolExecutor, as_completed
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -78,8 +80,13 @@ def stitch(
         timings[stage] = round(now - clock, 4)
         clock = now
 
-    imgs = _load(images)
-    fmasks = _load_masks(masks, imgs)
+    given = _load(images)
+    given_masks = _load_masks(masks, given)
+    # Work in an order fixed by content, not by the caller's list, so that any input order gives
+    # the very same panorama; indices are mapped back to the caller's at the end.
+    order = _canonical_order(given)
+    imgs = [replace(given[p], index=k, input_index=p) for k, p in enumerate(order)]
+    fmasks = [given_masks[p] for p in order]
     lap("read")
 
     with ThreadPoolExecutor(max_workers=cfg.threads or os.cpu_count() or 1) as pool:
@@ -113,7 +120,7 @@ def stitch(
     image, mask = _render(imgs, main, canvas, cfg.alpha, report_progress)
     lap("blending")
 
-    return Panorama(
+    return _to_caller_order(Panorama(
         image=image,
         mask=mask,
         alignment=main,
@@ -124,12 +131,47 @@ def stitch(
         offset=np.array(canvas.offset),
         timings=timings,
         features=tuple(feats),
-    )
+    ), order)
 
 
 # --------------------------------------------------------------------------------------------
 # Helpers of stitch()
 # --------------------------------------------------------------------------------------------
+def _canonical_order(imgs: list[Image]) -> list[int]:
+    """Caller positions sorted by a digest of each image's pixels (ties: caller order)."""
+    def key(k: int) -> bytes:
+        a = np.ascontiguousarray(imgs[k].pixels)
+        return hashlib.blake2b(a.tobytes() + str(a.shape).encode(), digest_size=16).digest()
+
+    return sorted(range(len(imgs)), key=lambda k: (key(k), k))
+
+
+def _to_caller_order(pano: Panorama, order: list[int]) -> Panorama:
+    """Rename processing positions to the caller's indices everywhere in a Panorama."""
+    def align(a: Alignment) -> Alignment:
+        return replace(a, reference=order[a.reference], members=tuple(sorted(order[m] for m in a.members)),
+                       homographies={order[k]: H for k, H in a.homographies.items()})
+
+    pairs = []
+    for p in pano.pairs:
+        i, j = order[p.i], order[p.j]
+        if i < j:
+            pairs.append(replace(p, i=i, j=j))
+        else:  # keep i < j: the map and the index columns turn round
+            H = None if p.H is None else np.linalg.inv(p.H) / np.linalg.inv(p.H)[2, 2]
+            pairs.append(replace(p, i=j, j=i, H=H, pairs=p.pairs[:, ::-1].copy()))
+    inverse = np.argsort(order)
+    return replace(
+        pano,
+        alignment=align(pano.alignment),
+        panoramas=tuple(align(a) for a in pano.panoramas),
+        excluded={order[k]: why for k, why in pano.excluded.items()},
+        pairs=tuple(sorted(pairs, key=lambda p: (p.i, p.j))),
+        names=tuple(pano.names[k] for k in inverse),
+        features=tuple(replace(pano.features[k], index=order[k]) for k in inverse),
+    )
+
+
 def _ordered(pool: ThreadPoolExecutor, tasks: list, stage: str, report_progress: Progress) -> list:
     """Run ``tasks`` (callables) on ``pool``; results in task order, progress as they finish."""
     futures = [pool.submit(t) for t in tasks]

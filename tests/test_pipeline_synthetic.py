@@ -71,12 +71,9 @@ def test_shuffled_order_gives_same_panorama(rotating_set):
     Ha = {Path(i["path"]).name: i["homography_to_reference"] for i in ra["images"] if i["included"]}
     Hb = {Path(i["path"]).name: i["homography_to_reference"] for i in rb["images"] if i["included"]}
     assert Ha.keys() == Hb.keys()
-    w, h = truth["size"]
-    for k in Ha:
-        assert grid_distance(Ha[k], Hb[k], w, h) < 0.05
-    assert a.image.shape == b.image.shape
-    diff = np.abs(a.image.astype(int) - b.image.astype(int))
-    assert diff.mean() < 1.0
+    for k in Ha:  # processing order is fixed by content, so the results are identical
+        assert np.array_equal(Ha[k], Hb[k])
+    assert np.array_equal(a.image, b.image)
 
 
 def test_planar_set_matches_ground_truth(tmp_path):
