@@ -15,6 +15,7 @@ from pathlib import Path
 
 from . import __version__
 from .errors import InputError, StitchError
+from .io import publish
 
 __all__ = ["main", "build_parser"]
 
@@ -48,9 +49,13 @@ def _write_json_atomic(path: Path, data: dict, protect: list[Path]) -> None:
     if any(Path(p).resolve() == target for p in protect):
         raise InputError(f"refusing to write the report over input file {path}")
     fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", dir=path.parent if str(path.parent) else ".")
-    with os.fdopen(fd, "w") as f:
-        json.dump(data, f, indent=2)
-    os.replace(tmp, path)
+    try:
+        with os.fdopen(fd, "w") as f:
+            json.dump(data, f, indent=2)
+        publish(tmp, path)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
 
 
 def _cmd_stitch(args) -> int:
@@ -71,28 +76,28 @@ def _cmd_stitch(args) -> int:
         raise InputError(f"output {out} is one of the input files; choose another output path")
     if not out.parent.exists():
         raise InputError(f"output {out}: folder {out.parent} does not exist")
-    bar = None
-    if not args.quiet:
-        from tqdm import tqdm
-
-        bar = tqdm(total=0, file=sys.stderr, unit="step", leave=False, dynamic_ncols=True)
-    state = {"stage": None}
+    state = {"stage": None, "bar": None}
 
     def progress(stage: str, done: int, total: int) -> None:
-        if bar is None:
+        if args.quiet:
             return
-        if stage != state["stage"]:
+        bar = state["bar"]
+        if stage != state["stage"]:  # one bar per stage, replaced in place
+            from tqdm import tqdm
+
+            if bar is not None:
+                bar.close()
+            bar = state["bar"] = tqdm(total=total, desc=stage, file=sys.stderr, unit="img" if stage != "matching" else "pair",
+                                      leave=False, dynamic_ncols=True)
             state["stage"] = stage
-            bar.reset(total=total)
-            bar.set_description(stage)
         bar.n = done
         bar.refresh()
 
     try:
         pano = stitch(files, cfg, masks=args.masks, progress=progress)
     finally:
-        if bar is not None:
-            bar.close()
+        if state["bar"] is not None:
+            state["bar"].close()
     write_image(out, pano.image, protect=tuple(protect))
     if args.report:
         _write_json_atomic(Path(args.report), report(pano, str(out), files), protect + [out])

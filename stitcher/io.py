@@ -16,7 +16,7 @@ import numpy as np
 
 from .errors import InputError
 
-__all__ = ["Image", "IMAGE_SUFFIXES", "read_image", "as_image", "list_images", "write_image"]
+__all__ = ["Image", "IMAGE_SUFFIXES", "read_image", "as_image", "list_images", "write_image", "publish"]
 
 IMAGE_SUFFIXES = (".jpg", ".jpeg", ".png", ".tif", ".tiff", ".bmp", ".webp")
 
@@ -124,6 +124,17 @@ def list_images(folder: str | os.PathLike) -> list[Path]:
     return sorted(p for p in d.iterdir() if p.is_file() and p.suffix.lower() in IMAGE_SUFFIXES)
 
 
+def publish(tmp: str | os.PathLike, out: str | os.PathLike) -> None:
+    """Give a finished temporary file the permissions a new file would get, and rename it into place.
+
+    ``mkstemp`` creates files readable by the owner only; an output should honour the umask.
+    """
+    umask = os.umask(0)
+    os.umask(umask)
+    os.chmod(tmp, 0o666 & ~umask)
+    os.replace(tmp, out)
+
+
 def write_image(path: str | os.PathLike, pixels: np.ndarray, *, protect: tuple[Path, ...] = ()) -> Path:
     """Write ``pixels`` to ``path`` atomically (temporary file in the same folder + rename).
 
@@ -154,7 +165,7 @@ def write_image(path: str | os.PathLike, pixels: np.ndarray, *, protect: tuple[P
     os.close(fd)
     try:
         iio.imwrite(tmp, data, extension=out.suffix)
-        os.replace(tmp, out)
+        publish(tmp, out)
     except Exception as exc:
         Path(tmp).unlink(missing_ok=True)
         raise InputError(f"output {out}: could not be written ({exc})") from None

@@ -78,3 +78,15 @@ def test_16bit_rgb_tiff(tmp_path):
     write_image(p, a)
     b = read_image(p).pixels
     assert b.dtype == np.uint16 and np.array_equal(a, b)
+
+
+def test_output_permissions_follow_umask(tmp_path):
+    import os
+    import stat
+
+    old = os.umask(0o022)
+    try:
+        p = write_image(tmp_path / "o.png", np.zeros((10, 10), np.uint8))
+    finally:
+        os.umask(old)
+    assert stat.S_IMODE(p.stat().st_mode) == 0o644
