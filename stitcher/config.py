@@ -27,7 +27,8 @@ class StitchConfig:
     ratio : float
         Lowe ratio threshold for putative matches.
     sigma : float
-        Expected keypoint noise in full-resolution pixels; the RANSAC threshold is √5.99·sigma.
+        Expected keypoint noise in pixels of the work resolution; the RANSAC threshold is
+        √5.99·sigma / work scale in full-resolution pixels.
     min_inliers : int
         A pair needs at least this many verified inliers (besides Brown & Lowe's
         ``inliers > 8 + 0.3 · matches``).

@@ -97,14 +97,17 @@ def pair_geometry(fi: Features, fj: Features, matches: Matches, shape_i: tuple[i
     if n_put < 4:
         return PairGeometry(i, j, None, none, n_put, (), False, f"only {n_put} putative matches")
     src, dst = matches.points(fi, fj)
-    fit = find_homography(src, dst, sigma=config.sigma, scores=matches.scores, seed=config.seed)
+    # keypoints are located to ~sigma pixels of the *work* resolution, i.e. sigma / scale pixels
+    # of the full-resolution coordinates the geometry is computed in
+    sigma = config.sigma / min(fi.work_scale, fj.work_scale)
+    fit = find_homography(src, dst, sigma=sigma, scores=matches.scores, seed=config.seed)
     if not fit.success:
         return PairGeometry(i, j, None, none, n_put, (0,), False, fit.reason)
     H = fit.H
     pairs = matches.pairs[fit.inliers]
     rounds = [len(pairs)]
-    # the search radius must cover the threshold plus the pose error at the work resolution
-    radius = 2.0 * fit.threshold / max(min(fi.work_scale, fj.work_scale), 1e-3) ** 0.5
+    # a partner may sit up to the inlier threshold from its prediction, plus the error of H itself
+    radius = 2.0 * fit.threshold
     # accept guided partners about as dissimilar as the verified matches, not more
     max_distance = 1.25 * float(np.quantile(pair_distances(fi, fj, pairs), 0.95))
     for _ in range(config.guided_rounds):
@@ -112,7 +115,7 @@ def pair_geometry(fi: Features, fj: Features, matches: Matches, shape_i: tuple[i
         if len(g) < 4:
             break
         gs, gd = g.points(fi, fj)
-        gfit = find_homography(gs, gd, sigma=config.sigma, scores=g.scores, seed=config.seed)
+        gfit = find_homography(gs, gd, sigma=sigma, scores=g.scores, seed=config.seed)
         if not gfit.success or gfit.num_inliers < len(pairs):
             break
         stable = abs(gfit.num_inliers - len(pairs)) <= max(1, 0.01 * len(pairs))
