@@ -60,7 +60,7 @@ def _write_json_atomic(path: Path, data: dict, protect: list[Path]) -> None:
 
 def _cmd_stitch(args) -> int:
     from .config import StitchConfig
-    from .io import list_images, write_image
+    from .io import IMAGE_SUFFIXES, list_images, write_image
     from .pipeline import report, stitch
 
     cfg = StitchConfig(detector=args.detector, work_megapix=args.work_megapix, max_features=args.max_features,
@@ -76,6 +76,10 @@ def _cmd_stitch(args) -> int:
         raise InputError(f"output {out} is one of the input files; choose another output path")
     if not out.parent.exists():
         raise InputError(f"output {out}: folder {out.parent} does not exist")
+    if out.suffix.lower() not in IMAGE_SUFFIXES:
+        raise InputError(f"output {out}: unknown image format {out.suffix!r}; use one of {', '.join(IMAGE_SUFFIXES)}")
+    if args.alpha and out.suffix.lower() not in (".png", ".tif", ".tiff", ".webp"):
+        raise InputError(f"--alpha needs an output format with transparency (PNG, TIFF, WebP), not {out.suffix}")
     state = {"stage": None, "bar": None}
 
     def progress(stage: str, done: int, total: int) -> None:

@@ -116,3 +116,12 @@ def test_bad_usage_exits_2(capsys):
     with pytest.raises(SystemExit) as e:
         main(["stitch", "a.jpg"])  # no -o
     assert e.value.code == 2
+
+
+@pytest.mark.parametrize("name, extra, words", [("o.xyz", [], "format"), ("o.jpg", ["--alpha"], "transparency")])
+def test_output_format_checked_before_any_work(views, tmp_path, capsys, name, extra, words):
+    d, _ = views
+    files = sorted(str(p) for p in d.glob("*.png"))
+    out = tmp_path / name
+    rc = main(["stitch", *files, "-o", str(out), "-q", *extra])
+    _assert_failed_cleanly(rc, capsys, out, words)
