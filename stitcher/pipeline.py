@@ -285,7 +285,9 @@ def _render(imgs, alignment: Alignment, canvas, alpha: bool, report_progress: Pr
         report_progress("blending", done, len(members))
     out, mask = blender.blend()
     if dtype != np.float32:
-        out = np.clip(np.rint(out), 0, white).astype(dtype)
+        np.clip(out, 0, white, out=out)  # in place: the canvas can be hundreds of megabytes
+        np.rint(out, out=out)
+        out = out.astype(dtype)
     if alpha:
         a = (mask * (white if dtype != np.float32 else 1.0)).astype(dtype)[..., None]
         out = np.concatenate([out, a], axis=2)

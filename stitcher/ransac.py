@@ -23,6 +23,7 @@ threshold is scaled by the destination's normalisation scale.
 
 from __future__ import annotations
 
+import functools
 import math
 from dataclasses import dataclass, field
 
@@ -157,6 +158,26 @@ def _validate_points(src: object, dst: object) -> tuple[np.ndarray, np.ndarray]:
     return s, d
 
 
+@functools.lru_cache(maxsize=64)
+def _prosac_schedule(n: int, max_iters: int) -> np.ndarray:
+    """PROSAC's T'_n for n = m..N (read-only; cached, since it depends only on N and the budget).
+
+    T_m = T_N · Π (m − i)/(N − i), T_{n+1} = T_n (n + 1)/(n + 1 − m), T'_{n+1} = T'_n + ⌈T_{n+1} − T_n⌉.
+    """
+    m = SAMPLE_SIZE
+    ns = np.arange(m, n + 1, dtype=np.float64)
+    growth_max = float(min(200_000, max(64, max_iters // 2)))
+    t_m = growth_max * np.prod((m - np.arange(m)) / (n - np.arange(m)))
+    growth = np.ones_like(ns)
+    growth[1:] = ns[1:] / (ns[1:] - m)
+    t_n = t_m * np.cumprod(growth)
+    increments = np.maximum(np.ceil(np.diff(t_n, prepend=0.0)), 1.0)
+    increments[0] = max(1.0, np.ceil(t_n[0]))
+    t_prime = np.cumsum(increments)
+    t_prime.flags.writeable = False
+    return t_prime
+
+
 class _Sampler:
     """Draws batches of 4 distinct indices; PROSAC order when points are sorted by quality.
 
@@ -173,17 +194,7 @@ class _Sampler:
         self.rng = rng
         self.prosac = prosac
         if prosac:
-            m = SAMPLE_SIZE
-            ns = np.arange(m, n + 1, dtype=np.float64)
-            # T_n for n = m..N: T_m = T_N * prod (m-i)/(N-i), T_{n+1} = T_n (n+1)/(n+1-m)
-            growth_max = float(min(200_000, max(64, max_iters // 2)))
-            t_m = growth_max * np.prod((m - np.arange(m)) / (n - np.arange(m)))
-            growth = np.ones_like(ns)
-            growth[1:] = ns[1:] / (ns[1:] - m)
-            t_n = t_m * np.cumprod(growth)
-            increments = np.maximum(np.ceil(np.diff(t_n, prepend=0.0)), 1.0)
-            increments[0] = max(1.0, np.ceil(t_n[0]))
-            self.t_prime = np.cumsum(increments)  # T'_n: sample index at which n becomes n+1
+            self.t_prime = _prosac_schedule(n, max_iters)  # T'_n: sample index at which n becomes n+1
             self.t_prosac_end = float(self.t_prime[-1])
 
     def subset_size(self, t: np.ndarray) -> np.ndarray:

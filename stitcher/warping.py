@@ -112,13 +112,20 @@ def remap_maps(H_canvas: np.ndarray, c0: int, r0: int, c1: int, r1: int) -> tupl
     (outside every image).
     """
     Hi = np.linalg.inv(H_canvas)
-    cs = np.arange(c0, c1, dtype=np.float64)
-    rs = np.arange(r0, r1, dtype=np.float64)[:, None]
-    w = Hi[2, 0] * cs + Hi[2, 1] * rs + Hi[2, 2]
+    # float32 is ample: cv2.remap itself quantises positions to 1/32 px, and float32 keeps
+    # ~1e-3 px at canvas coordinates of 10⁴; it halves the memory traffic of this hot loop.
+    cs = np.arange(c0, c1, dtype=np.float32)
+    rs = np.arange(r0, r1, dtype=np.float32)[:, None]
+    h = Hi.astype(np.float32)
+    w = h[2, 0] * cs + (h[2, 1] * rs + h[2, 2])
+    behind = w <= 0
     with np.errstate(divide="ignore", invalid="ignore"):
-        inv_w = np.where(w > 0, 1.0 / w, np.nan)
-        mx = (Hi[0, 0] * cs + Hi[0, 1] * rs + Hi[0, 2]) * inv_w
-        my = (Hi[1, 0] * cs + Hi[1, 1] * rs + Hi[1, 2]) * inv_w
-    mx = np.nan_to_num(mx, nan=-1.0).astype(np.float32)
-    my = np.nan_to_num(my, nan=-1.0).astype(np.float32)
+        np.divide(1.0, w, out=w)
+        mx = h[0, 0] * cs + (h[0, 1] * rs + h[0, 2])
+        mx *= w
+        my = h[1, 0] * cs + (h[1, 1] * rs + h[1, 2])
+        my *= w
+    if behind.any():  # points behind the camera map to no pixel
+        mx[behind] = -1.0
+        my[behind] = -1.0
     return mx, my
