@@ -164,9 +164,7 @@ def guided(
     q, cand = q[near], cand[near]
     if len(q) == 0:
         return empty
-    va = _as_vectors(fi.descriptors, fi.binary)[qidx[q]]
-    vb = _as_vectors(fj.descriptors, fj.binary)[cand]
-    dist = np.sqrt(np.maximum(((va - vb) ** 2).sum(1), 0.0))
+    dist = pair_distances(fi, fj, np.stack([qidx[q], cand], axis=1))
     best_pos, d1, d2, _ = _grouped_best_two(q, dist, len(qidx))
     with np.errstate(divide="ignore", invalid="ignore"):
         rr = np.where(np.isfinite(d2), np.where(d2 > 0, d1 / d2, 1.0), 1.0)

@@ -13,7 +13,7 @@ from collections import deque
 import numpy as np
 
 from .config import StitchConfig
-from .matching import guided, pair_distances, putative
+from .matching import _as_vectors, descriptor_distances, guided, pair_distances, putative
 from .ransac import find_homography
 from .types import Alignment, Features, Matches, PairGeometry
 
@@ -34,8 +34,6 @@ def candidate_pairs(features: list[Features], k: int, seed: int = 0, per_image: 
     n = len(features)
     if n <= 2 * k + 1:
         return [(i, j) for i in range(n) for j in range(i + 1, n)]
-    from .matching import _as_vectors, descriptor_distances
-
     rng = np.random.default_rng(seed)
     pooled, owner = [], []
     for f in features:
@@ -144,40 +142,46 @@ def match_pair(fi: Features, fj: Features, shape_i: tuple[int, int], config: Sti
 # --------------------------------------------------------------------------------------------
 # Match graph
 # --------------------------------------------------------------------------------------------
-def components(n: int, pairs: list[PairGeometry]) -> list[tuple[int, ...]]:
-    """Connected components of the verified-pair graph, largest first (ties: lowest index)."""
-    parent = list(range(n))
+class _DisjointSets:
+    """Union–find over image indices (path halving)."""
 
-    def find(a: int) -> int:
+    def __init__(self, items) -> None:
+        self.parent = {a: a for a in items}
+
+    def find(self, a: int) -> int:
+        parent = self.parent
         while parent[a] != a:
             parent[a] = parent[parent[a]]
             a = parent[a]
         return a
 
+    def union(self, a: int, b: int) -> bool:
+        """Join the sets of a and b; False when they were one set already."""
+        ra, rb = self.find(a), self.find(b)
+        if ra == rb:
+            return False
+        self.parent[ra] = rb
+        return True
+
+
+def components(n: int, pairs: list[PairGeometry]) -> list[tuple[int, ...]]:
+    """Connected components of the verified-pair graph, largest first (ties: lowest index)."""
+    sets = _DisjointSets(range(n))
     for p in pairs:
         if p.verified:
-            parent[find(p.i)] = find(p.j)
+            sets.union(p.i, p.j)
     groups: dict[int, list[int]] = {}
     for a in range(n):
-        groups.setdefault(find(a), []).append(a)
+        groups.setdefault(sets.find(a), []).append(a)
     return sorted((tuple(g) for g in groups.values()), key=lambda g: (-len(g), g[0]))
 
 
 def _spanning_tree(members: tuple[int, ...], edges: list[PairGeometry]) -> dict[int, list[int]]:
     """Maximum-weight spanning tree (weight = inliers), Kruskal; adjacency lists."""
-    parent = {m: m for m in members}
-
-    def find(a: int) -> int:
-        while parent[a] != a:
-            parent[a] = parent[parent[a]]
-            a = parent[a]
-        return a
-
+    sets = _DisjointSets(members)
     adj: dict[int, list[int]] = {m: [] for m in members}
     for e in sorted(edges, key=lambda e: (-e.inliers, e.i, e.j)):
-        a, b = find(e.i), find(e.j)
-        if a != b:
-            parent[a] = b
+        if sets.union(e.i, e.j):
             adj[e.i].append(e.j)
             adj[e.j].append(e.i)
     return adj
