@@ -16,8 +16,15 @@ __all__ = ["DETECTORS", "detect", "to_gray8", "work_scale_for"]
 DETECTORS = {
     "sift": (lambda n: cv2.SIFT_create(nfeatures=n), False),
     "orb": (lambda n: cv2.ORB_create(nfeatures=n or 5000), True),
-    "akaze": (lambda n: cv2.AKAZE_create(), True),
+    "akaze": (lambda n: _akaze(), True),
 }
+
+
+def _akaze():
+    if not hasattr(cv2, "AKAZE_create"):  # OpenCV 5 moved AKAZE out of the main package
+        raise InputError(f"AKAZE is not available in this OpenCV ({cv2.__version__}); use --detector sift or orb, "
+                         "or install opencv-python-headless<5 as stitcher's requirements ask")
+    return cv2.AKAZE_create()
 
 
 def to_gray8(image: np.ndarray) -> np.ndarray:

@@ -94,3 +94,15 @@ def test_arrays_in_memory_and_gray_16bit(rotating_set):
     assert pano.image.max() > 255, "16-bit depth is kept"
     assert pano.names == ("array 0", "array 1", "array 2")
     assert len(pano.alignment.members) == 3
+
+
+@pytest.mark.parametrize("detector, tol", [("akaze", 0.5), ("orb", 3.0)])
+def test_other_detectors(rotating_set, detector, tol):
+    """AKAZE is about as precise as SIFT; ORB's keypoints sit on a coarse pyramid grid, so it is
+    held to a looser bound (measured ≈ 1.8 px on the outer view)."""
+    from stitcher import StitchConfig
+
+    d, truth = rotating_set
+    files = sorted(d.glob("*.png"))
+    pano = stitch(files, StitchConfig(detector=detector))
+    _check_against_truth(report(pano, None, files), truth, tol=tol)
