@@ -43,12 +43,13 @@ def candidate_pairs(features: list[Features], k: int, seed: int = 0, per_image: 
     V = np.concatenate(pooled)
     own = np.concatenate(owner)
     votes = np.zeros((n, n))
-    for s in range(0, len(V), 2048):  # chunks of rows, bounded memory
-        D = descriptor_distances(V[s : s + 2048], V)
-        same = own[s : s + 2048, None] == own[None, :]
+    rows = max(64, int(16e6 // max(len(V), 1)))  # a block of ~64 MB of float32 distances at most
+    for s in range(0, len(V), rows):
+        D = descriptor_distances(V[s : s + rows], V)
+        same = own[s : s + rows, None] == own[None, :]
         D[same] = np.inf
         nn = D.argmin(1)
-        np.add.at(votes, (own[s : s + 2048], own[nn]), 1.0)
+        np.add.at(votes, (own[s : s + rows], own[nn]), 1.0)
     votes = votes + votes.T
     chosen = set()
     for i in range(n):
