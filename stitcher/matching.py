@@ -8,7 +8,8 @@ from .types import Features, Matches
 
 __all__ = ["putative", "guided", "descriptor_distances", "pair_distances"]
 
-_CHUNK = 2048  # rows of the distance matrix computed at once (bounds memory at ~CHUNK × Nj × 4 B)
+#: Distance-matrix entries computed at once: 16 M float32 = 64 MB per block, whatever the counts.
+_BLOCK = 16_000_000
 
 
 def _as_vectors(desc: np.ndarray, binary: bool) -> np.ndarray:
@@ -55,9 +56,10 @@ def putative(fi: Features, fj: Features, *, ratio: float = 0.8, mutual: bool = T
     d2 = np.empty(ni)
     col_best = np.full(nj, np.inf)
     col_arg = np.zeros(nj, np.int64)
-    rows = np.arange(_CHUNK)
-    for s in range(0, ni, _CHUNK):  # chunks of rows, not a loop over points
-        D = descriptor_distances(va[s : s + _CHUNK], vb)
+    chunk = max(64, _BLOCK // nj)
+    rows = np.arange(chunk)
+    for s in range(0, ni, chunk):  # blocks of rows, not a loop over points
+        D = descriptor_distances(va[s : s + chunk], vb)
         m = len(D)
         cmin = D.argmin(0)  # column minima first: the row pass below overwrites D
         cval = D[cmin, np.arange(nj)]

@@ -13,7 +13,7 @@ from collections import deque
 import numpy as np
 
 from .config import StitchConfig
-from .matching import _as_vectors, descriptor_distances, guided, pair_distances, putative
+from .matching import _BLOCK, _as_vectors, descriptor_distances, guided, pair_distances, putative
 from .ransac import find_homography
 from .types import Alignment, Features, Matches, PairGeometry
 
@@ -43,7 +43,7 @@ def candidate_pairs(features: list[Features], k: int, seed: int = 0, per_image: 
     V = np.concatenate(pooled)
     own = np.concatenate(owner)
     votes = np.zeros((n, n))
-    rows = max(64, int(16e6 // max(len(V), 1)))  # a block of ~64 MB of float32 distances at most
+    rows = max(64, _BLOCK // max(len(V), 1))  # blocks of bounded size, as in putative matching
     for s in range(0, len(V), rows):
         D = descriptor_distances(V[s : s + rows], V)
         same = own[s : s + rows, None] == own[None, :]
