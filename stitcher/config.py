@@ -39,6 +39,9 @@ class StitchConfig:
         Maximum rounds of guided matching per pair.
     max_canvas_megapix : float
         Refuse to render a panorama larger than this (megapixels).
+    max_stretch : float
+        Leave out (and name) images that the flat panorama would magnify more than this in area;
+        30 is about 72° away from the reference view for a rotating camera.
     alpha : bool
         Transparent uncovered area (PNG/TIFF output).
     seed : int
@@ -57,6 +60,7 @@ class StitchConfig:
     candidate_pairs: int = 6
     guided_rounds: int = 4
     max_canvas_megapix: float = 200.0
+    max_stretch: float = 30.0
     alpha: bool = False
     seed: int = 0
     threads: int = 0
@@ -74,6 +78,7 @@ class StitchConfig:
             ("guided_rounds", self.guided_rounds >= 0),
             ("max_canvas_megapix", self.max_canvas_megapix > 0),
             ("threads", self.threads >= 0),
+            ("max_stretch", self.max_stretch >= 1),
         ]
         for name, ok in checks:
             if not ok:

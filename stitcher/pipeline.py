@@ -19,12 +19,12 @@ import numpy as np
 
 from .blending import FeatherBlender
 from .config import StitchConfig
-from .errors import InputError, RegistrationError
+from .errors import CanvasTooLargeError, InputError, RegistrationError
 from .features import detect, to_gray8
 from .io import Image, as_image
 from .registration import align_component, candidate_pairs, components, match_pair
 from .types import Alignment, Panorama, PairGeometry
-from .warping import plan_canvas
+from .warping import fit_on_plane, plan_canvas
 
 __all__ = ["stitch", "report"]
 
@@ -110,20 +110,21 @@ def stitch(
     groups = [g for g in components(len(imgs), pairs) if len(g) > 1]
     if not groups:
         raise RegistrationError(_no_pair_message(imgs, pairs, cfg))
-    alignments = [align_component(g, pairs, by_index, shapes) for g in groups]
+    alignments = [align_component(g, pairs, by_index, shapes, cfg.max_stretch) for g in groups]
     main = alignments[0]
     excluded = _exclusions(imgs, pairs, main, alignments)
     lap("alignment")
 
     labels = {k: im.label for k, im in enumerate(imgs)}
-    canvas = plan_canvas(main.homographies, shapes, labels, cfg.max_canvas_megapix)
-    image, mask = _render(imgs, main, canvas, cfg.alpha, report_progress)
+    rendered = _fit_flat(main, shapes, labels, cfg, excluded)
+    canvas = plan_canvas(rendered.homographies, shapes, labels, cfg.max_canvas_megapix)
+    image, mask = _render(imgs, rendered, canvas, cfg.alpha, report_progress)
     lap("blending")
 
     return _to_caller_order(Panorama(
         image=image,
         mask=mask,
-        alignment=main,
+        alignment=rendered,
         panoramas=tuple(alignments),
         excluded=excluded,
         pairs=tuple(pairs),
@@ -245,6 +246,30 @@ def _exclusions(imgs, pairs, main: Alignment, alignments: list[Alignment]) -> di
             out[k] = (f"{im.label} shares no verified match with any other image; best candidate "
                       f"{imgs[partner].label}: {best.reason}")
     return out
+
+
+def _fit_flat(main: Alignment, shapes, labels, cfg: StitchConfig, excluded: dict[int, str]) -> Alignment:
+    """The part of ``main`` that a flat panorama can hold; the rest goes into ``excluded``.
+
+    Raises CanvasTooLargeError when fewer than two images remain.
+    """
+    kept, dropped = fit_on_plane(main.homographies, shapes, cfg.max_stretch)
+    if len(kept) < 2:
+        worst = max(dropped, key=dropped.get)
+        raise CanvasTooLargeError(
+            f"{labels[worst]} lies too far from the reference image {labels[main.reference]} for a flat "
+            f"(planar) panorama, and so do all others but {len(kept)}: the images span too wide a field of "
+            "view; stitch a narrower subset, or use a rotating-camera projection (cylindrical/spherical) "
+            "when available"
+        )
+    for k, st in dropped.items():
+        how = "lies beyond the horizon of" if not np.isfinite(st) else f"would be stretched {st:.0f}x on"
+        excluded[k] = (f"{labels[k]} {how} the reference image's plane ({labels[main.reference]}): the set spans "
+                       f"too wide a view for a flat panorama (limit {cfg.max_stretch:g}x); a rotating-camera "
+                       "(cylindrical/spherical) projection is needed to include it")
+    if not dropped:
+        return main
+    return replace(main, members=tuple(sorted(kept)), homographies=kept)
 
 
 def _output_format(imgs: list[Image]) -> tuple[int, np.dtype, float]:

@@ -16,6 +16,7 @@ from .config import StitchConfig
 from .matching import _BLOCK, _as_vectors, descriptor_distances, guided, pair_distances, putative
 from .ransac import find_homography
 from .types import Alignment, Features, Matches, PairGeometry
+from .warping import fit_on_plane
 
 __all__ = ["candidate_pairs", "pair_geometry", "components", "align_component"]
 
@@ -359,8 +360,15 @@ def align_component(
     pairs: list[PairGeometry],
     features: dict[int, Features],
     shapes: dict[int, tuple[int, int]],
+    max_stretch: float = float("inf"),
 ) -> Alignment:
-    """Reference, spanning-tree chaining and joint refinement for one connected component."""
+    """Reference, spanning-tree chaining and joint refinement for one connected component.
+
+    Only images that a flat panorama can hold (stretch ≤ ``max_stretch`` on the reference plane,
+    judged from the chained maps) take part in the joint refinement: a plane cannot close a loop
+    around the camera, and forcing it to would bend the images it can hold.  The others keep
+    their chained maps.
+    """
     mset = set(members)
     edges = [p for p in pairs if p.verified and p.i in mset and p.j in mset]
     if len(members) == 1:
@@ -380,5 +388,11 @@ def align_component(
             Hb = Hs[a] @ H_ab
             Hs[b] = Hb / Hb[2, 2]
             q.append(b)
-    refined, rms = refine_jointly(ref, Hs, edges, features, shapes)
-    return Alignment(ref, tuple(sorted(members)), refined, "plane", rms)
+    near, _ = fit_on_plane(Hs, shapes, max_stretch)
+    near_edges = [e for e in edges if e.i in near and e.j in near]
+    out = dict(Hs)
+    rms = float("nan")
+    if len(near) > 1 and near_edges:
+        refined, rms = refine_jointly(ref, near, near_edges, features, shapes)
+        out.update(refined)
+    return Alignment(ref, tuple(sorted(members)), out, "plane", rms)

@@ -54,6 +54,42 @@ def canvas_bytes(canvas: Canvas, channels: int) -> int:
     return canvas.width * canvas.height * 4 * (channels + 1)
 
 
+def plane_stretch(H: np.ndarray, shape: tuple[int, int]) -> float:
+    """Largest local area magnification of an image mapped onto the reference plane by ``H``.
+
+    Evaluated along the image's outline (the extremes of a projective map over a convex region lie
+    on its border): ``det H / w³``.  ``inf`` when part of the image lies beyond the plane's horizon
+    or is mirrored (a negative magnification).
+    """
+    pts = outline(shape)
+    w = H[2, 0] * pts[:, 0] + H[2, 1] * pts[:, 1] + H[2, 2]
+    if np.any(w <= 0):
+        return float("inf")
+    mag = np.linalg.det(H) / w**3
+    return float(mag.max()) if np.all(mag > 0) else float("inf")
+
+
+def fit_on_plane(
+    homographies: dict[int, np.ndarray], shapes: dict[int, tuple[int, int]], max_stretch: float
+) -> tuple[dict[int, np.ndarray], dict[int, float]]:
+    """Split a panorama's images into those a flat panorama can hold and those it cannot.
+
+    A rotating camera's view at angle θ from the reference is magnified about 1/cos³θ on the
+    reference plane and crosses its horizon at 90°; views magnified more than ``max_stretch``
+    (30 ≈ 72°) would be mostly interpolated blur and make the canvas explode.
+
+    Returns ``(kept homographies, {dropped index: stretch})``.
+    """
+    kept, dropped = {}, {}
+    for k, H in homographies.items():
+        st = plane_stretch(H, shapes[k])
+        if st <= max_stretch:
+            kept[k] = H
+        else:
+            dropped[k] = st
+    return kept, dropped
+
+
 def plan_canvas(
     homographies: dict[int, np.ndarray],
     shapes: dict[int, tuple[int, int]],

@@ -6,7 +6,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from stitcher import CanvasTooLargeError, stitch
+from stitcher import stitch
 from stitcher.bench import adobe_pairs, overlap_error
 from stitcher.io import list_images, read_image
 
@@ -66,6 +66,22 @@ def test_barcode_with_masks(real_data):
 
 
 @pytest.mark.parametrize("set_name", ["parrington", "boat", "adobe_diamondhead"])
-def test_wide_sets_fail_cleanly(real_data, set_name):
-    with pytest.raises(CanvasTooLargeError, match="flat|planar"):
-        stitch(_files(real_data, set_name))
+def test_wide_sets_stitch_the_flat_part_and_name_the_rest(real_data, set_name):
+    """Sets wider than a plane can hold: the part near the reference is stitched, every image left
+    out is named with the reason, and no rendered image is stretched beyond the limit."""
+    from stitcher import StitchConfig
+    from stitcher.warping import plane_stretch
+
+    files = _files(real_data, set_name)
+    cfg = StitchConfig()
+    pano = stitch(files, cfg)
+    members = pano.alignment.members
+    assert 2 <= len(members) < len(files)
+    assert set(members) | set(pano.excluded) == set(range(len(files)))
+    too_wide = [k for k, why in pano.excluded.items() if "rotating-camera" in why]
+    assert too_wide, "some images are left out because a plane cannot hold them"
+    for k, why in pano.excluded.items():
+        assert files[k].name in why
+    for k in members:
+        assert plane_stretch(pano.alignment.homographies[k], read_image(files[k]).shape) <= cfg.max_stretch
+    assert pano.alignment.rms < 5.0

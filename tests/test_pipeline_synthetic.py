@@ -106,3 +106,12 @@ def test_other_detectors(rotating_set, detector, tol):
     files = sorted(d.glob("*.png"))
     pano = stitch(files, StitchConfig(detector=detector))
     _check_against_truth(report(pano, None, files), truth, tol=tol)
+
+
+def test_nothing_fits_on_the_plane_is_a_clean_error(rotating_set):
+    """With a stretch limit no other view meets, only the reference would remain: a clear error."""
+    from stitcher import CanvasTooLargeError, StitchConfig
+
+    d, _ = rotating_set
+    with pytest.raises(CanvasTooLargeError, match="too far from the reference"):
+        stitch(sorted(d.glob("*.png")), StitchConfig(max_stretch=1.0))
