@@ -69,8 +69,13 @@ class FeatherBlender:
                 self.wsum[t0:t1, u0:u1] += w
 
     def blend(self) -> tuple[np.ndarray, np.ndarray]:
-        """The blended float32 image (H, W, channels) and the coverage mask (H, W) bool."""
+        """The blended float32 image (H, W, channels) and the coverage mask (H, W) bool.
+
+        Normalises the colour sums in place (uncovered pixels stay 0), so the blender is spent
+        afterwards: a second canvas-sized float array would double the peak memory.
+        """
         mask = self.wsum > 0
-        out = np.zeros_like(self.acc)
-        np.divide(self.acc, self.wsum[..., None], out=out, where=mask[..., None])
+        np.divide(self.acc, self.wsum[..., None], out=self.acc, where=mask[..., None])
+        out, self.acc = self.acc, None
+        self.wsum = None
         return out, mask
