@@ -111,11 +111,21 @@ def _cmd_stitch(args) -> int:
         write_debug(args.debug_dir, pano, [read for read in _pixels(files)], list(pano.features))
     n_in = len(pano.alignment.members)
     h, w = pano.image.shape[:2]
-    msg = f"stitched {n_in} of {len(files)} images into {out} ({w}x{h})"
-    if pano.excluded:
-        msg += "; left out: " + "; ".join(pano.excluded.values())
-    print(msg)
+    print(f"stitched {n_in} of {len(files)} images into {out} ({w}x{h})" + _left_out(pano.excluded, pano.names))
     return 0
+
+
+def _left_out(excluded: dict[int, str], names) -> str:
+    """Summary of the images left out: each reason in full, except that the many images a flat
+    panorama cannot hold are listed by name once (their full reasons are in the report)."""
+    if not excluded:
+        return ""
+    wide = sorted(k for k, why in excluded.items() if "rotating-camera" in why)
+    parts = [why for k, why in sorted(excluded.items()) if k not in wide]
+    if wide:
+        parts.append(f"{len(wide)} too far from the reference for a flat panorama "
+                     f"({', '.join(names[k] for k in wide)}); a rotating-camera projection is needed to include them")
+    return "; left out: " + "; ".join(parts)
 
 
 def _pixels(files):
