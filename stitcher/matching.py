@@ -6,7 +6,7 @@ import numpy as np
 
 from .types import Features, Matches
 
-__all__ = ["putative", "guided", "descriptor_distances", "pair_distances"]
+__all__ = ["putative", "guided", "nearest_rows", "pair_distances"]
 
 #: Distance-matrix entries computed at once: 16 M float32 = 64 MB per block, whatever the counts.
 _BLOCK = 16_000_000
@@ -27,10 +27,56 @@ def pair_distances(fi: Features, fj: Features, pairs: np.ndarray) -> np.ndarray:
     return np.sqrt(((va - vb) ** 2).sum(1))
 
 
-def descriptor_distances(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """Squared distances (Na, Nb) between rows of two float32 vector sets (one BLAS product)."""
-    d = (a * a).sum(1)[:, None] + (b * b).sum(1)[None, :] - 2.0 * (a @ b.T)
-    return np.maximum(d, 0.0, out=d)
+def nearest_rows(q: np.ndarray, ref: np.ndarray, *, second: bool = False, exclude=None):
+    """Nearest row of ``ref`` for every row of ``q`` (squared L2), in blocks of bounded memory.
+
+    The search forms only ``|r|² − 2 q·r``: ``|q|²`` is constant along a row, so it changes no
+    argmin.  With ``−2·ref`` scaled once up front this is one BLAS product plus one in-place add
+    per block (a full distance matrix would cost three more passes over it), and every argmin
+    runs along contiguous rows, never down columns.  The distances returned are then recomputed
+    from the chosen rows' differences, so they carry no float32 cancellation error (Lowe ratios
+    of near-duplicates stay exact).
+
+    Parameters
+    ----------
+    q, ref : (Nq, D), (Nr, D) float32
+    second : bool
+        Also return the second-nearest row (needs ``Nr ≥ 2``).
+    exclude : callable(start, stop, E), optional
+        Called on each block ``E`` (rows ``start:stop`` of ``q``) to set forbidden entries to inf.
+
+    Returns
+    -------
+    best : (Nq,) int64
+    d1 : (Nq,) float64, squared distance to ``ref[best]``
+    next, d2 : (Nq,) int64 and float64, the same for the second nearest (only with ``second``)
+    """
+    nq, nr = len(q), len(ref)
+    r2 = np.einsum("ij,ij->i", ref, ref).astype(np.float32)
+    ref_m2 = (-2.0 * ref).astype(np.float32)
+    best = np.empty(nq, np.int64)
+    nxt = np.empty(nq, np.int64)
+    chunk = max(64, _BLOCK // max(nr, 1))
+    rows = np.arange(min(chunk, nq))
+    for s in range(0, nq, chunk):  # blocks of rows, not a loop over points
+        E = q[s : s + chunk] @ ref_m2.T
+        E += r2
+        if exclude is not None:
+            exclude(s, s + len(E), E)
+        m = len(E)
+        b1 = E.argmin(1)
+        best[s : s + m] = b1
+        if second:
+            E[rows[:m], b1] = np.inf
+            nxt[s : s + m] = E.argmin(1)
+
+    def sq(idx):
+        diff = q.astype(np.float64) - ref[idx]
+        return np.einsum("ij,ij->i", diff, diff)
+
+    if not second:
+        return best, sq(best)
+    return best, sq(best), nxt, sq(nxt)
 
 
 def putative(fi: Features, fj: Features, *, ratio: float = 0.8, mutual: bool = True) -> Matches:
@@ -51,32 +97,16 @@ def putative(fi: Features, fj: Features, *, ratio: float = 0.8, mutual: bool = T
         return Matches(fi.index, fj.index, np.zeros((0, 2), np.int64), np.zeros(0))
     va = _as_vectors(fi.descriptors, fi.binary)
     vb = _as_vectors(fj.descriptors, fj.binary)
-    best = np.empty(ni, np.int64)
-    d1 = np.empty(ni)
-    d2 = np.empty(ni)
-    col_best = np.full(nj, np.inf)
-    col_arg = np.zeros(nj, np.int64)
-    chunk = max(64, _BLOCK // nj)
-    rows = np.arange(chunk)
-    for s in range(0, ni, chunk):  # blocks of rows, not a loop over points
-        D = descriptor_distances(va[s : s + chunk], vb)
-        m = len(D)
-        cmin = D.argmin(0)  # column minima first: the row pass below overwrites D
-        cval = D[cmin, np.arange(nj)]
-        upd = cval < col_best
-        col_best[upd] = cval[upd]
-        col_arg[upd] = cmin[upd] + s
-        # two argmin passes are several times faster than argpartition on long rows
-        b1 = D.argmin(1)
-        d1[s : s + m] = D[rows[:m], b1]
-        D[rows[:m], b1] = np.inf
-        d2[s : s + m] = D.min(1)
-        best[s : s + m] = b1
+    best, d1, _, d2 = nearest_rows(va, vb, second=True)
     with np.errstate(divide="ignore", invalid="ignore"):
         r = np.sqrt(np.where(d2 > 0, d1 / d2, np.where(d1 > 0, 1.0, 0.0)))
     keep = r < ratio
-    if mutual:
-        keep &= col_arg[best] == np.arange(ni)
+    if mutual and keep.any():
+        # the reverse search is needed only for the partners that passed the ratio test
+        cols = np.unique(best[keep])
+        back = np.full(nj, -1, np.int64)
+        back[cols] = nearest_rows(vb[cols], va)[0]
+        keep &= back[best] == np.arange(ni)
     a = np.flatnonzero(keep)
     pairs = np.stack([a, best[a]], axis=1)
     return Matches(fi.index, fj.index, pairs, r[a].astype(np.float64))

@@ -13,7 +13,7 @@ from collections import deque
 import numpy as np
 
 from .config import StitchConfig
-from .matching import _BLOCK, _as_vectors, descriptor_distances, guided, pair_distances, putative
+from .matching import _as_vectors, guided, nearest_rows, pair_distances, putative
 from .ransac import find_homography
 from .types import Alignment, Features, Matches, PairGeometry
 from .warping import fit_on_plane
@@ -37,20 +37,23 @@ def candidate_pairs(features: list[Features], k: int, seed: int = 0, per_image: 
         return [(i, j) for i in range(n) for j in range(i + 1, n)]
     rng = np.random.default_rng(seed)
     pooled, owner = [], []
-    for f in features:
+    for pos, f in enumerate(features):
         take = rng.choice(len(f), min(len(f), per_image), replace=False) if len(f) else np.zeros(0, int)
         pooled.append(_as_vectors(f.descriptors[take], f.binary))
-        owner.append(np.full(len(take), f.index))
+        owner.append(np.full(len(take), pos))
     V = np.concatenate(pooled)
     own = np.concatenate(owner)
+    # pooled rows are grouped by image: image o owns the columns bounds[o]:bounds[o + 1]
+    bounds = np.searchsorted(own, np.arange(n + 1))
+
+    def other_images_only(start: int, stop: int, E: np.ndarray) -> None:
+        for o in np.unique(own[start:stop]):  # a loop over the few images in a block
+            r0, r1 = max(bounds[o], start) - start, min(bounds[o + 1], stop) - start
+            E[r0:r1, bounds[o] : bounds[o + 1]] = np.inf
+
+    nn = nearest_rows(V, V, exclude=other_images_only)[0]
     votes = np.zeros((n, n))
-    rows = max(64, _BLOCK // max(len(V), 1))  # blocks of bounded size, as in putative matching
-    for s in range(0, len(V), rows):
-        D = descriptor_distances(V[s : s + rows], V)
-        same = own[s : s + rows, None] == own[None, :]
-        D[same] = np.inf
-        nn = D.argmin(1)
-        np.add.at(votes, (own[s : s + rows], own[nn]), 1.0)
+    np.add.at(votes, (own, own[nn]), 1.0)
     votes = votes + votes.T
     chosen = set()
     for i in range(n):
