@@ -41,7 +41,7 @@ from .homography import (
     transfer_error_t,
 )
 
-__all__ = ["find_homography", "HomographyFit", "RansacOptions", "required_iterations"]
+__all__ = ["find_homography", "refit_homography", "HomographyFit", "RansacOptions", "required_iterations"]
 
 SAMPLE_SIZE = 4
 #: Squared threshold multipliers of the local optimisation: (3θ, 1.5θ, θ, θ).
@@ -430,6 +430,54 @@ def find_homography(
         )
 
     return _finish(src, dst, sn, dn, Ts, Td, best_H, best_err2 < thr2, thr, t, order, opts)
+
+
+def refit_homography(
+    src: np.ndarray,
+    dst: np.ndarray,
+    H: np.ndarray,
+    *,
+    threshold: float,
+    options: RansacOptions | None = None,
+) -> HomographyFit:
+    """Maximum-likelihood refit of a known good ``H`` on the correspondences it explains.
+
+    The step after guided matching in Hartley & Zisserman's algorithm 4.6: the correspondences
+    were searched near their positions predicted by ``H``, so no new consensus has to be found;
+    the inliers of ``H`` at ``threshold`` are refit (DLT, then LM on the symmetric transfer error,
+    as at the end of :func:`find_homography`) and the inliers are recomputed from the result.
+
+    Parameters
+    ----------
+    src, dst : (N, 2) array_like
+        Correspondences, pixel coordinates (x, y), N ≥ 4.
+    H : (3, 3) ndarray
+        Current model, maps ``src`` → ``dst``.
+    threshold : float
+        Inlier threshold on the one-way transfer error, pixels.
+
+    Returns
+    -------
+    HomographyFit
+        ``iterations`` is 0 (no sampling); ``success=False`` with a reason when ``H`` explains
+        fewer than 4 correspondences or they do not determine a homography.
+    """
+    opts = options or RansacOptions(threshold=threshold)
+    src, dst = _validate_points(src, dst)
+    n = len(src)
+    H = np.asarray(H, dtype=np.float64)
+    if H.shape != (3, 3) or not np.isfinite(H).all():
+        raise InputError(f"H must be a finite 3x3 matrix, got shape {H.shape}")
+    try:
+        sn, Ts = hartley_normalize(src)
+        dn, Td = hartley_normalize(dst)
+    except DegenerateError as exc:
+        return _failure(n, f"degenerate input: {exc}", 0, threshold)
+    H_n = Td @ H @ np.linalg.inv(Ts)
+    inl = transfer_error(H_n, sn, dn) < (threshold * Td[0, 0]) ** 2
+    if np.count_nonzero(inl) < SAMPLE_SIZE:
+        return _failure(n, f"the model explains only {np.count_nonzero(inl)} of {n} correspondences", 0, threshold)
+    return _finish(src, dst, sn, dn, Ts, Td, H_n, inl, threshold, 0, None, opts)
 
 
 def _prosac_bound(inl_sorted: np.ndarray, sampler: _Sampler, confidence: float) -> float:

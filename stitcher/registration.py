@@ -14,7 +14,7 @@ import numpy as np
 
 from .config import StitchConfig
 from .matching import _as_vectors, guided, nearest_rows, pair_distances, putative
-from .ransac import find_homography
+from .ransac import find_homography, refit_homography
 from .types import Alignment, Features, Matches, PairGeometry
 from .warping import fit_on_plane
 
@@ -118,7 +118,9 @@ def pair_geometry(fi: Features, fj: Features, matches: Matches, shape_i: tuple[i
         if len(g) < 4:
             break
         gs, gd = g.points(fi, fj)
-        gfit = find_homography(gs, gd, sigma=sigma, scores=g.scores, seed=config.seed)
+        # the guided partners were searched near their predicted positions: a refit on the
+        # ones H explains is the next estimate, there is no new consensus to find
+        gfit = refit_homography(gs, gd, H, threshold=fit.threshold)
         if not gfit.success or gfit.num_inliers < len(pairs):
             break
         stable = abs(gfit.num_inliers - len(pairs)) <= max(1, 0.01 * len(pairs))

@@ -12,7 +12,7 @@ from hypothesis import strategies as st
 
 from datasets_synth.correspondences import grid_error, make_correspondences, random_homography
 from stitcher.homography import apply_homography
-from stitcher.ransac import HomographyFit, RansacOptions, find_homography, required_iterations
+from stitcher.ransac import HomographyFit, RansacOptions, find_homography, refit_homography, required_iterations
 
 
 def test_exact_data_recovered():
@@ -209,3 +209,30 @@ def test_real_adobe_pairs_match_ground_truth(real_data, set_name):
     assert len(errors) == 9
     assert np.median(errors) < 1.0, errors
     assert errors.max() < 5.0, errors
+
+
+def test_refit_from_a_rough_model_reaches_the_ransac_accuracy():
+    """Guided matching's refit: from a model half a pixel off, refitting the inliers it explains
+    (twice, as the guided rounds do) reaches the accuracy of a full RANSAC run, without sampling."""
+    c = make_correspondences(600, 0.7, 0.5, outliers="uniform", seed=21)
+    thr = math.sqrt(5.99) * 0.5
+    rough = c.H.copy()
+    rough[0, 2] += 0.5  # half a pixel off everywhere, inside the 1.22 px threshold
+    first = refit_homography(c.src, c.dst, rough, threshold=thr)
+    fit = refit_homography(c.src, c.dst, first.H, threshold=thr)
+    ref = find_homography(c.src, c.dst, sigma=0.5, seed=0)
+    assert first.success and fit.success and fit.iterations == 0
+    assert grid_error(first.H, c.H) < grid_error(rough, c.H)
+    assert grid_error(fit.H, c.H) < grid_error(ref.H, c.H) + 0.05
+    assert (fit.inliers & ~c.inlier).sum() <= 3 and fit.inliers[c.inlier].mean() > 0.9
+
+
+def test_refit_with_a_model_that_explains_nothing_fails_cleanly():
+    c = make_correspondences(100, 1.0, 0.0, seed=22)
+    far = c.H.copy()
+    far[:2, 2] += 500.0
+    fit = refit_homography(c.src, c.dst, far, threshold=2.0)
+    _assert_clean_failure(fit, 100)
+    assert "explains only 0 of 100" in fit.reason
+    with pytest.raises(ValueError, match="3x3"):
+        refit_homography(c.src, c.dst, np.eye(2), threshold=2.0)
