@@ -84,7 +84,8 @@ def detect(
     Returns
     -------
     Features
-        ``keypoints`` (N, 2) float64 (x, y) in full-resolution pixels.
+        ``keypoints`` (N, 2) float64 (x, y) and ``sizes`` (N,) diameters, in full-resolution
+        pixels.
     """
     if detector not in DETECTORS:
         raise InputError(f"unknown detector {detector!r}; choose one of {sorted(DETECTORS)}")
@@ -109,8 +110,10 @@ def detect(
     kps, desc = factory(max_features).detectAndCompute(work, work_mask)
     if desc is None or len(kps) == 0:
         d = 61 if detector == "akaze" else (32 if binary else 128)
-        return Features(index, np.zeros((0, 2)), np.zeros((0, d), np.uint8 if binary else np.float32), scale, binary)
+        return Features(index, np.zeros((0, 2)), np.zeros((0, d), np.uint8 if binary else np.float32), scale, binary,
+                        np.zeros(0))
     pts = np.array([kp.pt for kp in kps], dtype=np.float64)
     # work pixel centre u maps to full-res ((u + 0.5) / s − 0.5) when centres sit at integers
     pts = (pts + 0.5) / scale - 0.5
-    return Features(index, pts, desc, scale, binary)
+    sizes = np.array([kp.size for kp in kps], dtype=np.float64) / scale
+    return Features(index, pts, desc, scale, binary, sizes)

@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import contextlib
 import hashlib
+import itertools
 import os
 import time
 from collections.abc import Callable, Sequence
@@ -82,19 +83,20 @@ def stitch(
         timings[stage] = round(now - clock, 4)
         clock = now
 
-    given = _load(images)
-    given_masks = _load_masks(masks, given)
-    # Work in an order fixed by content, not by the caller's list, so that any input order gives
-    # the very same panorama; indices are mapped back to the caller's at the end.
-    order = _canonical_order(given)
-    imgs = [replace(given[p], index=k, input_index=p) for k, p in enumerate(order)]
-    fmasks = [given_masks[p] for p in order]
-    lap("read")
-
     workers = cfg.threads or os.cpu_count() or 1
     with ThreadPoolExecutor(max_workers=workers) as pool:
-        # OpenCV and NumPy release the GIL in the heavy parts, so threads use every core; each
-        # task is independent and seeded, so the result does not depend on the scheduling.
+        # Decoding, hashing, OpenCV and NumPy release the GIL in their heavy parts, so threads
+        # use every core; each task is independent and seeded, so the result does not depend on
+        # the scheduling.
+        given = _load(images, pool)
+        given_masks = _load_masks(masks, given)
+        # Work in an order fixed by content, not by the caller's list, so that any input order
+        # gives the very same panorama; indices are mapped back to the caller's at the end.
+        order = _canonical_order(given, pool)
+        imgs = [replace(given[p], index=k, input_index=p) for k, p in enumerate(order)]
+        fmasks = [given_masks[p] for p in order]
+        lap("read")
+
         with _one_blas_thread_each(workers):
             feats = _ordered(pool, [
                 (lambda k=k, im=im: detect(im.pixels, k, detector=cfg.detector, work_megapix=cfg.work_megapix,
@@ -156,13 +158,17 @@ def _one_blas_thread_each(workers: int):
     return threadpool_limits(limits=1, user_api="blas")
 
 
-def _canonical_order(imgs: list[Image]) -> list[int]:
+def _canonical_order(imgs: list[Image], pool: ThreadPoolExecutor) -> list[int]:
     """Caller positions sorted by a digest of each image's pixels (ties: caller order)."""
-    def key(k: int) -> bytes:
-        a = np.ascontiguousarray(imgs[k].pixels)
-        return hashlib.blake2b(a.tobytes() + str(a.shape).encode(), digest_size=16).digest()
+    def key(img: Image) -> bytes:
+        a = np.ascontiguousarray(img.pixels)
+        h = hashlib.blake2b(digest_size=16)
+        h.update(a.data)  # the buffer itself: no copy of the pixels
+        h.update(str(a.shape).encode())
+        return h.digest()
 
-    return sorted(range(len(imgs)), key=lambda k: (key(k), k))
+    keys = list(pool.map(key, imgs))
+    return sorted(range(len(imgs)), key=lambda k: (keys[k], k))
 
 
 def _to_caller_order(pano: Panorama, order: list[int]) -> Panorama:
@@ -199,10 +205,11 @@ def _ordered(pool: ThreadPoolExecutor, tasks: list, stage: str, report_progress:
     return [f.result() for f in futures]
 
 
-def _load(images: Sequence[object]) -> list[Image]:
+def _load(images: Sequence[object], pool: ThreadPoolExecutor) -> list[Image]:
     if isinstance(images, (str, Path, np.ndarray)):
         raise InputError("stitch() takes a list of images (paths or arrays), not a single image")
-    imgs = [as_image(item, k) for k, item in enumerate(images)]
+    # map() yields in input order, so the first unreadable file in the list is the one reported
+    imgs = list(pool.map(as_image, list(images), itertools.count()))
     if len(imgs) < 2:
         raise InputError(f"need at least 2 images to stitch, got {len(imgs)}")
     return imgs

@@ -16,7 +16,7 @@ from .config import StitchConfig
 from .matching import _as_vectors, guided, nearest_rows, pair_distances, putative
 from .ransac import find_homography, refit_homography
 from .types import Alignment, Features, Matches, PairGeometry
-from .warping import fit_on_plane
+from .warping import fit_on_plane, plane_stretch
 
 __all__ = ["candidate_pairs", "pair_geometry", "components", "align_component"]
 
@@ -91,8 +91,9 @@ def pair_geometry(fi: Features, fj: Features, matches: Matches, shape_i: tuple[i
     with the current H (radius from the threshold), refit, repeated until the number of
     correspondences is stable or ``config.guided_rounds`` is reached.
 
-    Verification (Brown & Lowe 2007): ``inliers > 8 + 0.3 · putative matches`` and
-    ``inliers ≥ config.min_inliers``, plus :func:`_sane`.
+    Verification (Brown & Lowe 2007): the RANSAC inliers among the putative matches satisfy
+    ``inliers > 8 + 0.3 · putative matches`` and ``inliers ≥ config.min_inliers`` (checked before
+    guided matching, which only runs on pairs that pass), plus :func:`_sane` on the final map.
     """
     i, j = fi.index, fj.index
     n_put = len(matches)
@@ -109,6 +110,17 @@ def pair_geometry(fi: Features, fj: Features, matches: Matches, shape_i: tuple[i
     H = fit.H
     pairs = matches.pairs[fit.inliers]
     rounds = [len(pairs)]
+    # Brown & Lowe's test weighs the inliers against the putative matches they were found
+    # among, so it is made here, before guided matching: guided partners are searched near the
+    # positions H predicts, so even a wrong H gathers some of them on repetitive texture, and
+    # counting those would let a chance consensus pass (seen on a synthetic set: 15 of 47
+    # putative matches, grown to 32 by guided rounds, on a map 1500 px off).
+    need = max(config.min_inliers, int(np.floor(8 + 0.3 * n_put)) + 1)
+    if len(pairs) < need:
+        return PairGeometry(
+            i, j, H, pairs, n_put, tuple(rounds), False,
+            f"{len(pairs)} inliers < {need} needed (8 + 0.3 x {n_put} matches, at least {config.min_inliers})",
+        )
     # a partner may sit up to the inlier threshold from its prediction, plus the error of H itself
     radius = 2.0 * fit.threshold
     # accept guided partners about as dissimilar as the verified matches, not more
@@ -128,13 +140,6 @@ def pair_geometry(fi: Features, fj: Features, matches: Matches, shape_i: tuple[i
         rounds.append(len(pairs))
         if stable:
             break
-    n_in = len(pairs)
-    need = max(config.min_inliers, int(np.floor(8 + 0.3 * n_put)) + 1)
-    if n_in < need:
-        return PairGeometry(
-            i, j, H, pairs, n_put, tuple(rounds), False,
-            f"{n_in} inliers < {need} needed (8 + 0.3 x {n_put} matches, at least {config.min_inliers})",
-        )
     why = _sane(H, shape_i)
     if why:
         return PairGeometry(i, j, H, pairs, n_put, tuple(rounds), False, why)
@@ -206,8 +211,24 @@ def _hops(adj: dict[int, list[int]], start: int) -> dict[int, int]:
     return dist
 
 
-def choose_reference(members: tuple[int, ...], edges: list[PairGeometry]) -> int:
-    """The graph centre: smallest eccentricity in the verified-pair graph; ties → most inliers."""
+def choose_reference(
+    members: tuple[int, ...],
+    edges: list[PairGeometry],
+    chained: dict[int, np.ndarray] | None = None,
+    shapes: dict[int, tuple[int, int]] | None = None,
+    max_stretch: float = float("inf"),
+) -> int:
+    """The reference image: the graph centre among the images whose plane holds the most views.
+
+    Without ``chained`` maps: the graph centre, i.e. the smallest eccentricity in the
+    verified-pair graph (ties → most inliers, then lowest index).
+
+    With ``chained`` (maps of every member to any one member's plane) and ``shapes``: first the
+    number of images that each candidate's plane would hold within ``max_stretch`` counts, since
+    on a wide set the graph centre can lie off the geometric middle (a dense graph has many
+    images of equal eccentricity) and an end image's plane cannot hold the far end of the set;
+    then eccentricity, inliers, and the smallest worst stretch over the images held.
+    """
     adj: dict[int, list[int]] = {m: [] for m in members}
     weight = {m: 0 for m in members}
     for e in edges:
@@ -215,7 +236,17 @@ def choose_reference(members: tuple[int, ...], edges: list[PairGeometry]) -> int
         adj[e.j].append(e.i)
         weight[e.i] += e.inliers
         weight[e.j] += e.inliers
-    return min(members, key=lambda m: (max(_hops(adj, m).values()), -weight[m], m))
+
+    def on_plane_of(c: int) -> tuple[int, float]:
+        if chained is None or shapes is None:
+            return 0, 0.0
+        to_c = np.linalg.inv(chained[c])
+        st = [plane_stretch(to_c @ chained[k], shapes[k]) for k in members]
+        held = [x for x in st if x <= max_stretch]
+        return -len(held), max(held, default=float("inf"))
+
+    held = {m: on_plane_of(m) for m in members}
+    return min(members, key=lambda m: (held[m][0], max(_hops(adj, m).values()), -weight[m], held[m][1], m))
 
 
 # --------------------------------------------------------------------------------------------
@@ -246,6 +277,43 @@ def _area_scale(G: np.ndarray, X: np.ndarray) -> np.ndarray:
     """Local area magnification of each map G_m (M, 3, 3) at X_m (M, 3): det(G) / w³."""
     w = np.einsum("mj,mj->m", G[:, 2], X)
     return np.abs(np.linalg.det(G) / w**3)
+
+
+#: Huber threshold in robust standard deviations of the normalised residuals (1.345: 95 %
+#: efficiency on Gaussian errors), and the number of reweighting passes after least squares.
+_HUBER_K = 1.345
+_HUBER_PASSES = 2
+
+
+def _pair_sizes2(edges: list[PairGeometry], features: dict[int, Features], m: int) -> np.ndarray:
+    """``size_a² + size_b²`` (M,) of every inlier correspondence, in the order refine_jointly
+    stacks them; zeros when a detector reported no sizes."""
+    out = []
+    for e in edges:
+        sa, sb = features[e.i].sizes, features[e.j].sizes
+        if sa is None or sb is None or len(sa) != len(features[e.i]) or len(sb) != len(features[e.j]):
+            out.append(np.zeros(len(e.pairs)))
+        else:
+            out.append(sa[e.pairs[:, 0]] ** 2 + sb[e.pairs[:, 1]] ** 2)
+    return np.concatenate(out) if out else np.zeros(m)
+
+
+def _location_sigma(e: np.ndarray, size2: np.ndarray) -> np.ndarray:
+    """Per-correspondence error scale σ (M,) from residual lengths ``e`` (M,), pixels.
+
+    Least-squares fit of ``e² ≈ a + b · size2`` over the residuals below 5 × their median
+    (the gross ones would only inflate it), with ``a > 0`` and ``b ≥ 0``; without size
+    information (or without a trend) this is one σ for all, i.e. plain least squares.
+    """
+    med2 = max(float(np.median(e * e)), 1e-12)
+    use = e * e < 25.0 * med2
+    a, b = float(np.mean(e[use] ** 2)), 0.0
+    if np.ptp(size2[use]) > 0 if use.any() else False:
+        A = np.c_[np.ones(int(use.sum())), size2[use]]
+        coef, *_ = np.linalg.lstsq(A, e[use] ** 2, rcond=None)
+        if coef[1] > 0:
+            a, b = max(float(coef[0]), 0.05 * med2), float(coef[1])
+    return np.sqrt(a + b * size2)
 
 
 def refine_jointly(
@@ -303,11 +371,11 @@ def refine_jointly(
     col_of = np.array([col.get(m, -1) for m in members], np.int64)  # -1: the fixed reference
     rows = np.arange(2 * M).reshape(M, 2)
 
-    def residual(Gd: dict[int, np.ndarray], want_jac: bool):
+    def residual(Gd: dict[int, np.ndarray], want_jac: bool, w: np.ndarray):
         Garr = np.stack([Gd[m] for m in members])
         ua, Ja = _proj_and_jac(Garr[pa_idx], Xa)
         ub, Jb = _proj_and_jac(Garr[pb_idx], Xb)
-        r = ((ua - ub) * wgt).ravel()
+        r = ((ua - ub) * w).ravel()
         if not want_jac:
             return r, None
         J = np.zeros((2 * M, P))
@@ -315,7 +383,7 @@ def refine_jointly(
             c0 = col_of[pidx]
             f = c0 >= 0
             cols = c0[f][:, None, None] + np.arange(8)[None, None, :]
-            J[rows[f][:, :, None], cols] += sign * Jx[f] * wgt[f][:, :, None]
+            J[rows[f][:, :, None], cols] += sign * Jx[f] * w[f][:, :, None]
         return r, J
 
     def unpack(x: np.ndarray) -> dict[int, np.ndarray]:
@@ -324,33 +392,57 @@ def refine_jointly(
             out[m] = np.append(x[col[m] : col[m] + 8], 1.0).reshape(3, 3)
         return out
 
+    def levenberg_marquardt(x: np.ndarray, w: np.ndarray) -> np.ndarray:
+        r, J = residual(unpack(x), True, w)
+        cost = float(r @ r)
+        lam = 1e-4
+        for _ in range(iterations):
+            if P == 0:
+                break
+            JtJ = J.T @ J
+            g = J.T @ r
+            try:
+                step = np.linalg.solve(JtJ + lam * np.diag(np.maximum(np.diag(JtJ), 1e-12)), -g)
+            except np.linalg.LinAlgError:
+                lam *= 10
+                continue
+            with np.errstate(all="ignore"):
+                r_new, J_new = residual(unpack(x + step), True, w)
+            c_new = float(r_new @ r_new)
+            if np.isfinite(c_new) and c_new < cost:
+                done = (cost - c_new) < 1e-10 * cost
+                x, r, J, cost = x + step, r_new, J_new, c_new
+                lam = max(lam / 10, 1e-12)
+                if done:
+                    break
+            else:
+                lam *= 10
+                if lam > 1e8:
+                    break
+        return x
+
+    def pixel_errors(x: np.ndarray) -> np.ndarray:
+        """Per-correspondence residual length (M,), in pixels of the images themselves."""
+        r, _ = residual(unpack(x), False, wgt)
+        return np.hypot(r[0::2], r[1::2])
+
     x = np.concatenate([G[m].ravel()[:8] for m in free]) if free else np.zeros(0)
-    r, J = residual(unpack(x), True)
-    cost = float(r @ r)
-    lam = 1e-4
-    for _ in range(iterations):
-        if P == 0:
-            break
-        JtJ = J.T @ J
-        g = J.T @ r
-        try:
-            step = np.linalg.solve(JtJ + lam * np.diag(np.maximum(np.diag(JtJ), 1e-12)), -g)
-        except np.linalg.LinAlgError:
-            lam *= 10
-            continue
-        with np.errstate(all="ignore"):
-            r_new, J_new = residual(unpack(x + step), True)
-        c_new = float(r_new @ r_new)
-        if np.isfinite(c_new) and c_new < cost:
-            done = (cost - c_new) < 1e-10 * cost
-            x, r, J, cost = x + step, r_new, J_new, c_new
-            lam = max(lam / 10, 1e-12)
-            if done:
-                break
-        else:
-            lam *= 10
-            if lam > 1e8:
-                break
+    x = levenberg_marquardt(x, wgt)
+    # Maximum likelihood needs each correspondence weighted by its own location error, and that
+    # error grows with the keypoint's scale (a synthetic set: RMS 0.2 px below 8 px keypoint
+    # size, 0.55 px at 15–40 px, 1.2 px beyond), with a heavy tail besides.  So: fit the
+    # variance model E[e²] = a + b · (size_a² + size_b²) to the least-squares residuals, then
+    # reweight by it with a Huber loss on the normalised residuals (IRLS), twice.
+    size2 = _pair_sizes2(edges, features, M)
+    for _ in range(_HUBER_PASSES):
+        e = pixel_errors(x)
+        sigma = _location_sigma(e, size2)
+        z = e / sigma
+        k = _HUBER_K * 1.4826 * max(float(np.median(z)), 1e-9)
+        huber = np.sqrt(np.minimum(1.0, k / np.maximum(z, 1e-12)))
+        x = levenberg_marquardt(x, wgt * (huber / sigma)[:, None])
+    e = pixel_errors(x)
+    cost = float(e @ e)
     Gf = unpack(x)
     out = {}
     for m in members:
@@ -378,21 +470,27 @@ def align_component(
     edges = [p for p in pairs if p.verified and p.i in mset and p.j in mset]
     if len(members) == 1:
         return Alignment(members[0], members, {members[0]: np.eye(3)}, "plane", 0.0)
-    ref = choose_reference(members, edges)
     tree = _spanning_tree(members, edges)
     by_pair = {(e.i, e.j): e.H for e in edges}
-    Hs = {ref: np.eye(3)}
-    q = deque([ref])
+    root = choose_reference(members, edges)
+    Hs = {root: np.eye(3)}
+    q = deque([root])
     while q:
         a = q.popleft()
         for b in tree[a]:
             if b in Hs:
                 continue
-            # H_{ref←b} = H_{ref←a} · H_{a←b}
+            # H_{root←b} = H_{root←a} · H_{a←b}
             H_ab = np.linalg.inv(by_pair[(a, b)]) if (a, b) in by_pair else by_pair[(b, a)]
             Hb = Hs[a] @ H_ab
             Hs[b] = Hb / Hb[2, 2]
             q.append(b)
+    # the same tree chained from another root is this chain re-expressed on that root's plane
+    ref = choose_reference(members, edges, Hs, shapes, max_stretch)
+    if ref != root:
+        to_ref = np.linalg.inv(Hs[ref])
+        Hs = {k: (to_ref @ H) / (to_ref @ H)[2, 2] for k, H in Hs.items()}
+        Hs[ref] = np.eye(3)
     near, _ = fit_on_plane(Hs, shapes, max_stretch)
     near_edges = [e for e in edges if e.i in near and e.j in near]
     out = dict(Hs)

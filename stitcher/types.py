@@ -28,6 +28,9 @@ class Features:
         Scale at which the features were detected (work pixels = full pixels × work_scale).
     binary : bool
         True when descriptors are compared by Hamming distance.
+    sizes : (N,) float64 ndarray or None
+        Keypoint diameters in full-resolution pixels (the detector's scale; a keypoint's
+        location error grows with it).  None when unknown.
     """
 
     index: int
@@ -35,6 +38,7 @@ class Features:
     descriptors: np.ndarray
     work_scale: float = 1.0
     binary: bool = False
+    sizes: np.ndarray | None = None
 
     def __len__(self) -> int:
         return len(self.keypoints)

@@ -60,3 +60,77 @@ def test_joint_refinement_closes_a_loop():
         a = np.c_[g, np.ones(len(g))] @ out[m].T
         b = np.c_[g, np.ones(len(g))] @ H[m].T
         assert np.abs(a[:, :2] / a[:, 2:] - b[:, :2] / b[:, 2:]).max() < 1e-6
+
+
+def _rotation_h(yaw_deg: float, f: float = 2000.0, shape=(480, 640)) -> np.ndarray:
+    """Image → reference-view pixels for a camera turned by ``yaw`` about its centre: K R K⁻¹."""
+    h, w = shape
+    K = np.array([[f, 0, (w - 1) / 2], [0, f, (h - 1) / 2], [0, 0, 1.0]])
+    a = np.radians(yaw_deg)
+    R = np.array([[np.cos(a), 0, np.sin(a)], [0, 1, 0], [-np.sin(a), 0, np.cos(a)]])
+    return K @ R @ np.linalg.inv(K)
+
+
+def test_reference_is_chosen_among_the_images_whose_plane_holds_the_set():
+    """A strip of 5 views 25° apart whose graph is dense (every image matched with every
+    other): all have eccentricity 1 and the end image 0 has the most inliers, but its plane
+    cannot hold view 4 (100° away, beyond its horizon); the middle view's plane holds all."""
+    members = tuple(range(5))
+    edges = [_edge(i, j, 500 if i == 0 else 100) for i in range(5) for j in range(i + 1, 5)]
+    assert choose_reference(members, edges) == 0  # graph alone: the most inliers
+    chained = {k: _rotation_h(25.0 * k) for k in members}  # maps to view 0's plane
+    shapes = {k: (480, 640) for k in members}
+    assert choose_reference(members, edges, chained, shapes, max_stretch=30.0) == 2
+
+
+def test_verification_weighs_ransac_inliers_against_putative_matches_before_guided_growth():
+    """15 consistent matches among 47 putative ones fail Brown & Lowe (need > 8 + 0.3·47);
+    guided matching could add 40 more partners near H's predictions, but they must not count."""
+    from stitcher.config import StitchConfig
+    from stitcher.registration import pair_geometry
+    from stitcher.types import Matches
+
+    rng = np.random.default_rng(7)
+    shift = np.array([40.0, -25.0])
+    good = rng.uniform(50, 450, (15, 2))
+    extra = rng.uniform(50, 450, (40, 2))  # unmatched so far, with exact partners in image j
+    wrong_i, wrong_j = rng.uniform(0, 500, (32, 2)), rng.uniform(0, 500, (32, 2))
+    pi = np.concatenate([good, wrong_i, extra])
+    pj = np.concatenate([good + shift + rng.normal(0, 0.2, good.shape), wrong_j, extra + shift])
+    desc = rng.uniform(0, 100, (len(pi), 128)).astype(np.float32)
+    fi = Features(0, pi, desc)
+    fj = Features(1, pj, desc + rng.normal(0, 0.5, desc.shape).astype(np.float32))
+    put = np.stack([np.arange(47), np.arange(47)], 1)
+    m = Matches(0, 1, put, np.linspace(0.3, 0.7, 47))
+    pg = pair_geometry(fi, fj, m, (500, 500), StitchConfig())
+    assert not pg.verified
+    assert pg.rounds == (15,), "no guided rounds for a pair that failed verification"
+    assert "15 inliers < 23 needed (8 + 0.3 x 47 matches" in pg.reason
+
+
+def test_joint_refinement_weights_correspondences_by_keypoint_size():
+    """Correspondences whose location error grows with keypoint size (as SIFT's does): with the
+    sizes known, the refinement down-weights the large, imprecise ones and lands closer to the
+    truth than plain least squares."""
+    rng = np.random.default_rng(2)
+    shape = (480, 640)
+    H1 = random_homography(rng, (640, 480), 0.05)
+    X = rng.uniform(0, 1, (600, 2)) * [639, 479]
+    q = np.c_[X, np.ones(len(X))] @ np.linalg.inv(H1).T
+    kp1 = q[:, :2] / q[:, 2:]
+    size = np.where(rng.random(len(X)) < 0.3, 40.0, 3.0)  # 30 % large keypoints
+    noise = rng.normal(size=X.shape) * (0.05 * size)[:, None]  # 2 px error on the large ones
+    idx = np.arange(len(X))
+    edges = [PairGeometry(0, 1, None, np.stack([idx, idx], 1), len(X), (), True)]
+    g = np.stack(np.meshgrid(np.linspace(0, 639, 8), np.linspace(0, 479, 8)), -1).reshape(-1, 2)
+
+    def error(sizes):
+        feats = {0: Features(0, X + noise, np.zeros((len(X), 1), np.float32), sizes=sizes),
+                 1: Features(1, kp1, np.zeros((len(X), 1), np.float32), sizes=sizes)}
+        out, _ = refine_jointly(0, {0: np.eye(3), 1: H1}, edges, feats, {0: shape, 1: shape})
+        a = np.c_[g, np.ones(len(g))] @ out[1].T
+        b = np.c_[g, np.ones(len(g))] @ H1.T
+        return np.linalg.norm(a[:, :2] / a[:, 2:] - b[:, :2] / b[:, 2:], axis=1).mean()
+
+    with_sizes, without = error(size), error(None)
+    assert with_sizes < 0.7 * without, (with_sizes, without)
