@@ -76,6 +76,24 @@ def test_shuffled_order_gives_same_panorama(rotating_set):
     assert np.array_equal(a.image, b.image)
 
 
+@pytest.mark.parametrize("perm_seed", [0, 1, 2])
+def test_accuracy_does_not_depend_on_the_processing_order(rotating_set, monkeypatch, perm_seed):
+    """The canonical order makes results reproducible; it must not be what makes them right.
+    Any processing order (pair directions, sampling, ties) has to give a correct panorama."""
+    from stitcher import pipeline
+
+    def permuted(imgs, pool):
+        order = list(range(len(imgs)))
+        random.Random(perm_seed).shuffle(order)
+        return order
+
+    monkeypatch.setattr(pipeline, "_canonical_order", permuted)
+    d, truth = rotating_set
+    files = sorted(d.glob("*.png"))
+    rep = report(stitch(files), None, files)
+    assert len(_check_against_truth(rep, truth, tol=0.5)) == 4
+
+
 def test_planar_set_matches_ground_truth(tmp_path):
     truth = render_planar(tmp_path, PlanarSpec(views=3, distractor=True, seed=5))
     files = sorted(tmp_path.glob("*.png"))
