@@ -368,23 +368,39 @@ def refine_jointly(
     scale = 0.5 * (_area_scale(G0[pa_idx], Xa) * T_scale[ia] ** 2
                    + _area_scale(G0[pb_idx], Xb) * T_scale[ib] ** 2) / (s_ref * s_ref)
     wgt = (1.0 / (s_ref * np.sqrt(np.maximum(scale, 1e-12))))[:, None]
-    col_of = np.array([col.get(m, -1) for m in members], np.int64)  # -1: the fixed reference
-    rows = np.arange(2 * M).reshape(M, 2)
+    # correspondences are stacked edge by edge: edge k owns rows bounds[k]:bounds[k + 1]
+    bounds = np.cumsum([0] + [len(e.pairs) for e in edges])
+    edge_cols = [(col.get(e.i, -1), col.get(e.j, -1)) for e in edges]  # -1: the fixed reference
 
-    def residual(Gd: dict[int, np.ndarray], want_jac: bool, w: np.ndarray):
+    def residual(Gd: dict[int, np.ndarray], w: np.ndarray):
+        """Weighted residuals (M, 2) and, per correspondence, their derivatives by the 8
+        parameters of image a and of image b (M, 2, 8) each."""
         Garr = np.stack([Gd[m] for m in members])
         ua, Ja = _proj_and_jac(Garr[pa_idx], Xa)
         ub, Jb = _proj_and_jac(Garr[pb_idx], Xb)
-        r = ((ua - ub) * w).ravel()
-        if not want_jac:
-            return r, None
-        J = np.zeros((2 * M, P))
-        for pidx, Jx, sign in ((pa_idx, Ja, 1.0), (pb_idx, Jb, -1.0)):
-            c0 = col_of[pidx]
-            f = c0 >= 0
-            cols = c0[f][:, None, None] + np.arange(8)[None, None, :]
-            J[rows[f][:, :, None], cols] += sign * Jx[f] * w[f][:, :, None]
-        return r, J
+        return (ua - ub) * w, Ja * w[:, :, None], -Jb * w[:, :, None]
+
+    def normal_equations(r: np.ndarray, Ja: np.ndarray, Jb: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """JᵀJ (P, P) and Jᵀr (P,) assembled from 8 × 8 blocks, one loop step per edge: the
+        full Jacobian (2M × P, mostly zeros) is never formed."""
+        JtJ = np.zeros((P, P))
+        g = np.zeros(P)
+        for k, (ca, cb) in enumerate(edge_cols):
+            s0, s1 = bounds[k], bounds[k + 1]
+            A = Ja[s0:s1].reshape(-1, 8)
+            B = Jb[s0:s1].reshape(-1, 8)
+            rr = r[s0:s1].ravel()
+            if ca >= 0:
+                JtJ[ca : ca + 8, ca : ca + 8] += A.T @ A
+                g[ca : ca + 8] += A.T @ rr
+            if cb >= 0:
+                JtJ[cb : cb + 8, cb : cb + 8] += B.T @ B
+                g[cb : cb + 8] += B.T @ rr
+            if ca >= 0 and cb >= 0:
+                AB = A.T @ B
+                JtJ[ca : ca + 8, cb : cb + 8] += AB
+                JtJ[cb : cb + 8, ca : ca + 8] += AB.T
+        return JtJ, g
 
     def unpack(x: np.ndarray) -> dict[int, np.ndarray]:
         out = {reference: G[reference]}
@@ -393,25 +409,25 @@ def refine_jointly(
         return out
 
     def levenberg_marquardt(x: np.ndarray, w: np.ndarray) -> np.ndarray:
-        r, J = residual(unpack(x), True, w)
-        cost = float(r @ r)
+        r, Ja, Jb = residual(unpack(x), w)
+        cost = float(np.vdot(r, r))
         lam = 1e-4
         for _ in range(iterations):
             if P == 0:
                 break
-            JtJ = J.T @ J
-            g = J.T @ r
+            JtJ, g = normal_equations(r, Ja, Jb)
             try:
                 step = np.linalg.solve(JtJ + lam * np.diag(np.maximum(np.diag(JtJ), 1e-12)), -g)
             except np.linalg.LinAlgError:
                 lam *= 10
                 continue
             with np.errstate(all="ignore"):
-                r_new, J_new = residual(unpack(x + step), True, w)
-            c_new = float(r_new @ r_new)
+                r_new, Ja_new, Jb_new = residual(unpack(x + step), w)
+            c_new = float(np.vdot(r_new, r_new))
             if np.isfinite(c_new) and c_new < cost:
-                done = (cost - c_new) < 1e-10 * cost
-                x, r, J, cost = x + step, r_new, J_new, c_new
+                # 1e-8 of the cost: the maps then move by far less than 0.01 px
+                done = (cost - c_new) < 1e-8 * cost
+                x, r, Ja, Jb, cost = x + step, r_new, Ja_new, Jb_new, c_new
                 lam = max(lam / 10, 1e-12)
                 if done:
                     break
@@ -423,8 +439,8 @@ def refine_jointly(
 
     def pixel_errors(x: np.ndarray) -> np.ndarray:
         """Per-correspondence residual length (M,), in pixels of the images themselves."""
-        r, _ = residual(unpack(x), False, wgt)
-        return np.hypot(r[0::2], r[1::2])
+        r = residual(unpack(x), wgt)[0]
+        return np.hypot(r[:, 0], r[:, 1])
 
     x = np.concatenate([G[m].ravel()[:8] for m in free]) if free else np.zeros(0)
     x = levenberg_marquardt(x, wgt)
