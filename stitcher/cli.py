@@ -91,7 +91,7 @@ def _cmd_stitch(args) -> int:
 
             if bar is not None:
                 bar.close()
-            bar = state["bar"] = tqdm(total=total, desc=stage, file=sys.stderr, unit="img" if stage != "matching" else "pair",
+            bar = state["bar"] = tqdm(total=total, desc=stage, file=sys.stderr, unit="pair" if stage in ("matching", "verifying") else "img",
                                       leave=False, dynamic_ncols=True)
             state["stage"] = stage
         bar.n = done

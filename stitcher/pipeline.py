@@ -25,7 +25,8 @@ from .config import StitchConfig
 from .errors import CanvasTooLargeError, InputError, RegistrationError
 from .features import detect, to_gray8
 from .io import Image, as_image
-from .registration import align_component, candidate_pairs, components, match_pair
+from .matching import putative
+from .registration import align_component, candidate_pairs, components, pair_geometry
 from .types import Alignment, Panorama, PairGeometry
 from .warping import fit_on_plane, plan_canvas
 
@@ -107,26 +108,33 @@ def stitch(
 
         cands = candidate_pairs(feats, cfg.candidate_pairs, cfg.seed)  # one big product: all BLAS threads
         with _one_blas_thread_each(workers):
-            pairs: list[PairGeometry] = _ordered(pool, [
-                (lambda i=i, j=j: match_pair(feats[i], feats[j], imgs[i].shape, cfg)) for i, j in cands
+            putatives = _ordered(pool, [
+                (lambda i=i, j=j: putative(feats[i], feats[j], ratio=cfg.ratio)) for i, j in cands
             ], "matching", report_progress)
+        # Pair geometry is many small NumPy calls that hold the GIL: on 2 cores two threads ran
+        # it slower than one (0.30-0.42 s vs 0.24 s on halfdome), while putative matching (BLAS,
+        # long reductions: GIL released) ran 1.8x faster on two.  So only the latter is threaded.
+        pairs: list[PairGeometry] = []
+        for (i, j), m in zip(cands, putatives):
+            pairs.append(pair_geometry(feats[i], feats[j], m, imgs[i].shape, cfg))
+            report_progress("verifying", len(pairs), len(cands))
         lap("matching")
 
-    shapes = {k: im.shape for k, im in enumerate(imgs)}
-    by_index = dict(enumerate(feats))
-    groups = [g for g in components(len(imgs), pairs) if len(g) > 1]
-    if not groups:
-        raise RegistrationError(_no_pair_message(imgs, pairs, cfg))
-    alignments = [align_component(g, pairs, by_index, shapes, cfg.max_stretch) for g in groups]
-    main = alignments[0]
-    excluded = _exclusions(imgs, pairs, main, alignments)
-    lap("alignment")
+        shapes = {k: im.shape for k, im in enumerate(imgs)}
+        by_index = dict(enumerate(feats))
+        groups = [g for g in components(len(imgs), pairs) if len(g) > 1]
+        if not groups:
+            raise RegistrationError(_no_pair_message(imgs, pairs, cfg))
+        alignments = [align_component(g, pairs, by_index, shapes, cfg.max_stretch) for g in groups]
+        main = alignments[0]
+        excluded = _exclusions(imgs, pairs, main, alignments)
+        lap("alignment")
 
-    labels = {k: im.label for k, im in enumerate(imgs)}
-    rendered = _fit_flat(main, shapes, labels, cfg, excluded)
-    canvas = plan_canvas(rendered.homographies, shapes, labels, cfg.max_canvas_megapix)
-    image, mask = _render(imgs, rendered, canvas, cfg.alpha, report_progress)
-    lap("blending")
+        labels = {k: im.label for k, im in enumerate(imgs)}
+        rendered = _fit_flat(main, shapes, labels, cfg, excluded)
+        canvas = plan_canvas(rendered.homographies, shapes, labels, cfg.max_canvas_megapix)
+        image, mask = _render(imgs, rendered, canvas, cfg.alpha, pool, report_progress)
+        lap("blending")
 
     return _to_caller_order(Panorama(
         image=image,
@@ -308,40 +316,18 @@ def _output_format(imgs: list[Image]) -> tuple[int, np.dtype, float]:
     return (3 if colour else 1), np.dtype(np.uint8), 255.0
 
 
-def _as_float(im: Image, channels: int, white: float) -> tuple[np.ndarray, np.ndarray | None]:
-    """Pixels as float32 (h, w, channels) in the output's range, and the alpha validity mask."""
-    a = im.pixels
-    valid = None
-    if a.ndim == 3 and a.shape[2] == 4:
-        valid = a[..., 3] > 0
-        a = a[..., :3]
-    scale = white / {np.dtype(np.uint8): 255.0, np.dtype(np.uint16): 65535.0}.get(a.dtype, white)
-    f = a.astype(np.float32) * np.float32(scale)
-    if f.ndim == 2:
-        f = f[..., None]
-    if f.shape[2] != channels:
-        f = np.repeat(f, channels, axis=2) if channels == 3 else f.mean(axis=2, keepdims=True)
-    return f, valid
-
-
-def _render(imgs, alignment: Alignment, canvas, alpha: bool, report_progress: Progress):
+def _render(imgs, alignment: Alignment, canvas, alpha: bool, pool: ThreadPoolExecutor, report_progress: Progress):
     channels, dtype, white = _output_format(imgs)
-    blender = FeatherBlender(canvas, channels)
+    blender = FeatherBlender(canvas, channels, dtype, white, alpha)
     T = canvas.to_canvas()
-    members = alignment.members
-    for done, k in enumerate(members, 1):
-        pix, valid = _as_float(imgs[k], channels, white)
-        blender.feed(pix, valid, T @ alignment.homographies[k])
-        report_progress("blending", done, len(members))
-    out, mask = blender.blend()
-    if dtype != np.float32:
-        np.clip(out, 0, white, out=out)  # in place: the canvas can be hundreds of megabytes
-        np.rint(out, out=out)
-        out = out.astype(dtype)
-    if alpha:
-        a = (mask * (white if dtype != np.float32 else 1.0)).astype(dtype)[..., None]
-        out = np.concatenate([out, a], axis=2)
-    elif channels == 1:
+    for k in alignment.members:
+        blender.feed(imgs[k].pixels, T @ alignment.homographies[k])
+
+    def run(render_strip, strips):  # strips cover disjoint rows: threads cannot collide
+        _ordered(pool, [(lambda r=r: render_strip(*r)) for r in strips], "blending", report_progress)
+
+    out, mask = blender.blend(run)
+    if channels == 1 and not alpha:
         out = out[..., 0]
     return out, mask
 

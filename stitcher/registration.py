@@ -146,11 +146,6 @@ def pair_geometry(fi: Features, fj: Features, matches: Matches, shape_i: tuple[i
     return PairGeometry(i, j, H, pairs, n_put, tuple(rounds), True)
 
 
-def match_pair(fi: Features, fj: Features, shape_i: tuple[int, int], config: StitchConfig) -> PairGeometry:
-    """Putative matching followed by :func:`pair_geometry`."""
-    return pair_geometry(fi, fj, putative(fi, fj, ratio=config.ratio), shape_i, config)
-
-
 # --------------------------------------------------------------------------------------------
 # Match graph
 # --------------------------------------------------------------------------------------------

@@ -1,4 +1,4 @@
-"""Projection onto the reference plane: canvas from warped outlines, remap maps, memory estimate.
+"""Projection onto the reference plane: canvas from warped outlines, and remap maps.
 
 Coordinates are full-resolution pixels (x, y) with pixel centres at integers.  The canvas is a
 window of the reference image's pixel plane: canvas pixel (c, r) is reference point
@@ -13,7 +13,7 @@ import numpy as np
 
 from .errors import CanvasTooLargeError
 
-__all__ = ["Canvas", "outline", "plan_canvas", "bbox_on_canvas", "remap_maps", "canvas_bytes"]
+__all__ = ["Canvas", "outline", "plan_canvas", "bbox_on_canvas", "remap_maps"]
 
 
 @dataclass(frozen=True)
@@ -47,11 +47,6 @@ def outline(shape: tuple[int, int], per_edge: int = 16) -> np.ndarray:
 def _project(H: np.ndarray, pts: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     q = np.c_[pts, np.ones(len(pts))] @ H.T
     return q[:, :2] / np.where(q[:, 2:] == 0, np.nan, q[:, 2:]), q[:, 2]
-
-
-def canvas_bytes(canvas: Canvas, channels: int) -> int:
-    """Memory the feather blender needs for the canvas: float32 colour sums plus weights."""
-    return canvas.width * canvas.height * 4 * (channels + 1)
 
 
 def plane_stretch(H: np.ndarray, shape: tuple[int, int]) -> float:
