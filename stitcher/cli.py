@@ -20,6 +20,9 @@ from .io import publish
 __all__ = ["main", "build_parser"]
 
 
+#: What each progress stage counts.
+_UNITS = {"matching": "pair", "verifying": "pair", "blending": "strip"}
+
 def _add_stitch(sub) -> None:
     from .config import StitchConfig
     from .features import DETECTORS
@@ -91,7 +94,7 @@ def _cmd_stitch(args) -> int:
 
             if bar is not None:
                 bar.close()
-            bar = state["bar"] = tqdm(total=total, desc=stage, file=sys.stderr, unit="pair" if stage in ("matching", "verifying") else "img",
+            bar = state["bar"] = tqdm(total=total, desc=stage, file=sys.stderr, unit=_UNITS.get(stage, "img"),
                                       leave=False, dynamic_ncols=True)
             state["stage"] = stage
         bar.n = done
