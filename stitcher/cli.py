@@ -23,6 +23,7 @@ __all__ = ["main", "build_parser"]
 #: What each progress stage counts.
 _UNITS = {"matching": "pair", "verifying": "pair", "blending": "strip"}
 
+
 def _add_stitch(sub) -> None:
     from .config import StitchConfig
     from .features import DETECTORS

@@ -17,6 +17,7 @@ from concurrent.futures import ThreadPoolExecutor, as_completed
 from dataclasses import replace
 from pathlib import Path
 
+import cv2
 import numpy as np
 from threadpoolctl import threadpool_limits
 
@@ -98,7 +99,7 @@ def stitch(
         fmasks = [given_masks[p] for p in order]
         lap("read")
 
-        with _one_blas_thread_each(workers):
+        with _pool_threads_only(workers):
             feats = _ordered(pool, [
                 (lambda k=k, im=im: detect(im.pixels, k, detector=cfg.detector, work_megapix=cfg.work_megapix,
                                            mask=fmasks[k], max_features=cfg.max_features))
@@ -107,7 +108,7 @@ def stitch(
         lap("features")
 
         cands = candidate_pairs(feats, cfg.candidate_pairs, cfg.seed)  # one big product: all BLAS threads
-        with _one_blas_thread_each(workers):
+        with _pool_threads_only(workers):
             putatives = _ordered(pool, [
                 (lambda i=i, j=j: putative(feats[i], feats[j], ratio=cfg.ratio)) for i, j in cands
             ], "matching", report_progress)
@@ -133,7 +134,8 @@ def stitch(
         labels = {k: im.label for k, im in enumerate(imgs)}
         rendered = _fit_flat(main, shapes, labels, cfg, excluded)
         canvas = plan_canvas(rendered.homographies, shapes, labels, cfg.max_canvas_megapix)
-        image, mask = _render(imgs, rendered, canvas, cfg.alpha, pool, report_progress)
+        with _pool_threads_only(workers):
+            image, mask = _render(imgs, rendered, canvas, cfg.alpha, pool, report_progress)
         lap("blending")
 
     return _to_caller_order(Panorama(
@@ -153,17 +155,27 @@ def stitch(
 # --------------------------------------------------------------------------------------------
 # Helpers of stitch()
 # --------------------------------------------------------------------------------------------
-def _one_blas_thread_each(workers: int):
-    """While our own threads run tasks in parallel, let each task's BLAS calls use one thread.
+@contextlib.contextmanager
+def _pool_threads_only(workers: int):
+    """While our pool runs tasks in parallel, let each task's BLAS and OpenCV calls run in its
+    own thread, without their own worker threads.
 
-    Otherwise every pool thread starts its own full set of BLAS threads (2 pool threads × 2 BLAS
-    threads on 2 cores), and the oversubscription made the matching stage of a 14-image set
-    about 40 % slower (1.07 s → 0.72 s on adobe_halfdome, 2 cores).  The limit is process-wide
-    while it holds and is restored afterwards.
+    Otherwise every pool thread starts a full set of BLAS and OpenCV threads on the same cores.
+    Measured on 2 cores (adobe_halfdome): the matching stage 1.07 s → 0.72 s with one BLAS thread
+    each, the 14 SIFT detections 1.30–1.60 s → 1.07–1.09 s with OpenCV's threading off
+    (``cv2.setNumThreads(0)``), the strip blending 0.23 s → 0.19 s.  Both settings are
+    process-wide while they hold and are restored afterwards.
     """
     if workers <= 1:
-        return contextlib.nullcontext()
-    return threadpool_limits(limits=1, user_api="blas")
+        yield
+        return
+    cv_threads = cv2.getNumThreads()
+    cv2.setNumThreads(0)
+    try:
+        with threadpool_limits(limits=1, user_api="blas"):
+            yield
+    finally:
+        cv2.setNumThreads(cv_threads)
 
 
 def _canonical_order(imgs: list[Image], pool: ThreadPoolExecutor) -> list[int]:

@@ -133,3 +133,18 @@ def test_nothing_fits_on_the_plane_is_a_clean_error(rotating_set):
     d, _ = rotating_set
     with pytest.raises(CanvasTooLargeError, match="too far from the reference"):
         stitch(sorted(d.glob("*.png")), StitchConfig(max_stretch=1.0))
+
+
+def test_thread_settings_are_restored(rotating_set):
+    """stitch() runs BLAS and OpenCV single-threaded inside its own pool threads; the caller's
+    settings come back afterwards."""
+    import cv2
+    from threadpoolctl import threadpool_info
+
+    d, _ = rotating_set
+    before_cv = cv2.getNumThreads()
+    before_blas = [i["num_threads"] for i in threadpool_info() if i["user_api"] == "blas"]
+    from stitcher import StitchConfig
+    stitch(sorted(d.glob("*.png")), StitchConfig(threads=2))
+    assert cv2.getNumThreads() == before_cv
+    assert [i["num_threads"] for i in threadpool_info() if i["user_api"] == "blas"] == before_blas
