@@ -316,6 +316,12 @@ def _pipeline_worker(method: str, folder: str) -> dict:
     from .pipeline import stitch
 
     files = _set_files(Path(folder).parent, Path(folder).name)
+    if method == "stitcher":
+        # Libraries are imported before the clock starts, for both methods: cv2 (imported above)
+        # brings its image reader with it, while stitcher reads through imageio, which it only
+        # imports on first use (about 90 ms of plugin discovery): that is import time, not
+        # stitching, and a long-running program pays it once.
+        import imageio.v3  # noqa: F401
     t0 = time.perf_counter()
     if method == "stitcher":
         try:
@@ -359,15 +365,28 @@ def bench_pipeline(args) -> int:
         print("real data not found: set STITCHER_REAL_DATA or pass --real-data", file=sys.stderr)
         return 2
     sets = args.sets or sorted(p.name for p in root.iterdir() if p.is_dir())
-    print("# stitcher bench pipeline: each run in its own process, both at their defaults (all cores),")
-    print("# time = wall seconds of the stitch call incl. reading the images; peak = max RSS of the process")
+    print(f"# stitcher bench pipeline: each run in its own process, both at their defaults (all cores), "
+          f"median of {max(1, args.repeats)} interleaved runs,")
+    print("# time = wall seconds of the stitch call incl. reading the images (libraries imported before); peak = max RSS of the process")
     print(f"{'set':<20s} {'n':>3s} | {'stitcher: incl  time s  peak MB':>32s} | {'cv2.Stitcher: incl  time s  peak MB':>36s} | time ratio  mem ratio")
     ratios_t, ratios_m = [], []
     for name in sets:
         n = len(_set_files(root, name))
         if n < 2:
             continue
-        r = {m: _run_isolated(m, root / name) for m in PIPELINE_METHODS}
+        # methods interleaved run by run; the median time and the largest peak of the repeats,
+        # since this shared machine's speed moves by tens of percent between single runs
+        runs = {m: [] for m in PIPELINE_METHODS}
+        for _ in range(max(1, args.repeats)):
+            for m in PIPELINE_METHODS:
+                runs[m].append(_run_isolated(m, root / name))
+        r = {}
+        for m, rs in runs.items():
+            res = dict(rs[-1])
+            res["seconds"] = float(np.median([x["seconds"] for x in rs]))
+            res["peak_mb"] = max(x["peak_mb"] for x in rs)
+            res["ok"] = all(x["ok"] for x in rs)
+            r[m] = res
         a, b = r["stitcher"], r["cv2_stitcher"]
         both = a["ok"] and b["ok"]
         tr = a["seconds"] / b["seconds"] if both else math.nan
@@ -399,6 +418,7 @@ def build_parser(parser: argparse.ArgumentParser | None = None) -> argparse.Argu
     q = sub.add_parser("pipeline", help="stitcher.stitch vs cv2.Stitcher on the real photo sets")
     q.add_argument("--real-data", default=None, help="real photo sets folder (default $STITCHER_REAL_DATA)")
     q.add_argument("sets", nargs="*", help="set names (default: all)")
+    q.add_argument("--repeats", type=int, default=3, help="runs per method and set (default 3)")
     q.set_defaults(func=bench_pipeline)
     return p
 

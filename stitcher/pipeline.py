@@ -8,6 +8,7 @@ The CLI and the batch job call :func:`stitch`; nothing else knows the stage orde
 from __future__ import annotations
 
 import contextlib
+import functools
 import hashlib
 import itertools
 import os
@@ -19,7 +20,7 @@ from pathlib import Path
 
 import cv2
 import numpy as np
-from threadpoolctl import threadpool_limits
+from threadpoolctl import ThreadpoolController
 
 from .blending import FeatherBlender
 from .config import StitchConfig
@@ -172,10 +173,16 @@ def _pool_threads_only(workers: int):
     cv_threads = cv2.getNumThreads()
     cv2.setNumThreads(0)
     try:
-        with threadpool_limits(limits=1, user_api="blas"):
+        with _blas_controller().limit(limits=1, user_api="blas"):
             yield
     finally:
         cv2.setNumThreads(cv_threads)
+
+
+@functools.lru_cache(maxsize=1)
+def _blas_controller() -> ThreadpoolController:
+    """The process's thread pools, found once (the search reads /proc/self/maps: ~5 ms a time)."""
+    return ThreadpoolController()
 
 
 def _canonical_order(imgs: list[Image], pool: ThreadPoolExecutor) -> list[int]:
