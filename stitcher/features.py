@@ -28,21 +28,27 @@ def _akaze():
 
 
 def to_gray8(image: np.ndarray) -> np.ndarray:
-    """(H, W[, C]) image of any supported dtype → (H, W) uint8 for the detectors."""
+    """(H, W[, C]) image of any supported dtype → (H, W) uint8 for the detectors.
+
+    Colour is reduced to luma (0.299 R + 0.587 G + 0.114 B) in the image's own dtype and only
+    then scaled to 8 bits: uint16 by its top byte, float by ×255 when its values lie in [0, 1]
+    (else taken as 0–255).  An alpha channel is ignored.
+    """
     img = np.asarray(image)
     if img.ndim == 3:
         if img.shape[2] == 4:
             img = img[..., :3]
-        if img.shape[2] == 3:
-            img = img.astype(np.float32) @ np.array([0.299, 0.587, 0.114], np.float32)
-        else:
+        if img.shape[2] == 1:
             img = img[..., 0]
+    if img.dtype not in (np.uint8, np.uint16):
+        img = img.astype(np.float32)
+    if img.ndim == 3:
+        img = cv2.cvtColor(np.ascontiguousarray(img), cv2.COLOR_RGB2GRAY)
     if img.dtype == np.uint8:
         return img
     if img.dtype == np.uint16:
         return (img >> 8).astype(np.uint8)
-    img = img.astype(np.float32)
-    if np.issubdtype(np.asarray(image).dtype, np.floating) and img.max(initial=0) <= 1.0:
+    if img.max(initial=0) <= 1.0:
         img = img * 255.0
     return np.clip(img + 0.5, 0, 255).astype(np.uint8)
 

@@ -28,7 +28,7 @@ from .errors import CanvasTooLargeError, InputError, RegistrationError
 from .features import detect, to_gray8
 from .io import Image, as_image
 from .matching import putative
-from .registration import align_component, candidate_pairs, components, pair_geometry
+from .registration import align_component, candidate_pairs, components, inconsistent_pair, pair_geometry
 from .types import Alignment, Panorama, PairGeometry
 from .warping import fit_on_plane, plan_canvas
 
@@ -127,7 +127,7 @@ def stitch(
         groups = [g for g in components(len(imgs), pairs) if len(g) > 1]
         if not groups:
             raise RegistrationError(_no_pair_message(imgs, pairs, cfg))
-        alignments = [align_component(g, pairs, by_index, shapes, cfg.max_stretch) for g in groups]
+        alignments, pairs = _align(groups, pairs, by_index, shapes, cfg)
         main = alignments[0]
         excluded = _exclusions(imgs, pairs, main, alignments)
         lap("alignment")
@@ -183,6 +183,25 @@ def _pool_threads_only(workers: int):
 def _blas_controller() -> ThreadpoolController:
     """The process's thread pools, found once (the search reads /proc/self/maps: ~5 ms a time)."""
     return ThreadpoolController()
+
+
+#: Rounds of "align, then drop the pair that most contradicts the result" (see inconsistent_pair).
+_MAX_REJECTIONS = 3
+
+
+def _align(groups, pairs: list[PairGeometry], features, shapes, cfg: StitchConfig):
+    """Global alignment of every group; a verified pair that contradicts its panorama's maps is
+    marked unverified (with the reason) and the group aligned again without it, one pair a round:
+    a wrong pair drags the maps of its neighbours, so after removing the worst the others are
+    judged afresh."""
+    for _ in range(_MAX_REJECTIONS + 1):
+        alignments = [align_component(g, pairs, features, shapes, cfg.max_stretch) for g in groups]
+        bad = [b for a in alignments if (b := inconsistent_pair(a, pairs, features, shapes, cfg.max_stretch))]
+        if not bad:
+            break
+        why = {(p.i, p.j): reason for p, reason in bad}
+        pairs = [replace(p, verified=False, reason=why[(p.i, p.j)]) if (p.i, p.j) in why else p for p in pairs]
+    return alignments, pairs
 
 
 def _canonical_order(imgs: list[Image], pool: ThreadPoolExecutor) -> list[int]:

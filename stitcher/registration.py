@@ -18,7 +18,7 @@ from .ransac import find_homography, refit_homography
 from .types import Alignment, Features, Matches, PairGeometry
 from .warping import fit_on_plane, plane_stretch
 
-__all__ = ["candidate_pairs", "pair_geometry", "components", "align_component"]
+__all__ = ["candidate_pairs", "pair_geometry", "components", "align_component", "inconsistent_pair"]
 
 
 # --------------------------------------------------------------------------------------------
@@ -461,6 +461,61 @@ def refine_jointly(
         out[m] = H / H[2, 2]
     rms = float(np.sqrt(cost / max(M, 1)))
     return out, rms
+
+
+#: A verified pair contradicts its panorama when, under the jointly refined maps, its inliers lie
+#: more than this far (median, pixels of image j) from their partners and more than
+#: _INCONSISTENT_RATIO times the typical pair's median.  Correct pairs on the real sets stay
+#: below 4.1 px (lens distortion, boat); a chance consensus on repeated texture was 980 px off.
+_INCONSISTENT_PX = 10.0
+_INCONSISTENT_RATIO = 5.0
+
+
+def inconsistent_pair(
+    alignment: Alignment,
+    pairs: list[PairGeometry],
+    features: dict[int, Features],
+    shapes: dict[int, tuple[int, int]],
+    max_stretch: float = float("inf"),
+) -> tuple[PairGeometry, str] | None:
+    """The verified pair that most clearly contradicts the panorama's maps, with the reason; None
+    when every pair agrees.
+
+    Pair verification looks at one pair alone, and repeated texture can give two images that do
+    not overlap a consensus that passes it.  Loops in the match graph expose such a pair: the maps
+    fitted to all pairs put its inliers far from their partners.  Only pairs among the images the
+    joint refinement held are judged (the others keep chained maps), and a pair whose removal
+    would split the panorama is never named (a bridge always agrees with the maps anyway).
+    """
+    a = alignment
+    near, _ = fit_on_plane(a.homographies, shapes, max_stretch)
+    edges = [p for p in pairs if p.verified and p.i in near and p.j in near]
+    if len(edges) < 3:  # no loop, nothing can contradict
+        return None
+    med = np.empty(len(edges))
+    for k, e in enumerate(edges):
+        pa = features[e.i].keypoints[e.pairs[:, 0]]
+        pb = features[e.j].keypoints[e.pairs[:, 1]]
+        with np.errstate(all="ignore"):
+            q = np.c_[pa, np.ones(len(pa))] @ (np.linalg.inv(a.homographies[e.j]) @ a.homographies[e.i]).T
+            r = np.hypot(q[:, 0] / q[:, 2] - pb[:, 0], q[:, 1] / q[:, 2] - pb[:, 1])
+        med[k] = np.median(np.where(np.isfinite(r), r, np.inf))
+    typical = float(np.median(med))
+    limit = max(_INCONSISTENT_PX, _INCONSISTENT_RATIO * typical)
+    members = tuple(sorted(near))
+    for k in np.argsort(-med, kind="stable"):
+        if not med[k] > limit:
+            return None
+        rest = [e for n, e in enumerate(edges) if n != k]
+        if not any(set(members) <= set(g) for g in components(max(members) + 1, rest)):
+            continue  # a bridge: without it the panorama would fall apart
+        e = edges[k]
+        return e, (
+            f"inconsistent with the panorama: under the maps fitted to all pairs its {e.inliers} inliers lie "
+            f"{med[k]:.0f} px (median) from their partners, against {typical:.1f} px for a typical pair "
+            "(a chance match, e.g. on repeated texture)"
+        )
+    return None
 
 
 def align_component(

@@ -148,3 +148,41 @@ def test_thread_settings_are_restored(rotating_set):
     stitch(sorted(d.glob("*.png")), StitchConfig(threads=2))
     assert cv2.getNumThreads() == before_cv
     assert [i["num_threads"] for i in threadpool_info() if i["user_api"] == "blas"] == before_blas
+
+
+def _errors_vs_truth(pano, names, truth):
+    Ht = {k: np.array(v["homography_to_reference"]) for k, v in truth["images"].items()}
+    ref = names[pano.alignment.reference]
+    w, h = truth["size"]
+    return {n: grid_distance(pano.alignment.homographies[k], np.linalg.inv(Ht[ref]) @ Ht[n], w, h)
+            for k, n in enumerate(names) if n in Ht and k in pano.alignment.homographies}
+
+
+def test_16_bit_colour_input_registers_and_stays_16_bit(rotating_set):
+    """uint16 RGB arrays: the detectors see luma scaled to 8 bits (not values clipped at 255)."""
+    from stitcher.io import read_image
+
+    d, truth = rotating_set
+    files = sorted(d.glob("*.png"))
+    names = [f.name for f in files]
+    pano = stitch([read_image(f).pixels.astype(np.uint16) * 257 for f in files])
+    assert pano.image.dtype == np.uint16 and pano.image.max() > 255
+    errors = _errors_vs_truth(pano, names, truth)
+    assert len(errors) == 4 and max(errors.values()) < 0.5, errors
+
+
+def test_a_chance_pair_contradicting_the_loops_is_rejected(rotating_set):
+    """With every other view grey, two views 54° apart (2° of overlap) find a 30-of-65 consensus
+    on repeated texture that passes pair verification; the loops of the match graph expose it,
+    it is reported as inconsistent, and the panorama is aligned without it (it was 208 px off)."""
+    from stitcher.io import read_image
+
+    d, truth = rotating_set
+    files = sorted(d.glob("*.png"))
+    names = [f.name for f in files]
+    px = [read_image(f).pixels for f in files]
+    pano = stitch([p if k % 2 else p.mean(axis=2).astype(np.uint8) for k, p in enumerate(px)])
+    errors = _errors_vs_truth(pano, names, truth)
+    assert len(errors) == 4 and max(errors.values()) < 1.5, errors
+    rejected = [p for p in pano.pairs if "inconsistent with the panorama" in p.reason]
+    assert all(not p.verified for p in rejected)

@@ -134,3 +134,72 @@ def test_joint_refinement_weights_correspondences_by_keypoint_size():
 
     with_sizes, without = error(size), error(None)
     assert with_sizes < 0.7 * without, (with_sizes, without)
+
+
+def _loop_scene(rng, bad_offset=300.0, extra_bridge=False):
+    """Four images around a loop 0-1-2-3-0 plus the chord 0-2, with exact inliers; the chord's
+    partners in image 2 are moved by ``bad_offset`` px (a chance consensus)."""
+    from stitcher.types import Alignment
+
+    shape = (480, 640)
+    H = {k: _shift_h(60.0 * k, 10.0 * k) for k in range(4)}  # image k → reference
+    feats, edges = {}, []
+    pts = {k: [] for k in H}
+
+    def add(i, j, n, offset=0.0):
+        X = rng.uniform(0, 1, (n, 2)) * [639, 479]  # in image i
+        Y = _apply(np.linalg.inv(H[j]) @ H[i], X) + [offset, 0.0]
+        a0, b0 = len(pts[i]), len(pts[j])
+        pts[i].extend(X)
+        pts[j].extend(Y)
+        idx = np.arange(n)
+        edges.append(PairGeometry(i, j, np.linalg.inv(H[j]) @ H[i], np.stack([a0 + idx, b0 + idx], 1), n, (n,), True))
+
+    for i, j in ((0, 1), (1, 2), (2, 3), (0, 3)):
+        add(i, j, 200)
+    add(0, 2, 40, bad_offset)
+    if extra_bridge:
+        H[4] = _shift_h(300.0, 0.0)
+        pts[4] = []
+        add(3, 4, 60)
+    for k in pts:
+        feats[k] = Features(k, np.array(pts[k]).reshape(-1, 2), np.zeros((len(pts[k]), 1), np.float32))
+    shapes = {k: shape for k in H}
+    return Alignment(0, tuple(sorted(H)), dict(H)), edges, feats, shapes
+
+
+def _shift_h(dx, dy):
+    return np.array([[1.0, 0, dx], [0, 1.0, dy], [0, 0, 1]])
+
+
+def _apply(H, X):
+    q = np.c_[X, np.ones(len(X))] @ H.T
+    return q[:, :2] / q[:, 2:]
+
+
+def test_inconsistent_pair_names_the_pair_that_contradicts_the_loop():
+    from stitcher.registration import inconsistent_pair
+
+    rng = np.random.default_rng(8)
+    al, edges, feats, shapes = _loop_scene(rng)
+    bad = inconsistent_pair(al, edges, feats, shapes)
+    assert bad is not None and (bad[0].i, bad[0].j) == (0, 2)
+    assert "300 px (median)" in bad[1] and "inconsistent with the panorama" in bad[1]
+    # consistent data: nothing to name
+    al, edges, feats, shapes = _loop_scene(rng, bad_offset=0.0)
+    assert inconsistent_pair(al, edges, feats, shapes) is None
+
+
+def test_inconsistent_pair_never_names_a_bridge():
+    """The only link of image 4 is never dropped, however bad: the panorama would fall apart."""
+    from stitcher.registration import inconsistent_pair
+
+    rng = np.random.default_rng(9)
+    al, edges, feats, shapes = _loop_scene(rng, bad_offset=0.0, extra_bridge=True)
+    e34 = edges[-1]
+    # pretend image 4's map disagrees with its only pair by 200 px
+    H = dict(al.homographies)
+    H[4] = H[4] @ _shift_h(200.0, 0.0)
+    from dataclasses import replace
+    assert inconsistent_pair(replace(al, homographies=H), edges, feats, shapes) is None
+    assert e34.j == 4
