@@ -68,6 +68,10 @@ def _check_pixels(a: np.ndarray, what: str) -> np.ndarray:
     if a.dtype == np.bool_:
         return a.astype(np.uint8) * 255
     if np.issubdtype(a.dtype, np.integer):
+        # other integer types carry no bit depth: values within 0-255 are taken as 8-bit (they
+        # would be nearly black as 16-bit), anything larger as 16-bit
+        if a.size and a.min() >= 0 and a.max() <= 255:
+            return a.astype(np.uint8)
         return np.clip(a, 0, 65535).astype(np.uint16)
     if np.issubdtype(a.dtype, np.floating):
         if not np.isfinite(a).all():

@@ -90,3 +90,14 @@ def test_output_permissions_follow_umask(tmp_path):
     finally:
         os.umask(old)
     assert stat.S_IMODE(p.stat().st_mode) == 0o644
+
+
+def test_other_integer_arrays_get_a_bit_depth():
+    """int32/int64 arrays (e.g. from arithmetic) carry no bit depth: 0-255 is 8-bit, more is 16-bit."""
+    small = np.arange(64 * 48, dtype=np.int64).reshape(48, 64) % 256
+    a = as_image(small, 0).pixels
+    assert a.dtype == np.uint8 and np.array_equal(a, small)
+    big = small.astype(np.int32) * 200
+    b = as_image(big, 0).pixels
+    assert b.dtype == np.uint16 and b.max() == 255 * 200
+    assert as_image(big - 100_000, 0).pixels.max() == 0  # negative values clip to black
