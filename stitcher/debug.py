@@ -45,21 +45,39 @@ def _pair_picture(img_i, img_j, fi: Features, fj: Features, pg) -> np.ndarray:
 
 
 def _graph_picture(pano: Panorama) -> np.ndarray:
+    """Images on a circle; green lines are verified pairs (width ~ inliers), thin red dashes the
+    pairs rejected as inconsistent with the panorama; the reference is blue, excluded images red.
+    Labels sit outside the circle, on the side away from it, so that none is cut off."""
     n = len(pano.names)
-    size = 800
+    size = 1000
     img = np.full((size, size, 3), 255, np.uint8)
     c = size / 2
-    rad = size * 0.38
-    pos = {k: (int(c + rad * math.cos(2 * math.pi * k / n)), int(c + rad * math.sin(2 * math.pi * k / n))) for k in range(n)}
+    rad = size * 0.3
+    ang = {k: 2 * math.pi * k / n - math.pi / 2 for k in range(n)}
+    pos = {k: (int(c + rad * math.cos(ang[k])), int(c + rad * math.sin(ang[k]))) for k in range(n)}
     wmax = max((p.inliers for p in pano.pairs if p.verified), default=1)
     for p in pano.pairs:
         if p.verified:
             cv2.line(img, pos[p.i], pos[p.j], (40, 140, 40), 1 + int(6 * p.inliers / wmax), cv2.LINE_AA)
+        elif "inconsistent" in p.reason:
+            (x0, y0), (x1, y1) = pos[p.i], pos[p.j]
+            for t in np.linspace(0, 1, 24)[::2]:  # dashes
+                u = min(1.0, t + 1 / 23)
+                a0 = (int(x0 + t * (x1 - x0)), int(y0 + t * (y1 - y0)))
+                a1 = (int(x0 + u * (x1 - x0)), int(y0 + u * (y1 - y0)))
+                cv2.line(img, a0, a1, (0, 0, 220), 1, cv2.LINE_AA)
+    font, scale = cv2.FONT_HERSHEY_SIMPLEX, 0.45
     for k in range(n):
         inc = k in pano.alignment.members
         col = (200, 60, 0) if k == pano.alignment.reference else ((60, 60, 60) if inc else (0, 0, 220))
         cv2.circle(img, pos[k], 12, col, -1, cv2.LINE_AA)
-        cv2.putText(img, f"{k} {pano.names[k]}"[:30], (pos[k][0] + 14, pos[k][1] + 5), cv2.FONT_HERSHEY_SIMPLEX, 0.45, col, 1, cv2.LINE_AA)
+        label = f"{k} {pano.names[k]}"[:30]
+        (tw, th), _ = cv2.getTextSize(label, font, scale, 1)
+        lx = c + (rad + 22) * math.cos(ang[k])
+        ly = c + (rad + 22) * math.sin(ang[k])
+        x = int(lx if math.cos(ang[k]) >= 0 else lx - tw)  # right half: text starts at the point
+        y = int(ly + th / 2 + (th if math.sin(ang[k]) > 0.9 else 0))
+        cv2.putText(img, label, (max(2, min(size - tw - 2, x)), y), font, scale, col, 1, cv2.LINE_AA)
     return img
 
 
