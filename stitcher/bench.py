@@ -301,6 +301,33 @@ def bench_ransac(args) -> int:
 # --------------------------------------------------------------------------------------------
 PIPELINE_METHODS = ("stitcher", "cv2_stitcher")
 
+#: The OpenStitching package (``pip install stitching``) as an optional peer.  It needs the
+#: non-headless ``opencv-python``, which cannot share an environment with ours, so it runs in an
+#: interpreter of its own (``--peer-python``), on the same files, at its defaults.
+_STITCHING_WORKER = r"""
+import json, sys, time
+from pathlib import Path
+exts = {".jpg", ".jpeg", ".png", ".tif", ".tiff", ".bmp"}
+files = sorted(str(p) for p in Path(sys.argv[1]).iterdir()
+               if p.suffix.lower() in exts and not p.name.startswith("mask"))
+from stitching import Stitcher
+kept = {}
+_subset = Stitcher.subset
+def subset(self, *a):
+    r = _subset(self, *a)
+    kept["n"] = len(r[0])
+    return r
+Stitcher.subset = subset
+t0 = time.perf_counter()
+try:
+    pano = Stitcher().stitch(files)
+    out = {"included": kept.get("n", len(files)), "ok": True, "size": list(pano.shape[:2])}
+except Exception as exc:
+    out = {"included": 0, "ok": False, "error": f"{type(exc).__name__}: {exc}"[:100]}
+out["seconds"] = time.perf_counter() - t0
+print(json.dumps(out))
+"""
+
 
 def _set_files(root: Path, name: str) -> list[Path]:
     from .io import list_images
@@ -341,12 +368,18 @@ def _pipeline_worker(method: str, folder: str) -> dict:
     return out
 
 
+_PEER_PYTHON: list[str] = []  # the interpreter that has the stitching package, when given
+
+
 def _run_isolated(method: str, folder: Path) -> dict:
     """Run the worker in a fresh process, so peak memory (max RSS) is that run's alone."""
     import json
     import subprocess
 
-    cmd = [sys.executable, "-m", "stitcher.bench", "_pipeline_worker", method, str(folder)]
+    if method == "stitching":
+        cmd = [_PEER_PYTHON[0], "-c", _STITCHING_WORKER, str(folder)]
+    else:
+        cmd = [sys.executable, "-m", "stitcher.bench", "_pipeline_worker", method, str(folder)]
     proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.DEVNULL)
     out_text = proc.stdout.read().decode()
     _, status, usage = os.wait4(proc.pid, 0)
@@ -368,17 +401,24 @@ def bench_pipeline(args) -> int:
     print(f"# stitcher bench pipeline: each run in its own process, both at their defaults (all cores), "
           f"median of {max(1, args.repeats)} interleaved runs,")
     print("# time = wall seconds of the stitch call incl. reading the images (libraries imported before); peak = max RSS of the process")
-    print(f"{'set':<20s} {'n':>3s} | {'stitcher: incl  time s  peak MB':>32s} | {'cv2.Stitcher: incl  time s  peak MB':>36s} | time ratio  mem ratio")
-    ratios_t, ratios_m = [], []
+    methods = list(PIPELINE_METHODS)
+    _PEER_PYTHON[:] = [args.peer_python] if args.peer_python else []
+    header = f"{'set':<20s} {'n':>3s} | {'stitcher: incl  time s  peak MB':>32s} | {'cv2.Stitcher: incl  time s  peak MB':>36s} | time ratio  mem ratio"
+    if _PEER_PYTHON:
+        methods.append("stitching")
+        header += f" | {'stitching: incl  time s  peak MB':>32s} | vs stitching"
+        print(f"# peer: the stitching package at its defaults, run by {args.peer_python}")
+    print(header)
+    ratios_t, ratios_m, ratios_s = [], [], []
     for name in sets:
         n = len(_set_files(root, name))
         if n < 2:
             continue
         # methods interleaved run by run; the median time and the largest peak of the repeats,
         # since this shared machine's speed moves by tens of percent between single runs
-        runs = {m: [] for m in PIPELINE_METHODS}
+        runs = {m: [] for m in methods}
         for _ in range(max(1, args.repeats)):
-            for m in PIPELINE_METHODS:
+            for m in methods:
                 runs[m].append(_run_isolated(m, root / name))
         r = {}
         for m, rs in runs.items():
@@ -398,9 +438,18 @@ def bench_pipeline(args) -> int:
             if not x["ok"]:
                 return f"{'fail':>10s} {x['seconds']:7.1f} {x['peak_mb']:8.0f} ({x.get('error', '')[:24]})"
             return f"{x['included']:>6d}/{n:<3d} {x['seconds']:7.1f} {x['peak_mb']:8.0f}"
-        print(f"{name:<20s} {n:>3d} | {cell(a):>32s} | {cell(b):>36s} | {tr:10.2f} {mr:10.2f}")
+        line = f"{name:<20s} {n:>3d} | {cell(a):>32s} | {cell(b):>36s} | {tr:10.2f} {mr:10.2f}"
+        if "stitching" in r:
+            c = r["stitching"]
+            ok = a["ok"] and c["ok"]
+            line += f" | {cell(c):>32s} | {(a['seconds'] / c['seconds'] if ok else math.nan):10.2f}"
+            if ok:
+                ratios_s.append(a["seconds"] / c["seconds"])
+        print(line)
     if ratios_t:
         print(f"geometric mean over sets both stitched: time ratio {_geo(ratios_t):.2f}, memory ratio {_geo(ratios_m):.2f}")
+    if ratios_s:
+        print(f"geometric mean over sets stitcher and stitching both stitched: time ratio {_geo(ratios_s):.2f}")
     return 0
 
 
@@ -419,6 +468,9 @@ def build_parser(parser: argparse.ArgumentParser | None = None) -> argparse.Argu
     q.add_argument("--real-data", default=None, help="real photo sets folder (default $STITCHER_REAL_DATA)")
     q.add_argument("sets", nargs="*", help="set names (default: all)")
     q.add_argument("--repeats", type=int, default=3, help="runs per method and set (default 3)")
+    q.add_argument("--peer-python", default=os.environ.get("STITCHER_PEER_PYTHON"),
+                   help="a Python with the stitching package installed, to add it as a peer "
+                        "(default $STITCHER_PEER_PYTHON; it needs opencv-python, so not this environment)")
     q.set_defaults(func=bench_pipeline)
     return p
 
