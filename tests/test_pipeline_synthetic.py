@@ -114,7 +114,7 @@ def test_arrays_in_memory_and_gray_16bit(rotating_set):
     assert len(pano.alignment.members) == 3
 
 
-@pytest.mark.parametrize("detector, tol", [("akaze", 0.5), ("orb", 3.0)])
+@pytest.mark.parametrize("detector, tol", [("akaze", 0.5), ("orb", 2.0)])
 def test_other_detectors(rotating_set, detector, tol):
     """AKAZE is about as precise as SIFT; ORB's keypoints sit on a coarse pyramid grid, so it is
     held to a looser bound (measured ≈ 1.8 px on the outer view)."""
