@@ -117,7 +117,7 @@ def test_arrays_in_memory_and_gray_16bit(rotating_set):
 @pytest.mark.parametrize("detector, tol", [("akaze", 0.5), ("orb", 2.0)])
 def test_other_detectors(rotating_set, detector, tol):
     """AKAZE is about as precise as SIFT; ORB's keypoints sit on a coarse pyramid grid, so it is
-    held to a looser bound (measured ≈ 1.8 px on the outer view)."""
+    held to a looser bound (measured ≈ 1.3 px on the outer view)."""
     from stitcher import StitchConfig
 
     d, truth = rotating_set
