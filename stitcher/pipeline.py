@@ -194,13 +194,17 @@ def _align(groups, pairs: list[PairGeometry], features, shapes, cfg: StitchConfi
     marked unverified (with the reason) and the group aligned again without it, one pair a round:
     a wrong pair drags the maps of its neighbours, so after removing the worst the others are
     judged afresh."""
-    for _ in range(_MAX_REJECTIONS + 1):
-        alignments = [align_component(g, pairs, features, shapes, cfg.max_stretch) for g in groups]
+    def align_all():
+        return [align_component(g, pairs, features, shapes, cfg.max_stretch) for g in groups]
+
+    alignments = align_all()
+    for _ in range(_MAX_REJECTIONS):
         bad = [b for a in alignments if (b := inconsistent_pair(a, pairs, features, shapes, cfg.max_stretch))]
         if not bad:
             break
         why = {(p.i, p.j): reason for p, reason in bad}
         pairs = [replace(p, verified=False, reason=why[(p.i, p.j)]) if (p.i, p.j) in why else p for p in pairs]
+        alignments = align_all()  # always from the pairs as they now stand
     return alignments, pairs
 
 

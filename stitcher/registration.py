@@ -302,8 +302,10 @@ def _location_sigma(e: np.ndarray, size2: np.ndarray) -> np.ndarray:
     """
     med2 = max(float(np.median(e * e)), 1e-12)
     use = e * e < 25.0 * med2
+    if not use.any():
+        return np.full(len(e), np.sqrt(med2))
     a, b = float(np.mean(e[use] ** 2)), 0.0
-    if np.ptp(size2[use]) > 0 if use.any() else False:
+    if np.ptp(size2[use]) > 0:
         A = np.c_[np.ones(int(use.sum())), size2[use]]
         coef, *_ = np.linalg.lstsq(A, e[use] ** 2, rcond=None)
         if coef[1] > 0:
@@ -322,10 +324,14 @@ def refine_jointly(
     """Refine all homographies to the reference jointly (Levenberg–Marquardt).
 
     Minimises Σ over verified pairs (i, j) and their inliers (a, b) of
-    ``‖π(H_i x_a) − π(H_j x_b)‖²`` in reference pixels, with ``H_reference = I`` fixed; every
-    other ``H_k`` has 8 free entries, in conditioned coordinates.
+    ``w² ‖π(H_i x_a) − π(H_j x_b)‖²`` on the reference plane, with ``H_reference = I`` fixed;
+    every other ``H_k`` has 8 free entries, in conditioned coordinates.  The weight ``w`` turns
+    a distance on the plane into one in the images' own pixels (dividing by the local scale of
+    the maps) and, after a first least-squares solve, also divides by the correspondence's
+    expected location error (a variance model in the keypoint sizes, fitted to the residuals)
+    and applies a Huber loss; two such reweighted solves follow.
 
-    Returns the refined maps and the final RMS residual (reference pixels).
+    Returns the refined maps and the final RMS residual, in the images' own pixels.
     """
     members = sorted(initial)
     free = [m for m in members if m != reference]

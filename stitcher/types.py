@@ -122,7 +122,8 @@ class Alignment:
     projection : str
         ``"plane"`` (the reference image plane).
     rms : float
-        RMS distance (reference pixels) between matched inliers after joint refinement.
+        RMS distance between matched inliers after joint refinement, in the images' own pixels
+        (distances on the reference plane divided by the local scale of the maps).
     """
 
     reference: int
