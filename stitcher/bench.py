@@ -368,16 +368,13 @@ def _pipeline_worker(method: str, folder: str) -> dict:
     return out
 
 
-_PEER_PYTHON: list[str] = []  # the interpreter that has the stitching package, when given
-
-
-def _run_isolated(method: str, folder: Path) -> dict:
+def _run_isolated(method: str, folder: Path, peer_python: str | None = None) -> dict:
     """Run the worker in a fresh process, so peak memory (max RSS) is that run's alone."""
     import json
     import subprocess
 
     if method == "stitching":
-        cmd = [_PEER_PYTHON[0], "-c", _STITCHING_WORKER, str(folder)]
+        cmd = [peer_python, "-c", _STITCHING_WORKER, str(folder)]
     else:
         cmd = [sys.executable, "-m", "stitcher.bench", "_pipeline_worker", method, str(folder)]
     proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.DEVNULL)
@@ -402,9 +399,8 @@ def bench_pipeline(args) -> int:
           f"median of {max(1, args.repeats)} interleaved runs,")
     print("# time = wall seconds of the stitch call incl. reading the images (libraries imported before); peak = max RSS of the process")
     methods = list(PIPELINE_METHODS)
-    _PEER_PYTHON[:] = [args.peer_python] if args.peer_python else []
     header = f"{'set':<20s} {'n':>3s} | {'stitcher: incl  time s  peak MB':>32s} | {'cv2.Stitcher: incl  time s  peak MB':>36s} | time ratio  mem ratio"
-    if _PEER_PYTHON:
+    if args.peer_python:
         methods.append("stitching")
         header += f" | {'stitching: incl  time s  peak MB':>32s} | vs stitching"
         print(f"# peer: the stitching package at its defaults, run by {args.peer_python}")
@@ -419,7 +415,7 @@ def bench_pipeline(args) -> int:
         runs = {m: [] for m in methods}
         for _ in range(max(1, args.repeats)):
             for m in methods:
-                runs[m].append(_run_isolated(m, root / name))
+                runs[m].append(_run_isolated(m, root / name, args.peer_python))
         r = {}
         for m, rs in runs.items():
             res = dict(rs[-1])
