@@ -23,8 +23,10 @@ from .warping import Canvas, bbox_on_canvas, remap_maps
 
 __all__ = ["FeatherBlender", "feather_weights"]
 
-#: Strip accumulator size bound, pixels (× (channels + 1) float32 each: 64 MB for colour).
-_STRIP_PIXELS = 4_000_000
+#: Strip accumulator size bound, pixels (× (channels + 1) float32 each: 16 MB for colour).  Smaller
+#: strips were also faster (halfdome render 0.20 → 0.14 s, weir 0.12 → 0.07 s on 2 threads: the
+#: per-strip temporaries stay in cache and the two threads share the work more evenly).
+_STRIP_PIXELS = 1_000_000
 #: cv2.remap handles at most 32767 pixels on a side; wider strips are remapped in pieces.
 _TILE_COLS = 8192
 
