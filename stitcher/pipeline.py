@@ -12,6 +12,7 @@ import functools
 import hashlib
 import itertools
 import os
+import threading
 import time
 from collections.abc import Callable, Sequence
 from concurrent.futures import ThreadPoolExecutor, as_completed
@@ -170,13 +171,20 @@ def _pool_threads_only(workers: int):
     if workers <= 1:
         yield
         return
-    cv_threads = cv2.getNumThreads()
-    cv2.setNumThreads(0)
-    try:
-        with _blas_controller().limit(limits=1, user_api="blas"):
-            yield
-    finally:
-        cv2.setNumThreads(cv_threads)
+    # Overlapping stitch() calls (a program's own threads) take turns here: they would share the
+    # cores anyway, and with OpenBLAS's own threading only the thread that set a limit can set
+    # it back (threadpoolctl ignores the others), so setting and restoring must stay together.
+    with _pool_lock:
+        cv_threads = cv2.getNumThreads()
+        cv2.setNumThreads(0)
+        try:
+            with _blas_controller().limit(limits=1, user_api="blas"):
+                yield
+        finally:
+            cv2.setNumThreads(cv_threads)
+
+
+_pool_lock = threading.Lock()
 
 
 @functools.lru_cache(maxsize=1)

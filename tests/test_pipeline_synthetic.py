@@ -186,3 +186,32 @@ def test_a_chance_pair_contradicting_the_loops_is_rejected(rotating_set):
     assert len(errors) == 4 and max(errors.values()) < 1.5, errors
     rejected = [p for p in pano.pairs if "inconsistent with the panorama" in p.reason]
     assert all(not p.verified for p in rejected)
+
+
+def test_concurrent_stitch_calls_restore_the_thread_settings(rotating_set):
+    """Overlapping stitch() calls from a program's own threads: each gets the same panorama, and
+    the caller's OpenCV and BLAS settings come back (OpenBLAS limits set by one thread and
+    restored by another were silently ignored, leaving BLAS at one thread)."""
+    import threading
+
+    import cv2
+    from threadpoolctl import threadpool_info
+
+    from stitcher import StitchConfig
+
+    d, _ = rotating_set
+    files = sorted(d.glob("*.png"))
+    before = (cv2.getNumThreads(), [i["num_threads"] for i in threadpool_info() if i["user_api"] == "blas"])
+    results = [None] * 3
+
+    def run(k):
+        results[k] = stitch(files, StitchConfig(threads=2)).image
+
+    threads = [threading.Thread(target=run, args=(k,)) for k in range(3)]
+    for t in threads:
+        t.start()
+    for t in threads:
+        t.join()
+    after = (cv2.getNumThreads(), [i["num_threads"] for i in threadpool_info() if i["user_api"] == "blas"])
+    assert after == before
+    assert all(r is not None and np.array_equal(r, results[0]) for r in results)
