@@ -104,6 +104,8 @@ class FeatherBlender:
             pixels = pixels[..., 0]
         if pixels.dtype not in (np.uint8, np.uint16, np.float32):
             pixels = pixels.astype(np.float32)
+        if self.channels == 1 and pixels.ndim == 3:  # colour into a grey panorama: its luma
+            pixels = cv2.cvtColor(np.ascontiguousarray(pixels), cv2.COLOR_RGB2GRAY)
         scale = np.float32(self.white / _WHITE.get(pixels.dtype, self.white))
         self.sources.append(_Source(np.ascontiguousarray(pixels), valid, scale, np.asarray(H_canvas, float), box))
 

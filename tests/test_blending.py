@@ -105,3 +105,13 @@ def test_alpha_zero_pixels_contribute_nothing():
     assert mask.all()
     assert (out[:, :28] == 40).all(), "the transparent half of the first image must not show"
     assert (out[:, 35:, 0] > 40).all()
+
+
+def test_colour_into_a_grey_panorama_is_its_luma():
+    rgb = np.zeros((40, 50, 3), np.uint8)
+    rgb[..., 1] = 200  # pure green: luma 0.587 * 200 = 117.4
+    bl = FeatherBlender(Canvas((0.0, 0.0), 50, 40), 1)
+    bl.feed(rgb, np.eye(3))
+    out, mask = bl.blend()
+    assert out.shape == (40, 50, 1) and mask.all()
+    assert np.abs(out.astype(int) - 117).max() <= 1
