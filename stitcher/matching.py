@@ -70,8 +70,10 @@ def nearest_rows(q: np.ndarray, ref: np.ndarray, *, second: bool = False, exclud
             E[rows[:m], b1] = np.inf
             nxt[s : s + m] = E.argmin(1)
 
+    q64 = q.astype(np.float64)
+
     def sq(idx):
-        diff = q.astype(np.float64) - ref[idx]
+        diff = q64 - ref[idx]
         return np.einsum("ij,ij->i", diff, diff)
 
     if not second:

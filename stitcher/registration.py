@@ -13,6 +13,7 @@ from collections import deque
 import numpy as np
 
 from .config import StitchConfig
+from .homography import apply_homography
 from .matching import _as_vectors, guided, nearest_rows, pair_distances, putative
 from .ransac import find_homography, refit_homography
 from .types import Alignment, Features, Matches, PairGeometry
@@ -502,9 +503,8 @@ def inconsistent_pair(
     for k, e in enumerate(edges):
         pa = features[e.i].keypoints[e.pairs[:, 0]]
         pb = features[e.j].keypoints[e.pairs[:, 1]]
-        with np.errstate(all="ignore"):
-            q = np.c_[pa, np.ones(len(pa))] @ (np.linalg.inv(a.homographies[e.j]) @ a.homographies[e.i]).T
-            r = np.hypot(q[:, 0] / q[:, 2] - pb[:, 0], q[:, 1] / q[:, 2] - pb[:, 1])
+        with np.errstate(invalid="ignore"):
+            r = np.linalg.norm(apply_homography(np.linalg.inv(a.homographies[e.j]) @ a.homographies[e.i], pa) - pb, axis=1)
         med[k] = np.median(np.where(np.isfinite(r), r, np.inf))
     typical = float(np.median(med))
     limit = max(_INCONSISTENT_PX, _INCONSISTENT_RATIO * typical)
