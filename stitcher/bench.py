@@ -306,10 +306,7 @@ PIPELINE_METHODS = ("stitcher", "cv2_stitcher")
 #: interpreter of its own (``--peer-python``), on the same files, at its defaults.
 _STITCHING_WORKER = r"""
 import json, sys, time
-from pathlib import Path
-exts = {".jpg", ".jpeg", ".png", ".tif", ".tiff", ".bmp"}
-files = sorted(str(p) for p in Path(sys.argv[1]).iterdir()
-               if p.suffix.lower() in exts and not p.name.startswith("mask"))
+files = sys.argv[1:]  # the very files stitcher and cv2.Stitcher get
 from stitching import Stitcher
 kept = {}
 _subset = Stitcher.subset
@@ -374,7 +371,8 @@ def _run_isolated(method: str, folder: Path, peer_python: str | None = None) -> 
     import subprocess
 
     if method == "stitching":
-        cmd = [peer_python, "-c", _STITCHING_WORKER, str(folder)]
+        files = _set_files(folder.parent, folder.name)
+        cmd = [peer_python, "-c", _STITCHING_WORKER, *map(str, files)]
     else:
         cmd = [sys.executable, "-m", "stitcher.bench", "_pipeline_worker", method, str(folder)]
     proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.DEVNULL)
