@@ -202,17 +202,20 @@ def _align(groups, pairs: list[PairGeometry], features, shapes, cfg: StitchConfi
     marked unverified (with the reason) and the group aligned again without it, one pair a round:
     a wrong pair drags the maps of its neighbours, so after removing the worst the others are
     judged afresh."""
-    def align_all():
-        return [align_component(g, pairs, features, shapes, cfg.max_stretch) for g in groups]
+    def align(g):
+        return align_component(g, pairs, features, shapes, cfg.max_stretch)
 
-    alignments = align_all()
+    alignments = [align(g) for g in groups]
+    todo = range(len(groups))  # the groups whose alignment may still hold a contradicting pair
     for _ in range(_MAX_REJECTIONS):
-        bad = [b for a in alignments if (b := inconsistent_pair(a, pairs, features, shapes, cfg.max_stretch))]
+        bad = {k: b for k in todo if (b := inconsistent_pair(alignments[k], pairs, features, shapes, cfg.max_stretch))}
         if not bad:
             break
-        why = {(p.i, p.j): reason for p, reason in bad}
+        why = {(p.i, p.j): reason for p, reason in bad.values()}
         pairs = [replace(p, verified=False, reason=why[(p.i, p.j)]) if (p.i, p.j) in why else p for p in pairs]
-        alignments = align_all()  # always from the pairs as they now stand
+        for k in bad:  # only these changed; the others were judged consistent as they stand
+            alignments[k] = align(groups[k])
+        todo = list(bad)
     return alignments, pairs
 
 
