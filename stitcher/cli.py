@@ -21,7 +21,7 @@ __all__ = ["main", "build_parser"]
 
 
 #: What each progress stage counts.
-_UNITS = {"matching": "pair", "verifying": "pair", "blending": "strip"}
+_UNITS = {"matching": "pair", "blending": "strip"}
 
 
 def _add_stitch(sub) -> None:

@@ -10,13 +10,12 @@ from __future__ import annotations
 import contextlib
 import functools
 import hashlib
-import itertools
 import os
 import threading
 import time
 from collections.abc import Callable, Sequence
-from concurrent.futures import ThreadPoolExecutor, as_completed
-from dataclasses import replace
+from concurrent.futures import ThreadPoolExecutor, as_completed, wait
+from dataclasses import dataclass, replace
 from pathlib import Path
 
 import cv2
@@ -30,7 +29,7 @@ from .features import detect, to_gray8
 from .io import Image, as_image
 from .matching import putative
 from .registration import align_component, candidate_pairs, components, inconsistent_pair, pair_geometry
-from .types import Alignment, Panorama, PairGeometry
+from .types import Alignment, Features, Panorama, PairGeometry
 from .warping import fit_on_plane, plan_canvas
 
 __all__ = ["stitch", "report"]
@@ -92,35 +91,31 @@ def stitch(
         # Decoding, hashing, OpenCV and NumPy release the GIL in their heavy parts, so threads
         # use every core; each task is independent and seeded, so the result does not depend on
         # the scheduling.
-        given = _load(images, pool)
-        given_masks = _load_masks(masks, given)
+        with _pool_threads_only(workers):
+            # One task per image reads it, checks its mask, hashes its pixels and detects its
+            # features, so decoding one image overlaps detection in another (a stage barrier
+            # left a core idle while the last images of a small set were read).
+            given, detections, read_end = _read_and_detect(images, masks, cfg, pool, report_progress)
         # Work in an order fixed by content, not by the caller's list, so that any input order
         # gives the very same panorama; indices are mapped back to the caller's at the end.
-        order = _canonical_order(given, pool)
+        order = _canonical_order(given, [d.digest for d in detections])
         imgs = [replace(given[p], index=k, input_index=p) for k, p in enumerate(order)]
-        fmasks = [given_masks[p] for p in order]
-        lap("read")
-
-        with _pool_threads_only(workers):
-            feats = _ordered(pool, [
-                (lambda k=k, im=im: detect(im.pixels, k, detector=cfg.detector, work_megapix=cfg.work_megapix,
-                                           mask=fmasks[k], max_features=cfg.max_features))
-                for k, im in enumerate(imgs)
-            ], "features", report_progress)
+        feats = [replace(detections[p].features, index=k) for k, p in enumerate(order)]
+        timings["read"] = round(read_end - clock, 4)  # until the last image was read
+        clock = read_end
         lap("features")
 
         cands = candidate_pairs(feats, cfg.candidate_pairs, cfg.seed)  # one big product: all BLAS threads
         with _pool_threads_only(workers):
-            putatives = _ordered(pool, [
-                (lambda i=i, j=j: putative(feats[i], feats[j], ratio=cfg.ratio)) for i, j in cands
-            ], "matching", report_progress)
-        # Pair geometry is many small NumPy calls that hold the GIL: on 2 cores two threads ran
-        # it slower than one (0.30-0.42 s vs 0.24 s on halfdome), while putative matching (BLAS,
-        # long reductions: GIL released) ran 1.8x faster on two.  So only the latter is threaded.
-        pairs: list[PairGeometry] = []
-        for (i, j), m in zip(cands, putatives):
-            pairs.append(pair_geometry(feats[i], feats[j], m, imgs[i].shape, cfg))
-            report_progress("verifying", len(pairs), len(cands))
+            # Putative matching (BLAS, long reductions: the GIL released) runs on the pool while
+            # this thread verifies each pair as soon as its matches are ready.  Pair geometry is
+            # many small NumPy calls that hold the GIL: two threads ran it slower than one
+            # (0.30-0.42 s vs 0.24 s on halfdome), so it stays in one thread, in pair order.
+            futures = [pool.submit(putative, feats[i], feats[j], ratio=cfg.ratio) for i, j in cands]
+            pairs: list[PairGeometry] = []
+            for (i, j), fut in zip(cands, futures):
+                pairs.append(pair_geometry(feats[i], feats[j], fut.result(), imgs[i].shape, cfg))
+                report_progress("matching", len(pairs), len(cands))
         lap("matching")
 
         shapes = {k: im.shape for k, im in enumerate(imgs)}
@@ -219,17 +214,18 @@ def _align(groups, pairs: list[PairGeometry], features, shapes, cfg: StitchConfi
     return alignments, pairs
 
 
-def _canonical_order(imgs: list[Image], pool: ThreadPoolExecutor) -> list[int]:
-    """Caller positions sorted by a digest of each image's pixels (ties: caller order)."""
-    def key(img: Image) -> bytes:
-        a = np.ascontiguousarray(img.pixels)
-        h = hashlib.blake2b(digest_size=16)
-        h.update(a.data)  # the buffer itself: no copy of the pixels
-        h.update(str(a.shape).encode())
-        return h.digest()
+def _digest(img: Image) -> bytes:
+    """A digest of an image's pixels and shape (fixes the processing order)."""
+    a = np.ascontiguousarray(img.pixels)
+    h = hashlib.blake2b(digest_size=16)
+    h.update(a.data)  # the buffer itself: no copy of the pixels
+    h.update(str(a.shape).encode())
+    return h.digest()
 
-    keys = list(pool.map(key, imgs))
-    return sorted(range(len(imgs)), key=lambda k: (keys[k], k))
+
+def _canonical_order(imgs: list[Image], digests: list[bytes]) -> list[int]:
+    """Caller positions sorted by the digest of each image's pixels (ties: caller order)."""
+    return sorted(range(len(imgs)), key=lambda k: (digests[k], k))
 
 
 def _to_caller_order(pano: Panorama, order: list[int]) -> Panorama:
@@ -266,35 +262,73 @@ def _ordered(pool: ThreadPoolExecutor, tasks: list, stage: str, report_progress:
     return [f.result() for f in futures]
 
 
-def _load(images: Sequence[object], pool: ThreadPoolExecutor) -> list[Image]:
+@dataclass(frozen=True)
+class _Detected:
+    """What the per-image task of :func:`_read_and_detect` hands back."""
+
+    features: Features
+    digest: bytes
+    read_end: float  # perf_counter() when the image (and its mask) had been read
+
+
+def _read_and_detect(images, masks, cfg: StitchConfig, pool: ThreadPoolExecutor, report_progress: Progress):
+    """Read every image (and mask) and detect its features, one pool task per image.
+
+    Returns ``(images, detections, read_end)`` in the caller's order; ``read_end`` is when the
+    last image had been read.  When several inputs are bad, the first in the caller's list is
+    the one reported.
+    """
     if isinstance(images, (str, Path, np.ndarray)):
         raise InputError("stitch() takes a list of images (paths or arrays), not a single image")
-    # map() yields in input order, so the first unreadable file in the list is the one reported
-    imgs = list(pool.map(as_image, list(images), itertools.count()))
-    if len(imgs) < 2:
-        raise InputError(f"need at least 2 images to stitch, got {len(imgs)}")
-    return imgs
+    items = list(images)
+    if len(items) < 2:
+        raise InputError(f"need at least 2 images to stitch, got {len(items)}")
+    mask_items = [None] * len(items) if masks is None else list(masks)
+    if len(mask_items) != len(items):
+        raise InputError(f"got {len(mask_items)} masks for {len(items)} images; give one mask (or None) per image")
+
+    def task(k: int) -> tuple[Image, _Detected]:
+        img = as_image(items[k], k)
+        mask = _load_mask(mask_items[k], img)
+        read_end = time.perf_counter()
+        f = detect(img.pixels, k, detector=cfg.detector, work_megapix=cfg.work_megapix, mask=mask,
+                   max_features=cfg.max_features)
+        return img, _Detected(f, _digest(img), read_end)
+
+    futures = [pool.submit(task, k) for k in range(len(items))]
+    try:
+        for done, fut in enumerate(as_completed(futures), 1):
+            if fut.exception() is not None:
+                break  # no point detecting in the rest: the run stops
+            report_progress("features", done, len(futures))
+    finally:
+        # On a failure (or an interrupt) the tasks not yet started are dropped.  Tasks start in
+        # list order, so every image before the failing one has started and is waited for, and
+        # the error raised below is the first in the caller's list, whatever the timing.
+        for f in futures:
+            f.cancel()
+        wait(futures)
+    results = [f.result() for f in futures]  # the first failure (before any cancelled task) raises
+    imgs = [r[0] for r in results]
+    detections = [r[1] for r in results]
+    return imgs, detections, max(d.read_end for d in detections)
 
 
-def _load_masks(masks, imgs: list[Image]) -> list[np.ndarray | None]:
-    if masks is None:
-        return [None] * len(imgs)
-    masks = list(masks)
-    if len(masks) != len(imgs):
-        raise InputError(f"got {len(masks)} masks for {len(imgs)} images; give one mask (or None) per image")
-    out = []
-    for k, m in enumerate(masks):
-        if m is None:
-            out.append(None)
-            continue
-        mi = as_image(m, k).pixels
-        if mi.shape[:2] != imgs[k].shape:
-            raise InputError(
-                f"mask of {imgs[k].label} is {mi.shape[1]}x{mi.shape[0]}, but the image is "
-                f"{imgs[k].shape[1]}x{imgs[k].shape[0]}; a mask must have its image's size"
-            )
-        out.append(to_gray8(mi) > 0)
-    return out
+def _load_mask(item: object | None, img: Image) -> np.ndarray | None:
+    """A feature mask (bool, the image's size) from a path or array; ``None`` stays ``None``."""
+    if item is None:
+        return None
+    try:
+        mi = as_image(item, img.index).pixels
+    except InputError as exc:  # its message would name the mask as if it were the image
+        what = Path(item).name if isinstance(item, (str, os.PathLike)) else "array"
+        raise InputError(f"mask {what} of {img.label}: {str(exc).split(': ', 1)[-1]}") from None
+    if mi.shape[:2] != img.shape:
+        raise InputError(
+            f"mask of {img.label} is {mi.shape[1]}x{mi.shape[0]}, but the image is "
+            f"{img.shape[1]}x{img.shape[0]}; a mask must have its image's size"
+        )
+    return to_gray8(mi) > 0
 
 
 def _best_pair_of(k: int, pairs: list[PairGeometry]) -> PairGeometry | None:

@@ -11,7 +11,7 @@ import pytest
 
 from datasets_synth.render import PlanarSpec, RotatingSpec, render_planar, render_rotating
 from helpers import grid_distance
-from stitcher import stitch
+from stitcher import StitchConfig, stitch
 from stitcher.pipeline import report
 
 
@@ -82,7 +82,7 @@ def test_accuracy_does_not_depend_on_the_processing_order(rotating_set, monkeypa
     Any processing order (pair directions, sampling, ties) has to give a correct panorama."""
     from stitcher import pipeline
 
-    def permuted(imgs, pool):
+    def permuted(imgs, digests):
         order = list(range(len(imgs)))
         random.Random(perm_seed).shuffle(order)
         return order
@@ -215,3 +215,29 @@ def test_concurrent_stitch_calls_restore_the_thread_settings(rotating_set):
     after = (cv2.getNumThreads(), [i["num_threads"] for i in threadpool_info() if i["user_api"] == "blas"])
     assert after == before
     assert all(r is not None and np.array_equal(r, results[0]) for r in results)
+
+
+def test_several_bad_inputs_report_the_first_in_the_callers_list(rotating_set, tmp_path, monkeypatch):
+    """Images are read and detected concurrently, one task each; whichever task fails first in
+    time, the error names the first bad input of the caller's list, and images queued after a
+    failure are not processed."""
+    from stitcher import pipeline
+    from stitcher.errors import InputError
+
+    d, _ = rotating_set
+    good = sorted(d.glob("*.png"))
+    late, early = tmp_path / "late.png", tmp_path / "early.png"
+    late.write_bytes(b"not a png")
+    early.write_bytes(b"not a png either")
+    calls = []
+    real_detect = pipeline.detect
+    monkeypatch.setattr(pipeline, "detect", lambda *a, **k: calls.append(1) or real_detect(*a, **k))
+    many = [good[0], early, good[1], late] + [good[k % len(good)] for k in range(40)]
+    with pytest.raises(InputError, match="image 1 \\(early.png\\)"):
+        stitch(many, StitchConfig(threads=2))
+    assert len(calls) < 40, "work queued after the failure was dropped"
+    # masks are checked in the same task as their image, in the same list order
+    with pytest.raises(InputError, match="mask of image 0 .* is 16x16, but the image is"):
+        stitch(good[:2], masks=[np.ones((16, 16), np.uint8), None])
+    with pytest.raises(InputError, match="mask late.png of image 1 .*: cannot be read"):
+        stitch(good[:2], masks=[None, late])
