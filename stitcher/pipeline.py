@@ -427,6 +427,8 @@ def report(pano: Panorama, output: str | None = None, paths: Sequence[object] | 
 
     ``homography_to_reference`` maps full-resolution pixels (x, y) of an image (pixel centres
     at integers) to full-resolution pixels of the reference image; null for excluded images.
+    A verified pair's ``homography`` is its own fit (image i pixels → image j pixels, before the
+    global alignment); null for pairs that were not verified.
     """
     def mat(H):
         return None if H is None else [[float(v) for v in row] for row in H]
@@ -453,7 +455,8 @@ def report(pano: Panorama, output: str | None = None, paths: Sequence[object] | 
         "images": images,
         "pairs": [
             {"i": p.i, "j": p.j, "matches": p.matches, "inliers": p.inliers, "rounds": list(p.rounds),
-             "verified": p.verified, "reason": p.reason or None}
+             "verified": p.verified, "reason": p.reason or None,
+             "homography": mat(p.H) if p.verified else None}
             for p in pano.pairs
         ],
         "panoramas": [

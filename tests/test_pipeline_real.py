@@ -7,6 +7,7 @@ import numpy as np
 import pytest
 
 from stitcher import stitch
+from stitcher.pipeline import report
 from stitcher.bench import adobe_pairs, overlap_error
 from stitcher.io import list_images, read_image
 
@@ -15,25 +16,34 @@ def _files(root, name):
     return [p for p in list_images(root / name) if not p.name.startswith("mask")]
 
 
-# Issue 3 asks for a median ≤ 1 px on both sets.  goldengate meets it (≈ 0.45 px).  halfdome does
-# not (≈ 1.6 px): its ground-truth pair maps were fitted pair by pair and are not mutually
-# consistent (composing two of them differs from the third by 3.2 px median over the overlap),
-# and its lens distortion cannot be held by one plane; the bound below is what we measure, with
-# a little room, so that a regression shows.  See the README ("Stitching: accuracy").
+# Issue 3 asks for a median ≤ 1 px on both sets, with the pair maps derived from the report.
+# Derived from the maps to the reference, goldengate meets it (≈ 0.5 px) and halfdome does not
+# (≈ 1.6 px): its ground-truth pair maps were fitted pair by pair and are not mutually consistent
+# (composing two of them differs from the third by 3.2 px median over the overlap; the best
+# homographies to a reference fitted to the truth itself reach only 1.43 px), and its lens
+# distortion cannot be held by one plane.  That bound is what we measure, with a little room, so
+# that a regression shows.  The report's own pair maps (verified pairs) meet 1 px on both.
+# See the README ("Stitching: accuracy").
 @pytest.mark.parametrize("set_name, bound", [("adobe_goldengate", 1.0), ("adobe_halfdome", 2.0)])
 def test_adobe_sets_all_included_and_accurate(real_data, set_name, bound):
     files = _files(real_data, set_name)
     pano = stitch(files)
     assert sorted(pano.alignment.members) == list(range(len(files))), pano.excluded
     shapes = {k: read_image(f).shape for k, f in enumerate(files)}
-    H = pano.alignment.homographies
-    errors = []
+    rep = report(pano, None, files)
+    H = [np.array(i["homography_to_reference"]) for i in rep["images"]]
+    own = {(p["i"], p["j"]): np.array(p["homography"]) for p in rep["pairs"] if p["verified"]}
+    global_errors, pair_errors = [], []
     for nn, mm, H_true in adobe_pairs(real_data / set_name):
         # the pair map nn → mm derived from the report's maps to the reference, judged over the
         # part of image nn that the truth maps inside image mm (the overlap)
         H_est = np.linalg.inv(H[mm]) @ H[nn]
-        errors.append(overlap_error(H_est, H_true, shapes[nn], shapes[mm]))
-    assert np.median(errors) <= bound, errors
+        global_errors.append(overlap_error(H_est, H_true, shapes[nn], shapes[mm]))
+        if (nn, mm) in own or (mm, nn) in own:
+            H_pair = own[(nn, mm)] if (nn, mm) in own else np.linalg.inv(own[(mm, nn)])
+            pair_errors.append(overlap_error(H_pair, H_true, shapes[nn], shapes[mm]))
+    assert np.median(global_errors) <= bound, global_errors
+    assert len(pair_errors) >= 9 and np.median(pair_errors) <= 1.0, pair_errors
 
 
 def test_weir_distractor_excluded_and_named(real_data):
