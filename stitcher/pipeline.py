@@ -105,7 +105,16 @@ def stitch(
         clock = read_end
         lap("features")
 
-        cands = candidate_pairs(feats, cfg.candidate_pairs, cfg.seed)  # one big product: all BLAS threads
+        # The same picture given twice adds nothing and would pair with itself perfectly; it is
+        # left out (and named), and only distinct images are matched.
+        copies = _duplicates(imgs, [detections[p].digest for p in order])
+        distinct = [k for k in range(len(imgs)) if k not in copies]
+        if len(distinct) < 2:
+            raise InputError(f"all {len(imgs)} images have the same pixels ({', '.join(im.label for im in imgs)}); "
+                             "need at least 2 different overlapping images")
+        # one big product: all BLAS threads
+        cands = [(distinct[a], distinct[b])
+                 for a, b in candidate_pairs([feats[k] for k in distinct], cfg.candidate_pairs, cfg.seed)]
         with _pool_threads_only(workers):
             # Putative matching (BLAS, long reductions: the GIL released) runs on the pool while
             # this thread verifies each pair as soon as its matches are ready.  Pair geometry is
@@ -126,6 +135,8 @@ def stitch(
         alignments, pairs = _align(groups, pairs, by_index, shapes, cfg)
         main = alignments[0]
         excluded = _exclusions(imgs, pairs, main, alignments)
+        for k, first in copies.items():
+            excluded[k] = f"{imgs[k].label} is a copy of {imgs[first].label} (the same pixels)"
         lap("alignment")
 
         labels = {k: im.label for k, im in enumerate(imgs)}
@@ -221,6 +232,18 @@ def _digest(img: Image) -> bytes:
     h.update(a.data)  # the buffer itself: no copy of the pixels
     h.update(str(a.shape).encode())
     return h.digest()
+
+
+def _duplicates(imgs: list[Image], digests: list[bytes]) -> dict[int, int]:
+    """``{copy: original}`` for images whose pixels equal those of an image earlier in the
+    processing order (where, for equal pixels, the caller's first comes first)."""
+    seen: dict[bytes, int] = {}
+    out = {}
+    for k, d in enumerate(digests):
+        first = seen.setdefault(d, k)
+        if first != k and np.array_equal(imgs[k].pixels, imgs[first].pixels):  # not a digest collision
+            out[k] = first
+    return out
 
 
 def _canonical_order(imgs: list[Image], digests: list[bytes]) -> list[int]:

@@ -156,7 +156,9 @@ class Panorama:
     offset : (2,) ndarray
         Reference-pixel coordinates (x, y) of the panorama's pixel (0, 0).
     timings : dict str → float
-        Seconds per stage.
+        Wall seconds per stage: ``read`` (until the last image had been read; reading overlaps
+        detection), ``features`` (the rest of detection), ``matching`` (putative matching and
+        pair verification, which overlap), ``alignment``, ``blending``.
     features : tuple of Features
         The keypoints (full-resolution x, y) and descriptors of every image, by index.
     """

@@ -111,8 +111,10 @@ def plan_canvas(
             )
         lo = np.minimum(lo, pts.min(0))
         hi = np.maximum(hi, pts.max(0))
-    x0, y0 = np.floor(lo)
-    x1, y1 = np.ceil(hi)
+    # an outline within a thousandth of a pixel of a pixel centre does not open a new column
+    # (rounding in a near-identity map would otherwise widen the canvas by one)
+    x0, y0 = np.floor(lo + 1e-3)
+    x1, y1 = np.ceil(hi - 1e-3)
     width, height = int(x1 - x0) + 1, int(y1 - y0) + 1
     mp = width * height / 1e6
     if mp > max_megapix:

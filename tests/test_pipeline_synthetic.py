@@ -12,6 +12,7 @@ import pytest
 from datasets_synth.render import PlanarSpec, RotatingSpec, render_planar, render_rotating
 from helpers import grid_distance
 from stitcher import StitchConfig, stitch
+from stitcher.errors import InputError
 from stitcher.pipeline import report
 
 
@@ -222,7 +223,6 @@ def test_several_bad_inputs_report_the_first_in_the_callers_list(rotating_set, t
     time, the error names the first bad input of the caller's list, and images queued after a
     failure are not processed."""
     from stitcher import pipeline
-    from stitcher.errors import InputError
 
     d, _ = rotating_set
     good = sorted(d.glob("*.png"))
@@ -241,3 +241,27 @@ def test_several_bad_inputs_report_the_first_in_the_callers_list(rotating_set, t
         stitch(good[:2], masks=[np.ones((16, 16), np.uint8), None])
     with pytest.raises(InputError, match="mask late.png of image 1 .*: cannot be read"):
         stitch(good[:2], masks=[None, late])
+
+
+def test_a_copy_of_an_image_is_left_out_and_named(rotating_set):
+    d, truth = rotating_set
+    files = [f for f in sorted(d.glob("*.png")) if f.name != truth.get("distractor")][:3]
+    pano = stitch([files[0], files[1], files[2], files[1]])
+    assert sorted(pano.alignment.members) == [0, 1, 2]
+    assert pano.excluded[3] == f"image 3 ({files[1].name}) is a copy of image 1 ({files[1].name}) (the same pixels)"
+    assert all(3 not in (p.i, p.j) for p in pano.pairs), "the copy is not matched"
+    # a copy in memory counts too; only copies of one picture is a clean error
+    import imageio.v3 as iio
+
+    a = iio.imread(files[0])
+    with pytest.raises(InputError, match="all 2 images have the same pixels"):
+        stitch([a, a.copy()])
+
+
+def test_canvas_of_one_image_is_its_size():
+    from stitcher.warping import plan_canvas
+
+    H = np.eye(3)
+    H[0, 2] = 1e-9  # rounding noise of a near-identity map must not add a column
+    c = plan_canvas({0: np.eye(3), 1: H}, {0: (750, 1333), 1: (750, 1333)}, {0: "a", 1: "b"}, 100.0)
+    assert (c.width, c.height) == (1333, 750)
