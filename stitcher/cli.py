@@ -96,7 +96,7 @@ def _cmd_stitch(args) -> int:
             if bar is not None:
                 bar.close()
             bar = state["bar"] = tqdm(total=total, desc=stage, file=sys.stderr, unit=_UNITS.get(stage, "img"),
-                                      leave=False, dynamic_ncols=True)
+                                      leave=False, dynamic_ncols=True, disable=None)  # None: only on a terminal
             state["stage"] = stage
         bar.n = done
         bar.refresh()
