@@ -108,23 +108,9 @@ def stitch(
         # The same picture given twice adds nothing and would pair with itself perfectly; it is
         # left out (and named), and only distinct images are matched.
         copies = _duplicates(imgs, [detections[p].digest for p in order])
-        distinct = [k for k in range(len(imgs)) if k not in copies]
-        if len(distinct) < 2:
-            raise InputError(f"all {len(imgs)} images have the same pixels ({', '.join(im.label for im in imgs)}); "
-                             "need at least 2 different overlapping images")
-        # one big product: all BLAS threads
-        cands = [(distinct[a], distinct[b])
-                 for a, b in candidate_pairs([feats[k] for k in distinct], cfg.candidate_pairs, cfg.seed)]
+        cands = _candidates(feats, imgs, copies, cfg)  # one big product: all BLAS threads
         with _pool_threads_only(workers):
-            # Putative matching (BLAS, long reductions: the GIL released) runs on the pool while
-            # this thread verifies each pair as soon as its matches are ready.  Pair geometry is
-            # many small NumPy calls that hold the GIL: two threads ran it slower than one
-            # (0.30-0.42 s vs 0.24 s on halfdome), so it stays in one thread, in pair order.
-            futures = [pool.submit(putative, feats[i], feats[j], ratio=cfg.ratio) for i, j in cands]
-            pairs: list[PairGeometry] = []
-            for (i, j), fut in zip(cands, futures):
-                pairs.append(pair_geometry(feats[i], feats[j], fut.result(), imgs[i].shape, cfg))
-                report_progress("matching", len(pairs), len(cands))
+            pairs = _match_pairs(feats, imgs, cands, cfg, pool, report_progress)
         lap("matching")
 
         shapes = {k: im.shape for k, im in enumerate(imgs)}
@@ -232,6 +218,33 @@ def _digest(img: Image) -> bytes:
     h.update(a.data)  # the buffer itself: no copy of the pixels
     h.update(str(a.shape).encode())
     return h.digest()
+
+
+def _candidates(feats, imgs, copies: dict[int, int], cfg: StitchConfig) -> list[tuple[int, int]]:
+    """Candidate pairs among the distinct images (copies are left out)."""
+    distinct = [k for k in range(len(imgs)) if k not in copies]
+    if len(distinct) < 2:
+        raise InputError(f"all {len(imgs)} images have the same pixels ({', '.join(im.label for im in imgs)}); "
+                         "need at least 2 different overlapping images")
+    return [(distinct[a], distinct[b])
+            for a, b in candidate_pairs([feats[k] for k in distinct], cfg.candidate_pairs, cfg.seed)]
+
+
+def _match_pairs(feats, imgs, cands: list[tuple[int, int]], cfg: StitchConfig, pool: ThreadPoolExecutor,
+                 report_progress: Progress) -> list[PairGeometry]:
+    """Putative matches and verified pair geometry of the candidate pairs.
+
+    Putative matching (BLAS, long reductions: the GIL released) runs on the pool while this
+    thread verifies each pair as soon as its matches are ready.  Pair geometry is many small
+    NumPy calls that hold the GIL: two threads ran it slower than one (0.30-0.42 s vs 0.24 s on
+    halfdome), so it stays in one thread, in pair order.
+    """
+    futures = [pool.submit(putative, feats[i], feats[j], ratio=cfg.ratio) for i, j in cands]
+    pairs: list[PairGeometry] = []
+    for (i, j), fut in zip(cands, futures):
+        pairs.append(pair_geometry(feats[i], feats[j], fut.result(), imgs[i].shape, cfg))
+        report_progress("matching", len(pairs), len(cands))
+    return pairs
 
 
 def _duplicates(imgs: list[Image], digests: list[bytes]) -> dict[int, int]:
