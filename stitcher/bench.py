@@ -430,8 +430,8 @@ def bench_pipeline(args) -> int:
             ratios_m.append(mr)
         def cell(x):
             if not x["ok"]:
-                return f"{'fail':>10s} {x['seconds']:7.1f} {x['peak_mb']:8.0f} ({x.get('error', '')[:24]})"
-            return f"{x['included']:>6d}/{n:<3d} {x['seconds']:7.1f} {x['peak_mb']:8.0f}"
+                return f"{'fail':>10s} {x['seconds']:7.2f} {x['peak_mb']:8.0f} ({x.get('error', '')[:24]})"
+            return f"{x['included']:>6d}/{n:<3d} {x['seconds']:7.2f} {x['peak_mb']:8.0f}"
         line = f"{name:<20s} {n:>3d} | {cell(a):>32s} | {cell(b):>36s} | {tr:10.2f} {mr:10.2f}"
         if "stitching" in r:
             c = r["stitching"]
