@@ -40,6 +40,9 @@ def _add_stitch(sub) -> None:
     s.add_argument("--max-features", type=int, default=d.max_features, help=f"features per image (default {d.max_features})")
     s.add_argument("--masks", nargs="+", help="feature masks, one per input image in the same order (white = use)")
     s.add_argument("--min-inliers", type=int, default=d.min_inliers, help=f"inliers a pair needs (default {d.min_inliers})")
+    s.add_argument("--min-overlap-support", type=float, default=d.min_overlap_support,
+                   help="fraction of the features in a pair's implied overlap that must be inliers; "
+                        f"rejects pairs that share only a repeated pattern (default {d.min_overlap_support}, 0: off)")
     s.add_argument("--max-canvas-megapix", type=float, default=d.max_canvas_megapix,
                    help=f"refuse panoramas larger than this (default {d.max_canvas_megapix:g} MP)")
     s.add_argument("--alpha", action="store_true", help="transparent background (PNG/TIFF)")
@@ -68,7 +71,8 @@ def _cmd_stitch(args) -> int:
     from .pipeline import report, stitch
 
     cfg = StitchConfig(detector=args.detector, work_megapix=args.work_megapix, max_features=args.max_features,
-                       min_inliers=args.min_inliers, max_canvas_megapix=args.max_canvas_megapix,
+                       min_inliers=args.min_inliers, min_overlap_support=args.min_overlap_support,
+                       max_canvas_megapix=args.max_canvas_megapix,
                        alpha=args.alpha, seed=args.seed)
     files = []
     for f in map(Path, args.files):  # a folder stands for the images in it

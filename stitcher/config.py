@@ -32,6 +32,10 @@ class StitchConfig:
     min_inliers : int
         A pair needs at least this many verified inliers (besides Brown & Lowe's
         ``inliers > 8 + 0.3 · matches``).
+    min_overlap_support : float
+        A pair's inliers must be at least this fraction of the features in the area of overlap
+        its homography implies (0 turns the test off).  Correct pairs on the real test sets keep
+        31 % or more; two views that share only a repeated pattern keep far fewer.
     candidate_pairs : int
         For sets larger than ``2 × candidate_pairs + 1`` images, each image is matched only with
         this many partners chosen by cheap shared-feature votes.
@@ -57,6 +61,7 @@ class StitchConfig:
     ratio: float = 0.8
     sigma: float = 1.0
     min_inliers: int = 15
+    min_overlap_support: float = 0.15
     candidate_pairs: int = 6
     guided_rounds: int = 4
     max_canvas_megapix: float = 200.0
@@ -74,6 +79,7 @@ class StitchConfig:
             ("ratio", 0 < self.ratio <= 1),
             ("sigma", self.sigma > 0),
             ("min_inliers", self.min_inliers >= 4),
+            ("min_overlap_support", 0 <= self.min_overlap_support < 1),
             ("candidate_pairs", self.candidate_pairs >= 1),
             ("guided_rounds", self.guided_rounds >= 0),
             ("max_canvas_megapix", self.max_canvas_megapix > 0),

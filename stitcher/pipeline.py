@@ -242,7 +242,7 @@ def _match_pairs(feats, imgs, cands: list[tuple[int, int]], cfg: StitchConfig, p
     futures = [pool.submit(putative, feats[i], feats[j], ratio=cfg.ratio) for i, j in cands]
     pairs: list[PairGeometry] = []
     for (i, j), fut in zip(cands, futures):
-        pairs.append(pair_geometry(feats[i], feats[j], fut.result(), imgs[i].shape, cfg))
+        pairs.append(pair_geometry(feats[i], feats[j], fut.result(), imgs[i].shape, cfg, imgs[j].shape))
         report_progress("matching", len(pairs), len(cands))
     return pairs
 

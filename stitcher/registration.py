@@ -87,14 +87,45 @@ def _sane(H: np.ndarray, shape_i: tuple[int, int]) -> str:
     return ""
 
 
-def pair_geometry(fi: Features, fj: Features, matches: Matches, shape_i: tuple[int, int], config: StitchConfig) -> PairGeometry:
+def _overlap_features(H: np.ndarray, fi: Features, fj: Features, shape_i, shape_j) -> int:
+    """Features in the area of overlap that ``H`` (i → j) implies: the fewer of image i's
+    keypoints that land inside image j and image j's that ``H⁻¹`` lands inside image i."""
+    def inside(p, shape):
+        h, w = shape[:2]
+        return int(np.count_nonzero((p[:, 0] >= -0.5) & (p[:, 0] <= w - 0.5) & (p[:, 1] >= -0.5) & (p[:, 1] <= h - 0.5)))
+
+    with np.errstate(all="ignore"):  # points sent to infinity fail the comparisons
+        n_i = inside(apply_homography(H, fi.keypoints), shape_j) if len(fi) else 0
+        n_j = inside(apply_homography(np.linalg.inv(H), fj.keypoints), shape_i) if len(fj) else 0
+    return min(n_i, n_j)
+
+
+def pair_geometry(
+    fi: Features,
+    fj: Features,
+    matches: Matches,
+    shape_i: tuple[int, int],
+    config: StitchConfig,
+    shape_j: tuple[int, int] | None = None,
+) -> PairGeometry:
     """Verified homography of one pair: RANSAC on the putative matches, then guided matching
     with the current H (radius from the threshold), refit, repeated until the number of
     correspondences is stable or ``config.guided_rounds`` is reached.
 
     Verification (Brown & Lowe 2007): the RANSAC inliers among the putative matches satisfy
     ``inliers > 8 + 0.3 · putative matches`` and ``inliers ≥ config.min_inliers`` (checked before
-    guided matching, which only runs on pairs that pass), plus :func:`_sane` on the final map.
+    guided matching, which only runs on pairs that pass); then the final inliers must be at least
+    ``config.min_overlap_support`` of the features in the area of overlap that H implies (Brown
+    & Lowe's ``n_f``; see :func:`_overlap_features`), and :func:`_sane` must accept the map.
+
+    The overlap test catches a consensus on repeated content: two views that share one repeated
+    pattern (a poster, a tile, a copied crop) but not the scene pass the first test, since their
+    putative matches are mostly on the pattern; but H then lays much more of one image over the
+    other than the pattern covers, and there the features do not match.  On the real test sets
+    every correct pair keeps at least 31 % of those features, while such chance pairs on a
+    synthetic set with repeated crops keep 6–11 %.
+
+    ``shape_j`` defaults to ``shape_i``.
     """
     i, j = fi.index, fj.index
     n_put = len(matches)
@@ -141,6 +172,14 @@ def pair_geometry(fi: Features, fj: Features, matches: Matches, shape_i: tuple[i
         rounds.append(len(pairs))
         if stable:
             break
+    n_ov = _overlap_features(H, fi, fj, shape_i, shape_i if shape_j is None else shape_j)
+    if len(pairs) < config.min_overlap_support * n_ov:
+        return PairGeometry(
+            i, j, H, pairs, n_put, tuple(rounds), False,
+            f"its {len(pairs)} inliers are only {100 * len(pairs) / n_ov:.0f}% of the {n_ov} features in the "
+            f"overlap its map implies (at least {100 * config.min_overlap_support:.0f}% needed): the images "
+            "probably share a repeated pattern, not the scene",
+        )
     why = _sane(H, shape_i)
     if why:
         return PairGeometry(i, j, H, pairs, n_put, tuple(rounds), False, why)
@@ -255,24 +294,25 @@ def _conditioner(shape: tuple[int, int]) -> np.ndarray:
     return np.array([[s, 0, -s * (w - 1) / 2], [0, s, -s * (h - 1) / 2], [0, 0, 1.0]])
 
 
-def _proj_and_jac(G: np.ndarray, X: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """π(G_m X_m) (M, 2) and its derivative by the 8 free entries of each G_m (M, 2, 8)."""
-    p = np.einsum("mij,mj->mi", G, X)
-    inv = 1.0 / p[:, 2]
-    u = p[:, :2] * inv[:, None]
-    Xc = X * inv[:, None]
-    J = np.zeros((len(X), 2, 8))
-    J[:, 0, 0:3] = Xc
-    J[:, 1, 3:6] = Xc
-    J[:, 0, 6:8] = -u[:, 0:1] * Xc[:, :2]
-    J[:, 1, 6:8] = -u[:, 1:2] * Xc[:, :2]
-    return u, J
+def _transfer_and_jac(Ga: np.ndarray, Gb_inv: np.ndarray, X: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Derivatives of the transfer ``u = π(G_b⁻¹ G_a X)`` of source points into their target
+    image by the 8 free entries of ``G_a`` and of ``G_b``, for one directed edge.
 
-
-def _area_scale(G: np.ndarray, X: np.ndarray) -> np.ndarray:
-    """Local area magnification of each map G_m (M, 3, 3) at X_m (M, 3): det(G) / w³."""
-    w = np.einsum("mj,mj->m", G[:, 2], X)
-    return np.abs(np.linalg.det(G) / w**3)
+    ``Ga`` (3, 3) maps the source image to the reference plane, ``Gb_inv`` (3, 3) is the inverse
+    of the target image's map, ``X`` (n, 3) the source points.  With ``p = G_a X`` and
+    ``q = G_b⁻¹ p``: ``∂q/∂G_a[k, l] = G_b⁻¹[:, k] X_l`` and, from ``d(G⁻¹) = −G⁻¹ dG G⁻¹``,
+    ``∂q/∂G_b[k, l] = −G_b⁻¹[:, k] q_l``; then ``∂u = (∂q₀₁ − u ∂q₂) / q₂``.
+    Returns the two Jacobians, (n, 2, 8) each.
+    """
+    q = X @ (Gb_inv @ Ga).T
+    inv = 1.0 / q[:, 2]
+    u = q[:, :2] * inv[:, None]
+    # D[n, c, k] = ∂u_c/∂q through column k of G_b⁻¹: (G_b⁻¹[c, k] − u_c G_b⁻¹[2, k]) / q₂
+    D = (Gb_inv[None, :2, :] - u[:, :, None] * Gb_inv[None, 2:3, :]) * inv[:, None, None]
+    n = len(X)
+    Ja = (D[:, :, :, None] * X[:, None, None, :]).reshape(n, 2, 9)[:, :, :8]
+    Jb = (D[:, :, :, None] * -q[:, None, None, :]).reshape(n, 2, 9)[:, :, :8]
+    return Ja, Jb
 
 
 #: Huber threshold in robust standard deviations of the normalised residuals (1.345: 95 %
@@ -324,13 +364,15 @@ def refine_jointly(
 ) -> tuple[dict[int, np.ndarray], float]:
     """Refine all homographies to the reference jointly (Levenberg–Marquardt).
 
-    Minimises Σ over verified pairs (i, j) and their inliers (a, b) of
-    ``w² ‖π(H_i x_a) − π(H_j x_b)‖²`` on the reference plane, with ``H_reference = I`` fixed;
-    every other ``H_k`` has 8 free entries, in conditioned coordinates.  The weight ``w`` turns
-    a distance on the plane into one in the images' own pixels (dividing by the local scale of
-    the maps) and, after a first least-squares solve, also divides by the correspondence's
-    expected location error (a variance model in the keypoint sizes, fitted to the residuals)
-    and applies a Huber loss; two such reweighted solves follow.
+    Minimises the symmetric transfer error over verified pairs (i, j) and their inliers (a, b),
+    ``Σ w² (‖x_b − π(H_j⁻¹ H_i x_a)‖² + ‖x_a − π(H_i⁻¹ H_j x_b)‖²)``, measured in the images' own
+    pixels, with ``H_reference = I`` fixed; every other ``H_k`` has 8 free entries, in
+    conditioned coordinates.  Residuals in the images (not distances on the reference plane)
+    matter on long chains: a distance on the plane shrinks when the far images shrink, and on a
+    30-view strip that pull made the mosaic 9 % too short (84 px median error against 12 px for
+    the chained maps it started from).  After a first least-squares solve the weight ``w`` also
+    divides by the correspondence's expected location error (a variance model in the keypoint
+    sizes, fitted to the residuals) and applies a Huber loss; two such reweighted solves follow.
 
     Returns the refined maps and the final RMS residual, in the images' own pixels.
     """
@@ -342,56 +384,63 @@ def refine_jointly(
     # G_m = Tr H_m T_m⁻¹ maps conditioned image coords to conditioned reference coords
     G = {m: Tr @ initial[m] @ np.linalg.inv(T[m]) for m in members}
     G = {m: g / g[2, 2] for m, g in G.items()}
-    ia, ib, Xa, Xb = [], [], [], []
+    # Every correspondence gives a residual in each direction: rows of "directed edges" (source
+    # image, target image, source points, target points), forward and backward per pair.
+    directed = []
     for e in edges:
         pa = features[e.i].keypoints[e.pairs[:, 0]]
         pb = features[e.j].keypoints[e.pairs[:, 1]]
-        Xa.append(np.c_[pa, np.ones(len(pa))] @ T[e.i].T)
-        Xb.append(np.c_[pb, np.ones(len(pb))] @ T[e.j].T)
-        ia.append(np.full(len(pa), e.i))
-        ib.append(np.full(len(pb), e.j))
-    ia, ib = np.concatenate(ia), np.concatenate(ib)
-    Xa, Xb = np.concatenate(Xa), np.concatenate(Xb)
-    M = len(ia)
+        directed += [(e.i, e.j, pa, pb), (e.j, e.i, pb, pa)]
+    tgt = np.concatenate([np.full(len(d[2]), d[1]) for d in directed])
+    Xs = np.concatenate([np.c_[d[2], np.ones(len(d[2]))] @ T[d[0]].T for d in directed])
+    Yt = np.concatenate([np.c_[d[3], np.ones(len(d[3]))] @ T[d[1]].T for d in directed])[:, :2]
+    M = len(tgt)
     P = 8 * len(free)
-    T_scale = np.zeros(max(members) + 1)
-    for m in members:
-        T_scale[m] = T[m][0, 0]
-    s_ref = Tr[0, 0]
-
     lut = np.full(max(members) + 1, -1, np.int64)
     lut[members] = np.arange(len(members))
-    pa_idx, pb_idx = lut[ia], lut[ib]  # member position of each inlier's image
-    # A distance on the reference plane is the images' own pixel error magnified by the local
-    # scale of their maps (images far from the reference are stretched); dividing by that scale,
-    # taken from the initial maps, weights every correspondence like an error in its own images.
-    G0 = np.stack([G[m] for m in members])
-    # pixel-area magnification = conditioned magnification × s_image² / s_ref²
-    scale = 0.5 * (_area_scale(G0[pa_idx], Xa) * T_scale[ia] ** 2
-                   + _area_scale(G0[pb_idx], Xb) * T_scale[ib] ** 2) / (s_ref * s_ref)
-    wgt = (1.0 / (s_ref * np.sqrt(np.maximum(scale, 1e-12))))[:, None]
-    # correspondences are stacked edge by edge: edge k owns rows bounds[k]:bounds[k + 1]
-    bounds = np.cumsum([0] + [len(e.pairs) for e in edges])
-    edge_cols = [(col.get(e.i, -1), col.get(e.j, -1)) for e in edges]  # -1: the fixed reference
+    t_idx = lut[tgt]  # member position of each row's target image
+    # conditioned units → pixels of the target image
+    wgt = (1.0 / np.array([T[m][0, 0] for m in members]))[t_idx][:, None]
+    # rows are stacked directed edge by directed edge: edge k owns rows bounds[k]:bounds[k + 1]
+    bounds = np.cumsum([0] + [len(d[2]) for d in directed])
+    edge_cols = [(col.get(d[0], -1), col.get(d[1], -1)) for d in directed]  # -1: the fixed reference
+    edge_members = [(lut[d[0]], lut[d[1]]) for d in directed]  # positions in the stacked maps
 
-    def residual(Gd: dict[int, np.ndarray], w: np.ndarray):
-        """Weighted residuals (M, 2) and, per correspondence, their derivatives by the 8
-        parameters of image a and of image b (M, 2, 8) each."""
+    def maps(Gd: dict[int, np.ndarray]) -> tuple[np.ndarray, np.ndarray]:
+        """The maps (members, 3, 3) and their inverses (NaN when a trial step made one singular:
+        the cost is then NaN and the step is rejected)."""
         Garr = np.stack([Gd[m] for m in members])
-        ua, Ja = _proj_and_jac(Garr[pa_idx], Xa)
-        ub, Jb = _proj_and_jac(Garr[pb_idx], Xb)
-        return (ua - ub) * w, Ja * w[:, :, None], -Jb * w[:, :, None]
+        try:
+            return Garr, np.linalg.inv(Garr)
+        except np.linalg.LinAlgError:
+            return Garr, np.full_like(Garr, np.nan)
 
-    def normal_equations(r: np.ndarray, Ja: np.ndarray, Jb: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """JᵀJ (P, P) and Jᵀr (P,) assembled from 8 × 8 blocks, one loop step per edge: the
-        full Jacobian (2M × P, mostly zeros) is never formed."""
+    def residual(Gd: dict[int, np.ndarray], w: np.ndarray) -> np.ndarray:
+        """Weighted residuals (M, 2), in pixels of each row's target image."""
+        Garr, Ginv = maps(Gd)
+        r = np.empty((M, 2))
+        for k, (sa, tb) in enumerate(edge_members):  # one step per directed edge, not per point
+            sl = slice(bounds[k], bounds[k + 1])
+            q = Xs[sl] @ (Ginv[tb] @ Garr[sa]).T
+            r[sl] = q[:, :2] / q[:, 2:3]
+        r -= Yt
+        r *= w
+        return r
+
+    def normal_equations(Gd: dict[int, np.ndarray], r: np.ndarray, w: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """JᵀJ (P, P) and Jᵀr (P,) at the maps ``Gd`` with their residuals ``r``, assembled from
+        8 × 8 blocks, one loop step per directed edge: neither the full Jacobian (2M × P,
+        mostly zeros) nor a per-point stack of them is ever formed."""
+        Garr, Ginv = maps(Gd)
         JtJ = np.zeros((P, P))
         g = np.zeros(P)
         for k, (ca, cb) in enumerate(edge_cols):
-            s0, s1 = bounds[k], bounds[k + 1]
-            A = Ja[s0:s1].reshape(-1, 8)
-            B = Jb[s0:s1].reshape(-1, 8)
-            rr = r[s0:s1].ravel()
+            sl = slice(bounds[k], bounds[k + 1])
+            sa, tb = edge_members[k]
+            Ja, Jb = _transfer_and_jac(Garr[sa], Ginv[tb], Xs[sl])
+            A = (Ja * w[sl, :, None]).reshape(-1, 8)
+            B = (Jb * w[sl, :, None]).reshape(-1, 8)
+            rr = r[sl].ravel()
             if ca >= 0:
                 JtJ[ca : ca + 8, ca : ca + 8] += A.T @ A
                 g[ca : ca + 8] += A.T @ rr
@@ -411,28 +460,29 @@ def refine_jointly(
         return out
 
     def levenberg_marquardt(x: np.ndarray, w: np.ndarray) -> np.ndarray:
-        r, Ja, Jb = residual(unpack(x), w)
+        if P == 0:
+            return x
+        r = residual(unpack(x), w)
         cost = float(np.vdot(r, r))
+        JtJ, g = normal_equations(unpack(x), r, w)
         lam = 1e-4
         for _ in range(iterations):
-            if P == 0:
-                break
-            JtJ, g = normal_equations(r, Ja, Jb)
             try:
                 step = np.linalg.solve(JtJ + lam * np.diag(np.maximum(np.diag(JtJ), 1e-12)), -g)
             except np.linalg.LinAlgError:
                 lam *= 10
                 continue
             with np.errstate(all="ignore"):
-                r_new, Ja_new, Jb_new = residual(unpack(x + step), w)
+                r_new = residual(unpack(x + step), w)  # a rejected step costs no Jacobian
             c_new = float(np.vdot(r_new, r_new))
             if np.isfinite(c_new) and c_new < cost:
                 # 1e-8 of the cost: the maps then move by far less than 0.01 px
                 done = (cost - c_new) < 1e-8 * cost
-                x, r, Ja, Jb, cost = x + step, r_new, Ja_new, Jb_new, c_new
+                x, r, cost = x + step, r_new, c_new
                 lam = max(lam / 10, 1e-12)
                 if done:
                     break
+                JtJ, g = normal_equations(unpack(x), r, w)
             else:
                 lam *= 10
                 if lam > 1e8:
@@ -441,7 +491,7 @@ def refine_jointly(
 
     def pixel_errors(x: np.ndarray) -> np.ndarray:
         """Per-correspondence residual length (M,), in pixels of the images themselves."""
-        r = residual(unpack(x), wgt)[0]
+        r = residual(unpack(x), wgt)
         return np.hypot(r[:, 0], r[:, 1])
 
     x = np.concatenate([G[m].ravel()[:8] for m in free]) if free else np.zeros(0)
@@ -451,7 +501,9 @@ def refine_jointly(
     # size, 0.55 px at 15–40 px, 1.2 px beyond), with a heavy tail besides.  So: fit the
     # variance model E[e²] = a + b · (size_a² + size_b²) to the least-squares residuals, then
     # reweight by it with a Huber loss on the normalised residuals (IRLS), twice.
-    size2 = _pair_sizes2(edges, features, M)
+    lens = [len(e.pairs) for e in edges]
+    per_edge = np.split(_pair_sizes2(edges, features, M // 2), np.cumsum(lens)[:-1])
+    size2 = np.concatenate([np.tile(s2, 2) for s2 in per_edge])  # forward and backward rows alike
     for _ in range(_HUBER_PASSES):
         e = pixel_errors(x)
         sigma = _location_sigma(e, size2)

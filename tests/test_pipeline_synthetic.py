@@ -265,3 +265,35 @@ def test_canvas_of_one_image_is_its_size():
     H[0, 2] = 1e-9  # rounding noise of a near-identity map must not add a column
     c = plan_canvas({0: np.eye(3), 1: H}, {0: (750, 1333), 1: (750, 1333)}, {0: "a", 1: "b"}, 100.0)
     assert (c.width, c.height) == (1333, 750)
+
+
+def test_a_long_planar_strip_keeps_its_length(tmp_path):
+    """12 views in a row: the joint refinement measures residuals in the images, so it cannot
+    lower its cost by shrinking the far views on the reference plane.  (Measured on the plane it
+    did: here the worst view was 8.3 px off, and on a 30-view strip the mosaic came out 9 % short.)
+    Without loops the chain still drifts a little, so the bound is looser than for short sets."""
+    truth = render_planar(tmp_path, PlanarSpec(views=12, seed=6))
+    files = sorted(tmp_path.glob("*.png"))
+    pano = stitch(files)
+    errors = _check_against_truth(report(pano, None, files), truth, tol=4.0)
+    assert np.median(errors) < 1.5, errors
+
+
+def test_a_30_view_strip_with_repeated_crops(tmp_path):
+    """The world of a long strip is tiled from a few photos, so distant views share copies of
+    the same crops: chance pairs with 100–150 consistent inliers that pass Brown & Lowe.  They
+    must not be verified (the overlap-support test), and the strip must come out whole."""
+    from stitcher.bench import overlap_error
+
+    truth = render_planar(tmp_path, PlanarSpec(views=30, seed=4, distractor=True))
+    files = sorted(tmp_path.glob("*.png"))
+    pano = stitch(files)
+    names = [f.name for f in files]
+    Ht = {k: np.array(v["homography_to_reference"]) for k, v in truth["images"].items()}
+    w, h = truth["size"]
+    for p in pano.pairs:
+        if p.verified:
+            H_true = np.linalg.inv(Ht[names[p.j]]) @ Ht[names[p.i]]
+            assert overlap_error(p.H, H_true, (h, w), (h, w)) < 20, (names[p.i], names[p.j], p.inliers)
+    errors = _check_against_truth(report(pano, None, files), truth, tol=60.0)
+    assert len(errors) == 30 and np.median(errors) < 8.0, errors

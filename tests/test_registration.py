@@ -203,3 +203,51 @@ def test_inconsistent_pair_never_names_a_bridge():
     from dataclasses import replace
     assert inconsistent_pair(replace(al, homographies=H), edges, feats, shapes) is None
     assert e34.j == 4
+
+
+def _repeated_pattern_pair(share_scene: bool, n_other: int = 1000, seed: int = 3):
+    """Two 640x480 views whose 60 matching keypoints form one pattern, 200 px apart.
+
+    With ``share_scene`` the other keypoints in the overlap that the shift implies match too (a
+    real overlap); without, they differ (the views only share a repeated pattern, e.g. a poster
+    seen twice).  Returns the features, the putative matches and the shape.
+    """
+    from stitcher.types import Matches
+
+    rng = np.random.default_rng(seed)
+    shift = np.array([200.0, 0.0])
+    pattern = rng.uniform([20, 150], [200, 330], (60, 2))
+    other_i = rng.uniform([0, 0], [639, 479], (n_other, 2))
+    other_j = other_i + shift if share_scene else rng.uniform([0, 0], [639, 479], (n_other, 2))
+    pi = np.concatenate([pattern, other_i])
+    pj = np.concatenate([pattern + shift + rng.normal(0, 0.3, pattern.shape), other_j])
+    desc_i = rng.uniform(0, 100, (len(pi), 128)).astype(np.float32)
+    desc_j = desc_i + rng.normal(0, 0.5, desc_i.shape).astype(np.float32)
+    if not share_scene:
+        desc_j[60:] = rng.uniform(0, 100, (n_other, 128))
+    fi, fj = Features(0, pi, desc_i), Features(1, pj, desc_j)
+    # the putative matches hold the pattern only: the scene's other matches, when there are any,
+    # are left for guided matching to find
+    m = Matches(0, 1, np.stack([np.arange(60), np.arange(60)], 1), np.linspace(0.3, 0.7, 60))
+    return fi, fj, m, (480, 640)
+
+
+def test_a_pair_sharing_only_a_repeated_pattern_is_not_verified():
+    """Brown & Lowe's test passes (60 of 60 putative matches agree), but the shift lays about 70 %
+    of each view over the other and there only the pattern's 60 of about 760 features match."""
+    from stitcher.config import StitchConfig
+    from stitcher.registration import pair_geometry
+
+    fi, fj, m, shape = _repeated_pattern_pair(share_scene=False)
+    pg = pair_geometry(fi, fj, m, shape, StitchConfig(), shape)
+    assert not pg.verified
+    assert "inliers are only" in pg.reason and "repeated pattern" in pg.reason, pg.reason
+    assert np.allclose(pg.H[:2, 2], [200, 0], atol=1.0), "the map itself was found"
+    # the test can be turned off
+    assert pair_geometry(fi, fj, m, shape, StitchConfig(min_overlap_support=0.0), shape).verified
+    # the same pattern in views that really overlap: guided matching finds the scene's other
+    # features in the overlap, and the pair is verified
+    fi, fj, m, shape = _repeated_pattern_pair(share_scene=True)
+    pg = pair_geometry(fi, fj, m, shape, StitchConfig(), shape)
+    assert pg.verified, pg.reason
+    assert pg.inliers > 500
