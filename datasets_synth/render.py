@@ -53,7 +53,10 @@ def world_texture(width: int, height: int, seed: int = 0) -> np.ndarray:
     """A richly textured RGB uint8 world: a mosaic of scikit-image photos with procedural detail.
 
     Every region has texture at several scales (the photos, coloured blobs, fine noise), so feature
-    detectors find points everywhere, and nothing repeats (unlike a tiled pattern).
+    detectors find points everywhere.  The tiles are random crops of a handful of photos, so a
+    small world hardly repeats, but a wide one (a long strip) holds near-copies of the same crop
+    far apart: distant views can then share a pattern and not the scene, as repetitive real
+    scenes do (the tests use this).
     """
     rng = np.random.default_rng(seed)
     world = np.zeros((height, width, 3), np.float32)
