@@ -28,7 +28,8 @@ from .errors import CanvasTooLargeError, InputError, RegistrationError
 from .features import detect, to_gray8
 from .io import Image, as_image
 from .matching import putative
-from .registration import align_component, candidate_pairs, components, inconsistent_pair, pair_geometry
+from .registration import (align_component, candidate_pairs, components, inconsistent_pair, pair_geometry,
+                           tree_contradictions)
 from .types import Alignment, Features, Panorama, PairGeometry
 from .warping import fit_on_plane, plan_canvas
 
@@ -190,21 +191,28 @@ _MAX_REJECTIONS = 3
 
 
 def _align(groups, pairs: list[PairGeometry], features, shapes, cfg: StitchConfig):
-    """Global alignment of every group; a verified pair that contradicts its panorama's maps is
-    marked unverified (with the reason) and the group aligned again without it, one pair a round:
-    a wrong pair drags the maps of its neighbours, so after removing the worst the others are
-    judged afresh."""
+    """Global alignment of every group.  Verified pairs that the spanning tree's chain
+    contradicts are marked unverified first (with the reason); then a pair that contradicts its
+    panorama's refined maps is marked unverified and the group aligned again without it, one
+    pair a round: a wrong pair drags the maps of its neighbours, so after removing the worst the
+    others are judged afresh."""
+    def unverify(pairs, why: dict) -> list[PairGeometry]:
+        return [replace(p, verified=False, reason=why[(p.i, p.j)]) if (p.i, p.j) in why else p for p in pairs]
+
     def align(g):
         return align_component(g, pairs, features, shapes, cfg.max_stretch)
 
+    # First the pairs that the chain of stronger pairs contradicts: the joint refinement would
+    # bend the maps to fit them and hide them from the loop check below.
+    pairs = unverify(pairs, {(p.i, p.j): reason for g in groups
+                             for p, reason in tree_contradictions(g, pairs, features, shapes, cfg.max_stretch)})
     alignments = [align(g) for g in groups]
     todo = range(len(groups))  # the groups whose alignment may still hold a contradicting pair
     for _ in range(_MAX_REJECTIONS):
         bad = {k: b for k in todo if (b := inconsistent_pair(alignments[k], pairs, features, shapes, cfg.max_stretch))}
         if not bad:
             break
-        why = {(p.i, p.j): reason for p, reason in bad.values()}
-        pairs = [replace(p, verified=False, reason=why[(p.i, p.j)]) if (p.i, p.j) in why else p for p in pairs]
+        pairs = unverify(pairs, {(p.i, p.j): reason for p, reason in bad.values()})
         for k in bad:  # only these changed; the others were judged consistent as they stand
             alignments[k] = align(groups[k])
         todo = list(bad)

@@ -19,7 +19,8 @@ from .ransac import find_homography, refit_homography
 from .types import Alignment, Features, Matches, PairGeometry
 from .warping import fit_on_plane, plane_stretch
 
-__all__ = ["candidate_pairs", "pair_geometry", "components", "align_component", "inconsistent_pair"]
+__all__ = ["candidate_pairs", "pair_geometry", "components", "align_component", "inconsistent_pair",
+           "tree_contradictions"]
 
 
 # --------------------------------------------------------------------------------------------
@@ -576,6 +577,81 @@ def inconsistent_pair(
     return None
 
 
+def _chain(members: tuple[int, ...], edges: list[PairGeometry]) -> tuple[int, dict[int, np.ndarray], dict]:
+    """Maps of every member to one root's plane, chained along the maximum-weight spanning tree.
+
+    Returns ``(root, maps, tree)``; the root is the graph centre (see :func:`choose_reference`).
+    """
+    tree = _spanning_tree(members, edges)
+    by_pair = {(e.i, e.j): e.H for e in edges}
+    root = choose_reference(members, edges)
+    Hs = {root: np.eye(3)}
+    q = deque([root])
+    while q:
+        a = q.popleft()
+        for b in tree[a]:
+            if b in Hs:
+                continue
+            # H_{root←b} = H_{root←a} · H_{a←b}
+            H_ab = np.linalg.inv(by_pair[(a, b)]) if (a, b) in by_pair else by_pair[(b, a)]
+            Hb = Hs[a] @ H_ab
+            Hs[b] = Hb / Hb[2, 2]
+            q.append(b)
+    return root, Hs, tree
+
+
+#: A verified pair outside the spanning tree contradicts the chain when, under the chained maps,
+#: its inliers lie this far from their partners (median, as a fraction of image j's diagonal).
+#: A correct loop-closing pair sees only the chain's drift (at most 0.052, halfdome, on the real
+#: sets); a chance pair between views that do not overlap is off by about a view (4.2 on a
+#: synthetic strip).
+_TREE_CONTRADICTION = 0.25
+
+
+def tree_contradictions(
+    members: tuple[int, ...],
+    pairs: list[PairGeometry],
+    features: dict[int, Features],
+    shapes: dict[int, tuple[int, int]],
+    max_stretch: float = float("inf"),
+) -> list[tuple[PairGeometry, str]]:
+    """Verified pairs outside the maximum-weight spanning tree that its chained maps contradict.
+
+    The joint refinement cannot expose such a pair later: with 8 free entries per map it bends
+    the images between the pair's two ends until the pair fits (on a synthetic strip, a chance
+    pair between the 2nd and the 10th view ended 2 px from its partners while correct pairs were
+    pushed 50 px off, and three views beyond the reference plane's horizon).  The chain comes
+    from the strongest pairs and does not depend on the weaker ones, so it is judged against it.
+    Returns ``(pair, reason)`` for each, worst first.
+    """
+    mset = set(members)
+    edges = [p for p in pairs if p.verified and p.i in mset and p.j in mset]
+    if len(members) < 3:
+        return []
+    _, Hs, tree = _chain(members, edges)
+    # Only pairs among the images a flat panorama holds on the reference's plane are judged: far
+    # around a wide set the chain passes near the plane's horizon and drifts without bound (a
+    # correct 360° loop-closing pair of parrington lies 2 image diagonals off its chain).
+    ref = choose_reference(members, edges, Hs, shapes, max_stretch)
+    to_ref = np.linalg.inv(Hs[ref])
+    near, _ = fit_on_plane({k: to_ref @ H for k, H in Hs.items()}, shapes, max_stretch)
+    out = []
+    for e in edges:
+        if e.j in tree[e.i] or e.i not in near or e.j not in near:
+            continue
+        pa = features[e.i].keypoints[e.pairs[:, 0]]
+        pb = features[e.j].keypoints[e.pairs[:, 1]]
+        with np.errstate(all="ignore"):
+            r = np.linalg.norm(apply_homography(np.linalg.inv(Hs[e.j]) @ Hs[e.i], pa) - pb, axis=1)
+        med = float(np.median(np.where(np.isfinite(r), r, np.inf)))
+        diag = float(np.hypot(*shapes[e.j][:2]))
+        if med > _TREE_CONTRADICTION * diag:
+            out.append((med, e, (
+                f"contradicts the chain of stronger pairs: under its maps this pair's {e.inliers} inliers lie "
+                f"{med:.0f} px (median) from their partners (a chance match, e.g. on a repeated pattern)")))
+    return [(e, why) for _, e, why in sorted(out, key=lambda t: -t[0])]
+
+
 def align_component(
     members: tuple[int, ...],
     pairs: list[PairGeometry],
@@ -594,21 +670,7 @@ def align_component(
     edges = [p for p in pairs if p.verified and p.i in mset and p.j in mset]
     if len(members) == 1:
         return Alignment(members[0], members, {members[0]: np.eye(3)}, "plane", 0.0)
-    tree = _spanning_tree(members, edges)
-    by_pair = {(e.i, e.j): e.H for e in edges}
-    root = choose_reference(members, edges)
-    Hs = {root: np.eye(3)}
-    q = deque([root])
-    while q:
-        a = q.popleft()
-        for b in tree[a]:
-            if b in Hs:
-                continue
-            # H_{root←b} = H_{root←a} · H_{a←b}
-            H_ab = np.linalg.inv(by_pair[(a, b)]) if (a, b) in by_pair else by_pair[(b, a)]
-            Hb = Hs[a] @ H_ab
-            Hs[b] = Hb / Hb[2, 2]
-            q.append(b)
+    root, Hs, _ = _chain(members, edges)
     # the same tree chained from another root is this chain re-expressed on that root's plane
     ref = choose_reference(members, edges, Hs, shapes, max_stretch)
     if ref != root:

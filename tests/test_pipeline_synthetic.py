@@ -297,3 +297,27 @@ def test_a_30_view_strip_with_repeated_crops(tmp_path):
             assert overlap_error(p.H, H_true, (h, w), (h, w)) < 20, (names[p.i], names[p.j], p.inliers)
     errors = _check_against_truth(report(pano, None, files), truth, tol=60.0)
     assert len(errors) == 30 and np.median(errors) < 8.0, errors
+
+
+def test_a_chance_pair_closing_a_false_loop_is_rejected_before_refinement(tmp_path):
+    """10 views in a row with 30 % overlap: a repeated crop gives a chance pair between the 2nd
+    and the 10th view (82 inliers, 16 % overlap support: it passes every pair test).  Left in, the
+    joint refinement bent the strip to fit it, pushed three views beyond the reference plane's
+    horizon and hid it from the loop check; the spanning tree's chain contradicts it by four image
+    diagonals, so it is rejected first."""
+    from stitcher.bench import overlap_error
+
+    truth = render_planar(tmp_path, PlanarSpec(views=10, seed=22, overlap=0.3, distractor=True))
+    files = sorted(tmp_path.glob("*.png"))
+    pano = stitch(files)
+    names = [f.name for f in files]
+    Ht = {k: np.array(v["homography_to_reference"]) for k, v in truth["images"].items()}
+    w, h = truth["size"]
+    rejected = [p for p in pano.pairs if not p.verified and "contradicts the chain" in p.reason]
+    assert rejected, "the chance pair is named"
+    for p in pano.pairs:
+        if p.verified:
+            H_true = np.linalg.inv(Ht[names[p.j]]) @ Ht[names[p.i]]
+            assert overlap_error(p.H, H_true, (h, w), (h, w)) < 20, (names[p.i], names[p.j], p.inliers)
+    errors = _check_against_truth(report(pano, None, files), truth, tol=30.0)
+    assert len(errors) == 10 and np.median(errors) < 1.0, errors
