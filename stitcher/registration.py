@@ -608,6 +608,29 @@ def _chain(members: tuple[int, ...], edges: list[PairGeometry]) -> tuple[int, di
 _TREE_CONTRADICTION = 0.25
 
 
+def _tree_path(tree: dict[int, list[int]], a: int, b: int) -> list[tuple[int, int]]:
+    """The image pairs along the spanning tree's path from ``a`` to ``b``."""
+    parent = {a: a}
+    q = deque([a])
+    while q and b not in parent:
+        x = q.popleft()
+        for y in tree[x]:
+            if y not in parent:
+                parent[y] = x
+                q.append(y)
+    path = []
+    while b != a:
+        path.append((min(b, parent[b]), max(b, parent[b])))
+        b = parent[b]
+    return path
+
+
+def _overlap_support(e: PairGeometry, features: dict[int, Features], shapes) -> float:
+    """A pair's inliers over the features in the overlap its map implies (see pair_geometry)."""
+    n_ov = _overlap_features(e.H, features[e.i], features[e.j], shapes[e.i], shapes[e.j])
+    return e.inliers / max(n_ov, 1)
+
+
 def tree_contradictions(
     members: tuple[int, ...],
     pairs: list[PairGeometry],
@@ -615,41 +638,58 @@ def tree_contradictions(
     shapes: dict[int, tuple[int, int]],
     max_stretch: float = float("inf"),
 ) -> list[tuple[PairGeometry, str]]:
-    """Verified pairs outside the maximum-weight spanning tree that its chained maps contradict.
+    """Verified pairs that break a loop of the match graph, found before the joint refinement.
 
-    The joint refinement cannot expose such a pair later: with 8 free entries per map it bends
-    the images between the pair's two ends until the pair fits (on a synthetic strip, a chance
+    The joint refinement cannot expose a wrong pair that closes a loop: with 8 free entries per
+    map it bends the images around the loop until the pair fits (on a synthetic strip, a chance
     pair between the 2nd and the 10th view ended 2 px from its partners while correct pairs were
-    pushed 50 px off, and three views beyond the reference plane's horizon).  The chain comes
-    from the strongest pairs and does not depend on the weaker ones, so it is judged against it.
-    Returns ``(pair, reason)`` for each, worst first.
+    pushed 50 px off, and three views beyond the reference plane's horizon).  So each verified
+    pair outside the maximum-weight spanning tree is checked against the tree's chained maps; when
+    they contradict it (see ``_TREE_CONTRADICTION``), the loop it closes with the tree's path
+    holds a wrong pair, and the one with the weakest overlap support (see :func:`pair_geometry`)
+    is taken out: usually the pair itself, but it can be a tree pair that a chance match
+    outweighed.  Then the tree is built again and the check repeated.  Returns ``(pair, reason)``
+    in the order they were taken out.
     """
     mset = set(members)
     edges = [p for p in pairs if p.verified and p.i in mset and p.j in mset]
-    if len(members) < 3:
-        return []
-    _, Hs, tree = _chain(members, edges)
-    # Only pairs among the images a flat panorama holds on the reference's plane are judged: far
-    # around a wide set the chain passes near the plane's horizon and drifts without bound (a
-    # correct 360° loop-closing pair of parrington lies 2 image diagonals off its chain).
-    ref = choose_reference(members, edges, Hs, shapes, max_stretch)
-    to_ref = np.linalg.inv(Hs[ref])
-    near, _ = fit_on_plane({k: to_ref @ H for k, H in Hs.items()}, shapes, max_stretch)
-    out = []
-    for e in edges:
-        if e.j in tree[e.i] or e.i not in near or e.j not in near:
-            continue
-        pa = features[e.i].keypoints[e.pairs[:, 0]]
-        pb = features[e.j].keypoints[e.pairs[:, 1]]
-        with np.errstate(all="ignore"):
-            r = np.linalg.norm(apply_homography(np.linalg.inv(Hs[e.j]) @ Hs[e.i], pa) - pb, axis=1)
-        med = float(np.median(np.where(np.isfinite(r), r, np.inf)))
-        diag = float(np.hypot(*shapes[e.j][:2]))
-        if med > _TREE_CONTRADICTION * diag:
-            out.append((med, e, (
-                f"contradicts the chain of stronger pairs: under its maps this pair's {e.inliers} inliers lie "
-                f"{med:.0f} px (median) from their partners (a chance match, e.g. on a repeated pattern)")))
-    return [(e, why) for _, e, why in sorted(out, key=lambda t: -t[0])]
+    out: list[tuple[PairGeometry, str]] = []
+    support: dict[tuple[int, int], float] = {}
+    while len(members) >= 3:
+        _, Hs, tree = _chain(members, edges)
+        # Only pairs among the images a flat panorama holds on the reference's plane are judged:
+        # far around a wide set the chain passes near the plane's horizon and drifts without bound
+        # (a correct 360° loop-closing pair of parrington lies 2 image diagonals off its chain).
+        ref = choose_reference(members, edges, Hs, shapes, max_stretch)
+        to_ref = np.linalg.inv(Hs[ref])
+        near, _ = fit_on_plane({k: to_ref @ H for k, H in Hs.items()}, shapes, max_stretch)
+        worst = None
+        for e in edges:
+            if e.j in tree[e.i] or e.i not in near or e.j not in near:
+                continue
+            pa = features[e.i].keypoints[e.pairs[:, 0]]
+            pb = features[e.j].keypoints[e.pairs[:, 1]]
+            with np.errstate(all="ignore"):
+                r = np.linalg.norm(apply_homography(np.linalg.inv(Hs[e.j]) @ Hs[e.i], pa) - pb, axis=1)
+            med = float(np.median(np.where(np.isfinite(r), r, np.inf)))
+            if med > _TREE_CONTRADICTION * float(np.hypot(*shapes[e.j][:2])) and (worst is None or med > worst[0]):
+                worst = (med, e)
+        if worst is None:
+            break
+        med, e = worst
+        by_pair = {(x.i, x.j): x for x in edges}
+        loop = [e] + [by_pair[ij] for ij in _tree_path(tree, e.i, e.j)]
+        for x in loop:
+            if (x.i, x.j) not in support:
+                support[(x.i, x.j)] = _overlap_support(x, features, shapes)
+        bad = min(loop, key=lambda x: (support[(x.i, x.j)], x.inliers, x.i, x.j))
+        out.append((bad, (
+            f"breaks a loop of {len(loop)} pairs (chained around the loop, the maps put the closing pair's "
+            f"inliers {med:.0f} px from their partners), and it has the loop's weakest overlap support "
+            f"({100 * support[(bad.i, bad.j)]:.0f}% for {bad.inliers} inliers): a chance match, e.g. on a "
+            "repeated pattern")))
+        edges = [x for x in edges if x is not bad]
+    return out
 
 
 def align_component(

@@ -304,7 +304,7 @@ def test_a_chance_pair_closing_a_false_loop_is_rejected_before_refinement(tmp_pa
     and the 10th view (82 inliers, 16 % overlap support: it passes every pair test).  Left in, the
     joint refinement bent the strip to fit it, pushed three views beyond the reference plane's
     horizon and hid it from the loop check; the spanning tree's chain contradicts it by four image
-    diagonals, so it is rejected first."""
+    diagonals, and it is the weakest pair of that loop, so it is rejected first."""
     from stitcher.bench import overlap_error
 
     truth = render_planar(tmp_path, PlanarSpec(views=10, seed=22, overlap=0.3, distractor=True))
@@ -313,7 +313,7 @@ def test_a_chance_pair_closing_a_false_loop_is_rejected_before_refinement(tmp_pa
     names = [f.name for f in files]
     Ht = {k: np.array(v["homography_to_reference"]) for k, v in truth["images"].items()}
     w, h = truth["size"]
-    rejected = [p for p in pano.pairs if not p.verified and "contradicts the chain" in p.reason]
+    rejected = [p for p in pano.pairs if not p.verified and "breaks a loop" in p.reason]
     assert rejected, "the chance pair is named"
     for p in pano.pairs:
         if p.verified:

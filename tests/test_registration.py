@@ -251,3 +251,37 @@ def test_a_pair_sharing_only_a_repeated_pattern_is_not_verified():
     pg = pair_geometry(fi, fj, m, shape, StitchConfig(), shape)
     assert pg.verified, pg.reason
     assert pg.inliers > 500
+
+
+def test_a_chance_pair_inside_the_spanning_tree_is_the_one_taken_out():
+    """Four views in a row (400 px apart).  A chance pair 0-2 (200 inliers, claiming a 100 px
+    shift) outweighs the correct but weak pair 1-2 (150 inliers), so the spanning tree holds the
+    chance pair and the correct pair is the one that contradicts the chain.  The loop they close
+    holds the wrong pair; the weakest overlap support (16 %, the correct pairs 29 % and more) names it."""
+    from stitcher.registration import tree_contradictions
+
+    rng = np.random.default_rng(5)
+    shape = (480, 640)
+    kps = [list(rng.uniform([0, 0], [639, 479], (1000, 2))) for _ in range(4)]
+    pairs = []
+
+    def link(i, j, n, shift):
+        a = rng.uniform([max(0, -shift), 0], [min(639, 639 - shift), 479], (n, 2))
+        ia = np.arange(len(kps[i]), len(kps[i]) + n)
+        ib = np.arange(len(kps[j]), len(kps[j]) + n)
+        kps[i].extend(a)
+        kps[j].extend(a + [shift, 0] + rng.normal(0, 0.3, (n, 2)))
+        H = np.array([[1.0, 0, shift], [0, 1, 0], [0, 0, 1]])
+        pairs.append(PairGeometry(i, j, H, np.stack([ia, ib], 1), n, (n,), True))
+
+    link(0, 1, 400, -400.0)  # image 0's x = 400 + x in image 1
+    link(1, 2, 150, -400.0)
+    link(2, 3, 400, -400.0)
+    link(0, 2, 200, 100.0)   # chance: image 0 claimed 100 px left of image 2's content
+    feats = {k: Features(k, np.array(p), np.zeros((len(p), 128), np.float32)) for k, p in enumerate(kps)}
+    shapes = {k: shape for k in range(4)}
+    out = tree_contradictions((0, 1, 2, 3), pairs, feats, shapes)
+    assert [(p.i, p.j) for p, _ in out] == [(0, 2)], out
+    assert "breaks a loop of 3 pairs" in out[0][1] and "weakest overlap support (16%" in out[0][1], out[0][1]
+    # without the chance pair nothing is taken out
+    assert tree_contradictions((0, 1, 2, 3), pairs[:3], feats, shapes) == []
