@@ -14,7 +14,7 @@ import numpy as np
 
 from .config import StitchConfig
 from .homography import apply_homography
-from .matching import _as_vectors, guided, nearest_rows, pair_distances, putative
+from .matching import _as_vectors, guided, nearest_rows, pair_distances
 from .ransac import find_homography, refit_homography
 from .types import Alignment, Features, Matches, PairGeometry
 from .warping import fit_on_plane, plane_stretch
