@@ -77,6 +77,14 @@ def _cmd_stitch(args) -> int:
     files = []
     for f in map(Path, args.files):  # a folder stands for the images in it
         files.extend(list_images(f) if f.is_dir() else [f])
+    if len(files) < 2:  # say why there are too few: a pattern that matched nothing, an empty folder
+        for f in map(Path, args.files):
+            if not f.exists():
+                hint = " (no file matches this pattern)" if any(c in f.name for c in "*?[") else ""
+                raise InputError(f"{f}: no such file{hint}")
+            if f.is_dir():
+                raise InputError(f"folder {f} holds {len(list_images(f))} image(s) ({', '.join(IMAGE_SUFFIXES)}); "
+                                 "need at least 2 to stitch")
     out = Path(args.output)
     protect = files + [Path(m) for m in (args.masks or [])]
     # refuse before any work, and again (atomically) at write time

@@ -99,6 +99,12 @@ def read_image(path: str | os.PathLike, index: int = 0) -> Image:
         # name the plugin: letting imageio guess tries every format it knows (DICOM, …) on junk
         if p.suffix.lower() in (".tif", ".tiff"):
             a = iio.imread(p, plugin="tifffile")
+        elif _is_deep_colour_png(p):
+            # Pillow reads 16-bit colour PNGs as 8-bit; OpenCV's reader keeps the depth, but knows
+            # nothing of EXIF orientation, which is then applied here
+            import cv2
+
+            a = _oriented(iio.imread(p, plugin="opencv", flags=cv2.IMREAD_UNCHANGED), _exif_orientation(p))
         else:
             a = iio.imread(p, plugin="pillow", rotate=True)  # EXIF orientation, as a viewer shows it
     except Exception as exc:  # imageio raises many types; all mean "not a readable image"
@@ -107,6 +113,30 @@ def read_image(path: str | os.PathLike, index: int = 0) -> Image:
     if a.ndim == 4:  # multi-frame (GIF, multi-page TIFF): the first frame
         a = a[0]
     return Image(index, p.name, _check_pixels(a, f"image {index} ({p.name})"), p)
+
+
+def _is_deep_colour_png(p: Path) -> bool:
+    """A PNG with 16 bits per sample and colour (RGB, RGBA or gray + alpha), from its header."""
+    with open(p, "rb") as f:
+        head = f.read(26)
+    # signature (8), IHDR length and type (8), width and height (8), bit depth, colour type
+    return len(head) == 26 and head[:8] == b"\x89PNG\r\n\x1a\n" and head[24] == 16 and head[25] in (2, 4, 6)
+
+
+def _exif_orientation(p: Path) -> int:
+    """The EXIF orientation tag of an image file (1 when there is none)."""
+    from PIL import Image as PILImage
+
+    with PILImage.open(p) as im:
+        return int(im.getexif().get(0x0112, 1))
+
+
+def _oriented(a: np.ndarray, orientation: int) -> np.ndarray:
+    """Pixels (H, W[, C]) turned as EXIF orientation ``orientation`` says a viewer shows them."""
+    t = {2: lambda x: x[:, ::-1], 3: lambda x: x[::-1, ::-1], 4: lambda x: x[::-1],
+         5: lambda x: x.swapaxes(0, 1), 6: lambda x: np.rot90(x, -1), 7: lambda x: x.swapaxes(0, 1)[::-1, ::-1],
+         8: lambda x: np.rot90(x, 1)}.get(orientation)
+    return a if t is None else np.ascontiguousarray(t(a))
 
 
 def as_image(item: object, index: int) -> Image:
@@ -143,7 +173,8 @@ def write_image(path: str | os.PathLike, pixels: np.ndarray, *, protect: tuple[P
     """Write ``pixels`` to ``path`` atomically (temporary file in the same folder + rename).
 
     ``protect`` lists input files; writing over one of them is refused.  The format follows the
-    suffix; JPEG output of 16-bit data is reduced to 8 bits, and alpha is dropped for JPEG.
+    suffix; PNG and TIFF keep 16 bits, JPEG, WebP and BMP output of 16-bit data is reduced to 8
+    bits, and alpha is dropped for JPEG.
     """
     import imageio.v3 as iio
 
@@ -158,17 +189,20 @@ def write_image(path: str | os.PathLike, pixels: np.ndarray, *, protect: tuple[P
     if not out.parent.exists():
         raise InputError(f"output {out}: folder {out.parent} does not exist")
     data = pixels
-    if suffix in (".jpg", ".jpeg"):
-        if data.dtype == np.uint16:
-            data = (data >> 8).astype(np.uint8)
-        if data.ndim == 3 and data.shape[2] == 4:
-            data = data[..., :3]
+    if suffix in (".jpg", ".jpeg", ".webp", ".bmp") and data.dtype == np.uint16:
+        data = (data >> 8).astype(np.uint8)  # 8-bit formats
+    if suffix in (".jpg", ".jpeg") and data.ndim == 3 and data.shape[2] == 4:
+        data = data[..., :3]
     if data.dtype == np.float32:
         data = np.clip(data * (255.0 if data.max(initial=0) <= 1.0 else 1.0), 0, 255).astype(np.uint8)
     fd, tmp = tempfile.mkstemp(prefix=f".{out.name}.", suffix=out.suffix, dir=out.parent)
     os.close(fd)
     try:
-        iio.imwrite(tmp, data, extension=out.suffix)
+        if suffix == ".png" and data.dtype == np.uint16 and data.ndim == 3:
+            # Pillow cannot write 16-bit colour PNGs; OpenCV's writer can (imageio swaps to BGR)
+            iio.imwrite(tmp, data, plugin="opencv")
+        else:
+            iio.imwrite(tmp, data, extension=out.suffix)
         publish(tmp, out)
     except Exception as exc:
         Path(tmp).unlink(missing_ok=True)

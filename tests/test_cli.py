@@ -141,3 +141,31 @@ def test_output_format_checked_before_any_work(views, tmp_path, capsys, name, ex
     out = tmp_path / name
     rc = main(["stitch", *files, "-o", str(out), "-q", *extra])
     _assert_failed_cleanly(rc, capsys, out, words)
+
+
+def test_16_bit_colour_pngs_in_16_bit_png_out(views, tmp_path, capsys):
+    """16-bit RGB PNG files (which Pillow alone would read as 8-bit and could not write) are read
+    and stitched at their depth, and the panorama is written as a 16-bit PNG."""
+    import cv2
+
+    d, _ = views
+    files = []
+    for f in sorted(d.glob("*.png")):
+        deep = tmp_path / f.name
+        cv2.imwrite(str(deep), cv2.imread(str(f)).astype(np.uint16) * 257)
+        files.append(str(deep))
+    out = tmp_path / "pano16.png"
+    assert main(["stitch", *files, "-o", str(out), "-q"]) == 0
+    assert "stitched 3 of 3 images" in capsys.readouterr().out
+    img = cv2.imread(str(out), cv2.IMREAD_UNCHANGED)
+    assert img.dtype == np.uint16 and img.ndim == 3 and img.max() > 255
+
+
+def test_too_few_inputs_say_why(tmp_path, capsys):
+    """A shell pattern that matched nothing reaches us as itself; an empty folder holds nothing."""
+    out = tmp_path / "o.jpg"
+    _assert_failed_cleanly(main(["stitch", str(tmp_path / "photos" / "*.jpg"), "-o", str(out), "-q"]), capsys, out,
+                           "no such file (no file matches this pattern)")
+    (tmp_path / "empty").mkdir()
+    _assert_failed_cleanly(main(["stitch", str(tmp_path / "empty"), "-o", str(out), "-q"]), capsys, out,
+                           "holds 0 image(s)", "need at least 2")

@@ -101,3 +101,37 @@ def test_other_integer_arrays_get_a_bit_depth():
     b = as_image(big, 0).pixels
     assert b.dtype == np.uint16 and b.max() == 255 * 200
     assert as_image(big - 100_000, 0).pixels.max() == 0  # negative values clip to black
+
+
+@pytest.mark.parametrize("channels", [3, 4])
+def test_16bit_colour_png_keeps_its_depth(tmp_path, channels):
+    """Pillow reads 16-bit colour PNGs as 8-bit and cannot write them; both go through OpenCV."""
+    rng = np.random.default_rng(channels)
+    a = rng.integers(0, 65536, (30, 40, channels)).astype(np.uint16)
+    p = tmp_path / "deep.png"
+    write_image(p, a)
+    b = read_image(p).pixels
+    assert b.dtype == np.uint16 and np.array_equal(a, b)
+    # 8-bit-only formats get the top byte
+    write_image(tmp_path / "deep.webp", a[..., :3])
+    assert read_image(tmp_path / "deep.webp").pixels.dtype == np.uint8
+
+
+def test_16bit_colour_png_exif_orientation():
+    """The OpenCV path applies the EXIF orientation itself: all 8 must turn the pixels as Pillow
+    turns them for the 8-bit path."""
+    import io
+
+    from PIL import Image as PILImage
+    from PIL import ImageOps
+
+    from stitcher.io import _oriented
+
+    a = np.random.default_rng(0).integers(0, 256, (20, 30, 3)).astype(np.uint8)
+    for o in range(1, 9):
+        exif = PILImage.new("RGB", (1, 1)).getexif()
+        exif[0x0112] = o
+        buf = io.BytesIO()
+        PILImage.fromarray(a).save(buf, format="PNG", exif=exif)
+        buf.seek(0)
+        assert np.array_equal(_oriented(a, o), np.asarray(ImageOps.exif_transpose(PILImage.open(buf)))), o
