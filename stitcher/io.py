@@ -173,8 +173,8 @@ def write_image(path: str | os.PathLike, pixels: np.ndarray, *, protect: tuple[P
     """Write ``pixels`` to ``path`` atomically (temporary file in the same folder + rename).
 
     ``protect`` lists input files; writing over one of them is refused.  The format follows the
-    suffix; PNG and TIFF keep 16 bits, JPEG, WebP and BMP output of 16-bit data is reduced to 8
-    bits, and alpha is dropped for JPEG.
+    suffix; PNG and TIFF keep 16 bits (TIFF also float32), JPEG, WebP and BMP output of 16-bit data
+    is reduced to 8 bits, float data elsewhere becomes 8-bit, and alpha is dropped for JPEG.
     """
     import imageio.v3 as iio
 
@@ -193,7 +193,7 @@ def write_image(path: str | os.PathLike, pixels: np.ndarray, *, protect: tuple[P
         data = (data >> 8).astype(np.uint8)  # 8-bit formats
     if suffix in (".jpg", ".jpeg") and data.ndim == 3 and data.shape[2] == 4:
         data = data[..., :3]
-    if data.dtype == np.float32:
+    if data.dtype == np.float32 and suffix not in (".tif", ".tiff"):  # TIFF holds float32 as it is
         data = np.clip(data * (255.0 if data.max(initial=0) <= 1.0 else 1.0), 0, 255).astype(np.uint8)
     fd, tmp = tempfile.mkstemp(prefix=f".{out.name}.", suffix=out.suffix, dir=out.parent)
     os.close(fd)

@@ -135,3 +135,12 @@ def test_16bit_colour_png_exif_orientation():
         PILImage.fromarray(a).save(buf, format="PNG", exif=exif)
         buf.seek(0)
         assert np.array_equal(_oriented(a, o), np.asarray(ImageOps.exif_transpose(PILImage.open(buf)))), o
+
+
+def test_float_tiff_stays_float(tmp_path):
+    a = np.random.default_rng(1).random((12, 16, 3)).astype(np.float32)
+    write_image(tmp_path / "f.tif", a)
+    b = read_image(tmp_path / "f.tif").pixels
+    assert b.dtype == np.float32 and np.array_equal(a, b)
+    write_image(tmp_path / "f.png", a)  # PNG has no float: 8 bits
+    assert read_image(tmp_path / "f.png").pixels.dtype == np.uint8
