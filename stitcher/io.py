@@ -106,7 +106,10 @@ def read_image(path: str | os.PathLike, index: int = 0) -> Image:
 
             a = _oriented(iio.imread(p, plugin="opencv", flags=cv2.IMREAD_UNCHANGED), _exif_orientation(p))
         else:
-            a = iio.imread(p, plugin="pillow", rotate=True)  # EXIF orientation, as a viewer shows it
+            # EXIF orientation, as a viewer shows it; layouts the pipeline does not know are
+            # converted by Pillow: CMYK (print JPEGs; its 4th channel is no alpha) to RGB, gray
+            # or palette + alpha to RGBA
+            a = iio.imread(p, plugin="pillow", rotate=True, **_pillow_mode(p))
     except Exception as exc:  # imageio raises many types; all mean "not a readable image"
         raise InputError(f"image {index} ({p.name}): cannot be read as an image ({exc.__class__.__name__}: {exc})") from None
     a = np.asarray(a)
@@ -121,6 +124,15 @@ def _is_deep_colour_png(p: Path) -> bool:
         head = f.read(26)
     # signature (8), IHDR length and type (8), width and height (8), bit depth, colour type
     return len(head) == 26 and head[:8] == b"\x89PNG\r\n\x1a\n" and head[24] == 16 and head[25] in (2, 4, 6)
+
+
+def _pillow_mode(p: Path) -> dict:
+    """Keyword for imageio's Pillow reader that converts a layout we do not take as it is."""
+    from PIL import Image as PILImage
+
+    with PILImage.open(p) as im:  # reads the header only
+        mode = im.mode
+    return {"mode": "RGB"} if mode == "CMYK" else {"mode": "RGBA"} if mode in ("LA", "La", "PA") else {}
 
 
 def _exif_orientation(p: Path) -> int:

@@ -144,3 +144,19 @@ def test_float_tiff_stays_float(tmp_path):
     assert b.dtype == np.float32 and np.array_equal(a, b)
     write_image(tmp_path / "f.png", a)  # PNG has no float: 8 bits
     assert read_image(tmp_path / "f.png").pixels.dtype == np.uint8
+
+
+def test_cmyk_jpeg_and_gray_alpha_png_are_converted(tmp_path):
+    """A CMYK JPEG's 4th channel is black ink, not alpha: it is read as RGB.  Gray + alpha (which
+    the pipeline has no layout for) is read as RGBA."""
+    from PIL import Image as PILImage
+
+    a = np.random.default_rng(2).integers(0, 256, (24, 32, 3)).astype(np.uint8)
+    PILImage.fromarray(a).convert("CMYK").save(tmp_path / "print.jpg")
+    b = read_image(tmp_path / "print.jpg").pixels
+    assert b.shape == (24, 32, 3)
+    assert np.array_equal(b, np.asarray(PILImage.open(tmp_path / "print.jpg").convert("RGB")))
+    la = np.stack([a[..., 0], np.full((24, 32), 200, np.uint8)], -1)
+    PILImage.fromarray(la, "LA").save(tmp_path / "ga.png")
+    c = read_image(tmp_path / "ga.png").pixels
+    assert c.shape == (24, 32, 4) and (c[..., 3] == 200).all() and np.array_equal(c[..., 0], a[..., 0])
