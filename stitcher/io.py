@@ -57,6 +57,8 @@ class Image:
 
 
 def _check_pixels(a: np.ndarray, what: str) -> np.ndarray:
+    if a.size == 0:
+        raise InputError(f"{what}: cannot be read as an image (no pixels; the file is damaged or not an image)")
     if a.ndim == 3 and a.shape[2] == 1:
         a = a[..., 0]
     if a.ndim not in (2, 3) or (a.ndim == 3 and a.shape[2] not in (3, 4)):
@@ -98,7 +100,7 @@ def read_image(path: str | os.PathLike, index: int = 0) -> Image:
     try:
         # name the plugin: letting imageio guess tries every format it knows (DICOM, …) on junk
         if p.suffix.lower() in (".tif", ".tiff"):
-            a = iio.imread(p, plugin="tifffile")
+            a = _oriented(_read_tiff(p), _exif_orientation(p))
         elif _is_deep_colour_png(p):
             # Pillow reads 16-bit colour PNGs as 8-bit; OpenCV's reader keeps the depth, but knows
             # nothing of EXIF orientation, which is then applied here
@@ -126,6 +128,32 @@ def _is_deep_colour_png(p: Path) -> bool:
     return len(head) == 26 and head[:8] == b"\x89PNG\r\n\x1a\n" and head[24] == 16 and head[25] in (2, 4, 6)
 
 
+def _read_tiff(p: Path) -> np.ndarray:
+    """A TIFF's first image at its own depth.
+
+    tifffile decodes uncompressed, Deflate and PackBits data by itself but needs the
+    ``imagecodecs`` package for LZW and JPEG, the compressions most photo editors write.  Those
+    files are decoded by Pillow when they have 8 bits per sample, and by OpenCV's libtiff
+    (imageio's OpenCV plugin, channels as RGB(A)) otherwise: Pillow reduces 16-bit colour to 8
+    bits, and OpenCV premultiplies 8-bit alpha.
+    """
+    import imageio.v3 as iio
+    import tifffile
+
+    try:
+        return iio.imread(p, plugin="tifffile")
+    except ValueError as exc:
+        if "imagecodecs" not in str(exc):
+            raise
+    with tifffile.TiffFile(p) as tf:
+        bits = tf.pages[0].bitspersample
+    if bits == 8:
+        return iio.imread(p, plugin="pillow", **_pillow_mode(p))
+    import cv2
+
+    return iio.imread(p, plugin="opencv", flags=cv2.IMREAD_UNCHANGED)
+
+
 def _pillow_mode(p: Path) -> dict:
     """Keyword for imageio's Pillow reader that converts a layout we do not take as it is."""
     from PIL import Image as PILImage
@@ -136,11 +164,18 @@ def _pillow_mode(p: Path) -> dict:
 
 
 def _exif_orientation(p: Path) -> int:
-    """The EXIF orientation tag of an image file (1 when there is none)."""
+    """The EXIF/TIFF orientation tag of an image file (1 when there is none or it is unreadable)."""
     from PIL import Image as PILImage
 
-    with PILImage.open(p) as im:
-        return int(im.getexif().get(0x0112, 1))
+    import warnings
+
+    try:
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")  # "corrupt EXIF data": the pixels' reader judges the file
+            with PILImage.open(p) as im:
+                return int(im.getexif().get(0x0112, 1))
+    except Exception:  # a layout Pillow cannot parse: the pixels' reader decides whether it is an image
+        return 1
 
 
 def _oriented(a: np.ndarray, orientation: int) -> np.ndarray:

@@ -160,3 +160,28 @@ def test_cmyk_jpeg_and_gray_alpha_png_are_converted(tmp_path):
     PILImage.fromarray(la, "LA").save(tmp_path / "ga.png")
     c = read_image(tmp_path / "ga.png").pixels
     assert c.shape == (24, 32, 4) and (c[..., 3] == 200).all() and np.array_equal(c[..., 0], a[..., 0])
+
+
+def test_lzw_and_jpeg_compressed_tiffs(tmp_path):
+    """tifffile needs the imagecodecs package for LZW and JPEG, the compressions photo editors
+    write; without it those TIFFs are decoded by Pillow (8 bits) or OpenCV (16 bits), with
+    their orientation tag applied like any other file's."""
+    import cv2
+    import tifffile
+    from PIL import Image as PILImage
+
+    rng = np.random.default_rng(3)
+    a = rng.integers(0, 256, (20, 30, 3)).astype(np.uint8)
+    PILImage.fromarray(a).save(tmp_path / "lzw.tif", compression="tiff_lzw")
+    assert np.array_equal(read_image(tmp_path / "lzw.tif").pixels, a)
+    a4 = rng.integers(0, 256, (20, 30, 4)).astype(np.uint8)
+    PILImage.fromarray(a4, "RGBA").save(tmp_path / "lzw4.tif", compression="tiff_lzw")
+    assert np.array_equal(read_image(tmp_path / "lzw4.tif").pixels, a4), "alpha is not premultiplied"
+    PILImage.fromarray(a).save(tmp_path / "jpeg.tif", compression="jpeg")
+    assert read_image(tmp_path / "jpeg.tif").pixels.shape == (20, 30, 3)
+    a16 = rng.integers(0, 65536, (20, 30, 3)).astype(np.uint16)
+    cv2.imwrite(str(tmp_path / "lzw16.tif"), a16[..., ::-1], [cv2.IMWRITE_TIFF_COMPRESSION, 5])
+    b16 = read_image(tmp_path / "lzw16.tif").pixels
+    assert b16.dtype == np.uint16 and np.array_equal(b16, a16)
+    tifffile.imwrite(tmp_path / "turned.tif", a, extratags=[(274, "H", 1, 6, True)])  # Orientation = 6
+    assert np.array_equal(read_image(tmp_path / "turned.tif").pixels, np.rot90(a, -1))
