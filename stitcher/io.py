@@ -93,6 +93,8 @@ def read_image(path: str | os.PathLike, index: int = 0) -> Image:
     import imageio.v3 as iio
 
     p = Path(path)
+    if p.is_dir():
+        raise InputError(f"image {index} ({p}): is a folder, not an image file")
     if not p.is_file():
         raise InputError(f"image {index} ({p}): no such file")
     if p.stat().st_size == 0:
