@@ -40,9 +40,9 @@ def _add_stitch(sub) -> None:
     s.add_argument("--max-features", type=int, default=d.max_features, help=f"features per image (default {d.max_features})")
     s.add_argument("--masks", nargs="+", help="feature masks, one per input image in the same order (white = use)")
     s.add_argument("--min-inliers", type=int, default=d.min_inliers, help=f"inliers a pair needs (default {d.min_inliers})")
-    s.add_argument("--min-overlap-support", type=float, default=d.min_overlap_support,
-                   help="fraction of the features in a pair's implied overlap that must be inliers; "
-                        f"rejects pairs that share only a repeated pattern (default {d.min_overlap_support}, 0: off)")
+    s.add_argument("--min-overlap-support", type=float, default=None,
+                   help="fraction of the features in a pair's implied overlap that must be inliers; rejects pairs "
+                        "that share only a repeated pattern (default: sift 0.2, akaze 0.15, orb 0.1; 0: off)")
     s.add_argument("--max-canvas-megapix", type=float, default=d.max_canvas_megapix,
                    help=f"refuse panoramas larger than this (default {d.max_canvas_megapix:g} MP)")
     s.add_argument("--alpha", action="store_true", help="transparent background (PNG/TIFF)")

@@ -7,7 +7,11 @@ from dataclasses import dataclass, fields
 from .errors import InputError
 from .features import DETECTORS
 
-__all__ = ["StitchConfig"]
+__all__ = ["StitchConfig", "OVERLAP_SUPPORT"]
+
+#: Default overlap-support threshold per detector (see ``StitchConfig.min_overlap_support``),
+#: between the chance pairs' highest and the correct pairs' lowest share measured for each.
+OVERLAP_SUPPORT = {"sift": 0.2, "akaze": 0.15, "orb": 0.1}
 
 
 @dataclass(frozen=True)
@@ -32,10 +36,12 @@ class StitchConfig:
     min_inliers : int
         A pair needs at least this many verified inliers (besides Brown & Lowe's
         ``inliers > 8 + 0.3 · matches``).
-    min_overlap_support : float
+    min_overlap_support : float or None
         A pair's inliers must be at least this fraction of the features in the area of overlap
-        its homography implies (0 turns the test off).  Correct pairs on the real test sets keep
-        31 % or more; two views that share only a repeated pattern keep far fewer.
+        its homography implies (0 turns the test off).  ``None``: the detector's default,
+        :data:`OVERLAP_SUPPORT` (detectors differ in how many of their features repeat).  On the
+        real test sets correct pairs keep at least 31 % (SIFT), 21 % (AKAZE) and 12 % (ORB); on
+        a synthetic strip with repeated crops, chance pairs keep at most 16 %, 12 % and 9 %.
     candidate_pairs : int
         For sets larger than ``2 × candidate_pairs + 1`` images, each image is matched only with
         this many partners chosen by cheap shared-feature votes.
@@ -61,7 +67,7 @@ class StitchConfig:
     ratio: float = 0.8
     sigma: float = 1.0
     min_inliers: int = 15
-    min_overlap_support: float = 0.15
+    min_overlap_support: float | None = None
     candidate_pairs: int = 6
     guided_rounds: int = 4
     max_canvas_megapix: float = 200.0
@@ -79,7 +85,7 @@ class StitchConfig:
             ("ratio", 0 < self.ratio <= 1),
             ("sigma", self.sigma > 0),
             ("min_inliers", self.min_inliers >= 4),
-            ("min_overlap_support", 0 <= self.min_overlap_support < 1),
+            ("min_overlap_support", self.min_overlap_support is None or 0 <= self.min_overlap_support < 1),
             ("candidate_pairs", self.candidate_pairs >= 1),
             ("guided_rounds", self.guided_rounds >= 0),
             ("max_canvas_megapix", self.max_canvas_megapix > 0),
@@ -89,6 +95,11 @@ class StitchConfig:
         for name, ok in checks:
             if not ok:
                 raise InputError(f"invalid setting {name}={getattr(self, name)!r}")
+
+    @property
+    def overlap_support(self) -> float:
+        """The overlap-support threshold in force (``min_overlap_support`` or the detector's)."""
+        return OVERLAP_SUPPORT[self.detector] if self.min_overlap_support is None else self.min_overlap_support
 
     @classmethod
     def names(cls) -> list[str]:

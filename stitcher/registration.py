@@ -116,15 +116,16 @@ def pair_geometry(
     Verification (Brown & Lowe 2007): the RANSAC inliers among the putative matches satisfy
     ``inliers > 8 + 0.3 · putative matches`` and ``inliers ≥ config.min_inliers`` (checked before
     guided matching, which only runs on pairs that pass); then the final inliers must be at least
-    ``config.min_overlap_support`` of the features in the area of overlap that H implies (Brown
+    ``config.overlap_support`` of the features in the area of overlap that H implies (Brown
     & Lowe's ``n_f``; see :func:`_overlap_features`), and :func:`_sane` must accept the map.
 
     The overlap test catches a consensus on repeated content: two views that share one repeated
     pattern (a poster, a tile, a copied crop) but not the scene pass the first test, since their
     putative matches are mostly on the pattern; but H then lays much more of one image over the
-    other than the pattern covers, and there the features do not match.  On the real test sets
-    every correct pair keeps at least 31 % of those features, while such chance pairs on a
-    synthetic set with repeated crops keep 6–11 %.
+    other than the pattern covers, and there the features do not match.  With SIFT, every
+    correct pair of the real test sets keeps at least 31 % of those features, while such chance
+    pairs on a synthetic strip with repeated crops keep 6–16 % (other detectors: see
+    :data:`stitcher.config.OVERLAP_SUPPORT`).
 
     ``shape_j`` defaults to ``shape_i``.
     """
@@ -174,11 +175,11 @@ def pair_geometry(
         if stable:
             break
     n_ov = _overlap_features(H, fi, fj, shape_i, shape_i if shape_j is None else shape_j)
-    if len(pairs) < config.min_overlap_support * n_ov:
+    if len(pairs) < config.overlap_support * n_ov:
         return PairGeometry(
             i, j, H, pairs, n_put, tuple(rounds), False,
             f"its {len(pairs)} inliers are only {100 * len(pairs) / n_ov:.0f}% of the {n_ov} features in the "
-            f"overlap its map implies (at least {100 * config.min_overlap_support:.0f}% needed): the images "
+            f"overlap its map implies (at least {100 * config.overlap_support:.0f}% needed): the images "
             "probably share a repeated pattern, not the scene",
         )
     why = _sane(H, shape_i)

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import numpy as np
+import pytest
 
 from datasets_synth.correspondences import random_homography
 from stitcher.registration import candidate_pairs, choose_reference, components, refine_jointly
@@ -234,7 +235,8 @@ def _repeated_pattern_pair(share_scene: bool, n_other: int = 1000, seed: int = 3
 
 def test_a_pair_sharing_only_a_repeated_pattern_is_not_verified():
     """Brown & Lowe's test passes (60 of 60 putative matches agree), but the shift lays about 70 %
-    of each view over the other and there only the pattern's 60 of about 760 features match."""
+    of each view over the other and there only the pattern's 60 of about 760 features match.
+    Every detector's default threshold rejects it."""
     from stitcher.config import StitchConfig
     from stitcher.registration import pair_geometry
 
@@ -243,8 +245,16 @@ def test_a_pair_sharing_only_a_repeated_pattern_is_not_verified():
     assert not pg.verified
     assert "inliers are only" in pg.reason and "repeated pattern" in pg.reason, pg.reason
     assert np.allclose(pg.H[:2, 2], [200, 0], atol=1.0), "the map itself was found"
+    for detector in ("sift", "akaze", "orb"):  # the features are given: only the threshold differs
+        assert not pair_geometry(fi, fj, m, shape, StitchConfig(detector=detector), shape).verified
     # the test can be turned off
     assert pair_geometry(fi, fj, m, shape, StitchConfig(min_overlap_support=0.0), shape).verified
+    from stitcher.config import OVERLAP_SUPPORT
+    from stitcher.features import DETECTORS
+
+    assert set(OVERLAP_SUPPORT) == set(DETECTORS), "every detector has a default"
+    with pytest.raises(ValueError, match="min_overlap_support"):
+        StitchConfig(min_overlap_support=1.5)
     # the same pattern in views that really overlap: guided matching finds the scene's other
     # features in the overlap, and the pair is verified
     fi, fj, m, shape = _repeated_pattern_pair(share_scene=True)
