@@ -323,17 +323,19 @@ _HUBER_K = 1.345
 _HUBER_PASSES = 2
 
 
-def _pair_sizes2(edges: list[PairGeometry], features: dict[int, Features], m: int) -> np.ndarray:
-    """``size_a² + size_b²`` (M,) of every inlier correspondence, in the order refine_jointly
-    stacks them; zeros when a detector reported no sizes."""
+def _directed_sizes2(edges: list[PairGeometry], features: dict[int, Features]) -> np.ndarray:
+    """``size_a² + size_b²`` of every inlier correspondence, in the order refine_jointly stacks
+    its rows: each pair's correspondences forward, then the same backward (the sum is the same
+    both ways); zeros when a detector reported no sizes."""
     out = []
     for e in edges:
         sa, sb = features[e.i].sizes, features[e.j].sizes
         if sa is None or sb is None or len(sa) != len(features[e.i]) or len(sb) != len(features[e.j]):
-            out.append(np.zeros(len(e.pairs)))
+            s2 = np.zeros(len(e.pairs))
         else:
-            out.append(sa[e.pairs[:, 0]] ** 2 + sb[e.pairs[:, 1]] ** 2)
-    return np.concatenate(out) if out else np.zeros(m)
+            s2 = sa[e.pairs[:, 0]] ** 2 + sb[e.pairs[:, 1]] ** 2
+        out += [s2, s2]
+    return np.concatenate(out) if out else np.zeros(0)
 
 
 def _location_sigma(e: np.ndarray, size2: np.ndarray) -> np.ndarray:
@@ -503,9 +505,7 @@ def refine_jointly(
     # size, 0.55 px at 15–40 px, 1.2 px beyond), with a heavy tail besides.  So: fit the
     # variance model E[e²] = a + b · (size_a² + size_b²) to the least-squares residuals, then
     # reweight by it with a Huber loss on the normalised residuals (IRLS), twice.
-    lens = [len(e.pairs) for e in edges]
-    per_edge = np.split(_pair_sizes2(edges, features, M // 2), np.cumsum(lens)[:-1])
-    size2 = np.concatenate([np.tile(s2, 2) for s2 in per_edge])  # forward and backward rows alike
+    size2 = _directed_sizes2(edges, features)
     for _ in range(_HUBER_PASSES):
         e = pixel_errors(x)
         sigma = _location_sigma(e, size2)
@@ -553,13 +553,7 @@ def inconsistent_pair(
     edges = [p for p in pairs if p.verified and p.i in near and p.j in near]
     if len(edges) < 3:  # no loop, nothing can contradict
         return None
-    med = np.empty(len(edges))
-    for k, e in enumerate(edges):
-        pa = features[e.i].keypoints[e.pairs[:, 0]]
-        pb = features[e.j].keypoints[e.pairs[:, 1]]
-        with np.errstate(invalid="ignore"):
-            r = np.linalg.norm(apply_homography(np.linalg.inv(a.homographies[e.j]) @ a.homographies[e.i], pa) - pb, axis=1)
-        med[k] = np.median(np.where(np.isfinite(r), r, np.inf))
+    med = np.array([_median_transfer_error(e, a.homographies, features) for e in edges])
     typical = float(np.median(med))
     limit = max(_INCONSISTENT_PX, _INCONSISTENT_RATIO * typical)
     members = tuple(sorted(near))
@@ -601,6 +595,20 @@ def _chain(members: tuple[int, ...], edges: list[PairGeometry]) -> tuple[int, di
     return root, Hs, tree
 
 
+def _chain_on_reference(members, edges, shapes, max_stretch):
+    """The chained maps on the chosen reference's plane: ``(reference, maps, tree, near)``, where
+    ``near`` holds the images that plane can hold (see :func:`fit_on_plane`)."""
+    root, Hs, tree = _chain(members, edges)
+    # the same tree chained from another root is this chain re-expressed on that root's plane
+    ref = choose_reference(members, edges, Hs, shapes, max_stretch)
+    if ref != root:
+        to_ref = np.linalg.inv(Hs[ref])
+        Hs = {k: (to_ref @ H) / (to_ref @ H)[2, 2] for k, H in Hs.items()}
+        Hs[ref] = np.eye(3)
+    near, _ = fit_on_plane(Hs, shapes, max_stretch)
+    return ref, Hs, tree, near
+
+
 #: A verified pair outside the spanning tree contradicts the chain when, under the chained maps,
 #: its inliers lie this far from their partners (median, as a fraction of image j's diagonal).
 #: A correct loop-closing pair sees only the chain's drift (at most 0.052, halfdome, on the real
@@ -624,6 +632,16 @@ def _tree_path(tree: dict[int, list[int]], a: int, b: int) -> list[tuple[int, in
         path.append((min(b, parent[b]), max(b, parent[b])))
         b = parent[b]
     return path
+
+
+def _median_transfer_error(e: PairGeometry, maps: dict[int, np.ndarray], features: dict[int, Features]) -> float:
+    """Median distance (pixels of image j) of a pair's inliers from their partners under the
+    maps ``maps`` (each image → one common plane); ``inf`` for points sent to infinity."""
+    pa = features[e.i].keypoints[e.pairs[:, 0]]
+    pb = features[e.j].keypoints[e.pairs[:, 1]]
+    with np.errstate(all="ignore"):
+        r = np.linalg.norm(apply_homography(np.linalg.inv(maps[e.j]) @ maps[e.i], pa) - pb, axis=1)
+    return float(np.median(np.where(np.isfinite(r), r, np.inf)))
 
 
 def _overlap_support(e: PairGeometry, features: dict[int, Features], shapes) -> float:
@@ -657,22 +675,15 @@ def tree_contradictions(
     out: list[tuple[PairGeometry, str]] = []
     support: dict[tuple[int, int], float] = {}
     while len(members) >= 3:
-        _, Hs, tree = _chain(members, edges)
         # Only pairs among the images a flat panorama holds on the reference's plane are judged:
         # far around a wide set the chain passes near the plane's horizon and drifts without bound
         # (a correct 360° loop-closing pair of parrington lies 2 image diagonals off its chain).
-        ref = choose_reference(members, edges, Hs, shapes, max_stretch)
-        to_ref = np.linalg.inv(Hs[ref])
-        near, _ = fit_on_plane({k: to_ref @ H for k, H in Hs.items()}, shapes, max_stretch)
+        _, Hs, tree, near = _chain_on_reference(members, edges, shapes, max_stretch)
         worst = None
         for e in edges:
             if e.j in tree[e.i] or e.i not in near or e.j not in near:
                 continue
-            pa = features[e.i].keypoints[e.pairs[:, 0]]
-            pb = features[e.j].keypoints[e.pairs[:, 1]]
-            with np.errstate(all="ignore"):
-                r = np.linalg.norm(apply_homography(np.linalg.inv(Hs[e.j]) @ Hs[e.i], pa) - pb, axis=1)
-            med = float(np.median(np.where(np.isfinite(r), r, np.inf)))
+            med = _median_transfer_error(e, Hs, features)
             if med > _TREE_CONTRADICTION * float(np.hypot(*shapes[e.j][:2])) and (worst is None or med > worst[0]):
                 worst = (med, e)
         if worst is None:
@@ -711,14 +722,7 @@ def align_component(
     edges = [p for p in pairs if p.verified and p.i in mset and p.j in mset]
     if len(members) == 1:
         return Alignment(members[0], members, {members[0]: np.eye(3)}, "plane", 0.0)
-    root, Hs, _ = _chain(members, edges)
-    # the same tree chained from another root is this chain re-expressed on that root's plane
-    ref = choose_reference(members, edges, Hs, shapes, max_stretch)
-    if ref != root:
-        to_ref = np.linalg.inv(Hs[ref])
-        Hs = {k: (to_ref @ H) / (to_ref @ H)[2, 2] for k, H in Hs.items()}
-        Hs[ref] = np.eye(3)
-    near, _ = fit_on_plane(Hs, shapes, max_stretch)
+    ref, Hs, _, near = _chain_on_reference(members, edges, shapes, max_stretch)
     near_edges = [e for e in edges if e.i in near and e.j in near]
     out = dict(Hs)
     rms = float("nan")

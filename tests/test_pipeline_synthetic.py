@@ -279,15 +279,11 @@ def test_a_long_planar_strip_keeps_its_length(tmp_path):
     assert np.median(errors) < 1.5, errors
 
 
-def test_a_30_view_strip_with_repeated_crops(tmp_path):
-    """The world of a long strip is tiled from a few photos, so distant views share copies of
-    the same crops: chance pairs with 100–150 consistent inliers that pass Brown & Lowe.  They
-    must not be verified (the overlap-support test), and the strip must come out whole."""
+def _assert_verified_pairs_are_true(pano, files, truth) -> None:
+    """Every verified pair's own map lies within 20 px of the true one over its overlap (chance
+    pairs on repeated crops are off by hundreds)."""
     from stitcher.bench import overlap_error
 
-    truth = render_planar(tmp_path, PlanarSpec(views=30, seed=4, distractor=True))
-    files = sorted(tmp_path.glob("*.png"))
-    pano = stitch(files)
     names = [f.name for f in files]
     Ht = {k: np.array(v["homography_to_reference"]) for k, v in truth["images"].items()}
     w, h = truth["size"]
@@ -295,6 +291,16 @@ def test_a_30_view_strip_with_repeated_crops(tmp_path):
         if p.verified:
             H_true = np.linalg.inv(Ht[names[p.j]]) @ Ht[names[p.i]]
             assert overlap_error(p.H, H_true, (h, w), (h, w)) < 20, (names[p.i], names[p.j], p.inliers)
+
+
+def test_a_30_view_strip_with_repeated_crops(tmp_path):
+    """The world of a long strip is tiled from a few photos, so distant views share copies of
+    the same crops: chance pairs with 100–150 consistent inliers that pass Brown & Lowe.  They
+    must not be verified (the overlap-support test), and the strip must come out whole."""
+    truth = render_planar(tmp_path, PlanarSpec(views=30, seed=4, distractor=True))
+    files = sorted(tmp_path.glob("*.png"))
+    pano = stitch(files)
+    _assert_verified_pairs_are_true(pano, files, truth)
     errors = _check_against_truth(report(pano, None, files), truth, tol=60.0)
     assert len(errors) == 30 and np.median(errors) < 8.0, errors
 
@@ -302,12 +308,10 @@ def test_a_30_view_strip_with_repeated_crops(tmp_path):
 def test_a_chance_pair_closing_a_false_loop_is_rejected_before_refinement(tmp_path):
     """10 views in a row with 30 % overlap: a repeated crop gives a chance pair between the 2nd
     and the 10th view (82 inliers, 16 % overlap support: at a 15 % threshold it passes every
-    pair test).  Left in, the
-    joint refinement bent the strip to fit it, pushed three views beyond the reference plane's
-    horizon and hid it from the loop check; the spanning tree's chain contradicts it by four image
-    diagonals, and it is the weakest pair of that loop, so it is rejected first."""
-    from stitcher.bench import overlap_error
-
+    pair test).  Left in, the joint refinement bent the strip to fit it, pushed three views
+    beyond the reference plane's horizon and hid it from the loop check; the spanning tree's
+    chain contradicts it by four image diagonals, and it is the weakest pair of that loop, so it
+    is rejected first."""
     truth = render_planar(tmp_path, PlanarSpec(views=10, seed=22, overlap=0.3, distractor=True))
     files = sorted(tmp_path.glob("*.png"))
     # SIFT's default overlap-support threshold (20 %) already rejects this pair on its own; at
@@ -315,14 +319,8 @@ def test_a_chance_pair_closing_a_false_loop_is_rejected_before_refinement(tmp_pa
     default = stitch(files)
     assert any(not p.verified and "overlap its map implies" in p.reason and p.inliers > 60 for p in default.pairs)
     pano = stitch(files, StitchConfig(min_overlap_support=0.15))
-    names = [f.name for f in files]
-    Ht = {k: np.array(v["homography_to_reference"]) for k, v in truth["images"].items()}
-    w, h = truth["size"]
     rejected = [p for p in pano.pairs if not p.verified and "breaks a loop" in p.reason]
     assert rejected, "the chance pair is named"
-    for p in pano.pairs:
-        if p.verified:
-            H_true = np.linalg.inv(Ht[names[p.j]]) @ Ht[names[p.i]]
-            assert overlap_error(p.H, H_true, (h, w), (h, w)) < 20, (names[p.i], names[p.j], p.inliers)
+    _assert_verified_pairs_are_true(pano, files, truth)
     errors = _check_against_truth(report(pano, None, files), truth, tol=30.0)
     assert len(errors) == 10 and np.median(errors) < 1.0, errors
