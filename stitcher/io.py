@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import os
 import tempfile
+import warnings
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -168,8 +169,6 @@ def _pillow_mode(p: Path) -> dict:
 def _exif_orientation(p: Path) -> int:
     """The EXIF/TIFF orientation tag of an image file (1 when there is none or it is unreadable)."""
     from PIL import Image as PILImage
-
-    import warnings
 
     try:
         with warnings.catch_warnings():
