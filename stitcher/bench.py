@@ -342,10 +342,15 @@ def _pipeline_worker(method: str, folder: str) -> dict:
     files = _set_files(Path(folder).parent, Path(folder).name)
     if method == "stitcher":
         # Libraries are imported before the clock starts, for both methods: cv2 (imported above)
-        # brings its image reader with it, while stitcher reads through imageio, which it only
-        # imports on first use (about 90 ms of plugin discovery): that is import time, not
+        # brings its image reader with it, while stitcher reads through imageio and its Pillow
+        # plugin, which it only imports on first use (about 90 ms of plugin discovery, then
+        # about 50 ms for Pillow and its common format modules): that is import time, not
         # stitching, and a long-running program pays it once.
+        import imageio.plugins.pillow  # noqa: F401
         import imageio.v3  # noqa: F401
+        from PIL import Image
+
+        Image.preinit()  # imports Pillow's JPEG, PNG, BMP, GIF and PPM modules
     t0 = time.perf_counter()
     if method == "stitcher":
         try:

@@ -14,8 +14,8 @@ import os
 import threading
 import time
 from collections.abc import Callable, Sequence
-from concurrent.futures import ThreadPoolExecutor, as_completed, wait
-from dataclasses import dataclass, replace
+from concurrent.futures import FIRST_COMPLETED, Future, ThreadPoolExecutor, as_completed, wait
+from dataclasses import replace
 from pathlib import Path
 
 import cv2
@@ -28,7 +28,7 @@ from .errors import CanvasTooLargeError, InputError, RegistrationError
 from .features import detect, to_gray8
 from .io import Image, as_image
 from .matching import putative
-from .registration import (align_component, candidate_pairs, components, inconsistent_pair, pair_geometry,
+from .registration import (align_component, all_pairs, candidate_pairs, components, inconsistent_pair, pair_geometry,
                            tree_contradictions)
 from .types import Alignment, Features, Panorama, PairGeometry
 from .warping import fit_on_plane, plan_canvas
@@ -93,26 +93,33 @@ def stitch(
         # use every core; each task is independent and seeded, so the result does not depend on
         # the scheduling.
         with _pool_threads_only(workers):
-            # One task per image reads it, checks its mask, hashes its pixels and detects its
-            # features, so decoding one image overlaps detection in another (a stage barrier
-            # left a core idle while the last images of a small set were read).
-            given, detections, read_end = _read_and_detect(images, masks, cfg, pool, report_progress)
-        # Work in an order fixed by content, not by the caller's list, so that any input order
-        # gives the very same panorama; indices are mapped back to the caller's at the end.
-        order = _canonical_order(given, [d.digest for d in detections])
-        imgs = [replace(given[p], index=k, input_index=p) for k, p in enumerate(order)]
-        feats = [replace(detections[p].features, index=k) for k, p in enumerate(order)]
+            # One task per image reads it, checks its mask and hashes its pixels; its detection
+            # is queued as soon as it is read, behind the remaining reads.
+            given, digests, detecting, read_end = _read_all(images, masks, cfg, pool, report_progress)
+            # Work in an order fixed by content, not by the caller's list, so that any input
+            # order gives the very same panorama; indices are mapped back to the caller's at
+            # the end.  The digests are known once everything is read, long before the last
+            # detection ends.
+            order = _canonical_order(given, digests)
+            imgs = [replace(given[p], index=k, input_index=p) for k, p in enumerate(order)]
+            # The same picture given twice adds nothing and would pair with itself perfectly;
+            # it is left out (and named), and only distinct images are matched.
+            copies = _duplicates(imgs, [digests[p] for p in order])
+            distinct = _distinct(imgs, copies)
+            # A small set matches all pairs, known now: each is matched as soon as both its
+            # images' features are ready, so matching fills the cores that the last
+            # detections leave idle.  A larger set chooses its pairs from all the features.
+            early = all_pairs(distinct, cfg.candidate_pairs)
+            feats, pairs, features_end = _detect_and_match([detecting[p] for p in order], imgs, early or [],
+                                                           cfg, pool, report_progress)
         timings["read"] = round(read_end - clock, 4)  # until the last image was read
-        clock = read_end
-        lap("features")
-
-        # The same picture given twice adds nothing and would pair with itself perfectly; it is
-        # left out (and named), and only distinct images are matched.
-        copies = _duplicates(imgs, [detections[p].digest for p in order])
-        cands = _candidates(feats, imgs, copies, cfg)  # one big product: all BLAS threads
-        with _pool_threads_only(workers):
-            pairs = _match_pairs(feats, imgs, cands, cfg, pool, report_progress)
-        lap("matching")
+        timings["features"] = round(features_end - read_end, 4)  # until the last detection ended
+        clock = features_end
+        if early is None:
+            cands = _candidates(feats, distinct, cfg)  # one big product: all BLAS threads
+            with _pool_threads_only(workers):
+                pairs = _match_pairs(feats, imgs, cands, cfg, pool, report_progress)
+        lap("matching")  # the pairs matched while features were detected count as "features"
 
         shapes = {k: im.shape for k, im in enumerate(imgs)}
         by_index = dict(enumerate(feats))
@@ -228,12 +235,17 @@ def _digest(img: Image) -> bytes:
     return h.digest()
 
 
-def _candidates(feats, imgs, copies: dict[int, int], cfg: StitchConfig) -> list[tuple[int, int]]:
-    """Candidate pairs among the distinct images (copies are left out)."""
+def _distinct(imgs: list[Image], copies: dict[int, int]) -> list[int]:
+    """The images that are not copies of another, in processing order."""
     distinct = [k for k in range(len(imgs)) if k not in copies]
     if len(distinct) < 2:
         raise InputError(f"all {len(imgs)} images have the same pixels ({', '.join(im.label for im in imgs)}); "
                          "need at least 2 different overlapping images")
+    return distinct
+
+
+def _candidates(feats, distinct: list[int], cfg: StitchConfig) -> list[tuple[int, int]]:
+    """Candidate pairs among the distinct images (copies are left out)."""
     return [(distinct[a], distinct[b])
             for a, b in candidate_pairs([feats[k] for k in distinct], cfg.candidate_pairs, cfg.seed)]
 
@@ -306,21 +318,14 @@ def _ordered(pool: ThreadPoolExecutor, tasks: list, stage: str, report_progress:
     return [f.result() for f in futures]
 
 
-@dataclass(frozen=True)
-class _Detected:
-    """What the per-image task of :func:`_read_and_detect` hands back."""
+def _read_all(images, masks, cfg: StitchConfig, pool: ThreadPoolExecutor, report_progress: Progress):
+    """Read every image (and mask) on the pool, one task per image, and queue each image's
+    feature detection as soon as it is read.
 
-    features: Features
-    digest: bytes
-    read_end: float  # perf_counter() when the image (and its mask) had been read
-
-
-def _read_and_detect(images, masks, cfg: StitchConfig, pool: ThreadPoolExecutor, report_progress: Progress):
-    """Read every image (and mask) and detect its features, one pool task per image.
-
-    Returns ``(images, detections, read_end)`` in the caller's order; ``read_end`` is when the
-    last image had been read.  When several inputs are bad, the first in the caller's list is
-    the one reported.
+    Returns ``(images, digests, detecting, read_end)`` in the caller's order: ``detecting``
+    holds the detection futures (:class:`Features` indexed by caller position), ``read_end`` is
+    when the last image had been read.  When several inputs are bad, the first in the caller's
+    list is the one reported, and no detection is left running.
     """
     if isinstance(images, (str, Path, np.ndarray)):
         raise InputError("stitch() takes a list of images (paths or arrays), not a single image")
@@ -331,31 +336,84 @@ def _read_and_detect(images, masks, cfg: StitchConfig, pool: ThreadPoolExecutor,
     if len(mask_items) != len(items):
         raise InputError(f"got {len(mask_items)} masks for {len(items)} images; give one mask (or None) per image")
 
-    def task(k: int) -> tuple[Image, _Detected]:
+    def read(k: int) -> tuple[Image, np.ndarray | None, bytes, float]:
         img = as_image(items[k], k)
         mask = _load_mask(mask_items[k], img)
-        read_end = time.perf_counter()
-        f = detect(img.pixels, k, detector=cfg.detector, work_megapix=cfg.work_megapix, mask=mask,
-                   max_features=cfg.max_features)
-        return img, _Detected(f, _digest(img), read_end)
+        return img, mask, _digest(img), time.perf_counter()
 
-    futures = [pool.submit(task, k) for k in range(len(items))]
+    def detection(img: Image, mask: np.ndarray | None) -> Features:
+        return detect(img.pixels, img.index, detector=cfg.detector, work_megapix=cfg.work_megapix, mask=mask,
+                      max_features=cfg.max_features)
+
+    reads = [pool.submit(read, k) for k in range(len(items))]
+    detecting: dict[int, Future] = {}
     try:
-        for done, fut in enumerate(as_completed(futures), 1):
+        for fut in as_completed(reads):
             if fut.exception() is not None:
-                break  # no point detecting in the rest: the run stops
-            report_progress("features", done, len(futures))
+                break  # the run stops: no point reading or detecting the rest
+            k = reads.index(fut)
+            img, mask, _, _ = fut.result()
+            detecting[k] = pool.submit(detection, img, mask)
     finally:
-        # On a failure (or an interrupt) the tasks not yet started are dropped.  Tasks start in
-        # list order, so every image before the failing one has started and is waited for, and
-        # the error raised below is the first in the caller's list, whatever the timing.
-        for f in futures:
+        failed = len(detecting) < len(reads)  # a read failed, or an interrupt
+        if failed:
+            # Tasks start in list order, so every image before the failing one has started and
+            # is waited for, and the error raised below is the first in the caller's list,
+            # whatever the timing.
+            for f in [*reads, *detecting.values()]:
+                f.cancel()
+            wait([*reads, *detecting.values()])
+    results = [f.result() for f in reads]  # the first failure (before any cancelled task) raises
+    return ([r[0] for r in results], [r[2] for r in results], [detecting[k] for k in range(len(reads))],
+            max(r[3] for r in results))
+
+
+def _detect_and_match(detecting: list[Future], imgs: list[Image], early: list[tuple[int, int]], cfg: StitchConfig,
+                      pool: ThreadPoolExecutor, report_progress: Progress):
+    """Collect the detections (futures, in processing order) and, meanwhile, match and verify the
+    pairs ``early`` as soon as both their images' features are ready.
+
+    Putative matching runs on the pool (behind the detections still queued); verification runs
+    in this thread, as each pair's matches arrive (see :func:`_match_pairs`).
+
+    Returns ``(features, pairs, features_end)``: features in processing order, the verified
+    geometry of ``early`` in its order, and when the last detection ended.
+    """
+    n = len(detecting)
+    feats: list[Features | None] = [None] * n
+    image_of = {f: k for k, f in enumerate(detecting)}
+    matching: dict[Future, tuple[int, int]] = {}
+    todo = list(early)
+    found: dict[tuple[int, int], PairGeometry] = {}
+    features_end = None
+    pending = set(detecting)
+    try:
+        while pending:
+            done, pending = wait(pending, return_when=FIRST_COMPLETED)
+            # detections first: their pairs are queued before this thread verifies others
+            for fut in sorted(done, key=lambda f: f not in image_of):
+                if fut in image_of:
+                    k = image_of[fut]
+                    feats[k] = replace(fut.result(), index=k)
+                    ready = [(i, j) for i, j in todo if feats[i] is not None and feats[j] is not None]
+                    todo = [q for q in todo if q not in ready]
+                    for i, j in ready:
+                        f = pool.submit(putative, feats[i], feats[j], ratio=cfg.ratio)
+                        matching[f] = (i, j)
+                        pending.add(f)
+                    got = n - sum(f is None for f in feats)
+                    report_progress("features", got, n)
+                    if got == n:
+                        features_end = time.perf_counter()
+                else:
+                    i, j = matching.pop(fut)
+                    found[i, j] = pair_geometry(feats[i], feats[j], fut.result(), imgs[i].shape, cfg, imgs[j].shape)
+                    if features_end is not None:
+                        report_progress("matching", len(found), len(early))
+    finally:
+        for f in pending:  # after a failure: drop what has not started
             f.cancel()
-        wait(futures)
-    results = [f.result() for f in futures]  # the first failure (before any cancelled task) raises
-    imgs = [r[0] for r in results]
-    detections = [r[1] for r in results]
-    return imgs, detections, max(d.read_end for d in detections)
+    return feats, [found[q] for q in early], features_end
 
 
 def _load_mask(item: object | None, img: Image) -> np.ndarray | None:

@@ -9,6 +9,7 @@ All coordinates are full-resolution pixels (x, y), pixel centres at integers.
 from __future__ import annotations
 
 from collections import deque
+from collections.abc import Sequence
 
 import numpy as np
 
@@ -26,6 +27,16 @@ __all__ = ["candidate_pairs", "pair_geometry", "components", "align_component", 
 # --------------------------------------------------------------------------------------------
 # Candidate pairs
 # --------------------------------------------------------------------------------------------
+def all_pairs(indices: Sequence[int], k: int) -> list[tuple[int, int]] | None:
+    """Every pair ``(a, b)``, ``a`` before ``b`` in ``indices``, when a set of that size matches
+    all its pairs (at most ``2k + 1`` images, with ``k`` candidate partners per image); else
+    ``None`` (the pairs are then chosen from the features: :func:`candidate_pairs`)."""
+    n = len(indices)
+    if n > 2 * k + 1:
+        return None
+    return [(indices[a], indices[b]) for a in range(n) for b in range(a + 1, n)]
+
+
 def candidate_pairs(features: list[Features], k: int, seed: int = 0, per_image: int = 300) -> list[tuple[int, int]]:
     """Pairs worth matching, ``(i, j)`` with ``i < j``.
 
@@ -35,8 +46,8 @@ def candidate_pairs(features: list[Features], k: int, seed: int = 0, per_image: 
     (as AutoStitch does), and a pair is kept if either side chose it.
     """
     n = len(features)
-    if n <= 2 * k + 1:
-        return [(i, j) for i in range(n) for j in range(i + 1, n)]
+    if (small := all_pairs(range(n), k)) is not None:
+        return small
     rng = np.random.default_rng(seed)
     pooled, owner = [], []
     for pos, f in enumerate(features):
