@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import logging
 import os
 import sys
 import tempfile
@@ -165,6 +166,11 @@ def build_parser() -> argparse.ArgumentParser:
 def main(argv: list[str] | None = None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
+    # tifffile logs its own complaint about a damaged file ("... contains no pages") before the
+    # error that stitch() turns into one clean message naming the file; the command owns its
+    # process's logging, so it keeps that noise off stderr (a library caller's logging is left
+    # as the caller set it up)
+    logging.getLogger("tifffile").setLevel(logging.ERROR)
     try:
         return int(args.func(args) or 0)
     except StitchError as exc:

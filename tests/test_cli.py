@@ -88,6 +88,26 @@ def test_corrupt_file(views, tmp_path, capsys):
     _assert_failed_cleanly(rc, capsys, out, "broken.jpg")
 
 
+def test_damaged_tiffs_give_one_clean_line(views, tmp_path, capsys, caplog):
+    """tifffile logs its own warning about a damaged file; the command shows only its error."""
+    import tifffile
+
+    d, _ = views
+    good = tmp_path / "good.tif"
+    tifffile.imwrite(good, np.zeros((60, 80, 3), np.uint8))
+    cut = tmp_path / "cut.tif"
+    cut.write_bytes(good.read_bytes()[:5000])
+    nopages = tmp_path / "nopages.tif"
+    nopages.write_bytes(b"II*\x00" + bytes(100))
+    first = str(sorted(d.glob("*.png"))[0])
+    for bad in (cut, nopages):
+        out = tmp_path / "o.jpg"
+        err = _assert_failed_cleanly(main(["stitch", first, str(bad), "-o", str(out), "-q"]), capsys, out, bad.name)
+        assert len(err.strip().splitlines()) == 1, err
+    # (pytest catches log records before they reach stderr: look for them there)
+    assert not [r.getMessage() for r in caplog.records if r.name.startswith("tifffile")]
+
+
 def test_empty_and_missing_files(tmp_path, capsys):
     empty = tmp_path / "empty.png"
     empty.write_bytes(b"")
