@@ -125,10 +125,10 @@ def stitch(
         by_index = dict(enumerate(feats))
         groups = [g for g in components(len(imgs), pairs) if len(g) > 1]
         if not groups:
-            raise RegistrationError(_no_pair_message(imgs, pairs, cfg))
+            raise RegistrationError(_no_pair_message(imgs, feats, pairs, cfg))
         alignments, pairs = _align(groups, pairs, by_index, shapes, cfg)
         main = alignments[0]
-        excluded = _exclusions(imgs, pairs, main, alignments)
+        excluded = _exclusions(imgs, feats, pairs, main, alignments, cfg)
         for k, first in copies.items():
             excluded[k] = f"{imgs[k].label} is a copy of {imgs[first].label} (the same pixels)"
         lap("alignment")
@@ -438,21 +438,30 @@ def _best_pair_of(k: int, pairs: list[PairGeometry]) -> PairGeometry | None:
     return max(mine, key=lambda p: (p.inliers, p.matches)) if mine else None
 
 
-def _no_pair_message(imgs: list[Image], pairs: list[PairGeometry], cfg: StitchConfig) -> str:
+def _no_pair_message(imgs: list[Image], feats, pairs: list[PairGeometry], cfg: StitchConfig) -> str:
     best = max(pairs, key=lambda p: (p.inliers, p.matches), default=None)
     names = ", ".join(im.label for im in imgs)
-    detail = ""
+    blank = [im.label for im, f in zip(imgs, feats) if len(f.keypoints) < _FEW_FEATURES]
+    detail = f"; {', '.join(blank)} {'has' if len(blank) == 1 else 'have'} (almost) no features" if blank else ""
     if best is not None:
-        detail = (f"; the best pair, {imgs[best.i].label} and {imgs[best.j].label}, had "
+        detail += (f"; the best pair, {imgs[best.i].label} and {imgs[best.j].label}, had "
                   f"{best.matches} putative matches and was rejected: {best.reason}")
     return (f"no two images share a verified overlap ({names}){detail}. Check that the photos overlap "
             f"by at least ~20%, try --detector akaze or a higher --work-megapix (now {cfg.work_megapix:g})")
 
 
-def _exclusions(imgs, pairs, main: Alignment, alignments: list[Alignment]) -> dict[int, str]:
+#: Fewer features than this: an image is named as featureless rather than as unmatched.
+_FEW_FEATURES = 15
+
+
+def _exclusions(imgs, feats, pairs, main: Alignment, alignments: list[Alignment], cfg: StitchConfig) -> dict[int, str]:
     out = {}
     for k, im in enumerate(imgs):
         if k in main.members:
+            continue
+        if len(feats[k].keypoints) < _FEW_FEATURES:  # no match could be verified: say why first
+            out[k] = (f"{im.label} has only {len(feats[k].keypoints)} {cfg.detector.upper()} features (a blank, "
+                      "blurred or featureless image, or its mask leaves too little); it cannot be matched")
             continue
         other = next((a for a in alignments[1:] if k in a.members), None)
         if other is not None:

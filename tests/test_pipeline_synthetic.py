@@ -12,7 +12,7 @@ import pytest
 from datasets_synth.render import PlanarSpec, RotatingSpec, render_planar, render_rotating
 from helpers import grid_distance
 from stitcher import StitchConfig, stitch
-from stitcher.errors import InputError
+from stitcher.errors import InputError, RegistrationError
 from stitcher.pipeline import report
 
 
@@ -256,6 +256,20 @@ def test_a_copy_of_an_image_is_left_out_and_named(rotating_set):
     a = iio.imread(files[0])
     with pytest.raises(InputError, match="all 2 images have the same pixels"):
         stitch([a, a.copy()])
+
+
+def test_a_blank_image_is_named_as_featureless(rotating_set):
+    import imageio.v3 as iio
+
+    d, truth = rotating_set
+    files = [f for f in sorted(d.glob("*.png")) if f.name != truth.get("distractor")][:2]
+    a, b = (iio.imread(f) for f in files)
+    blank = np.full_like(a, 128)
+    pano = stitch([a, blank, b])
+    assert sorted(pano.alignment.members) == [0, 2]
+    assert pano.excluded[1].startswith("image 1 (array 1) has only 0 SIFT features (a blank"), pano.excluded[1]
+    with pytest.raises(RegistrationError, match=r"image 1 \(array 1\) has \(almost\) no features"):
+        stitch([a, blank])
 
 
 def test_canvas_of_one_image_is_its_size():
