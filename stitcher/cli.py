@@ -46,6 +46,9 @@ def _add_stitch(sub) -> None:
                         "that share only a repeated pattern (default: sift 0.2, akaze 0.15, orb 0.1; 0: off)")
     s.add_argument("--max-canvas-megapix", type=float, default=d.max_canvas_megapix,
                    help=f"refuse panoramas larger than this (default {d.max_canvas_megapix:g} MP)")
+    s.add_argument("--scale", type=float, default=d.scale,
+                   help="panorama pixels per pixel of the reference image (default 1; e.g. 2 keeps the detail of "
+                        "images with twice its resolution; below 1: a quick preview)")
     s.add_argument("--alpha", action="store_true", help="transparent background (PNG/TIFF)")
     s.add_argument("--seed", type=int, default=d.seed, help="seed of every random choice")
     s.add_argument("-q", "--quiet", action="store_true", help="no progress bar")
@@ -73,7 +76,7 @@ def _cmd_stitch(args) -> int:
 
     cfg = StitchConfig(detector=args.detector, work_megapix=args.work_megapix, max_features=args.max_features,
                        min_inliers=args.min_inliers, min_overlap_support=args.min_overlap_support,
-                       max_canvas_megapix=args.max_canvas_megapix,
+                       max_canvas_megapix=args.max_canvas_megapix, scale=args.scale,
                        alpha=args.alpha, seed=args.seed)
     files = []
     for f in map(Path, args.files):  # a folder stands for the images in it
@@ -128,8 +131,20 @@ def _cmd_stitch(args) -> int:
         write_debug(args.debug_dir, pano, [read for read in _pixels(files)], list(pano.features))
     n_in = len(pano.alignment.members)
     h, w = pano.image.shape[:2]
-    print(f"stitched {n_in} of {len(files)} images into {out} ({w}x{h})" + _left_out(pano.excluded, pano.names))
+    print(f"stitched {n_in} of {len(files)} images into {out} ({w}x{h})" + _left_out(pano.excluded, pano.names)
+          + _finer(pano))
     return 0
+
+
+def _finer(pano) -> str:
+    """A hint when some image has clearly finer pixels than the panorama (mixed resolutions)."""
+    if not pano.native_scales:
+        return ""
+    k, s = max(pano.native_scales.items(), key=lambda kv: kv[1])
+    if s < 1.25 * pano.scale:
+        return ""
+    return (f"; note: {pano.names[k]} has {s / pano.scale:.1f}x finer pixels than the panorama "
+            f"(--scale {s:.1f} keeps its detail)")
 
 
 def _left_out(excluded: dict[int, str], names) -> str:

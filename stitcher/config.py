@@ -49,6 +49,10 @@ class StitchConfig:
         Maximum rounds of guided matching per pair.
     max_canvas_megapix : float
         Refuse to render a panorama larger than this (megapixels).
+    scale : float
+        Panorama pixels per pixel of the reference image (1: its scale).  In a set of mixed
+        resolutions, e.g. 2 keeps the detail of images with twice the reference's resolution;
+        below 1 gives a quick preview (bilinear sampling, no low-pass filter).
     max_stretch : float
         Leave out (and name) images that the flat panorama would magnify more than this in area;
         30 is about 72° away from the reference view for a rotating camera.
@@ -71,6 +75,7 @@ class StitchConfig:
     candidate_pairs: int = 6
     guided_rounds: int = 4
     max_canvas_megapix: float = 200.0
+    scale: float = 1.0
     max_stretch: float = 30.0
     alpha: bool = False
     seed: int = 0
@@ -89,6 +94,7 @@ class StitchConfig:
             ("candidate_pairs", self.candidate_pairs >= 1),
             ("guided_rounds", self.guided_rounds >= 0),
             ("max_canvas_megapix", self.max_canvas_megapix > 0),
+            ("scale", 0.01 <= self.scale <= 16),
             ("threads", self.threads >= 0),
             ("max_stretch", self.max_stretch >= 1),
         ]

@@ -31,7 +31,7 @@ from .matching import putative
 from .registration import (align_component, all_pairs, candidate_pairs, components, inconsistent_pair, pair_geometry,
                            tree_contradictions)
 from .types import Alignment, Features, Panorama, PairGeometry
-from .warping import fit_on_plane, plan_canvas
+from .warping import fit_on_plane, native_scale, plan_canvas
 
 __all__ = ["stitch", "report"]
 
@@ -135,7 +135,7 @@ def stitch(
 
         labels = {k: im.label for k, im in enumerate(imgs)}
         rendered = _fit_flat(main, shapes, labels, cfg, excluded)
-        canvas = plan_canvas(rendered.homographies, shapes, labels, cfg.max_canvas_megapix)
+        canvas = plan_canvas(rendered.homographies, shapes, labels, cfg.max_canvas_megapix, cfg.scale)
         with _pool_threads_only(workers):
             image, mask = _render(imgs, rendered, canvas, cfg.alpha, pool, report_progress)
         lap("blending")
@@ -151,6 +151,8 @@ def stitch(
         offset=np.array(canvas.offset),
         timings=timings,
         features=tuple(feats),
+        scale=canvas.scale,
+        native_scales={k: native_scale(H, shapes[k]) for k, H in rendered.homographies.items()},
     ), order)
 
 
@@ -304,6 +306,7 @@ def _to_caller_order(pano: Panorama, order: list[int]) -> Panorama:
         alignment=align(pano.alignment),
         panoramas=tuple(align(a) for a in pano.panoramas),
         excluded={order[k]: why for k, why in pano.excluded.items()},
+        native_scales={order[k]: s for k, s in pano.native_scales.items()},
         pairs=tuple(sorted(pairs, key=lambda p: (p.i, p.j))),
         names=tuple(pano.names[k] for k in inverse),
         features=tuple(replace(pano.features[k], index=order[k]) for k in inverse),
@@ -554,6 +557,7 @@ def report(pano: Panorama, output: str | None = None, paths: Sequence[object] | 
             "included": k in main.members,
             "reason": pano.excluded.get(k),
             "homography_to_reference": mat(H),
+            "native_scale": pano.native_scales.get(k),
             "camera": None,
         })
     return {
@@ -562,6 +566,7 @@ def report(pano: Panorama, output: str | None = None, paths: Sequence[object] | 
         "projection": main.projection,
         "size": [int(pano.image.shape[1]), int(pano.image.shape[0])],
         "offset": [float(pano.offset[0]), float(pano.offset[1])],
+        "scale": float(pano.scale),
         "alignment_rms_px": main.rms,
         "images": images,
         "pairs": [

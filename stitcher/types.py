@@ -5,7 +5,7 @@ All coordinates are float64 full-resolution pixels (x, y) with pixel centres at 
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 
@@ -155,10 +155,18 @@ class Panorama:
         Input names (file names, or ``array k``), by index.
     offset : (2,) ndarray
         Reference-pixel coordinates (x, y) of the panorama's pixel (0, 0).
+    scale : float
+        Panorama pixels per reference-image pixel (``StitchConfig.scale``): panorama pixel
+        (c, r) is reference point ``offset + (c, r) / scale``.
+    native_scales : dict int → float
+        For each rendered image, the ``scale`` at which its pixels would keep their own size at
+        its centre (:func:`stitcher.warping.native_scale`): about 2 for an image with twice the
+        reference's resolution.
     timings : dict str → float
-        Wall seconds per stage: ``read`` (until the last image had been read; reading overlaps
-        detection), ``features`` (the rest of detection), ``matching`` (putative matching and
-        pair verification, which overlap), ``alignment``, ``blending``.
+        Wall seconds per stage: ``read`` (until the last image had been read), ``features``
+        (until the last detection ended; in sets of up to 13 images pairs are matched and
+        verified meanwhile), ``matching`` (the rest of putative matching and pair
+        verification, which overlap), ``alignment``, ``blending``.
     features : tuple of Features
         The keypoints (full-resolution x, y) and descriptors of every image, by index.
     """
@@ -173,11 +181,14 @@ class Panorama:
     offset: np.ndarray
     timings: dict
     features: tuple = ()
+    scale: float = 1.0
+    native_scales: dict = field(default_factory=dict)
 
     def homography_to_panorama(self, index: int) -> np.ndarray | None:
         """Map from image ``index`` pixels to pixels of :attr:`image`; None when excluded."""
         H = self.alignment.homographies.get(index)
         if H is None:
             return None
-        T = np.array([[1.0, 0, -self.offset[0]], [0, 1.0, -self.offset[1]], [0, 0, 1.0]])
+        s = self.scale
+        T = np.array([[s, 0, -s * self.offset[0]], [0, s, -s * self.offset[1]], [0, 0, 1.0]])
         return T @ H

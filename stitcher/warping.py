@@ -1,8 +1,8 @@
 """Projection onto the reference plane: canvas from warped outlines, and remap maps.
 
 Coordinates are full-resolution pixels (x, y) with pixel centres at integers.  The canvas is a
-window of the reference image's pixel plane: canvas pixel (c, r) is reference point
-``(offset_x + c, offset_y + r)``.
+window of the reference image's pixel plane, sampled ``scale`` canvas pixels per reference pixel:
+canvas pixel (c, r) is reference point ``(offset_x + c / scale, offset_y + r / scale)``.
 """
 
 from __future__ import annotations
@@ -13,24 +13,27 @@ import numpy as np
 
 from .errors import CanvasTooLargeError
 
-__all__ = ["Canvas", "outline", "plan_canvas", "bbox_on_canvas", "remap_maps"]
+__all__ = ["Canvas", "outline", "plan_canvas", "bbox_on_canvas", "remap_maps", "native_scale"]
 
 
 @dataclass(frozen=True)
 class Canvas:
-    """Output raster: ``width`` × ``height`` pixels, pixel (0, 0) at reference point ``offset``."""
+    """Output raster: ``width`` × ``height`` pixels, pixel (0, 0) at reference point ``offset``,
+    ``scale`` pixels per reference pixel."""
 
     offset: tuple[float, float]
     width: int
     height: int
+    scale: float = 1.0
 
     @property
     def megapixels(self) -> float:
         return self.width * self.height / 1e6
 
     def to_canvas(self) -> np.ndarray:
-        """(3, 3) translation from reference pixels to canvas pixels."""
-        return np.array([[1.0, 0, -self.offset[0]], [0, 1.0, -self.offset[1]], [0, 0, 1.0]])
+        """(3, 3) map from reference pixels to canvas pixels (a translation, then the scale)."""
+        s = self.scale
+        return np.array([[s, 0, -s * self.offset[0]], [0, s, -s * self.offset[1]], [0, 0, 1.0]])
 
 
 def outline(shape: tuple[int, int], per_edge: int = 16) -> np.ndarray:
@@ -90,8 +93,10 @@ def plan_canvas(
     shapes: dict[int, tuple[int, int]],
     labels: dict[int, str],
     max_megapix: float,
+    scale: float = 1.0,
 ) -> Canvas:
-    """Bounding box of every member's warped outline on the reference plane.
+    """Bounding box of every member's warped outline on the reference plane, sampled ``scale``
+    canvas pixels per reference pixel.
 
     Raises
     ------
@@ -109,8 +114,8 @@ def plan_canvas(
                 "too wide a field of view for a flat (planar) panorama; stitch a narrower subset, or use "
                 "a rotating-camera projection (cylindrical/spherical) when available"
             )
-        lo = np.minimum(lo, pts.min(0))
-        hi = np.maximum(hi, pts.max(0))
+        lo = np.minimum(lo, pts.min(0) * scale)
+        hi = np.maximum(hi, pts.max(0) * scale)
     # an outline within a thousandth of a pixel of a pixel centre does not open a new column
     # (rounding in a near-identity map would otherwise widen the canvas by one)
     x0, y0 = np.floor(lo + 1e-3)
@@ -122,8 +127,23 @@ def plan_canvas(
             f"the panorama would be {width}x{height} pixels ({mp:.0f} MP), more than the limit of "
             f"{max_megapix:g} MP: the images span too wide a view for a flat (planar) panorama, or the "
             "alignment is wrong; stitch fewer images, or raise --max-canvas-megapix if you have the memory"
+            + (f" (or lower --scale, now {scale:g})" if scale > 1 else "")
         )
-    return Canvas((float(x0), float(y0)), width, height)
+    return Canvas((float(x0) / scale, float(y0) / scale), width, height, float(scale))
+
+
+def native_scale(H: np.ndarray, shape: tuple[int, int]) -> float:
+    """Canvas pixels per reference pixel at which image pixels keep their own size, at the
+    image's centre: ``1 / sqrt(local area magnification)`` of ``H`` (image → reference).
+
+    About 2 for an image with twice the reference's resolution, 1 for the reference itself,
+    below 1 for views that the reference plane stretches (off-axis).
+    """
+    h, w = shape
+    c = np.array([(w - 1) / 2.0, (h - 1) / 2.0, 1.0])
+    z = float(H[2] @ c)
+    mag = np.linalg.det(H) / z**3
+    return float(1.0 / np.sqrt(mag)) if z > 0 and mag > 0 else 0.0
 
 
 def bbox_on_canvas(H_canvas: np.ndarray, shape: tuple[int, int], canvas: Canvas) -> tuple[int, int, int, int] | None:

@@ -88,6 +88,35 @@ def test_corrupt_file(views, tmp_path, capsys):
     _assert_failed_cleanly(rc, capsys, out, "broken.jpg")
 
 
+def test_mixed_resolutions_hint_and_scale(views, tmp_path, capsys):
+    """An image with finer pixels than the panorama is pointed out, with the --scale that keeps
+    them; with that --scale the panorama has about twice the pixels each way."""
+    import cv2
+
+    from stitcher import stitch
+
+    d, _ = views
+    files = sorted(d.glob("*.png"))
+    ref = stitch(files).alignment.reference
+    other = next(k for k in range(len(files)) if k != ref)
+    mixed = []
+    for k, f in enumerate(files):
+        a = iio.imread(f)
+        if k == other:
+            a = cv2.resize(a, None, fx=2, fy=2, interpolation=cv2.INTER_CUBIC)
+        mixed.append(tmp_path / f.name)
+        iio.imwrite(mixed[-1], a)
+    out1, out2 = tmp_path / "one.png", tmp_path / "two.png"
+    assert main(["stitch", *map(str, mixed), "-o", str(out1), "-q"]) == 0
+    said = capsys.readouterr().out
+    assert f"note: {files[other].name} has" in said and "finer pixels than the panorama (--scale " in said, said
+    assert main(["stitch", *map(str, mixed), "-o", str(out2), "-q", "--scale", "2"]) == 0
+    assert "finer pixels" not in capsys.readouterr().out
+    h1, w1 = iio.imread(out1).shape[:2]
+    h2, w2 = iio.imread(out2).shape[:2]
+    assert abs(w2 - 2 * w1) <= 3 and abs(h2 - 2 * h1) <= 3
+
+
 def test_damaged_tiffs_give_one_clean_line(views, tmp_path, capsys, caplog):
     """tifffile logs its own warning about a damaged file; the command shows only its error."""
     import tifffile

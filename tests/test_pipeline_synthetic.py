@@ -13,6 +13,7 @@ from datasets_synth.render import PlanarSpec, RotatingSpec, render_planar, rende
 from helpers import grid_distance
 from stitcher import StitchConfig, stitch
 from stitcher.errors import InputError, RegistrationError
+from stitcher.homography import apply_homography
 from stitcher.pipeline import report
 
 
@@ -270,6 +271,41 @@ def test_a_blank_image_is_named_as_featureless(rotating_set):
     assert pano.excluded[1].startswith("image 1 (array 1) has only 0 SIFT features (a blank"), pano.excluded[1]
     with pytest.raises(RegistrationError, match=r"image 1 \(array 1\) has \(almost\) no features"):
         stitch([a, blank])
+
+
+def test_scale_renders_the_same_panorama_with_more_pixels(rotating_set):
+    """--scale 2: twice the pixels each way, and homography_to_panorama still says where each
+    image went (the two renderings agree where the maps say they should)."""
+    import cv2
+    import imageio.v3 as iio
+
+    d, truth = rotating_set
+    files = [f for f in sorted(d.glob("*.png")) if f.name != truth.get("distractor")]
+    arrays = [iio.imread(f) for f in files]
+    one = stitch(arrays)
+    two = stitch(arrays, StitchConfig(scale=2.0))
+    assert two.scale == 2.0 and report(two)["scale"] == 2.0
+    # an extent of E reference pixels spans about E·scale + 1 canvas pixels, each end rounded out
+    for a, b in zip(one.image.shape[:2], two.image.shape[:2]):
+        assert abs(b - (2 * (a - 1) + 1)) <= 2, (one.image.shape, two.image.shape)
+    k = one.alignment.reference
+    h, w = arrays[k].shape[:2]
+    xs, ys = np.meshgrid(np.linspace(20, w - 21, 12), np.linspace(20, h - 21, 9))
+    p = np.c_[xs.ravel(), ys.ravel()]
+
+    def sample(pano):
+        q = apply_homography(pano.homography_to_panorama(k), p).astype(np.float32)
+        return cv2.remap(pano.image, q[:, :1], q[:, 1:], cv2.INTER_LINEAR).astype(float)
+
+    assert np.abs(sample(one) - sample(two)).mean() < 3.0, "the maps and the scaled rendering disagree"
+    # an image with twice the pixels (the same view) keeps its own size at about twice the scale
+    j = next(m for m in one.alignment.members if m != k)
+    big = list(arrays)
+    big[j] = cv2.resize(arrays[j], None, fx=2, fy=2, interpolation=cv2.INTER_CUBIC)
+    mixed = stitch(big)
+    assert mixed.alignment.reference == k
+    assert mixed.native_scales[j] == pytest.approx(2 * one.native_scales[j], rel=0.02)
+    assert mixed.native_scales[k] == pytest.approx(1.0)
 
 
 def test_canvas_of_one_image_is_its_size():
