@@ -85,22 +85,23 @@ class StitchConfig:
         if self.detector not in DETECTORS:
             raise InputError(f"detector must be one of {sorted(DETECTORS)}, got {self.detector!r}")
         checks = [
-            ("work_megapix", self.work_megapix <= 1000),
-            ("max_features", self.max_features >= 0),
-            ("ratio", 0 < self.ratio <= 1),
-            ("sigma", self.sigma > 0),
-            ("min_inliers", self.min_inliers >= 4),
-            ("min_overlap_support", self.min_overlap_support is None or 0 <= self.min_overlap_support < 1),
-            ("candidate_pairs", self.candidate_pairs >= 1),
-            ("guided_rounds", self.guided_rounds >= 0),
-            ("max_canvas_megapix", self.max_canvas_megapix > 0),
-            ("scale", 0.01 <= self.scale <= 16),
-            ("threads", self.threads >= 0),
-            ("max_stretch", self.max_stretch >= 1),
+            ("work_megapix", self.work_megapix <= 1000, "at most 1000 (≤ 0: full resolution)"),
+            ("max_features", self.max_features >= 0, "0 (the detector's default) or more"),
+            ("ratio", 0 < self.ratio <= 1, "in (0, 1]"),
+            ("sigma", self.sigma > 0, "above 0 (pixels)"),
+            ("min_inliers", self.min_inliers >= 4, "at least 4 (a homography needs 4 points)"),
+            ("min_overlap_support", self.min_overlap_support is None or 0 <= self.min_overlap_support < 1,
+             "in [0, 1) (0: off), or None for the detector's default"),
+            ("candidate_pairs", self.candidate_pairs >= 1, "at least 1"),
+            ("guided_rounds", self.guided_rounds >= 0, "0 or more"),
+            ("max_canvas_megapix", self.max_canvas_megapix > 0, "above 0"),
+            ("scale", 0.01 <= self.scale <= 16, "from 0.01 to 16"),
+            ("threads", self.threads >= 0, "0 (one per core) or more"),
+            ("max_stretch", self.max_stretch >= 1, "at least 1"),
         ]
-        for name, ok in checks:
+        for name, ok, rule in checks:
             if not ok:
-                raise InputError(f"invalid setting {name}={getattr(self, name)!r}")
+                raise InputError(f"invalid setting {name}={getattr(self, name)!r}: must be {rule}")
 
     @property
     def overlap_support(self) -> float:

@@ -117,6 +117,17 @@ def test_mixed_resolutions_hint_and_scale(views, tmp_path, capsys):
     assert abs(w2 - 2 * w1) <= 3 and abs(h2 - 2 * h1) <= 3
 
 
+def test_an_invalid_setting_says_what_is_allowed(views, tmp_path, capsys):
+    d, _ = views
+    files = [str(f) for f in sorted(d.glob("*.png"))[:2]]
+    out = tmp_path / "o.jpg"
+    for flag, value, rule in [("--scale", "0", "scale=0.0: must be from 0.01 to 16"),
+                              ("--min-inliers", "3", "min_inliers=3: must be at least 4"),
+                              ("--min-overlap-support", "1.5", "min_overlap_support=1.5: must be in [0, 1)")]:
+        _assert_failed_cleanly(main(["stitch", *files, "-o", str(out), "-q", flag, value]), capsys, out,
+                               "invalid setting " + rule)
+
+
 def test_damaged_tiffs_give_one_clean_line(views, tmp_path, capsys, caplog):
     """tifffile logs its own warning about a damaged file; the command shows only its error."""
     import tifffile
