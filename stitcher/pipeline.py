@@ -349,12 +349,13 @@ def _read_all(images, masks, cfg: StitchConfig, pool: ThreadPoolExecutor, report
                       max_features=cfg.max_features)
 
     reads = [pool.submit(read, k) for k in range(len(items))]
+    position = {f: k for k, f in enumerate(reads)}
     detecting: dict[int, Future] = {}
     try:
         for fut in as_completed(reads):
             if fut.exception() is not None:
                 break  # the run stops: no point reading or detecting the rest
-            k = reads.index(fut)
+            k = position[fut]
             img, mask, _, _ = fut.result()
             detecting[k] = pool.submit(detection, img, mask)
     finally:
@@ -441,10 +442,18 @@ def _best_pair_of(k: int, pairs: list[PairGeometry]) -> PairGeometry | None:
     return max(mine, key=lambda p: (p.inliers, p.matches)) if mine else None
 
 
+#: Fewer features than this: an image is named as featureless rather than as unmatched.
+_FEW_FEATURES = 15
+
+
+def _featureless(f: Features) -> bool:
+    return len(f.keypoints) < _FEW_FEATURES
+
+
 def _no_pair_message(imgs: list[Image], feats, pairs: list[PairGeometry], cfg: StitchConfig) -> str:
     best = max(pairs, key=lambda p: (p.inliers, p.matches), default=None)
     names = ", ".join(im.label for im in imgs)
-    blank = [im.label for im, f in zip(imgs, feats) if len(f.keypoints) < _FEW_FEATURES]
+    blank = [im.label for im, f in zip(imgs, feats) if _featureless(f)]
     detail = f"; {', '.join(blank)} {'has' if len(blank) == 1 else 'have'} (almost) no features" if blank else ""
     if best is not None:
         detail += (f"; the best pair, {imgs[best.i].label} and {imgs[best.j].label}, had "
@@ -453,16 +462,12 @@ def _no_pair_message(imgs: list[Image], feats, pairs: list[PairGeometry], cfg: S
             f"by at least ~20%, try --detector akaze or a higher --work-megapix (now {cfg.work_megapix:g})")
 
 
-#: Fewer features than this: an image is named as featureless rather than as unmatched.
-_FEW_FEATURES = 15
-
-
 def _exclusions(imgs, feats, pairs, main: Alignment, alignments: list[Alignment], cfg: StitchConfig) -> dict[int, str]:
     out = {}
     for k, im in enumerate(imgs):
         if k in main.members:
             continue
-        if len(feats[k].keypoints) < _FEW_FEATURES:  # no match could be verified: say why first
+        if _featureless(feats[k]):  # no match could be verified: say why first
             out[k] = (f"{im.label} has only {len(feats[k].keypoints)} {cfg.detector.upper()} features (a blank, "
                       "blurred or featureless image, or its mask leaves too little); it cannot be matched")
             continue

@@ -561,7 +561,7 @@ def inconsistent_pair(
     """
     a = alignment
     near, _ = fit_on_plane(a.homographies, shapes, max_stretch)
-    edges = [p for p in pairs if p.verified and p.i in near and p.j in near]
+    edges = _verified_among(pairs, near)
     if len(edges) < 3:  # no loop, nothing can contradict
         return None
     med = np.array([_median_transfer_error(e, a.homographies, features) for e in edges])
@@ -581,6 +581,12 @@ def inconsistent_pair(
             "(a chance match, e.g. on repeated texture)"
         )
     return None
+
+
+def _verified_among(pairs: list[PairGeometry], images) -> list[PairGeometry]:
+    """The verified pairs whose two images are both in ``images``."""
+    keep = set(images)
+    return [p for p in pairs if p.verified and p.i in keep and p.j in keep]
 
 
 def _chain(members: tuple[int, ...], edges: list[PairGeometry]) -> tuple[int, dict[int, np.ndarray], dict]:
@@ -681,8 +687,7 @@ def tree_contradictions(
     outweighed.  Then the tree is built again and the check repeated.  Returns ``(pair, reason)``
     in the order they were taken out.
     """
-    mset = set(members)
-    edges = [p for p in pairs if p.verified and p.i in mset and p.j in mset]
+    edges = _verified_among(pairs, members)
     out: list[tuple[PairGeometry, str]] = []
     support: dict[tuple[int, int], float] = {}
     while len(members) >= 3:
@@ -729,12 +734,11 @@ def align_component(
     around the camera, and forcing it to would bend the images it can hold.  The others keep
     their chained maps.
     """
-    mset = set(members)
-    edges = [p for p in pairs if p.verified and p.i in mset and p.j in mset]
+    edges = _verified_among(pairs, members)
     if len(members) == 1:
         return Alignment(members[0], members, {members[0]: np.eye(3)}, "plane", 0.0)
     ref, Hs, _, near = _chain_on_reference(members, edges, shapes, max_stretch)
-    near_edges = [e for e in edges if e.i in near and e.j in near]
+    near_edges = _verified_among(edges, near)
     out = dict(Hs)
     rms = float("nan")
     if len(near) > 1 and near_edges:

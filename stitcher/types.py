@@ -12,6 +12,14 @@ import numpy as np
 __all__ = ["Features", "Matches"]
 
 
+def reference_to_raster(offset, scale: float = 1.0) -> np.ndarray:
+    """(3, 3) map from reference pixels to the pixels of a raster whose pixel (0, 0) is reference
+    point ``offset`` (x, y), sampled ``scale`` raster pixels per reference pixel: a translation,
+    then the scale."""
+    s = float(scale)
+    return np.array([[s, 0, -s * offset[0]], [0, s, -s * offset[1]], [0, 0, 1.0]])
+
+
 @dataclass(frozen=True)
 class Features:
     """Keypoints and descriptors of one image.
@@ -189,6 +197,4 @@ class Panorama:
         H = self.alignment.homographies.get(index)
         if H is None:
             return None
-        s = self.scale
-        T = np.array([[s, 0, -s * self.offset[0]], [0, s, -s * self.offset[1]], [0, 0, 1.0]])
-        return T @ H
+        return reference_to_raster(self.offset, self.scale) @ H

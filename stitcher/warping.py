@@ -12,6 +12,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from .errors import CanvasTooLargeError
+from .types import reference_to_raster
 
 __all__ = ["Canvas", "outline", "plan_canvas", "bbox_on_canvas", "remap_maps", "native_scale"]
 
@@ -32,8 +33,7 @@ class Canvas:
 
     def to_canvas(self) -> np.ndarray:
         """(3, 3) map from reference pixels to canvas pixels (a translation, then the scale)."""
-        s = self.scale
-        return np.array([[s, 0, -s * self.offset[0]], [0, s, -s * self.offset[1]], [0, 0, 1.0]])
+        return reference_to_raster(self.offset, self.scale)
 
 
 def outline(shape: tuple[int, int], per_edge: int = 16) -> np.ndarray:
@@ -52,6 +52,14 @@ def _project(H: np.ndarray, pts: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     return q[:, :2] / np.where(q[:, 2:] == 0, np.nan, q[:, 2:]), q[:, 2]
 
 
+def _magnification(H: np.ndarray, pts: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Homogeneous depth ``w`` and local area magnification ``det H / w³`` of ``H`` at the
+    points ``pts`` (N, 2); both (N,)."""
+    w = H[2, 0] * pts[:, 0] + H[2, 1] * pts[:, 1] + H[2, 2]
+    with np.errstate(divide="ignore", invalid="ignore"):
+        return w, np.linalg.det(H) / w**3
+
+
 def plane_stretch(H: np.ndarray, shape: tuple[int, int]) -> float:
     """Largest local area magnification of an image mapped onto the reference plane by ``H``.
 
@@ -59,11 +67,9 @@ def plane_stretch(H: np.ndarray, shape: tuple[int, int]) -> float:
     on its border): ``det H / w³``.  ``inf`` when part of the image lies beyond the plane's horizon
     or is mirrored (a negative magnification).
     """
-    pts = outline(shape)
-    w = H[2, 0] * pts[:, 0] + H[2, 1] * pts[:, 1] + H[2, 2]
+    w, mag = _magnification(H, outline(shape))
     if np.any(w <= 0):
         return float("inf")
-    mag = np.linalg.det(H) / w**3
     return float(mag.max()) if np.all(mag > 0) else float("inf")
 
 
@@ -140,10 +146,8 @@ def native_scale(H: np.ndarray, shape: tuple[int, int]) -> float:
     below 1 for views that the reference plane stretches (off-axis).
     """
     h, w = shape
-    c = np.array([(w - 1) / 2.0, (h - 1) / 2.0, 1.0])
-    z = float(H[2] @ c)
-    mag = np.linalg.det(H) / z**3
-    return float(1.0 / np.sqrt(mag)) if z > 0 and mag > 0 else 0.0
+    z, mag = _magnification(H, np.array([[(w - 1) / 2.0, (h - 1) / 2.0]]))
+    return float(1.0 / np.sqrt(mag[0])) if z[0] > 0 and mag[0] > 0 else 0.0
 
 
 def bbox_on_canvas(H_canvas: np.ndarray, shape: tuple[int, int], canvas: Canvas) -> tuple[int, int, int, int] | None:
