@@ -1,0 +1,46 @@
+"""Scoring an estimated map against the truth: the one grid distance that tests, benchmarks and
+the synthetic data use.
+
+Homographies are compared by where they send points of the image, never entry by entry.  Sizes
+are ``(width, height)``; points are (x, y) pixels with pixel centres at integers.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+__all__ = ["apply", "grid", "grid_distance"]
+
+
+def apply(H: np.ndarray, p: np.ndarray) -> np.ndarray:
+    """Points (N, 2) mapped by the (3, 3) homography ``H`` (inf/nan where sent to infinity)."""
+    q = np.c_[p, np.ones(len(p))] @ np.asarray(H, float).T
+    with np.errstate(divide="ignore", invalid="ignore"):
+        return q[:, :2] / q[:, 2:]
+
+
+def grid(size, n: int = 10) -> np.ndarray:
+    """An n×n grid of points (n², 2) spanning an image of ``size`` (width, height), corners included."""
+    w, h = size
+    return np.stack(np.meshgrid(np.linspace(0, w - 1, n), np.linspace(0, h - 1, n)), -1).reshape(-1, 2)
+
+
+def grid_distance(H_est, H_true, size, n: int = 10, *, within=None) -> float:
+    """Mean distance (px) between the points of an n×n grid over an image of ``size`` mapped by
+    ``H_est`` and by ``H_true``.
+
+    ``within`` (a destination size (width, height)) keeps only the grid points that ``H_true``
+    sends inside that image, i.e. the pair's overlap (all points when fewer than 4 land there).
+    ``inf`` when ``H_est`` is None or not finite, or a point is sent to infinity.
+    """
+    if H_est is None or not np.all(np.isfinite(H_est)):
+        return float("inf")
+    g = grid(size, n)
+    t = apply(H_true, g)
+    if within is not None:
+        w, h = within
+        inside = (t[:, 0] >= 0) & (t[:, 0] <= w - 1) & (t[:, 1] >= 0) & (t[:, 1] <= h - 1)
+        if inside.sum() >= 4:
+            g, t = g[inside], t[inside]
+    d = np.linalg.norm(apply(H_est, g) - t, axis=1)
+    return float(d.mean()) if np.all(np.isfinite(d)) else float("inf")
