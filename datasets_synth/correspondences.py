@@ -1,6 +1,7 @@
 """Synthetic correspondences under a known homography.
 
-Everything is (x, y) float64 pixels; a "size" is ``(width, height)``.
+Everything is (x, y) float64 pixels; a "size" is ``(width, height)``.  Score estimates with
+:func:`datasets_synth.metrics.grid_distance`.
 """
 
 from __future__ import annotations
@@ -9,7 +10,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
-__all__ = ["CorrespondenceCase", "random_homography", "make_correspondences", "grid_error"]
+from .metrics import apply
+
+__all__ = ["CorrespondenceCase", "random_homography", "make_correspondences"]
 
 
 def _homography_from_corners(src4: np.ndarray, dst4: np.ndarray) -> np.ndarray:
@@ -32,22 +35,6 @@ def random_homography(rng: np.random.Generator, size=(1000, 1000), jitter: float
     moved = corners + rng.uniform(-jitter, jitter, (4, 2)) * [w, h]
     moved += rng.uniform(-0.5, 0.5, 2) * [w, h]
     return _homography_from_corners(corners, moved)
-
-
-def _apply(H: np.ndarray, p: np.ndarray) -> np.ndarray:
-    q = np.c_[p, np.ones(len(p))] @ H.T
-    return q[:, :2] / q[:, 2:]
-
-
-def grid_error(H_est: np.ndarray | None, H_true: np.ndarray, size=(1000, 1000), n: int = 10) -> float:
-    """Mean distance (px) between points of an n×n grid over the image mapped by both; inf if
-    ``H_est`` is None or not finite."""
-    if H_est is None or not np.all(np.isfinite(H_est)):
-        return float("inf")
-    w, h = size
-    g = np.stack(np.meshgrid(np.linspace(0, w - 1, n), np.linspace(0, h - 1, n)), -1).reshape(-1, 2)
-    d = np.linalg.norm(_apply(H_est, g) - _apply(H_true, g), axis=1)
-    return float(d.mean()) if np.all(np.isfinite(d)) else float("inf")
 
 
 @dataclass(frozen=True)
@@ -88,7 +75,7 @@ def make_correspondences(
     w, h = size
     n_in = int(round(n * inlier_ratio))
     src = rng.uniform(0, 1, (n, 2)) * [w - 1, h - 1]
-    dst = _apply(H, src) + rng.normal(0, sigma, (n, 2))
+    dst = apply(H, src) + rng.normal(0, sigma, (n, 2))
     inlier = np.zeros(n, bool)
     inlier[:n_in] = True
     n_out = n - n_in
@@ -103,7 +90,7 @@ def make_correspondences(
                 centre = rng.uniform(0.2, 0.8, 2) * [w, h]
                 src[s:e] = np.clip(centre + rng.normal(0, 0.12, (e - s, 2)) * [w, h], 0, [w - 1, h - 1])
                 Hk = random_homography(rng, size, jitter=0.3)
-                dst[s:e] = _apply(Hk, src[s:e]) + rng.normal(0, sigma, (e - s, 2))
+                dst[s:e] = apply(Hk, src[s:e]) + rng.normal(0, sigma, (e - s, 2))
         else:
             raise ValueError(f"outliers must be 'uniform' or 'structured', got {outliers!r}")
     scores = np.where(inlier, rng.beta(2, 5, n), rng.beta(5, 2, n)) * 0.8 + 0.1

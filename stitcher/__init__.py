@@ -9,7 +9,7 @@ from .config import StitchConfig
 from .errors import CanvasTooLargeError, InputError, RegistrationError, StitchError
 from .pipeline import report, stitch
 from .ransac import HomographyFit, find_homography
-from .types import Alignment, Panorama, PairGeometry
+from .types import Alignment, Exclusion, Panorama, PairGeometry, Reason
 
 __version__ = "0.2.0"
 
@@ -20,6 +20,8 @@ __all__ = [
     "Panorama",
     "Alignment",
     "PairGeometry",
+    "Reason",
+    "Exclusion",
     "find_homography",
     "HomographyFit",
     "StitchError",

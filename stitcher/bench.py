@@ -29,9 +29,9 @@ from pathlib import Path
 
 import numpy as np
 
-from datasets_synth.correspondences import grid_error, make_correspondences
+from datasets_synth.correspondences import make_correspondences
+from datasets_synth.metrics import grid_distance
 
-from .homography import apply_homography
 from .ransac import find_homography
 
 __all__ = ["main", "adobe_pairs", "adobe_correspondences", "overlap_error"]
@@ -92,19 +92,10 @@ def adobe_correspondences(set_dir: Path, detector: str = "sift"):
 
 
 def overlap_error(H_est, H_true, src_shape, dst_shape, n: int = 20) -> float:
-    """Mean distance (px) between ``H_est`` and ``H_true`` over the grid points of the source
-    image that the true map sends inside the destination image (the overlap); ``inf`` when
-    ``H_est`` is missing."""
-    if H_est is None or not np.all(np.isfinite(H_est)):
-        return math.inf
-    h, w = src_shape[:2]
-    g = np.stack(np.meshgrid(np.linspace(0, w - 1, n), np.linspace(0, h - 1, n)), -1).reshape(-1, 2)
-    t = apply_homography(H_true, g)
-    inside = (t[:, 0] >= 0) & (t[:, 0] <= dst_shape[1] - 1) & (t[:, 1] >= 0) & (t[:, 1] <= dst_shape[0] - 1)
-    if inside.sum() < 4:
-        inside[:] = True
-    d = np.linalg.norm(apply_homography(H_est, g[inside]) - t[inside], axis=1)
-    return float(d.mean()) if np.all(np.isfinite(d)) else math.inf
+    """Mean distance (px) between ``H_est`` and ``H_true`` over the n×n grid points of the source
+    image (``src_shape`` (h, w)) that the true map sends inside the destination image (the
+    overlap); ``inf`` when ``H_est`` is missing."""
+    return grid_distance(H_est, H_true, src_shape[1::-1], n, within=dst_shape[1::-1])
 
 
 # --------------------------------------------------------------------------------------------
@@ -163,7 +154,7 @@ def synthetic_cases(quick: bool, repeats: int, seed: int = 0) -> list[Case]:
                     for r in range(repeats):
                         c = make_correspondences(n, w, s, outliers=kind, seed=seed + k + 1000 * r)
                         # no scores: synthetic ones would flatter PROSAC, and cv2 gets none either
-                        err = functools.partial(grid_error, H_true=c.H, size=c.size)
+                        err = functools.partial(grid_distance, H_true=c.H, size=c.size)
                         instances.append(Instance(c.src, c.dst, None, err))
                     k += 1
                     cases.append(Case(f"w={w:.2f}", f"N={n:<5d} w={w:.2f} s={s:.1f} {kind}", instances))
@@ -490,8 +481,6 @@ def compare_snapshots(old: dict, new: dict, tolerance: float = SNAPSHOT_TOLERANC
     """Differences between two :func:`geometry_snapshot` results of one set (empty: the same).
 
     Maps are compared by their mean distance over a grid of the image (never entry by entry)."""
-    from datasets_synth.metrics import grid_distance
-
     diffs = []
     for key in ("included", "pairs"):
         if old[key] != new[key]:

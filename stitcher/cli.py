@@ -131,7 +131,7 @@ def _cmd_stitch(args) -> int:
         write_debug(args.debug_dir, pano, [read for read in _pixels(files)], list(pano.features))
     n_in = len(pano.alignment.members)
     h, w = pano.image.shape[:2]
-    print(f"stitched {n_in} of {len(files)} images into {out} ({w}x{h})" + _left_out(pano.excluded, pano.names)
+    print(f"stitched {n_in} of {len(files)} images into {out} ({w}x{h})" + _left_out(pano.exclusions, pano.names)
           + _finer(pano))
     return 0
 
@@ -147,13 +147,15 @@ def _finer(pano) -> str:
             f"(--scale {s:.1f} keeps its detail)")
 
 
-def _left_out(excluded: dict[int, str], names) -> str:
+def _left_out(exclusions, names) -> str:
     """Summary of the images left out: each reason in full, except that the many images a flat
     panorama cannot hold are listed by name once (their full reasons are in the report)."""
-    if not excluded:
+    from .types import Reason
+
+    if not exclusions:
         return ""
-    wide = sorted(k for k, why in excluded.items() if "rotating-camera" in why)
-    parts = [why for k, why in sorted(excluded.items()) if k not in wide]
+    wide = sorted(k for k, ex in exclusions.items() if ex.code is Reason.TOO_WIDE)
+    parts = [ex.message for k, ex in sorted(exclusions.items()) if k not in wide]
     if wide:
         parts.append(f"{len(wide)} too far from the reference for a flat panorama "
                      f"({', '.join(names[k] for k in wide)}); a rotating-camera projection is needed to include them")

@@ -2,7 +2,10 @@
 
 from __future__ import annotations
 
+import os
 from dataclasses import dataclass, fields
+
+import numpy as np
 
 from .errors import InputError
 from .features import DETECTORS
@@ -27,7 +30,8 @@ class StitchConfig:
         stitcher registers, is as accurate as 1 MP on the test sets and a third faster.
     max_features : int
         Cap on features per image, strongest first (0: the detector's own default); 2000 keeps
-        exhaustive matching of a pair well under a tenth of a second.
+        exhaustive matching of a pair well under a tenth of a second.  SIFT keeps every
+        orientation of the last location it keeps, so it may return a few more.
     ratio : float
         Lowe ratio threshold for putative matches.
     sigma : float
@@ -60,9 +64,9 @@ class StitchConfig:
         Transparent uncovered area (PNG/TIFF output).
     seed : int
         Seeds every random choice, so the same input gives the same panorama.
-    threads : int
-        Threads for feature detection and pair matching (0: one per core).  Results do not
-        depend on it.
+    threads : int or None
+        Threads for feature detection, pair matching and rendering (0 or None: one per core).
+        Results do not depend on it.
     """
 
     detector: str = "sift"
@@ -79,29 +83,42 @@ class StitchConfig:
     max_stretch: float = 30.0
     alpha: bool = False
     seed: int = 0
-    threads: int = 0
+    threads: int | None = 0
 
     def __post_init__(self) -> None:
-        if self.detector not in DETECTORS:
-            raise InputError(f"detector must be one of {sorted(DETECTORS)}, got {self.detector!r}")
-        checks = [
-            ("work_megapix", self.work_megapix <= 1000, "at most 1000 (≤ 0: full resolution)"),
-            ("max_features", self.max_features >= 0, "0 (the detector's default) or more"),
-            ("ratio", 0 < self.ratio <= 1, "in (0, 1]"),
-            ("sigma", self.sigma > 0, "above 0 (pixels)"),
-            ("min_inliers", self.min_inliers >= 4, "at least 4 (a homography needs 4 points)"),
-            ("min_overlap_support", self.min_overlap_support is None or 0 <= self.min_overlap_support < 1,
+        if not isinstance(self.detector, str) or self.detector not in DETECTORS:
+            raise InputError(f"invalid setting detector={self.detector!r}: must be one of {', '.join(sorted(DETECTORS))}")
+        # (name, kind, allows None, test, what is allowed); kind "int" takes whole numbers only,
+        # "number" any real number; both refuse bools, strings and non-finite values
+        rules = [
+            ("work_megapix", "number", False, lambda v: v <= 1000, "at most 1000 (≤ 0: full resolution)"),
+            ("max_features", "int", False, lambda v: v >= 0, "0 (the detector's default) or more"),
+            ("ratio", "number", False, lambda v: 0 < v <= 1, "in (0, 1]"),
+            ("sigma", "number", False, lambda v: v > 0, "above 0 (pixels)"),
+            ("min_inliers", "int", False, lambda v: v >= 4, "at least 4 (a homography needs 4 points)"),
+            ("min_overlap_support", "number", True, lambda v: 0 <= v < 1,
              "in [0, 1) (0: off), or None for the detector's default"),
-            ("candidate_pairs", self.candidate_pairs >= 1, "at least 1"),
-            ("guided_rounds", self.guided_rounds >= 0, "0 or more"),
-            ("max_canvas_megapix", self.max_canvas_megapix > 0, "above 0"),
-            ("scale", 0.01 <= self.scale <= 16, "from 0.01 to 16"),
-            ("threads", self.threads >= 0, "0 (one per core) or more"),
-            ("max_stretch", self.max_stretch >= 1, "at least 1"),
+            ("candidate_pairs", "int", False, lambda v: v >= 1, "at least 1"),
+            ("guided_rounds", "int", False, lambda v: v >= 0, "0 or more"),
+            ("max_canvas_megapix", "number", False, lambda v: v > 0, "above 0"),
+            ("scale", "number", False, lambda v: 0.01 <= v <= 16, "from 0.01 to 16"),
+            ("max_stretch", "number", False, lambda v: v >= 1, "at least 1"),
+            ("seed", "int", False, lambda v: v >= 0, "0 or more"),
+            ("threads", "int", True, lambda v: v >= 0, "0 or None (one per core), or more"),
         ]
-        for name, ok, rule in checks:
-            if not ok:
-                raise InputError(f"invalid setting {name}={getattr(self, name)!r}: must be {rule}")
+        for name, kind, nullable, ok, rule in rules:
+            value = getattr(self, name)
+            if value is None and nullable:
+                continue
+            object.__setattr__(self, name, _checked(name, value, kind, ok, rule))
+        if not isinstance(self.alpha, (bool, np.bool_)):
+            raise InputError(f"invalid setting alpha={self.alpha!r}: must be True or False")
+        object.__setattr__(self, "alpha", bool(self.alpha))
+
+    @property
+    def workers(self) -> int:
+        """Threads to use (``threads``, or one per core when it is 0 or None)."""
+        return self.threads or os.cpu_count() or 1
 
     @property
     def overlap_support(self) -> float:
@@ -111,3 +128,21 @@ class StitchConfig:
     @classmethod
     def names(cls) -> list[str]:
         return [f.name for f in fields(cls)]
+
+
+def _checked(name: str, value, kind: str, ok, rule: str):
+    """``value`` as a Python int or float when it is a finite number of the right kind that
+    passes ``ok``; else an InputError saying what is allowed."""
+    whole = kind == "int"
+    wanted = "a whole number" if whole else "a number"
+    if isinstance(value, (bool, np.bool_)) or not isinstance(value, (int, float, np.integer, np.floating)):
+        raise InputError(f"invalid setting {name}={value!r}: must be {wanted} {rule}")
+    if whole and not isinstance(value, (int, np.integer)):
+        if not (np.isfinite(value) and float(value).is_integer()):
+            raise InputError(f"invalid setting {name}={value!r}: must be {wanted} {rule}")
+    if not np.isfinite(value):
+        raise InputError(f"invalid setting {name}={value!r}: must be a finite number {rule}")
+    value = int(value) if whole else float(value)
+    if not ok(value):
+        raise InputError(f"invalid setting {name}={value!r}: must be {rule}")
+    return value

@@ -10,8 +10,8 @@ import numpy as np
 
 from .features import to_gray8
 from .io import write_image
-from .types import Features, Panorama
-from .warping import outline
+from .projections import outline
+from .types import Features, Panorama, Reason
 
 __all__ = ["write_debug"]
 
@@ -46,7 +46,8 @@ def _pair_picture(img_i, img_j, fi: Features, fj: Features, pg) -> np.ndarray:
 
 def _graph_picture(pano: Panorama) -> np.ndarray:
     """Images on a circle; green lines are verified pairs (width ~ inliers), thin red dashes the
-    pairs rejected as inconsistent with the panorama; the reference is blue, excluded images red.
+    pairs rejected for contradicting the match graph (a broken loop, or inconsistent with the
+    panorama); the reference is blue, excluded images red.
     Labels sit outside the circle, on the side away from it, so that none is cut off."""
     n = len(pano.names)
     size = 1000
@@ -59,7 +60,7 @@ def _graph_picture(pano: Panorama) -> np.ndarray:
     for p in pano.pairs:
         if p.verified:
             cv2.line(img, pos[p.i], pos[p.j], (40, 140, 40), 1 + int(6 * p.inliers / wmax), cv2.LINE_AA)
-        elif "inconsistent" in p.reason:
+        elif p.code in (Reason.INCONSISTENT, Reason.BREAKS_LOOP):
             (x0, y0), (x1, y1) = pos[p.i], pos[p.j]
             for t in np.linspace(0, 1, 24)[::2]:  # dashes
                 u = min(1.0, t + 1 / 23)

@@ -20,6 +20,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from .errors import DegenerateError
+from .optimize import Linearization, LMOptions, levenberg_marquardt
 
 __all__ = [
     "hartley_normalize",
@@ -437,12 +438,13 @@ def _refine_normalized(
     max_iterations: int,
     rel_tol: float,
 ) -> tuple[np.ndarray, float, float, int, str]:
-    """LM core on Hartley-normalised points (see :func:`refine_lm`).
+    """LM on Hartley-normalised points (see :func:`refine_lm`), by the shared
+    :func:`stitcher.optimize.levenberg_marquardt`.
 
     ``s_src`` and ``s_dst`` are the normalisation scales; residuals are divided by them so that
-    the objective is the symmetric transfer error in *pixels*.  Only the normal equations
-    (``JᵀJ``, ``Jᵀr``) are kept between iterations, so one Jacobian buffer serves every
-    evaluation: a rejected step re-solves with a larger damping and needs no Jacobian.
+    the objective is the symmetric transfer error in *pixels*.  This problem gets its Jacobian
+    almost for free with its residuals, so each evaluation forms the 8 × 8 normal equations at
+    once, from one Jacobian buffer reused by every evaluation.
     """
     n = len(sn)
     src_t = np.ascontiguousarray(sn.T)
@@ -451,7 +453,7 @@ def _refine_normalized(
     J8 = J.reshape(9, -1)[:8]  # (8, 4N) view: the free parameters
     w_fwd, w_bwd = 1.0 / s_dst, 1.0 / s_src
 
-    def evaluate(h8: np.ndarray):
+    def evaluate(h8: np.ndarray) -> Linearization | None:
         with np.errstate(all="ignore"):
             r = _sym_residuals_and_jacobian(h8, src_t, dst_t, J, w_fwd, w_bwd)
         if r is None:
@@ -460,50 +462,13 @@ def _refine_normalized(
         cost = float(r @ r)
         if not np.isfinite(cost):
             return None
-        return cost, J8 @ J8.T, J8 @ r
+        return Linearization(cost, (J8 @ J8.T, J8 @ r))
 
     h = Hn.ravel()[:8] / Hn[2, 2]
-    cur = evaluate(h)
-    if cur is None:
+    res = levenberg_marquardt(h, evaluate, LMOptions(max_iterations=max_iterations, rel_tol=rel_tol))
+    if res.reason == "skipped":
         return Hn, np.nan, np.nan, 0, "skipped"
-    cost, JtJ, g = cur
-    cost0 = cost
-    lam = 1e-3
-    reason = "max_iterations"
-    it = 0
-    while it < max_iterations:
-        if cost < 1e-24:
-            reason = "converged"
-            break
-        it += 1
-        diag = np.maximum(np.diag(JtJ), 1e-12)
-        try:
-            step = np.linalg.solve(JtJ + np.diag(lam * diag), -g)
-        except np.linalg.LinAlgError:
-            lam *= 10
-            continue
-        # Predicted decrease of the linearised cost: when even the model promises less than
-        # rel_tol, we are converged and need not pay for another evaluation.
-        predicted = -(2.0 * g @ step + step @ JtJ @ step)
-        if predicted < rel_tol * cost and lam <= 1e-3:
-            reason = "converged"
-            break
-        cand = evaluate(h + step)
-        if cand is not None and cand[0] < cost:
-            improvement = (cost - cand[0]) / cost
-            h = h + step
-            cost, JtJ, g = cand
-            lam = max(lam * 0.1, 1e-12)
-            if improvement < rel_tol:
-                reason = "converged"
-                break
-        else:
-            lam *= 10
-            if lam > 1e10:
-                # no step lowers the cost any more: we are at a (numerical) minimum
-                reason = "converged"
-                break
-    return np.append(h, 1.0).reshape(3, 3), cost0, cost, it, reason
+    return np.append(res.x, 1.0).reshape(3, 3), res.cost_initial, res.cost, res.iterations, res.reason
 
 
 def refine_lm(

@@ -1,12 +1,15 @@
-"""Putative matching: nearest neighbour with Lowe's ratio test and a mutual check."""
+"""Candidate pairs and putative matching: nearest neighbour with Lowe's ratio test and a mutual
+check; guided matching near the positions a homography predicts."""
 
 from __future__ import annotations
+
+from collections.abc import Sequence
 
 import numpy as np
 
 from .types import Features, Matches
 
-__all__ = ["putative", "guided", "nearest_rows", "pair_distances"]
+__all__ = ["putative", "guided", "nearest_rows", "pair_distances", "all_pairs", "candidate_pairs"]
 
 #: Distance-matrix entries computed at once: 16 M float32 = 64 MB per block, whatever the counts.
 _BLOCK = 16_000_000
@@ -216,3 +219,55 @@ def guided(
     a, b, sc = a[first], b[first], sc[first]
     o = np.argsort(a, kind="stable")
     return Matches(fi.index, fj.index, np.stack([a[o], b[o]], axis=1), sc[o].astype(np.float64))
+
+
+# --------------------------------------------------------------------------------------------
+# Candidate pairs
+# --------------------------------------------------------------------------------------------
+def all_pairs(indices: Sequence[int], k: int) -> list[tuple[int, int]] | None:
+    """Every pair ``(a, b)``, ``a`` before ``b`` in ``indices``, when a set of that size matches
+    all its pairs (at most ``2k + 1`` images, with ``k`` candidate partners per image); else
+    ``None`` (the pairs are then chosen from the features: :func:`candidate_pairs`)."""
+    n = len(indices)
+    if n > 2 * k + 1:
+        return None
+    return [(indices[a], indices[b]) for a in range(n) for b in range(a + 1, n)]
+
+
+def candidate_pairs(features: list[Features], k: int, seed: int = 0, per_image: int = 300) -> list[tuple[int, int]]:
+    """Pairs worth matching, ``(i, j)`` with ``i < j``.
+
+    Small sets (≤ 2k + 1 images): all pairs.  Larger sets: every image votes with up to
+    ``per_image`` of its features for the image holding each feature's nearest neighbour among a
+    pooled sample of all images' features; each image keeps its ``k`` most-voted partners
+    (as AutoStitch does), and a pair is kept if either side chose it.
+    """
+    n = len(features)
+    if (small := all_pairs(range(n), k)) is not None:
+        return small
+    rng = np.random.default_rng(seed)
+    pooled, owner = [], []
+    for pos, f in enumerate(features):
+        take = rng.choice(len(f), min(len(f), per_image), replace=False) if len(f) else np.zeros(0, int)
+        pooled.append(_as_vectors(f.descriptors[take], f.binary))
+        owner.append(np.full(len(take), pos))
+    V = np.concatenate(pooled)
+    own = np.concatenate(owner)
+    # pooled rows are grouped by image: image o owns the columns bounds[o]:bounds[o + 1]
+    bounds = np.searchsorted(own, np.arange(n + 1))
+
+    def other_images_only(start: int, stop: int, E: np.ndarray) -> None:
+        for o in np.unique(own[start:stop]):  # a loop over the few images in a block
+            r0, r1 = max(bounds[o], start) - start, min(bounds[o + 1], stop) - start
+            E[r0:r1, bounds[o] : bounds[o + 1]] = np.inf
+
+    nn = nearest_rows(V, V, exclude=other_images_only)[0]
+    votes = np.zeros((n, n))
+    np.add.at(votes, (own, own[nn]), 1.0)
+    votes = votes + votes.T
+    chosen = set()
+    for i in range(n):
+        for j in np.argsort(-votes[i], kind="stable")[:k]:
+            if j != i and votes[i, j] > 0:
+                chosen.add((min(i, int(j)), max(i, int(j))))
+    return sorted(chosen)

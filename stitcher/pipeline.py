@@ -22,16 +22,18 @@ import cv2
 import numpy as np
 from threadpoolctl import ThreadpoolController
 
-from .blending import FeatherBlender
+from .compositing import render
 from .config import StitchConfig
 from .errors import CanvasTooLargeError, InputError, RegistrationError
 from .features import detect, to_gray8
+from .graph import components
 from .io import Image, as_image
-from .matching import putative
-from .registration import (align_component, all_pairs, candidate_pairs, components, inconsistent_pair, pair_geometry,
-                           tree_contradictions)
-from .types import Alignment, Features, Panorama, PairGeometry
-from .warping import fit_on_plane, native_scale, plan_canvas
+from .matching import all_pairs, candidate_pairs, putative
+from .pairs import pair_geometry
+from .projections import PlaneProjection
+from .registration import align
+from .types import Alignment, Exclusion, Features, Panorama, PairGeometry, Reason
+from .warping import native_scale, plan_canvas
 
 __all__ = ["stitch", "report"]
 
@@ -87,7 +89,7 @@ def stitch(
         timings[stage] = round(now - clock, 4)
         clock = now
 
-    workers = cfg.threads or os.cpu_count() or 1
+    workers = cfg.workers
     with ThreadPoolExecutor(max_workers=workers) as pool:
         # Decoding, hashing, OpenCV and NumPy release the GIL in their heavy parts, so threads
         # use every core; each task is independent and seeded, so the result does not depend on
@@ -126,18 +128,19 @@ def stitch(
         groups = [g for g in components(len(imgs), pairs) if len(g) > 1]
         if not groups:
             raise RegistrationError(_no_pair_message(imgs, feats, pairs, cfg))
-        alignments, pairs = _align(groups, pairs, by_index, shapes, cfg)
+        projection = PlaneProjection(cfg.max_stretch)
+        alignments, pairs = align(groups, pairs, by_index, shapes, projection)
         main = alignments[0]
         excluded = _exclusions(imgs, feats, pairs, main, alignments, cfg)
         for k, first in copies.items():
-            excluded[k] = f"{imgs[k].label} is a copy of {imgs[first].label} (the same pixels)"
+            excluded[k] = Exclusion(Reason.COPY, f"{imgs[k].label} is a copy of {imgs[first].label} (the same pixels)")
         lap("alignment")
 
         labels = {k: im.label for k, im in enumerate(imgs)}
-        rendered = _fit_flat(main, shapes, labels, cfg, excluded)
-        canvas = plan_canvas(rendered.homographies, shapes, labels, cfg.max_canvas_megapix, cfg.scale)
+        rendered = _fit_projection(main, shapes, labels, projection, excluded)
+        canvas = plan_canvas(rendered.transforms, shapes, labels, cfg.max_canvas_megapix, cfg.scale, projection)
         with _pool_threads_only(workers):
-            image, mask = _render(imgs, rendered, canvas, cfg.alpha, pool, report_progress)
+            image, mask = _render(imgs, rendered, projection, canvas, cfg.alpha, pool, report_progress)
         lap("blending")
 
     return _to_caller_order(Panorama(
@@ -145,7 +148,7 @@ def stitch(
         mask=mask,
         alignment=rendered,
         panoramas=tuple(alignments),
-        excluded=excluded,
+        exclusions=excluded,
         pairs=tuple(pairs),
         names=tuple(im.name for im in imgs),
         offset=np.array(canvas.offset),
@@ -193,39 +196,6 @@ _pool_lock = threading.Lock()
 def _blas_controller() -> ThreadpoolController:
     """The process's thread pools, found once (the search reads /proc/self/maps: ~5 ms a time)."""
     return ThreadpoolController()
-
-
-#: Rounds of "align, then drop the pair that most contradicts the result" (see inconsistent_pair).
-_MAX_REJECTIONS = 3
-
-
-def _align(groups, pairs: list[PairGeometry], features, shapes, cfg: StitchConfig):
-    """Global alignment of every group.  Verified pairs that the spanning tree's chain
-    contradicts are marked unverified first (with the reason); then a pair that contradicts its
-    panorama's refined maps is marked unverified and the group aligned again without it, one
-    pair a round: a wrong pair drags the maps of its neighbours, so after removing the worst the
-    others are judged afresh."""
-    def unverify(pairs, why: dict) -> list[PairGeometry]:
-        return [replace(p, verified=False, reason=why[(p.i, p.j)]) if (p.i, p.j) in why else p for p in pairs]
-
-    def align(g):
-        return align_component(g, pairs, features, shapes, cfg.max_stretch)
-
-    # First the pairs that the chain of stronger pairs contradicts: the joint refinement would
-    # bend the maps to fit them and hide them from the loop check below.
-    pairs = unverify(pairs, {(p.i, p.j): reason for g in groups
-                             for p, reason in tree_contradictions(g, pairs, features, shapes, cfg.max_stretch)})
-    alignments = [align(g) for g in groups]
-    todo = range(len(groups))  # the groups whose alignment may still hold a contradicting pair
-    for _ in range(_MAX_REJECTIONS):
-        bad = {k: b for k in todo if (b := inconsistent_pair(alignments[k], pairs, features, shapes, cfg.max_stretch))}
-        if not bad:
-            break
-        pairs = unverify(pairs, {(p.i, p.j): reason for p, reason in bad.values()})
-        for k in bad:  # only these changed; the others were judged consistent as they stand
-            alignments[k] = align(groups[k])
-        todo = list(bad)
-    return alignments, pairs
 
 
 def _digest(img: Image) -> bytes:
@@ -290,7 +260,7 @@ def _to_caller_order(pano: Panorama, order: list[int]) -> Panorama:
     """Rename processing positions to the caller's indices everywhere in a Panorama."""
     def align(a: Alignment) -> Alignment:
         return replace(a, reference=order[a.reference], members=tuple(sorted(order[m] for m in a.members)),
-                       homographies={order[k]: H for k, H in a.homographies.items()})
+                       transforms={order[k]: t for k, t in a.transforms.items()})
 
     pairs = []
     for p in pano.pairs:
@@ -305,7 +275,7 @@ def _to_caller_order(pano: Panorama, order: list[int]) -> Panorama:
         pano,
         alignment=align(pano.alignment),
         panoramas=tuple(align(a) for a in pano.panoramas),
-        excluded={order[k]: why for k, why in pano.excluded.items()},
+        exclusions={order[k]: why for k, why in pano.exclusions.items()},
         native_scales={order[k]: s for k, s in pano.native_scales.items()},
         pairs=tuple(sorted(pairs, key=lambda p: (p.i, p.j))),
         names=tuple(pano.names[k] for k in inverse),
@@ -462,37 +432,40 @@ def _no_pair_message(imgs: list[Image], feats, pairs: list[PairGeometry], cfg: S
             f"by at least ~20%, try --detector akaze or a higher --work-megapix (now {cfg.work_megapix:g})")
 
 
-def _exclusions(imgs, feats, pairs, main: Alignment, alignments: list[Alignment], cfg: StitchConfig) -> dict[int, str]:
+def _exclusions(imgs, feats, pairs, main: Alignment, alignments: list[Alignment],
+                cfg: StitchConfig) -> dict[int, Exclusion]:
     out = {}
     for k, im in enumerate(imgs):
         if k in main.members:
             continue
         if _featureless(feats[k]):  # no match could be verified: say why first
-            out[k] = (f"{im.label} has only {len(feats[k].keypoints)} {cfg.detector.upper()} features (a blank, "
-                      "blurred or featureless image, or its mask leaves too little); it cannot be matched")
+            out[k] = Exclusion(Reason.FEATURELESS, (
+                f"{im.label} has only {len(feats[k].keypoints)} {cfg.detector.upper()} features (a blank, "
+                "blurred or featureless image, or its mask leaves too little); it cannot be matched"))
             continue
         other = next((a for a in alignments[1:] if k in a.members), None)
         if other is not None:
             mates = ", ".join(imgs[m].label for m in other.members if m != k)
-            out[k] = (f"{im.label} forms a separate panorama with {mates}, with no verified match "
-                      "to the main panorama")
+            out[k] = Exclusion(Reason.SEPARATE, f"{im.label} forms a separate panorama with {mates}, with no "
+                                                "verified match to the main panorama")
             continue
         best = _best_pair_of(k, pairs)
         if best is None:
-            out[k] = f"{im.label} was not matched with any image"
+            out[k] = Exclusion(Reason.NO_OVERLAP, f"{im.label} was not matched with any image")
         else:
             partner = best.j if best.i == k else best.i
-            out[k] = (f"{im.label} shares no verified match with any other image; best candidate "
-                      f"{imgs[partner].label}: {best.reason}")
+            out[k] = Exclusion(Reason.NO_OVERLAP, f"{im.label} shares no verified match with any other image; best "
+                                                  f"candidate {imgs[partner].label}: {best.reason}")
     return out
 
 
-def _fit_flat(main: Alignment, shapes, labels, cfg: StitchConfig, excluded: dict[int, str]) -> Alignment:
-    """The part of ``main`` that a flat panorama can hold; the rest goes into ``excluded``.
+def _fit_projection(main: Alignment, shapes, labels, projection: PlaneProjection,
+                    excluded: dict[int, Exclusion]) -> Alignment:
+    """The part of ``main`` that the projection can hold; the rest goes into ``excluded``.
 
     Raises CanvasTooLargeError when fewer than two images remain.
     """
-    kept, dropped = fit_on_plane(main.homographies, shapes, cfg.max_stretch)
+    kept, dropped = projection.fit(main.transforms, shapes)
     if len(kept) < 2:
         worst = max(dropped, key=dropped.get)
         raise CanvasTooLargeError(
@@ -503,39 +476,22 @@ def _fit_flat(main: Alignment, shapes, labels, cfg: StitchConfig, excluded: dict
         )
     for k, st in dropped.items():
         how = "lies beyond the horizon of" if not np.isfinite(st) else f"would be stretched {st:.0f}x on"
-        excluded[k] = (f"{labels[k]} {how} the reference image's plane ({labels[main.reference]}): the set spans "
-                       f"too wide a view for a flat panorama (limit {cfg.max_stretch:g}x); a rotating-camera "
-                       "(cylindrical/spherical) projection is needed to include it")
+        excluded[k] = Exclusion(Reason.TOO_WIDE, (
+            f"{labels[k]} {how} the reference image's plane ({labels[main.reference]}): the set spans too wide a "
+            f"view for a flat panorama (limit {projection.max_stretch:g}x); a rotating-camera (cylindrical/"
+            "spherical) projection is needed to include it"))
     if not dropped:
         return main
-    return replace(main, members=tuple(sorted(kept)), homographies=kept)
+    return replace(main, members=tuple(sorted(kept)), transforms=kept)
 
 
-def _output_format(imgs: list[Image]) -> tuple[int, np.dtype, float]:
-    """Channels (1 or 3), dtype and white level of the output."""
-    colour = any(im.pixels.ndim == 3 for im in imgs)
-    dtypes = {im.pixels.dtype for im in imgs}
-    if np.dtype(np.float32) in dtypes:
-        return (3 if colour else 1), np.dtype(np.float32), 1.0
-    if np.dtype(np.uint16) in dtypes:
-        return (3 if colour else 1), np.dtype(np.uint16), 65535.0
-    return (3 if colour else 1), np.dtype(np.uint8), 255.0
+def _render(imgs, alignment: Alignment, projection, canvas, alpha: bool, pool: ThreadPoolExecutor,
+            report_progress: Progress):
+    def run(strip, strips):  # strips cover disjoint rows: threads cannot collide
+        _ordered(pool, [(lambda r=r: strip(*r)) for r in strips], "blending", report_progress)
 
-
-def _render(imgs, alignment: Alignment, canvas, alpha: bool, pool: ThreadPoolExecutor, report_progress: Progress):
-    channels, dtype, white = _output_format(imgs)
-    blender = FeatherBlender(canvas, channels, dtype, white, alpha)
-    T = canvas.to_canvas()
-    for k in alignment.members:
-        blender.feed(imgs[k].pixels, T @ alignment.homographies[k])
-
-    def run(render_strip, strips):  # strips cover disjoint rows: threads cannot collide
-        _ordered(pool, [(lambda r=r: render_strip(*r)) for r in strips], "blending", report_progress)
-
-    out, mask = blender.blend(run)
-    if channels == 1 and not alpha:
-        out = out[..., 0]
-    return out, mask
+    return render({k: imgs[k].pixels for k in alignment.members}, alignment.transforms, projection, canvas, alpha,
+                  run)
 
 
 # --------------------------------------------------------------------------------------------
@@ -557,10 +513,12 @@ def report(pano: Panorama, output: str | None = None, paths: Sequence[object] | 
     images = []
     for k, name in enumerate(names):
         H = main.homographies.get(k)
+        ex = pano.exclusions.get(k)
         images.append({
             "path": name,
             "included": k in main.members,
-            "reason": pano.excluded.get(k),
+            "reason": None if ex is None else ex.message,
+            "code": None if ex is None else ex.code.value,
             "homography_to_reference": mat(H),
             "native_scale": pano.native_scales.get(k),
             "camera": None,
@@ -576,7 +534,7 @@ def report(pano: Panorama, output: str | None = None, paths: Sequence[object] | 
         "images": images,
         "pairs": [
             {"i": p.i, "j": p.j, "matches": p.matches, "inliers": p.inliers, "rounds": list(p.rounds),
-             "verified": p.verified, "reason": p.reason or None,
+             "verified": p.verified, "reason": p.reason or None, "code": None if p.code is None else p.code.value,
              "homography": mat(p.H) if p.verified else None}
             for p in pano.pairs
         ],
@@ -586,5 +544,5 @@ def report(pano: Panorama, output: str | None = None, paths: Sequence[object] | 
             for a in pano.panoramas
         ],
         "crop": None,
-        "timings": pano.timings,
+        "timings": dict(pano.timings),
     }

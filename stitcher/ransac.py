@@ -69,16 +69,22 @@ class RansacOptions:
     lm_iterations: int = 10
 
     def __post_init__(self) -> None:
-        if not (np.isfinite(self.sigma) and self.sigma > 0):
-            raise InputError(f"sigma must be a positive finite number of pixels, got {self.sigma!r}")
-        if self.threshold is not None and not (np.isfinite(self.threshold) and self.threshold > 0):
-            raise InputError(f"threshold must be positive and finite, got {self.threshold!r}")
-        if not (0.0 < self.confidence < 1.0):
-            raise InputError(f"confidence must lie strictly between 0 and 1, got {self.confidence!r}")
-        if int(self.max_iters) != self.max_iters or self.max_iters < 1:
-            raise InputError(f"max_iters must be a positive integer, got {self.max_iters!r}")
-        if not (1 <= self.min_batch <= self.max_batch):
-            raise InputError("need 1 <= min_batch <= max_batch")
+        def number(name: str, ok, rule: str, whole: bool = False) -> None:
+            v = getattr(self, name)
+            kinds = (int, np.integer) if whole else (int, float, np.integer, np.floating)
+            if isinstance(v, (bool, np.bool_)) or not isinstance(v, kinds) or not np.isfinite(v) or not ok(v):
+                raise InputError(f"RansacOptions {name}={v!r}: must be {'a whole number' if whole else 'a number'} {rule}")
+
+        number("sigma", lambda v: v > 0, "above 0 (pixels)")
+        if self.threshold is not None:
+            number("threshold", lambda v: v > 0, "above 0 (pixels), or None for √5.99·sigma")
+        number("confidence", lambda v: 0 < v < 1, "strictly between 0 and 1")
+        number("max_iters", lambda v: v >= 1, "of at least 1", whole=True)
+        number("min_batch", lambda v: v >= 1, "of at least 1", whole=True)
+        number("max_batch", lambda v: v >= self.min_batch, f"of at least min_batch={self.min_batch!r}", whole=True)
+        number("pretest_size", lambda v: v >= 1, "of at least 1", whole=True)
+        number("full_scores_per_batch", lambda v: v >= 1, "of at least 1", whole=True)
+        number("lm_iterations", lambda v: v >= 0, "of 0 or more", whole=True)
 
     @property
     def inlier_threshold(self) -> float:
@@ -279,8 +285,8 @@ def find_homography(
     seed : int or numpy.random.Generator, optional
         Same seed → same result.
     options : RansacOptions, optional
-        Full settings; when given, it overrides ``sigma``, ``threshold``, ``confidence`` and
-        ``max_iters``.
+        Full settings, instead of ``sigma``, ``threshold``, ``confidence`` and ``max_iters``
+        (giving both is refused, unless the keywords keep their defaults).
 
     Returns
     -------
@@ -293,9 +299,14 @@ def find_homography(
     InputError (a ValueError)
         Fewer than 4 points, mismatched shapes or non-finite coordinates.
     """
-    opts = options or RansacOptions(
-        sigma=sigma, threshold=threshold, confidence=confidence, max_iters=max_iters
-    )
+    given = {"sigma": (sigma, 1.0), "threshold": (threshold, None), "confidence": (confidence, 0.999),
+             "max_iters": (max_iters, 10_000)}
+    if options is not None:
+        clash = [f"{k}={v!r}" for k, (v, default) in given.items() if v != default]
+        if clash:
+            raise InputError(f"find_homography got options= and {', '.join(clash)}: give the settings in one place "
+                             "(options=RansacOptions(...) or the keywords)")
+    opts = options or RansacOptions(sigma=sigma, threshold=threshold, confidence=confidence, max_iters=max_iters)
     src, dst = _validate_points(src, dst)
     n = len(src)
     thr = opts.inlier_threshold

@@ -1,25 +1,114 @@
 """Small frozen dataclasses passed between the pipeline stages.
 
-All coordinates are float64 full-resolution pixels (x, y) with pixel centres at integers.
+All coordinates are float64 full-resolution pixels (x, y) with pixel centres at integers.  The
+result types hold read-only arrays and mappings: a frozen result cannot be edited in place
+(copy an array first to change it).
 """
 
 from __future__ import annotations
 
+import enum
+from collections.abc import Iterator, Mapping
 from dataclasses import dataclass, field
+from typing import Protocol, runtime_checkable
 
 import numpy as np
 
-__all__ = ["Features", "Matches"]
+__all__ = ["Features", "Matches", "PairGeometry", "Alignment", "Panorama", "Reason", "Exclusion", "Transform",
+           "Homography", "FrozenMap", "transfer"]
 
 
-def reference_to_raster(offset, scale: float = 1.0) -> np.ndarray:
-    """(3, 3) map from reference pixels to the pixels of a raster whose pixel (0, 0) is reference
-    point ``offset`` (x, y), sampled ``scale`` raster pixels per reference pixel: a translation,
-    then the scale."""
-    s = float(scale)
-    return np.array([[s, 0, -s * offset[0]], [0, s, -s * offset[1]], [0, 0, 1.0]])
+# --------------------------------------------------------------------------------------------
+# Read-only containers
+# --------------------------------------------------------------------------------------------
+def readonly(a) -> np.ndarray | None:
+    """A read-only view of ``a`` as an ndarray (no copy; the caller's own array stays writable)."""
+    if a is None:
+        return None
+    v = np.asarray(a).view()
+    v.flags.writeable = False
+    return v
 
 
+class FrozenMap(Mapping):
+    """A read-only mapping (a frozen result's dict): lookups as a dict, no item assignment.
+
+    Unlike :class:`types.MappingProxyType` it pickles, so results can cross process boundaries.
+    """
+
+    __slots__ = ("_d",)
+
+    def __init__(self, data=()) -> None:
+        self._d = dict(data)
+
+    def __getitem__(self, key):
+        return self._d[key]
+
+    def __iter__(self) -> Iterator:
+        return iter(self._d)
+
+    def __len__(self) -> int:
+        return len(self._d)
+
+    def __repr__(self) -> str:
+        return f"FrozenMap({self._d!r})"
+
+    def __eq__(self, other) -> bool:
+        return dict(self._d) == dict(other) if isinstance(other, Mapping) else NotImplemented
+
+    def __hash__(self):
+        raise TypeError("FrozenMap is not hashable")
+
+    def __reduce__(self):
+        return FrozenMap, (self._d,)
+
+
+def _freeze(obj, *names: str) -> None:
+    """Replace the named fields of a frozen dataclass by read-only views."""
+    for n in names:
+        object.__setattr__(obj, n, readonly(getattr(obj, n)))
+
+
+# --------------------------------------------------------------------------------------------
+# Why an image or a pair was left out
+# --------------------------------------------------------------------------------------------
+class Reason(str, enum.Enum):
+    """Machine-readable codes of the reasons for leaving out an image or rejecting a pair.
+
+    The report writes the value (``"code": "too_wide"``) beside the human message; programs
+    decide by the code, never by the wording of the message.
+    """
+
+    # images
+    COPY = "copy"  #: the same pixels as another input
+    FEATURELESS = "featureless"  #: (almost) no features: blank, blurred, or masked away
+    NO_OVERLAP = "no_overlap"  #: no verified match with any other image
+    SEPARATE = "separate_panorama"  #: belongs to another connected set of images
+    TOO_WIDE = "too_wide"  #: beyond what the projection can hold (a flat panorama's limit)
+    # pairs
+    FEW_MATCHES = "few_matches"  #: too few putative matches to fit a model
+    NO_CONSENSUS = "no_consensus"  #: RANSAC found no model (degenerate points, no agreement)
+    FEW_INLIERS = "few_inliers"  #: Brown & Lowe's test: inliers ≤ 8 + 0.3 · matches, or < min_inliers
+    REPEATED_PATTERN = "repeated_pattern"  #: too little overlap support: shares a pattern, not the scene
+    IMPLAUSIBLE = "implausible"  #: the map folds, mirrors or distorts the image implausibly
+    BREAKS_LOOP = "breaks_loop"  #: contradicts the chain of stronger pairs around a loop
+    INCONSISTENT = "inconsistent"  #: contradicts the panorama's jointly refined maps
+
+    def __str__(self) -> str:
+        return self.value
+
+
+@dataclass(frozen=True)
+class Exclusion:
+    """An image left out of the rendered panorama: the reason's code and its message."""
+
+    code: Reason
+    message: str
+
+
+# --------------------------------------------------------------------------------------------
+# Stage results
+# --------------------------------------------------------------------------------------------
 @dataclass(frozen=True)
 class Features:
     """Keypoints and descriptors of one image.
@@ -48,6 +137,9 @@ class Features:
     binary: bool = False
     sizes: np.ndarray | None = None
 
+    def __post_init__(self) -> None:
+        _freeze(self, "keypoints", "descriptors", "sizes")
+
     def __len__(self) -> int:
         return len(self.keypoints)
 
@@ -70,6 +162,9 @@ class Matches:
     j: int
     pairs: np.ndarray
     scores: np.ndarray
+
+    def __post_init__(self) -> None:
+        _freeze(self, "pairs", "scores")
 
     def __len__(self) -> int:
         return len(self.pairs)
@@ -99,6 +194,8 @@ class PairGeometry:
         Passed the Brown & Lowe test and the geometric sanity checks.
     reason : str
         Why it was rejected (empty when verified).
+    code : Reason or None
+        The reason's code (None when verified).
     """
 
     i: int
@@ -109,10 +206,75 @@ class PairGeometry:
     rounds: tuple[int, ...]
     verified: bool
     reason: str = ""
+    code: Reason | None = None
+
+    def __post_init__(self) -> None:
+        _freeze(self, "H", "pairs")
 
     @property
     def inliers(self) -> int:
         return len(self.pairs)
+
+
+# --------------------------------------------------------------------------------------------
+# One transform per image
+# --------------------------------------------------------------------------------------------
+@runtime_checkable
+class Transform(Protocol):
+    """How an image's pixels relate to its panorama's world.
+
+    ``to_world`` maps pixels (N, 2) to homogeneous world coordinates (N, 3) and ``from_world``
+    back; the pair map from image i to image j is ``T_j.from_world(T_i.to_world(p))`` whatever
+    the model (:func:`transfer`).  ``linear`` is the (3, 3) matrix of ``to_world`` when it is a
+    homography (image pixels → world), else None: projections and checks then take exact
+    shortcuts.
+    """
+
+    def to_world(self, points: np.ndarray) -> np.ndarray: ...
+
+    def from_world(self, X: np.ndarray) -> np.ndarray: ...
+
+    @property
+    def linear(self) -> np.ndarray | None: ...
+
+
+@dataclass(frozen=True)
+class Homography:
+    """The homography model's transform: ``H`` (3, 3) maps an image's pixels to the reference
+    image's pixels, so the world is the reference image's plane (homogeneous (x, y, 1))."""
+
+    H: np.ndarray
+
+    def __post_init__(self) -> None:
+        _freeze(self, "H")
+
+    @property
+    def linear(self) -> np.ndarray:
+        return self.H
+
+    def to_world(self, points: np.ndarray) -> np.ndarray:
+        p = np.asarray(points, dtype=np.float64)
+        return np.c_[p, np.ones(len(p))] @ self.H.T
+
+    def from_world(self, X: np.ndarray) -> np.ndarray:
+        q = np.asarray(X, dtype=np.float64) @ np.linalg.inv(self.H).T
+        with np.errstate(divide="ignore", invalid="ignore"):
+            return q[:, :2] / q[:, 2:3]
+
+
+def transfer(transforms: Mapping[int, Transform], i: int, j: int, points: np.ndarray) -> np.ndarray:
+    """Image ``i``'s pixels (N, 2) mapped into image ``j`` by the two images' transforms (inf or
+    nan where a point has no image)."""
+    from .homography import apply_homography
+
+    ti, tj = transforms[i], transforms[j]
+    if ti.linear is not None and tj.linear is not None:
+        return apply_homography(np.linalg.inv(tj.linear) @ ti.linear, points)
+    return tj.from_world(ti.to_world(points))
+
+
+def _as_transform(t) -> Transform:
+    return Homography(t) if isinstance(t, np.ndarray) or isinstance(t, list) else t
 
 
 @dataclass(frozen=True)
@@ -122,23 +284,39 @@ class Alignment:
     Attributes
     ----------
     reference : int
-        Image whose pixel frame is the panorama's plane.
+        The image whose frame fixes the panorama's (under the homography model: whose pixel
+        plane is the world).
     members : tuple of int
         Images of this panorama, sorted.
-    homographies : dict int → (3, 3) ndarray
-        Maps full-resolution pixels of each member to pixels of the reference image.
+    transforms : mapping int → Transform
+        One per member (:class:`Homography` under the homography model); (3, 3) arrays given
+        here are taken as homographies.
     projection : str
         ``"plane"`` (the reference image plane).
     rms : float
-        RMS distance between matched inliers after joint refinement, in the images' own pixels
-        (distances on the reference plane divided by the local scale of the maps).
+        RMS distance between matched inliers after joint refinement, in the images' own pixels.
+    model : str
+        ``"homography"``.
     """
 
     reference: int
     members: tuple[int, ...]
-    homographies: dict
+    transforms: Mapping
     projection: str = "plane"
     rms: float = float("nan")
+    model: str = "homography"
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "transforms", FrozenMap({k: _as_transform(t) for k, t in self.transforms.items()}))
+
+    @property
+    def homographies(self) -> FrozenMap:
+        """Maps (3, 3) from each member's pixels to the reference image's pixels, where one exists."""
+        return FrozenMap({k: t.linear for k, t in self.transforms.items() if t.linear is not None})
+
+    def transfer(self, i: int, j: int, points: np.ndarray) -> np.ndarray:
+        """Image ``i``'s pixels (N, 2) mapped into image ``j`` (see :func:`transfer`)."""
+        return transfer(self.transforms, i, j, points)
 
 
 @dataclass(frozen=True)
@@ -148,15 +326,16 @@ class Panorama:
     Attributes
     ----------
     image : (H, W[, C]) ndarray
-        The mosaic, in the input bit depth; RGBA when ``alpha`` was asked for.
+        The mosaic, in the input bit depth; RGBA when ``alpha`` was asked for.  Read-only
+        (``pano.image.copy()`` to draw on it).
     mask : (H, W) bool ndarray
         Pixels covered by at least one image.
     alignment : Alignment
         Geometry of the rendered panorama.
     panoramas : tuple of Alignment
         Every connected set found (the rendered one first).
-    excluded : dict int → str
-        Images left out of the rendered panorama, with the reason.
+    exclusions : mapping int → Exclusion
+        Images left out of the rendered panorama: the reason's code and message.
     pairs : tuple of PairGeometry
         Every pair that was examined.
     names : tuple of str
@@ -166,11 +345,11 @@ class Panorama:
     scale : float
         Panorama pixels per reference-image pixel (``StitchConfig.scale``): panorama pixel
         (c, r) is reference point ``offset + (c, r) / scale``.
-    native_scales : dict int → float
+    native_scales : mapping int → float
         For each rendered image, the ``scale`` at which its pixels would keep their own size at
         its centre (:func:`stitcher.warping.native_scale`): about 2 for an image with twice the
         reference's resolution.
-    timings : dict str → float
+    timings : mapping str → float
         Wall seconds per stage: ``read`` (until the last image had been read), ``features``
         (until the last detection ended; in sets of up to 13 images pairs are matched and
         verified meanwhile), ``matching`` (the rest of putative matching and pair
@@ -183,18 +362,36 @@ class Panorama:
     mask: np.ndarray
     alignment: Alignment
     panoramas: tuple
-    excluded: dict
+    exclusions: Mapping
     pairs: tuple
     names: tuple
     offset: np.ndarray
-    timings: dict
+    timings: Mapping
     features: tuple = ()
     scale: float = 1.0
-    native_scales: dict = field(default_factory=dict)
+    native_scales: Mapping = field(default_factory=dict)
+
+    def __post_init__(self) -> None:
+        _freeze(self, "image", "mask", "offset")
+        for n in ("exclusions", "timings", "native_scales"):
+            object.__setattr__(self, n, FrozenMap(getattr(self, n)))
+
+    @property
+    def excluded(self) -> FrozenMap:
+        """``{index: message}`` for the images left out (codes in :attr:`exclusions`)."""
+        return FrozenMap({k: e.message for k, e in self.exclusions.items()})
 
     def homography_to_panorama(self, index: int) -> np.ndarray | None:
         """Map from image ``index`` pixels to pixels of :attr:`image`; None when excluded."""
         H = self.alignment.homographies.get(index)
-        if H is None:
+        if H is None or index not in self.alignment.members:
             return None
         return reference_to_raster(self.offset, self.scale) @ H
+
+
+def reference_to_raster(offset, scale: float = 1.0) -> np.ndarray:
+    """(3, 3) map from reference pixels to the pixels of a raster whose pixel (0, 0) is reference
+    point ``offset`` (x, y), sampled ``scale`` raster pixels per reference pixel: a translation,
+    then the scale."""
+    s = float(scale)
+    return np.array([[s, 0, -s * offset[0]], [0, s, -s * offset[1]], [0, 0, 1.0]])

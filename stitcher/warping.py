@@ -1,26 +1,34 @@
-"""Projection onto the reference plane: canvas from warped outlines, and remap maps.
+"""Warping into a panorama: the canvas, each image's box on it, remap tables, warped pixels.
 
 Coordinates are full-resolution pixels (x, y) with pixel centres at integers.  The canvas is a
-window of the reference image's pixel plane, sampled ``scale`` canvas pixels per reference pixel:
-canvas pixel (c, r) is reference point ``(offset_x + c / scale, offset_y + r / scale)``.
+window of a projection's coordinates ``uv`` (:mod:`stitcher.projections`), sampled ``scale``
+canvas pixels per unit: canvas pixel (c, r) is ``uv = offset + (c, r) / scale`` (on the plane,
+``uv`` are reference-image pixels).
 """
 
 from __future__ import annotations
 
+from collections.abc import Mapping
 from dataclasses import dataclass
 
+import cv2
 import numpy as np
 
 from .errors import CanvasTooLargeError
-from .types import reference_to_raster
+from .projections import Projection, magnification, outline
+from .types import Transform, reference_to_raster
 
-__all__ = ["Canvas", "outline", "plan_canvas", "bbox_on_canvas", "remap_maps", "native_scale"]
+__all__ = ["Canvas", "plan_canvas", "image_box", "remap_tables", "remap_maps", "warp", "feather_weights",
+           "native_scale"]
+
+#: cv2.remap handles at most 32767 pixels on a side; wider regions are remapped in pieces.
+_TILE_COLS = 8192
 
 
 @dataclass(frozen=True)
 class Canvas:
-    """Output raster: ``width`` × ``height`` pixels, pixel (0, 0) at reference point ``offset``,
-    ``scale`` pixels per reference pixel."""
+    """Output raster: ``width`` × ``height`` pixels, pixel (0, 0) at projection point ``offset``,
+    ``scale`` pixels per unit of the projection's coordinates."""
 
     offset: tuple[float, float]
     width: int
@@ -32,89 +40,32 @@ class Canvas:
         return self.width * self.height / 1e6
 
     def to_canvas(self) -> np.ndarray:
-        """(3, 3) map from reference pixels to canvas pixels (a translation, then the scale)."""
+        """(3, 3) map from projection coordinates to canvas pixels (a translation, then the scale)."""
         return reference_to_raster(self.offset, self.scale)
 
 
-def outline(shape: tuple[int, int], per_edge: int = 16) -> np.ndarray:
-    """Points (4·per_edge, 2) along the border of an image of ``shape`` (h, w), clockwise."""
-    h, w = shape
-    t = np.linspace(0.0, 1.0, per_edge, endpoint=False)
-    top = np.c_[t * (w - 1), np.zeros_like(t)]
-    right = np.c_[np.full_like(t, w - 1), t * (h - 1)]
-    bottom = np.c_[(1 - t) * (w - 1), np.full_like(t, h - 1)]
-    left = np.c_[np.zeros_like(t), (1 - t) * (h - 1)]
-    return np.concatenate([top, right, bottom, left])
-
-
-def _project(H: np.ndarray, pts: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    q = np.c_[pts, np.ones(len(pts))] @ H.T
-    return q[:, :2] / np.where(q[:, 2:] == 0, np.nan, q[:, 2:]), q[:, 2]
-
-
-def _magnification(H: np.ndarray, pts: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Homogeneous depth ``w`` and local area magnification ``det H / w³`` of ``H`` at the
-    points ``pts`` (N, 2); both (N,)."""
-    w = H[2, 0] * pts[:, 0] + H[2, 1] * pts[:, 1] + H[2, 2]
-    with np.errstate(divide="ignore", invalid="ignore"):
-        return w, np.linalg.det(H) / w**3
-
-
-def plane_stretch(H: np.ndarray, shape: tuple[int, int]) -> float:
-    """Largest local area magnification of an image mapped onto the reference plane by ``H``.
-
-    Evaluated along the image's outline (the extremes of a projective map over a convex region lie
-    on its border): ``det H / w³``.  ``inf`` when part of the image lies beyond the plane's horizon
-    or is mirrored (a negative magnification).
-    """
-    w, mag = _magnification(H, outline(shape))
-    if np.any(w <= 0):
-        return float("inf")
-    return float(mag.max()) if np.all(mag > 0) else float("inf")
-
-
-def fit_on_plane(
-    homographies: dict[int, np.ndarray], shapes: dict[int, tuple[int, int]], max_stretch: float
-) -> tuple[dict[int, np.ndarray], dict[int, float]]:
-    """Split a panorama's images into those a flat panorama can hold and those it cannot.
-
-    A rotating camera's view at angle θ from the reference is magnified about 1/cos³θ on the
-    reference plane and crosses its horizon at 90°; views magnified more than ``max_stretch``
-    (30 ≈ 72°) would be mostly interpolated blur and make the canvas explode.
-
-    Returns ``(kept homographies, {dropped index: stretch})``.
-    """
-    kept, dropped = {}, {}
-    for k, H in homographies.items():
-        st = plane_stretch(H, shapes[k])
-        if st <= max_stretch:
-            kept[k] = H
-        else:
-            dropped[k] = st
-    return kept, dropped
-
-
 def plan_canvas(
-    homographies: dict[int, np.ndarray],
-    shapes: dict[int, tuple[int, int]],
-    labels: dict[int, str],
+    transforms: Mapping[int, Transform],
+    shapes: Mapping[int, tuple[int, int]],
+    labels: Mapping[int, str],
     max_megapix: float,
-    scale: float = 1.0,
+    scale: float,
+    projection: Projection,
 ) -> Canvas:
-    """Bounding box of every member's warped outline on the reference plane, sampled ``scale``
-    canvas pixels per reference pixel.
+    """Bounding box of every image's outline in the projection, sampled ``scale`` canvas pixels
+    per unit.
 
     Raises
     ------
     CanvasTooLargeError
-        When an image's outline crosses the reference plane's horizon (the set spans more than a
-        plane can hold), or the canvas would exceed ``max_megapix`` — before allocating anything.
+        When an image's outline leaves what the projection can show (a plane's horizon), or the
+        canvas would exceed ``max_megapix`` — before allocating anything.
     """
     lo = np.array([np.inf, np.inf])
     hi = -lo
-    for k, H in homographies.items():
-        pts, w = _project(H, outline(shapes[k]))
-        if np.any(w <= 0) or not np.isfinite(pts).all():
+    for k, t in transforms.items():
+        pts = projection.image_points(t, outline(shapes[k]))
+        if not np.isfinite(pts).all():
             raise CanvasTooLargeError(
                 f"{labels[k]} lies beyond the horizon of the reference image's plane: the images span "
                 "too wide a field of view for a flat (planar) panorama; stitch a narrower subset, or use "
@@ -146,13 +97,20 @@ def native_scale(H: np.ndarray, shape: tuple[int, int]) -> float:
     below 1 for views that the reference plane stretches (off-axis).
     """
     h, w = shape
-    z, mag = _magnification(H, np.array([[(w - 1) / 2.0, (h - 1) / 2.0]]))
+    z, mag = magnification(H, np.array([[(w - 1) / 2.0, (h - 1) / 2.0]]))
     return float(1.0 / np.sqrt(mag[0])) if z[0] > 0 and mag[0] > 0 else 0.0
 
 
-def bbox_on_canvas(H_canvas: np.ndarray, shape: tuple[int, int], canvas: Canvas) -> tuple[int, int, int, int] | None:
-    """Pixel box ``(c0, r0, c1, r1)`` (exclusive ends) of the warped image on the canvas."""
-    pts, _ = _project(H_canvas, outline(shape))
+def image_box(transform: Transform, shape: tuple[int, int], projection: Projection,
+              canvas: Canvas) -> tuple[int, int, int, int] | None:
+    """Pixel box ``(c0, r0, c1, r1)`` (exclusive ends) of the warped image on the canvas, or None
+    when it misses the canvas."""
+    H = projection.homography(transform)
+    if H is not None:
+        pts = _apply(canvas.to_canvas() @ H, outline(shape))
+    else:
+        uv = projection.image_points(transform, outline(shape))
+        pts = (uv - np.asarray(canvas.offset)) * canvas.scale
     c0, r0 = np.floor(pts.min(0)).astype(int)
     c1, r1 = np.ceil(pts.max(0)).astype(int) + 1
     c0, r0 = max(c0, 0), max(r0, 0)
@@ -162,8 +120,14 @@ def bbox_on_canvas(H_canvas: np.ndarray, shape: tuple[int, int], canvas: Canvas)
     return int(c0), int(r0), int(c1), int(r1)
 
 
+def _apply(H: np.ndarray, pts: np.ndarray) -> np.ndarray:
+    q = np.c_[pts, np.ones(len(pts))] @ H.T
+    return q[:, :2] / np.where(q[:, 2:] == 0, np.nan, q[:, 2:])
+
+
 def remap_maps(H_canvas: np.ndarray, c0: int, r0: int, c1: int, r1: int) -> tuple[np.ndarray, np.ndarray]:
-    """Inverse-mapping tables for ``cv2.remap``: source (x, y) of canvas pixels [r0:r1, c0:c1].
+    """Inverse-mapping tables for ``cv2.remap`` of a homography: source (x, y) of canvas pixels
+    [r0:r1, c0:c1] for ``H_canvas`` (source pixels → canvas pixels).
 
     Returns two float32 arrays of shape (r1 − r0, c1 − c0); pixels that map to infinity get −1
     (outside every image).
@@ -186,3 +150,70 @@ def remap_maps(H_canvas: np.ndarray, c0: int, r0: int, c1: int, r1: int) -> tupl
         mx[behind] = -1.0
         my[behind] = -1.0
     return mx, my
+
+
+def remap_tables(transform: Transform, projection: Projection, canvas: Canvas,
+                 box: tuple[int, int, int, int]) -> tuple[np.ndarray, np.ndarray]:
+    """Source (x, y) float32 tables (r1 − r0, c1 − c0) of the canvas pixels in ``box`` = (c0, r0,
+    c1, r1) for an image with ``transform``; −1 where a pixel shows no point of it."""
+    c0, r0, c1, r1 = box
+    H = projection.homography(transform)
+    if H is not None:
+        return remap_maps(canvas.to_canvas() @ H, c0, r0, c1, r1)
+    cs, rs = np.meshgrid(np.arange(c0, c1), np.arange(r0, r1))
+    uv = np.c_[cs.ravel(), rs.ravel()] / canvas.scale + np.asarray(canvas.offset)
+    with np.errstate(all="ignore"):
+        p = transform.from_world(projection.inverse(uv))
+    p = np.where(np.isfinite(p), p, -1.0).astype(np.float32)
+    return p[:, 0].reshape(cs.shape), p[:, 1].reshape(cs.shape)
+
+
+def feather_weights(mx: np.ndarray, my: np.ndarray, shape: tuple[int, int]) -> np.ndarray:
+    """Distance-to-edge weights at source positions ``(mx, my)`` of an image of ``shape``.
+
+    The weight of source pixel (x, y) is its distance to the image edge counted in pixels, 1 on
+    the border row/column, ``min(x + 1, w − x, y + 1, h − y)``; evaluated at the (sub-pixel)
+    source position of each canvas pixel it is what bilinear interpolation of that weight image
+    would give, 0 half a pixel beyond the border and outside.  Computed from the maps, so no
+    weight image is stored or remapped.
+    """
+    h, w = shape
+    d = np.minimum(mx + 1.0, w - mx)
+    np.minimum(d, my + 1.0, out=d)
+    np.minimum(d, h - my, out=d)
+    return np.maximum(d, 0.0, out=d)
+
+
+def warp(pixels: np.ndarray, valid: np.ndarray | None, transform: Transform, projection: Projection,
+         canvas: Canvas, box: tuple[int, int, int, int]) -> tuple[np.ndarray, np.ndarray]:
+    """An image's pixels warped onto the canvas region ``box`` = (c0, r0, c1, r1), with a weight.
+
+    Parameters
+    ----------
+    pixels : (h, w) or (h, w, 3) ndarray
+        Source pixels, any dtype cv2.remap takes (bilinear, 0 outside).
+    valid : (h, w) uint8 ndarray or None
+        255 where the image has content (from its alpha), or None for all of it.
+
+    Returns
+    -------
+    warped : (r1 − r0, c1 − c0[, 3]) ndarray, the source dtype
+    weight : (r1 − r0, c1 − c0) float32
+        Its feather weight (:func:`feather_weights`, times the interpolated validity): 0 where
+        the image does not reach, so it is also its mask.
+    """
+    c0, r0, c1, r1 = box
+    shape = (r1 - r0, c1 - c0)
+    warped = np.empty(shape + pixels.shape[2:], pixels.dtype)
+    weight = np.empty(shape, np.float32)
+    for u0 in range(c0, c1, _TILE_COLS):
+        u1 = min(c1, u0 + _TILE_COLS)
+        mx, my = remap_tables(transform, projection, canvas, (u0, r0, u1, r1))
+        part = slice(u0 - c0, u1 - c0)
+        warped[:, part] = cv2.remap(pixels, mx, my, cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT, borderValue=0)
+        w = feather_weights(mx, my, pixels.shape[:2])
+        if valid is not None:
+            v = cv2.remap(valid, mx, my, cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT, borderValue=0)
+            w *= v.astype(np.float32) * np.float32(1 / 255)
+        weight[:, part] = w
+    return warped, weight

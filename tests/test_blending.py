@@ -1,117 +1,47 @@
-"""The strip-streamed feather blender against a whole-canvas reference written the obvious way."""
+"""The feather blender alone: fed pixels already warped, with weights and origins (prepare → feed →
+blend), it returns their weighted average in the output dtype."""
 
 from __future__ import annotations
 
-from concurrent.futures import ThreadPoolExecutor
-
-import cv2
 import numpy as np
-import pytest
 
-from stitcher import blending
 from stitcher.blending import FeatherBlender
-from stitcher.warping import Canvas
 
 
-def _shift(dx, dy):
-    return np.array([[1.0, 0, dx], [0, 1.0, dy], [0, 0, 1.0]])
-
-
-def _reference(images, Hs, canvas, white):
-    """Whole-canvas float accumulators, feather weight images remapped like the pixels."""
-    c = 3
-    acc = np.zeros((canvas.height, canvas.width, c), np.float64)
-    wsum = np.zeros((canvas.height, canvas.width), np.float64)
-    for img, H in zip(images, Hs):
-        h, w = img.shape[:2]
-        f = img.astype(np.float32) * np.float32(white / (65535.0 if img.dtype == np.uint16 else 255.0))
-        if f.ndim == 2:
-            f = np.repeat(f[..., None], 3, axis=2)
-        wx = np.minimum(np.arange(1, w + 1), np.arange(w, 0, -1)).astype(np.float32)
-        wy = np.minimum(np.arange(1, h + 1), np.arange(h, 0, -1)).astype(np.float32)
-        wt = np.minimum(wy[:, None], wx[None, :])
-        size = (canvas.width, canvas.height)
-        warped = cv2.warpPerspective(f, H, size, flags=cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT)
-        ww = cv2.warpPerspective(wt, H, size, flags=cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT)
-        acc += warped * ww[..., None]
-        wsum += ww
-    cov = wsum > 0
-    out = np.zeros_like(acc)
-    out[cov] = acc[cov] / wsum[cov][:, None]
-    return out, cov
-
-
-def _scene(rng):
-    a = rng.integers(0, 256, (120, 160, 3), dtype=np.uint8)
-    b = rng.integers(0, 256, (100, 140), dtype=np.uint8)  # grey in a colour panorama
-    c = (rng.integers(0, 65536, (90, 150, 3))).astype(np.uint16)  # 16-bit among 8-bit
-    rot = cv2.getRotationMatrix2D((70, 50), 12, 1.0)
-    Hs = [_shift(5, 4), np.vstack([rot, [0, 0, 1]]) @ _shift(0, 0) + np.array([[0, 0, 90], [0, 0, 30], [0, 0, 0]]),
-          np.array([[1.0, 0.05, 40], [0.02, 0.95, 80], [1e-4, 0, 1]])]
-    return [a, b, c], Hs
-
-
-@pytest.mark.parametrize("strip_pixels", [4_000_000, 2_000])  # one strip, and many thin ones
-def test_blend_matches_the_whole_canvas_reference(monkeypatch, strip_pixels):
-    monkeypatch.setattr(blending, "_STRIP_PIXELS", strip_pixels)
-    rng = np.random.default_rng(0)
-    images, Hs = _scene(rng)
-    canvas = Canvas((0.0, 0.0), 260, 200)
-    bl = FeatherBlender(canvas, 3, np.uint16, 65535.0)
-    for img, H in zip(images, Hs):
-        bl.feed(img, H)
+def test_weighted_average_of_regions_fed_at_their_origins():
+    bl = FeatherBlender(3, np.float32, 1.0)
+    bl.prepare((10, 20, 30, 35))  # a 20 x 15 region of the canvas, top-left at column 10, row 20
+    a = np.full((5, 8, 3), 0.2, np.float32)
+    b = np.full((15, 6), 0.8, np.float32)  # grey: the same value in every channel
+    bl.feed(a, np.full((5, 8), 3.0, np.float32), (12, 22))
+    bl.feed(b, np.full((15, 6), 1.0, np.float32), (16, 20), gain=0.5)
     out, mask = bl.blend()
-    ref, cov = _reference(images, Hs, canvas, 65535.0)
-    assert out.dtype == np.uint16 and out.shape == (200, 260, 3)
-    # the two may disagree only where a pixel is within half a pixel of some image border
-    # (sub-pixel coverage is rounded differently); elsewhere to within remap's interpolation
-    # rounding of 8-bit sources (1/2 DN at 8 bits = 128 at 16 bits)
-    inner = cv2.erode(cov.astype(np.uint8), np.ones((5, 5), np.uint8)).astype(bool)
-    assert (mask == cov)[inner].all()
-    diff = np.abs(out.astype(float) - ref)[inner]
-    assert np.median(diff) < 5 and np.percentile(diff, 99) < 300, (np.median(diff), np.percentile(diff, 99))
+    assert out.shape == (15, 20, 3) and out.dtype == np.float32
+    # a covers columns 12..19, rows 22..26; b columns 16..21, all rows
+    assert np.allclose(out[2, 2], 0.2) and np.allclose(out[10, 8], 0.4)  # only a; only b (0.8 x gain 0.5)
+    both = (3.0 * 0.2 + 1.0 * 0.4) / 4.0
+    assert np.allclose(out[2, 7], both)
+    assert not mask[0, 0] and mask[2, 2] and mask[10, 8]
+    assert mask.sum() == 5 * 8 + 15 * 6 - 5 * 4
 
 
-def test_threads_and_strips_do_not_change_a_single_pixel(monkeypatch):
-    rng = np.random.default_rng(1)
-    images, Hs = _scene(rng)
-    canvas = Canvas((0.0, 0.0), 260, 200)
-
-    def render(run=None):
-        bl = FeatherBlender(canvas, 3, np.uint8, 255.0, alpha=True)
-        for img, H in zip(images, Hs):
-            bl.feed(img, H)
-        return bl.blend(run)
-
-    one, m1 = render()
-    monkeypatch.setattr(blending, "_STRIP_PIXELS", 1_000)
-    with ThreadPoolExecutor(2) as pool:
-        many, m2 = render(lambda f, strips: list(pool.map(lambda s: f(*s), strips)))
-    assert np.array_equal(one, many) and np.array_equal(m1, m2)
-    assert one.shape[2] == 4 and set(np.unique(one[..., 3])) <= {0, 255}
-    assert np.array_equal(one[..., 3] == 255, m1)
+def test_integer_output_is_rounded_and_clipped_and_alpha_marks_coverage():
+    bl = FeatherBlender(1, np.uint8, 255.0, alpha=True)
+    bl.prepare((0, 0, 4, 2))
+    bl.feed(np.array([[100, 300], [10, 0]], np.float32), np.array([[1, 1], [0.5, 0]], np.float32), (1, 0))
+    out = np.full((2, 4, 2), 7, np.uint8)
+    mask = np.zeros((2, 4), bool)
+    res, m = bl.blend(out, mask)  # written into the given arrays
+    assert res is out and m is mask
+    assert out[0, :, 0].tolist() == [0, 100, 255, 0] and out[1, 1, 0] == 10
+    assert out[..., 1].tolist() == [[0, 255, 255, 0], [0, 255, 0, 0]]
+    assert mask.tolist() == [[False, True, True, False], [False, True, False, False]]
 
 
-def test_alpha_zero_pixels_contribute_nothing():
-    img = np.zeros((50, 60, 4), np.uint8)
-    img[..., 0] = 200
-    img[:, 30:, 3] = 255  # only the right half is content
-    other = np.full((50, 60), 40, np.uint8)
-    canvas = Canvas((0.0, 0.0), 60, 50)
-    bl = FeatherBlender(canvas, 3)
-    bl.feed(img, np.eye(3))
-    bl.feed(other, _shift(0, 0))
+def test_zero_weight_contributes_nothing():
+    bl = FeatherBlender(3, np.uint16, 65535.0)
+    bl.prepare((0, 0, 3, 1))
+    bl.feed(np.full((1, 3, 3), 60000, np.uint16), np.array([[0, 1, 1]], np.float32), (0, 0))
+    bl.feed(np.full((1, 3, 3), 1000, np.uint16), np.array([[1, 1, 0]], np.float32), (0, 0))
     out, mask = bl.blend()
-    assert mask.all()
-    assert (out[:, :28] == 40).all(), "the transparent half of the first image must not show"
-    assert (out[:, 35:, 0] > 40).all()
-
-
-def test_colour_into_a_grey_panorama_is_its_luma():
-    rgb = np.zeros((40, 50, 3), np.uint8)
-    rgb[..., 1] = 200  # pure green: luma 0.587 * 200 = 117.4
-    bl = FeatherBlender(Canvas((0.0, 0.0), 50, 40), 1)
-    bl.feed(rgb, np.eye(3))
-    out, mask = bl.blend()
-    assert out.shape == (40, 50, 1) and mask.all()
-    assert np.abs(out.astype(int) - 117).max() <= 1
+    assert out[0, :, 0].tolist() == [1000, 30500, 60000] and mask.all()

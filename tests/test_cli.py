@@ -10,14 +10,9 @@ import imageio.v3 as iio
 import numpy as np
 import pytest
 
+from datasets_synth.metrics import grid_distance
 from datasets_synth.render import RotatingSpec, render_rotating
 from stitcher.cli import main
-from stitcher.homography import apply_homography
-
-
-def grid_gap(Ha, Hb, g):
-    """Mean distance (px) between two maps over the grid points g (M, 2)."""
-    return float(np.linalg.norm(apply_homography(Ha, g) - apply_homography(Hb, g), axis=1).mean())
 
 
 @pytest.fixture(scope="module")
@@ -44,16 +39,22 @@ def test_stitch_writes_panorama_report_and_debug(views, tmp_path, capsys):
     assert all(i["included"] and len(i["homography_to_reference"]) == 3 for i in r["images"])
     assert np.allclose(r["images"][r["reference"]]["homography_to_reference"], np.eye(3))
     assert all(isinstance(p["rounds"], list) and p["inliers"] > 0 for p in r["pairs"] if p["verified"])
+    # a code beside every reason: null exactly where the reason is
+    from stitcher.types import Reason
+
+    codes = {c.value for c in Reason}
+    for item in r["images"] + r["pairs"]:
+        assert "code" in item and (item["code"] is None) == (item["reason"] is None), item
+        assert item["code"] is None or item["code"] in codes
     # a verified pair's own map i -> j agrees with the one the global maps imply
-    w, h = truth["size"]
-    g = np.stack(np.meshgrid(np.linspace(0, w - 1, 8), np.linspace(0, h - 1, 8)), -1).reshape(-1, 2)
+    size = tuple(truth["size"])
     Hr = [np.array(i["homography_to_reference"]) for i in r["images"]]
     for p in r["pairs"]:
         if not p["verified"]:
             assert p["homography"] is None
             continue
         via_ref = np.linalg.inv(Hr[p["j"]]) @ Hr[p["i"]]
-        assert grid_gap(np.array(p["homography"]), via_ref, g) < 1.0, p
+        assert grid_distance(np.array(p["homography"]), via_ref, size) < 1.0, p
     assert (dbg / "match_graph.png").is_file() and (dbg / "outlines.png").is_file()
     assert any(dbg.glob("pair_*.png"))
 

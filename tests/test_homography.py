@@ -5,7 +5,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from datasets_synth.correspondences import grid_error, random_homography
+from datasets_synth.correspondences import random_homography
+from datasets_synth.metrics import grid_distance
 from stitcher.errors import DegenerateError
 from stitcher.homography import (
     apply_homography,
@@ -17,6 +18,9 @@ from stitcher.homography import (
     symmetric_transfer_error,
     transfer_error,
 )
+
+#: The synthetic correspondences' image size (datasets_synth.correspondences' default).
+SIZE = (1000, 1000)
 
 
 def _pair(n=40, seed=0, noise=0.0):
@@ -46,7 +50,7 @@ def test_dlt_exact_recovery(seed):
     H, src, dst = _pair(seed=seed)
     Hd = dlt(src, dst)
     assert Hd[2, 2] == 1.0
-    assert grid_error(Hd, H) < 1e-9
+    assert grid_distance(Hd, H, SIZE) < 1e-9
 
 
 def test_dlt_weights_ignore_zero_weighted_outliers():
@@ -55,8 +59,8 @@ def test_dlt_weights_ignore_zero_weighted_outliers():
     dst[:5] += 100.0
     w = np.ones(30)
     w[:5] = 0.0
-    assert grid_error(dlt(src, dst, w), H) < 1e-8
-    assert grid_error(dlt(src, dst), H) > 1.0
+    assert grid_distance(dlt(src, dst, w), H, SIZE) < 1e-8
+    assert grid_distance(dlt(src, dst), H, SIZE) > 1.0
 
 
 def test_dlt_collinear_raises():
@@ -75,7 +79,7 @@ def test_minimal_solver_matches_exact_and_is_batched():
     assert Hs.shape == (50, 3, 3) and valid.dtype == bool
     for H, Ht, v in zip(Hs, Hs_true, valid):
         if v:
-            assert grid_error(H / H[2, 2], Ht) < 1e-6
+            assert grid_distance(H / H[2, 2], Ht, SIZE) < 1e-6
     assert valid.mean() > 0.9  # random 4-point samples are rarely degenerate
 
 
@@ -125,13 +129,13 @@ def test_refine_lm_reduces_cost_and_improves_accuracy():
     assert res.cost_final < res.cost_initial
     assert res.reason in {"converged", "max_iterations"}
     assert res.H[2, 2] == 1.0
-    assert grid_error(res.H, H) < 0.3 < grid_error(H0, H)
+    assert grid_distance(res.H, H, SIZE) < 0.3 < grid_distance(H0, H, SIZE)
 
 
 def test_refine_lm_exact_data_stays_exact():
     H, src, dst = _pair(n=30)
     res = refine_lm(H, src, dst)
-    assert grid_error(res.H, H) < 1e-9
+    assert grid_distance(res.H, H, SIZE) < 1e-9
 
 
 def test_symmetric_jacobian_matches_finite_differences():

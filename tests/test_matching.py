@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from stitcher import matching
-from stitcher.matching import guided, nearest_rows, putative
+from stitcher.matching import candidate_pairs, guided, nearest_rows, putative
 from stitcher.types import Features
 
 
@@ -84,3 +84,19 @@ def test_guided_finds_partners_near_their_prediction_only():
     assert all(found.get(k) == k for k in range(350) if k in found)
     assert sum(found.get(k) == k for k in range(350)) >= 330
     assert not any(found.get(k) == k for k in range(350, 400))
+
+
+def test_candidate_pairs_find_the_images_that_share_features():
+    rng = np.random.default_rng(0)
+    feats = []
+    # 16 images in 8 couples; the two images of a couple share noisy copies of the same descriptors
+    for c in range(8):
+        base = rng.random((400, 128)).astype(np.float32)
+        for _ in range(2):
+            d = base + rng.normal(0, 0.01, base.shape).astype(np.float32)
+            feats.append(Features(len(feats), rng.random((400, 2)) * 500, d))
+    pairs = candidate_pairs(feats, k=1, seed=0)
+    assert set(pairs) >= {(2 * c, 2 * c + 1) for c in range(8)}
+    assert len(pairs) < 16 * 15 // 2 // 3, "far fewer than all pairs"
+    small = candidate_pairs(feats[:5], k=3)
+    assert small == [(i, j) for i in range(5) for j in range(i + 1, 5)], "small sets: all pairs"

@@ -80,7 +80,8 @@ def test_wide_sets_stitch_the_flat_part_and_name_the_rest(real_data, set_name):
     """Sets wider than a plane can hold: the part near the reference is stitched, every image left
     out is named with the reason, and no rendered image is stretched beyond the limit."""
     from stitcher import StitchConfig
-    from stitcher.warping import plane_stretch
+    from stitcher.projections import plane_stretch
+    from stitcher.types import Reason
 
     files = _files(real_data, set_name)
     cfg = StitchConfig()
@@ -88,7 +89,7 @@ def test_wide_sets_stitch_the_flat_part_and_name_the_rest(real_data, set_name):
     members = pano.alignment.members
     assert 2 <= len(members) < len(files)
     assert set(members) | set(pano.excluded) == set(range(len(files)))
-    too_wide = [k for k, why in pano.excluded.items() if "rotating-camera" in why]
+    too_wide = [k for k, ex in pano.exclusions.items() if ex.code is Reason.TOO_WIDE]
     assert too_wide, "some images are left out because a plane cannot hold them"
     for k, why in pano.excluded.items():
         assert files[k].name in why

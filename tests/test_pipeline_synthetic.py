@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 
 from datasets_synth.render import PlanarSpec, RotatingSpec, render_planar, render_rotating
-from helpers import grid_distance
+from datasets_synth.metrics import grid_distance
 from stitcher import StitchConfig, stitch
 from stitcher.errors import InputError, RegistrationError
 from stitcher.homography import apply_homography
@@ -33,7 +33,7 @@ def _check_against_truth(rep: dict, truth: dict, tol: float) -> list[float]:
             assert name in info["reason"], "the exclusion reason names the image"
             continue
         assert info["included"], f"{name} was excluded: {info['reason']}"
-        err = grid_distance(info["homography_to_reference"], _truth_to(truth, name, ref), w, h)
+        err = grid_distance(info["homography_to_reference"], _truth_to(truth, name, ref), (w, h))
         errors.append(err)
         assert err < tol, f"{name}: {err:.3f} px from the truth"
     return errors
@@ -156,7 +156,7 @@ def _errors_vs_truth(pano, names, truth):
     Ht = {k: np.array(v["homography_to_reference"]) for k, v in truth["images"].items()}
     ref = names[pano.alignment.reference]
     w, h = truth["size"]
-    return {n: grid_distance(pano.alignment.homographies[k], np.linalg.inv(Ht[ref]) @ Ht[n], w, h)
+    return {n: grid_distance(pano.alignment.homographies[k], np.linalg.inv(Ht[ref]) @ Ht[n], (w, h))
             for k, n in enumerate(names) if n in Ht and k in pano.alignment.homographies}
 
 
@@ -173,21 +173,60 @@ def test_16_bit_colour_input_registers_and_stays_16_bit(rotating_set):
     assert len(errors) == 4 and max(errors.values()) < 0.5, errors
 
 
-def test_a_chance_pair_contradicting_the_loops_is_rejected(rotating_set):
-    """With every other view grey, two views 54° apart (2° of overlap) find a 30-of-65 consensus
-    on repeated texture that passes pair verification; the loops of the match graph expose it,
-    it is reported as inconsistent, and the panorama is aligned without it (it was 208 px off)."""
+def _chance_pair_set(rotating_set):
+    """The 4-view set with every other view grey: two views 54° apart (2° of overlap) then find a
+    50-of-65 consensus on repeated texture.  Returns the arrays, their names and that pair's names."""
     from stitcher.io import read_image
 
     d, truth = rotating_set
-    files = sorted(d.glob("*.png"))
+    files = [f for f in sorted(d.glob("*.png"))]
     names = [f.name for f in files]
     px = [read_image(f).pixels for f in files]
-    pano = stitch([p if k % 2 else p.mean(axis=2).astype(np.uint8) for k, p in enumerate(px)])
+    arrays = [p if k % 2 else p.mean(axis=2).astype(np.uint8) for k, p in enumerate(px)]
+    yaw = {n: v["yaw_deg"] for n, v in truth["images"].items()}
+    far = {frozenset((a, b)) for a in yaw for b in yaw if abs(yaw[a] - yaw[b]) > 50}
+    assert len(far) == 1
+    return arrays, names, far.pop()
+
+
+def test_a_chance_pair_is_rejected_for_its_overlap_support(rotating_set):
+    """By default the chance pair fails pair verification itself: 50 inliers are 6 % of the
+    features in the overlap its map implies (a repeated pattern, not the scene)."""
+    from stitcher.types import Reason
+
+    arrays, names, chance = _chance_pair_set(rotating_set)
+    pano = stitch(arrays)
+    got = {frozenset((names[p.i], names[p.j])): p for p in pano.pairs}
+    assert got[chance].code is Reason.REPEATED_PATTERN and not got[chance].verified, got[chance].reason
+    _, truth = rotating_set
     errors = _errors_vs_truth(pano, names, truth)
     assert len(errors) == 4 and max(errors.values()) < 1.5, errors
-    rejected = [p for p in pano.pairs if "inconsistent with the panorama" in p.reason]
-    assert all(not p.verified for p in rejected)
+
+
+@pytest.mark.parametrize("check", ["chain", "refined maps"])
+def test_a_chance_pair_contradicting_the_loops_is_rejected(rotating_set, monkeypatch, check):
+    """With the overlap-support test off, the chance pair passes verification; the loops of the
+    match graph expose it.  The spanning tree's chain contradicts it by about two image diagonals
+    (code breaks_loop); without that check, the maps refined over all pairs put its inliers far
+    from their partners (code inconsistent).  Either way that pair, and only it, is reported and
+    the panorama is aligned without it."""
+    from stitcher import registration
+    from stitcher.types import Reason
+
+    arrays, names, chance = _chance_pair_set(rotating_set)
+    code = Reason.BREAKS_LOOP
+    if check == "refined maps":
+        monkeypatch.setattr(registration, "tree_contradictions", lambda *a, **k: [])
+        code = Reason.INCONSISTENT
+    pano = stitch(arrays, StitchConfig(min_overlap_support=0.0))
+    rejected = {frozenset((names[p.i], names[p.j])): p for p in pano.pairs
+                if p.code in (Reason.BREAKS_LOOP, Reason.INCONSISTENT)}
+    assert list(rejected) == [chance], [(p.code, p.reason) for p in rejected.values()]
+    assert rejected[chance].code is code and not rejected[chance].verified
+    assert ("breaks a loop" if code is Reason.BREAKS_LOOP else "inconsistent with the panorama") in rejected[chance].reason
+    _, truth = rotating_set
+    errors = _errors_vs_truth(pano, names, truth)
+    assert len(errors) == 4 and max(errors.values()) < 1.5, errors
 
 
 def test_concurrent_stitch_calls_restore_the_thread_settings(rotating_set):
@@ -308,15 +347,6 @@ def test_scale_renders_the_same_panorama_with_more_pixels(rotating_set):
     assert mixed.native_scales[k] == pytest.approx(1.0)
 
 
-def test_canvas_of_one_image_is_its_size():
-    from stitcher.warping import plan_canvas
-
-    H = np.eye(3)
-    H[0, 2] = 1e-9  # rounding noise of a near-identity map must not add a column
-    c = plan_canvas({0: np.eye(3), 1: H}, {0: (750, 1333), 1: (750, 1333)}, {0: "a", 1: "b"}, 100.0)
-    assert (c.width, c.height) == (1333, 750)
-
-
 def test_a_long_planar_strip_keeps_its_length(tmp_path):
     """12 views in a row: the joint refinement measures residuals in the images, so it cannot
     lower its cost by shrinking the far views on the reference plane.  (Measured on the plane it
@@ -374,3 +404,39 @@ def test_a_chance_pair_closing_a_false_loop_is_rejected_before_refinement(tmp_pa
     _assert_verified_pairs_are_true(pano, files, truth)
     errors = _check_against_truth(report(pano, None, files), truth, tol=30.0)
     assert len(errors) == 10 and np.median(errors) < 1.0, errors
+
+
+def test_results_are_read_only_and_pickle(rotating_set):
+    """Frozen results hold read-only arrays and mappings: nothing can be edited in place, and a
+    Panorama crosses process boundaries (pickle) intact."""
+    import pickle
+
+    from stitcher.types import Reason
+
+    d, truth = rotating_set
+    files = sorted(d.glob("*.png"))
+    pano = stitch(files)
+    k = pano.alignment.reference
+    with pytest.raises(TypeError):
+        pano.alignment.homographies[k] = np.zeros((3, 3))
+    with pytest.raises(TypeError):
+        pano.alignment.transforms[k] = None
+    with pytest.raises(ValueError, match="read-only"):
+        pano.alignment.homographies[k][0, 0] = 2.0
+    with pytest.raises(ValueError, match="read-only"):
+        pano.image[0, 0] = 1
+    with pytest.raises(ValueError, match="read-only"):
+        pano.pairs[0].pairs[0, 0] = 1
+    with pytest.raises(ValueError, match="read-only"):
+        pano.features[0].keypoints[0, 0] = 1
+    with pytest.raises(TypeError):
+        pano.exclusions[0] = "x"
+    back = pickle.loads(pickle.dumps(pano))
+    assert np.array_equal(back.image, pano.image) and back.excluded == pano.excluded
+    assert [ex.code for ex in back.exclusions.values()] == [Reason.NO_OVERLAP], "the distractor"
+    # the caller's own arrays stay writable
+    a = np.zeros((5, 2))
+    from stitcher.types import Features
+
+    Features(0, a, np.zeros((5, 4), np.float32))
+    a[0, 0] = 1.0

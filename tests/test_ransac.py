@@ -4,15 +4,20 @@ degenerate and invalid input, property-based bounds, and real Adobe pairs."""
 from __future__ import annotations
 
 import math
+import re
 
 import numpy as np
 import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from datasets_synth.correspondences import grid_error, make_correspondences, random_homography
+from datasets_synth.correspondences import make_correspondences, random_homography
+from datasets_synth.metrics import grid_distance
 from stitcher.homography import apply_homography
 from stitcher.ransac import HomographyFit, RansacOptions, find_homography, refit_homography, required_iterations
+
+#: The synthetic correspondences' image size (datasets_synth.correspondences' default).
+SIZE = (1000, 1000)
 
 
 def test_exact_data_recovered():
@@ -22,7 +27,7 @@ def test_exact_data_recovered():
     fit = find_homography(src, apply_homography(H, src), seed=0)
     assert fit.success and fit.reason == "ok"
     assert fit.H.dtype == np.float64 and fit.H.shape == (3, 3) and fit.H[2, 2] == 1.0
-    assert grid_error(fit.H, H) < 1e-9
+    assert grid_distance(fit.H, H, SIZE) < 1e-9
     assert fit.inliers.all() and fit.inlier_rms < 1e-9
 
 
@@ -33,7 +38,7 @@ def test_planted_outliers_found_exactly_noise_free(ratio, kind):
     fit = find_homography(c.src, c.dst, threshold=1.0, seed=1)
     assert fit.success
     assert np.array_equal(fit.inliers, c.inlier)
-    assert grid_error(fit.H, c.H) < 1e-8
+    assert grid_distance(fit.H, c.H, SIZE) < 1e-8
 
 
 # hand-computed: k = ceil(log(1 - p) / log(1 - w^4))
@@ -83,16 +88,16 @@ def test_prosac_scores_speed_up_and_stay_correct():
     c = make_correspondences(2000, 0.2, 1.0, seed=6)
     plain = find_homography(c.src, c.dst, seed=0)
     guided = find_homography(c.src, c.dst, scores=c.scores, seed=0)
-    assert guided.success and grid_error(guided.H, c.H) < 1.0
+    assert guided.success and grid_distance(guided.H, c.H, SIZE) < 1.0
     assert guided.iterations < plain.iterations
     # uninformative scores: still correct
     rnd = np.random.default_rng(0).random(len(c.src))
     f = find_homography(c.src, c.dst, scores=rnd, seed=0)
-    assert f.success and grid_error(f.H, c.H) < 1.0
+    assert f.success and grid_distance(f.H, c.H, SIZE) < 1.0
     # adversarial scores (outliers ranked best) cost speed only
     adv = np.where(c.inlier, 1.0, 0.0) + 0.01 * rnd
     f = find_homography(c.src, c.dst, scores=adv, seed=0)
-    assert f.success and grid_error(f.H, c.H) < 1.0
+    assert f.success and grid_distance(f.H, c.H, SIZE) < 1.0
 
 
 def test_inliers_reported_in_input_order_with_scores():
@@ -159,10 +164,28 @@ def test_invalid_input_raises_value_error(src, dst, match):
         find_homography(src, dst)
 
 
-@pytest.mark.parametrize("kw", [{"confidence": 1.0}, {"sigma": -1.0}, {"threshold": 0.0}, {"max_iters": 0}])
-def test_invalid_options_raise(kw):
-    with pytest.raises(ValueError):
+@pytest.mark.parametrize("kw, said", [
+    ({"confidence": 1.0}, "confidence=1.0: must be a number strictly between 0 and 1"),
+    ({"sigma": -1.0}, "sigma=-1.0: must be a number above 0"),
+    ({"sigma": float("inf")}, "sigma=inf"),
+    ({"threshold": 0.0}, "threshold=0.0: must be a number above 0"),
+    ({"max_iters": 0}, "max_iters=0: must be a whole number of at least 1"),
+    ({"max_iters": 2.5}, "max_iters=2.5: must be a whole number"),
+    ({"min_batch": 64, "max_batch": 8}, "max_batch=8: must be a whole number of at least min_batch=64"),
+])
+def test_invalid_options_raise_saying_the_value(kw, said):
+    with pytest.raises(ValueError, match=re.escape(said)):
         RansacOptions(**kw)
+
+
+def test_options_and_conflicting_keywords_are_refused():
+    c = make_correspondences(50, 0.9, 1.0, seed=1)
+    opts = RansacOptions(sigma=2.0)
+    with pytest.raises(ValueError, match=r"options= and sigma=0.5, max_iters=100: give the settings in one place"):
+        find_homography(c.src, c.dst, sigma=0.5, max_iters=100, options=opts)
+    # keywords left at their defaults do not conflict; the options are used
+    fit = find_homography(c.src, c.dst, options=opts)
+    assert fit.success and fit.threshold == pytest.approx(math.sqrt(5.99) * 2.0)
 
 
 def test_bad_scores_shape_raises():
@@ -228,8 +251,8 @@ def test_refit_from_a_rough_model_reaches_the_ransac_accuracy():
     fit = refit_homography(c.src, c.dst, first.H, threshold=thr)
     ref = find_homography(c.src, c.dst, sigma=0.5, seed=0)
     assert first.success and fit.success and fit.iterations == 0
-    assert grid_error(first.H, c.H) < grid_error(rough, c.H)
-    assert grid_error(fit.H, c.H) < grid_error(ref.H, c.H) + 0.05
+    assert grid_distance(first.H, c.H, SIZE) < grid_distance(rough, c.H, SIZE)
+    assert grid_distance(fit.H, c.H, SIZE) < grid_distance(ref.H, c.H, SIZE) + 0.05
     assert (fit.inliers & ~c.inlier).sum() <= 3 and fit.inliers[c.inlier].mean() > 0.9
 
 

@@ -1,0 +1,147 @@
+"""Pair verification: one pair of images, RANSAC → ML refinement → guided matching until the
+correspondences are stable → verification tests (Brown & Lowe; overlap support; plausibility).
+
+All coordinates are full-resolution pixels (x, y), pixel centres at integers.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from .config import StitchConfig
+from .homography import apply_homography
+from .matching import guided, pair_distances
+from .ransac import find_homography, refit_homography
+from .types import Features, Matches, PairGeometry, Reason
+
+__all__ = ["pair_geometry", "overlap_features", "overlap_support"]
+
+
+def _sane(H: np.ndarray, shape_i: tuple[int, int]) -> str:
+    """Empty when ``H`` is a plausible image-to-image map over image i, else why not.
+
+    A correct map between two photos of one scene keeps orientation (no mirror image) and does not
+    change local area by more than a factor 20 anywhere over the image.
+    """
+    h, w = shape_i
+    g = np.array([[x, y] for x in (0, w / 2, w - 1) for y in (0, h / 2, h - 1)], float)
+    wv = H[2, 0] * g[:, 0] + H[2, 1] * g[:, 1] + H[2, 2]
+    if np.any(wv <= 0):
+        return "the homography folds the image over the horizon"
+    # local area scale: det of the Jacobian of the projective map = det(H) / w³
+    area = np.linalg.det(H) / wv**3
+    if np.any(area <= 0):
+        return "the homography mirrors the image"
+    if area.max() / area.min() > 20 or area.max() > 20 or area.min() < 1 / 20:
+        return "the homography distorts the image implausibly (area change over 20x)"
+    return ""
+
+
+def overlap_features(H: np.ndarray, fi: Features, fj: Features, shape_i, shape_j) -> int:
+    """Features in the area of overlap that ``H`` (i → j) implies: the fewer of image i's
+    keypoints that land inside image j and image j's that ``H⁻¹`` lands inside image i."""
+    def inside(p, shape):
+        h, w = shape[:2]
+        return int(np.count_nonzero((p[:, 0] >= -0.5) & (p[:, 0] <= w - 0.5) & (p[:, 1] >= -0.5) & (p[:, 1] <= h - 0.5)))
+
+    with np.errstate(all="ignore"):  # points sent to infinity fail the comparisons
+        n_i = inside(apply_homography(H, fi.keypoints), shape_j) if len(fi) else 0
+        n_j = inside(apply_homography(np.linalg.inv(H), fj.keypoints), shape_i) if len(fj) else 0
+    return min(n_i, n_j)
+
+
+def pair_geometry(
+    fi: Features,
+    fj: Features,
+    matches: Matches,
+    shape_i: tuple[int, int],
+    config: StitchConfig,
+    shape_j: tuple[int, int] | None = None,
+) -> PairGeometry:
+    """Verified homography of one pair: RANSAC on the putative matches, then guided matching
+    with the current H (radius from the threshold), refit, repeated until the number of
+    correspondences is stable or ``config.guided_rounds`` is reached.
+
+    Verification (Brown & Lowe 2007): the RANSAC inliers among the putative matches satisfy
+    ``inliers > 8 + 0.3 · putative matches`` and ``inliers ≥ config.min_inliers`` (checked before
+    guided matching, which only runs on pairs that pass); then the final inliers must be at least
+    ``config.overlap_support`` of the features in the area of overlap that H implies (Brown
+    & Lowe's ``n_f``; see :func:`overlap_features`), and :func:`_sane` must accept the map.
+
+    The overlap test catches a consensus on repeated content: two views that share one repeated
+    pattern (a poster, a tile, a copied crop) but not the scene pass the first test, since their
+    putative matches are mostly on the pattern; but H then lays much more of one image over the
+    other than the pattern covers, and there the features do not match.  With SIFT, every
+    correct pair of the real test sets keeps at least 31 % of those features, while such chance
+    pairs on a synthetic strip with repeated crops keep 6–16 % (other detectors: see
+    :data:`stitcher.config.OVERLAP_SUPPORT`).
+
+    ``shape_j`` defaults to ``shape_i``.
+    """
+    i, j = fi.index, fj.index
+    n_put = len(matches)
+    none = np.zeros((0, 2), np.int64)
+    if n_put < 4:
+        return PairGeometry(i, j, None, none, n_put, (), False, f"only {n_put} putative matches", Reason.FEW_MATCHES)
+    src, dst = matches.points(fi, fj)
+    # keypoints are located to ~sigma pixels of the *work* resolution, i.e. sigma / scale pixels
+    # of the full-resolution coordinates the geometry is computed in
+    sigma = config.sigma / min(fi.work_scale, fj.work_scale)
+    fit = find_homography(src, dst, sigma=sigma, scores=matches.scores, seed=config.seed)
+    if not fit.success:
+        return PairGeometry(i, j, None, none, n_put, (0,), False, fit.reason, Reason.NO_CONSENSUS)
+    H = fit.H
+    pairs = matches.pairs[fit.inliers]
+    rounds = [len(pairs)]
+    # Brown & Lowe's test weighs the inliers against the putative matches they were found
+    # among, so it is made here, before guided matching: guided partners are searched near the
+    # positions H predicts, so even a wrong H gathers some of them on repetitive texture, and
+    # counting those would let a chance consensus pass (seen on a synthetic set: 15 of 47
+    # putative matches, grown to 32 by guided rounds, on a map 1500 px off).
+    need = max(config.min_inliers, int(np.floor(8 + 0.3 * n_put)) + 1)
+    if len(pairs) < need:
+        return PairGeometry(
+            i, j, H, pairs, n_put, tuple(rounds), False,
+            f"{len(pairs)} inliers < {need} needed (8 + 0.3 x {n_put} matches, at least {config.min_inliers})",
+            Reason.FEW_INLIERS,
+        )
+    # a partner may sit up to the inlier threshold from its prediction, plus the error of H itself
+    radius = 2.0 * fit.threshold
+    # accept guided partners about as dissimilar as the verified matches, not more
+    max_distance = 1.25 * float(np.quantile(pair_distances(fi, fj, pairs), 0.95))
+    for _ in range(config.guided_rounds):
+        g = guided(fi, fj, H, radius=radius, max_distance=max_distance)
+        if len(g) < 4:
+            break
+        gs, gd = g.points(fi, fj)
+        # the guided partners were searched near their predicted positions: a refit on the
+        # ones H explains is the next estimate, there is no new consensus to find
+        gfit = refit_homography(gs, gd, H, threshold=fit.threshold)
+        if not gfit.success or gfit.num_inliers < len(pairs):
+            break
+        stable = abs(gfit.num_inliers - len(pairs)) <= max(1, 0.01 * len(pairs))
+        H, pairs = gfit.H, g.pairs[gfit.inliers]
+        rounds.append(len(pairs))
+        if stable:
+            break
+    n_ov = overlap_features(H, fi, fj, shape_i, shape_i if shape_j is None else shape_j)
+    if len(pairs) < config.overlap_support * n_ov:
+        return PairGeometry(
+            i, j, H, pairs, n_put, tuple(rounds), False,
+            f"its {len(pairs)} inliers are only {100 * len(pairs) / n_ov:.0f}% of the {n_ov} features in the "
+            f"overlap its map implies (at least {100 * config.overlap_support:.0f}% needed): the images "
+            "probably share a repeated pattern, not the scene",
+            Reason.REPEATED_PATTERN,
+        )
+    why = _sane(H, shape_i)
+    if why:
+        return PairGeometry(i, j, H, pairs, n_put, tuple(rounds), False, why, Reason.IMPLAUSIBLE)
+    return PairGeometry(i, j, H, pairs, n_put, tuple(rounds), True)
+
+
+
+
+def overlap_support(e: PairGeometry, features, shapes) -> float:
+    """A pair's inliers over the features in the overlap its map implies (see :func:`pair_geometry`)."""
+    n_ov = overlap_features(e.H, features[e.i], features[e.j], shapes[e.i], shapes[e.j])
+    return e.inliers / max(n_ov, 1)
