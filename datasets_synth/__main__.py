@@ -26,10 +26,14 @@ def main(argv: list[str] | None = None) -> int:
     r.add_argument("--noise", type=float, default=RotatingSpec.noise, help="sensor noise sigma (0-255 scale)")
     r.add_argument("--gain", type=float, nargs=2, default=RotatingSpec.gain_range, metavar=("LO", "HI"), help="per-view gain range")
     r.add_argument("--jitter-deg", type=float, default=RotatingSpec.jitter_deg, help="random pitch/roll per view")
-    r.add_argument("--k1", type=float, default=0.0, help="radial distortion")
+    r.add_argument("--k1", type=float, default=0.0, help="radial distortion: n (1 + k1 r² + k2 r⁴), focal-normalised")
     r.add_argument("--k2", type=float, default=0.0, help="radial distortion")
     r.add_argument("--vignetting", type=float, default=0.0, help="corner darkening, 0..1")
     r.add_argument("--distractor", action="store_true", help="add an image that belongs to no panorama")
+    r.add_argument("--full-turn", action="store_true", help="the views of a row make a full 360° turn")
+    r.add_argument("--rows", type=int, default=RotatingSpec.rows, help="rows of views")
+    r.add_argument("--row-pitch", type=float, default=RotatingSpec.row_pitch_deg, help="pitch between rows, degrees")
+    r.add_argument("--zoom", type=float, default=RotatingSpec.zoom, help="each view's focal within ±this fraction")
     q = sub.add_parser("planar", help="views of a flat document under general homographies")
     q.add_argument("--out", required=True)
     q.add_argument("--views", type=int, default=PlanarSpec.views)
@@ -42,7 +46,8 @@ def main(argv: list[str] | None = None) -> int:
     if a.kind == "rotating":
         spec = RotatingSpec(views=a.views, step_deg=a.step_deg, size=a.size, focal=a.focal, noise=a.noise,
                             gain_range=tuple(a.gain), jitter_deg=a.jitter_deg, k1=a.k1, k2=a.k2,
-                            vignetting=a.vignetting, distractor=a.distractor, seed=a.seed)
+                            vignetting=a.vignetting, distractor=a.distractor, seed=a.seed, full_turn=a.full_turn,
+                            rows=a.rows, row_pitch_deg=a.row_pitch, zoom=a.zoom)
         truth = render_rotating(a.out, spec)
     else:
         spec = PlanarSpec(views=a.views, size=a.size, overlap=a.overlap, noise=a.noise, distractor=a.distractor, seed=a.seed)

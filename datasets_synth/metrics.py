@@ -27,13 +27,14 @@ def grid(size, n: int = 10) -> np.ndarray:
 
 def grid_distance(H_est, H_true, size, n: int = 10, *, within=None) -> float:
     """Mean distance (px) between the points of an n×n grid over an image of ``size`` mapped by
-    ``H_est`` and by ``H_true``.
+    ``H_est`` and by ``H_true``.  ``H_est`` is a (3, 3) homography or a function mapping points
+    (N, 2) → (N, 2) (e.g. a camera model's pair map).
 
     ``within`` (a destination size (width, height)) keeps only the grid points that ``H_true``
     sends inside that image, i.e. the pair's overlap (all points when fewer than 4 land there).
     ``inf`` when ``H_est`` is None or not finite, or a point is sent to infinity.
     """
-    if H_est is None or not np.all(np.isfinite(H_est)):
+    if H_est is None or (not callable(H_est) and not np.all(np.isfinite(H_est))):
         return float("inf")
     g = grid(size, n)
     t = apply(H_true, g)
@@ -42,5 +43,5 @@ def grid_distance(H_est, H_true, size, n: int = 10, *, within=None) -> float:
         inside = (t[:, 0] >= 0) & (t[:, 0] <= w - 1) & (t[:, 1] >= 0) & (t[:, 1] <= h - 1)
         if inside.sum() >= 4:
             g, t = g[inside], t[inside]
-    d = np.linalg.norm(apply(H_est, g) - t, axis=1)
+    d = np.linalg.norm((H_est(g) if callable(H_est) else apply(H_est, g)) - t, axis=1)
     return float(d.mean()) if np.all(np.isfinite(d)) else float("inf")

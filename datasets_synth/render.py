@@ -1,11 +1,14 @@
 """Synthetic photo sets with ground truth.
 
-``rotating``: views of a textured world by a camera rotating about its centre, so that view k and
-the reference view are related by ``H_{k←ref} = K R_k K⁻¹``.  ``planar``: views of a flat document
-under general homographies.  Both write shuffled file names and ``truth.json`` with, per file,
+``rotating``: views of a textured sphere around a camera turning about its centre — a strip, a
+full turn, or several rows — with per-view focal lengths, pitch/roll jitter, radial lens
+distortion, exposure gains, vignetting and noise.  ``planar``: views of a flat document under
+general homographies.  Both write shuffled file names and ``truth.json`` with, per file,
 ``homography_to_reference`` (maps that image's full-resolution pixels (x, y), centres at integers,
-to the reference view's pixels) and, for ``rotating``, ``K`` and ``R`` (x ~ K R X for a world
-direction X).  An optional distractor image shows unrelated content and belongs to no panorama.
+to the reference view's pixels; null for views 80° or more from the reference) and, for
+``rotating``, ``K`` and ``R`` (x ~ K · D(R X) for a world direction X, R world → camera, x right,
+y down, z forward) with the distortion ``D(n) = n (1 + k1 r² + k2 r⁴)`` of focal-normalised
+points.  An optional distractor image shows unrelated content and belongs to no panorama.
 """
 
 from __future__ import annotations
@@ -49,19 +52,20 @@ def _sources() -> list[np.ndarray]:
     return out
 
 
-def world_texture(width: int, height: int, seed: int = 0) -> np.ndarray:
+def world_texture(width: int, height: int, seed: int = 0, tile: int | None = None) -> np.ndarray:
     """A richly textured RGB uint8 world: a mosaic of scikit-image photos with procedural detail.
 
     Every region has texture at several scales (the photos, coloured blobs, fine noise), so feature
     detectors find points everywhere.  The tiles are random crops of a handful of photos, so a
     small world hardly repeats, but a wide one (a long strip) holds near-copies of the same crop
     far apart: distant views can then share a pattern and not the scene, as repetitive real
-    scenes do (the tests use this).
+    scenes do (the tests use this).  ``tile`` is the tiles' side in pixels (default a third of
+    the shorter side).
     """
     rng = np.random.default_rng(seed)
     world = np.zeros((height, width, 3), np.float32)
     photos = _sources()
-    tile = max(64, min(width, height) // 3)
+    tile = max(64, min(width, height) // 3) if tile is None else int(tile)
     for y0 in range(0, height, tile):
         for x0 in range(0, width, tile):
             src = photos[rng.integers(len(photos))]
@@ -86,18 +90,20 @@ def world_texture(width: int, height: int, seed: int = 0) -> np.ndarray:
     return np.clip(world, 0, 255).astype(np.uint8)
 
 
-def _finish_view(img: np.ndarray, rng, noise: float, gain: float, vignetting: float, k1: float, k2: float) -> np.ndarray:
-    """Apply lens distortion, vignetting, exposure gain and sensor noise to a rendered view."""
+def _radial_inverse(d: np.ndarray, k1: float, k2: float) -> np.ndarray:
+    """Undistorted focal-normalised points n (N, 2) with ``n (1 + k1 |n|² + k2 |n|⁴) = d``, by
+    fixed-point iteration (written here, independent of the code under test)."""
+    n = d.copy()
+    for _ in range(50):
+        r2 = (n * n).sum(1, keepdims=True)
+        n = d / (1 + k1 * r2 + k2 * r2 * r2)
+    return n
+
+
+def _finish_view(img: np.ndarray, rng, noise: float, gain: float, vignetting: float) -> np.ndarray:
+    """Apply vignetting, exposure gain and sensor noise to a rendered view."""
     h, w = img.shape[:2]
     f = img.astype(np.float32)
-    if k1 or k2:
-        # distorted pixel (xd, yd) shows undistorted point x_u = x_d (1 + k1 r² + k2 r⁴) (normalised r)
-        ys, xs = np.mgrid[0:h, 0:w].astype(np.float32)
-        cx, cy, s = (w - 1) / 2, (h - 1) / 2, max(w, h) / 2
-        xn, yn = (xs - cx) / s, (ys - cy) / s
-        r2 = xn * xn + yn * yn
-        fac = 1 + k1 * r2 + k2 * r2 * r2
-        f = cv2.remap(f, xn * fac * s + cx, yn * fac * s + cy, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REFLECT)
     if vignetting:
         ys, xs = np.mgrid[0:h, 0:w].astype(np.float32)
         r2 = ((xs - (w - 1) / 2) ** 2 + (ys - (h - 1) / 2) ** 2) / ((w / 2) ** 2 + (h / 2) ** 2)
@@ -112,7 +118,14 @@ def _names(rng, n: int, prefix: str) -> list[str]:
 
 @dataclass(frozen=True)
 class RotatingSpec:
-    """Parameters of :func:`render_rotating` (see the CLI for their meaning)."""
+    """Parameters of :func:`render_rotating`.
+
+    ``views`` per row, ``step_deg`` of yaw between neighbours (ignored with ``full_turn``, where the
+    views of a row are 360° / views apart), ``rows`` rows ``row_pitch_deg`` apart in pitch,
+    ``focal`` in pixels (each view's focal multiplied by a random factor within ±``zoom``),
+    ``jitter_deg`` random pitch and roll per view (none on the reference), ``k1``, ``k2`` the
+    radial distortion of focal-normalised points.
+    """
 
     views: int = 4
     step_deg: float = 18.0
@@ -126,48 +139,77 @@ class RotatingSpec:
     vignetting: float = 0.0
     distractor: bool = False
     seed: int = 0
+    full_turn: bool = False
+    rows: int = 1
+    row_pitch_deg: float = 30.0
+    zoom: float = 0.0
+
+
+def _directions(K: np.ndarray, R: np.ndarray, size, k1: float, k2: float) -> np.ndarray:
+    """World directions (h, w, 3) seen by each pixel of a view."""
+    w, h = size
+    ys, xs = np.mgrid[0:h, 0:w].astype(np.float64)
+    d = np.stack([(xs - K[0, 2]) / K[0, 0], (ys - K[1, 2]) / K[1, 1]], -1).reshape(-1, 2)
+    n = _radial_inverse(d, k1, k2) if (k1 or k2) else d
+    return (np.c_[n, np.ones(len(n))] @ R).reshape(h, w, 3)
 
 
 def render_rotating(out: str | Path, spec: RotatingSpec = RotatingSpec()) -> dict:
-    """Render a rotating-camera set into ``out``; returns (and writes) the truth dict."""
+    """Render a rotating-camera set into ``out``; returns (and writes) the truth dict.
+
+    The world is a sphere around the camera, textured in latitude–longitude (θ = atan2(X, Z),
+    φ = atan2(Y, √(X² + Z²)), y down) at 1.25 × the largest focal length in pixels per radian,
+    so every view samples it at about its own resolution or finer.
+    """
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     rng = np.random.default_rng(spec.seed)
     w, h = spec.size
-    K = np.array([[spec.focal, 0, (w - 1) / 2], [0, spec.focal, (h - 1) / 2], [0, 0, 1.0]])
-    ref = spec.views // 2
-    yaws = (np.arange(spec.views) - ref) * spec.step_deg
-    Rs = []
-    for k, yaw in enumerate(yaws):
-        j = (0.0, 0.0) if k == ref else tuple(rng.uniform(-spec.jitter_deg, spec.jitter_deg, 2))
-        Rs.append(rotation(float(yaw), j[0], j[1]))
-    # the world lives on the reference view's image plane; find the extent every view needs
-    Kinv = np.linalg.inv(K)
-    corners = np.array([[0, 0, 1], [w - 1, 0, 1], [w - 1, h - 1, 1], [0, h - 1, 1]], float)
-    pts = []
-    for R in Rs:
-        q = corners @ (K @ R.T @ Kinv).T
-        pts.append(q[:, :2] / q[:, 2:])
-    pts = np.concatenate(pts)
-    lo = np.floor(pts.min(0)) - 8
-    hi = np.ceil(pts.max(0)) + 8
-    ww, wh = int(hi[0] - lo[0]), int(hi[1] - lo[1])
-    if ww * wh > 60e6:
-        raise ValueError("the views span too much of the reference plane; use fewer views or a smaller step")
-    world = world_texture(ww, wh, spec.seed)
-    T = np.array([[1, 0, -lo[0]], [0, 1, -lo[1]], [0, 0, 1.0]])  # reference pixels → world pixels
-    names = _names(rng, spec.views, "view")
-    truth = {"kind": "rotating", "reference": names[ref], "size": [w, h], "images": {}}
-    for k, R in enumerate(Rs):
-        H_to_ref = K @ R.T @ Kinv  # view k pixels → reference pixels
-        H_to_ref /= H_to_ref[2, 2]
-        img = cv2.warpPerspective(world, T @ H_to_ref, (w, h), flags=cv2.INTER_LINEAR | cv2.WARP_INVERSE_MAP,
-                                  borderMode=cv2.BORDER_REFLECT)
+    n_views, n_rows = spec.views, spec.rows
+    ref_row, ref_col = n_rows // 2, n_views // 2
+    poses = []
+    for r in range(n_rows):
+        pitch = (r - (n_rows - 1) / 2) * spec.row_pitch_deg
+        for c in range(n_views):
+            yaw = (c * 360.0 / n_views) if spec.full_turn else (c - ref_col) * spec.step_deg
+            if spec.full_turn:
+                yaw -= ref_col * 360.0 / n_views
+            is_ref = (r, c) == (ref_row, ref_col)
+            jit = (0.0, 0.0) if is_ref else tuple(rng.uniform(-spec.jitter_deg, spec.jitter_deg, 2))
+            zoom = 1.0 if is_ref else float(rng.uniform(1 - spec.zoom, 1 + spec.zoom))
+            poses.append((float(yaw), pitch + jit[0], jit[1], spec.focal * zoom))
+    ref = ref_row * n_views + ref_col
+    Ks = [np.array([[f, 0, (w - 1) / 2], [0, f, (h - 1) / 2], [0, 0, 1.0]]) for *_, f in poses]
+    Rs = [rotation(yaw, pitch, roll) for yaw, pitch, roll, _ in poses]
+    # the texture: every longitude, and the latitudes the views reach (plus a margin)
+    ppr = 1.25 * max(f for *_, f in poses)
+    dirs = [_directions(K, R, (w, h), spec.k1, spec.k2) for K, R in zip(Ks, Rs)]
+    lat = [np.arctan2(d[..., 1], np.hypot(d[..., 0], d[..., 2])) for d in dirs]
+    lat0 = max(-np.pi / 2, min(float(a.min()) for a in lat) - 0.05)
+    lat1 = min(np.pi / 2, max(float(a.max()) for a in lat) + 0.05)
+    tw, th = int(np.ceil(2 * np.pi * ppr)), int(np.ceil((lat1 - lat0) * ppr)) + 2
+    if tw * th > 80e6:
+        raise ValueError("the views need too large a texture; use a smaller focal length or fewer rows")
+    world = world_texture(tw, th, spec.seed, tile=max(64, int(ppr * 0.3)))
+    names = _names(rng, len(poses), "view")
+    truth = {"kind": "rotating", "reference": names[ref], "size": [w, h], "full_turn": spec.full_turn,
+             "rows": n_rows, "k1": spec.k1, "k2": spec.k2, "images": {}}
+    for k, (K, R, d, a) in enumerate(zip(Ks, Rs, dirs, lat)):
+        lon = np.arctan2(d[..., 0], d[..., 2])
+        mx = ((lon + np.pi) * ppr).astype(np.float32)
+        my = ((a - lat0) * ppr).astype(np.float32)
+        img = cv2.remap(world, mx, my, cv2.INTER_LINEAR, borderMode=cv2.BORDER_WRAP)
         gain = float(rng.uniform(*spec.gain_range))
-        img = _finish_view(img, rng, spec.noise, gain, spec.vignetting, spec.k1, spec.k2)
+        img = _finish_view(img, rng, spec.noise, gain, spec.vignetting)
         cv2.imwrite(str(out / names[k]), img[..., ::-1])
-        truth["images"][names[k]] = {"K": K.tolist(), "R": R.tolist(), "homography_to_reference": H_to_ref.tolist(),
-                                     "gain": gain, "yaw_deg": float(yaws[k])}
+        yaw, pitch, roll, f = poses[k]
+        H = None
+        if np.degrees(np.arccos(np.clip(R[2] @ Rs[ref][2], -1, 1))) < 80:
+            H = Ks[ref] @ Rs[ref] @ R.T @ np.linalg.inv(K)  # view k pixels → reference pixels
+            H = (H / H[2, 2]).tolist()
+        truth["images"][names[k]] = {"K": K.tolist(), "R": R.tolist(), "homography_to_reference": H,
+                                     "gain": gain, "yaw_deg": yaw, "pitch_deg": pitch, "roll_deg": roll,
+                                     "focal": f}
     if spec.distractor:
         _write_distractor(out, rng, (w, h), truth)
     (out / "truth.json").write_text(json.dumps(truth, indent=2))
@@ -230,7 +272,7 @@ def render_planar(out: str | Path, spec: PlanarSpec = PlanarSpec()) -> dict:
     for k in range(spec.views):
         img = cv2.warpPerspective(world, to_doc[k], (w, h), flags=cv2.INTER_LINEAR | cv2.WARP_INVERSE_MAP,
                                   borderMode=cv2.BORDER_REFLECT)
-        img = _finish_view(img, rng, spec.noise, float(rng.uniform(0.9, 1.1)), 0.0, 0.0, 0.0)
+        img = _finish_view(img, rng, spec.noise, float(rng.uniform(0.9, 1.1)), 0.0)
         cv2.imwrite(str(out / names[k]), img[..., ::-1])
         H = np.linalg.inv(to_doc[ref]) @ to_doc[k]
         truth["images"][names[k]] = {"homography_to_reference": (H / H[2, 2]).tolist()}

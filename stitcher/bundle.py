@@ -214,3 +214,225 @@ def refine_homographies(
         H = np.linalg.inv(Tr) @ np.append(p, 1.0).reshape(3, 3) @ T[m]
         out[m] = H / H[2, 2]
     return out, float(np.sqrt(e @ e / len(e)))
+
+
+# --------------------------------------------------------------------------------------------
+# The rotating-camera model
+# --------------------------------------------------------------------------------------------
+#: LM settings of the camera bundle adjustment.
+CAMERA_LM = LMOptions(max_iterations=30, damping=1e-4, max_damping=1e8, rel_tol=1e-9, model_stop=False)
+
+#: A focal length's prior: a deviation of this fraction from the prior's value weighs as much as
+#: one correspondence off by one pixel (weak: a few correspondences outweigh it).
+FOCAL_PRIOR_SPREAD = 0.1
+
+
+@dataclass(frozen=True)
+class CameraFit:
+    """Result of :func:`adjust_cameras`.
+
+    Attributes
+    ----------
+    cameras : dict int → Camera
+    rms : float
+        RMS residual of the verified inliers, pixels of the target images.
+    converged : bool
+        False when the adjustment could not lower the cost (the start is then returned).
+    k1 : float or None
+        The estimated radial distortion coefficient, when asked for.
+    """
+
+    cameras: dict
+    rms: float
+    converged: bool
+    k1: float | None = None
+
+
+def _camera_residuals(rows: DirectedRows, members: list[int], R0: np.ndarray, centres: np.ndarray, n_rot: int,
+                      focal_block: np.ndarray, k_fixed, k_block: int | None, priors: list[tuple[int, float]]):
+    """Residual function of the rotation model for :class:`BlockSparseProblem`.
+
+    Blocks: rotation vectors ω_m (3 each; camera m's rotation is ``exp([ω_m]) R0_m``), then the
+    focal lengths (1 each, several images may share one), then k1 (when estimated).  Row
+    (a → b, x_a, x_b): ``n_a`` = undistorted focal-normalised point of x_a, ``q = R_b R_aᵀ (n_a, 1)``,
+    prediction ``p = f_b D_b(q₀₁ / q₂) + c_b``, residual ``p − x_b`` in the target image's own
+    pixels.  Prior rows (one per focal prior): ``(f / f₀ − 1) / FOCAL_PRIOR_SPREAD``.
+    """
+    from .cameras import distort, distortion_jacobian, left_jacobian, rotvec_to_matrix, undistort
+
+    lut = {m: k for k, m in enumerate(members)}
+    sa = np.array([lut[a] for a in rows.source], np.int64)[rows.edge_of_row]
+    tb = np.array([lut[b] for b in rows.target], np.int64)[rows.edge_of_row]
+    fa, fb = focal_block[sa] - n_rot, focal_block[tb] - n_rot  # each row's images' focal lengths
+    xa, xb = rows.x - centres[sa], rows.y - centres[tb]
+    M = len(xa)
+    P = len(priors)
+    prior_block = np.array([b for b, _ in priors], np.int64)
+    prior_f0 = np.array([f for _, f in priors])
+
+    def residuals(params: list[np.ndarray], jacobian: bool):
+        w = np.stack(params[:n_rot])
+        E = rotvec_to_matrix(w)
+        R = E @ R0  # (members, 3, 3)
+        f = np.array([params[n_rot + k][0] for k in range(len(params) - n_rot - (k_block is not None))])
+        k = (float(params[-1][0]), k_fixed[1], k_fixed[2]) if k_block is not None else k_fixed
+        distorted = bool(any(k))
+        f_a, f_b = f[fa], f[fb]
+        if np.any(f <= 0):
+            return None, None
+        d = xa / f_a[:, None]
+        n = undistort(d, k) if distorted else d
+        m = np.c_[n, np.ones(M)]
+        A = np.matmul(R[tb], np.transpose(R[sa], (0, 2, 1)))  # (M, 3, 3): camera a → camera b
+        q = np.einsum("mij,mj->mi", A, m)
+        if np.any(q[:, 2] <= 0) or not np.all(np.isfinite(n)):
+            return None, None
+        u = q[:, :2] / q[:, 2:3]
+        Du = distort(u, k) if distorted else u
+        r = np.empty((M + P, 2))
+        r[:M] = f_b[:, None] * Du - xb
+        r[M:, 0] = (f[prior_block - n_rot] / prior_f0 - 1.0) / FOCAL_PRIOR_SPREAD
+        r[M:, 1] = 0.0
+        if not jacobian:
+            return r, None
+        inv = 1.0 / q[:, 2]
+        Pq = np.zeros((M, 2, 3))  # ∂u/∂q
+        Pq[:, 0, 0] = Pq[:, 1, 1] = inv
+        Pq[:, :, 2] = -u * inv[:, None]
+        JD = distortion_jacobian(u, k) if distorted else np.broadcast_to(np.eye(2), (M, 2, 2))
+        G = f_b[:, None, None] * np.matmul(JD, Pq)  # ∂p/∂q (M, 2, 3)
+        # source point's dependence on f_a (and k): J_D(n) ∂n = −d/f_a ∂f_a (− n|n|² ∂k1)
+        if distorted:
+            Jn = distortion_jacobian(n, k)
+            Jn_inv = np.linalg.inv(Jn)
+            dn_df = -np.einsum("mij,mj->mi", Jn_inv, d) / f_a[:, None]
+        else:
+            dn_df = -d / f_a[:, None]
+        GA = np.matmul(G, A)  # ∂p/∂m (M, 2, 3)
+        S = np.zeros((M, 3, 3))  # [m]×
+        S[:, 0, 1], S[:, 0, 2], S[:, 1, 2] = -m[:, 2], m[:, 1], -m[:, 0]
+        S[:, 1, 0], S[:, 2, 0], S[:, 2, 1] = m[:, 2], -m[:, 1], m[:, 0]
+        Q = np.zeros((M, 3, 3))  # [q]×
+        Q[:, 0, 1], Q[:, 0, 2], Q[:, 1, 2] = -q[:, 2], q[:, 1], -q[:, 0]
+        Q[:, 1, 0], Q[:, 2, 0], Q[:, 2, 1] = q[:, 2], -q[:, 1], q[:, 0]
+        Jl = left_jacobian(w)
+        J_wa = np.zeros((M + P, 2, 3))
+        J_wb = np.zeros((M + P, 2, 3))
+        J_fa = np.zeros((M + P, 2, 1))
+        J_fb = np.zeros((M + P, 2, 1))
+        J_wa[:M] = np.matmul(np.matmul(GA, S), Jl[sa])
+        J_wb[:M] = -np.matmul(np.matmul(G, Q), Jl[tb])
+        J_fa[:M, :, 0] = np.einsum("mij,mj->mi", GA[:, :, :2], dn_df)
+        J_fb[:M, :, 0] = Du
+        J_fa[M:, 0, 0] = 1.0 / (prior_f0 * FOCAL_PRIOR_SPREAD)  # prior rows use the f_a slot
+        jac = [J_wa, J_wb, J_fa, J_fb]
+        if k_block is not None:
+            J_k = np.zeros((M + P, 2, 1))
+            r2u = np.einsum("ij,ij->i", u, u)
+            dn_dk = -np.einsum("mij,mj->mi", Jn_inv, n * np.einsum("ij,ij->i", n, n)[:, None]) if distorted \
+                else -n * np.einsum("ij,ij->i", n, n)[:, None]
+            J_k[:M, :, 0] = f_b[:, None] * (u * r2u[:, None]) + np.einsum("mij,mj->mi", GA[:, :, :2], dn_dk)
+            jac.append(J_k)
+        return r, jac
+
+    return residuals
+
+
+def adjust_cameras(
+    reference: int,
+    cameras: dict,
+    edges: list[PairGeometry],
+    features: dict[int, Features],
+    *,
+    shared_focal: bool = False,
+    focal_priors: dict[int, float] | None = None,
+    estimate_k1: bool = False,
+    options: LMOptions = CAMERA_LM,
+    max_rows_per_pair: int | None = None,
+) -> CameraFit:
+    """Bundle adjustment of the rotating-camera model over every verified inlier.
+
+    Parameters per image: a rotation (3-vector; the reference's is fixed, which fixes the gauge)
+    and the focal length — one for all images with ``shared_focal`` (one camera at one focal
+    length), else one each; with ``estimate_k1`` also one radial distortion coefficient k1 for
+    all (the cameras' k2, k3 stay as given).  The cost is the reprojection error of each
+    correspondence, both ways, in the target image's own pixels, with the keypoint-size weights
+    and the Huber loss of :func:`robust_solve`; ``focal_priors`` (image → focal, e.g. from EXIF)
+    add weak priors (:data:`FOCAL_PRIOR_SPREAD`).  The normal equations are block-sparse (one
+    block per image and edge), so the cost grows with the number of verified pairs.
+
+    ``max_rows_per_pair`` keeps at most that many inliers of each pair (evenly spread over its
+    list), bounding the work on large sets.
+
+    Returns the adjusted cameras, or the start with ``converged=False`` when the adjustment could
+    not lower the cost.
+    """
+    from .cameras import Camera, rotvec_to_matrix
+
+    members = sorted(cameras)
+    lut = {m: k for k, m in enumerate(members)}
+    if max_rows_per_pair:
+        edges = [e if e.inliers <= max_rows_per_pair else
+                 _thinned(e, max_rows_per_pair) for e in edges]
+    rows = directed_rows(edges, features)
+    k0 = next((c.distortion for c in cameras.values() if c.distortion), None) or (0.0, 0.0, 0.0)
+    n_rot = len(members)
+    n_f = 1 if shared_focal else n_rot
+    focal_block = np.full(n_rot, n_rot, np.int64) if shared_focal else n_rot + np.arange(n_rot)
+    start_f = ([float(np.median([cameras[m].focal for m in members]))] if shared_focal
+               else [cameras[m].focal for m in members])
+    k_block = n_rot + n_f if estimate_k1 else None
+    priors = []
+    for m, f0 in (focal_priors or {}).items():
+        if m in lut and (not shared_focal or not priors):
+            priors.append((int(focal_block[lut[m]]), float(f0)))
+    R0 = np.stack([cameras[m].R for m in members])
+    centres = np.stack([cameras[m].K[:2, 2] for m in members])
+    residuals = _camera_residuals(rows, members, R0, centres, n_rot, focal_block, k0, k_block, priors)
+    n_blocks = n_rot + n_f + (1 if estimate_k1 else 0)
+    E = len(rows.source)
+    slots = np.full((E + len(priors), 5 if estimate_k1 else 4), -1, np.int64)
+    slots[:E, 0] = [lut[a] for a in rows.source]
+    slots[:E, 1] = [lut[b] for b in rows.target]
+    slots[:E, 2] = focal_block[slots[:E, 0]]
+    slots[:E, 3] = focal_block[slots[:E, 1]]
+    if estimate_k1:
+        slots[:E, 4] = k_block
+    slots[E:, 2] = [b for b, _ in priors]
+    bounds = np.concatenate([rows.bounds, rows.bounds[-1] + 1 + np.arange(len(priors))])
+    sizes = [3] * n_rot + [1] * n_f + ([1] if estimate_k1 else [])
+    fixed = [m == reference for m in members] + [False] * (n_blocks - n_rot)
+    problem = BlockSparseProblem(sizes, fixed, slots, bounds, residuals)
+    start = problem.pack([np.zeros(3)] * n_rot + [np.array([f]) for f in start_f]
+                         + ([np.array([k0[0]])] if estimate_k1 else []))
+    size2 = np.concatenate([rows.size2, np.zeros(len(priors))])
+    M = len(rows.x)
+    try:
+        with np.errstate(all="ignore"):
+            e0 = problem.errors(start)[:M]
+            full, e = robust_solve(problem, start, np.ones((M + len(priors), 1)), size2, options)
+    except (np.linalg.LinAlgError, ValueError, FloatingPointError):
+        full, e = start, None
+    converged = e is not None and np.all(np.isfinite(e)) and float(np.mean(e[:M] ** 2)) <= float(np.mean(e0 ** 2))
+    if not converged:
+        full, e = start, problem.errors(start)
+    params = problem.unpack(full)
+    Rs = rotvec_to_matrix(np.stack(params[:n_rot])) @ R0
+    fs = [float(params[n_rot + (0 if shared_focal else k)][0]) for k in range(n_rot)]
+    k1 = float(params[-1][0]) if estimate_k1 else None
+    dist = (k1, k0[1], k0[2]) if estimate_k1 else (k0 if any(k0) else None)
+    out = {}
+    for k, m in enumerate(members):
+        K = cameras[m].K.copy()
+        K[0, 0] = K[1, 1] = fs[k]
+        out[m] = Camera(K, Rs[k], dist)
+    em = e[:M]
+    return CameraFit(out, float(np.sqrt(em @ em / max(len(em), 1))), bool(converged), k1)
+
+
+def _thinned(e: PairGeometry, n: int) -> PairGeometry:
+    """The pair with only ``n`` of its inliers, evenly spread over its list."""
+    from dataclasses import replace
+
+    keep = np.linspace(0, e.inliers - 1, n).round().astype(int)
+    return replace(e, pairs=np.asarray(e.pairs)[keep])

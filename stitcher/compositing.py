@@ -18,7 +18,7 @@ import numpy as np
 from .blending import FeatherBlender
 from .projections import Projection
 from .types import Transform
-from .warping import Canvas, image_box, warp
+from .warping import Canvas, image_boxes, warp
 
 __all__ = ["output_format", "render"]
 
@@ -49,7 +49,7 @@ class _Source:
     valid: np.ndarray | None  # (h, w) uint8, 255 where the image has content
     gain: np.float32  # native value → output value
     transform: Transform
-    box: tuple[int, int, int, int]  # on the canvas
+    boxes: list  # (c0, r0, c1, r1) on the canvas: two for an image across a wrapping canvas's seam
 
 
 def _source(pixels: np.ndarray, transform: Transform, projection: Projection, canvas: Canvas,
@@ -57,8 +57,8 @@ def _source(pixels: np.ndarray, transform: Transform, projection: Projection, ca
     """An image ready to warp (its alpha as validity), or None when it misses the canvas.  Pixels
     are kept by reference, not copied or converted."""
     pixels = np.asarray(pixels)
-    box = image_box(transform, pixels.shape[:2], projection, canvas)
-    if box is None:
+    boxes = image_boxes(transform, pixels.shape[:2], projection, canvas)
+    if not boxes:
         return None
     valid = None
     if pixels.ndim == 3 and pixels.shape[2] == 4:
@@ -69,7 +69,7 @@ def _source(pixels: np.ndarray, transform: Transform, projection: Projection, ca
     if pixels.dtype not in (np.uint8, np.uint16, np.float32):
         pixels = pixels.astype(np.float32)
     gain = np.float32(white / _WHITE.get(pixels.dtype, white))
-    return _Source(np.ascontiguousarray(pixels), valid, gain, transform, box)
+    return _Source(np.ascontiguousarray(pixels), valid, gain, transform, boxes)
 
 
 def strips(canvas: Canvas) -> list[tuple[int, int]]:
@@ -112,12 +112,12 @@ def render(
         blender = FeatherBlender(channels, dtype, white, alpha)
         blender.prepare((0, r0, canvas.width, r1))
         for src in sources:  # the same order for every strip and thread
-            c0, b0, c1, b1 = src.box
-            t0, t1 = max(r0, b0), min(r1, b1)
-            if t0 >= t1:
-                continue
-            warped, weight = warp(src.pixels, src.valid, src.transform, projection, canvas, (c0, t0, c1, t1))
-            blender.feed(warped, weight, (c0, t0), src.gain)
+            for c0, b0, c1, b1 in src.boxes:
+                t0, t1 = max(r0, b0), min(r1, b1)
+                if t0 >= t1:
+                    continue
+                warped, weight = warp(src.pixels, src.valid, src.transform, projection, canvas, (c0, t0, c1, t1))
+                blender.feed(warped, weight, (c0, t0), src.gain)
         blender.blend(out[r0:r1], mask[r0:r1])
 
     if run is None:

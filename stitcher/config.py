@@ -16,6 +16,10 @@ __all__ = ["StitchConfig", "OVERLAP_SUPPORT"]
 #: between the chance pairs' highest and the correct pairs' lowest share measured for each.
 OVERLAP_SUPPORT = {"sift": 0.2, "akaze": 0.15, "orb": 0.1}
 
+#: Values of ``StitchConfig.model`` and ``StitchConfig.projection``.
+MODELS = ("auto", "rotation", "homography")
+PROJECTION_NAMES = ("auto", "plane", "cylindrical", "spherical", "stereographic")
+
 
 @dataclass(frozen=True)
 class StitchConfig:
@@ -60,6 +64,22 @@ class StitchConfig:
     max_stretch : float
         Leave out (and name) images that the flat panorama would magnify more than this in area;
         30 is about 72° away from the reference view for a rotating camera.
+    model : {"auto", "rotation", "homography"}
+        How the images relate.  ``rotation``: a camera turning about its centre (per image a
+        focal length and a rotation, by bundle adjustment); ``homography``: each image's
+        homography to the reference image's plane (documents, maps, murals shot from different
+        places).  ``auto`` chooses per panorama from the evidence (see
+        :func:`stitcher.registration.choose_model`).
+    projection : {"auto", "plane", "cylindrical", "spherical", "stereographic"}
+        The panorama's projection.  ``auto``: the plane when the view is narrow (under about
+        100° both ways), cylindrical for a wide strip, spherical for a tall or 360° set; always
+        the plane under the homography model.  A projection other than the plane asks for the
+        rotation model.
+    lens : tuple of float or None
+        Known radial distortion ``(k1, k2[, k3])`` of focal-normalised points,
+        ``x_d = x (1 + k1 r² + k2 r⁴ + k3 r⁶)``: applied when registering and rendering.
+    estimate_distortion : bool
+        Estimate k1 in the bundle adjustment (rotation model).
     alpha : bool
         Transparent uncovered area (PNG/TIFF output).
     seed : int
@@ -81,6 +101,10 @@ class StitchConfig:
     max_canvas_megapix: float = 200.0
     scale: float = 1.0
     max_stretch: float = 30.0
+    model: str = "auto"
+    projection: str = "auto"
+    lens: tuple | None = None
+    estimate_distortion: bool = False
     alpha: bool = False
     seed: int = 0
     threads: int | None = 0
@@ -111,9 +135,31 @@ class StitchConfig:
             if value is None and nullable:
                 continue
             object.__setattr__(self, name, _checked(name, value, kind, ok, rule))
-        if not isinstance(self.alpha, (bool, np.bool_)):
-            raise InputError(f"invalid setting alpha={self.alpha!r}: must be True or False")
-        object.__setattr__(self, "alpha", bool(self.alpha))
+        for name in ("alpha", "estimate_distortion"):
+            if not isinstance(getattr(self, name), (bool, np.bool_)):
+                raise InputError(f"invalid setting {name}={getattr(self, name)!r}: must be True or False")
+            object.__setattr__(self, name, bool(getattr(self, name)))
+        for name, allowed in (("model", MODELS), ("projection", PROJECTION_NAMES)):
+            if not isinstance(getattr(self, name), str) or getattr(self, name) not in allowed:
+                raise InputError(f"invalid setting {name}={getattr(self, name)!r}: must be one of {', '.join(allowed)}")
+        if self.model == "homography" and self.projection not in ("auto", "plane"):
+            raise InputError(f"invalid settings model='homography' with projection={self.projection!r}: a "
+                             f"{self.projection} panorama needs the rotating-camera model (model='rotation' or 'auto')")
+        if self.lens is not None:
+            k = self.lens
+            if isinstance(k, (str, bytes)) or not hasattr(k, "__len__") or len(k) not in (2, 3) or not all(
+                    isinstance(v, (int, float, np.integer, np.floating)) and not isinstance(v, (bool, np.bool_))
+                    and np.isfinite(v) and abs(v) < 10 for v in k):
+                raise InputError(f"invalid setting lens={self.lens!r}: must be 2 or 3 finite numbers (k1, k2[, k3]) "
+                                 "of magnitude below 10, or None")
+            object.__setattr__(self, "lens", tuple(float(v) for v in k) + (0.0,) * (3 - len(k)))
+
+    @property
+    def registration_model(self) -> str:
+        """The model asked for, with a projection other than the plane asking for ``rotation``."""
+        if self.model == "auto" and self.projection not in ("auto", "plane"):
+            return "rotation"
+        return self.model
 
     @property
     def workers(self) -> int:

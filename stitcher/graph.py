@@ -5,8 +5,8 @@ inliers) along which the pair maps are chained, the reference image, and two che
 passed verification alone but contradict the rest of the graph — against the tree's chain before
 the joint refinement (:func:`tree_contradictions`) and against the refined maps after it
 (:func:`inconsistent_pair`).  The checks compare each pair's inliers with the maps that the
-images' transforms imply (:func:`stitcher.types.transfer`), whatever the model; what a projection
-can hold (a plane's limits) comes from its :meth:`~stitcher.projections.Projection.fit`.
+images' transforms imply (:func:`stitcher.types.transfer`), whatever the model; which images the checks
+judge comes from the model (under the homography model, what the reference's plane can hold).
 
 All coordinates are full-resolution pixels (x, y), pixel centres at integers.
 """
@@ -135,7 +135,7 @@ def inconsistent_pair(
     pairs: list[PairGeometry],
     features: Mapping[int, Features],
     shapes: Mapping[int, tuple[int, int]],
-    projection: Projection,
+    model,
 ) -> tuple[PairGeometry, str] | None:
     """The verified pair that most clearly contradicts the panorama's maps, with the reason; None
     when every pair agrees.
@@ -143,12 +143,12 @@ def inconsistent_pair(
     Pair verification looks at one pair alone, and repeated texture can give two images that do
     not overlap a consensus that passes it.  Loops in the match graph expose such a pair: the maps
     fitted to all pairs put its inliers far from their partners.  Only pairs among the images the
-    joint refinement held (those ``projection`` holds) are judged (the others keep chained maps),
-    and a pair whose removal would split the panorama is never named (a bridge always agrees with
-    the maps anyway).
+    joint refinement held (``model.held``: under the homography model, those the reference's plane
+    holds) are judged (the others keep chained maps), and a pair whose removal would split the
+    panorama is never named (a bridge always agrees with the maps anyway).
     """
     a = alignment
-    near, _ = projection.fit(a.transforms, shapes)
+    near = model.held(a.transforms, shapes)
     edges = verified_among(pairs, near)
     if len(edges) < 3:  # no loop, nothing can contradict
         return None
@@ -257,7 +257,7 @@ def tree_contradictions(
     pairs: list[PairGeometry],
     features: Mapping[int, Features],
     shapes: Mapping[int, tuple[int, int]],
-    projection: Projection,
+    model,
 ) -> list[tuple[PairGeometry, str]]:
     """Verified pairs that break a loop of the match graph, found before the joint refinement.
 
@@ -271,15 +271,19 @@ def tree_contradictions(
     is taken out: usually the pair itself, but it can be a tree pair that a chance match
     outweighed.  Then the tree is built again and the check repeated.  Returns ``(pair, reason)``
     in the order they were taken out.
+
+    ``model`` chains the maps (``model.chain(members, edges, shapes)`` → reference, transforms,
+    tree, and the images whose pairs are judged): see :mod:`stitcher.registration`.
     """
     edges = verified_among(pairs, members)
     out: list[tuple[PairGeometry, str]] = []
     support: dict[tuple[int, int], float] = {}
     while len(members) >= 3:
-        # Only pairs among the images a flat panorama holds on the reference's plane are judged:
-        # far around a wide set the chain passes near the plane's horizon and drifts without bound
-        # (a correct 360° loop-closing pair of parrington lies 2 image diagonals off its chain).
-        _, Hs, tree, near = chain_on_reference(members, edges, shapes, projection)
+        # Under the homography model only pairs among the images the reference's plane holds are
+        # judged: far around a wide set the chain passes near the plane's horizon and drifts
+        # without bound (a correct 360° loop-closing pair of parrington lies 2 image diagonals off
+        # its chain of homographies).
+        _, Hs, tree, near = model.chain(members, edges, shapes)
         worst = None
         for e in edges:
             if e.j in tree[e.i] or e.i not in near or e.j not in near:

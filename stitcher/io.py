@@ -17,7 +17,7 @@ import numpy as np
 
 from .errors import InputError
 
-__all__ = ["Image", "IMAGE_SUFFIXES", "read_image", "as_image", "list_images", "write_image", "publish"]
+__all__ = ["Image", "IMAGE_SUFFIXES", "read_image", "as_image", "list_images", "write_image", "publish", "exif_camera"]
 
 IMAGE_SUFFIXES = (".jpg", ".jpeg", ".png", ".tif", ".tiff", ".bmp", ".webp")
 
@@ -38,6 +38,11 @@ class Image:
     input_index : int or None
         Position in the caller's list when ``index`` is a processing position (see
         :func:`stitcher.pipeline.stitch`); messages always name the caller's position.
+    focal : float or None
+        Focal length in pixels of this image, from its EXIF data (:func:`exif_camera`).
+    camera : str or None
+        Camera make, model and focal length from EXIF: images with the same string were taken
+        by one camera at one focal length.
     """
 
     index: int
@@ -45,6 +50,8 @@ class Image:
     pixels: np.ndarray
     path: Path | None = None
     input_index: int | None = None
+    focal: float | None = None
+    camera: str | None = None
 
     @property
     def shape(self) -> tuple[int, int]:
@@ -120,7 +127,9 @@ def read_image(path: str | os.PathLike, index: int = 0) -> Image:
     a = np.asarray(a)
     if a.ndim == 4:  # multi-frame (GIF, multi-page TIFF): the first frame
         a = a[0]
-    return Image(index, p.name, _check_pixels(a, f"image {index} ({p.name})"), p)
+    a = _check_pixels(a, f"image {index} ({p.name})")
+    focal, camera = exif_camera(p, a.shape)
+    return Image(index, p.name, a, p, focal=focal, camera=camera)
 
 
 def _is_deep_colour_png(p: Path) -> bool:
@@ -179,6 +188,54 @@ def _exif_orientation(p: Path) -> int:
         return 1
 
 
+#: FocalPlaneResolutionUnit → millimetres per unit (EXIF: 2 inch, 3 cm, 4 mm, 5 µm).
+_MM_PER_UNIT = {2: 25.4, 3: 10.0, 4: 1.0, 5: 0.001}
+
+
+def exif_camera(p: Path, shape: tuple[int, ...]) -> tuple[float | None, str | None]:
+    """The focal length in pixels of an image file of ``shape`` (h, w, as shown), and a string
+    naming its camera and focal length, from EXIF; ``(None, None)`` without them.
+
+    The focal length in pixels comes from FocalLength (mm) and FocalPlaneXResolution (pixels per
+    FocalPlaneResolutionUnit of the sensor), scaled when the image has fewer pixels than the
+    camera recorded (PixelXDimension), or else from FocalLengthIn35mmFilm (the 43.3 mm diagonal of
+    35 mm film spans the image's diagonal).  FocalLength alone says nothing without the sensor's
+    size.
+    """
+    from PIL import Image as PILImage
+
+    try:
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")
+            with PILImage.open(p) as im:
+                exif = im.getexif()
+                sub = exif.get_ifd(0x8769)
+    except Exception:
+        return None, None
+    mm = sub.get(0x920A)
+    make, model = exif.get(0x010F), exif.get(0x0110)
+    if make and model and str(model).startswith(str(make)):
+        make = None  # "Canon" + "Canon EOS 40D"
+    camera = " ".join(str(x) for x in (make, model, f"{float(mm):g} mm") if x) if mm and (make or model) else None
+    h, w = shape[:2]
+    if exif.get(0x0112, 1) in (5, 6, 7, 8):  # shown turned a quarter: the sensor's x is the image's y
+        h, w = w, h
+    try:
+        xres, unit = sub.get(0xA20E), sub.get(0xA210, 2)
+        if mm and xres and unit in _MM_PER_UNIT:
+            f = float(mm) * float(xres) / _MM_PER_UNIT[unit]
+            recorded = sub.get(0xA002)
+            if recorded and float(recorded) > 0:
+                f *= w / float(recorded)
+            return (f if f > 0 else None), camera
+        f35 = sub.get(0xA405)
+        if f35:
+            return float(f35) * float(np.hypot(w, h)) / 43.27, camera
+    except (TypeError, ValueError, ZeroDivisionError):
+        pass
+    return None, camera
+
+
 def _oriented(a: np.ndarray, orientation: int) -> np.ndarray:
     """Pixels (H, W[, C]) turned as EXIF orientation ``orientation`` says a viewer shows them."""
     t = {2: lambda x: x[:, ::-1], 3: lambda x: x[::-1, ::-1], 4: lambda x: x[::-1],
@@ -190,7 +247,7 @@ def _oriented(a: np.ndarray, orientation: int) -> np.ndarray:
 def as_image(item: object, index: int) -> Image:
     """A path or an ndarray → :class:`Image`."""
     if isinstance(item, Image):
-        return Image(index, item.name, item.pixels, item.path)
+        return Image(index, item.name, item.pixels, item.path, focal=item.focal, camera=item.camera)
     if isinstance(item, np.ndarray):
         return Image(index, f"array {index}", _check_pixels(item, f"image {index} (array)"))
     if isinstance(item, (str, os.PathLike)):

@@ -15,7 +15,7 @@ import threading
 import time
 from collections.abc import Callable, Sequence
 from concurrent.futures import FIRST_COMPLETED, Future, ThreadPoolExecutor, as_completed, wait
-from dataclasses import replace
+from dataclasses import dataclass, replace
 from pathlib import Path
 
 import cv2
@@ -24,18 +24,18 @@ from threadpoolctl import ThreadpoolController
 
 from .compositing import render
 from .config import StitchConfig
+from .projections import canvas_scale, choose_projection, native_scales
 from .errors import CanvasTooLargeError, InputError, RegistrationError
 from .features import detect, to_gray8
 from .graph import components
 from .io import Image, as_image
 from .matching import all_pairs, candidate_pairs, putative
 from .pairs import pair_geometry
-from .projections import PlaneProjection
-from .registration import align
+from .registration import CameraPriors, register
 from .types import Alignment, Exclusion, Features, Panorama, PairGeometry, Reason
-from .warping import native_scale, plan_canvas
+from .warping import plan_canvas
 
-__all__ = ["stitch", "report"]
+__all__ = ["stitch", "compose", "report"]
 
 Progress = Callable[[str, int, int], None]
 
@@ -128,35 +128,77 @@ def stitch(
         groups = [g for g in components(len(imgs), pairs) if len(g) > 1]
         if not groups:
             raise RegistrationError(_no_pair_message(imgs, feats, pairs, cfg))
-        projection = PlaneProjection(cfg.max_stretch)
-        alignments, pairs = align(groups, pairs, by_index, shapes, projection)
+        alignments, pairs = register(groups, pairs, by_index, shapes, cfg, _camera_priors(imgs, cfg))
         main = alignments[0]
         excluded = _exclusions(imgs, feats, pairs, main, alignments, cfg)
         for k, first in copies.items():
             excluded[k] = Exclusion(Reason.COPY, f"{imgs[k].label} is a copy of {imgs[first].label} (the same pixels)")
         lap("alignment")
 
-        labels = {k: im.label for k, im in enumerate(imgs)}
-        rendered = _fit_projection(main, shapes, labels, projection, excluded)
-        canvas = plan_canvas(rendered.transforms, shapes, labels, cfg.max_canvas_megapix, cfg.scale, projection)
         with _pool_threads_only(workers):
-            image, mask = _render(imgs, rendered, projection, canvas, cfg.alpha, pool, report_progress)
+            view = _compose(imgs, main, cfg, excluded, pool, report_progress)
         lap("blending")
 
     return _to_caller_order(Panorama(
-        image=image,
-        mask=mask,
-        alignment=rendered,
+        image=view.image,
+        mask=view.mask,
+        alignment=view.alignment,
         panoramas=tuple(alignments),
         exclusions=excluded,
         pairs=tuple(pairs),
         names=tuple(im.name for im in imgs),
-        offset=np.array(canvas.offset),
+        offset=np.array(view.canvas.offset),
         timings=timings,
         features=tuple(feats),
-        scale=canvas.scale,
-        native_scales={k: native_scale(H, shapes[k]) for k, H in rendered.homographies.items()},
+        scale=view.canvas.scale,
+        native_scales=view.native_scales,
+        projection=view.projection,
+        wrap=view.canvas.wrap,
     ), order)
+
+
+def compose(
+    images: Sequence[object],
+    alignment: Alignment,
+    config: StitchConfig | None = None,
+    *,
+    progress: Progress | None = None,
+) -> Panorama:
+    """Render a panorama from geometry found before, without features or matching.
+
+    Parameters
+    ----------
+    images : sequence of paths or ndarrays
+        The images the alignment's indices refer to (e.g. the same list given to
+        :func:`stitch`); only its members are read.
+    alignment : Alignment
+        E.g. one of ``stitch(...).panoramas``: every connected set of images that
+        :func:`stitch` found renders this way.
+    config : StitchConfig, optional
+        Rendering settings: projection, scale, canvas limit, alpha, threads.
+
+    Returns
+    -------
+    Panorama
+        With no pairs or features; ``exclusions`` holds the members the projection could not hold.
+    """
+    cfg = config or StitchConfig()
+    report_progress = progress or _noop
+    items = list(images)
+    bad = [k for k in alignment.members if not 0 <= k < len(items)]
+    if bad:
+        raise InputError(f"the alignment refers to image {bad[0]}, but {len(items)} images were given")
+    t0 = time.perf_counter()
+    imgs = {k: as_image(items[k], k) for k in alignment.members}
+    excluded: dict[int, Exclusion] = {}
+    workers = cfg.workers
+    with ThreadPoolExecutor(max_workers=workers) as pool, _pool_threads_only(workers):
+        view = _compose(imgs, alignment, cfg, excluded, pool, report_progress)
+    names = tuple(imgs[k].name if k in imgs else f"image {k}" for k in range(len(items)))
+    return Panorama(image=view.image, mask=view.mask, alignment=view.alignment, panoramas=(alignment,),
+                    exclusions=excluded, pairs=(), names=names, offset=np.array(view.canvas.offset),
+                    timings={"blending": round(time.perf_counter() - t0, 4)}, scale=view.canvas.scale,
+                    native_scales=view.native_scales, projection=view.projection, wrap=view.canvas.wrap)
 
 
 # --------------------------------------------------------------------------------------------
@@ -196,6 +238,14 @@ _pool_lock = threading.Lock()
 def _blas_controller() -> ThreadpoolController:
     """The process's thread pools, found once (the search reads /proc/self/maps: ~5 ms a time)."""
     return ThreadpoolController()
+
+
+def _camera_priors(imgs: list[Image], cfg: StitchConfig) -> CameraPriors:
+    """What EXIF and the settings say of the cameras: focal lengths, one camera for all, the lens."""
+    focals = {k: im.focal for k, im in enumerate(imgs) if im.focal}
+    ids = {im.camera for im in imgs}
+    shared = len(focals) == len(imgs) and len(ids) == 1 and None not in ids
+    return CameraPriors(focals, shared, cfg.lens, cfg.estimate_distortion)
 
 
 def _digest(img: Image) -> bytes:
@@ -459,8 +509,39 @@ def _exclusions(imgs, feats, pairs, main: Alignment, alignments: list[Alignment]
     return out
 
 
-def _fit_projection(main: Alignment, shapes, labels, projection: PlaneProjection,
-                    excluded: dict[int, Exclusion]) -> Alignment:
+@dataclass(frozen=True)
+class _View:
+    """A rendered panorama: its pixels and how they relate to the images."""
+
+    image: np.ndarray
+    mask: np.ndarray
+    alignment: Alignment  # the images rendered
+    projection: object
+    canvas: object
+    native_scales: dict
+
+
+def _compose(imgs, alignment: Alignment, cfg: StitchConfig, excluded: dict[int, Exclusion],
+             pool: ThreadPoolExecutor, report_progress: Progress) -> _View:
+    """Choose the projection, leave out what it cannot hold, plan the canvas, render."""
+    shapes = {k: imgs[k].shape for k in alignment.members}
+    labels = {k: imgs[k].label for k in alignment.members}
+    projection, why = choose_projection(alignment, shapes, cfg)
+    rendered = _fit_projection(alignment, shapes, labels, projection, excluded)
+    rendered = replace(rendered, projection=projection.name,
+                       note="; ".join(x for x in (rendered.note, why) if x))
+    canvas = plan_canvas(rendered.transforms, shapes, labels, cfg.max_canvas_megapix,
+                         canvas_scale(rendered, projection, cfg), projection)
+
+    def run(strip, strips):  # strips cover disjoint rows: threads cannot collide
+        _ordered(pool, [(lambda r=r: strip(*r)) for r in strips], "blending", report_progress)
+
+    image, mask = render({k: imgs[k].pixels for k in rendered.members}, rendered.transforms, projection, canvas,
+                         cfg.alpha, run)
+    return _View(image, mask, rendered, projection, canvas, native_scales(rendered, projection, shapes))
+
+
+def _fit_projection(main: Alignment, shapes, labels, projection, excluded: dict[int, Exclusion]) -> Alignment:
     """The part of ``main`` that the projection can hold; the rest goes into ``excluded``.
 
     Raises CanvasTooLargeError when fewer than two images remain.
@@ -471,8 +552,9 @@ def _fit_projection(main: Alignment, shapes, labels, projection: PlaneProjection
         raise CanvasTooLargeError(
             f"{labels[worst]} lies too far from the reference image {labels[main.reference]} for a flat "
             f"(planar) panorama, and so do all others but {len(kept)}: the images span too wide a field of "
-            "view; stitch a narrower subset, or use a rotating-camera projection (cylindrical/spherical) "
-            "when available"
+            "view; stitch a narrower subset" + (", or use --projection cylindrical or spherical"
+                                                if main.model == "rotation" else
+                                                ", or use a rotating-camera projection (--model rotation)")
         )
     for k, st in dropped.items():
         how = "lies beyond the horizon of" if not np.isfinite(st) else f"would be stretched {st:.0f}x on"
@@ -485,52 +567,61 @@ def _fit_projection(main: Alignment, shapes, labels, projection: PlaneProjection
     return replace(main, members=tuple(sorted(kept)), transforms=kept)
 
 
-def _render(imgs, alignment: Alignment, projection, canvas, alpha: bool, pool: ThreadPoolExecutor,
-            report_progress: Progress):
-    def run(strip, strips):  # strips cover disjoint rows: threads cannot collide
-        _ordered(pool, [(lambda r=r: strip(*r)) for r in strips], "blending", report_progress)
-
-    return render({k: imgs[k].pixels for k in alignment.members}, alignment.transforms, projection, canvas, alpha,
-                  run)
-
-
 # --------------------------------------------------------------------------------------------
 # Report
 # --------------------------------------------------------------------------------------------
-def report(pano: Panorama, output: str | None = None, paths: Sequence[object] | None = None) -> dict:
+def report(pano: Panorama, output: str | None = None, paths: Sequence[object] | None = None,
+           outputs: Sequence[str | None] | None = None) -> dict:
     """The JSON report (a plain dict): see README, "Report".
 
     ``homography_to_reference`` maps full-resolution pixels (x, y) of an image (pixel centres
-    at integers) to full-resolution pixels of the reference image; null for excluded images.
-    A verified pair's ``homography`` is its own fit (image i pixels → image j pixels, before the
-    global alignment); null for pairs that were not verified.
+    at integers) to full-resolution pixels of the reference image, where a homography does;
+    null otherwise.  ``camera`` is the image's camera under the rotation model.  A verified
+    pair's ``homography`` is its own fit (image i pixels → image j pixels, before the global
+    alignment); null for pairs that were not verified.  ``outputs`` names the file written for
+    each of ``pano.panoramas`` (the first is ``output``).
     """
     def mat(H):
-        return None if H is None else [[float(v) for v in row] for row in H]
+        return None if H is None else [[float(v) for v in row] for row in np.asarray(H)]
+
+    def camera(t):
+        if not hasattr(t, "R"):
+            return None
+        out = {"K": mat(t.K), "R": mat(t.R)}
+        if t.distortion:
+            out["distortion"] = [float(v) for v in t.distortion]
+        return out
 
     names = [str(p) for p in paths] if paths is not None else list(pano.names)
     main = pano.alignment
+    where = {m: n for n, a in enumerate(pano.panoramas) for m in a.members if len(a.members) > 1}
+    files = list(outputs) if outputs is not None else [output] + [None] * (len(pano.panoramas) - 1)
     images = []
+    homographies = main.homographies
     for k, name in enumerate(names):
-        H = main.homographies.get(k)
         ex = pano.exclusions.get(k)
+        t = main.transforms.get(k) if k in main.members else None
         images.append({
             "path": name,
             "included": k in main.members,
+            "panorama": where.get(k),
             "reason": None if ex is None else ex.message,
             "code": None if ex is None else ex.code.value,
-            "homography_to_reference": mat(H),
+            "homography_to_reference": mat(homographies.get(k)) if k in main.members else None,
+            "camera": None if t is None else camera(t),
             "native_scale": pano.native_scales.get(k),
-            "camera": None,
         })
     return {
         "output": output,
         "reference": main.reference,
-        "projection": main.projection,
+        "model": main.model,
+        "projection": pano.projection.name,
+        "full_turn": bool(pano.wrap),
         "size": [int(pano.image.shape[1]), int(pano.image.shape[0])],
         "offset": [float(pano.offset[0]), float(pano.offset[1])],
         "scale": float(pano.scale),
         "alignment_rms_px": main.rms,
+        "note": main.note or None,
         "images": images,
         "pairs": [
             {"i": p.i, "j": p.j, "matches": p.matches, "inliers": p.inliers, "rounds": list(p.rounds),
@@ -539,9 +630,11 @@ def report(pano: Panorama, output: str | None = None, paths: Sequence[object] | 
             for p in pano.pairs
         ],
         "panoramas": [
-            {"reference": a.reference, "members": list(a.members), "rms_px": a.rms,
-             "homographies_to_reference": {str(k): mat(H) for k, H in a.homographies.items()}}
-            for a in pano.panoramas
+            {"reference": a.reference, "members": list(a.members), "output": files[n] if n < len(files) else None,
+             "model": a.model, "rms_px": a.rms, "note": a.note or None,
+             "homographies_to_reference": {str(k): mat(H) for k, H in a.homographies.items()},
+             "cameras": ({str(k): camera(t) for k, t in a.transforms.items()} if a.model == "rotation" else None)}
+            for n, a in enumerate(pano.panoramas)
         ],
         "crop": None,
         "timings": dict(pano.timings),

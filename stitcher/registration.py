@@ -1,56 +1,296 @@
 """Global registration: the verified pairs of each connected component become one panorama's
-geometry.
+geometry, under one of two models.
 
-Per component: chain the pair maps along the maximum-weight spanning tree from the chosen
+- The **rotation** model (:class:`RotationModel`): a camera turning about its centre; each image
+  a camera (focal length, rotation, optionally lens distortion).  What most panoramas are.
+- The **homography** model (:class:`HomographyModel`): each image's homography to the reference
+  image's plane; for documents, maps and murals shot from different places.
+
+Per component and model: chain the pair relations along the maximum-weight spanning tree from the
 reference, take out pairs that contradict that chain (:func:`stitcher.graph.tree_contradictions`),
-refine every map jointly over all verified inliers (:mod:`stitcher.bundle`), and take out, one at
-a time, pairs that contradict the refined maps (:func:`stitcher.graph.inconsistent_pair`).  A
-projection's limits (:meth:`~stitcher.projections.Projection.fit`) decide which images the joint
-refinement holds: a plane cannot close a loop around the camera, and forcing it to would bend the
-images it can hold.
+refine every image's transform jointly over all verified inliers (:mod:`stitcher.bundle`), and
+take out, one at a time, pairs that contradict the refined transforms
+(:func:`stitcher.graph.inconsistent_pair`).  With ``model="auto"`` each component takes the
+rotation model when it explains the verified inliers nearly as well as the pairs' own free
+homographies do, else the homography model (:func:`choose_model`).
 """
 
 from __future__ import annotations
 
+from collections import deque
 from collections.abc import Mapping
-from dataclasses import replace
+from dataclasses import dataclass, replace
 
 import numpy as np
 
-from .bundle import refine_homographies
-from .graph import chain_on_reference, inconsistent_pair, tree_contradictions, verified_among
-from .projections import Projection
+from .bundle import adjust_cameras, refine_homographies
+from .cameras import Camera, focals_from_homography, intrinsics, rays, rotation_from_rays, straighten
+from .graph import (chain_on_reference, choose_reference, inconsistent_pair, median_transfer_error, spanning_tree,
+                    tree_contradictions, verified_among)
+from .projections import PlaneProjection
 from .types import Alignment, Features, Homography, PairGeometry, Reason
 
-__all__ = ["align_component", "align"]
+__all__ = ["HomographyModel", "RotationModel", "CameraPriors", "align_component", "align", "choose_model",
+           "initial_focal", "register"]
 
 #: Rounds of "align, then drop the pair that most contradicts the result" (see inconsistent_pair).
 MAX_REJECTIONS = 3
 
+#: The rotation model is chosen when its median transfer error over the verified pairs is at most
+#: this factor times (plus the margin below) the pairs' own homographies' median error, in pixels
+#: of the feature resolution (real rotating sets: 0.3-1.15 against 0.2-0.5).
+ROTATION_FACTOR = 1.5
+ROTATION_MARGIN_PX = 0.5
 
-def align_component(
-    members: tuple[int, ...],
-    pairs: list[PairGeometry],
-    features: Mapping[int, Features],
-    shapes: Mapping[int, tuple[int, int]],
-    projection: Projection,
-) -> Alignment:
-    """Reference, spanning-tree chaining and joint refinement for one connected component.
 
-    Only images that ``projection`` can hold (judged from the chained maps) take part in the
-    joint refinement; the others keep their chained maps.
+class HomographyModel:
+    """Each image's homography to the reference image's plane (8 free entries each).
+
+    The plane's limits (``projection``, a :class:`~stitcher.projections.PlaneProjection`) decide
+    which images the joint refinement holds: a plane cannot close a loop around the camera, and
+    forcing it to would bend the images it can hold.
     """
+
+    name = "homography"
+
+    def __init__(self, projection: PlaneProjection) -> None:
+        self.projection = projection
+
+    def chain(self, members, edges, shapes):
+        return chain_on_reference(members, edges, shapes, self.projection)
+
+    def held(self, transforms, shapes) -> dict:
+        return self.projection.fit(transforms, shapes)[0]
+
+    def refine(self, reference, transforms, near, edges, features, shapes):
+        near_edges = verified_among(edges, near)
+        out = dict(transforms)
+        rms, note = float("nan"), ""
+        if len(near) > 1 and near_edges:
+            refined, rms = refine_homographies(reference, {k: t.linear for k, t in near.items()}, near_edges,
+                                               features, shapes)
+            out.update({k: Homography(H) for k, H in refined.items()})
+        return out, rms, note
+
+
+@dataclass(frozen=True)
+class CameraPriors:
+    """What is known of the cameras before registration.
+
+    Attributes
+    ----------
+    focals : mapping int → float
+        Focal lengths in pixels (from EXIF), per image; a start and a weak prior.
+    shared_focal : bool
+        One camera at one focal length for all images (EXIF says so): one focal is estimated.
+    distortion : (k1, k2, k3) or None
+        Known lens distortion (``--lens``).
+    estimate_k1 : bool
+        Estimate k1 in the bundle adjustment.
+    """
+
+    focals: Mapping = None
+    shared_focal: bool = False
+    distortion: tuple | None = None
+    estimate_k1: bool = False
+
+
+def _inlier_points(e: PairGeometry, features: Mapping[int, Features]) -> tuple[np.ndarray, np.ndarray]:
+    return features[e.i].keypoints[e.pairs[:, 0]], features[e.j].keypoints[e.pairs[:, 1]]
+
+
+def initial_focal(edges: list[PairGeometry], features: Mapping[int, Features], shapes) -> float | None:
+    """One focal length (pixels) for a set of images from their verified pair homographies, or
+    None when they imply none.
+
+    Each homography gives up to two estimates (Szeliski & Shum, :func:`~stitcher.cameras.focals_from_homography`);
+    a pair's own is the geometric mean of its two (or the one it has).  Pairs related by nearly a
+    pure yaw or pitch give noisy estimates, so a few candidates (the median and quantiles of the
+    pairs' estimates) are each scored by the rotation model's transfer error over the strongest
+    pairs — each pair's best rotation for its inliers' rays at that focal — and the best
+    candidate is kept.
+    """
+    per_pair = []
+    for e in edges:
+        fi, fj = focals_from_homography(np.asarray(e.H), shapes[e.i], shapes[e.j])
+        got = [f for f in (fi, fj) if np.isfinite(f) and f > 0]
+        if got:
+            per_pair.append(float(np.sqrt(np.prod(got))) if len(got) == 2 else got[0])
+    if not per_pair:
+        return None
+    cands = sorted({float(np.median(per_pair))} | {float(q) for q in np.quantile(per_pair, [0.1, 0.25, 0.4, 0.6, 0.75, 0.9])})
+    strongest = sorted(edges, key=lambda e: -e.inliers)[:30]
+
+    def score(f: float) -> float:
+        errs = []
+        for e in strongest:
+            Ki, Kj = intrinsics(f, shapes[e.i]), intrinsics(f, shapes[e.j])
+            pa, pb = _inlier_points(e, features)
+            Hr = Kj @ rotation_from_rays(rays(Ki, pa), rays(Kj, pb)) @ np.linalg.inv(Ki)
+            q = np.c_[pa, np.ones(len(pa))] @ Hr.T
+            with np.errstate(all="ignore"):
+                d = np.linalg.norm(q[:, :2] / q[:, 2:] - pb, axis=1)
+            errs.append(float(np.median(np.where(np.isfinite(d), d, 1e9))))
+        return float(np.median(errs))
+
+    return min(cands, key=score)
+
+
+class RotationModel:
+    """A camera turning about its centre: per image a :class:`~stitcher.cameras.Camera`.
+
+    Focal lengths start from ``priors.focals`` (EXIF) where known, else from the verified pair
+    homographies (:func:`initial_focal`); rotations are chained along the spanning tree
+    (``R_b = R_ab R_a``, ``R_ab`` the rotation that best turns the pair's inlier rays); the bundle adjustment
+    (:func:`~stitcher.bundle.adjust_cameras`) then refines rotations and focal lengths (and k1 when
+    asked) over every verified inlier, and the result is straightened (:func:`~stitcher.cameras.straighten`).
+    Every image takes part: cylindrical and spherical projections have no limit.
+    """
+
+    name = "rotation"
+
+    def __init__(self, priors: CameraPriors = CameraPriors(), features: Mapping[int, Features] | None = None) -> None:
+        self.priors = priors
+        self.features = features
+        self._focal: dict[tuple, dict[int, float]] = {}
+
+    def focals(self, members, edges, shapes) -> dict[int, float]:
+        """Focal lengths to start a component's cameras from.
+
+        The verified pair homographies give one (:func:`initial_focal`), but a chain of views
+        turning about one axis hardly constrains it; a loop does (a full turn must add up to
+        360°), so a quick bundle adjustment over all verified pairs (at most 50 inliers each)
+        refines the focal lengths before the chain check judges the loops (parrington: 828 →
+        705-708 px; autostitch found 705-707).  It estimates one focal per image unless the
+        priors say one camera at one focal length: photos of one set can differ in zoom (weir's do:
+        one shared focal fits them to 23 px).
+        """
+        key = tuple(sorted(members))
+        if key not in self._focal:
+            known = self.priors.focals or {}
+            f0 = initial_focal(edges, self.features, shapes)
+            if f0 is None:
+                f0 = float(np.median([max(shapes[m][:2]) for m in members]))
+            start = {m: known.get(m, f0) for m in members}
+            out = start
+            if len(members) > 2:
+                root, cams, _ = self._chained(members, edges, shapes, start)
+                fit = adjust_cameras(root, cams, edges, self.features, shared_focal=self.priors.shared_focal,
+                                     focal_priors={m: f for m, f in known.items() if m in cams}, max_rows_per_pair=50)
+                if fit.converged and np.isfinite(fit.rms):
+                    out = {m: c.focal for m, c in fit.cameras.items()}
+            self._focal[key] = out
+        return self._focal[key]
+
+    def _chained(self, members, edges, shapes, focals):
+        """Cameras with ``focals``, rotations chained along the spanning tree from its root."""
+        tree = spanning_tree(members, edges)
+        root = choose_reference(members, edges)
+        K = {m: intrinsics(focals[m], shapes[m]) for m in members}
+        by_pair = {(e.i, e.j): e for e in edges}
+        R = {root: np.eye(3)}
+        q = deque([root])
+        while q:
+            a = q.popleft()
+            for b in tree[a]:
+                if b in R:
+                    continue
+                # R_ab = R_b R_aᵀ turns image a's rays onto image b's, fitted to the pair's inliers:
+                # from the homography (K_b⁻¹ H K_a made orthonormal) it was ~3° off on parrington
+                e = by_pair[(a, b)] if (a, b) in by_pair else by_pair[(b, a)]
+                pa, pb = _inlier_points(e, self.features)
+                if e.i != a:
+                    pa, pb = pb, pa
+                R[b] = rotation_from_rays(rays(K[a], pa), rays(K[b], pb)) @ R[a]
+                q.append(b)
+        return root, {m: Camera(K[m], R[m], self.priors.distortion) for m in members}, tree
+
+    def chain(self, members, edges, shapes):
+        root, cams, tree = self._chained(members, edges, shapes, self.focals(members, edges, shapes))
+        return root, cams, tree, cams
+
+    def held(self, transforms, shapes) -> dict:
+        return dict(transforms)
+
+    def refine(self, reference, transforms, near, edges, features, shapes):
+        known = self.priors.focals or {}
+        fit = adjust_cameras(reference, dict(transforms), edges, features, shared_focal=self.priors.shared_focal,
+                             focal_priors={m: f for m, f in known.items() if m in transforms},
+                             estimate_k1=self.priors.estimate_k1,
+                             max_rows_per_pair=None if len(transforms) <= 30 else 300)
+        note = "" if fit.converged else ("the bundle adjustment did not converge; the cameras chained along the "
+                                         "spanning tree are kept")
+        W, kind = straighten({m: c.R for m, c in fit.cameras.items()}, reference)
+        cams = {m: replace(c, R=np.asarray(c.R) @ W.T) for m, c in fit.cameras.items()}
+        return cams, fit.rms, note + ("" if not note else "; ") + f"straightened as a {kind} panorama"
+
+
+def align_component(members: tuple[int, ...], pairs: list[PairGeometry], features: Mapping[int, Features],
+                    shapes: Mapping[int, tuple[int, int]], model) -> Alignment:
+    """Reference, chaining and joint refinement of one connected component under ``model``."""
     edges = verified_among(pairs, members)
     if len(members) == 1:
         return Alignment(members[0], members, {members[0]: Homography(np.eye(3))}, "plane", 0.0)
-    ref, transforms, _, near = chain_on_reference(members, edges, shapes, projection)
-    near_edges = verified_among(edges, near)
-    out = dict(transforms)
-    rms = float("nan")
-    if len(near) > 1 and near_edges:
-        refined, rms = refine_homographies(ref, {k: t.linear for k, t in near.items()}, near_edges, features, shapes)
-        out.update({k: Homography(H) for k, H in refined.items()})
-    return Alignment(ref, tuple(sorted(members)), out, "plane", rms)
+    ref, transforms, _, near = model.chain(members, edges, shapes)
+    out, rms, note = model.refine(ref, transforms, near, edges, features, shapes)
+    return Alignment(ref, tuple(sorted(members)), out, "plane", rms, model.name, note)
+
+
+def _pair_homography_error(e: PairGeometry, features: Mapping[int, Features]) -> float:
+    """Median transfer error (pixels of image j) of a pair's inliers under its own homography."""
+    from .homography import apply_homography
+
+    pa = features[e.i].keypoints[e.pairs[:, 0]]
+    pb = features[e.j].keypoints[e.pairs[:, 1]]
+    return float(np.median(np.linalg.norm(apply_homography(np.asarray(e.H), pa) - pb, axis=1)))
+
+
+#: The focal lengths that a group's pair homographies imply disagree "wildly" beyond this spread
+#: (interquartile range over the median; the real rotating sets stay at or below 0.07, scans of a
+#: map reach 0.79), given at least this many estimates.
+FOCAL_SPREAD = 0.3
+FOCAL_ESTIMATES = 3
+
+
+def _work_scale(e: PairGeometry, features: Mapping[int, Features]) -> float:
+    return min(features[e.i].work_scale, features[e.j].work_scale)
+
+
+def choose_model(alignment: Alignment, pairs: list[PairGeometry], features: Mapping[int, Features],
+                 shapes: Mapping[int, tuple[int, int]]) -> tuple[bool, str]:
+    """Whether a group is a camera turning about its centre, from the evidence, with the reason.
+
+    Two tests, both in pixels of the resolution the features were found at (where keypoint noise
+    is about one pixel whatever the photos' size):
+
+    - the focal lengths that the verified pair homographies imply must agree (spread at most
+      ``FOCAL_SPREAD``): photos of a flat document taken from different places imply none, or
+      any;
+    - the rotation-model alignment must explain the verified inliers nearly as well as the pairs'
+      own free homographies: median over pairs of the median transfer error at most
+      ``ROTATION_FACTOR`` × theirs + ``ROTATION_MARGIN_PX``.
+    """
+    edges = verified_among(pairs, alignment.members)
+    if not edges:
+        return False, "no verified pairs"
+    est = []
+    for e in edges:
+        fi, fj = focals_from_homography(np.asarray(e.H), shapes[e.i], shapes[e.j])
+        got = [f for f in (fi, fj) if np.isfinite(f) and f > 0]
+        if got:
+            est.append(float(np.sqrt(np.prod(got))))
+    if len(est) >= FOCAL_ESTIMATES:
+        q1, q2, q3 = np.quantile(est, [0.25, 0.5, 0.75])
+        if (q3 - q1) / q2 > FOCAL_SPREAD:
+            return False, (f"the focal lengths the pairs imply disagree ({q1:.0f} to {q3:.0f} px for the middle half): "
+                           "not one camera turning about its centre")
+    rot = float(np.median([median_transfer_error(e, alignment.transforms, features) * _work_scale(e, features)
+                           for e in edges]))
+    hom = float(np.median([_pair_homography_error(e, features) * _work_scale(e, features) for e in edges]))
+    ok = rot <= ROTATION_FACTOR * hom + ROTATION_MARGIN_PX
+    return ok, (f"a camera turning about its centre explains the verified matches to {rot:.2f} px (median, in "
+                f"pixels of the feature resolution), the pairs' own homographies to {hom:.2f} px"
+                + ("" if ok else "; the rotation model fits too poorly"))
 
 
 def align(
@@ -58,16 +298,19 @@ def align(
     pairs: list[PairGeometry],
     features: Mapping[int, Features],
     shapes: Mapping[int, tuple[int, int]],
-    projection: Projection,
+    models,
 ) -> tuple[list[Alignment], list[PairGeometry]]:
     """Global alignment of every group (connected component).
+
+    ``models`` is one model for all groups, or a callable ``models(group, pairs) -> model`` that
+    chooses per group (see :func:`choose_model`).
 
     Verified pairs that the spanning tree's chain contradicts are marked unverified first (code
     :attr:`~stitcher.types.Reason.BREAKS_LOOP`): the joint refinement would bend the maps to fit
     them and hide them from the loop check.  Then a pair that contradicts its panorama's refined
-    maps is marked unverified (:attr:`~stitcher.types.Reason.INCONSISTENT`) and the group aligned
-    again without it, one pair a round: a wrong pair drags the maps of its neighbours, so after
-    removing the worst the others are judged afresh.
+    transforms is marked unverified (:attr:`~stitcher.types.Reason.INCONSISTENT`) and the group
+    aligned again without it, one pair a round: a wrong pair drags the transforms of its
+    neighbours, so after removing the worst the others are judged afresh.
 
     Returns the alignments (in the order of ``groups``) and the pairs with those verdicts.
     """
@@ -75,20 +318,52 @@ def align(
         return [replace(p, verified=False, reason=why[(p.i, p.j)], code=code) if (p.i, p.j) in why else p
                 for p in pairs]
 
-    def aligned(g):
-        return align_component(g, pairs, features, shapes, projection)
-
-    pairs = unverify(pairs, {(p.i, p.j): reason for g in groups
-                             for p, reason in tree_contradictions(g, pairs, features, shapes, projection)},
+    pick = models if callable(models) and not hasattr(models, "chain") else (lambda g, p: models)
+    chosen = [pick(g, pairs) for g in groups]
+    pairs = unverify(pairs, {(p.i, p.j): reason for g, m in zip(groups, chosen)
+                             for p, reason in tree_contradictions(g, pairs, features, shapes, m)},
                      Reason.BREAKS_LOOP)
-    alignments = [aligned(g) for g in groups]
+    alignments = [align_component(g, pairs, features, shapes, m) for g, m in zip(groups, chosen)]
     todo = range(len(groups))  # the groups whose alignment may still hold a contradicting pair
     for _ in range(MAX_REJECTIONS):
-        bad = {k: b for k in todo if (b := inconsistent_pair(alignments[k], pairs, features, shapes, projection))}
+        bad = {k: b for k in todo if (b := inconsistent_pair(alignments[k], pairs, features, shapes, chosen[k]))}
         if not bad:
             break
         pairs = unverify(pairs, {(p.i, p.j): reason for p, reason in bad.values()}, Reason.INCONSISTENT)
         for k in bad:  # only these changed; the others were judged consistent as they stand
-            alignments[k] = aligned(groups[k])
+            alignments[k] = align_component(groups[k], pairs, features, shapes, chosen[k])
         todo = list(bad)
     return alignments, pairs
+
+
+def register(groups: list[tuple[int, ...]], pairs: list[PairGeometry], features: Mapping[int, Features],
+             shapes: Mapping[int, tuple[int, int]], config, priors: CameraPriors = CameraPriors()
+             ) -> tuple[list[Alignment], list[PairGeometry]]:
+    """Align every group under the model ``config`` asks for (``config.registration_model``).
+
+    With ``"auto"`` every group is aligned under the rotation model first; a group whose
+    alignment fits its verified matches clearly worse than the pairs' own homographies
+    (:func:`choose_model`) is aligned again under the homography model.  Each alignment's note
+    says which model it has and why.
+    """
+    homography = HomographyModel(PlaneProjection(config.max_stretch))
+    rotation = RotationModel(priors, features)
+    mode = config.registration_model
+    if mode == "homography":
+        return align(groups, pairs, features, shapes, homography)
+    alignments, verdicts = align(groups, pairs, features, shapes, rotation)
+    if mode == "rotation":
+        return alignments, verdicts
+    choice = [choose_model(a, verdicts, features, shapes) for a in alignments]
+    redo = [k for k, (ok, _) in enumerate(choice) if not ok]
+    out = [replace(a, note="; ".join(x for x in (f"rotation model: {why}", a.note) if x))
+           for a, (_, why) in zip(alignments, choice)]
+    if redo:
+        again, h_verdicts = align([groups[k] for k in redo], pairs, features, shapes, homography)
+        in_redo = {m: k for k in redo for m in groups[k]}
+        for k, a in zip(redo, again):
+            out[k] = replace(a, note="; ".join(x for x in (f"homography model: {choice[k][1]}", a.note) if x))
+        h_by_pair = {(p.i, p.j): p for p in h_verdicts}
+        verdicts = [h_by_pair[(p.i, p.j)] if p.i in in_redo and in_redo.get(p.j) == in_redo[p.i] else p
+                    for p in verdicts]
+    return out, verdicts

@@ -224,7 +224,7 @@ class Transform(Protocol):
     """How an image's pixels relate to its panorama's world.
 
     ``to_world`` maps pixels (N, 2) to homogeneous world coordinates (N, 3) and ``from_world``
-    back; the pair map from image i to image j is ``T_j.from_world(T_i.to_world(p))`` whatever
+    back (``from_world_grid`` the same for grids of directions, float32, for remap tables); the pair map from image i to image j is ``T_j.from_world(T_i.to_world(p))`` whatever
     the model (:func:`transfer`).  ``linear`` is the (3, 3) matrix of ``to_world`` when it is a
     homography (image pixels → world), else None: projections and checks then take exact
     shortcuts.
@@ -233,6 +233,8 @@ class Transform(Protocol):
     def to_world(self, points: np.ndarray) -> np.ndarray: ...
 
     def from_world(self, X: np.ndarray) -> np.ndarray: ...
+
+    def from_world_grid(self, X: np.ndarray, Y: np.ndarray, Z: np.ndarray) -> tuple[np.ndarray, np.ndarray]: ...
 
     @property
     def linear(self) -> np.ndarray | None: ...
@@ -260,6 +262,24 @@ class Homography:
         q = np.asarray(X, dtype=np.float64) @ np.linalg.inv(self.H).T
         with np.errstate(divide="ignore", invalid="ignore"):
             return q[:, :2] / q[:, 2:3]
+
+    def from_world_grid(self, X, Y, Z) -> tuple[np.ndarray, np.ndarray]:
+        return _linear_grid(np.linalg.inv(self.H), X, Y, Z)
+
+
+def _linear_grid(M: np.ndarray, X, Y, Z) -> tuple[np.ndarray, np.ndarray]:
+    """Pixels (two float32 arrays) of world directions given as grids X, Y, Z, through the
+    world → pixel matrix ``M`` (3, 3); −1 where a direction is behind (or at infinity)."""
+    m = M.astype(np.float32)
+    w = m[2, 0] * X + m[2, 1] * Y + m[2, 2] * Z
+    behind = ~(w > 0)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        inv = np.float32(1.0) / w
+        x = (m[0, 0] * X + m[0, 1] * Y + m[0, 2] * Z) * inv
+        y = (m[1, 0] * X + m[1, 1] * Y + m[1, 2] * Z) * inv
+    x[behind] = -1.0
+    y[behind] = -1.0
+    return x, y
 
 
 def transfer(transforms: Mapping[int, Transform], i: int, j: int, points: np.ndarray) -> np.ndarray:
@@ -296,7 +316,10 @@ class Alignment:
     rms : float
         RMS distance between matched inliers after joint refinement, in the images' own pixels.
     model : str
-        ``"homography"``.
+        ``"homography"`` or ``"rotation"`` (transforms are :class:`~stitcher.cameras.Camera`).
+    note : str
+        What the alignment says of itself (why this model; a bundle adjustment that did not
+        converge; how it was straightened).
     """
 
     reference: int
@@ -305,14 +328,29 @@ class Alignment:
     projection: str = "plane"
     rms: float = float("nan")
     model: str = "homography"
+    note: str = ""
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "transforms", FrozenMap({k: _as_transform(t) for k, t in self.transforms.items()}))
 
     @property
     def homographies(self) -> FrozenMap:
-        """Maps (3, 3) from each member's pixels to the reference image's pixels, where one exists."""
-        return FrozenMap({k: t.linear for k, t in self.transforms.items() if t.linear is not None})
+        """Maps (3, 3) from each member's pixels to the reference image's pixels, where one exists:
+        every member under the homography model; under the rotation model
+        ``K_ref R_ref R_kᵀ K_k⁻¹`` for cameras without distortion less than 90° from the
+        reference's axis."""
+        ref = self.transforms.get(self.reference)
+        if ref is None or ref.linear is None:
+            return FrozenMap()
+        to_ref = np.linalg.inv(ref.linear)
+        out = {}
+        for k, t in self.transforms.items():
+            if not hasattr(t, "R"):  # the homography model's maps go to the reference's plane already
+                out[k] = t.linear
+            elif t.linear is not None and float(np.asarray(t.R)[2] @ np.asarray(ref.R)[2]) > 0:
+                H = to_ref @ t.linear
+                out[k] = readonly(np.eye(3) if k == self.reference else H / H[2, 2])
+        return FrozenMap(out)
 
     def transfer(self, i: int, j: int, points: np.ndarray) -> np.ndarray:
         """Image ``i``'s pixels (N, 2) mapped into image ``j`` (see :func:`transfer`)."""
@@ -341,14 +379,16 @@ class Panorama:
     names : tuple of str
         Input names (file names, or ``array k``), by index.
     offset : (2,) ndarray
-        Reference-pixel coordinates (x, y) of the panorama's pixel (0, 0).
+        The projection's coordinates ``uv`` of the panorama's pixel (0, 0): on the plane
+        reference-image pixels (x, y); cylindrical (θ, h), spherical (θ, φ) in radians,
+        stereographic (u, v) (see :mod:`stitcher.projections`).
     scale : float
-        Panorama pixels per reference-image pixel (``StitchConfig.scale``): panorama pixel
-        (c, r) is reference point ``offset + (c, r) / scale``.
+        Panorama pixels per unit of ``uv``: panorama pixel (c, r) is ``offset + (c, r) / scale``
+        (on the plane ``StitchConfig.scale``; on the others that times the median focal length).
     native_scales : mapping int → float
         For each rendered image, the ``scale`` at which its pixels would keep their own size at
-        its centre (:func:`stitcher.warping.native_scale`): about 2 for an image with twice the
-        reference's resolution.
+        its centre, in the units of :attr:`scale` (:func:`stitcher.projections.native_scales`):
+        on the plane about 2 for an image with twice the reference's resolution.
     timings : mapping str → float
         Wall seconds per stage: ``read`` (until the last image had been read), ``features``
         (until the last detection ended; in sets of up to 13 images pairs are matched and
@@ -356,6 +396,11 @@ class Panorama:
         verification, which overlap), ``alignment``, ``blending``.
     features : tuple of Features
         The keypoints (full-resolution x, y) and descriptors of every image, by index.
+    projection : Projection
+        How the world lies on the panorama (:mod:`stitcher.projections`): panorama pixel (c, r)
+        is the projection's point ``uv = offset + (c, r) / scale``.
+    wrap : bool
+        The panorama is one full turn: its last column meets its first.
     """
 
     image: np.ndarray
@@ -370,11 +415,37 @@ class Panorama:
     features: tuple = ()
     scale: float = 1.0
     native_scales: Mapping = field(default_factory=dict)
+    projection: object = None
+    wrap: bool = False
 
     def __post_init__(self) -> None:
         _freeze(self, "image", "mask", "offset")
         for n in ("exclusions", "timings", "native_scales"):
             object.__setattr__(self, n, FrozenMap(getattr(self, n)))
+        if self.projection is None:
+            from .projections import PlaneProjection
+
+            object.__setattr__(self, "projection", PlaneProjection())
+
+    def project(self, index: int, points) -> np.ndarray:
+        """Image ``index``'s pixels (N, 2) → pixels (c, r) of :attr:`image` (N, 2), whatever the
+        projection; NaN where the panorama cannot show a point.  On a full turn columns wrap
+        into [0, width)."""
+        t = self.alignment.transforms[index]
+        uv = self.projection.image_points(t, np.asarray(points, dtype=np.float64).reshape(-1, 2))
+        px = (uv - self.offset) * self.scale
+        if self.wrap:
+            px[:, 0] = np.mod(px[:, 0], self.image.shape[1])
+        return px
+
+    def unproject(self, index: int, pixels) -> np.ndarray:
+        """Pixels (c, r) of :attr:`image` (N, 2) → image ``index``'s pixels (N, 2) showing the same
+        point of the world (NaN where it is behind that camera; points outside the image are
+        returned as they fall)."""
+        t = self.alignment.transforms[index]
+        uv = self.offset + np.asarray(pixels, dtype=np.float64).reshape(-1, 2) / self.scale
+        with np.errstate(all="ignore"):
+            return t.from_world(self.projection.inverse(uv))
 
     @property
     def excluded(self) -> FrozenMap:
@@ -382,11 +453,13 @@ class Panorama:
         return FrozenMap({k: e.message for k, e in self.exclusions.items()})
 
     def homography_to_panorama(self, index: int) -> np.ndarray | None:
-        """Map from image ``index`` pixels to pixels of :attr:`image`; None when excluded."""
-        H = self.alignment.homographies.get(index)
-        if H is None or index not in self.alignment.members:
+        """Map (3, 3) from image ``index`` pixels to pixels of :attr:`image` when the panorama is a
+        plane and the map a homography; None otherwise (excluded; another projection: see
+        :meth:`project`)."""
+        if index not in self.alignment.members:
             return None
-        return reference_to_raster(self.offset, self.scale) @ H
+        H = self.projection.homography(self.alignment.transforms[index])
+        return None if H is None else reference_to_raster(self.offset, self.scale) @ H
 
 
 def reference_to_raster(offset, scale: float = 1.0) -> np.ndarray:

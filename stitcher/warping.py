@@ -15,11 +15,11 @@ import cv2
 import numpy as np
 
 from .errors import CanvasTooLargeError
-from .projections import Projection, magnification, outline
+from .projections import PER_EDGE, Projection, magnification, outline, periodic_extent, turn_coverage
 from .types import Transform, reference_to_raster
 
-__all__ = ["Canvas", "plan_canvas", "image_box", "remap_tables", "remap_maps", "warp", "feather_weights",
-           "native_scale"]
+__all__ = ["Canvas", "plan_canvas", "image_box", "image_boxes", "remap_tables", "remap_maps", "warp",
+           "feather_weights"]
 
 #: cv2.remap handles at most 32767 pixels on a side; wider regions are remapped in pieces.
 _TILE_COLS = 8192
@@ -28,12 +28,14 @@ _TILE_COLS = 8192
 @dataclass(frozen=True)
 class Canvas:
     """Output raster: ``width`` × ``height`` pixels, pixel (0, 0) at projection point ``offset``,
-    ``scale`` pixels per unit of the projection's coordinates."""
+    ``scale`` pixels per unit of the projection's coordinates.  With ``wrap`` the canvas is
+    exactly one turn wide (``width = 2π · scale``) and its last column meets its first."""
 
     offset: tuple[float, float]
     width: int
     height: int
     scale: float = 1.0
+    wrap: bool = False
 
     @property
     def megapixels(self) -> float:
@@ -52,8 +54,13 @@ def plan_canvas(
     scale: float,
     projection: Projection,
 ) -> Canvas:
-    """Bounding box of every image's outline in the projection, sampled ``scale`` canvas pixels
-    per unit.
+    """The bounding box of every image's outline in the projection, sampled ``scale`` canvas
+    pixels per unit.
+
+    On a periodic projection (cylindrical, spherical) the box starts where the images leave the
+    largest gap around the turn; when they leave none (a full 360° turn) the canvas is exactly one
+    turn wide — the scale adjusted so that a whole number of columns makes the turn — and wraps,
+    its seam opposite the reference.
 
     Raises
     ------
@@ -61,12 +68,17 @@ def plan_canvas(
         When an image's outline leaves what the projection can show (a plane's horizon), or the
         canvas would exceed ``max_megapix`` — before allocating anything.
     """
+    if getattr(projection, "periodic", False):
+        return _plan_periodic(transforms, shapes, labels, max_megapix, scale, projection)
     lo = np.array([np.inf, np.inf])
     hi = -lo
     for k, t in transforms.items():
         pts = projection.image_points(t, outline(shapes[k]))
         if not np.isfinite(pts).all():
             raise CanvasTooLargeError(
+                f"{labels[k]} lies beyond the horizon of the {projection.name} projection: the images span too "
+                "wide a field of view for it; use --projection cylindrical or spherical, or stitch a narrower subset"
+                if projection.name != "plane" or getattr(projection, "to_plane", None) is not None else
                 f"{labels[k]} lies beyond the horizon of the reference image's plane: the images span "
                 "too wide a field of view for a flat (planar) panorama; stitch a narrower subset, or use "
                 "a rotating-camera projection (cylindrical/spherical) when available"
@@ -78,38 +90,92 @@ def plan_canvas(
     x0, y0 = np.floor(lo + 1e-3)
     x1, y1 = np.ceil(hi - 1e-3)
     width, height = int(x1 - x0) + 1, int(y1 - y0) + 1
-    mp = width * height / 1e6
-    if mp > max_megapix:
-        raise CanvasTooLargeError(
-            f"the panorama would be {width}x{height} pixels ({mp:.0f} MP), more than the limit of "
-            f"{max_megapix:g} MP: the images span too wide a view for a flat (planar) panorama, or the "
-            "alignment is wrong; stitch fewer images, or raise --max-canvas-megapix if you have the memory"
-            + (f" (or lower --scale, now {scale:g})" if scale > 1 else "")
-        )
+    _check_size(width, height, max_megapix, scale, projection)
     return Canvas((float(x0) / scale, float(y0) / scale), width, height, float(scale))
 
 
-def native_scale(H: np.ndarray, shape: tuple[int, int]) -> float:
-    """Canvas pixels per reference pixel at which image pixels keep their own size, at the
-    image's centre: ``1 / sqrt(local area magnification)`` of ``H`` (image → reference).
+def _check_size(width: int, height: int, max_megapix: float, scale: float, projection: Projection) -> None:
+    mp = width * height / 1e6
+    if mp > max_megapix:
+        what = ("the images span too wide a view for a flat (planar) panorama, or the alignment is wrong"
+                if projection.name == "plane" else f"the {projection.name} panorama is that large at this scale")
+        raise CanvasTooLargeError(
+            f"the panorama would be {width}x{height} pixels ({mp:.0f} MP), more than the limit of "
+            f"{max_megapix:g} MP: {what}; stitch fewer images, or raise --max-canvas-megapix if you have the memory"
+            + (f" (or lower --scale, now {scale:g})" if scale > 1 else "")
+        )
 
-    About 2 for an image with twice the reference's resolution, 1 for the reference itself,
-    below 1 for views that the reference plane stretches (off-axis).
-    """
-    h, w = shape
-    z, mag = magnification(H, np.array([[(w - 1) / 2.0, (h - 1) / 2.0]]))
-    return float(1.0 / np.sqrt(mag[0])) if z[0] > 0 and mag[0] > 0 else 0.0
+
+def _plan_periodic(transforms, shapes, labels, max_megapix, scale, projection) -> Canvas:
+    ext = {k: periodic_extent(projection, t, shapes[k]) for k, t in transforms.items()}
+    for k, e in ext.items():
+        if not np.all(np.isfinite(e[:4])):
+            raise CanvasTooLargeError(f"{labels[k]} reaches too near the vertical for the {projection.name} projection "
+                                      "(it cannot show straight up or down); use --projection spherical")
+    turn = 2 * np.pi
+    start, gap, full = turn_coverage(list(ext.values()))
+    full = full or gap * scale < 1.0  # no gap worth a column: the images go all the way round
+    v_lo = min(e[2] for e in ext.values())
+    v_hi = max(e[3] for e in ext.values())
+    if full:
+        width = max(8, int(round(turn * scale)))
+        scale = width / turn  # a whole number of columns makes the turn
+        ref_u = 0.0  # the straightened world looks ahead (u = 0) where the reference does
+        u0 = ref_u - np.pi
+    else:
+        u0 = start
+        x1 = np.ceil((turn - gap) * scale - 1e-3)
+        width = int(x1) + 1
+    y0 = np.floor(v_lo * scale + 1e-3)
+    y1 = np.ceil(v_hi * scale - 1e-3)
+    height = int(y1 - y0) + 1
+    _check_size(width, height, max_megapix, scale, projection)
+    # u0 is a multiple-free angle: keep it in (-π, π] so the report reads naturally
+    u0 = (u0 + np.pi) % turn - np.pi
+    return Canvas((float(u0), float(y0) / scale), width, height, float(scale), bool(full))
+
+
+def image_boxes(transform: Transform, shape: tuple[int, int], projection: Projection,
+                canvas: Canvas) -> list[tuple[int, int, int, int]]:
+    """Pixel boxes ``(c0, r0, c1, r1)`` (exclusive ends) of the warped image on the canvas: one,
+    or two for an image across the seam of a canvas that wraps; none when it misses the canvas."""
+    if getattr(projection, "periodic", False):
+        u_lo, u_hi, v_lo, v_hi, full = periodic_extent(projection, transform, shape)
+        s = canvas.scale
+        r0 = max(int(np.floor((v_lo - canvas.offset[1]) * s)), 0)
+        r1 = min(int(np.ceil((v_hi - canvas.offset[1]) * s)) + 1, canvas.height)
+        if r0 >= r1:
+            return []
+        turn = 2 * np.pi
+        if full and canvas.wrap:
+            return [(0, r0, canvas.width, r1)]
+        # bring the interval's start to the canvas's turn
+        shift = np.floor((u_lo - canvas.offset[0]) / turn + 1e-9) * turn if canvas.wrap else \
+            np.round((u_lo + u_hi) / 2 / turn - (canvas.offset[0] + canvas.width / s / 2) / turn) * turn
+        c0 = int(np.floor((u_lo - shift - canvas.offset[0]) * s))
+        c1 = int(np.ceil((u_hi - shift - canvas.offset[0]) * s)) + 1
+        if not canvas.wrap:
+            c0, c1 = max(c0, 0), min(c1, canvas.width)
+            return [(c0, r0, c1, r1)] if c0 < c1 else []
+        c0 = max(c0, 0)
+        if c1 - c0 >= canvas.width:
+            return [(0, r0, canvas.width, r1)]
+        if c1 <= canvas.width:
+            return [(c0, r0, c1, r1)]
+        return [(c0, r0, canvas.width, r1), (0, r0, c1 - canvas.width, r1)]
+    box = image_box(transform, shape, projection, canvas)
+    return [] if box is None else [box]
 
 
 def image_box(transform: Transform, shape: tuple[int, int], projection: Projection,
               canvas: Canvas) -> tuple[int, int, int, int] | None:
-    """Pixel box ``(c0, r0, c1, r1)`` (exclusive ends) of the warped image on the canvas, or None
-    when it misses the canvas."""
+    """Pixel box ``(c0, r0, c1, r1)`` (exclusive ends) of the warped image on a canvas of a
+    non-periodic projection, or None when it misses the canvas."""
     H = projection.homography(transform)
     if H is not None:
         pts = _apply(canvas.to_canvas() @ H, outline(shape))
     else:
-        uv = projection.image_points(transform, outline(shape))
+        uv = projection.image_points(transform, outline(shape, PER_EDGE))
         pts = (uv - np.asarray(canvas.offset)) * canvas.scale
     c0, r0 = np.floor(pts.min(0)).astype(int)
     c1, r1 = np.ceil(pts.max(0)).astype(int) + 1
@@ -160,12 +226,15 @@ def remap_tables(transform: Transform, projection: Projection, canvas: Canvas,
     H = projection.homography(transform)
     if H is not None:
         return remap_maps(canvas.to_canvas() @ H, c0, r0, c1, r1)
-    cs, rs = np.meshgrid(np.arange(c0, c1), np.arange(r0, r1))
-    uv = np.c_[cs.ravel(), rs.ravel()] / canvas.scale + np.asarray(canvas.offset)
+    us = canvas.offset[0] + np.arange(c0, c1) / canvas.scale
+    vs = canvas.offset[1] + np.arange(r0, r1) / canvas.scale
     with np.errstate(all="ignore"):
-        p = transform.from_world(projection.inverse(uv))
-    p = np.where(np.isfinite(p), p, -1.0).astype(np.float32)
-    return p[:, 0].reshape(cs.shape), p[:, 1].reshape(cs.shape)
+        mx, my = transform.from_world_grid(*projection.grid(us, vs))
+        bad = ~(np.isfinite(mx) & np.isfinite(my))
+    if bad.any():
+        mx[bad] = -1.0
+        my[bad] = -1.0
+    return mx, my
 
 
 def feather_weights(mx: np.ndarray, my: np.ndarray, shape: tuple[int, int]) -> np.ndarray:

@@ -8,6 +8,7 @@ import numpy as np
 from datasets_synth.metrics import apply
 from stitcher.graph import choose_reference, components
 from stitcher.projections import PlaneProjection
+from stitcher.registration import HomographyModel
 from stitcher.types import Features, PairGeometry
 
 def _edge(i, j, n, verified=True):
@@ -85,12 +86,12 @@ def test_inconsistent_pair_names_the_pair_that_contradicts_the_loop():
 
     rng = np.random.default_rng(8)
     al, edges, feats, shapes = _loop_scene(rng)
-    bad = inconsistent_pair(al, edges, feats, shapes, PlaneProjection())
+    bad = inconsistent_pair(al, edges, feats, shapes, HomographyModel(PlaneProjection()))
     assert bad is not None and (bad[0].i, bad[0].j) == (0, 2)
     assert "300 px (median)" in bad[1] and "inconsistent with the panorama" in bad[1]
     # consistent data: nothing to name
     al, edges, feats, shapes = _loop_scene(rng, bad_offset=0.0)
-    assert inconsistent_pair(al, edges, feats, shapes, PlaneProjection()) is None
+    assert inconsistent_pair(al, edges, feats, shapes, HomographyModel(PlaneProjection())) is None
 
 
 def test_inconsistent_pair_never_names_a_bridge():
@@ -104,7 +105,7 @@ def test_inconsistent_pair_never_names_a_bridge():
     H = dict(al.homographies)
     H[4] = H[4] @ _shift_h(200.0, 0.0)
     from dataclasses import replace
-    assert inconsistent_pair(replace(al, transforms=H), edges, feats, shapes, PlaneProjection()) is None
+    assert inconsistent_pair(replace(al, transforms=H), edges, feats, shapes, HomographyModel(PlaneProjection())) is None
     assert e34.j == 4
 
 
@@ -135,8 +136,8 @@ def test_a_chance_pair_inside_the_spanning_tree_is_the_one_taken_out():
     link(0, 2, 200, 100.0)   # chance: image 0 claimed 100 px left of image 2's content
     feats = {k: Features(k, np.array(p), np.zeros((len(p), 128), np.float32)) for k, p in enumerate(kps)}
     shapes = {k: shape for k in range(4)}
-    out = tree_contradictions((0, 1, 2, 3), pairs, feats, shapes, PlaneProjection())
+    out = tree_contradictions((0, 1, 2, 3), pairs, feats, shapes, HomographyModel(PlaneProjection()))
     assert [(p.i, p.j) for p, _ in out] == [(0, 2)], out
     assert "breaks a loop of 3 pairs" in out[0][1] and "weakest overlap support (16%" in out[0][1], out[0][1]
     # without the chance pair nothing is taken out
-    assert tree_contradictions((0, 1, 2, 3), pairs[:3], feats, shapes, PlaneProjection()) == []
+    assert tree_contradictions((0, 1, 2, 3), pairs[:3], feats, shapes, HomographyModel(PlaneProjection())) == []

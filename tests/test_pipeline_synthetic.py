@@ -134,7 +134,9 @@ def test_nothing_fits_on_the_plane_is_a_clean_error(rotating_set):
 
     d, _ = rotating_set
     with pytest.raises(CanvasTooLargeError, match="too far from the reference"):
-        stitch(sorted(d.glob("*.png")), StitchConfig(max_stretch=1.0))
+        stitch(sorted(d.glob("*.png")), StitchConfig(max_stretch=1.0, model="homography"))
+    with pytest.raises(CanvasTooLargeError, match="too far from the reference.*--projection cylindrical or spherical"):
+        stitch(sorted(d.glob("*.png")), StitchConfig(max_stretch=1.0, projection="plane"))
 
 
 def test_thread_settings_are_restored(rotating_set):
@@ -174,24 +176,30 @@ def test_16_bit_colour_input_registers_and_stays_16_bit(rotating_set):
 
 
 def _chance_pair_set(rotating_set):
-    """The 4-view set with every other view grey: two views 54° apart (2° of overlap) then find a
-    50-of-65 consensus on repeated texture.  Returns the arrays, their names and that pair's names."""
+    """The 4-view set with one poster seen twice: the same 180 px patch of texture pasted into the
+    two views 54° apart (2° of overlap), which then share a consensus on that patch alone.
+    Returns the arrays, their names and that pair's names."""
+    from datasets_synth.render import world_texture
     from stitcher.io import read_image
 
     d, truth = rotating_set
     files = [f for f in sorted(d.glob("*.png"))]
     names = [f.name for f in files]
-    px = [read_image(f).pixels for f in files]
-    arrays = [p if k % 2 else p.mean(axis=2).astype(np.uint8) for k, p in enumerate(px)]
+    arrays = [read_image(f).pixels.copy() for f in files]
     yaw = {n: v["yaw_deg"] for n, v in truth["images"].items()}
-    far = {frozenset((a, b)) for a in yaw for b in yaw if abs(yaw[a] - yaw[b]) > 50}
+    far = [(a, b) for a in yaw for b in yaw if yaw[b] - yaw[a] > 50]
     assert len(far) == 1
-    return arrays, names, far.pop()
+    poster = world_texture(180, 180, seed=99)
+    a, b = (names.index(n) for n in far[0])
+    arrays[a][60:240, 40:220] = poster
+    arrays[b][200:380, 400:580] = poster
+    return arrays, names, frozenset(far[0])
 
 
 def test_a_chance_pair_is_rejected_for_its_overlap_support(rotating_set):
-    """By default the chance pair fails pair verification itself: 50 inliers are 6 % of the
-    features in the overlap its map implies (a repeated pattern, not the scene)."""
+    """By default the chance pair fails pair verification itself: its inliers, all on the poster,
+    are a small share of the features in the overlap its map implies (a repeated pattern, not the
+    scene)."""
     from stitcher.types import Reason
 
     arrays, names, chance = _chance_pair_set(rotating_set)
@@ -206,7 +214,7 @@ def test_a_chance_pair_is_rejected_for_its_overlap_support(rotating_set):
 @pytest.mark.parametrize("check", ["chain", "refined maps"])
 def test_a_chance_pair_contradicting_the_loops_is_rejected(rotating_set, monkeypatch, check):
     """With the overlap-support test off, the chance pair passes verification; the loops of the
-    match graph expose it.  The spanning tree's chain contradicts it by about two image diagonals
+    match graph expose it.  The spanning tree's chain contradicts it by about 330 px (0.4 of a diagonal)
     (code breaks_loop); without that check, the maps refined over all pairs put its inliers far
     from their partners (code inconsistent).  Either way that pair, and only it, is reported and
     the panorama is aligned without it."""
@@ -312,9 +320,47 @@ def test_a_blank_image_is_named_as_featureless(rotating_set):
         stitch([a, blank])
 
 
+def _sample(pano, k, pts):
+    """The panorama's pixels where image k's points ``pts`` went, by ``pano.project``."""
+    import cv2
+
+    q = pano.project(k, pts).astype(np.float32)
+    return cv2.remap(np.ascontiguousarray(pano.image), q[:, :1], q[:, 1:], cv2.INTER_LINEAR).reshape(len(pts), -1)
+
+
+def _grid_points(shape, margin=20, n=(12, 9)):
+    h, w = shape[:2]
+    xs, ys = np.meshgrid(np.linspace(margin, w - 1 - margin, n[0]), np.linspace(margin, h - 1 - margin, n[1]))
+    return np.c_[xs.ravel(), ys.ravel()]
+
+
+@pytest.mark.parametrize("projection", ["plane", "cylindrical", "spherical", "stereographic"])
+def test_project_agrees_with_the_rendered_pixels(rotating_set, projection):
+    """For every projection, ``pano.project`` sends an image's pixels where the panorama shows
+    them: the panorama sampled there equals the image (up to interpolation, blending with
+    neighbours and exposure), and sampled one image width off it does not."""
+    import imageio.v3 as iio
+
+    d, truth = rotating_set
+    files = [f for f in sorted(d.glob("*.png")) if f.name != truth.get("distractor")]
+    arrays = [iio.imread(f) for f in files]
+    pano = stitch(arrays, StitchConfig(projection=projection))
+    assert pano.projection.name == projection and report(pano)["projection"] == projection
+    for k in pano.alignment.members:
+        pts = _grid_points(arrays[k].shape)
+        src = arrays[k][pts[:, 1].astype(int), pts[:, 0].astype(int)].astype(float)
+        got = _sample(pano, k, pts).astype(float)
+        back = pano.unproject(k, pano.project(k, pts))
+        assert np.abs(back - pts).max() < 1e-6, "unproject inverts project"
+        # gains differ by up to 15 % between views, so compare after removing the mean level
+        err = np.abs((got - got.mean()) - (src - src.mean())).mean()
+        wrong = np.abs(np.roll(got, 1, axis=0) - src).mean()
+        assert err < 12 and wrong > 2 * err, (k, err, wrong)
+
+
 def test_scale_renders_the_same_panorama_with_more_pixels(rotating_set):
-    """--scale 2: twice the pixels each way, and homography_to_panorama still says where each
-    image went (the two renderings agree where the maps say they should)."""
+    """--scale 2: twice the pixels each way, and ``project`` still says where each image went
+    (the two renderings agree where it says they should)."""
     import cv2
     import imageio.v3 as iio
 
@@ -323,20 +369,14 @@ def test_scale_renders_the_same_panorama_with_more_pixels(rotating_set):
     arrays = [iio.imread(f) for f in files]
     one = stitch(arrays)
     two = stitch(arrays, StitchConfig(scale=2.0))
-    assert two.scale == 2.0 and report(two)["scale"] == 2.0
-    # an extent of E reference pixels spans about E·scale + 1 canvas pixels, each end rounded out
+    assert two.scale == pytest.approx(2 * one.scale) and report(two)["scale"] == pytest.approx(2 * one.scale)
+    # an extent of E units spans about E·scale + 1 canvas pixels, each end rounded out
     for a, b in zip(one.image.shape[:2], two.image.shape[:2]):
         assert abs(b - (2 * (a - 1) + 1)) <= 2, (one.image.shape, two.image.shape)
     k = one.alignment.reference
-    h, w = arrays[k].shape[:2]
-    xs, ys = np.meshgrid(np.linspace(20, w - 21, 12), np.linspace(20, h - 21, 9))
-    p = np.c_[xs.ravel(), ys.ravel()]
-
-    def sample(pano):
-        q = apply_homography(pano.homography_to_panorama(k), p).astype(np.float32)
-        return cv2.remap(pano.image, q[:, :1], q[:, 1:], cv2.INTER_LINEAR).astype(float)
-
-    assert np.abs(sample(one) - sample(two)).mean() < 3.0, "the maps and the scaled rendering disagree"
+    p = _grid_points(arrays[k].shape)
+    assert np.abs(_sample(one, k, p).astype(float) - _sample(two, k, p)).mean() < 3.0, \
+        "the maps and the scaled rendering disagree"
     # an image with twice the pixels (the same view) keeps its own size at about twice the scale
     j = next(m for m in one.alignment.members if m != k)
     big = list(arrays)
@@ -344,7 +384,7 @@ def test_scale_renders_the_same_panorama_with_more_pixels(rotating_set):
     mixed = stitch(big)
     assert mixed.alignment.reference == k
     assert mixed.native_scales[j] == pytest.approx(2 * one.native_scales[j], rel=0.02)
-    assert mixed.native_scales[k] == pytest.approx(1.0)
+    assert mixed.native_scales[k] == pytest.approx(one.native_scales[k], rel=0.02)
 
 
 def test_a_long_planar_strip_keeps_its_length(tmp_path):

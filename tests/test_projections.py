@@ -41,3 +41,14 @@ def test_the_plane_holds_views_up_to_its_stretch_limit():
     kept, dropped = PlaneProjection(max_stretch=st[1] * 1.01).fit(t, shapes)
     assert sorted(kept) == [0, 1] and dropped[2] == pytest.approx(st[2])
     assert PlaneProjection(max_stretch=30).hold(t, shapes) == (3, pytest.approx(st[2]))
+
+
+def test_native_scales_on_the_plane():
+    from stitcher.projections import native_scales
+    from stitcher.types import Alignment
+
+    shapes = {0: (100, 200), 1: (200, 400)}
+    # image 1 has twice the reference's resolution: it maps to the plane at half size
+    al = Alignment(0, (0, 1), {0: np.eye(3), 1: np.diag([0.5, 0.5, 1.0])})
+    s = native_scales(al, PlaneProjection(), shapes)
+    assert s[0] == pytest.approx(1.0) and s[1] == pytest.approx(2.0)

@@ -10,7 +10,7 @@ from datasets_synth.metrics import apply
 from stitcher.errors import CanvasTooLargeError
 from stitcher.projections import PlaneProjection, outline
 from stitcher.types import Homography
-from stitcher.warping import Canvas, image_box, native_scale, plan_canvas, remap_tables, warp
+from stitcher.warping import Canvas, image_box, plan_canvas, remap_tables, warp
 
 
 class _PointByPoint:
@@ -26,6 +26,10 @@ class _PointByPoint:
 
     def from_world(self, X):
         return self.h.from_world(X)
+
+    def from_world_grid(self, X, Y, Z):
+        p = self.from_world(np.c_[np.ravel(X), np.ravel(Y), np.ravel(Z)]).astype(np.float32)
+        return p[:, 0].reshape(np.shape(X)), p[:, 1].reshape(np.shape(X))
 
 
 def _similarity(s, angle_deg, tx, ty):
@@ -120,10 +124,3 @@ def test_wide_regions_are_remapped_in_pieces(monkeypatch):
     monkeypatch.setattr(warping, "_TILE_COLS", 17)
     pieces = warp(img, None, t, PlaneProjection(), canvas, box)
     assert np.array_equal(whole[0], pieces[0]) and np.array_equal(whole[1], pieces[1])
-
-
-def test_native_scale():
-    assert native_scale(np.eye(3), (100, 200)) == pytest.approx(1.0)
-    # an image with twice the reference's resolution maps to it at half size
-    assert native_scale(np.diag([0.5, 0.5, 1.0]), (200, 400)) == pytest.approx(2.0)
-    assert native_scale(np.diag([1.0, 1.0, -1.0]), (10, 10)) == 0.0, "behind the plane"
