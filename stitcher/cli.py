@@ -49,10 +49,31 @@ def _add_stitch(sub) -> None:
     s.add_argument("--scale", type=float, default=d.scale,
                    help="panorama pixels per pixel of the reference image (default 1; e.g. 2 keeps the detail of "
                         "images with twice its resolution; below 1: a quick preview)")
+    s.add_argument("--model", choices=["auto", "rotation", "homography"], default=d.model,
+                   help="how the photos relate: a camera turning about its centre (rotation), or flat scenes shot from "
+                        "different places (homography); default: chosen per panorama from the evidence")
+    s.add_argument("--projection", choices=["auto", "plane", "cylindrical", "spherical", "stereographic"],
+                   default=d.projection, help="the panorama's projection (default: from the field of view)")
+    s.add_argument("--lens", type=_lens, default=None, metavar="K1,K2[,K3]",
+                   help="known radial lens distortion of focal-normalised points, x_d = x (1 + k1 r² + k2 r⁴ + k3 r⁶)")
+    s.add_argument("--estimate-distortion", action="store_true", help="estimate k1 in the bundle adjustment")
+    s.add_argument("--largest-only", action="store_true",
+                   help="write only the largest panorama (by default every set of overlapping images found is written: "
+                        "OUT, OUT_2, OUT_3, ...)")
     s.add_argument("--alpha", action="store_true", help="transparent background (PNG/TIFF)")
     s.add_argument("--seed", type=int, default=d.seed, help="seed of every random choice")
     s.add_argument("-q", "--quiet", action="store_true", help="no progress bar")
     s.set_defaults(func=_cmd_stitch)
+
+
+def _lens(text: str) -> tuple[float, ...]:
+    try:
+        k = tuple(float(v) for v in text.split(","))
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"--lens {text!r}: give 2 or 3 numbers separated by commas, e.g. -0.1,0.02")
+    if len(k) not in (2, 3):
+        raise argparse.ArgumentTypeError(f"--lens {text!r}: give 2 or 3 numbers (k1,k2[,k3])")
+    return k
 
 
 def _write_json_atomic(path: Path, data: dict, protect: list[Path]) -> None:
@@ -72,11 +93,12 @@ def _write_json_atomic(path: Path, data: dict, protect: list[Path]) -> None:
 def _cmd_stitch(args) -> int:
     from .config import StitchConfig
     from .io import IMAGE_SUFFIXES, list_images, write_image
-    from .pipeline import report, stitch
+    from .pipeline import compose, report, stitch
 
     cfg = StitchConfig(detector=args.detector, work_megapix=args.work_megapix, max_features=args.max_features,
                        min_inliers=args.min_inliers, min_overlap_support=args.min_overlap_support,
-                       max_canvas_megapix=args.max_canvas_megapix, scale=args.scale,
+                       max_canvas_megapix=args.max_canvas_megapix, scale=args.scale, model=args.model,
+                       projection=args.projection, lens=args.lens, estimate_distortion=args.estimate_distortion,
                        alpha=args.alpha, seed=args.seed)
     files = []
     for f in map(Path, args.files):  # a folder stands for the images in it
@@ -123,43 +145,61 @@ def _cmd_stitch(args) -> int:
         if state["bar"] is not None:
             state["bar"].close()
     write_image(out, pano.image, protect=tuple(protect))
+    outputs = [str(out)]
+    others = []
+    for n, alignment in enumerate(pano.panoramas[1:], 2):
+        if args.largest_only or len(alignment.members) < 2:
+            outputs.append(None)
+            continue
+        extra = out.with_name(f"{out.stem}_{n}{out.suffix}")
+        other = compose(files, alignment, cfg)
+        write_image(extra, other.image, protect=tuple(protect))
+        outputs.append(str(extra))
+        others.append((extra, other))
     if args.report:
-        _write_json_atomic(Path(args.report), report(pano, str(out), files), protect + [out])
+        _write_json_atomic(Path(args.report), report(pano, str(out), files, outputs), protect + [out])
     if args.debug_dir:
         from .debug import write_debug
 
         write_debug(args.debug_dir, pano, [read for read in _pixels(files)], list(pano.features))
-    n_in = len(pano.alignment.members)
-    h, w = pano.image.shape[:2]
-    print(f"stitched {n_in} of {len(files)} images into {out} ({w}x{h})" + _left_out(pano.exclusions, pano.names)
-          + _finer(pano))
+    print(_summary(pano, out, len(files)) + _left_out(pano.exclusions, pano.names, bool(others))
+          + _finer(pano, args.scale))
+    for extra, other in others:
+        print("also " + _summary(other, extra, len(files)))
     return 0
 
 
-def _finer(pano) -> str:
-    """A hint when some image has clearly finer pixels than the panorama (mixed resolutions)."""
+def _summary(pano, out: Path, n_files: int) -> str:
+    h, w = pano.image.shape[:2]
+    kind = pano.projection.name + (", a full turn" if pano.wrap else "")
+    return f"stitched {len(pano.alignment.members)} of {n_files} images into {out} ({w}x{h}, {kind})"
+
+
+def _finer(pano, scale: float) -> str:
+    """A hint when some image has clearly finer pixels than the panorama (mixed resolutions);
+    ``scale`` is the --scale the panorama was made with."""
     if not pano.native_scales:
         return ""
     k, s = max(pano.native_scales.items(), key=lambda kv: kv[1])
     if s < 1.25 * pano.scale:
         return ""
     return (f"; note: {pano.names[k]} has {s / pano.scale:.1f}x finer pixels than the panorama "
-            f"(--scale {s:.1f} keeps its detail)")
+            f"(--scale {scale * s / pano.scale:.1f} keeps its detail)")
 
 
-def _left_out(exclusions, names) -> str:
+def _left_out(exclusions, names, others_written: bool = False) -> str:
     """Summary of the images left out: each reason in full, except that the many images a flat
-    panorama cannot hold are listed by name once (their full reasons are in the report)."""
+    panorama cannot hold are listed by name once (their full reasons are in the report), and that
+    images of the other panoramas are not named when those are written too."""
     from .types import Reason
 
-    if not exclusions:
-        return ""
     wide = sorted(k for k, ex in exclusions.items() if ex.code is Reason.TOO_WIDE)
-    parts = [ex.message for k, ex in sorted(exclusions.items()) if k not in wide]
+    parts = [ex.message for k, ex in sorted(exclusions.items())
+             if k not in wide and not (others_written and ex.code is Reason.SEPARATE)]
     if wide:
         parts.append(f"{len(wide)} too far from the reference for a flat panorama "
                      f"({', '.join(names[k] for k in wide)}); a rotating-camera projection is needed to include them")
-    return "; left out: " + "; ".join(parts)
+    return "; left out: " + "; ".join(parts) if parts else ""
 
 
 def _pixels(files):

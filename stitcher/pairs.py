@@ -17,14 +17,19 @@ from .types import Features, Matches, PairGeometry, Reason
 __all__ = ["pair_geometry", "overlap_features", "overlap_support"]
 
 
-def _sane(H: np.ndarray, shape_i: tuple[int, int]) -> str:
-    """Empty when ``H`` is a plausible image-to-image map over image i, else why not.
+def _sane(H: np.ndarray, points_i: np.ndarray) -> str:
+    """Empty when ``H`` is a plausible image-to-image map over the overlap, else why not.
 
     A correct map between two photos of one scene keeps orientation (no mirror image) and does not
-    change local area by more than a factor 20 anywhere over the image.
+    change local area by more than a factor 20 anywhere in the overlap, judged at the pair's
+    inliers in image i (``points_i`` (N, 2)) and the corners of their bounding box.  Only the
+    overlap: a map between wide-angle views 45° apart changes area far more than that at the far
+    edge of image i, which image j never sees (8 views of a 77° lens: no pair was verified when
+    the whole of image i was judged).
     """
-    h, w = shape_i
-    g = np.array([[x, y] for x in (0, w / 2, w - 1) for y in (0, h / 2, h - 1)], float)
+    lo, hi = points_i.min(0), points_i.max(0)
+    corners = np.array([[lo[0], lo[1]], [hi[0], lo[1]], [lo[0], hi[1]], [hi[0], hi[1]]])
+    g = np.concatenate([points_i, corners])
     wv = H[2, 0] * g[:, 0] + H[2, 1] * g[:, 1] + H[2, 2]
     if np.any(wv <= 0):
         return "the homography folds the image over the horizon"
@@ -133,7 +138,7 @@ def pair_geometry(
             "probably share a repeated pattern, not the scene",
             Reason.REPEATED_PATTERN,
         )
-    why = _sane(H, shape_i)
+    why = _sane(H, fi.keypoints[pairs[:, 0]])
     if why:
         return PairGeometry(i, j, H, pairs, n_put, tuple(rounds), False, why, Reason.IMPLAUSIBLE)
     return PairGeometry(i, j, H, pairs, n_put, tuple(rounds), True)

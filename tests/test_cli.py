@@ -230,3 +230,54 @@ def test_too_few_inputs_say_why(tmp_path, capsys):
     (tmp_path / "empty").mkdir()
     _assert_failed_cleanly(main(["stitch", str(tmp_path / "empty"), "-o", str(out), "-q"]), capsys, out,
                            "holds 0 image(s)", "need at least 2")
+
+
+def test_a_folder_with_two_panoramas_writes_both(tmp_path, capsys):
+    """Two unrelated sets in one folder: the larger goes to OUT, the other to OUT_2; the report
+    lists both with their members and files; --largest-only writes one."""
+    import shutil
+
+    folder = tmp_path / "photos"
+    folder.mkdir()
+    a, b = tmp_path / "a", tmp_path / "b"
+    render_rotating(a, RotatingSpec(views=4, step_deg=15, seed=21))
+    render_rotating(b, RotatingSpec(views=3, step_deg=15, seed=22))
+    for d, tag in ((a, "a"), (b, "b")):
+        for f in d.glob("*.png"):
+            shutil.copy(f, folder / f"{tag}_{f.name}")
+    out, rep = tmp_path / "pano.jpg", tmp_path / "r.json"
+    assert main(["stitch", str(folder), "-o", str(out), "--report", str(rep), "-q"]) == 0
+    said = capsys.readouterr().out
+    second = tmp_path / "pano_2.jpg"
+    assert out.is_file() and second.is_file()
+    assert "stitched 4 of 7 images" in said and f"also stitched 3 of 7 images into {second}" in said, said
+    r = json.loads(rep.read_text())
+    names = [Path(i["path"]).name for i in r["images"]]
+    assert [len(p["members"]) for p in r["panoramas"]] == [4, 3]
+    assert [p["output"] for p in r["panoramas"]] == [str(out), str(second)]
+    assert {names[m][0] for m in r["panoramas"][1]["members"]} == {"b"}
+    assert all(i["panorama"] == (0 if n.startswith("a") else 1) for n, i in zip(names, r["images"]))
+    only = tmp_path / "only.jpg"
+    assert main(["stitch", str(folder), "-o", str(only), "-q", "--largest-only"]) == 0
+    assert only.is_file() and not (tmp_path / "only_2.jpg").exists()
+    assert "forms a separate panorama" in capsys.readouterr().out
+
+
+def test_model_projection_and_lens_flags(views, tmp_path, capsys):
+    d, _ = views
+    files = sorted(str(p) for p in d.glob("*.png"))
+    out, rep = tmp_path / "o.png", tmp_path / "r.json"
+    assert main(["stitch", *files, "-o", str(out), "--report", str(rep), "-q", "--projection", "cylindrical",
+                 "--lens", "0.01,0"]) == 0
+    r = json.loads(rep.read_text())
+    assert r["projection"] == "cylindrical" and r["model"] == "rotation"
+    assert all(i["camera"]["distortion"] == [0.01, 0.0, 0.0] for i in r["images"])
+    assert "(" in capsys.readouterr().out
+    assert main(["stitch", *files, "-o", str(out), "--report", str(rep), "-q", "--model", "homography"]) == 0
+    r = json.loads(rep.read_text())
+    assert r["model"] == "homography" and r["projection"] == "plane" and all(i["camera"] is None for i in r["images"])
+    _assert_failed_cleanly(main(["stitch", *files, "-o", str(tmp_path / "x.png"), "-q", "--model", "homography",
+                                 "--projection", "spherical"]), capsys, tmp_path / "x.png", "needs the rotating-camera model")
+    with pytest.raises(SystemExit) as e:
+        main(["stitch", *files, "-o", str(out), "--lens", "abc"])
+    assert e.value.code == 2
