@@ -245,9 +245,10 @@ def _pair_homography_error(e: PairGeometry, features: Mapping[int, Features]) ->
     return float(np.median(np.linalg.norm(apply_homography(np.asarray(e.H), pa) - pb, axis=1)))
 
 
-#: The focal lengths that a group's pair homographies imply disagree "wildly" beyond this spread
-#: (interquartile range over the median; the real rotating sets stay at or below 0.07, scans of a
-#: map reach 0.79), given at least this many estimates.
+#: The focal lengths that a group's pair homographies imply for one image disagree "wildly" beyond
+#: this spread (interquartile range of the estimates over each image's median; the real rotating
+#: sets: 0.01-0.10, ledge (3 hand-held views) 0.27; budapest, scans of a map, 0.37), given at
+#: least this many estimates.
 FOCAL_SPREAD = 0.3
 FOCAL_ESTIMATES = 3
 
@@ -273,17 +274,18 @@ def choose_model(alignment: Alignment, pairs: list[PairGeometry], features: Mapp
     edges = verified_among(pairs, alignment.members)
     if not edges:
         return False, "no verified pairs"
-    est = []
+    per_image: dict[int, list[float]] = {}
     for e in edges:
-        fi, fj = focals_from_homography(np.asarray(e.H), shapes[e.i], shapes[e.j])
-        got = [f for f in (fi, fj) if np.isfinite(f) and f > 0]
-        if got:
-            est.append(float(np.sqrt(np.prod(got))))
-    if len(est) >= FOCAL_ESTIMATES:
-        q1, q2, q3 = np.quantile(est, [0.25, 0.5, 0.75])
-        if (q3 - q1) / q2 > FOCAL_SPREAD:
-            return False, (f"the focal lengths the pairs imply disagree ({q1:.0f} to {q3:.0f} px for the middle half): "
-                           "not one camera turning about its centre")
+        for k, f in zip((e.i, e.j), focals_from_homography(np.asarray(e.H), shapes[e.i], shapes[e.j])):
+            if np.isfinite(f) and f > 0:
+                per_image.setdefault(k, []).append(float(f))
+    # each image's estimates relative to its own median (images may differ in zoom or resolution)
+    rel = [f / np.median(v) for v in per_image.values() if len(v) >= 2 for f in v]
+    if len(rel) >= FOCAL_ESTIMATES:
+        q1, q3 = np.quantile(rel, [0.25, 0.75])
+        if q3 - q1 > FOCAL_SPREAD:
+            return False, (f"the focal lengths the pairs imply for one image disagree (the middle half spans "
+                           f"{100 * (q3 - q1):.0f}% of its median): not one camera turning about its centre")
     rot = float(np.median([median_transfer_error(e, alignment.transforms, features) * _work_scale(e, features)
                            for e in edges]))
     hom = float(np.median([_pair_homography_error(e, features) * _work_scale(e, features) for e in edges]))
