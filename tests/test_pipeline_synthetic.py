@@ -382,7 +382,7 @@ def test_scale_renders_the_same_panorama_with_more_pixels(rotating_set):
     big = list(arrays)
     big[j] = cv2.resize(arrays[j], None, fx=2, fy=2, interpolation=cv2.INTER_CUBIC)
     mixed = stitch(big)
-    assert mixed.alignment.reference == k
+    assert mixed.projection.name == one.projection.name
     assert mixed.native_scales[j] == pytest.approx(2 * one.native_scales[j], rel=0.02)
     assert mixed.native_scales[k] == pytest.approx(one.native_scales[k], rel=0.02)
 
