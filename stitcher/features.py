@@ -12,9 +12,20 @@ from .types import Features
 
 __all__ = ["DETECTORS", "detect", "to_gray8", "work_scale_for"]
 
-#: Detector name → (factory, binary descriptors?)
+#: SIFT's default contrast threshold, and the lower ones tried, in turn, on an image where it finds
+#: few features (low-contrast sea and sky: diamondhead-04 has 17 at the default, 868 at 0.01).
+SIFT_CONTRAST = (0.04, 0.01, 0.004)
+
+
+def _sift(n: int, contrast: float = SIFT_CONTRAST[0]):
+    # precise upscaling: OpenCV's default doubling of the image puts every keypoint 0.25 pixels
+    # (of the detection resolution) off, right and down
+    return cv2.SIFT_create(nfeatures=n, contrastThreshold=contrast, enable_precise_upscale=True)
+
+
+#: Detector name → (factory(max_features), binary descriptors?)
 DETECTORS = {
-    "sift": (lambda n: cv2.SIFT_create(nfeatures=n), False),
+    "sift": (_sift, False),
     "orb": (lambda n: cv2.ORB_create(nfeatures=n or 5000), True),
     "akaze": (lambda n: _akaze(), True),
 }
@@ -114,6 +125,16 @@ def detect(
         work_mask = cv2.resize(m, (work.shape[1], work.shape[0]), interpolation=cv2.INTER_NEAREST)
     factory, binary = DETECTORS[detector]
     kps, desc = factory(max_features).detectAndCompute(work, work_mask)
+    if detector == "sift":
+        # a low-contrast image (sea, sky, haze) yields few features at SIFT's default threshold;
+        # a lower one finds the faint texture it has (a blank image still has none)
+        enough = max(64, (max_features or 2000) // 4)
+        for contrast in SIFT_CONTRAST[1:]:
+            if len(kps) >= enough:
+                break
+            more = _sift(max_features, contrast).detectAndCompute(work, work_mask)
+            if len(more[0]) > len(kps):
+                kps, desc = more
     if desc is None or len(kps) == 0:
         d = 61 if detector == "akaze" else (32 if binary else 128)
         return Features(index, np.zeros((0, 2)), np.zeros((0, d), np.uint8 if binary else np.float32), scale, binary,

@@ -22,7 +22,7 @@ def _blobs(shape=(600, 800), step=80, sigma=5.0):
     return np.clip(img, 0, 255).astype(np.uint8), np.array(centres, float)
 
 
-@pytest.mark.parametrize("detector", ["akaze"])
+@pytest.mark.parametrize("detector", ["sift", "akaze"])
 @pytest.mark.parametrize("work_megapix", [0, 0.12])  # full resolution, and 0.12 MP (scale 0.5)
 def test_keypoints_are_in_full_resolution_pixels(work_megapix, detector):
     img, centres = _blobs()
@@ -52,6 +52,17 @@ def test_a_blank_image_has_no_features_but_the_right_descriptor_shape(detector, 
     f = detect(np.full((200, 300), 128, np.uint8), detector=detector)
     assert len(f) == 0 and f.keypoints.shape == (0, 2) and f.descriptors.shape == (0, width)
     assert f.descriptors.dtype == dtype and f.binary == (detector != "sift")
+
+
+def test_a_low_contrast_image_still_gets_features():
+    """Faint texture (a hazy sea): SIFT's default contrast threshold finds almost nothing, so lower
+    ones are tried; a blank image still has none."""
+    rng = np.random.default_rng(2)
+    faint = cv2.GaussianBlur(rng.normal(128, 8, (480, 640)), (0, 0), 2.0).clip(0, 255).astype(np.uint8)
+    assert len(cv2.SIFT_create().detect(faint)) == 0, "nothing at the default threshold"
+    f = detect(faint, detector="sift", work_megapix=0)
+    assert len(f) >= 500
+    assert len(detect(np.full((480, 640), 128, np.uint8), detector="sift")) == 0
 
 
 def test_max_features_caps_the_count():
