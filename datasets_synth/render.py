@@ -123,8 +123,9 @@ class RotatingSpec:
     ``views`` per row, ``step_deg`` of yaw between neighbours (ignored with ``full_turn``, where the
     views of a row are 360° / views apart), ``rows`` rows ``row_pitch_deg`` apart in pitch,
     ``focal`` in pixels (each view's focal multiplied by a random factor within ±``zoom``),
-    ``jitter_deg`` random pitch and roll per view (none on the reference), ``k1``, ``k2`` the
-    radial distortion of focal-normalised points.
+    ``jitter_deg`` random pitch and roll per view (none on the reference), ``tilt_deg`` a pitch
+    common to all views (positive: looking down), ``k1``, ``k2`` the radial distortion of
+    focal-normalised points.
     """
 
     views: int = 4
@@ -143,6 +144,7 @@ class RotatingSpec:
     rows: int = 1
     row_pitch_deg: float = 30.0
     zoom: float = 0.0
+    tilt_deg: float = 0.0
 
 
 def _directions(K: np.ndarray, R: np.ndarray, size, k1: float, k2: float) -> np.ndarray:
@@ -169,7 +171,7 @@ def render_rotating(out: str | Path, spec: RotatingSpec = RotatingSpec()) -> dic
     ref_row, ref_col = n_rows // 2, n_views // 2
     poses = []
     for r in range(n_rows):
-        pitch = (r - (n_rows - 1) / 2) * spec.row_pitch_deg
+        pitch = (r - (n_rows - 1) / 2) * spec.row_pitch_deg + spec.tilt_deg
         for c in range(n_views):
             yaw = (c * 360.0 / n_views) if spec.full_turn else (c - ref_col) * spec.step_deg
             if spec.full_turn:
