@@ -92,7 +92,10 @@ def pair_geometry(
     # keypoints are located to ~sigma pixels of the *work* resolution, i.e. sigma / scale pixels
     # of the full-resolution coordinates the geometry is computed in
     sigma = config.sigma / min(fi.work_scale, fj.work_scale)
-    fit = find_homography(src, dst, sigma=sigma, scores=matches.scores, seed=config.seed)
+    # the least support the verification below accepts: a pair that has no such consensus is
+    # given up as soon as one would have been found (it used to cost the full 10 000 samples)
+    need = max(config.min_inliers, int(np.floor(8 + 0.3 * n_put)) + 1)
+    fit = find_homography(src, dst, sigma=sigma, scores=matches.scores, seed=config.seed, min_support=need)
     if not fit.success:
         return PairGeometry(i, j, None, none, n_put, (0,), False, fit.reason, Reason.NO_CONSENSUS)
     H = fit.H
@@ -103,7 +106,6 @@ def pair_geometry(
     # positions H predicts, so even a wrong H gathers some of them on repetitive texture, and
     # counting those would let a chance consensus pass (seen on a synthetic set: 15 of 47
     # putative matches, grown to 32 by guided rounds, on a map 1500 px off).
-    need = max(config.min_inliers, int(np.floor(8 + 0.3 * n_put)) + 1)
     if len(pairs) < need:
         return PairGeometry(
             i, j, H, pairs, n_put, tuple(rounds), False,

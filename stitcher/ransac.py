@@ -67,6 +67,7 @@ class RansacOptions:
     pretest_size: int = 48
     full_scores_per_batch: int = 6
     lm_iterations: int = 10
+    min_support: int | None = None
 
     def __post_init__(self) -> None:
         def number(name: str, ok, rule: str, whole: bool = False) -> None:
@@ -85,6 +86,8 @@ class RansacOptions:
         number("pretest_size", lambda v: v >= 1, "of at least 1", whole=True)
         number("full_scores_per_batch", lambda v: v >= 1, "of at least 1", whole=True)
         number("lm_iterations", lambda v: v >= 0, "of 0 or more", whole=True)
+        if self.min_support is not None:
+            number("min_support", lambda v: v >= SAMPLE_SIZE, f"of at least {SAMPLE_SIZE}, or None", whole=True)
 
     @property
     def inlier_threshold(self) -> float:
@@ -263,6 +266,7 @@ def find_homography(
     scores: np.ndarray | None = None,
     seed: int | np.random.Generator | None = None,
     options: RansacOptions | None = None,
+    min_support: int | None = None,
 ) -> HomographyFit:
     """Robustly fit a homography mapping ``src`` → ``dst``.
 
@@ -287,6 +291,11 @@ def find_homography(
     options : RansacOptions, optional
         Full settings, instead of ``sigma``, ``threshold``, ``confidence`` and ``max_iters``
         (giving both is refused, unless the keywords keep their defaults).
+    min_support : int, optional
+        The least support worth finding (e.g. what a verification test will ask of the result):
+        while no model has that many inliers, sampling stops once such a model would have been
+        found with ``confidence``, and the best model found so far is returned.  A pair that
+        cannot pass then costs hundreds of samples instead of ``max_iters``.
 
     Returns
     -------
@@ -300,13 +309,14 @@ def find_homography(
         Fewer than 4 points, mismatched shapes or non-finite coordinates.
     """
     given = {"sigma": (sigma, 1.0), "threshold": (threshold, None), "confidence": (confidence, 0.999),
-             "max_iters": (max_iters, 10_000)}
+             "max_iters": (max_iters, 10_000), "min_support": (min_support, None)}
     if options is not None:
         clash = [f"{k}={v!r}" for k, (v, default) in given.items() if v != default]
         if clash:
             raise InputError(f"find_homography got options= and {', '.join(clash)}: give the settings in one place "
                              "(options=RansacOptions(...) or the keywords)")
-    opts = options or RansacOptions(sigma=sigma, threshold=threshold, confidence=confidence, max_iters=max_iters)
+    opts = options or RansacOptions(sigma=sigma, threshold=threshold, confidence=confidence, max_iters=max_iters,
+                                    min_support=min_support)
     src, dst = _validate_points(src, dst)
     n = len(src)
     thr = opts.inlier_threshold
@@ -343,6 +353,11 @@ def find_homography(
     t = 0
     valid_seen = 0
     k_needed = float(opts.max_iters)
+    # while no model reaches the least support worth finding, this many samples would have drawn
+    # an all-inlier sample of such a model with the set confidence
+    k_hopeless = (required_iterations(min(opts.min_support, n) / n, opts.confidence)
+                  if opts.min_support is not None else math.inf)
+    k_needed = min(k_needed, k_hopeless)
     batch = opts.min_batch
 
     lo_cap = 256  # LO refits on at most this many inliers: enough for a stable DLT, and cheap
@@ -426,6 +441,8 @@ def find_homography(
             k_needed = required_iterations(best_n / n, opts.confidence)
             if order is not None and k_needed > t:  # PROSAC's rule can only stop us earlier
                 k_needed = min(k_needed, _prosac_bound(best_err2 < thr2, sampler, opts.confidence))
+            if opts.min_support is None or best_n < opts.min_support:
+                k_needed = min(k_needed, k_hopeless)
 
     if best_H is None or best_n < SAMPLE_SIZE:
         if valid_seen == 0:

@@ -265,3 +265,22 @@ def test_refit_with_a_model_that_explains_nothing_fails_cleanly():
     assert "explains only 0 of 100" in fit.reason
     with pytest.raises(ValueError, match="3x3"):
         refit_homography(c.src, c.dst, np.eye(2), threshold=2.0)
+
+
+def test_min_support_gives_up_on_hopeless_data_and_changes_nothing_else():
+    """No consensus worth finding (pure outliers): with the least support worth finding, RANSAC
+    stops after the samples that would have found one with the set confidence, not at max_iters.
+    Where a model with that support exists, the result is the very same."""
+    from stitcher.ransac import required_iterations
+
+    rng = np.random.default_rng(3)
+    src, dst = rng.uniform(0, 1000, (200, 2)), rng.uniform(0, 1000, (200, 2))
+    full = find_homography(src, dst, seed=0)
+    quick = find_homography(src, dst, seed=0, min_support=70)
+    assert full.iterations == 10_000
+    assert quick.iterations < 1.5 * required_iterations(70 / 200, 0.999) + 1024
+    assert quick.num_inliers < 70
+    c = make_correspondences(500, 0.4, 1.0, seed=5)
+    a = find_homography(c.src, c.dst, seed=1, scores=c.scores)
+    b = find_homography(c.src, c.dst, seed=1, scores=c.scores, min_support=100)
+    assert b.num_inliers >= 100 and np.array_equal(a.H, b.H) and a.iterations == b.iterations
