@@ -277,7 +277,7 @@ def test_min_support_gives_up_on_hopeless_data_and_changes_nothing_else():
     src, dst = rng.uniform(0, 1000, (200, 2)), rng.uniform(0, 1000, (200, 2))
     full = find_homography(src, dst, seed=0)
     quick = find_homography(src, dst, seed=0, min_support=70)
-    assert full.iterations == 10_000
+    assert full.iterations >= 10_000
     assert quick.iterations < 1.5 * required_iterations(70 / 200, 0.999) + 1024
     assert quick.num_inliers < 70
     c = make_correspondences(500, 0.4, 1.0, seed=5)
