@@ -409,10 +409,13 @@ def _pipeline_worker(method: str, folder: str) -> dict:
     return out
 
 
-def _run_isolated(method: str, folder: Path, peer_python: str | None = None) -> dict:
-    """Run the worker in a fresh process, so peak memory (max RSS) is that run's alone."""
+def _run_isolated(method: str, folder: Path, peer_python: str | None = None, time_limit: float | None = None) -> dict:
+    """Run the worker in a fresh process, so peak memory (max RSS) is that run's alone; a run
+    longer than ``time_limit`` seconds is killed and reported as timed out."""
     import json
+    import signal
     import subprocess
+    import threading
 
     if method == "stitching":
         files = _set_files(folder.parent, folder.name)
@@ -420,13 +423,27 @@ def _run_isolated(method: str, folder: Path, peer_python: str | None = None) -> 
     else:
         cmd = [sys.executable, "-m", "stitcher.bench", "_pipeline_worker", method, str(folder)]
     proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.DEVNULL)
+    expired = threading.Event()
+    timer = None
+    if time_limit:
+        def kill():
+            expired.set()
+            proc.send_signal(signal.SIGKILL)
+
+        timer = threading.Timer(time_limit, kill)
+        timer.start()
     out_text = proc.stdout.read().decode()
     _, status, usage = os.wait4(proc.pid, 0)
+    if timer is not None:
+        timer.cancel()
     proc.returncode = os.waitstatus_to_exitcode(status)
-    try:
-        res = json.loads(out_text.strip().splitlines()[-1])
-    except (ValueError, IndexError):
-        res = {"included": 0, "ok": False, "error": f"crashed (exit {proc.returncode})", "seconds": math.nan}
+    if expired.is_set():
+        res = {"included": 0, "ok": False, "error": f"timed out after {time_limit:g} s", "seconds": float(time_limit)}
+    else:
+        try:
+            res = json.loads(out_text.strip().splitlines()[-1])
+        except (ValueError, IndexError):
+            res = {"included": 0, "ok": False, "error": f"crashed (exit {proc.returncode})", "seconds": math.nan}
     res["peak_mb"] = usage.ru_maxrss / 1024.0  # Linux: kilobytes
     return res
 
@@ -579,6 +596,45 @@ def bench_snapshot(args) -> int:
 SNAPSHOT_SETS = ("adobe_goldengate", "adobe_halfdome", "weir", "budapest", "parrington")
 
 
+# --------------------------------------------------------------------------------------------
+# Scale: synthetic spheres of growing size
+# --------------------------------------------------------------------------------------------
+def sphere_spec(rows: int, views: int = 30):
+    """The synthetic sphere of ``bench scale``: ``rows`` rows (25° apart) of ``views`` views making
+    full turns, 480 × 360 px, f = 550 px (a 47° × 36° view; neighbours overlap 72 % across, 30 %
+    between rows)."""
+    from datasets_synth.render import RotatingSpec
+
+    return RotatingSpec(views=views, rows=rows, row_pitch_deg=25.0, full_turn=True, size=(480, 360), focal=550.0,
+                        seed=9)
+
+
+def bench_scale(args) -> int:
+    import tempfile
+
+    from datasets_synth.render import render_rotating
+
+    root = Path(args.data) if args.data else Path(tempfile.mkdtemp(prefix="stitcher-scale-"))
+    print(f"# stitcher bench scale: synthetic full-turn spheres, rows x {args.views} views of 480x360 px (f 550 px), "
+          f"each run in its own process at its defaults; peers limited to {args.peer_limit:g} s")
+    print(f"{'set':<14s} {'n':>4s} | {'stitcher: incl  time s  peak MB  ms/img':>40s} | {'cv2.Stitcher: incl  time s  peak MB':>38s}")
+    for rows in args.rows:
+        d = root / f"sphere_{rows}x{args.views}"
+        if not (d / "truth.json").is_file():
+            render_rotating(d, sphere_spec(rows, args.views))
+        n = len(_set_files(d.parent, d.name))
+        a = _run_isolated("stitcher", d)
+        line = f"{d.name:<14s} {n:>4d} | "
+        line += (f"{a['included']:>10d}/{n:<4d} {a['seconds']:7.2f} {a['peak_mb']:8.0f} {1e3 * a['seconds'] / n:8.0f}"
+                 if a["ok"] else f"{'fail':>15s} ({a.get('error', '')[:30]})")
+        if rows in args.peer_rows:
+            b = _run_isolated("cv2_stitcher", d, time_limit=args.peer_limit)
+            line += " | " + (f"{b['included']:>12d}/{n:<4d} {b['seconds']:7.2f} {b['peak_mb']:8.0f}" if b["ok"] else
+                             f"{'fail':>13s} {b['seconds']:7.1f} {b['peak_mb']:8.0f} ({b.get('error', '')[:28]})")
+        print(line, flush=True)
+    return 0
+
+
 def build_parser(parser: argparse.ArgumentParser | None = None) -> argparse.ArgumentParser:
     p = parser or argparse.ArgumentParser(prog="python -m stitcher.bench", description=__doc__.split("\n\n")[0])
     sub = p.add_subparsers(dest="bench", required=True)
@@ -598,6 +654,13 @@ def build_parser(parser: argparse.ArgumentParser | None = None) -> argparse.Argu
                    help="a Python with the stitching package installed, to add it as a peer "
                         "(default $STITCHER_PEER_PYTHON; it needs opencv-python, so not this environment)")
     q.set_defaults(func=bench_pipeline)
+    c = sub.add_parser("scale", help="stitch() on synthetic full-turn spheres of 30 to 90 views (time per image)")
+    c.add_argument("--rows", type=int, nargs="+", default=[1, 2, 3], help="rows of the spheres (default 1 2 3)")
+    c.add_argument("--views", type=int, default=30, help="views per row (default 30)")
+    c.add_argument("--peer-rows", type=int, nargs="*", default=[3], help="sizes cv2.Stitcher also runs on (default 3)")
+    c.add_argument("--peer-limit", type=float, default=300.0, help="seconds before cv2.Stitcher is stopped (default 300)")
+    c.add_argument("--data", help="folder for the rendered spheres (kept; default a temporary folder)")
+    c.set_defaults(func=bench_scale)
     g = sub.add_parser("snapshot", help="save or compare what stitch() finds on real sets (a refactoring's check)")
     g.add_argument("sets", nargs="*", help=f"set names (default: {', '.join(SNAPSHOT_SETS)})")
     g.add_argument("--real-data", default=None, help="real photo sets folder (default $STITCHER_REAL_DATA)")
