@@ -97,17 +97,19 @@ def robust_solve(
     first solve the variance model of :func:`~stitcher.optimize.location_sigma` is fitted to the
     residuals and each row weighted by ``1/σ`` and a Huber loss on ``e/σ`` (IRLS).
 
-    Returns the full parameter vector and the final pixel residual lengths (M,).
+    Returns the full parameter vector, the final pixel residual lengths (M,) and the weights
+    (M, 1) of the last solve.
     """
-    full, _ = problem.solve(start, options, scale)
+    w = np.reshape(scale, (-1, 1))
+    full, _ = problem.solve(start, options, w)
     for _ in range(passes):
         e = problem.errors(full) * np.ravel(scale)
         sigma = location_sigma(e, size2)
         z = e / sigma
         k = HUBER_K * 1.4826 * max(float(np.median(z)), 1e-9)
-        w = np.ravel(scale) * (huber_weights(z, k) / sigma)
-        full, _ = problem.solve(full, options, w[:, None])
-    return full, problem.errors(full) * np.ravel(scale)
+        w = (np.ravel(scale) * (huber_weights(z, k) / sigma))[:, None]
+        full, _ = problem.solve(full, options, w)
+    return full, problem.errors(full) * np.ravel(scale), w
 
 
 def _conditioner(shape: tuple[int, int]) -> np.ndarray:
@@ -208,7 +210,7 @@ def refine_homographies(
         _transfer_residuals(rows, members, X, Y))
     scale = (1.0 / Ttgt[:, 0, 0])[:, None]  # conditioned units → pixels of the target image
     start = problem.pack([G[m].ravel()[:8] for m in members])
-    full, e = robust_solve(problem, start, scale, rows.size2, options)
+    full, e, _ = robust_solve(problem, start, scale, rows.size2, options)
     out = {}
     for m, p in zip(members, problem.unpack(full)):
         H = np.linalg.inv(Tr) @ np.append(p, 1.0).reshape(3, 3) @ T[m]
@@ -220,10 +222,13 @@ def refine_homographies(
 # The rotating-camera model
 # --------------------------------------------------------------------------------------------
 #: LM settings of the camera bundle adjustment.
-CAMERA_LM = LMOptions(max_iterations=30, damping=1e-4, max_damping=1e8, rel_tol=1e-9, model_stop=False)
+CAMERA_LM = LMOptions(max_iterations=30, damping=1e-4, max_damping=1e8, rel_tol=1e-8)
 
 #: A focal length's prior: a deviation of this fraction from the prior's value weighs as much as
-#: one correspondence off by one pixel (weak: a few correspondences outweigh it).
+#: one typical pair's correspondences each one pixel off.  Where the data tell the focal, they
+#: outweigh it (a full turn closes only at the right focal: parrington's moved 15 %); where they
+#: hardly do (two narrow views), it keeps the focal from wandering along a flat valley (barcode's
+#: two views: 10 000 → 16 000 px in 30 steps, the cost falling by a seventh).
 FOCAL_PRIOR_SPREAD = 0.1
 
 
@@ -256,7 +261,8 @@ def _camera_residuals(rows: DirectedRows, members: list[int], R0: np.ndarray, ce
     focal lengths (1 each, several images may share one), then k1 (when estimated).  Row
     (a → b, x_a, x_b): ``n_a`` = undistorted focal-normalised point of x_a, ``q = R_b R_aᵀ (n_a, 1)``,
     prediction ``p = f_b D_b(q₀₁ / q₂) + c_b``, residual ``p − x_b`` in the target image's own
-    pixels.  Prior rows (one per focal prior): ``(f / f₀ − 1) / FOCAL_PRIOR_SPREAD``.
+    pixels.  Prior rows (one per focal prior): ``√n (f / f₀ − 1) / FOCAL_PRIOR_SPREAD`` with n the
+    median number of rows of a directed edge.
     """
     from .cameras import distort, distortion_jacobian, left_jacobian, rotvec_to_matrix, undistort
 
@@ -269,6 +275,7 @@ def _camera_residuals(rows: DirectedRows, members: list[int], R0: np.ndarray, ce
     P = len(priors)
     prior_block = np.array([b for b, _ in priors], np.int64)
     prior_f0 = np.array([f for _, f in priors])
+    prior_w = np.sqrt(np.median(np.diff(rows.bounds))) / FOCAL_PRIOR_SPREAD if len(rows.bounds) > 1 else 0.0
 
     def residuals(params: list[np.ndarray], jacobian: bool):
         w = np.stack(params[:n_rot])
@@ -291,7 +298,7 @@ def _camera_residuals(rows: DirectedRows, members: list[int], R0: np.ndarray, ce
         Du = distort(u, k) if distorted else u
         r = np.empty((M + P, 2))
         r[:M] = f_b[:, None] * Du - xb
-        r[M:, 0] = (f[prior_block - n_rot] / prior_f0 - 1.0) / FOCAL_PRIOR_SPREAD
+        r[M:, 0] = (f[prior_block - n_rot] / prior_f0 - 1.0) * prior_w
         r[M:, 1] = 0.0
         if not jacobian:
             return r, None
@@ -324,7 +331,7 @@ def _camera_residuals(rows: DirectedRows, members: list[int], R0: np.ndarray, ce
         J_wb[:M] = -np.matmul(np.matmul(G, Q), Jl[tb])
         J_fa[:M, :, 0] = np.einsum("mij,mj->mi", GA[:, :, :2], dn_df)
         J_fb[:M, :, 0] = Du
-        J_fa[M:, 0, 0] = 1.0 / (prior_f0 * FOCAL_PRIOR_SPREAD)  # prior rows use the f_a slot
+        J_fa[M:, 0, 0] = prior_w / prior_f0  # prior rows use the f_a slot
         jac = [J_wa, J_wb, J_fa, J_fb]
         if k_block is not None:
             J_k = np.zeros((M + P, 2, 1))
@@ -407,13 +414,18 @@ def adjust_cameras(
                          + ([np.array([k0[0]])] if estimate_k1 else []))
     size2 = np.concatenate([rows.size2, np.zeros(len(priors))])
     M = len(rows.x)
+    def cost(x, w):
+        r, _ = residuals(problem.unpack(x), False)
+        return np.inf if r is None else float(np.sum((r * w) ** 2))
+
     try:
         with np.errstate(all="ignore"):
-            e0 = problem.errors(start)[:M]
-            full, e = robust_solve(problem, start, np.ones((M + len(priors), 1)), size2, options)
+            full, e, w = robust_solve(problem, start, np.ones((M + len(priors), 1)), size2, options)
+            # converged: the robust cost the last solve minimised is below the start's (a plain
+            # mean or median would judge a chained start unfairly: exact on its tree's pairs)
+            converged = bool(np.all(np.isfinite(e)) and cost(full, w) <= cost(start, w))
     except (np.linalg.LinAlgError, ValueError, FloatingPointError):
-        full, e = start, None
-    converged = e is not None and np.all(np.isfinite(e)) and float(np.mean(e[:M] ** 2)) <= float(np.mean(e0 ** 2))
+        converged = False
     if not converged:
         full, e = start, problem.errors(start)
     params = problem.unpack(full)

@@ -213,9 +213,12 @@ class RotationModel:
         return dict(transforms)
 
     def refine(self, reference, transforms, near, edges, features, shapes):
+        # EXIF focal lengths are priors; so, without them, are the starting ones: where the data
+        # hardly tell the focal (two narrow views) it otherwise wanders along a flat valley, and
+        # where they do, a weak prior does not pull (parrington's loop moved 828 px to 706)
         known = self.priors.focals or {}
         fit = adjust_cameras(reference, dict(transforms), edges, features, shared_focal=self.priors.shared_focal,
-                             focal_priors={m: f for m, f in known.items() if m in transforms},
+                             focal_priors={m: known.get(m, t.focal) for m, t in transforms.items()},
                              estimate_k1=self.priors.estimate_k1,
                              max_rows_per_pair=None if len(transforms) <= 30 else 300)
         note = "" if fit.converged else ("the bundle adjustment did not converge; the cameras chained along the "
@@ -257,35 +260,47 @@ def _work_scale(e: PairGeometry, features: Mapping[int, Features]) -> float:
     return min(features[e.i].work_scale, features[e.j].work_scale)
 
 
-def choose_model(alignment: Alignment, pairs: list[PairGeometry], features: Mapping[int, Features],
-                 shapes: Mapping[int, tuple[int, int]]) -> tuple[bool, str]:
-    """Whether a group is a camera turning about its centre, from the evidence, with the reason.
+def focal_disagreement(edges: list[PairGeometry], shapes: Mapping[int, tuple[int, int]]) -> str:
+    """Why the verified pair homographies imply no one focal length per image (empty when they
+    do): photos of a flat document taken from different places imply none, or any.
 
-    Two tests, both in pixels of the resolution the features were found at (where keypoint noise
-    is about one pixel whatever the photos' size):
-
-    - the focal lengths that the verified pair homographies imply must agree (spread at most
-      ``FOCAL_SPREAD``): photos of a flat document taken from different places imply none, or
-      any;
-    - the rotation-model alignment must explain the verified inliers nearly as well as the pairs'
-      own free homographies: median over pairs of the median transfer error at most
-      ``ROTATION_FACTOR`` × theirs + ``ROTATION_MARGIN_PX``.
+    Each image's estimates (Szeliski & Shum, from every pair it is in) are taken relative to its
+    own median, since images may differ in zoom or resolution; their interquartile range must
+    stay within ``FOCAL_SPREAD``.
     """
-    edges = verified_among(pairs, alignment.members)
-    if not edges:
-        return False, "no verified pairs"
     per_image: dict[int, list[float]] = {}
     for e in edges:
         for k, f in zip((e.i, e.j), focals_from_homography(np.asarray(e.H), shapes[e.i], shapes[e.j])):
             if np.isfinite(f) and f > 0:
                 per_image.setdefault(k, []).append(float(f))
-    # each image's estimates relative to its own median (images may differ in zoom or resolution)
     rel = [f / np.median(v) for v in per_image.values() if len(v) >= 2 for f in v]
-    if len(rel) >= FOCAL_ESTIMATES:
-        q1, q3 = np.quantile(rel, [0.25, 0.75])
-        if q3 - q1 > FOCAL_SPREAD:
-            return False, (f"the focal lengths the pairs imply for one image disagree (the middle half spans "
-                           f"{100 * (q3 - q1):.0f}% of its median): not one camera turning about its centre")
+    if len(rel) < FOCAL_ESTIMATES:
+        return ""
+    q1, q3 = np.quantile(rel, [0.25, 0.75])
+    if q3 - q1 <= FOCAL_SPREAD:
+        return ""
+    return (f"the focal lengths the pairs imply for one image disagree (the middle half spans "
+            f"{100 * (q3 - q1):.0f}% of its median): not one camera turning about its centre")
+
+
+def choose_model(alignment: Alignment, pairs: list[PairGeometry], features: Mapping[int, Features],
+                 shapes: Mapping[int, tuple[int, int]]) -> tuple[bool, str]:
+    """Whether a group is a camera turning about its centre, from the evidence, with the reason.
+
+    Two tests, the second in pixels of the resolution the features were found at (where keypoint
+    noise is about one pixel whatever the photos' size):
+
+    - the focal lengths the verified pair homographies imply agree (:func:`focal_disagreement`);
+    - the rotation-model alignment explains the verified inliers nearly as well as the pairs' own
+      free homographies: median over pairs of the median transfer error at most
+      ``ROTATION_FACTOR`` × theirs + ``ROTATION_MARGIN_PX``.
+    """
+    edges = verified_among(pairs, alignment.members)
+    if not edges:
+        return False, "no verified pairs"
+    why = focal_disagreement(edges, shapes)
+    if why:
+        return False, why
     rot = float(np.median([median_transfer_error(e, alignment.transforms, features) * _work_scale(e, features)
                            for e in edges]))
     hom = float(np.median([_pair_homography_error(e, features) * _work_scale(e, features) for e in edges]))
@@ -353,18 +368,28 @@ def register(groups: list[tuple[int, ...]], pairs: list[PairGeometry], features:
     mode = config.registration_model
     if mode == "homography":
         return align(groups, pairs, features, shapes, homography)
-    alignments, verdicts = align(groups, pairs, features, shapes, rotation)
     if mode == "rotation":
-        return alignments, verdicts
-    choice = [choose_model(a, verdicts, features, shapes) for a in alignments]
-    redo = [k for k, (ok, _) in enumerate(choice) if not ok]
-    out = [replace(a, note="; ".join(x for x in (f"rotation model: {why}", a.note) if x))
-           for a, (_, why) in zip(alignments, choice)]
-    if redo:
+        return align(groups, pairs, features, shapes, rotation)
+    # groups whose pair homographies already rule out one camera go straight to the homography
+    # model; the others are aligned as rotations and judged by the result
+    flat = {k: why for k, g in enumerate(groups) if (why := focal_disagreement(verified_among(pairs, g), shapes))}
+    turning = [k for k in range(len(groups)) if k not in flat]
+    out: list[Alignment | None] = [None] * len(groups)
+    verdicts = pairs
+    if turning:
+        alignments, verdicts = align([groups[k] for k in turning], pairs, features, shapes, rotation)
+        for k, a in zip(turning, alignments):
+            ok, why = choose_model(a, verdicts, features, shapes)
+            if ok:
+                out[k] = replace(a, note="; ".join(x for x in (f"rotation model: {why}", a.note) if x))
+            else:
+                flat[k] = why
+    if flat:
+        redo = sorted(flat)
         again, h_verdicts = align([groups[k] for k in redo], pairs, features, shapes, homography)
         in_redo = {m: k for k in redo for m in groups[k]}
         for k, a in zip(redo, again):
-            out[k] = replace(a, note="; ".join(x for x in (f"homography model: {choice[k][1]}", a.note) if x))
+            out[k] = replace(a, note="; ".join(x for x in (f"homography model: {flat[k]}", a.note) if x))
         h_by_pair = {(p.i, p.j): p for p in h_verdicts}
         verdicts = [h_by_pair[(p.i, p.j)] if p.i in in_redo and in_redo.get(p.j) == in_redo[p.i] else p
                     for p in verdicts]
