@@ -26,6 +26,7 @@ from __future__ import annotations
 import functools
 import math
 from dataclasses import dataclass, field
+from typing import Protocol
 
 import numpy as np
 
@@ -168,12 +169,12 @@ def _validate_points(src: object, dst: object) -> tuple[np.ndarray, np.ndarray]:
 
 
 @functools.lru_cache(maxsize=64)
-def _prosac_schedule(n: int, max_iters: int) -> np.ndarray:
+def _prosac_schedule(n: int, max_iters: int, sample_size: int = SAMPLE_SIZE) -> np.ndarray:
     """PROSAC's T'_n for n = m..N (read-only; cached, since it depends only on N and the budget).
 
     T_m = T_N · Π (m − i)/(N − i), T_{n+1} = T_n (n + 1)/(n + 1 − m), T'_{n+1} = T'_n + ⌈T_{n+1} − T_n⌉.
     """
-    m = SAMPLE_SIZE
+    m = sample_size
     ns = np.arange(m, n + 1, dtype=np.float64)
     growth_max = float(min(200_000, max(64, max_iters // 2)))
     t_m = growth_max * np.prod((m - np.arange(m)) / (n - np.arange(m)))
@@ -198,25 +199,28 @@ class _Sampler:
     outliers first would then never sample the inliers at all.
     """
 
-    def __init__(self, n: int, rng: np.random.Generator, prosac: bool, max_iters: int) -> None:
+    def __init__(self, n: int, rng: np.random.Generator, prosac: bool, max_iters: int,
+                 sample_size: int = SAMPLE_SIZE) -> None:
         self.n = n
         self.rng = rng
         self.prosac = prosac
+        self.s = sample_size
         if prosac:
-            self.t_prime = _prosac_schedule(n, max_iters)  # T'_n: sample index at which n becomes n+1
+            self.t_prime = _prosac_schedule(n, max_iters, sample_size)  # T'_n: sample index at which n becomes n+1
             self.t_prosac_end = float(self.t_prime[-1])
 
     def subset_size(self, t: np.ndarray) -> np.ndarray:
         """n_t for sample indices ``t`` (PROSAC only)."""
         k = np.searchsorted(self.t_prime, t, side="right")
-        return np.minimum(k + SAMPLE_SIZE, self.n)
+        return np.minimum(k + self.s, self.n)
 
     def draw(self, t0: int, count: int) -> tuple[np.ndarray, int]:
-        """Return ``(samples (B, 4) int, drawn)`` with distinct indices per row.
+        """Return ``(samples (B, s) int, drawn)`` with distinct indices per row.
 
         ``drawn`` ≥ B counts rejected rows (repeated indices) too, so iteration counts are honest.
         """
         rng = self.rng
+        s = self.s
         out = []
         got = 0
         drawn = 0
@@ -226,15 +230,15 @@ class _Sampler:
             t = t0 + drawn + np.arange(extra)
             if self.prosac and t0 + drawn < self.t_prosac_end:
                 nt = self.subset_size(t)
-                first = (rng.random((extra, 3)) * (nt - 1)[:, None]).astype(np.int64)
-                # Early PROSAC samples have n_t = 4 or 5, which can make the 3 draws collide;
+                first = (rng.random((extra, s - 1)) * (nt - 1)[:, None]).astype(np.int64)
+                # Early PROSAC samples have n_t = s or s + 1, which can make the draws collide;
                 # those rows are rejected below like any other repeated sample.
                 idx = np.concatenate([first, (nt - 1)[:, None]], axis=1)
                 use_uniform = nt >= self.n
                 if use_uniform.any():
-                    idx[use_uniform] = rng.integers(0, self.n, (int(use_uniform.sum()), 4))
+                    idx[use_uniform] = rng.integers(0, self.n, (int(use_uniform.sum()), s))
             else:
-                idx = rng.integers(0, self.n, (extra, 4))
+                idx = rng.integers(0, self.n, (extra, s))
             srt = np.sort(idx, axis=1)
             ok = (srt[:, 1:] != srt[:, :-1]).all(1)
             ok_idx = np.flatnonzero(ok)[:want]
@@ -340,13 +344,97 @@ def find_homography(
     sh = homogeneous_t(sn)  # (3, N): the layout the hot-path residual wants
     dt = np.ascontiguousarray(dn.T)
 
+    found = consensus(_HomographyEstimator(sn, dn), thr2, opts, rng, prosac=order is not None)
+    if found.model is None:
+        if found.valid_samples == 0:
+            return _failure(
+                n,
+                "every sample was degenerate: the points are collinear, duplicated or "
+                "otherwise cannot determine a homography",
+                found.iterations,
+                thr,
+            )
+        return _failure(
+            n, f"no consensus: no hypothesis had at least {SAMPLE_SIZE} inliers within {thr:.3g} px",
+            found.iterations, thr
+        )
+
+    return _finish(src, dst, sn, dn, Ts, Td, found.model, found.err2 < thr2, thr, found.iterations, order, opts)
+
+
+# --------------------------------------------------------------------------------------------
+# The loop, generic over the estimator (after COLMAP's RANSAC<Estimator>)
+# --------------------------------------------------------------------------------------------
+class Estimator(Protocol):
+    """What :func:`consensus` needs of a model: minimal and non-minimal solvers and residuals.
+
+    ``sample_size`` points make a minimal sample.  ``minimal(samples)`` solves B samples (B, s)
+    of point indices at once, returning ``(models, valid)``; ``errors(models, subset)`` returns the
+    squared residuals (B, N') of B models on all points or on the indices ``subset``, in the
+    threshold's units; ``fit(indices)`` fits one model to many points (local optimisation) or
+    raises :class:`~stitcher.errors.DegenerateError`.
+    """
+
+    sample_size: int
+    n: int
+
+    def minimal(self, samples: np.ndarray) -> tuple[np.ndarray, np.ndarray]: ...
+
+    def errors(self, models: np.ndarray, subset: np.ndarray | None = None) -> np.ndarray: ...
+
+    def fit(self, indices: np.ndarray) -> np.ndarray: ...
+
+
+@dataclass(frozen=True)
+class Consensus:
+    """What :func:`consensus` found: the best model (None when none had ``sample_size``
+    inliers), its squared residuals on all points, the samples drawn and the valid ones."""
+
+    model: np.ndarray | None
+    err2: np.ndarray | None
+    support: int
+    iterations: int
+    valid_samples: int
+
+
+class _HomographyEstimator:
+    """4-point homographies on Hartley-normalised points (``sn`` → ``dn``, both (N, 2))."""
+
+    sample_size = SAMPLE_SIZE
+
+    def __init__(self, sn: np.ndarray, dn: np.ndarray) -> None:
+        self.sn, self.dn = sn, dn
+        self.n = len(sn)
+        self.sh = homogeneous_t(sn)  # (3, N): the layout the hot-path residual wants
+        self.dt = np.ascontiguousarray(dn.T)
+
+    def minimal(self, samples: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        return solve_minimal(self.sn[samples], self.dn[samples])
+
+    def errors(self, models: np.ndarray, subset: np.ndarray | None = None) -> np.ndarray:
+        if subset is None:
+            return transfer_error_t(models, self.sh, self.dt)
+        return transfer_error_t(models, self.sh[:, subset], self.dt[:, subset])
+
+    def fit(self, indices: np.ndarray) -> np.ndarray:
+        return _dlt_normalized(self.sn[indices], self.dn[indices], None)
+
+
+def consensus(estimator: Estimator, thr2: float, opts: RansacOptions, rng: np.random.Generator,
+              prosac: bool = False) -> Consensus:
+    """The RANSAC loop: the best-supported model of ``estimator``'s points at the squared
+    threshold ``thr2`` (see the module docstring), with PROSAC sampling when ``prosac`` (the
+    points then sorted best first), local optimisation, and the adaptive stop (and the early one
+    of ``opts.min_support``)."""
+    n = estimator.n
+    s = estimator.sample_size
+
     def err_of(H: np.ndarray) -> np.ndarray:
-        """Squared transfer errors (N,) of one normalised-frame model."""
-        return transfer_error_t(H[None], sh, dt)[0]
+        """Squared errors (N,) of one model."""
+        return estimator.errors(H[None])[0]
 
-    sampler = _Sampler(n, rng, prosac=order is not None, max_iters=int(opts.max_iters))
+    sampler = _Sampler(n, rng, prosac=prosac, max_iters=int(opts.max_iters), sample_size=s)
     full_all = n <= 256  # scoring every hypothesis on every point is cheaper than a pre-test here
-
     best_H: np.ndarray | None = None
     best_n, best_spread = 0, np.inf
     best_err2: np.ndarray | None = None
@@ -355,7 +443,7 @@ def find_homography(
     k_needed = float(opts.max_iters)
     # while no model reaches the least support worth finding, this many samples would have drawn
     # an all-inlier sample of such a model with the set confidence
-    k_hopeless = (required_iterations(min(opts.min_support, n) / n, opts.confidence)
+    k_hopeless = (required_iterations(min(opts.min_support, n) / n, opts.confidence, s)
                   if opts.min_support is not None else math.inf)
     k_needed = min(k_needed, k_hopeless)
     batch = opts.min_batch
@@ -367,7 +455,7 @@ def find_homography(
         nonlocal best_H, best_err2, best_n, best_spread
         inl = err2 < thr2
         n_c = int(np.count_nonzero(inl))
-        if n_c < SAMPLE_SIZE:
+        if n_c < s:
             return False
         # A noisy all-inlier sample often explains only part of its inlier set, less than an
         # already polished wrong model (a coherent outlier group); so a candidate with at least
@@ -384,12 +472,12 @@ def find_homography(
         H_lo, e_lo = H, err2
         for mult2 in _LO_SCHEDULE:
             idx = np.flatnonzero(e_lo < thr2 * mult2)
-            if len(idx) <= SAMPLE_SIZE:  # exactly 4 points: DLT would reproduce the sample
+            if len(idx) <= s:  # exactly a sample's points: the fit would reproduce the sample
                 break
             if len(idx) > lo_cap:
                 idx = rng.choice(idx, lo_cap, replace=False)
             try:
-                H_lo = _dlt_normalized(sn[idx], dn[idx], None)
+                H_lo = estimator.fit(idx)
             except DegenerateError:
                 break
             e_lo = err_of(H_lo)
@@ -409,7 +497,7 @@ def find_homography(
         count = int(min(batch, max(1, math.ceil(min(k_needed, opts.max_iters) - t))))
         samples, drawn = sampler.draw(t, count)
         t += drawn
-        Hs, valid = solve_minimal(sn[samples], dn[samples])
+        Hs, valid = estimator.minimal(samples)
         Hs = Hs[valid]
         batch = min(batch * 2, opts.max_batch)
         if len(Hs) == 0:
@@ -418,7 +506,7 @@ def find_homography(
         # Score: every hypothesis on every point when N is small, else a pre-test on a random
         # subset; either way only the few best go on, with their full residuals (K, N).
         if full_all:
-            err_all = transfer_error_t(Hs, sh, dt)
+            err_all = estimator.errors(Hs)
             top = np.argsort(-(err_all < thr2).sum(1), kind="stable")[: opts.full_scores_per_batch]
             err_top = err_all[top]
         else:
@@ -426,9 +514,9 @@ def find_homography(
             # about 24 expected at the current (pessimistic, ≥ 8 %) inlier ratio.
             m = min(n, max(opts.pretest_size, math.ceil(24.0 / max(best_n / n, 0.08))))
             sub = rng.choice(n, m, replace=False) if m < n else np.arange(n)
-            pre = (transfer_error_t(Hs, sh[:, sub], dt[:, sub]) < thr2).sum(1)
+            pre = (estimator.errors(Hs, sub) < thr2).sum(1)
             top = np.argsort(-pre, kind="stable")[: opts.full_scores_per_batch]
-            err_top = transfer_error_t(Hs[top], sh, dt)
+            err_top = estimator.errors(Hs[top])
         n_top = (err_top < thr2).sum(1)
         improved = False
         for rank, c_i in enumerate(np.argsort(-n_top, kind="stable")):
@@ -438,26 +526,15 @@ def find_homography(
                 break
             improved |= consider(Hs[top[c_i]], err_top[c_i])
         if improved:
-            k_needed = required_iterations(best_n / n, opts.confidence)
-            if order is not None and k_needed > t:  # PROSAC's rule can only stop us earlier
+            k_needed = required_iterations(best_n / n, opts.confidence, s)
+            if prosac and k_needed > t:  # PROSAC's rule can only stop us earlier
                 k_needed = min(k_needed, _prosac_bound(best_err2 < thr2, sampler, opts.confidence))
             if opts.min_support is None or best_n < opts.min_support:
                 k_needed = min(k_needed, k_hopeless)
 
-    if best_H is None or best_n < SAMPLE_SIZE:
-        if valid_seen == 0:
-            return _failure(
-                n,
-                "every sample was degenerate: the points are collinear, duplicated or "
-                "otherwise cannot determine a homography",
-                t,
-                thr,
-            )
-        return _failure(
-            n, f"no consensus: no hypothesis had at least {SAMPLE_SIZE} inliers within {thr:.3g} px", t, thr
-        )
-
-    return _finish(src, dst, sn, dn, Ts, Td, best_H, best_err2 < thr2, thr, t, order, opts)
+    if best_H is None or best_n < s:
+        return Consensus(None, None, best_n, t, valid_seen)
+    return Consensus(best_H, best_err2, best_n, t, valid_seen)
 
 
 def refit_homography(
@@ -528,10 +605,11 @@ def _prosac_bound(inl_sorted: np.ndarray, sampler: _Sampler, confidence: float) 
     if not ok.any():
         return math.inf
     eps = in_prefix / sizes
+    m = sampler.s
     with np.errstate(divide="ignore"):
-        k_n = np.log(1 - confidence) / np.log1p(-(eps**SAMPLE_SIZE))
+        k_n = np.log(1 - confidence) / np.log1p(-(eps**m))
     cap = np.full(n, math.inf)
-    cap[SAMPLE_SIZE - 1 : n - 1] = sampler.t_prime[: n - SAMPLE_SIZE]
+    cap[m - 1 : n - 1] = sampler.t_prime[: n - m]
     usable = ok & (k_n <= cap)
     return float(k_n[usable].min()) if usable.any() else math.inf
 
