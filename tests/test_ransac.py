@@ -284,3 +284,29 @@ def test_min_support_gives_up_on_hopeless_data_and_changes_nothing_else():
     a = find_homography(c.src, c.dst, seed=1, scores=c.scores)
     b = find_homography(c.src, c.dst, seed=1, scores=c.scores, min_support=100)
     assert b.num_inliers >= 100 and np.array_equal(a.H, b.H) and a.iterations == b.iterations
+
+
+@pytest.mark.parametrize("inlier_ratio", [0.5, 0.1])
+def test_find_rotation_recovers_a_camera_rotation_at_low_inlier_ratios(inlier_ratio):
+    """Two cameras of known focal: the 2-point rotation through the same loop finds the rotation
+    even at 10 % inliers (where the 4-point homography needs far more samples than its cap)."""
+    from datasets_synth.render import rotation
+    from stitcher.cameras import intrinsics
+    from stitcher.ransac import find_rotation
+
+    rng = np.random.default_rng(0)
+    K = intrinsics(600.0, (480, 640))
+    R = rotation(15, 3, 1)
+    H = K @ R @ np.linalg.inv(K)
+    n = 500
+    src = rng.uniform([0, 0], [639, 479], (n, 2))
+    dst = apply_homography(H, src) + rng.normal(0, 0.7, (n, 2))
+    out = rng.random(n) > inlier_ratio
+    dst[out] = rng.uniform([0, 0], [639, 479], (out.sum(), 2))
+    fit = find_rotation(src, dst, K, K, seed=0)
+    angle = np.degrees(np.arccos(np.clip((np.trace(fit.R @ R.T) - 1) / 2, -1, 1)))
+    assert fit.success and angle < 0.05
+    assert fit.num_inliers >= 0.95 * (~out).sum() and (fit.inliers & out).sum() <= 3
+    assert grid_distance(fit.H, H, (640, 480)) < 0.5
+    if inlier_ratio == 0.1:
+        assert fit.iterations < 2000
