@@ -1,13 +1,16 @@
 """stitcher: panorama mosaicing and stitching.
 
-``stitch(images, config)`` builds a mosaic and returns it with the geometry it found; the
-homography and RANSAC core (:mod:`stitcher.homography`, :mod:`stitcher.ransac`) is written here
+``stitch(images, config)`` builds a panorama — a rotating camera's cylindrical, spherical or flat
+mosaic, or a flat mosaic of a document — and returns it with the geometry it found; ``compose``
+renders any panorama again from that geometry.  The homography, RANSAC and bundle adjustment
+core (:mod:`stitcher.homography`, :mod:`stitcher.ransac`, :mod:`stitcher.bundle`) is written here
 in vectorised NumPy; OpenCV supplies features and pixel remapping.
 """
 
 from .config import StitchConfig
 from .errors import CanvasTooLargeError, InputError, RegistrationError, StitchError
-from .pipeline import report, stitch
+from .cameras import Camera
+from .pipeline import compose, report, stitch
 from .ransac import HomographyFit, find_homography
 from .types import Alignment, Exclusion, Panorama, PairGeometry, Reason
 
@@ -15,7 +18,9 @@ __version__ = "0.2.0"
 
 __all__ = [
     "stitch",
+    "compose",
     "report",
+    "Camera",
     "StitchConfig",
     "Panorama",
     "Alignment",

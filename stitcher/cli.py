@@ -7,16 +7,12 @@ images and what to try), 2 bad usage.
 from __future__ import annotations
 
 import argparse
-import json
 import logging
-import os
 import sys
-import tempfile
 from pathlib import Path
 
 from . import __version__
 from .errors import InputError, StitchError
-from .io import publish
 
 __all__ = ["main", "build_parser"]
 
@@ -76,24 +72,10 @@ def _lens(text: str) -> tuple[float, ...]:
     return k
 
 
-def _write_json_atomic(path: Path, data: dict, protect: list[Path]) -> None:
-    target = path.resolve()
-    if any(Path(p).resolve() == target for p in protect):
-        raise InputError(f"refusing to write the report over input file {path}")
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", dir=path.parent if str(path.parent) else ".")
-    try:
-        with os.fdopen(fd, "w") as f:
-            json.dump(data, f, indent=2)
-        publish(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
-
-
 def _cmd_stitch(args) -> int:
     from .config import StitchConfig
-    from .io import IMAGE_SUFFIXES, list_images, write_image
-    from .pipeline import compose, report, stitch
+    from .io import IMAGE_SUFFIXES, list_images
+    from .pipeline import check_output, stitch_to_files
 
     cfg = StitchConfig(detector=args.detector, work_megapix=args.work_megapix, max_features=args.max_features,
                        min_inliers=args.min_inliers, min_overlap_support=args.min_overlap_support,
@@ -112,16 +94,7 @@ def _cmd_stitch(args) -> int:
                 raise InputError(f"folder {f} holds {len(list_images(f))} image(s) ({', '.join(IMAGE_SUFFIXES)}); "
                                  "need at least 2 to stitch")
     out = Path(args.output)
-    protect = files + [Path(m) for m in (args.masks or [])]
-    # refuse before any work, and again (atomically) at write time
-    if any(out.resolve() == p.resolve() for p in protect):
-        raise InputError(f"output {out} is one of the input files; choose another output path")
-    if not out.parent.exists():
-        raise InputError(f"output {out}: folder {out.parent} does not exist")
-    if out.suffix.lower() not in IMAGE_SUFFIXES:
-        raise InputError(f"output {out}: unknown image format {out.suffix!r}; use one of {', '.join(IMAGE_SUFFIXES)}")
-    if args.alpha and out.suffix.lower() not in (".png", ".tif", ".tiff", ".webp"):
-        raise InputError(f"--alpha needs an output format with transparency (PNG, TIFF, WebP), not {out.suffix}")
+    check_output(out, files + [Path(m) for m in (args.masks or [])], args.alpha)  # before any work
     state = {"stage": None, "bar": None}
 
     def progress(stage: str, done: int, total: int) -> None:
@@ -140,31 +113,19 @@ def _cmd_stitch(args) -> int:
         bar.refresh()
 
     try:
-        pano = stitch(files, cfg, masks=args.masks, progress=progress)
+        written = stitch_to_files(files, out, cfg, report_path=Path(args.report) if args.report else None,
+                                  masks=args.masks, largest_only=args.largest_only, progress=progress)
     finally:
         if state["bar"] is not None:
             state["bar"].close()
-    write_image(out, pano.image, protect=tuple(protect))
-    outputs = [str(out)]
-    others = []
-    for n, alignment in enumerate(pano.panoramas[1:], 2):
-        if args.largest_only or len(alignment.members) < 2:
-            outputs.append(None)
-            continue
-        extra = out.with_name(f"{out.stem}_{n}{out.suffix}")
-        other = compose(files, alignment, cfg)
-        write_image(extra, other.image, protect=tuple(protect))
-        outputs.append(str(extra))
-        others.append((extra, other))
-    if args.report:
-        _write_json_atomic(Path(args.report), report(pano, str(out), files, outputs), protect + [out])
+    pano = written.panorama
     if args.debug_dir:
         from .debug import write_debug
 
         write_debug(args.debug_dir, pano, [read for read in _pixels(files)], list(pano.features))
-    print(_summary(pano, out, len(files)) + _left_out(pano.exclusions, pano.names, bool(others))
+    print(_summary(pano, out, len(files)) + _left_out(pano.exclusions, pano.names, len(written.outputs) > 1)
           + _finer(pano, args.scale))
-    for extra, other in others:
+    for extra, other in written.outputs[1:]:
         print("also " + _summary(other, extra, len(files)))
     return 0
 

@@ -17,7 +17,12 @@ import numpy as np
 
 from .errors import InputError
 
-__all__ = ["Image", "IMAGE_SUFFIXES", "read_image", "as_image", "list_images", "write_image", "publish", "exif_camera"]
+__all__ = ["Image", "IMAGE_SUFFIXES", "read_image", "as_image", "list_images", "write_image", "write_json", "publish",
+           "exif_camera", "TEMP_MARK"]
+
+#: Temporary files are named ``.<final name>.part-<random><suffix>`` in the destination folder:
+#: this mark finds what an interrupted run left (a killed process cannot remove its own).
+TEMP_MARK = ".part-"
 
 IMAGE_SUFFIXES = (".jpg", ".jpeg", ".png", ".tif", ".tiff", ".bmp", ".webp")
 
@@ -300,7 +305,7 @@ def write_image(path: str | os.PathLike, pixels: np.ndarray, *, protect: tuple[P
         data = data[..., :3]
     if data.dtype == np.float32 and suffix not in (".tif", ".tiff"):  # TIFF holds float32 as it is
         data = np.clip(data * (255.0 if data.max(initial=0) <= 1.0 else 1.0), 0, 255).astype(np.uint8)
-    fd, tmp = tempfile.mkstemp(prefix=f".{out.name}.", suffix=out.suffix, dir=out.parent)
+    fd, tmp = tempfile.mkstemp(prefix=f".{out.name}{TEMP_MARK}", suffix=out.suffix, dir=out.parent)
     os.close(fd)
     try:
         if suffix == ".png" and data.dtype == np.uint16 and data.ndim == 3:
@@ -312,4 +317,25 @@ def write_image(path: str | os.PathLike, pixels: np.ndarray, *, protect: tuple[P
     except Exception as exc:
         Path(tmp).unlink(missing_ok=True)
         raise InputError(f"output {out}: could not be written ({exc})") from None
+    return out
+
+
+def write_json(path: str | os.PathLike, data, *, protect: tuple[Path, ...] = ()) -> Path:
+    """Write ``data`` as JSON to ``path`` atomically (temporary file in the same folder +
+    rename); refuses to write over one of the ``protect`` files."""
+    import json
+
+    out = Path(path)
+    if any(Path(p).resolve() == out.resolve() for p in protect):
+        raise InputError(f"refusing to write {out} over input file {out}; choose another path")
+    if not out.parent.exists():
+        raise InputError(f"{out}: folder {out.parent} does not exist")
+    fd, tmp = tempfile.mkstemp(prefix=f".{out.name}{TEMP_MARK}", suffix=".json", dir=out.parent)
+    try:
+        with os.fdopen(fd, "w") as f:
+            json.dump(data, f, indent=2)
+        publish(tmp, out)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
     return out

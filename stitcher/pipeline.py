@@ -35,7 +35,7 @@ from .registration import CameraPriors, register
 from .types import Alignment, Exclusion, Features, Panorama, PairGeometry, Reason
 from .warping import plan_canvas
 
-__all__ = ["stitch", "compose", "report"]
+__all__ = ["stitch", "compose", "report", "stitch_to_files", "check_output", "Written"]
 
 Progress = Callable[[str, int, int], None]
 
@@ -565,6 +565,76 @@ def _fit_projection(main: Alignment, shapes, labels, projection, excluded: dict[
     if not dropped:
         return main
     return replace(main, members=tuple(sorted(kept)), transforms=kept)
+
+
+# --------------------------------------------------------------------------------------------
+# Files: every panorama of a set written, with its report
+# --------------------------------------------------------------------------------------------
+def check_output(out: Path, inputs: Sequence[Path], alpha: bool = False) -> None:
+    """Refuse an output path before any work: one of the inputs, a missing folder, an unknown
+    format, or a format without transparency for ``alpha``."""
+    from .io import IMAGE_SUFFIXES
+
+    out = Path(out)
+    if any(out.resolve() == Path(p).resolve() for p in inputs):
+        raise InputError(f"output {out} is one of the input files; choose another output path")
+    if not out.parent.exists():
+        raise InputError(f"output {out}: folder {out.parent} does not exist")
+    if out.suffix.lower() not in IMAGE_SUFFIXES:
+        raise InputError(f"output {out}: unknown image format {out.suffix!r}; use one of {', '.join(IMAGE_SUFFIXES)}")
+    if alpha and out.suffix.lower() not in (".png", ".tif", ".tiff", ".webp"):
+        raise InputError(f"--alpha needs an output format with transparency (PNG, TIFF, WebP), not {out.suffix}")
+
+
+@dataclass(frozen=True)
+class Written:
+    """What :func:`stitch_to_files` wrote: the main panorama, every panorama with its file (the
+    main one first), and the report (a dict) when one was written."""
+
+    panorama: Panorama
+    outputs: tuple
+    report: dict | None
+
+
+def stitch_to_files(
+    files: Sequence[Path],
+    out: Path,
+    config: StitchConfig | None = None,
+    *,
+    report_path: Path | None = None,
+    masks: Sequence[object | None] | None = None,
+    largest_only: bool = False,
+    progress: Progress | None = None,
+) -> Written:
+    """Stitch ``files`` and write every panorama found: the largest to ``out``, the others to
+    ``out_2``, ``out_3``, … (unless ``largest_only``), and the report to ``report_path``.
+
+    Every file is written atomically; inputs (and masks) are never written over.
+    """
+    cfg = config or StitchConfig()
+    from .io import write_image, write_json
+
+    out = Path(out)
+    protect = tuple(Path(f) for f in files) + tuple(Path(m) for m in (masks or []) if isinstance(m, (str, Path)))
+    check_output(out, protect, cfg.alpha)
+    pano = stitch(files, cfg, masks=masks, progress=progress)
+    write_image(out, pano.image, protect=protect)
+    written = [(out, pano)]
+    outputs: list[str | None] = [str(out)]
+    for n, alignment in enumerate(pano.panoramas[1:], 2):
+        if largest_only or len(alignment.members) < 2:
+            outputs.append(None)
+            continue
+        extra = out.with_name(f"{out.stem}_{n}{out.suffix}")
+        other = compose(files, alignment, cfg)
+        write_image(extra, other.image, protect=protect)
+        outputs.append(str(extra))
+        written.append((extra, other))
+    rep = None
+    if report_path is not None:
+        rep = report(pano, str(out), files, outputs)
+        write_json(report_path, rep, protect=protect + tuple(p for p, _ in written))
+    return Written(pano, tuple(written), rep)
 
 
 # --------------------------------------------------------------------------------------------
