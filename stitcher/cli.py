@@ -1,4 +1,4 @@
-"""Command-line front end: ``stitcher stitch …`` and ``stitcher bench …``.
+"""Command-line front end: ``stitcher stitch …``, ``stitcher batch …`` and ``stitcher bench …``.
 
 Exit codes: 0 success, 1 a stitching failure (:class:`StitchError`: the message names the failing
 images and what to try), 2 bad usage.
@@ -21,45 +21,146 @@ __all__ = ["main", "build_parser"]
 _UNITS = {"matching": "pair", "blending": "strip"}
 
 
-def _add_stitch(sub) -> None:
-    from .config import StitchConfig
+def _add_settings(s) -> None:
+    """The stitching settings (StitchConfig), shared by ``stitch`` and ``batch``."""
+    from .config import MODELS, PROJECTION_NAMES, StitchConfig
     from .features import DETECTORS
 
     d = StitchConfig()
+    g = s.add_argument_group("stitching settings")
+    g.add_argument("--model", choices=MODELS, default=d.model,
+                   help="how the photos relate: a camera turning about its centre (rotation), or flat scenes shot from "
+                        "different places (homography); default: chosen per panorama from the evidence")
+    g.add_argument("--projection", choices=PROJECTION_NAMES, default=d.projection,
+                   help="the panorama's projection (default: from the field of view)")
+    g.add_argument("--lens", type=_lens, default=None, metavar="K1,K2[,K3]",
+                   help="known radial lens distortion of focal-normalised points, x_d = x (1 + k1 r² + k2 r⁴ + k3 r⁶)")
+    g.add_argument("--estimate-distortion", action="store_true", help="estimate k1 in the bundle adjustment")
+    g.add_argument("--scale", type=float, default=d.scale,
+                   help="times the native resolution (default 1: the reference image's pixels on the plane, the "
+                        "median focal length per radian otherwise); e.g. 2 keeps the detail of images with twice the "
+                        "resolution; below 1: a quick preview")
+    g.add_argument("--work-megapix", type=float, default=d.work_megapix,
+                   help=f"feature detection resolution (default {d.work_megapix})")
+    g.add_argument("--detector", choices=sorted(DETECTORS), default=d.detector, help=f"feature detector (default {d.detector})")
+    g.add_argument("--max-features", type=int, default=d.max_features, help=f"features per image (default {d.max_features})")
+    g.add_argument("--min-inliers", type=int, default=d.min_inliers, help=f"inliers a pair needs (default {d.min_inliers})")
+    g.add_argument("--min-overlap-support", type=float, default=None,
+                   help="fraction of the features in a pair's implied overlap that must be inliers; rejects pairs "
+                        "that share only a repeated pattern (default: sift 0.2, akaze 0.15, orb 0.1; 0: off)")
+    g.add_argument("--max-canvas-megapix", type=float, default=d.max_canvas_megapix,
+                   help=f"refuse panoramas larger than this (default {d.max_canvas_megapix:g} MP)")
+    g.add_argument("--alpha", action="store_true", help="transparent background (PNG/TIFF)")
+    g.add_argument("--seed", type=int, default=d.seed, help="seed of every random choice")
+
+
+def _config(args):
+    from .config import StitchConfig
+
+    return StitchConfig(detector=args.detector, work_megapix=args.work_megapix, max_features=args.max_features,
+                        min_inliers=args.min_inliers, min_overlap_support=args.min_overlap_support,
+                        max_canvas_megapix=args.max_canvas_megapix, scale=args.scale, model=args.model,
+                        projection=args.projection, lens=args.lens, estimate_distortion=args.estimate_distortion,
+                        alpha=args.alpha, seed=args.seed)
+
+
+def _add_stitch(sub) -> None:
     s = sub.add_parser("stitch", help="stitch overlapping photos into one panorama",
                        description="Stitch overlapping photos (any order) into one panorama.")
     s.add_argument("files", nargs="+", help="input images (JPEG, PNG, TIFF; 8/16-bit; gray/RGB/RGBA) or a folder of them")
     s.add_argument("-o", "--output", required=True, help="output image (.jpg, .png, .tif)")
     s.add_argument("--report", help="write a JSON report of the geometry to this file")
     s.add_argument("--debug-dir", help="write pictures of matches, match graph and outlines here")
-    s.add_argument("--work-megapix", type=float, default=d.work_megapix, help=f"feature detection resolution (default {d.work_megapix})")
-    s.add_argument("--detector", choices=sorted(DETECTORS), default=d.detector, help=f"feature detector (default {d.detector})")
-    s.add_argument("--max-features", type=int, default=d.max_features, help=f"features per image (default {d.max_features})")
     s.add_argument("--masks", nargs="+", help="feature masks, one per input image in the same order (white = use)")
-    s.add_argument("--min-inliers", type=int, default=d.min_inliers, help=f"inliers a pair needs (default {d.min_inliers})")
-    s.add_argument("--min-overlap-support", type=float, default=None,
-                   help="fraction of the features in a pair's implied overlap that must be inliers; rejects pairs "
-                        "that share only a repeated pattern (default: sift 0.2, akaze 0.15, orb 0.1; 0: off)")
-    s.add_argument("--max-canvas-megapix", type=float, default=d.max_canvas_megapix,
-                   help=f"refuse panoramas larger than this (default {d.max_canvas_megapix:g} MP)")
-    s.add_argument("--scale", type=float, default=d.scale,
-                   help="panorama pixels per pixel of the reference image (default 1; e.g. 2 keeps the detail of "
-                        "images with twice its resolution; below 1: a quick preview)")
-    s.add_argument("--model", choices=["auto", "rotation", "homography"], default=d.model,
-                   help="how the photos relate: a camera turning about its centre (rotation), or flat scenes shot from "
-                        "different places (homography); default: chosen per panorama from the evidence")
-    s.add_argument("--projection", choices=["auto", "plane", "cylindrical", "spherical", "stereographic"],
-                   default=d.projection, help="the panorama's projection (default: from the field of view)")
-    s.add_argument("--lens", type=_lens, default=None, metavar="K1,K2[,K3]",
-                   help="known radial lens distortion of focal-normalised points, x_d = x (1 + k1 r² + k2 r⁴ + k3 r⁶)")
-    s.add_argument("--estimate-distortion", action="store_true", help="estimate k1 in the bundle adjustment")
     s.add_argument("--largest-only", action="store_true",
                    help="write only the largest panorama (by default every set of overlapping images found is written: "
                         "OUT, OUT_2, OUT_3, ...)")
-    s.add_argument("--alpha", action="store_true", help="transparent background (PNG/TIFF)")
-    s.add_argument("--seed", type=int, default=d.seed, help="seed of every random choice")
     s.add_argument("-q", "--quiet", action="store_true", help="no progress bar")
+    _add_settings(s)
     s.set_defaults(func=_cmd_stitch)
+
+
+def _add_batch(sub) -> None:
+    b = sub.add_parser("batch", help="stitch every image folder under a root, in parallel or on a Dask cluster",
+                       description="Stitch every folder under ROOT that holds at least two images. Outputs mirror the "
+                                   "folder tree under OUTDIR (panorama.jpg, panorama.json and thumbnails per folder), "
+                                   "with manifest.json, summary.json and a results page, index.html. A rerun skips "
+                                   "folders whose images and settings have not changed.")
+    b.add_argument("root", help="folder of image folders")
+    b.add_argument("-o", "--output", required=True, metavar="OUTDIR", help="output folder (created if needed)")
+    b.add_argument("--workers", type=int, default=None,
+                   help="jobs at once (default: the number of cores; each job single-threaded)")
+    b.add_argument("--scheduler", metavar="ADDRESS",
+                   help="run the jobs on an existing Dask cluster (tcp://host:port); workers must see the same paths; "
+                        "needs pip install \"stitcher[distributed]\"")
+    b.add_argument("--pattern", metavar="GLOB", help="which files are images, e.g. '*.jpg' (default: every image type)")
+    b.add_argument("--format", default="jpg", help="output format of the panoramas (default jpg)")
+    b.add_argument("--force", action="store_true", help="redo folders already done")
+    b.add_argument("--json", action="store_true", help="one JSON line per finished job on stdout")
+    b.add_argument("-q", "--quiet", action="store_true", help="no progress bar or per-job lines")
+    _add_settings(b)
+    b.set_defaults(func=_cmd_batch)
+
+
+def _cmd_batch(args) -> int:
+    import json
+
+    from .batch import stitch_batch
+
+    cfg = _config(args)
+    executor = client = None
+    if args.scheduler:
+        try:
+            from distributed import Client
+        except ImportError:
+            raise InputError('--scheduler needs the distributed package: pip install "stitcher[distributed]"') from None
+        try:
+            client = Client(args.scheduler, timeout=10)
+        except OSError as exc:
+            raise InputError(f"--scheduler {args.scheduler}: cannot reach the Dask scheduler ({exc})") from None
+        executor = client.get_executor()
+    bar = None
+    if not args.quiet and not args.json:
+        from tqdm import tqdm
+
+        bar = tqdm(desc="folders", unit="folder", file=sys.stderr, leave=False, dynamic_ncols=True, disable=None)
+
+    def progress(result, done: int, total: int) -> None:
+        if bar is not None:
+            bar.total = total
+            bar.n = done
+            bar.refresh()
+        if args.json:
+            print(json.dumps(result.to_json()), flush=True)
+        elif not args.quiet:
+            line = _job_line(result)
+            (bar.write(line) if bar is not None and not bar.disable else print(line, flush=True))
+
+    try:
+        summary = stitch_batch(args.root, args.output, cfg, executor=executor, progress=progress,
+                               workers=args.workers, pattern=args.pattern, force=args.force, ext=args.format)
+    finally:
+        if bar is not None:
+            bar.close()
+        if client is not None:
+            client.close()
+    c = summary.counts
+    if not args.json:
+        print(f"batch: {c.get('done', 0)} done, {c.get('skipped', 0)} skipped (unchanged), {c.get('failed', 0)} failed "
+              f"in {summary.seconds:.1f} s; results: {Path(args.output) / 'index.html'}")
+        for r in summary.results:
+            if r.status == "failed":
+                print(f"  failed {r.rel}: {r.message}")
+    return 0 if summary.ok else 1
+
+
+def _job_line(result) -> str:
+    if result.status == "failed":
+        return f"failed  {result.rel}: {result.message}"
+    if result.status == "skipped":
+        return f"skipped {result.rel} (unchanged)"
+    parts = [f"{len(p['included'])} images -> {p['image']} ({p['size'][0]}x{p['size'][1]})" for p in result.panoramas]
+    return f"done    {result.rel}: " + "; ".join(parts) + f" in {result.seconds:.1f} s"
 
 
 def _lens(text: str) -> tuple[float, ...]:
@@ -73,15 +174,10 @@ def _lens(text: str) -> tuple[float, ...]:
 
 
 def _cmd_stitch(args) -> int:
-    from .config import StitchConfig
     from .io import IMAGE_SUFFIXES, list_images
     from .pipeline import check_output, stitch_to_files
 
-    cfg = StitchConfig(detector=args.detector, work_megapix=args.work_megapix, max_features=args.max_features,
-                       min_inliers=args.min_inliers, min_overlap_support=args.min_overlap_support,
-                       max_canvas_megapix=args.max_canvas_megapix, scale=args.scale, model=args.model,
-                       projection=args.projection, lens=args.lens, estimate_distortion=args.estimate_distortion,
-                       alpha=args.alpha, seed=args.seed)
+    cfg = _config(args)
     files = []
     for f in map(Path, args.files):  # a folder stands for the images in it
         files.extend(list_images(f) if f.is_dir() else [f])
@@ -175,6 +271,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--version", action="version", version=f"stitcher {__version__}")
     sub = p.add_subparsers(dest="command", required=True)
     _add_stitch(sub)
+    _add_batch(sub)
     from .bench import build_parser as bench_parser
 
     bench_parser(sub.add_parser("bench", help="benchmarks against OpenCV (see python -m stitcher.bench)"))

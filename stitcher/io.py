@@ -17,7 +17,7 @@ import numpy as np
 
 from .errors import InputError
 
-__all__ = ["Image", "IMAGE_SUFFIXES", "read_image", "as_image", "list_images", "write_image", "write_json", "publish",
+__all__ = ["Image", "IMAGE_SUFFIXES", "read_image", "as_image", "list_images", "write_image", "write_json", "write_text", "publish",
            "exif_camera", "TEMP_MARK"]
 
 #: Temporary files are named ``.<final name>.part-<random><suffix>`` in the destination folder:
@@ -320,22 +320,27 @@ def write_image(path: str | os.PathLike, pixels: np.ndarray, *, protect: tuple[P
     return out
 
 
-def write_json(path: str | os.PathLike, data, *, protect: tuple[Path, ...] = ()) -> Path:
-    """Write ``data`` as JSON to ``path`` atomically (temporary file in the same folder +
-    rename); refuses to write over one of the ``protect`` files."""
-    import json
-
+def write_text(path: str | os.PathLike, text: str, *, protect: tuple[Path, ...] = ()) -> Path:
+    """Write ``text`` (UTF-8) to ``path`` atomically (temporary file in the same folder + rename);
+    refuses to write over one of the ``protect`` files."""
     out = Path(path)
     if any(Path(p).resolve() == out.resolve() for p in protect):
-        raise InputError(f"refusing to write {out} over input file {out}; choose another path")
+        raise InputError(f"refusing to write {out} over an input file; choose another path")
     if not out.parent.exists():
         raise InputError(f"{out}: folder {out.parent} does not exist")
-    fd, tmp = tempfile.mkstemp(prefix=f".{out.name}{TEMP_MARK}", suffix=".json", dir=out.parent)
+    fd, tmp = tempfile.mkstemp(prefix=f".{out.name}{TEMP_MARK}", suffix=out.suffix, dir=out.parent)
     try:
-        with os.fdopen(fd, "w") as f:
-            json.dump(data, f, indent=2)
+        with os.fdopen(fd, "w", encoding="utf-8") as f:
+            f.write(text)
         publish(tmp, out)
     except BaseException:
         Path(tmp).unlink(missing_ok=True)
         raise
     return out
+
+
+def write_json(path: str | os.PathLike, data, *, protect: tuple[Path, ...] = ()) -> Path:
+    """Write ``data`` as JSON to ``path`` atomically (see :func:`write_text`)."""
+    import json
+
+    return write_text(path, json.dumps(data, indent=2), protect=protect)
