@@ -17,6 +17,7 @@ static results page, ``index.html``.
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import fcntl
 import fnmatch
@@ -192,6 +193,23 @@ def _thumbnail(path: Path, image) -> Path:
     return write_image(path, np.ascontiguousarray(small))
 
 
+@contextlib.contextmanager
+def _one_thread():
+    """OpenCV and BLAS on one thread for the job's duration (restored after): jobs side by side
+    fill the cores, and their libraries' own thread pools would only contend for them (8 jobs on
+    2 cores: 2 workers were no faster than 1 with each library using both cores)."""
+    import cv2
+    from threadpoolctl import threadpool_limits
+
+    before = cv2.getNumThreads()
+    cv2.setNumThreads(1)
+    try:
+        with threadpool_limits(limits=1):
+            yield
+    finally:
+        cv2.setNumThreads(before)
+
+
 def run_job(job: Job, out_root: str, config: StitchConfig, ext: str = ".jpg") -> JobResult:
     """Stitch one folder's images into ``out_root/<job.rel>/`` and say what became of it.
 
@@ -205,7 +223,8 @@ def run_job(job: Job, out_root: str, config: StitchConfig, ext: str = ".jpg") ->
     try:
         out_dir.mkdir(parents=True, exist_ok=True)
         out = out_dir / f"panorama{ext}"
-        written = stitch_to_files([Path(f) for f in job.files], out, config, report_path=out_dir / "panorama.json")
+        with _one_thread():
+            written = stitch_to_files([Path(f) for f in job.files], out, config, report_path=out_dir / "panorama.json")
         panoramas = []
         for path, pano in written.outputs:
             thumb = _thumbnail(path.with_name(f"{path.stem}.thumb.jpg"), pano.image)
@@ -324,7 +343,7 @@ def stitch_batch(
     Parameters
     ----------
     config : StitchConfig, optional
-        The settings of every job (each runs single-threaded on a pool of several workers).
+        The settings of every job (each job runs single-threaded: its ``threads`` is ignored).
     executor : concurrent.futures.Executor, optional
         Where jobs run, e.g. a Dask cluster's ``Client(...).get_executor()`` (workers must see the
         same paths); default a local process pool of ``workers`` processes.
@@ -369,7 +388,8 @@ def stitch_batch(
         _remove_leftovers(out_dir)
         local = executor is None
         n_workers = max(1, workers or (os.cpu_count() or 1))
-        job_cfg = dataclasses.replace(cfg, threads=1) if (n_workers > 1 or not local) else cfg
+        # each job single-threaded: jobs side by side use the cores better than threads inside one
+        job_cfg = dataclasses.replace(cfg, threads=1)
         jobs = discover(root, out_dir, pattern=pattern, settings=_settings(cfg, ext))
         manifest = _load_manifest(out_dir)
         results: dict[str, JobResult] = {}
