@@ -436,6 +436,19 @@ def stitch_batch(
         lock.release()
 
 
+def _worker_context():
+    """Worker processes forked from a fresh server process, not from this one: a process that has
+    run OpenBLAS or OpenCV thread pools cannot be forked safely (a forked child that set its
+    thread limits hung), and the server, with stitcher imported once, starts workers quickly."""
+    import multiprocessing as mp
+
+    if "forkserver" not in mp.get_all_start_methods():
+        return mp.get_context("spawn")
+    ctx = mp.get_context("forkserver")
+    ctx.set_forkserver_preload(["stitcher.batch", "stitcher.pipeline"])
+    return ctx
+
+
 def _job_entry():
     """The function the workers run (looked up at call time, so tests can replace it)."""
     return run_job
@@ -450,7 +463,8 @@ def _run(todo: deque, out_dir: Path, cfg: StitchConfig, ext: str, executor: Exec
     while todo or suspects:
         alone = bool(suspects)
         queue = suspects if alone else todo
-        pool = executor or ProcessPoolExecutor(max_workers=1 if alone else (limit or os.cpu_count() or 1))
+        pool = executor or ProcessPoolExecutor(max_workers=1 if alone else (limit or os.cpu_count() or 1),
+                                               mp_context=_worker_context())
         running: dict[Future, Job] = {}
         try:
             while queue or running:
