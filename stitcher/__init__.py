@@ -7,18 +7,22 @@ core (:mod:`stitcher.homography`, :mod:`stitcher.ransac`, :mod:`stitcher.bundle`
 in vectorised NumPy; OpenCV supplies features and pixel remapping.
 """
 
+__version__ = "0.3.0"
+
 from .config import StitchConfig
 from .errors import CanvasTooLargeError, InputError, RegistrationError, StitchError
+from .batch import BatchSummary, stitch_batch
 from .cameras import Camera
 from .pipeline import compose, report, stitch
 from .ransac import HomographyFit, find_homography
 from .types import Alignment, Exclusion, Panorama, PairGeometry, Reason
 
-__version__ = "0.2.0"
 
 __all__ = [
     "stitch",
     "compose",
+    "stitch_batch",
+    "BatchSummary",
     "report",
     "Camera",
     "StitchConfig",
