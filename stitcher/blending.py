@@ -9,9 +9,13 @@ accumulators, whatever the size of the panorama.
 
 from __future__ import annotations
 
+import cv2
 import numpy as np
 
-__all__ = ["FeatherBlender"]
+__all__ = ["FeatherBlender", "MultiBandBlender", "BLENDS"]
+
+#: Blending methods: multi-band (default), feathering, or none (each pixel from one image).
+BLENDS = ("multiband", "feather", "none")
 
 
 class FeatherBlender:
@@ -52,18 +56,22 @@ class FeatherBlender:
             Feather weight, 0 where these pixels show nothing.
         tl : (c, r)
             Canvas position of ``pixels[0, 0]``; the pixels must lie inside the prepared region.
-        gain : float
+        gain : float or (channels,) array
             Multiplies the pixel values (their dtype's scale to the output's, exposure).
         """
         c0, r0 = self.roi[:2]
         x, y = tl[0] - c0, tl[1] - r0
         h, w = weight.shape
-        ws = weight * np.float32(gain)
         part = self.acc[y : y + h, x : x + w]
-        if pixels.ndim == 2:  # a grey image: the same value in every output channel
-            part += (pixels * ws)[..., None]
-        else:
-            part += pixels * ws[..., None]
+        g = np.asarray(gain, np.float32)
+        if g.ndim == 0:
+            ws = weight * g
+            if pixels.ndim == 2:  # a grey image: the same value in every output channel
+                part += (pixels * ws)[..., None]
+            else:
+                part += pixels * ws[..., None]
+        else:  # a gain per channel
+            part += (pixels[..., None] if pixels.ndim == 2 else pixels) * (weight[..., None] * g)
         self.wsum[y : y + h, x : x + w] += weight
 
     def blend(self, out: np.ndarray | None = None, mask: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
@@ -93,3 +101,177 @@ class FeatherBlender:
         mask[...] = covered
         self.acc = self.wsum = None
         return out, mask
+
+
+def _finish(acc: np.ndarray, covered: np.ndarray, dtype: np.dtype, white: float, alpha: bool, channels: int,
+            out: np.ndarray | None, mask: np.ndarray | None) -> tuple[np.ndarray, np.ndarray]:
+    """Blended float values (h, w, C) → the output dtype (rounded, clipped), alpha appended."""
+    shape = covered.shape
+    if out is None:
+        out = np.zeros(shape + (channels + (1 if alpha else 0),), dtype)
+    if mask is None:
+        mask = np.zeros(shape, bool)
+    target = out[..., :channels]
+    if dtype == np.float32:
+        target[...] = np.where(covered[..., None], acc, 0)
+    else:
+        np.clip(acc, 0, white, out=acc)
+        np.rint(acc, out=acc)
+        acc[~covered] = 0
+        target[...] = acc  # exact: integral values within the dtype's range
+    if alpha:
+        out[..., channels] = np.where(covered, dtype.type(white), 0)
+    mask[...] = covered
+    return out, mask
+
+
+def _scaled(pixels: np.ndarray, gain, channels: int) -> np.ndarray:
+    """``pixels`` × ``gain`` (a number or one per channel) as float32 with ``channels`` channels
+    (a grey image repeated into colour), in one pass of OpenCV's arithmetic."""
+    g = np.broadcast_to(np.asarray(gain, np.float64).reshape(-1), (channels,))
+    if pixels.ndim == 2 and channels == 3:
+        pixels = cv2.merge([pixels] * 3)
+    if pixels.ndim == 2:
+        return cv2.multiply(pixels, float(g[0]), dtype=cv2.CV_32F)
+    return cv2.multiply(pixels, tuple(g) + (0.0,) * (4 - channels), dtype=cv2.CV_32F)
+
+
+class MultiBandBlender:
+    """Multi-band blending (Burt & Adelson): each image's Laplacian pyramid weighted by the
+    Gaussian pyramid of its mask, summed band by band and collapsed, so that coarse structure
+    (exposure, sky) blends over wide transitions and fine detail over narrow ones.
+
+    It blends one region at a time.  A region is prepared with a margin of :meth:`margin` pixels
+    around the part that is kept (the pyramid of a pixel reaches that far) and with its origin on
+    a multiple of ``2 ** bands`` of the canvas, so that every region decimates on the same grid:
+    tiles blended separately then equal one whole-canvas blend, to rounding.
+
+    Parameters
+    ----------
+    channels, dtype, white, alpha
+        As :class:`FeatherBlender`.
+    bands : int
+        Pyramid levels below full resolution (5: the coarsest band 32 pixels).
+    """
+
+    def __init__(self, channels: int, dtype=np.uint8, white: float = 255.0, alpha: bool = False, bands: int = 5) -> None:
+        self.channels = channels
+        self.dtype = np.dtype(dtype)
+        self.white = float(white)
+        self.alpha = alpha
+        self.bands = int(bands)
+        self.roi = None
+
+    @property
+    def margin(self) -> int:
+        """Pixels beyond a tile that its blend depends on (the pyramid's reach)."""
+        return 4 * 2**self.bands
+
+    @property
+    def align(self) -> int:
+        return 2**self.bands
+
+    def prepare(self, roi: tuple[int, int, int, int]) -> None:
+        c0, r0, c1, r1 = roi
+        self.roi = roi
+        self.shape = (r1 - r0, c1 - c0)
+        self.lap: list[np.ndarray] | None = None
+        self.wts: list[np.ndarray] | None = None
+        self.covered = np.zeros(self.shape, bool)
+        self._whole = None
+
+    def _pyramid(self, a: np.ndarray) -> list[np.ndarray]:
+        levels = [a]
+        for _ in range(self.bands):
+            d = cv2.pyrDown(levels[-1])
+            levels.append(d[..., None] if a.ndim == 3 and d.ndim == 2 else d)  # OpenCV drops a single channel
+        return levels
+
+    def _levels(self) -> list[tuple[int, int]]:
+        """(rows, columns) of every pyramid level of the region (pyrDown halves, rounding up)."""
+        h, w = self.shape
+        sizes = [(h, w)]
+        for _ in range(self.bands):
+            h, w = (h + 1) // 2, (w + 1) // 2
+            sizes.append((h, w))
+        return sizes
+
+    def feed(self, pixels: np.ndarray, weight: np.ndarray, tl: tuple[int, int], gain=1.0) -> None:
+        """Add warped pixels with their mask (``weight`` > 0: this image shows the pixel; the
+        masks of a region's images should partition it) at canvas position ``tl``.
+
+        The pyramids are built over the pixels' own box plus the blender's margin (its origin on
+        the pyramid grid), not over the whole region: beyond the margin an image's bands are
+        exactly zero, so the sums are the same as over the region, for a fraction of the work.
+        """
+        if self._whole is not None:  # a second image: the first one goes through the pyramids after all
+            first, self._whole = self._whole, None
+            self._add(*first)
+        elif self.lap is None and tl == self.roi[:2] and weight.shape == self.shape and weight.min(initial=1) >= 1.0:
+            # the first image covers the whole region: if no other comes, its blend is itself
+            self._whole = (pixels, weight, tl, gain)
+            return
+        self._add(pixels, weight, tl, gain)
+
+    def _add(self, pixels: np.ndarray, weight: np.ndarray, tl: tuple[int, int], gain) -> None:
+        """Add an image's bands, weighted by its mask's pyramid, to the region's sums."""
+        c0, r0 = self.roi[:2]
+        H, W = self.shape
+        x, y = tl[0] - c0, tl[1] - r0
+        h, w = weight.shape
+        m_, a = self.margin, self.align
+        sx0, sy0 = max(0, (x - m_) // a * a), max(0, (y - m_) // a * a)
+        sx1, sy1 = min(W, x + w + m_), min(H, y + h + m_)
+        pad = (y - sy0, sy1 - y - h, x - sx0, sx1 - x - w)  # zeros around the pixels: top, bottom, left, right
+        img = cv2.copyMakeBorder(_scaled(pixels, gain, self.channels), *pad, cv2.BORDER_CONSTANT, value=0)
+        if img.ndim == 2:
+            img = img[..., None]
+        m = cv2.copyMakeBorder(np.ascontiguousarray(weight, np.float32), *pad, cv2.BORDER_CONSTANT, value=0)
+        self.covered[y:y + h, x:x + w] |= weight > 0
+        gm = self._pyramid(m)
+        gi = self._pyramid(img)
+        if self.lap is None:
+            self.lap = [np.zeros(s + (self.channels,), np.float32) for s in self._levels()]
+            self.wts = [np.zeros(s, np.float32) for s in self._levels()]
+        for level in range(self.bands + 1):
+            band = gi[level]
+            if level < self.bands:  # this level minus the next one up-sampled, in place
+                up = cv2.pyrUp(gi[level + 1], dstsize=(band.shape[1], band.shape[0]))
+                np.subtract(band, up if up.ndim == 3 else up[..., None], out=band)
+            oy, ox = sy0 >> level, sx0 >> level
+            lh, lw = gm[level].shape
+            np.multiply(band, gm[level][..., None], out=band)
+            self.lap[level][oy:oy + lh, ox:ox + lw] += band
+            self.wts[level][oy:oy + lh, ox:ox + lw] += gm[level]
+
+    def blend(self, out: np.ndarray | None = None, mask: np.ndarray | None = None,
+              inner: tuple[int, int, int, int] | None = None) -> tuple[np.ndarray, np.ndarray]:
+        """The blended region, or its ``inner`` part (canvas box) when given, in the output dtype."""
+        c0, r0 = self.roi[:2]
+        if self._whole is not None:
+            # one image over all of the region (every band's weight 1): collapsing its pyramid
+            # gives back its pixels, to rounding
+            pixels, weight, _, gain = self._whole
+            acc = _scaled(pixels, gain, self.channels)
+            if acc.ndim == 2:
+                acc = acc[..., None]
+            self.covered[...] = True
+            self._whole = None
+        elif self.lap is None:
+            acc = np.zeros(self.shape + (self.channels,), np.float32)
+        else:
+            for lap, w in zip(self.lap, self.wts):
+                # 1/w where some weight arrived, 0 where none did (one pass over the channels)
+                inv = np.divide(1.0, w, out=np.zeros_like(w), where=w > 1e-6)
+                lap *= inv[..., None]
+            acc = self.lap[-1]
+            for level in range(self.bands - 1, -1, -1):
+                up = cv2.pyrUp(acc, dstsize=(self.lap[level].shape[1], self.lap[level].shape[0]))
+                acc = self.lap[level] + (up if up.ndim == 3 else up[..., None])
+        covered = self.covered
+        if inner is not None:
+            x0, y0, x1, y1 = inner
+            acc = acc[y0 - r0:y1 - r0, x0 - c0:x1 - c0]
+            covered = covered[y0 - r0:y1 - r0, x0 - c0:x1 - c0]
+        self.lap = self.wts = None
+        return _finish(np.ascontiguousarray(acc), covered, self.dtype, self.white, self.alpha, self.channels, out, mask)

@@ -158,11 +158,24 @@ class Camera:
             return _linear_grid(self.K @ self.R, X, Y, Z)
         r = self.R.astype(np.float32)
         z = r[2, 0] * X + r[2, 1] * Y + r[2, 2] * Z
+        return self._distorted(r[0, 0] * X + r[0, 1] * Y + r[0, 2] * Z, r[1, 0] * X + r[1, 1] * Y + r[1, 2] * Z, z)
+
+    def from_world_sum(self, cols: np.ndarray, rows: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """As :meth:`from_world_grid` for the directions ``cols[:, c] + rows[:, r]`` ((3, C),
+        (3, R)): a few operations per pixel (:func:`stitcher.types.sum_grid`)."""
+        from .types import _divide, sum_grid
+
+        if not self.distortion:
+            return _divide(*sum_grid(self.K @ self.R, cols, rows))
+        return self._distorted(*sum_grid(self.R, cols, rows))
+
+    def _distorted(self, x: np.ndarray, y: np.ndarray, z: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Camera-frame directions (x, y, z) (float32 grids) → distorted pixels; −1 behind."""
         behind = ~(z > 0)
         with np.errstate(divide="ignore", invalid="ignore"):
             inv = np.float32(1.0) / z
-            x = (r[0, 0] * X + r[0, 1] * Y + r[0, 2] * Z) * inv
-            y = (r[1, 0] * X + r[1, 1] * Y + r[1, 2] * Z) * inv
+            x = x * inv
+            y = y * inv
             r2 = x * x + y * y
             k1, k2, k3 = (np.float32(v) for v in self.distortion)
             s = np.float32(self.focal) * (1 + r2 * (k1 + r2 * (k2 + r2 * k3)))

@@ -23,8 +23,11 @@ _UNITS = {"matching": "pair", "blending": "strip"}
 
 def _add_settings(s) -> None:
     """The stitching settings (StitchConfig), shared by ``stitch`` and ``batch``."""
+    from .blending import BLENDS
     from .config import MODELS, PROJECTION_NAMES, StitchConfig
+    from .exposure import EXPOSURE_MODES
     from .features import DETECTORS
+    from .seams import SEAM_METHODS
 
     d = StitchConfig()
     g = s.add_argument_group("stitching settings")
@@ -50,6 +53,16 @@ def _add_settings(s) -> None:
                         "that share only a repeated pattern (default: sift 0.2, akaze 0.15, orb 0.1; 0: off)")
     g.add_argument("--max-canvas-megapix", type=float, default=d.max_canvas_megapix,
                    help=f"refuse panoramas larger than this (default {d.max_canvas_megapix:g} MP)")
+    g.add_argument("--exposure", choices=EXPOSURE_MODES, default=d.exposure,
+                   help="exposure compensation: a gain per image and channel, those and a grid of gains over each "
+                        "image (vignetting), or none (default gain)")
+    g.add_argument("--seams", choices=SEAM_METHODS, default=d.seams,
+                   help="where images meet: the path of least difference in each overlap (dynamic programming, or "
+                        "a slower graph cut), or none (default dp)")
+    g.add_argument("--blend", choices=BLENDS, default=d.blend, help="multi-band, feathering or none (default multiband)")
+    g.add_argument("--crop", dest="crop", action="store_true", default=None,
+                   help="crop to the largest rectangle inside the covered area (the default, but for a full turn)")
+    g.add_argument("--no-crop", dest="crop", action="store_false", help="keep the whole canvas")
     g.add_argument("--alpha", action="store_true", help="transparent background (PNG/TIFF)")
     g.add_argument("--seed", type=int, default=d.seed, help="seed of every random choice")
 
@@ -61,6 +74,7 @@ def _config(args):
                         min_inliers=args.min_inliers, min_overlap_support=args.min_overlap_support,
                         max_canvas_megapix=args.max_canvas_megapix, scale=args.scale, model=args.model,
                         projection=args.projection, lens=args.lens, estimate_distortion=args.estimate_distortion,
+                        exposure=args.exposure, seams=args.seams, blend=args.blend, crop=args.crop,
                         alpha=args.alpha, seed=args.seed)
 
 

@@ -1,31 +1,40 @@
-"""Rendering a panorama, streamed by canvas strips.
+"""Compositing a panorama tile by tile: exposure, seams, blending, crop, any output size.
 
-For each strip, every image that reaches it is warped from its own pixels (any dtype) onto the
-strip (:func:`stitcher.warping.warp`) and fed to a fresh blender (:mod:`stitcher.blending`),
-whose result is written into the output image.  Memory is the output image plus one strip's
-accumulators per thread, whatever the number of images (a whole-canvas float accumulator is 16
-bytes a pixel for colour; the uint8 output is 3).  Strips are independent, so they can be rendered
-in parallel, and every pixel sums its images in the same order: threads change no pixel.
+First a low-resolution pass (:mod:`stitcher.overview`) decides everything that needs the whole
+panorama — the images' gains (:mod:`stitcher.exposure`), the seams (:mod:`stitcher.seams`) and the
+crop rectangle (:mod:`stitcher.crop`) — from small arrays.  Then the kept region of the canvas is
+rendered in rows of tiles: for each tile every image that reaches it is warped from its own pixels
+(:func:`stitcher.warping.warp`), given its gains and its share along the seams, and fed to a blender
+(:mod:`stitcher.blending`: multi-band, feathering, or none); the multi-band blender works on the
+tile plus a margin as deep as its pyramid reaches, so tiles blended apart equal one whole blend.
+Each finished row of tiles goes to a sink — the output array, or a TIFF written tile by tile — so
+memory is a row of tiles and the images' pixels, whatever the output's size.  Every pixel sums its
+images in the same order: threads change no pixel.
 """
 
 from __future__ import annotations
 
 from collections.abc import Callable, Mapping, Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
+import cv2
 import numpy as np
 
-from .blending import FeatherBlender
+from .blending import BLENDS, FeatherBlender, MultiBandBlender
+from .crop import largest_rectangle
+from .exposure import Gains, solve_gains
+from .overview import build_overview, overview_factor
 from .projections import Projection
+from .seams import find_seams
 from .types import Transform
-from .warping import Canvas, image_boxes, warp
+from .warping import Canvas, feather_weights, image_boxes, remap_tables, warp
 
-__all__ = ["output_format", "render"]
+__all__ = ["output_format", "render", "Settings", "Composite", "compose_panorama", "ArraySink"]
 
-#: Strip accumulator size bound, pixels (× (channels + 1) float32 each: 16 MB for colour).  Smaller
-#: strips were also faster (halfdome render 0.20 → 0.14 s, weir 0.12 → 0.07 s on 2 threads: the
-#: per-strip temporaries stay in cache and the two threads share the work more evenly).
+#: Rows of a strip (feathering, no blending) are chosen so a strip holds about this many pixels.
 _STRIP_PIXELS = 1_000_000
+#: Side of a multi-band tile (plus its margin on every side).
+TILE = 1024
 
 _WHITE = {np.dtype(np.uint8): 255.0, np.dtype(np.uint16): 65535.0}
 
@@ -44,15 +53,45 @@ def output_format(images: Sequence[np.ndarray]) -> tuple[int, np.dtype, float]:
 
 
 @dataclass(frozen=True)
+class Settings:
+    """How to composite: ``exposure`` ∈ {gain, blocks, none}, ``seams`` ∈ {dp, graphcut, none},
+    ``blend`` ∈ {multiband, feather, none}, ``bands`` of the multi-band blender, ``crop`` to
+    the largest rectangle inside the covered area, ``alpha`` channel."""
+
+    exposure: str = "gain"
+    seams: str = "dp"
+    blend: str = "multiband"
+    bands: int = 5
+    crop: bool = False
+    alpha: bool = False
+
+
+@dataclass(frozen=True)
+class Composite:
+    """A rendered panorama: ``image`` (None when a sink other than the array took it), ``mask``
+    (None likewise), ``crop`` (x, y, w, h) in pixels of the uncropped canvas or None, ``region``
+    the canvas box rendered, the images' ``gains``."""
+
+    image: np.ndarray | None
+    mask: np.ndarray | None
+    crop: tuple | None
+    region: tuple
+    gains: Gains | None = None
+    channels: int = 3
+    dtype: np.dtype = field(default=np.dtype(np.uint8))
+
+
+@dataclass(frozen=True)
 class _Source:
+    index: int
     pixels: np.ndarray  # (h, w) or (h, w, 3) colour, native dtype
     valid: np.ndarray | None  # (h, w) uint8, 255 where the image has content
-    gain: np.float32  # native value → output value
+    scale: np.float32  # native value → output value
     transform: Transform
     boxes: list  # (c0, r0, c1, r1) on the canvas: two for an image across a wrapping canvas's seam
 
 
-def _source(pixels: np.ndarray, transform: Transform, projection: Projection, canvas: Canvas,
+def _source(k: int, pixels: np.ndarray, transform: Transform, projection: Projection, canvas: Canvas,
             white: float) -> _Source | None:
     """An image ready to warp (its alpha as validity), or None when it misses the canvas.  Pixels
     are kept by reference, not copied or converted."""
@@ -68,63 +107,289 @@ def _source(pixels: np.ndarray, transform: Transform, projection: Projection, ca
         pixels = pixels[..., 0]
     if pixels.dtype not in (np.uint8, np.uint16, np.float32):
         pixels = pixels.astype(np.float32)
-    gain = np.float32(white / _WHITE.get(pixels.dtype, white))
-    return _Source(np.ascontiguousarray(pixels), valid, gain, transform, boxes)
+    scale = np.float32(white / _WHITE.get(pixels.dtype, white))
+    return _Source(k, np.ascontiguousarray(pixels), valid, scale, transform, boxes)
 
 
-def strips(canvas: Canvas) -> list[tuple[int, int]]:
-    """Row ranges ``(r0, r1)`` of the canvas rendered one at a time (about 1 MP each)."""
-    rows = max(8, _STRIP_PIXELS // max(canvas.width, 1))
-    return [(r0, min(canvas.height, r0 + rows)) for r0 in range(0, canvas.height, rows)]
+class ArraySink:
+    """Collects the rendered rows into one array (the panorama in memory)."""
+
+    def __init__(self, height: int, width: int, channels: int, dtype) -> None:
+        self.image = np.zeros((height, width, channels), dtype)
+        self.mask = np.zeros((height, width), bool)
+
+    def rows(self, y0: int, y1: int) -> tuple[np.ndarray, np.ndarray]:
+        """Where rows y0:y1 (of the region) are to be rendered."""
+        return self.image[y0:y1], self.mask[y0:y1]
+
+    def done(self, y0: int, y1: int) -> None:
+        pass
 
 
-def render(
+def _intersect(a, b):
+    c0, r0 = max(a[0], b[0]), max(a[1], b[1])
+    c1, r1 = min(a[2], b[2]), min(a[3], b[3])
+    return (c0, r0, c1, r1) if c0 < c1 and r0 < r1 else None
+
+
+def compose_panorama(
     images: Mapping[int, np.ndarray],
     transforms: Mapping[int, Transform],
     projection: Projection,
     canvas: Canvas,
-    alpha: bool = False,
+    settings: Settings = Settings(),
+    native: Mapping[int, float] | None = None,
+    *,
+    sink_factory: Callable | None = None,
     run: Callable | None = None,
-) -> tuple[np.ndarray, np.ndarray]:
-    """Render the panorama of ``images`` (index → pixels) with their ``transforms``.
+) -> Composite:
+    """Composite the panorama of ``images`` (index → pixels) with their ``transforms``.
 
     Parameters
     ----------
-    run : callable(function, list of (r0, r1)), optional
-        Runs ``function(r0, r1)`` for every strip, e.g. on a thread pool, in any order;
-        default: one by one.
+    native : mapping int → float, optional
+        Each image's native scale (canvas units, :func:`stitcher.projections.native_scales`),
+        which sizes the overview.
+    sink_factory : callable(height, width, channels, dtype) → sink, optional
+        Where the rendered region goes, a row of tiles at a time (default :class:`ArraySink`).
+    run : callable(function, list of args), optional
+        Runs ``function(*args)`` for every tile of a row, e.g. on a thread pool, and returns the
+        results in order; default one by one.
 
     Returns
     -------
-    image : (H, W[, C]) ndarray
-        The input bit depth (see :func:`output_format`); grey stays 2-D unless ``alpha``.
-    mask : (H, W) bool
-        Where any image covers the canvas.
+    Composite
     """
+    if settings.blend not in BLENDS:
+        raise ValueError(f"blend must be one of {BLENDS}, got {settings.blend!r}")
     members = sorted(transforms)
-    channels, dtype, white = output_format([images[k] for k in members])
-    sources = [s for k in members
-               if (s := _source(images[k], transforms[k], projection, canvas, white)) is not None]
-    out = np.zeros((canvas.height, canvas.width, channels + (1 if alpha else 0)), dtype)
-    mask = np.zeros((canvas.height, canvas.width), bool)
+    channels, dtype, white = output_format([np.asarray(images[k]) for k in members])
+    sources = [s for k in members if (s := _source(k, images[k], transforms[k], projection, canvas, white)) is not None]
+    shapes = {s.index: s.pixels.shape[:2] for s in sources}
 
-    def strip(r0: int, r1: int) -> None:  # strips cover disjoint rows: threads cannot collide
-        blender = FeatherBlender(channels, dtype, white, alpha)
-        blender.prepare((0, r0, canvas.width, r1))
-        for src in sources:  # the same order for every strip and thread
-            for c0, b0, c1, b1 in src.boxes:
-                t0, t1 = max(r0, b0), min(r1, b1)
-                if t0 >= t1:
-                    continue
-                warped, weight = warp(src.pixels, src.valid, src.transform, projection, canvas, (c0, t0, c1, t1))
-                blender.feed(warped, weight, (c0, t0), src.gain)
-        blender.blend(out[r0:r1], mask[r0:r1])
+    # the low-resolution pass: gains, seams, crop
+    gains = seams = None
+    region = (0, 0, canvas.width, canvas.height)
+    crop = None
+    if settings.exposure != "none" or settings.seams != "none" or settings.crop:
+        factor = overview_factor(canvas, shapes, native or {})
+        whites = {s.index: _WHITE.get(np.asarray(images[s.index]).dtype, 1.0) for s in sources}
+        ov = build_overview({s.index: images[s.index] for s in sources}, transforms, projection, canvas, factor, whites)
+        gains = solve_gains(ov, settings.exposure, shapes)
+        seams = find_seams(ov, settings.seams, gains)
+        if settings.crop:
+            crop = _crop(ov, canvas, lambda box: _covered(sources, projection, canvas, box))
+            if crop is not None:
+                x, y, w, h = crop
+                region = (x, y, x + w, y + h)
 
-    if run is None:
-        for r0, r1 in strips(canvas):
-            strip(r0, r1)
+    height, width = region[3] - region[1], region[2] - region[0]
+    sink = (sink_factory or ArraySink)(height, width, channels + (1 if settings.alpha else 0), dtype)
+    if settings.blend == "multiband":
+        bands = settings.bands
+        margin, align, tile = 4 * 2**bands, 2**bands, TILE
+        rows_per_strip = tile
     else:
-        run(strip, strips(canvas))
-    if channels == 1 and not alpha:
-        out = out[..., 0]
-    return out, mask
+        margin, align = 0, 1
+        tile = width
+        rows_per_strip = max(8, _STRIP_PIXELS // max(width, 1))
+
+    def render_tile(c0: int, r0: int, c1: int, r1: int, out: np.ndarray, mask: np.ndarray) -> None:
+        """Blend canvas box (c0, r0, c1, r1) into ``out`` and ``mask`` (views of the sink's rows)."""
+        if settings.blend == "multiband":
+            blender = MultiBandBlender(channels, dtype, white, settings.alpha, settings.bands)
+            # the tile plus its margin, its origin on the pyramid's grid (clipped to the canvas)
+            e0 = max(0, (c0 - margin) // align * align)
+            f0 = max(0, (r0 - margin) // align * align)
+            e1 = min(canvas.width, c1 + margin)
+            f1 = min(canvas.height, r1 + margin)
+            roi = (e0, f0, e1, f1)
+        else:
+            blender = FeatherBlender(channels, dtype, white, settings.alpha)
+            roi = (c0, r0, c1, r1)
+        blender.prepare(roi)
+        parts = []
+        # how far beyond its seam an image's pixels count: the pyramid's reach, or the softened seam
+        pad = margin if settings.blend == "multiband" else (int(np.ceil(6 / seams.factor)) if seams else 0)
+        for src in sources:  # the same order for every tile and thread
+            for box in src.boxes:
+                b = _intersect(box, roi)
+                if b is not None and seams is not None:
+                    b = seams.extent(src.index, b, pad)
+                if b is None:
+                    continue
+                warped, cov, mx, my = warp(src.pixels, src.valid, src.transform, projection, canvas, b,
+                                           return_maps=True)
+                if not (cov > 0).any():
+                    continue
+                field_ = gains.field(src.index, mx, my, src.pixels.shape) if gains is not None else None
+                if field_ is not None:
+                    warped = warped.astype(np.float32) * (field_[..., None] if warped.ndim == 3 else field_)
+                g = src.scale * (gains.channel[src.index].astype(np.float32) if gains is not None else np.float32(1))
+                if channels == 1:
+                    g = g.reshape(-1)[0]
+                parts.append((src.index, b, warped, cov, g))
+        for k, b, warped, weight, g in _shares(parts, seams, settings.blend):
+            blender.feed(warped, weight, (b[0], b[1]), g)
+        if settings.blend == "multiband":
+            blender.blend(out, mask, inner=(c0, r0, c1, r1))
+        else:
+            blender.blend(out, mask)
+
+    rx0, ry0 = region[0], region[1]
+    for y0 in range(0, height, rows_per_strip):
+        y1 = min(height, y0 + rows_per_strip)
+        out, mask = sink.rows(y0, y1)
+        tasks = []
+        for x0 in range(0, width, tile):
+            x1 = min(width, x0 + tile)
+            tasks.append((rx0 + x0, ry0 + y0, rx0 + x1, ry0 + y1, out[:, x0:x1], mask[:, x0:x1]))
+        if run is None:
+            for t in tasks:
+                render_tile(*t)
+        else:  # tiles of a row cover disjoint pixels: threads cannot collide
+            run(render_tile, tasks)
+        sink.done(y0, y1)
+    image = getattr(sink, "image", None)
+    if image is not None and channels == 1 and not settings.alpha:
+        image = image[..., 0]
+    return Composite(image, getattr(sink, "mask", None), crop, region, gains, channels, dtype)
+
+
+def _shares(parts, seams, blend: str):
+    """Each image's weight in a tile: its coverage, shaped by the seams.
+
+    Feathering: coverage × the image's softened share along the seams.  Multi-band and no
+    blending: the pixels the seams give the image (where it reaches at least half a pixel
+    inside its border).  Where the low-resolution seams give a covered pixel to nobody (at the
+    images' edges), the coverage decides: feathering by weight, the others the deepest image.
+    """
+    if not parts:
+        return []
+    if seams is None and blend == "feather":
+        return parts
+    shares = []
+    for k, b, warped, cov, g in parts:
+        if seams is None:
+            shares.append(cov if blend == "multiband" else np.zeros_like(cov))
+        elif blend == "feather":
+            shares.append(cov * seams.softness(k, b))
+        else:
+            shares.append(np.where(seams.mask(k, b) & (cov >= 1.0), np.float32(1), np.float32(0)))
+    # where nobody was given a covered pixel, give it by coverage
+    c0 = min(b[0] for _, b, *_ in parts)
+    r0 = min(b[1] for _, b, *_ in parts)
+    c1 = max(b[2] for _, b, *_ in parts)
+    r1 = max(b[3] for _, b, *_ in parts)
+    claimed = np.zeros((r1 - r0, c1 - c0), np.float32)
+    deepest = np.zeros((r1 - r0, c1 - c0), np.float32)
+    for (k, b, warped, cov, g), s in zip(parts, shares):
+        sl = (slice(b[1] - r0, b[3] - r0), slice(b[0] - c0, b[2] - c0))
+        claimed[sl] += s
+        np.maximum(deepest[sl], cov, out=deepest[sl])
+    out = []
+    for (k, b, warped, cov, g), s in zip(parts, shares):
+        sl = (slice(b[1] - r0, b[3] - r0), slice(b[0] - c0, b[2] - c0))
+        orphan = (claimed[sl] <= 0) & (cov > 0)
+        if orphan.any():
+            s = s.copy()
+            if blend == "feather":
+                s[orphan] = cov[orphan]
+            else:
+                s[orphan & (cov >= deepest[sl])] = 1.0
+        out.append((k, b, warped, s, g))
+    return out
+
+
+def _covered(sources: Sequence[_Source], projection: Projection, canvas: Canvas, box) -> bool:
+    """Whether every canvas pixel of ``box`` shows some image's content (its source position at
+    least half a pixel inside the image's border, where bilinear sampling has only real pixels)."""
+    c0, r0, c1, r1 = box
+    need = np.ones((r1 - r0, c1 - c0), bool)
+    for src in sources:
+        for b in src.boxes:
+            b = _intersect(b, box)
+            if b is None:
+                continue
+            mx, my = remap_tables(src.transform, projection, canvas, b)
+            inside = feather_weights(mx, my, src.pixels.shape[:2]) >= 1.0
+            if src.valid is not None:
+                inside &= cv2.remap(src.valid, mx, my, cv2.INTER_NEAREST, borderMode=cv2.BORDER_CONSTANT) > 0
+            need[b[1] - r0:b[3] - r0, b[0] - c0:b[2] - c0] &= ~inside
+            if not need.any():
+                return True
+    return not need.any()
+
+
+def _crop(ov, canvas: Canvas, covered: Callable) -> tuple[int, int, int, int] | None:
+    """The largest covered rectangle (x, y, w, h) in canvas pixels: found on the overview, one
+    overview pixel inside its coverage, then each side moved at full resolution to the last row
+    or column that is wholly covered (``covered(box)``), so the crop does not depend on the
+    overview's resolution."""
+    rect = largest_rectangle(ov.coverage())
+    if rect is None:
+        return None
+    x, y, w, h = rect
+    fx = ov.canvas.width / canvas.width
+    fy = ov.canvas.height / canvas.height
+    x0, y0 = int(np.ceil((x + 1) / fx)), int(np.ceil((y + 1) / fy))
+    x1, y1 = int(np.floor((x + w - 1) / fx)), int(np.floor((y + h - 1) / fy))
+    x0, y0 = min(max(x0, 0), canvas.width - 1), min(max(y0, 0), canvas.height - 1)
+    x1, y1 = max(min(x1, canvas.width), x0 + 1), max(min(y1, canvas.height), y0 + 1)
+    reach = int(np.ceil(2 / min(fx, fy))) + 2  # the overview's uncertainty, in canvas pixels
+    r = [x0, y0, x1, y1]
+    limits = (0, 0, canvas.width, canvas.height)
+    for _ in range(2):  # a side that moved can let its neighbours move again
+        for side in range(4):
+            r[side] = _move_side(r, side, reach, limits[side], covered)
+    x0, y0, x1, y1 = r
+    if x1 <= x0 or y1 <= y0:
+        return None
+    return x0, y0, x1 - x0, y1 - y0
+
+
+def _move_side(r: list, side: int, reach: int, limit: int, covered: Callable) -> int:
+    """Side ``side`` (0 left, 1 top, 2 right, 3 bottom) of rectangle ``r`` (x0, y0, x1, y1, exclusive
+    ends) moved outwards as far as the strip it adds stays covered (bisection over ``reach``
+    pixels: a wider strip holds a narrower one), or inwards until its edge line is covered."""
+    outward = -1 if side < 2 else 1
+
+    def strip(d: int):  # the box between the side's position now and d pixels further out (d < 0: in)
+        x0, y0, x1, y1 = r
+        p = r[side]
+        q = p + outward * d
+        if side == 0:
+            return (min(p, q), y0, max(p, q), y1) if d > 0 else (q, y0, q + 1, y1)
+        if side == 1:
+            return (x0, min(p, q), x1, max(p, q)) if d > 0 else (x0, q, x1, q + 1)
+        if side == 2:
+            return (min(p, q), y0, max(p, q), y1) if d > 0 else (q - 1, y0, q, y1)
+        return (x0, min(p, q), x1, max(p, q)) if d > 0 else (x0, q - 1, x1, q)
+
+    p = r[side]
+    room = abs(limit - p)
+    if room == 0 or not covered(strip(1)):
+        # not even one more line: check the edge itself and move in while it is uncovered
+        extent = (r[2] - r[0]) if side in (0, 2) else (r[3] - r[1])
+        d = 0
+        while d < min(reach, extent - 1) and not covered(strip(-d)):
+            d += 1
+        return p - outward * d
+    lo, hi = 1, min(reach, room)  # strip(lo) covered; find the widest covered strip up to hi
+    if covered(strip(hi)):
+        return p + outward * hi
+    while hi - lo > 1:
+        mid = (lo + hi) // 2
+        if covered(strip(mid)):
+            lo = mid
+        else:
+            hi = mid
+    return p + outward * lo
+
+
+def render(images, transforms, projection, canvas, alpha: bool = False, run=None):
+    """Feathered rendering of the whole canvas without exposure compensation or seams:
+    ``(image, mask)``."""
+    c = compose_panorama(images, transforms, projection, canvas,
+                         Settings(exposure="none", seams="none", blend="feather", alpha=alpha), run=run)
+    return c.image, c.mask

@@ -8,7 +8,10 @@ from dataclasses import dataclass, fields
 import numpy as np
 
 from .errors import InputError
+from .blending import BLENDS
+from .exposure import EXPOSURE_MODES
 from .features import DETECTORS
+from .seams import SEAM_METHODS
 
 __all__ = ["StitchConfig", "OVERLAP_SUPPORT"]
 
@@ -80,6 +83,18 @@ class StitchConfig:
         ``x_d = x (1 + k1 r² + k2 r⁴ + k3 r⁶)``: applied when registering and rendering.
     estimate_distortion : bool
         Estimate k1 in the bundle adjustment (rotation model).
+    exposure : {"gain", "blocks", "none"}
+        Exposure compensation: a gain per image and channel (Brown & Lowe), those and a coarse
+        grid of gains over each image (vignetting, uneven light), or none.
+    seams : {"dp", "graphcut", "none"}
+        Where images meet: along the path of least colour and gradient difference in each overlap
+        (dynamic programming, or a graph cut: better on odd overlaps, many times slower), or nowhere
+        (overlaps are averaged).
+    blend : {"multiband", "feather", "none"}
+        Blending across the seams: multi-band (Burt & Adelson), feathering, or none (a hard cut).
+    crop : bool or None
+        Crop to the largest rectangle inside the covered area; None: yes unless the panorama is a
+        full turn.
     alpha : bool
         Transparent uncovered area (PNG/TIFF output).
     seed : int
@@ -105,6 +120,10 @@ class StitchConfig:
     projection: str = "auto"
     lens: tuple | None = None
     estimate_distortion: bool = False
+    exposure: str = "gain"
+    seams: str = "dp"
+    blend: str = "multiband"
+    crop: bool | None = None
     alpha: bool = False
     seed: int = 0
     threads: int | None = 0
@@ -139,7 +158,10 @@ class StitchConfig:
             if not isinstance(getattr(self, name), (bool, np.bool_)):
                 raise InputError(f"invalid setting {name}={getattr(self, name)!r}: must be True or False")
             object.__setattr__(self, name, bool(getattr(self, name)))
-        for name, allowed in (("model", MODELS), ("projection", PROJECTION_NAMES)):
+        if self.crop is not None and not isinstance(self.crop, (bool, np.bool_)):
+            raise InputError(f"invalid setting crop={self.crop!r}: must be True, False or None (not for a full turn)")
+        for name, allowed in (("model", MODELS), ("projection", PROJECTION_NAMES), ("exposure", EXPOSURE_MODES),
+                              ("seams", SEAM_METHODS), ("blend", BLENDS)):
             if not isinstance(getattr(self, name), str) or getattr(self, name) not in allowed:
                 raise InputError(f"invalid setting {name}={getattr(self, name)!r}: must be one of {', '.join(allowed)}")
         if self.model == "homography" and self.projection not in ("auto", "plane"):

@@ -22,7 +22,7 @@ import cv2
 import numpy as np
 from threadpoolctl import ThreadpoolController
 
-from .compositing import render
+from .compositing import Settings, compose_panorama
 from .config import StitchConfig
 from .projections import canvas_scale, choose_projection, native_scales
 from .errors import CanvasTooLargeError, InputError, RegistrationError
@@ -154,6 +154,8 @@ def stitch(
         native_scales=view.native_scales,
         projection=view.projection,
         wrap=view.canvas.wrap,
+        crop=view.crop,
+        gains=view.gains or {},
     ), order)
 
 
@@ -198,7 +200,8 @@ def compose(
     return Panorama(image=view.image, mask=view.mask, alignment=view.alignment, panoramas=(alignment,),
                     exclusions=excluded, pairs=(), names=names, offset=np.array(view.canvas.offset),
                     timings={"blending": round(time.perf_counter() - t0, 4)}, scale=view.canvas.scale,
-                    native_scales=view.native_scales, projection=view.projection, wrap=view.canvas.wrap)
+                    native_scales=view.native_scales, projection=view.projection, wrap=view.canvas.wrap,
+                    crop=view.crop, gains=view.gains or {})
 
 
 # --------------------------------------------------------------------------------------------
@@ -327,6 +330,7 @@ def _to_caller_order(pano: Panorama, order: list[int]) -> Panorama:
         panoramas=tuple(align(a) for a in pano.panoramas),
         exclusions={order[k]: why for k, why in pano.exclusions.items()},
         native_scales={order[k]: s for k, s in pano.native_scales.items()},
+        gains={order[k]: g for k, g in pano.gains.items()},
         pairs=tuple(sorted(pairs, key=lambda p: (p.i, p.j))),
         names=tuple(pano.names[k] for k in inverse),
         features=tuple(replace(pano.features[k], index=order[k]) for k in inverse),
@@ -519,6 +523,8 @@ class _View:
     projection: object
     canvas: object
     native_scales: dict
+    crop: tuple | None = None
+    gains: dict | None = None
 
 
 def _compose(imgs, alignment: Alignment, cfg: StitchConfig, excluded: dict[int, Exclusion],
@@ -533,12 +539,16 @@ def _compose(imgs, alignment: Alignment, cfg: StitchConfig, excluded: dict[int, 
     canvas = plan_canvas(rendered.transforms, shapes, labels, cfg.max_canvas_megapix,
                          canvas_scale(rendered, projection, cfg), projection)
 
-    def run(strip, strips):  # strips cover disjoint rows: threads cannot collide
-        _ordered(pool, [(lambda r=r: strip(*r)) for r in strips], "blending", report_progress)
+    def run(tile, tiles):  # the tiles of a row cover disjoint pixels: threads cannot collide
+        _ordered(pool, [(lambda t=t: tile(*t)) for t in tiles], "blending", report_progress)
 
-    image, mask = render({k: imgs[k].pixels for k in rendered.members}, rendered.transforms, projection, canvas,
-                         cfg.alpha, run)
-    return _View(image, mask, rendered, projection, canvas, native_scales(rendered, projection, shapes))
+    native = native_scales(rendered, projection, shapes)
+    crop = cfg.crop if cfg.crop is not None else not canvas.wrap
+    settings = Settings(exposure=cfg.exposure, seams=cfg.seams, blend=cfg.blend, crop=crop, alpha=cfg.alpha)
+    c = compose_panorama({k: imgs[k].pixels for k in rendered.members}, rendered.transforms, projection, canvas,
+                         settings, native, run=run)
+    gains = None if c.gains is None else {k: [float(v) for v in g] for k, g in c.gains.channel.items()}
+    return _View(c.image, c.mask, rendered, projection, canvas, native, c.crop, gains)
 
 
 def _fit_projection(main: Alignment, shapes, labels, projection, excluded: dict[int, Exclusion]) -> Alignment:
@@ -680,6 +690,7 @@ def report(pano: Panorama, output: str | None = None, paths: Sequence[object] | 
             "homography_to_reference": mat(homographies.get(k)) if k in main.members else None,
             "camera": None if t is None else camera(t),
             "native_scale": pano.native_scales.get(k),
+            "gains": pano.gains.get(k),
         })
     return {
         "output": output,
@@ -706,6 +717,6 @@ def report(pano: Panorama, output: str | None = None, paths: Sequence[object] | 
              "cameras": ({str(k): camera(t) for k, t in a.transforms.items()} if a.model == "rotation" else None)}
             for n, a in enumerate(pano.panoramas)
         ],
-        "crop": None,
+        "crop": None if pano.crop is None else [int(v) for v in pano.crop],
         "timings": dict(pano.timings),
     }

@@ -86,6 +86,11 @@ class Projection(ABC):
         X = self.inverse(np.c_[u.ravel(), v.ravel()]).astype(np.float32)
         return tuple(X[:, k].reshape(u.shape) for k in range(3))
 
+    def separable(self, us: np.ndarray, vs: np.ndarray) -> tuple[np.ndarray, np.ndarray] | None:
+        """The grid's directions as sums ``cols[:, c] + rows[:, r]`` ((3, len(us)), (3, len(vs)),
+        any positive scale per direction) when the projection has that form, else None."""
+        return None
+
     def image_points(self, transform: Transform, points: np.ndarray) -> np.ndarray:
         """Image pixels (N, 2) → ``uv`` (N, 2) (NaN where not shown)."""
         return self.forward(transform.to_world(points))
@@ -205,6 +210,12 @@ class CylindricalProjection(Projection):
         return (np.broadcast_to(np.sin(us)[None, :], shape), np.broadcast_to(vs[:, None], shape),
                 np.broadcast_to(np.cos(us)[None, :], shape))
 
+    def separable(self, us, vs):
+        # (sin u, h, cos u) = (sin u, 0, cos u) + (0, h, 0)
+        us, vs = np.asarray(us, np.float64), np.asarray(vs, np.float64)
+        return (np.stack([np.sin(us), np.zeros_like(us), np.cos(us)]),
+                np.stack([np.zeros_like(vs), vs, np.zeros_like(vs)]))
+
 
 class SphericalProjection(Projection):
     """Longitude and latitude: ``uv = (θ, φ)`` with θ = atan2(X, Z) and φ = atan2(Y, √(X² + Z²))
@@ -226,6 +237,14 @@ class SphericalProjection(Projection):
         us, vs = np.asarray(us, np.float32), np.asarray(vs, np.float32)
         c = np.cos(vs)[:, None]
         return np.sin(us)[None, :] * c, np.broadcast_to(np.sin(vs)[:, None], (len(vs), len(us))), np.cos(us)[None, :] * c
+
+    def separable(self, us, vs):
+        # (sin θ cos φ, sin φ, cos θ cos φ) ∝ (sin θ, 0, cos θ) + (0, tan φ, 0) for |φ| < π/2
+        us, vs = np.asarray(us, np.float64), np.asarray(vs, np.float64)
+        if np.abs(vs).max(initial=0) >= np.pi / 2 - 1e-6:
+            return None  # a pole: the sum form has no scale there
+        return (np.stack([np.sin(us), np.zeros_like(us), np.cos(us)]),
+                np.stack([np.zeros_like(vs), np.tan(vs), np.zeros_like(vs)]))
 
 
 class StereographicProjection(Projection):

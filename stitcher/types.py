@@ -266,6 +266,31 @@ class Homography:
     def from_world_grid(self, X, Y, Z) -> tuple[np.ndarray, np.ndarray]:
         return _linear_grid(np.linalg.inv(self.H), X, Y, Z)
 
+    def from_world_sum(self, cols: np.ndarray, rows: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """As :meth:`from_world_grid` for the directions ``cols[:, c] + rows[:, r]``."""
+        return _divide(*sum_grid(np.linalg.inv(self.H), cols, rows))
+
+
+def sum_grid(M: np.ndarray, cols: np.ndarray, rows: np.ndarray) -> tuple[np.ndarray, ...]:
+    """``M @ d`` for the grid of directions ``d[r, c] = cols[:, c] + rows[:, r]`` ((3, C) and
+    (3, R)): three float32 (R, C) arrays, each one broadcast sum (a cylinder's or a sphere's
+    directions are such sums, so their remap tables cost a few operations per pixel)."""
+    a = (M @ cols).astype(np.float32)
+    b = (M @ rows).astype(np.float32)
+    return tuple(np.add(a[i][None, :], b[i][:, None]) for i in range(3))
+
+
+def _divide(x: np.ndarray, y: np.ndarray, w: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Homogeneous (x, y, w) → pixels x/w, y/w in place; −1 where w ≤ 0 (behind, at infinity)."""
+    behind = ~(w > 0)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        np.divide(1.0, w, out=w)
+        x *= w
+        y *= w
+    x[behind] = -1.0
+    y[behind] = -1.0
+    return x, y
+
 
 def _linear_grid(M: np.ndarray, X, Y, Z) -> tuple[np.ndarray, np.ndarray]:
     """Pixels (two float32 arrays) of world directions given as grids X, Y, Z, through the
@@ -401,6 +426,11 @@ class Panorama:
         is the projection's point ``uv = offset + (c, r) / scale``.
     wrap : bool
         The panorama is one full turn: its last column meets its first.
+    crop : (x, y, w, h) or None
+        The rectangle of the canvas that :attr:`image` shows: its pixel (c, r) is canvas pixel
+        (c + x, r + y), the canvas whose pixel grid :attr:`offset` and :attr:`scale` define.
+    gains : mapping int → list of float
+        Each rendered image's exposure gains, per colour channel.
     """
 
     image: np.ndarray
@@ -417,15 +447,21 @@ class Panorama:
     native_scales: Mapping = field(default_factory=dict)
     projection: object = None
     wrap: bool = False
+    crop: tuple | None = None
+    gains: Mapping = field(default_factory=dict)
 
     def __post_init__(self) -> None:
         _freeze(self, "image", "mask", "offset")
-        for n in ("exclusions", "timings", "native_scales"):
+        for n in ("exclusions", "timings", "native_scales", "gains"):
             object.__setattr__(self, n, FrozenMap(getattr(self, n)))
         if self.projection is None:
             from .projections import PlaneProjection
 
             object.__setattr__(self, "projection", PlaneProjection())
+
+    @property
+    def _crop_origin(self) -> np.ndarray:
+        return np.zeros(2) if self.crop is None else np.array(self.crop[:2], float)
 
     def project(self, index: int, points) -> np.ndarray:
         """Image ``index``'s pixels (N, 2) → pixels (c, r) of :attr:`image` (N, 2), whatever the
@@ -435,15 +471,15 @@ class Panorama:
         uv = self.projection.image_points(t, np.asarray(points, dtype=np.float64).reshape(-1, 2))
         px = (uv - self.offset) * self.scale
         if self.wrap:
-            px[:, 0] = np.mod(px[:, 0], self.image.shape[1])
-        return px
+            px[:, 0] = np.mod(px[:, 0], round(2 * np.pi * self.scale))
+        return px - self._crop_origin
 
     def unproject(self, index: int, pixels) -> np.ndarray:
         """Pixels (c, r) of :attr:`image` (N, 2) → image ``index``'s pixels (N, 2) showing the same
         point of the world (NaN where it is behind that camera; points outside the image are
         returned as they fall)."""
         t = self.alignment.transforms[index]
-        uv = self.offset + np.asarray(pixels, dtype=np.float64).reshape(-1, 2) / self.scale
+        uv = self.offset + (np.asarray(pixels, dtype=np.float64).reshape(-1, 2) + self._crop_origin) / self.scale
         with np.errstate(all="ignore"):
             return t.from_world(self.projection.inverse(uv))
 
@@ -459,7 +495,10 @@ class Panorama:
         if index not in self.alignment.members:
             return None
         H = self.projection.homography(self.alignment.transforms[index])
-        return None if H is None else reference_to_raster(self.offset, self.scale) @ H
+        if H is None:
+            return None
+        to_image = np.array([[1.0, 0, -self._crop_origin[0]], [0, 1.0, -self._crop_origin[1]], [0, 0, 1]])
+        return to_image @ reference_to_raster(self.offset, self.scale) @ H
 
 
 def reference_to_raster(offset, scale: float = 1.0) -> np.ndarray:

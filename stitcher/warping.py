@@ -228,8 +228,10 @@ def remap_tables(transform: Transform, projection: Projection, canvas: Canvas,
         return remap_maps(canvas.to_canvas() @ H, c0, r0, c1, r1)
     us = canvas.offset[0] + np.arange(c0, c1) / canvas.scale
     vs = canvas.offset[1] + np.arange(r0, r1) / canvas.scale
+    parts = projection.separable(us, vs) if hasattr(transform, "from_world_sum") else None
     with np.errstate(all="ignore"):
-        mx, my = transform.from_world_grid(*projection.grid(us, vs))
+        mx, my = transform.from_world_sum(*parts) if parts is not None else \
+            transform.from_world_grid(*projection.grid(us, vs))
         bad = ~(np.isfinite(mx) & np.isfinite(my))
     if bad.any():
         mx[bad] = -1.0
@@ -254,7 +256,7 @@ def feather_weights(mx: np.ndarray, my: np.ndarray, shape: tuple[int, int]) -> n
 
 
 def warp(pixels: np.ndarray, valid: np.ndarray | None, transform: Transform, projection: Projection,
-         canvas: Canvas, box: tuple[int, int, int, int]) -> tuple[np.ndarray, np.ndarray]:
+         canvas: Canvas, box: tuple[int, int, int, int], return_maps: bool = False):
     """An image's pixels warped onto the canvas region ``box`` = (c0, r0, c1, r1), with a weight.
 
     Parameters
@@ -270,11 +272,14 @@ def warp(pixels: np.ndarray, valid: np.ndarray | None, transform: Transform, pro
     weight : (r1 − r0, c1 − c0) float32
         Its feather weight (:func:`feather_weights`, times the interpolated validity): 0 where
         the image does not reach, so it is also its mask.
+    mx, my : (r1 − r0, c1 − c0) float32
+        With ``return_maps``: each canvas pixel's source position.
     """
     c0, r0, c1, r1 = box
     shape = (r1 - r0, c1 - c0)
     warped = np.empty(shape + pixels.shape[2:], pixels.dtype)
     weight = np.empty(shape, np.float32)
+    maps = (np.empty(shape, np.float32), np.empty(shape, np.float32)) if return_maps else None
     for u0 in range(c0, c1, _TILE_COLS):
         u1 = min(c1, u0 + _TILE_COLS)
         mx, my = remap_tables(transform, projection, canvas, (u0, r0, u1, r1))
@@ -285,4 +290,7 @@ def warp(pixels: np.ndarray, valid: np.ndarray | None, transform: Transform, pro
             v = cv2.remap(valid, mx, my, cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT, borderValue=0)
             w *= v.astype(np.float32) * np.float32(1 / 255)
         weight[:, part] = w
-    return warped, weight
+        if maps is not None:
+            maps[0][:, part] = mx
+            maps[1][:, part] = my
+    return (warped, weight, *maps) if maps is not None else (warped, weight)

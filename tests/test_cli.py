@@ -63,7 +63,7 @@ def test_alpha_png_is_transparent_outside(views, tmp_path):
     d, _ = views
     files = sorted(str(p) for p in d.glob("*.png"))
     out = tmp_path / "pano.png"
-    assert main(["stitch", *files, "-o", str(out), "--alpha", "-q"]) == 0
+    assert main(["stitch", *files, "-o", str(out), "--alpha", "-q", "--no-crop"]) == 0
     img = iio.imread(out)
     assert img.shape[2] == 4
     assert (img[..., 3] == 0).any() and (img[..., 3] == 255).any()
@@ -108,10 +108,10 @@ def test_mixed_resolutions_hint_and_scale(views, tmp_path, capsys):
         mixed.append(tmp_path / f.name)
         iio.imwrite(mixed[-1], a)
     out1, out2 = tmp_path / "one.png", tmp_path / "two.png"
-    assert main(["stitch", *map(str, mixed), "-o", str(out1), "-q"]) == 0
+    assert main(["stitch", *map(str, mixed), "-o", str(out1), "-q", "--no-crop"]) == 0
     said = capsys.readouterr().out
     assert f"note: {files[other].name} has" in said and "finer pixels than the panorama (--scale " in said, said
-    assert main(["stitch", *map(str, mixed), "-o", str(out2), "-q", "--scale", "2"]) == 0
+    assert main(["stitch", *map(str, mixed), "-o", str(out2), "-q", "--scale", "2", "--no-crop"]) == 0
     assert "finer pixels" not in capsys.readouterr().out
     h1, w1 = iio.imread(out1).shape[:2]
     h2, w2 = iio.imread(out2).shape[:2]

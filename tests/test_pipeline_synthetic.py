@@ -54,7 +54,13 @@ def test_rotating_set_matches_ground_truth(rotating_set):
     errors = _check_against_truth(rep, truth, tol=0.5)
     assert len(errors) == 4
     assert pano.image.dtype == np.uint8 and pano.image.ndim == 3
-    assert pano.mask.shape == pano.image.shape[:2] and 0.3 < pano.mask.mean() < 1.0
+    # cropped by default: the largest covered rectangle, every pixel of it covered
+    assert pano.mask.shape == pano.image.shape[:2] and pano.mask.all()
+    x, y, w, h = rep["crop"]
+    assert (h, w) == pano.image.shape[:2] and x >= 0 and y >= 0
+    whole = stitch(files, StitchConfig(crop=False))
+    assert whole.crop is None and 0.3 < whole.mask.mean() < 1.0
+    assert whole.mask[y:y + h, x:x + w].all() and w * h > 0.5 * whole.mask.sum(), "a large rectangle inside"
     json.dumps(rep)  # the report is plain JSON
 
 
@@ -346,8 +352,12 @@ def test_project_agrees_with_the_rendered_pixels(rotating_set, projection):
     arrays = [iio.imread(f) for f in files]
     pano = stitch(arrays, StitchConfig(projection=projection))
     assert pano.projection.name == projection and report(pano)["projection"] == projection
+    h, w = pano.image.shape[:2]
     for k in pano.alignment.members:
         pts = _grid_points(arrays[k].shape)
+        q = pano.project(k, pts)
+        pts = pts[(q[:, 0] > 1) & (q[:, 0] < w - 2) & (q[:, 1] > 1) & (q[:, 1] < h - 2)]  # not cropped away
+        assert len(pts) > 20
         src = arrays[k][pts[:, 1].astype(int), pts[:, 0].astype(int)].astype(float)
         got = _sample(pano, k, pts).astype(float)
         back = pano.unproject(k, pano.project(k, pts))
@@ -367,8 +377,8 @@ def test_scale_renders_the_same_panorama_with_more_pixels(rotating_set):
     d, truth = rotating_set
     files = [f for f in sorted(d.glob("*.png")) if f.name != truth.get("distractor")]
     arrays = [iio.imread(f) for f in files]
-    one = stitch(arrays)
-    two = stitch(arrays, StitchConfig(scale=2.0))
+    one = stitch(arrays, StitchConfig(crop=False))
+    two = stitch(arrays, StitchConfig(scale=2.0, crop=False))
     assert two.scale == pytest.approx(2 * one.scale) and report(two)["scale"] == pytest.approx(2 * one.scale)
     # an extent of E units spans about E·scale + 1 canvas pixels, each end rounded out
     for a, b in zip(one.image.shape[:2], two.image.shape[:2]):

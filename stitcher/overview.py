@@ -1,0 +1,130 @@
+"""The overview: every image warped onto a low-resolution copy of the canvas.
+
+Exposure compensation, seams and the crop rectangle are decided on it, so their cost and memory
+do not grow with the output's size.  Each image is first shrunk (area averaging) to about the
+overview's resolution, then warped; the overview keeps, per image and within its box, the warped
+pixels (float32, values 0–1 in the image's own scale), its coverage weight (the feather weight,
+0 outside) and the source position of each overview pixel (for gains that vary over an image).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+from dataclasses import dataclass
+
+import cv2
+import numpy as np
+
+from .projections import Projection
+from .types import Transform
+from .warping import Canvas, image_boxes, remap_tables
+
+__all__ = ["View", "Overview", "build_overview", "OVERVIEW_MEGAPIX"]
+
+#: Pixels of the overview per image (like OpenCV's seam resolution of 0.1 MP an image): enough
+#: for gains and seams, small for any number of images.
+OVERVIEW_MEGAPIX = 0.1
+
+
+@dataclass(frozen=True)
+class View:
+    """One image on the overview: ``pixels`` (h, w, C) float32 in [0, 1], ``weight`` (h, w)
+    float32 (0 where the image does not reach), ``mx``, ``my`` (h, w) its source positions in
+    full-resolution pixels (−1 outside), all over the box ``(c0, r0, c1, r1)`` of the overview."""
+
+    pixels: np.ndarray
+    weight: np.ndarray
+    mx: np.ndarray
+    my: np.ndarray
+    box: tuple[int, int, int, int]
+
+
+@dataclass(frozen=True)
+class Overview:
+    """The low-resolution canvas and each image's views on it (an image across a wrapping
+    canvas's seam has two); ``factor`` = overview pixels per full canvas pixel."""
+
+    canvas: Canvas
+    factor: float
+    views: dict  # index → list of View
+    channels: int
+
+    def coverage(self) -> np.ndarray:
+        """(H, W) bool: where any image reaches."""
+        cov = np.zeros((self.canvas.height, self.canvas.width), bool)
+        for vs in self.views.values():
+            for v in vs:
+                c0, r0, c1, r1 = v.box
+                cov[r0:r1, c0:c1] |= v.weight > 0
+        return cov
+
+
+def overview_factor(canvas: Canvas, shapes: Mapping[int, tuple[int, int]], native: Mapping[int, float],
+                    megapix: float = OVERVIEW_MEGAPIX) -> float:
+    """Overview pixels per canvas pixel: the images at about ``megapix`` each (their median),
+    never more than the canvas itself."""
+    ratios = []
+    for k, shape in shapes.items():
+        h, w = shape[:2]
+        # the image's pixels per canvas pixel at its native scale, and the shrink to megapix
+        s = native.get(k, canvas.scale) / canvas.scale
+        ratios.append(min(1.0, np.sqrt(megapix * 1e6 / (h * w))) / max(s, 1e-6))
+    return float(min(1.0, np.median(ratios))) if ratios else 1.0
+
+
+def build_overview(images: Mapping[int, np.ndarray], transforms: Mapping[int, Transform], projection: Projection,
+                   canvas: Canvas, factor: float, white: Mapping[int, float]) -> Overview:
+    """Warp every image onto the overview canvas (``factor`` × the canvas's resolution).
+
+    ``white`` gives each image's full-scale value (255 for uint8, …) so that all views share one
+    0–1 scale; colour images give 3 channels, grey ones 1 (and a colour overview repeats them).
+    """
+    ow = max(8, int(round(canvas.width * factor)))
+    oh = max(8, int(round(canvas.height * factor)))
+    fx, fy = ow / canvas.width, oh / canvas.height
+    small = Canvas(canvas.offset, ow, oh, canvas.scale * fx, canvas.wrap)
+    channels = 3 if any(np.asarray(p).ndim == 3 for p in images.values()) else 1
+    views: dict[int, list[View]] = {}
+    for k, pixels in images.items():
+        pixels = np.asarray(pixels)
+        h, w = pixels.shape[:2]
+        t = transforms[k]
+        valid = None
+        if pixels.ndim == 3 and pixels.shape[2] == 4:
+            valid = (pixels[..., 3] > 0).astype(np.float32)
+            pixels = pixels[..., :3]
+        # shrink the source to about the overview's sampling first (area averaging, no aliasing),
+        # in its own type: a 10 MP photo is not converted to floats whole
+        boxes = image_boxes(t, (h, w), projection, small)
+        if not boxes:
+            continue
+        area = sum((b[2] - b[0]) * (b[3] - b[1]) for b in boxes)
+        shrink = min(1.0, np.sqrt(area / (h * w)) * 1.5)
+        img = np.ascontiguousarray(pixels)
+        if shrink < 1.0:
+            sw, sh = max(2, int(round(w * shrink))), max(2, int(round(h * shrink)))
+            img = cv2.resize(img, (sw, sh), interpolation=cv2.INTER_AREA)
+            if valid is not None:
+                valid = cv2.resize(valid, (sw, sh), interpolation=cv2.INTER_AREA)
+        img = img.astype(np.float32) * np.float32(1.0 / white[k])
+        if img.ndim == 2:
+            img = img[..., None]
+        if channels == 3 and img.shape[2] == 1:
+            img = np.repeat(img, 3, axis=2)
+        sy, sx = img.shape[0] / h, img.shape[1] / w
+        vs = []
+        for box in boxes:
+            mx, my = remap_tables(t, projection, small, box)
+            # full-resolution source positions → positions in the shrunk image (pixel centres at integers)
+            smx = (mx + 0.5) * sx - 0.5
+            smy = (my + 0.5) * sy - 0.5
+            warped = cv2.remap(img, smx, smy, cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT, borderValue=0)
+            if warped.ndim == 2:
+                warped = warped[..., None]
+            d = np.minimum(np.minimum(mx + 1.0, w - mx), np.minimum(my + 1.0, h - my))
+            weight = np.maximum(d, 0.0).astype(np.float32)
+            if valid is not None:
+                weight *= cv2.remap(valid, smx, smy, cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT, borderValue=0)
+            vs.append(View(warped.astype(np.float32), weight, mx, my, box))
+        views[k] = vs
+    return Overview(small, fx, views, channels)

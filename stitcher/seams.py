@@ -1,0 +1,127 @@
+"""Seams: which image shows each part of the panorama, decided on the overview.
+
+In every overlap the cut runs along a path of low colour and gradient difference between the
+images (OpenCV's graph-cut seam finder, or its dynamic-programming one, on the exposure-corrected
+overview: a few megapixels whatever the output's size), so that a person or a car that moved
+between shots comes from one image, whole, and edges that do not line up are not doubled.  The
+result is a label map over the overview — the image each pixel comes from — read at full
+resolution for every tile: as masks for the multi-band blender, or softened for feathering.
+"""
+
+from __future__ import annotations
+
+import cv2
+import numpy as np
+
+from .overview import Overview
+
+__all__ = ["SEAM_METHODS", "Seams", "find_seams"]
+
+#: Seam finders: OpenCV's dynamic-programming one (the default: 0.27 s on halfdome's 14-image
+#: overview), its graph cut (3-6 s there: its cost grows faster than the overview's size), none.
+SEAM_METHODS = ("dp", "graphcut", "none")
+
+
+class Seams:
+    """The label map (overview pixels: image index, −1 where none) and how to read it at full
+    resolution."""
+
+    def __init__(self, labels: np.ndarray, factor: float, keys, soften: float = 1.5) -> None:
+        self.labels = labels
+        self.factor = factor
+        # softened indicators per image (for feathering along the seam): Gaussian of σ overview px
+        self.soft = {}
+        for k in keys:
+            ind = (labels == k).astype(np.float32)
+            if ind.any():
+                self.soft[k] = cv2.GaussianBlur(ind, (0, 0), soften, borderType=cv2.BORDER_REPLICATE)
+
+    def _coords(self, box):
+        c0, r0, c1, r1 = box
+        f = self.factor
+        xs = ((np.arange(c0, c1) + 0.5) * f - 0.5).astype(np.float32)
+        ys = ((np.arange(r0, r1) + 0.5) * f - 0.5).astype(np.float32)
+        return np.broadcast_to(xs[None, :], (r1 - r0, c1 - c0)), np.broadcast_to(ys[:, None], (r1 - r0, c1 - c0))
+
+    def extent(self, k: int, box, pad: int) -> tuple[int, int, int, int] | None:
+        """The part of canvas box ``box`` within ``pad`` canvas pixels of image k's label (plus
+        two overview pixels for the nearest-pixel reading and the unlabelled rim), or None
+        where k has no label near it: an image need not be warped beyond that."""
+        c0, r0, c1, r1 = box
+        f = self.factor
+        slack = pad * f + 2
+        H, W = self.labels.shape
+        x0, y0 = max(0, int(np.floor(c0 * f - slack))), max(0, int(np.floor(r0 * f - slack)))
+        x1, y1 = min(W, int(np.ceil(c1 * f + slack)) + 1), min(H, int(np.ceil(r1 * f + slack)) + 1)
+        if x0 >= x1 or y0 >= y1:
+            return None
+        win = self.labels[y0:y1, x0:x1] == k
+        rows, cols = np.flatnonzero(win.any(axis=1)), np.flatnonzero(win.any(axis=0))
+        if not len(rows):
+            return None
+        e0 = int(np.floor((x0 + cols[0] - slack) / f))
+        e1 = int(np.ceil((x0 + cols[-1] + 1 + slack) / f))
+        f0 = int(np.floor((y0 + rows[0] - slack) / f))
+        f1 = int(np.ceil((y0 + rows[-1] + 1 + slack) / f))
+        e0, f0, e1, f1 = max(e0, c0), max(f0, r0), min(e1, c1), min(f1, r1)
+        return (e0, f0, e1, f1) if e0 < e1 and f0 < f1 else None
+
+    def mask(self, k: int, box) -> np.ndarray:
+        """(h, w) bool: the full-resolution canvas pixels of ``box`` whose label is image k
+        (nearest overview pixel)."""
+        mx, my = self._coords(box)
+        lab = cv2.remap(self.labels.astype(np.float32), np.ascontiguousarray(mx), np.ascontiguousarray(my),
+                        cv2.INTER_NEAREST, borderMode=cv2.BORDER_REPLICATE)
+        return lab == k
+
+    def softness(self, k: int, box) -> np.ndarray:
+        """(h, w) float32 in [0, 1]: image k's softened share of the pixels of ``box``."""
+        soft = self.soft.get(k)
+        if soft is None:
+            return np.zeros((box[3] - box[1], box[2] - box[0]), np.float32)
+        mx, my = self._coords(box)
+        return cv2.remap(soft, np.ascontiguousarray(mx), np.ascontiguousarray(my), cv2.INTER_LINEAR,
+                         borderMode=cv2.BORDER_REPLICATE)
+
+
+def find_seams(ov: Overview, method: str, gains=None) -> Seams | None:
+    """The seams of the overview's images (None for ``method == "none"``).
+
+    ``gains`` (:class:`~stitcher.exposure.Gains`) are applied to the overview first, so that an
+    exposure difference is not taken for a difference of content.
+    """
+    if method == "none" or len(ov.views) < 2:
+        return None
+    pieces = [(k, v) for k in sorted(ov.views) for v in ov.views[k]]
+    imgs, corners, masks = [], [], []
+    for k, v in pieces:
+        p = v.pixels * (gains.channel[k].astype(np.float32) if gains is not None else np.float32(1))
+        if p.shape[2] == 1:
+            p = np.repeat(p, 3, axis=2)
+        imgs.append(cv2.UMat(np.ascontiguousarray(p * 255.0, dtype=np.float32)))
+        corners.append((int(v.box[0]), int(v.box[1])))
+        masks.append(cv2.UMat(np.where(v.weight > 0, np.uint8(255), np.uint8(0))))
+    if method == "graphcut":
+        finder = cv2.detail_GraphCutSeamFinder("COST_COLOR_GRAD")
+    elif method == "dp":
+        finder = cv2.detail_DpSeamFinder("COLOR_GRAD")
+    else:
+        raise ValueError(f"unknown seam method {method!r}; use one of {', '.join(SEAM_METHODS)}")
+    out = finder.find(imgs, corners, masks)
+    H, W = ov.canvas.height, ov.canvas.width
+    labels = np.full((H, W), -1, np.int32)
+    best = np.zeros((H, W), np.float32)  # a pixel no seam mask claims goes to the image deepest inside
+    claimed = np.zeros((H, W), bool)
+    for (k, v), m in zip(pieces, out):
+        m = (m.get() if isinstance(m, cv2.UMat) else np.asarray(m)) > 0
+        c0, r0, c1, r1 = v.box
+        lab = labels[r0:r1, c0:c1]
+        cl = claimed[r0:r1, c0:c1]
+        bw = best[r0:r1, c0:c1]
+        take = m & (v.weight > 0)
+        lab[take] = k
+        cl |= take
+        spare = (v.weight > bw) & ~cl
+        lab[spare] = k
+        np.maximum(bw, v.weight, out=bw)
+    return Seams(labels, ov.factor, sorted(ov.views))
