@@ -35,6 +35,7 @@ def main(argv: list[str] | None = None) -> int:
     r.add_argument("--row-pitch", type=float, default=RotatingSpec.row_pitch_deg, help="pitch between rows, degrees")
     r.add_argument("--zoom", type=float, default=RotatingSpec.zoom, help="each view's focal within ±this fraction")
     r.add_argument("--tilt", type=float, default=RotatingSpec.tilt_deg, help="pitch of every view, degrees (+: down)")
+    r.add_argument("--moving-object", action="store_true", help="paste an object into one view only (it moved)")
     q = sub.add_parser("planar", help="views of a flat document under general homographies")
     q.add_argument("--out", required=True)
     q.add_argument("--views", type=int, default=PlanarSpec.views)
@@ -48,7 +49,8 @@ def main(argv: list[str] | None = None) -> int:
         spec = RotatingSpec(views=a.views, step_deg=a.step_deg, size=a.size, focal=a.focal, noise=a.noise,
                             gain_range=tuple(a.gain), jitter_deg=a.jitter_deg, k1=a.k1, k2=a.k2,
                             vignetting=a.vignetting, distractor=a.distractor, seed=a.seed, full_turn=a.full_turn,
-                            rows=a.rows, row_pitch_deg=a.row_pitch, zoom=a.zoom, tilt_deg=a.tilt)
+                            rows=a.rows, row_pitch_deg=a.row_pitch, zoom=a.zoom, tilt_deg=a.tilt,
+                            moving_object=a.moving_object)
         truth = render_rotating(a.out, spec)
     else:
         spec = PlanarSpec(views=a.views, size=a.size, overlap=a.overlap, noise=a.noise, distractor=a.distractor, seed=a.seed)

@@ -21,7 +21,8 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-__all__ = ["RotatingSpec", "PlanarSpec", "world_texture", "render_rotating", "render_planar", "rotation"]
+__all__ = ["RotatingSpec", "PlanarSpec", "world_texture", "render_rotating", "render_planar", "rotation", "true_view",
+           "OBJECT_RGB"]
 
 
 def rotation(yaw_deg: float, pitch_deg: float = 0.0, roll_deg: float = 0.0) -> np.ndarray:
@@ -125,7 +126,8 @@ class RotatingSpec:
     ``focal`` in pixels (each view's focal multiplied by a random factor within ±``zoom``),
     ``jitter_deg`` random pitch and roll per view (none on the reference), ``tilt_deg`` a pitch
     common to all views (positive: looking down), ``k1``, ``k2`` the radial distortion of
-    focal-normalised points.
+    focal-normalised points.  ``moving_object`` pastes an object into one view only (something that
+    moved between shots), where that view overlaps the next.
     """
 
     views: int = 4
@@ -145,6 +147,7 @@ class RotatingSpec:
     row_pitch_deg: float = 30.0
     zoom: float = 0.0
     tilt_deg: float = 0.0
+    moving_object: bool = False
 
 
 def _directions(K: np.ndarray, R: np.ndarray, size, k1: float, k2: float) -> np.ndarray:
@@ -192,16 +195,23 @@ def render_rotating(out: str | Path, spec: RotatingSpec = RotatingSpec()) -> dic
     tw, th = int(np.ceil(2 * np.pi * ppr)), int(np.ceil((lat1 - lat0) * ppr)) + 2
     if tw * th > 80e6:
         raise ValueError("the views need too large a texture; use a smaller focal length or fewer rows")
-    world = world_texture(tw, th, spec.seed, tile=max(64, int(ppr * 0.3)))
+    tile = max(64, int(ppr * 0.3))
+    world = world_texture(tw, th, spec.seed, tile=tile)
     names = _names(rng, len(poses), "view")
     truth = {"kind": "rotating", "reference": names[ref], "size": [w, h], "full_turn": spec.full_turn,
-             "rows": n_rows, "k1": spec.k1, "k2": spec.k2, "images": {}}
+             "rows": n_rows, "k1": spec.k1, "k2": spec.k2, "images": {},
+             # enough to render the world again (true_view): the texture's size, seed and tiles,
+             # and its sampling (pixels per radian; the latitude of its first row)
+             "world": {"width": tw, "height": th, "seed": spec.seed, "tile": tile, "ppr": ppr, "lat0": lat0}}
+    moving = (ref + 1) % len(poses) if spec.moving_object and len(poses) > 1 else None
     for k, (K, R, d, a) in enumerate(zip(Ks, Rs, dirs, lat)):
         lon = np.arctan2(d[..., 0], d[..., 2])
         mx = ((lon + np.pi) * ppr).astype(np.float32)
         my = ((a - lat0) * ppr).astype(np.float32)
         img = cv2.remap(world, mx, my, cv2.INTER_LINEAR, borderMode=cv2.BORDER_WRAP)
         gain = float(rng.uniform(*spec.gain_range))
+        if k == moving:
+            img = _paste_object(img, ref < k, truth, names[k])
         img = _finish_view(img, rng, spec.noise, gain, spec.vignetting)
         cv2.imwrite(str(out / names[k]), img[..., ::-1])
         yaw, pitch, roll, f = poses[k]
@@ -216,6 +226,48 @@ def render_rotating(out: str | Path, spec: RotatingSpec = RotatingSpec()) -> dic
         _write_distractor(out, rng, (w, h), truth)
     (out / "truth.json").write_text(json.dumps(truth, indent=2))
     return truth
+
+
+#: Colour of the moving object (RGB): a saturated magenta the textures hardly contain.
+OBJECT_RGB = (230, 20, 200)
+
+
+def _paste_object(img: np.ndarray, right: bool, truth: dict, name: str) -> np.ndarray:
+    """A person-sized object (a striped magenta rectangle, 1/8 × 1/3 of the view) pasted on the
+    view's side towards the reference (``right``: the reference is to its right, at a smaller
+    yaw), inside their overlap, and recorded in ``truth["moving"]`` (its box in that view's pixels)."""
+    h, w = img.shape[:2]
+    ow, oh = w // 8, h // 3
+    x = w - w // 4 - ow if right else w // 4
+    y = (h - oh) // 2
+    img = img.copy()
+    patch = np.empty((oh, ow, 3), np.uint8)
+    patch[...] = OBJECT_RGB
+    patch[::8] = (40, 0, 40)  # stripes: the object has edges of its own
+    img[y:y + oh, x:x + ow] = patch
+    truth["moving"] = {"view": name, "box": [x, y, ow, oh], "rgb": list(OBJECT_RGB)}
+    return img
+
+
+def true_view(truth: dict, rays: np.ndarray, view: str | None = None) -> np.ndarray:
+    """The world seen along ``rays`` (..., 3), directions in the camera frame of image ``view``
+    (a file name; default the set's reference) (x right, y down, z ahead): the texture at gain 1,
+    without noise, vignetting or the moving object, as float32 RGB (..., 3) 0–255 — the true
+    panorama of a set, for whatever projection, size and crop a panorama of it was rendered at."""
+    wd = truth["world"]
+    world = world_texture(wd["width"], wd["height"], wd["seed"], tile=wd["tile"])
+    R_ref = np.asarray(truth["images"][view or truth["reference"]]["R"])
+    d = np.asarray(rays, np.float64).reshape(-1, 3) @ R_ref  # camera frame → world: Rᵀ d
+    lon = np.arctan2(d[:, 0], d[:, 2])
+    lat = np.arctan2(d[:, 1], np.hypot(d[:, 0], d[:, 2]))
+    n = len(d)
+    side = 1024  # cv2.remap takes at most 32767 rows: sample as rows of 1024
+    pad = -n % side
+    mx = np.r_[(lon + np.pi) * wd["ppr"], np.zeros(pad)].astype(np.float32).reshape(-1, side)
+    my = np.r_[(lat - wd["lat0"]) * wd["ppr"], np.zeros(pad)].astype(np.float32).reshape(-1, side)
+    out = np.concatenate([cv2.remap(world, mx[r:r + side], my[r:r + side], cv2.INTER_LINEAR, borderMode=cv2.BORDER_WRAP)
+                          for r in range(0, len(mx), side)]).reshape(-1, 3)[:n]
+    return out.astype(np.float32).reshape(np.shape(rays)[:-1] + (3,))
 
 
 def _write_distractor(out: Path, rng, size, truth: dict) -> None:

@@ -27,7 +27,7 @@ from .overview import build_overview, overview_factor
 from .projections import Projection
 from .seams import find_seams
 from .types import Transform
-from .warping import Canvas, feather_weights, image_boxes, remap_tables, warp
+from .warping import Canvas, feather_weights, image_boxes, premultiply, remap_tables, warp
 
 __all__ = ["output_format", "render", "Settings", "Composite", "compose_panorama", "ArraySink"]
 
@@ -56,7 +56,8 @@ def output_format(images: Sequence[np.ndarray]) -> tuple[int, np.dtype, float]:
 class Settings:
     """How to composite: ``exposure`` ∈ {gain, blocks, none}, ``seams`` ∈ {dp, graphcut, none},
     ``blend`` ∈ {multiband, feather, none}, ``bands`` of the multi-band blender, ``crop`` to
-    the largest rectangle inside the covered area, ``alpha`` channel."""
+    the largest rectangle inside the covered area, ``alpha`` channel, ``tile`` side of the
+    multi-band tiles (each blended with a margin of ``4 · 2**bands`` pixels around it)."""
 
     exposure: str = "gain"
     seams: str = "dp"
@@ -64,6 +65,7 @@ class Settings:
     bands: int = 5
     crop: bool = False
     alpha: bool = False
+    tile: int = TILE
 
 
 @dataclass(frozen=True)
@@ -100,13 +102,12 @@ def _source(k: int, pixels: np.ndarray, transform: Transform, projection: Projec
     if not boxes:
         return None
     valid = None
-    if pixels.ndim == 3 and pixels.shape[2] == 4:
-        valid = np.where(pixels[..., 3] > 0, np.uint8(255), np.uint8(0))
-        pixels = pixels[..., :3]
-    elif pixels.ndim == 3 and pixels.shape[2] == 1:
-        pixels = pixels[..., 0]
     if pixels.dtype not in (np.uint8, np.uint16, np.float32):
         pixels = pixels.astype(np.float32)
+    if pixels.ndim == 3 and pixels.shape[2] in (2, 4):  # colour or grey with alpha
+        pixels, valid = premultiply(pixels)
+    elif pixels.ndim == 3 and pixels.shape[2] == 1:
+        pixels = pixels[..., 0]
     scale = np.float32(white / _WHITE.get(pixels.dtype, white))
     return _Source(k, np.ascontiguousarray(pixels), valid, scale, transform, boxes)
 
@@ -187,7 +188,7 @@ def compose_panorama(
     sink = (sink_factory or ArraySink)(height, width, channels + (1 if settings.alpha else 0), dtype)
     if settings.blend == "multiband":
         bands = settings.bands
-        margin, align, tile = 4 * 2**bands, 2**bands, TILE
+        margin, align, tile = 4 * 2**bands, 2**bands, max(1, settings.tile)
         rows_per_strip = tile
     else:
         margin, align = 0, 1

@@ -83,9 +83,10 @@ class StitchConfig:
         ``x_d = x (1 + k1 r² + k2 r⁴ + k3 r⁶)``: applied when registering and rendering.
     estimate_distortion : bool
         Estimate k1 in the bundle adjustment (rotation model).
-    exposure : {"gain", "blocks", "none"}
-        Exposure compensation: a gain per image and channel (Brown & Lowe), those and a coarse
-        grid of gains over each image (vignetting, uneven light), or none.
+    exposure : {"gain", "vignetting", "blocks", "none"}
+        Exposure compensation: a gain per image and channel (Brown & Lowe); those and the lens's
+        radial fall-off (one model for all images); those and a coarse grid of gains over each
+        image (uneven light); or none.
     seams : {"dp", "graphcut", "none"}
         Where images meet: along the path of least colour and gradient difference in each overlap
         (dynamic programming, or a graph cut: better on odd overlaps, many times slower), or nowhere

@@ -39,6 +39,25 @@ def _largest_in_histograms(mask: np.ndarray) -> tuple[int, int, int, int] | None
     return best
 
 
+def _runs(mask: np.ndarray) -> tuple[int, int, int]:
+    """The longest run of True along the rows of ``mask``: (row, first column, length)."""
+    H, W = mask.shape
+    m = np.zeros((H, W + 2), np.int8)
+    m[:, 1:-1] = mask
+    d = np.diff(m, axis=1)
+    r0, c0 = np.nonzero(d == 1)
+    r1, c1 = np.nonzero(d == -1)  # ends pair with starts in the same (row-major) order
+    n = np.argmax(c1 - c0)
+    return int(r0[n]), int(c0[n]), int(c1[n] - c0[n])
+
+
+def _longest_run(mask: np.ndarray) -> tuple[int, int, int, int]:
+    """The longest covered row or column segment, as a rectangle one pixel thick."""
+    r, c, n = _runs(mask)
+    cc, rr, m = _runs(mask.T)
+    return (c, r, n, 1) if n >= m else (cc, rr, 1, m)
+
+
 def largest_rectangle(mask: np.ndarray) -> tuple[int, int, int, int] | None:
     """The largest axis-aligned rectangle (x, y, w, h) of covered pixels of ``mask`` (H, W),
     approximately (exact up to the shrink's quantisation, then grown at full resolution); None
@@ -55,11 +74,9 @@ def largest_rectangle(mask: np.ndarray) -> tuple[int, int, int, int] | None:
         small = mask
     rect = _largest_in_histograms(small)
     if rect is None:  # the covered area is thinner than a shrunken pixel everywhere
-        if f == 1:
-            return None
-        ys, xs = np.nonzero(mask)
-        return int(xs[0]), int(ys[0]), 1, 1
-    x, y, w, h = (v * f for v in rect)
+        x, y, w, h = _longest_run(mask)
+    else:
+        x, y, w, h = (v * f for v in rect)
     x0, y0, x1, y1 = x, y, x + w, y + h  # exclusive ends
     # grow each side while the next row or column is covered along the rectangle
     grew = True

@@ -6,10 +6,16 @@ over their overlap (``N_ij`` pixels) should agree once gained, and every gain sh
 
     minimise  Σ_ij N_ij [ (g_i I_ij − g_j I_ji)² / σ_N² + (1 − g_i)² / σ_g² ]
 
-with σ_N = 10 grey levels of 255 and σ_g = 0.1 (Brown & Lowe 2007), a small linear least-squares
-problem per channel.  Block gains then do the same on a grid of ``BLOCKS`` × ``BLOCKS`` cells over
+with σ_N = 10 grey levels of 255 (Brown & Lowe 2007), a small linear least-squares problem per
+channel.  Brown & Lowe's σ_g = 0.1 pulls the gains a quarter of the way back to 1 when two shots
+differ by 30 % (their steps stay visible); σ_g = 1 only fixes the overall level (the gains
+average about 1) and leaves the ratios between images within 1 % of the data's.  Pixels near
+black or white in either image are left out of the means: clipping hides their true ratio.  Block gains then do the same on a grid of ``BLOCKS`` × ``BLOCKS`` cells over
 each image, on the luminance left after the channel gains, with neighbouring cells tied together
-(smoothness) — the field is interpolated bilinearly over the image when rendering.
+(smoothness) — the field is interpolated bilinearly over the image when rendering.  They are
+solved in logarithms (log g_i,a − log g_j,b = log of the means' ratio): the linear form rewards
+shrinking every gain towards 0 when its many small cells disagree by noise, which only a strong
+prior would hold back.
 """
 
 from __future__ import annotations
@@ -23,71 +29,123 @@ from .overview import Overview
 
 __all__ = ["Gains", "solve_gains", "EXPOSURE_MODES", "BLOCKS"]
 
-EXPOSURE_MODES = ("gain", "blocks", "none")
+#: gain: a gain per image and channel; vignetting: and the lens's radial fall-off (one model
+#: shared by the images); blocks: and a smooth grid of gains over each image (uneven light).
+EXPOSURE_MODES = ("gain", "vignetting", "blocks", "none")
+#: Overlap pixels per pair used to fit the vignetting model (a random subset beyond this).
+VIGNETTING_SAMPLES = 4000
 #: Cells of the block-gain grid along each side of an image.
 BLOCKS = 8
 SIGMA_N = 10.0 / 255.0
-SIGMA_G = 0.1
+SIGMA_G = 1.0
+#: Overview values (0–1) beyond which a pixel counts as clipped.
+CLIPPED = (0.02, 0.98)
 #: How strongly neighbouring block gains are tied (a difference of this much weighs as one
 #: overlap's mismatch of σ_N).
 SIGMA_SMOOTH = 0.02
 
 
+def radius2(x: np.ndarray, y: np.ndarray, shape: tuple[int, int]) -> np.ndarray:
+    """Squared distance of source positions from the image centre, 1 at the corners."""
+    h, w = shape[:2]
+    cx, cy = (w - 1) / 2, (h - 1) / 2
+    return ((x - cx) ** 2 + (y - cy) ** 2) / (cx * cx + cy * cy)
+
+
 @dataclass(frozen=True)
 class Gains:
     """Per image: ``channel[k]`` (C,) gains, and ``blocks[k]`` a (BLOCKS, BLOCKS) grid of gains over
-    image k's frame (rows top to bottom) or None."""
+    image k's frame (rows top to bottom) or None; ``vignetting`` (a, b) the shared correction
+    ``exp(a r² + b r⁴)`` of the lens's fall-off (r = 1 at an image's corners) or None."""
 
     channel: dict
     blocks: dict
+    vignetting: tuple[float, float] | None = None
 
     def field(self, k: int, mx: np.ndarray, my: np.ndarray, shape: tuple[int, int]) -> np.ndarray | None:
-        """Image k's block gain at source positions (mx, my) (float32, same shape), or None."""
+        """Image k's gain over its frame (vignetting × block gains) at source positions (mx, my)
+        (float32, same shape), or None when it has none."""
+        out = None
+        if self.vignetting is not None:
+            a, b = self.vignetting
+            r2 = radius2(mx, my, shape)
+            out = np.exp((a + b * r2) * r2).astype(np.float32)
         grid = self.blocks.get(k)
-        if grid is None:
-            return None
-        h, w = shape[:2]
-        B = grid.shape[0]
-        # cell centres at ((i + 0.5) w / B): bilinear between them, constant beyond the outer ones
-        gx = (mx * (B / w) - 0.5).astype(np.float32)
-        gy = (my * (B / h) - 0.5).astype(np.float32)
-        return cv2.remap(grid.astype(np.float32), gx, gy, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
+        if grid is not None:
+            h, w = shape[:2]
+            B = grid.shape[0]
+            # cell centres at ((i + 0.5) w / B): bilinear between them, constant beyond the outer ones
+            gx = (mx * (B / w) - 0.5).astype(np.float32)
+            gy = (my * (B / h) - 0.5).astype(np.float32)
+            g = cv2.remap(grid.astype(np.float32), gx, gy, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
+            out = g if out is None else out * g
+        return out
 
 
-def _overlaps(ov: Overview):
-    """For every pair (i, j) of overlapping images: the overlap's pixel count and each image's
-    mean there (C,); views of one image across a seam count together."""
+#: A pixel of an overlap whose two images disagree by more than this (relative, after the
+#: pair's typical ratio) shows different things — a moved object, a misregistered edge — and is
+#: left out of the means.
+OUTLIER = 0.15
+
+
+@dataclass(frozen=True)
+class _Overlap:
+    """The overview pixels two images i < j both show well: their values ``pi``, ``pj`` (M, C)
+    and each one's source positions (M,) ``xi, yi``, ``xj, yj``."""
+
+    i: int
+    j: int
+    pi: np.ndarray
+    pj: np.ndarray
+    xi: np.ndarray
+    yi: np.ndarray
+    xj: np.ndarray
+    yj: np.ndarray
+
+
+def _overlaps(ov: Overview) -> list[_Overlap]:
+    """Every pair of overlapping images' shared pixels: away from either image's edge (where
+    interpolation blurs), not clipped in either, and not disagreeing beyond :data:`OUTLIER`;
+    views of one image across a seam count together."""
     keys = sorted(ov.views)
-    stats = {}
+    out = []
     for a in range(len(keys)):
         for b in range(a + 1, len(keys)):
             i, j = keys[a], keys[b]
-            n, si, sj = 0, 0.0, 0.0
+            parts = []
             for vi in ov.views[i]:
                 for vj in ov.views[j]:
                     c0, r0 = max(vi.box[0], vj.box[0]), max(vi.box[1], vj.box[1])
                     c1, r1 = min(vi.box[2], vj.box[2]), min(vi.box[3], vj.box[3])
                     if c0 >= c1 or r0 >= r1:
                         continue
-                    wi = vi.weight[r0 - vi.box[1]: r1 - vi.box[1], c0 - vi.box[0]: c1 - vi.box[0]]
-                    wj = vj.weight[r0 - vj.box[1]: r1 - vj.box[1], c0 - vj.box[0]: c1 - vj.box[0]]
-                    both = (wi > 1.0) & (wj > 1.0)  # away from the edges, where interpolation blurs
-                    m = int(both.sum())
-                    if not m:
-                        continue
-                    pi = vi.pixels[r0 - vi.box[1]: r1 - vi.box[1], c0 - vi.box[0]: c1 - vi.box[0]][both]
-                    pj = vj.pixels[r0 - vj.box[1]: r1 - vj.box[1], c0 - vj.box[0]: c1 - vj.box[0]][both]
-                    n += m
-                    si = si + pi.sum(0)
-                    sj = sj + pj.sum(0)
-            if n >= 16:
-                stats[(i, j)] = (n, np.asarray(si) / n, np.asarray(sj) / n)
-    return keys, stats
+                    si = (slice(r0 - vi.box[1], r1 - vi.box[1]), slice(c0 - vi.box[0], c1 - vi.box[0]))
+                    sj = (slice(r0 - vj.box[1], r1 - vj.box[1]), slice(c0 - vj.box[0], c1 - vj.box[0]))
+                    both = (vi.weight[si] > 1.0) & (vj.weight[sj] > 1.0)
+                    both &= _unclipped(vi.pixels[si]) & _unclipped(vj.pixels[sj])
+                    if both.any():
+                        parts.append((vi.pixels[si][both], vj.pixels[sj][both], vi.mx[si][both], vi.my[si][both],
+                                      vj.mx[sj][both], vj.my[sj][both]))
+            if not parts:
+                continue
+            pi, pj, xi, yi, xj, yj = (np.concatenate(c) for c in zip(*parts))
+            li, lj = _luma(pi), _luma(pj)
+            ratio = np.median(li / lj)
+            keep = np.abs(li - ratio * lj) <= OUTLIER * np.maximum(li, ratio * lj)
+            if keep.sum() >= 16:
+                out.append(_Overlap(i, j, pi[keep], pj[keep], xi[keep], yi[keep], xj[keep], yj[keep]))
+    return out
 
 
-def _channel_gains(keys, stats, channels: int) -> dict:
+def _unclipped(p: np.ndarray) -> np.ndarray:
+    """(h, w) bool: pixels of an overview view (h, w, C) with no channel near black or white."""
+    return (p.min(axis=2) > CLIPPED[0]) & (p.max(axis=2) < CLIPPED[1])
+
+
+def _channel_gains(keys, overlaps: list[_Overlap], channels: int) -> dict:
     lut = {k: n for n, k in enumerate(keys)}
     out = np.ones((len(keys), channels))
+    stats = {(o.i, o.j): (len(o.pi), o.pi.mean(axis=0), o.pj.mean(axis=0)) for o in overlaps}
     for c in range(channels):
         rows, rhs = [], []
         for (i, j), (n, mi, mj) in stats.items():
@@ -110,43 +168,29 @@ def _luma(p: np.ndarray) -> np.ndarray:
     return p[..., 0] if p.shape[-1] == 1 else p @ np.array([0.299, 0.587, 0.114], np.float32)
 
 
-def _block_gains(ov: Overview, keys, channel: dict, shapes) -> dict:
+def _block_gains(overlaps: list[_Overlap], keys, channel: dict, shapes) -> dict:
     """The block-gain grids: sums over overlapping overview pixels per (image, cell) pair."""
     from scipy.sparse import coo_matrix
-    from scipy.sparse.linalg import lsqr
+    from scipy.sparse.linalg import spsolve
 
     B = BLOCKS
     lut = {k: n for n, k in enumerate(keys)}
     nb = B * B
     acc: dict[tuple[int, int], list] = {}
-    for a in range(len(keys)):
-        for b in range(a + 1, len(keys)):
-            i, j = keys[a], keys[b]
-            for vi in ov.views[i]:
-                for vj in ov.views[j]:
-                    c0, r0 = max(vi.box[0], vj.box[0]), max(vi.box[1], vj.box[1])
-                    c1, r1 = min(vi.box[2], vj.box[2]), min(vi.box[3], vj.box[3])
-                    if c0 >= c1 or r0 >= r1:
-                        continue
-                    si = (slice(r0 - vi.box[1], r1 - vi.box[1]), slice(c0 - vi.box[0], c1 - vi.box[0]))
-                    sj = (slice(r0 - vj.box[1], r1 - vj.box[1]), slice(c0 - vj.box[0], c1 - vj.box[0]))
-                    both = (vi.weight[si] > 1.0) & (vj.weight[sj] > 1.0)
-                    if not both.any():
-                        continue
-                    li = _luma(vi.pixels[si][both] * channel[i].astype(np.float32))
-                    lj = _luma(vj.pixels[sj][both] * channel[j].astype(np.float32))
-                    hi, wi = shapes[i][:2]
-                    hj, wj = shapes[j][:2]
-                    ci = (np.clip(vi.my[si][both] * B / hi, 0, B - 1).astype(int) * B
-                          + np.clip(vi.mx[si][both] * B / wi, 0, B - 1).astype(int))
-                    cj = (np.clip(vj.my[sj][both] * B / hj, 0, B - 1).astype(int) * B
-                          + np.clip(vj.mx[sj][both] * B / wj, 0, B - 1).astype(int))
-                    pair = ci * nb + cj
-                    order = np.unique(pair)
-                    n = np.bincount(np.searchsorted(order, pair), minlength=len(order))
-                    mi = np.bincount(np.searchsorted(order, pair), weights=li, minlength=len(order))
-                    mj = np.bincount(np.searchsorted(order, pair), weights=lj, minlength=len(order))
-                    acc.setdefault((i, j), []).append((order // nb, order % nb, n, mi, mj))
+    for o in overlaps:
+        i, j = o.i, o.j
+        li = _luma(o.pi * channel[i].astype(np.float32))
+        lj = _luma(o.pj * channel[j].astype(np.float32))
+        hi, wi = shapes[i][:2]
+        hj, wj = shapes[j][:2]
+        ci = np.clip(o.yi * B / hi, 0, B - 1).astype(int) * B + np.clip(o.xi * B / wi, 0, B - 1).astype(int)
+        cj = np.clip(o.yj * B / hj, 0, B - 1).astype(int) * B + np.clip(o.xj * B / wj, 0, B - 1).astype(int)
+        pair = ci * nb + cj
+        order, at = np.unique(pair, return_inverse=True)
+        n = np.bincount(at, minlength=len(order))
+        mi = np.bincount(at, weights=li, minlength=len(order))
+        mj = np.bincount(at, weights=lj, minlength=len(order))
+        acc.setdefault((i, j), []).append((order // nb, order % nb, n, mi, mj))
     # the system, row blocks at once: data terms (g_i,a · mean_i − g_j,b · mean_j) / σ_N per cell
     # pair, priors (g − 1) / σ_g and smoothness (g − g_neighbour) / σ_s per cell
     rows, cols, vals, rhs = [], [], [], []
@@ -165,14 +209,16 @@ def _block_gains(ov: Overview, keys, channel: dict, shapes) -> dict:
 
     for (i, j), parts in acc.items():
         for ci, cj, n, si, sj in parts:
-            keep = n >= 4
+            keep = (n >= 4) & (si > 0) & (sj > 0)
             if not keep.any():
                 continue
             n, ci, cj, si, sj = n[keep], ci[keep], cj[keep], si[keep], sj[keep]
-            w = np.sqrt(n) / SIGMA_N
-            add([lut[i] * nb + ci, lut[j] * nb + cj], [w * si / n, -w * sj / n], np.zeros(len(n)))
+            mi, mj = si / n, sj / n
+            # in logs: log g_i,a − log g_j,b = log m_j − log m_i, weighted like σ_N at these means
+            w = np.sqrt(n) * (mi + mj) / 2 / SIGMA_N
+            add([lut[i] * nb + ci, lut[j] * nb + cj], [w, -w], w * (np.log(mj) - np.log(mi)))
     cells = np.arange(len(keys) * nb)
-    add([cells], [np.full(len(cells), 1.0 / SIGMA_G)], np.full(len(cells), 1.0 / SIGMA_G))
+    add([cells], [np.full(len(cells), 1.0 / SIGMA_G)], np.zeros(len(cells)))
     x = cells % B
     y = (cells // B) % B
     for nxt, ok in ((cells + 1, x + 1 < B), (cells + B, y + 1 < B)):
@@ -180,17 +226,79 @@ def _block_gains(ov: Overview, keys, channel: dict, shapes) -> dict:
         add([a, b], [np.full(len(a), 1.0 / SIGMA_SMOOTH), np.full(len(a), -1.0 / SIGMA_SMOOTH)], np.zeros(len(a)))
     A = coo_matrix((np.concatenate(vals), (np.concatenate(rows), np.concatenate(cols))),
                    shape=(r, len(keys) * nb)).tocsr()
-    g = lsqr(A, np.concatenate(rhs), atol=1e-10, btol=1e-10, iter_lim=5000)[0]
+    # solved directly (normal equations: a few thousand unknowns at most) for the log gains
+    g = np.exp(spsolve((A.T @ A).tocsc(), A.T @ np.concatenate(rhs)))
     return {k: g[lut[k] * nb:(lut[k] + 1) * nb].reshape(B, B) for k in keys}
 
 
+def _vignetting(overlaps: list[_Overlap], keys, shapes) -> tuple[float, float] | None:
+    """The shared fall-off correction (a, b): with λ_k each image's log level,
+
+        λ_i + a r_i² + b r_i⁴ + log l_i  =  λ_j + a r_j² + b r_j⁴ + log l_j
+
+    over the overlaps' pixels (luminance l, r from each image's centre), in least squares
+    weighted like σ_N, then once more without the pixels it leaves beyond 3 robust σ.  None
+    when the overlaps do not constrain it (every pair seen at the same radii)."""
+    lut = {k: n for n, k in enumerate(keys)}
+    n = len(keys)
+    rng = np.random.default_rng(0)
+    blocks = []
+    for o in overlaps:
+        take = np.arange(len(o.pi))
+        if len(take) > VIGNETTING_SAMPLES:
+            take = rng.choice(len(take), VIGNETTING_SAMPLES, replace=False)
+        li, lj = _luma(o.pi[take]).astype(np.float64), _luma(o.pj[take]).astype(np.float64)
+        ri = radius2(o.xi[take], o.yi[take], shapes[o.i])
+        rj = radius2(o.xj[take], o.yj[take], shapes[o.j])
+        A = np.zeros((len(take), n + 2))
+        A[:, lut[o.i]], A[:, lut[o.j]] = 1.0, -1.0
+        A[:, n], A[:, n + 1] = ri - rj, ri * ri - rj * rj
+        w = (li + lj) / 2 / SIGMA_N
+        blocks.append((A, np.log(lj) - np.log(li), w))
+    if not blocks:
+        return None
+    A = np.concatenate([b[0] for b in blocks])
+    y = np.concatenate([b[1] for b in blocks])
+    w = np.concatenate([b[2] for b in blocks])
+    if np.ptp(A[:, n]) < 0.05:
+        return None
+    prior = np.eye(n + 2) * 1e-3  # the levels' common offset (and a, b where unseen) stay put
+    keep = np.ones(len(y), bool)
+    for _ in range(2):
+        Aw = A[keep] * w[keep, None]
+        x = np.linalg.lstsq(np.r_[Aw, prior], np.r_[y[keep] * w[keep], np.zeros(n + 2)], rcond=None)[0]
+        res = A @ x - y
+        keep = np.abs(res) <= 3 * 1.4826 * np.median(np.abs(res[keep])) + 1e-9
+    return float(x[n]), float(x[n + 1])
+
+
+def _corrected(overlaps: list[_Overlap], vignetting, shapes) -> list[_Overlap]:
+    """The overlaps' values with the vignetting corrected."""
+    if vignetting is None:
+        return overlaps
+    a, b = vignetting
+    out = []
+    for o in overlaps:
+        ri = radius2(o.xi, o.yi, shapes[o.i])
+        rj = radius2(o.xj, o.yj, shapes[o.j])
+        ci = np.exp((a + b * ri) * ri).astype(np.float32)[:, None]
+        cj = np.exp((a + b * rj) * rj).astype(np.float32)[:, None]
+        out.append(_Overlap(o.i, o.j, o.pi * ci, o.pj * cj, o.xi, o.yi, o.xj, o.yj))
+    return out
+
+
 def solve_gains(ov: Overview, mode: str, shapes) -> Gains:
-    """Gains for every image of the overview: ``mode`` ``"gain"`` (per channel), ``"blocks"``
-    (per channel, then a block grid of luminance gains) or ``"none"`` (all 1)."""
+    """Gains for every image of the overview: ``mode`` ``"gain"`` (per channel),
+    ``"vignetting"`` (the shared radial fall-off, then per channel), ``"blocks"`` (both, then a
+    block grid of luminance gains) or ``"none"`` (all 1)."""
     keys = sorted(ov.views)
+    if mode not in EXPOSURE_MODES:
+        raise ValueError(f"exposure must be one of {', '.join(EXPOSURE_MODES)}, got {mode!r}")
     if mode == "none" or len(keys) < 2:
         return Gains({k: np.ones(ov.channels) for k in keys}, {})
-    keys, stats = _overlaps(ov)
-    channel = _channel_gains(keys, stats, ov.channels)
-    blocks = _block_gains(ov, keys, channel, shapes) if mode == "blocks" else {}
-    return Gains(channel, blocks)
+    overlaps = _overlaps(ov)
+    vignetting = _vignetting(overlaps, keys, shapes) if mode in ("vignetting", "blocks") else None
+    overlaps = _corrected(overlaps, vignetting, shapes)
+    channel = _channel_gains(keys, overlaps, ov.channels)
+    blocks = _block_gains(overlaps, keys, channel, shapes) if mode == "blocks" else {}
+    return Gains(channel, blocks, vignetting)

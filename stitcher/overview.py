@@ -17,7 +17,7 @@ import numpy as np
 
 from .projections import Projection
 from .types import Transform
-from .warping import Canvas, image_boxes, remap_tables
+from .warping import Canvas, image_boxes, premultiply, remap_tables
 
 __all__ = ["View", "Overview", "build_overview", "OVERVIEW_MEGAPIX"]
 
@@ -90,9 +90,9 @@ def build_overview(images: Mapping[int, np.ndarray], transforms: Mapping[int, Tr
         h, w = pixels.shape[:2]
         t = transforms[k]
         valid = None
-        if pixels.ndim == 3 and pixels.shape[2] == 4:
-            valid = (pixels[..., 3] > 0).astype(np.float32)
-            pixels = pixels[..., :3]
+        if pixels.ndim == 3 and pixels.shape[2] in (2, 4):  # with alpha: premultiplied, divided out below
+            pixels, valid = premultiply(pixels)
+            valid = valid.astype(np.float32) * np.float32(1 / 255)
         # shrink the source to about the overview's sampling first (area averaging, no aliasing),
         # in its own type: a 10 MP photo is not converted to floats whole
         boxes = image_boxes(t, (h, w), projection, small)
@@ -124,7 +124,9 @@ def build_overview(images: Mapping[int, np.ndarray], transforms: Mapping[int, Tr
             d = np.minimum(np.minimum(mx + 1.0, w - mx), np.minimum(my + 1.0, h - my))
             weight = np.maximum(d, 0.0).astype(np.float32)
             if valid is not None:
-                weight *= cv2.remap(valid, smx, smy, cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT, borderValue=0)
+                v = cv2.remap(valid, smx, smy, cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT, borderValue=0)
+                weight *= v
+                warped = warped * np.divide(1.0, v, out=np.zeros_like(v), where=v > 1e-3)[..., None]
             vs.append(View(warped.astype(np.float32), weight, mx, my, box))
         views[k] = vs
     return Overview(small, fx, views, channels)

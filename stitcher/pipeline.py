@@ -13,7 +13,7 @@ import hashlib
 import os
 import threading
 import time
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from concurrent.futures import FIRST_COMPLETED, Future, ThreadPoolExecutor, as_completed, wait
 from dataclasses import dataclass, replace
 from pathlib import Path
@@ -156,6 +156,7 @@ def stitch(
         wrap=view.canvas.wrap,
         crop=view.crop,
         gains=view.gains or {},
+        vignetting=view.vignetting,
     ), order)
 
 
@@ -201,7 +202,7 @@ def compose(
                     exclusions=excluded, pairs=(), names=names, offset=np.array(view.canvas.offset),
                     timings={"blending": round(time.perf_counter() - t0, 4)}, scale=view.canvas.scale,
                     native_scales=view.native_scales, projection=view.projection, wrap=view.canvas.wrap,
-                    crop=view.crop, gains=view.gains or {})
+                    crop=view.crop, gains=view.gains or {}, vignetting=view.vignetting)
 
 
 # --------------------------------------------------------------------------------------------
@@ -525,6 +526,7 @@ class _View:
     native_scales: dict
     crop: tuple | None = None
     gains: dict | None = None
+    vignetting: tuple | None = None
 
 
 def _compose(imgs, alignment: Alignment, cfg: StitchConfig, excluded: dict[int, Exclusion],
@@ -532,32 +534,41 @@ def _compose(imgs, alignment: Alignment, cfg: StitchConfig, excluded: dict[int, 
     """Choose the projection, leave out what it cannot hold, plan the canvas, render."""
     shapes = {k: imgs[k].shape for k in alignment.members}
     labels = {k: imgs[k].label for k in alignment.members}
-    projection, why = choose_projection(alignment, shapes, cfg)
-    rendered = _fit_projection(alignment, shapes, labels, projection, excluded)
-    rendered = replace(rendered, projection=projection.name,
-                       note="; ".join(x for x in (rendered.note, why) if x))
-    canvas = plan_canvas(rendered.transforms, shapes, labels, cfg.max_canvas_megapix,
-                         canvas_scale(rendered, projection, cfg), projection)
+    rendered, projection, canvas, native = plan(alignment, shapes, labels, cfg, excluded)
 
     def run(tile, tiles):  # the tiles of a row cover disjoint pixels: threads cannot collide
         _ordered(pool, [(lambda t=t: tile(*t)) for t in tiles], "blending", report_progress)
 
-    native = native_scales(rendered, projection, shapes)
     crop = cfg.crop if cfg.crop is not None else not canvas.wrap
     settings = Settings(exposure=cfg.exposure, seams=cfg.seams, blend=cfg.blend, crop=crop, alpha=cfg.alpha)
     c = compose_panorama({k: imgs[k].pixels for k in rendered.members}, rendered.transforms, projection, canvas,
                          settings, native, run=run)
     gains = None if c.gains is None else {k: [float(v) for v in g] for k, g in c.gains.channel.items()}
-    return _View(c.image, c.mask, rendered, projection, canvas, native, c.crop, gains)
+    return _View(c.image, c.mask, rendered, projection, canvas, native, c.crop, gains,
+                 None if c.gains is None else c.gains.vignetting)
+
+
+def plan(alignment: Alignment, shapes: Mapping[int, tuple], labels: Mapping[int, str], cfg: StitchConfig,
+         excluded: dict[int, Exclusion] | None = None):
+    """The projection for ``alignment`` (``cfg.projection`` or the automatic choice), the part of
+    the alignment it can hold (the rest goes into ``excluded``), its canvas and each image's
+    native scale: ``(rendered alignment, projection, canvas, native scales)``."""
+    projection, why = choose_projection(alignment, shapes, cfg)
+    rendered = _fit_projection(alignment, shapes, labels, projection, {} if excluded is None else excluded)
+    rendered = replace(rendered, projection=projection.name,
+                       note="; ".join(x for x in (rendered.note, why) if x))
+    canvas = plan_canvas(rendered.transforms, shapes, labels, cfg.max_canvas_megapix,
+                         canvas_scale(rendered, projection, cfg), projection)
+    return rendered, projection, canvas, native_scales(rendered, projection, shapes)
 
 
 def _fit_projection(main: Alignment, shapes, labels, projection, excluded: dict[int, Exclusion]) -> Alignment:
     """The part of ``main`` that the projection can hold; the rest goes into ``excluded``.
 
-    Raises CanvasTooLargeError when fewer than two images remain.
+    Raises CanvasTooLargeError when it leaves out all images but one.
     """
     kept, dropped = projection.fit(main.transforms, shapes)
-    if len(kept) < 2:
+    if dropped and len(kept) < 2:
         worst = max(dropped, key=dropped.get)
         raise CanvasTooLargeError(
             f"{labels[worst]} lies too far from the reference image {labels[main.reference]} for a flat "
@@ -718,5 +729,6 @@ def report(pano: Panorama, output: str | None = None, paths: Sequence[object] | 
             for n, a in enumerate(pano.panoramas)
         ],
         "crop": None if pano.crop is None else [int(v) for v in pano.crop],
+        "vignetting": None if pano.vignetting is None else [float(v) for v in pano.vignetting],
         "timings": dict(pano.timings),
     }

@@ -102,7 +102,7 @@ def find_seams(ov: Overview, method: str, gains=None) -> Seams | None:
         corners.append((int(v.box[0]), int(v.box[1])))
         masks.append(cv2.UMat(np.where(v.weight > 0, np.uint8(255), np.uint8(0))))
     if method == "graphcut":
-        finder = cv2.detail_GraphCutSeamFinder("COST_COLOR_GRAD")
+        finder = cv2.detail_GraphCutSeamFinder("COST_COLOR")
     elif method == "dp":
         finder = cv2.detail_DpSeamFinder("COLOR_GRAD")
     else:

@@ -431,6 +431,9 @@ class Panorama:
         (c + x, r + y), the canvas whose pixel grid :attr:`offset` and :attr:`scale` define.
     gains : mapping int → list of float
         Each rendered image's exposure gains, per colour channel.
+    vignetting : (a, b) or None
+        The lens fall-off correction ``exp(a r² + b r⁴)`` applied to every image (r = 1 at an
+        image's corners), when ``exposure`` measured it.
     """
 
     image: np.ndarray
@@ -449,6 +452,7 @@ class Panorama:
     wrap: bool = False
     crop: tuple | None = None
     gains: Mapping = field(default_factory=dict)
+    vignetting: tuple | None = None
 
     def __post_init__(self) -> None:
         _freeze(self, "image", "mask", "offset")

@@ -19,7 +19,7 @@ from .projections import PER_EDGE, Projection, magnification, outline, periodic_
 from .types import Transform, reference_to_raster
 
 __all__ = ["Canvas", "plan_canvas", "image_box", "image_boxes", "remap_tables", "remap_maps", "warp",
-           "feather_weights"]
+           "feather_weights", "premultiply"]
 
 #: cv2.remap handles at most 32767 pixels on a side; wider regions are remapped in pieces.
 _TILE_COLS = 8192
@@ -255,6 +255,27 @@ def feather_weights(mx: np.ndarray, my: np.ndarray, shape: tuple[int, int]) -> n
     return np.maximum(d, 0.0, out=d)
 
 
+def premultiply(pixels: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """An RGBA (or grey + alpha) image's colour premultiplied by its alpha, and its alpha as uint8
+    0–255 validity: interpolation then never mixes in the colour of transparent pixels, which
+    may hold anything; :func:`warp` divides it out again."""
+    colour, alpha = pixels[..., :-1], pixels[..., -1]
+    white = 65535.0 if pixels.dtype == np.uint16 else 255.0 if pixels.dtype == np.uint8 else 1.0
+    if pixels.dtype == np.uint8:
+        valid = alpha
+    else:
+        valid = np.clip(np.rint(alpha.astype(np.float32) * (255.0 / white)), 0, 255).astype(np.uint8)
+    a = alpha.astype(np.float32) * np.float32(1.0 / white)
+    if colour.shape[2] == 1:
+        colour = colour[..., 0]
+    else:
+        a = a[..., None]
+    out = colour * a
+    if colour.dtype != np.float32:
+        out = np.rint(out).astype(colour.dtype)
+    return np.ascontiguousarray(out), np.ascontiguousarray(valid)
+
+
 def warp(pixels: np.ndarray, valid: np.ndarray | None, transform: Transform, projection: Projection,
          canvas: Canvas, box: tuple[int, int, int, int], return_maps: bool = False):
     """An image's pixels warped onto the canvas region ``box`` = (c0, r0, c1, r1), with a weight.
@@ -264,11 +285,13 @@ def warp(pixels: np.ndarray, valid: np.ndarray | None, transform: Transform, pro
     pixels : (h, w) or (h, w, 3) ndarray
         Source pixels, any dtype cv2.remap takes (bilinear, 0 outside).
     valid : (h, w) uint8 ndarray or None
-        255 where the image has content (from its alpha), or None for all of it.
+        The image's alpha (255 where it has content), or None for all of it; then ``pixels``
+        are premultiplied by it (:func:`premultiply`).
 
     Returns
     -------
-    warped : (r1 − r0, c1 − c0[, 3]) ndarray, the source dtype
+    warped : (r1 − r0, c1 − c0[, 3]) ndarray, the source dtype (float32 with ``valid``: the
+        colour divided by the warped alpha again)
     weight : (r1 − r0, c1 − c0) float32
         Its feather weight (:func:`feather_weights`, times the interpolated validity): 0 where
         the image does not reach, so it is also its mask.
@@ -277,18 +300,22 @@ def warp(pixels: np.ndarray, valid: np.ndarray | None, transform: Transform, pro
     """
     c0, r0, c1, r1 = box
     shape = (r1 - r0, c1 - c0)
-    warped = np.empty(shape + pixels.shape[2:], pixels.dtype)
+    warped = np.empty(shape + pixels.shape[2:], pixels.dtype if valid is None else np.float32)
     weight = np.empty(shape, np.float32)
     maps = (np.empty(shape, np.float32), np.empty(shape, np.float32)) if return_maps else None
     for u0 in range(c0, c1, _TILE_COLS):
         u1 = min(c1, u0 + _TILE_COLS)
         mx, my = remap_tables(transform, projection, canvas, (u0, r0, u1, r1))
         part = slice(u0 - c0, u1 - c0)
-        warped[:, part] = cv2.remap(pixels, mx, my, cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT, borderValue=0)
+        p = cv2.remap(pixels, mx, my, cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT, borderValue=0)
         w = feather_weights(mx, my, pixels.shape[:2])
         if valid is not None:
             v = cv2.remap(valid, mx, my, cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT, borderValue=0)
-            w *= v.astype(np.float32) * np.float32(1 / 255)
+            v = v.astype(np.float32) * np.float32(1 / 255)
+            w *= v
+            inv = np.divide(1.0, v, out=np.zeros_like(v), where=v > 0)
+            p = p * (inv[..., None] if p.ndim == 3 else inv)  # un-premultiply
+        warped[:, part] = p
         weight[:, part] = w
         if maps is not None:
             maps[0][:, part] = mx
