@@ -227,9 +227,9 @@ def run_job(job: Job, out_root: str, config: StitchConfig, ext: str = ".jpg") ->
             written = stitch_to_files([Path(f) for f in job.files], out, config, report_path=out_dir / "panorama.json")
         panoramas = []
         for path, pano in written.outputs:
-            thumb = _thumbnail(path.with_name(f"{path.stem}.thumb.jpg"), pano.image)
+            thumb = _thumbnail(path.with_name(f"{path.stem}.thumb.jpg"), pano.preview)
             names = [Path(f).name for f in job.files]
-            h, w = pano.image.shape[:2]
+            w, h = pano.size
             panoramas.append({
                 "image": path.relative_to(out_root).as_posix(),
                 "thumbnail": thumb.relative_to(out_root).as_posix(),

@@ -64,6 +64,9 @@ def _add_settings(s) -> None:
                    help="crop to the largest rectangle inside the covered area (the default, but for a full turn)")
     g.add_argument("--no-crop", dest="crop", action="store_false", help="keep the whole canvas")
     g.add_argument("--alpha", action="store_true", help="transparent background (PNG/TIFF)")
+    g.add_argument("--memory-limit", type=_memory, default=None, metavar="SIZE",
+                   help="memory the compositing may use, e.g. 2G or 500M (default: 4G, or 3/4 of the machine's "
+                        "memory if less); a TIFF output is composed tile by tile within it whatever its size")
     g.add_argument("--seed", type=int, default=d.seed, help="seed of every random choice")
 
 
@@ -75,7 +78,7 @@ def _config(args):
                         max_canvas_megapix=args.max_canvas_megapix, scale=args.scale, model=args.model,
                         projection=args.projection, lens=args.lens, estimate_distortion=args.estimate_distortion,
                         exposure=args.exposure, seams=args.seams, blend=args.blend, crop=args.crop,
-                        alpha=args.alpha, seed=args.seed)
+                        alpha=args.alpha, memory_limit=args.memory_limit, seed=args.seed)
 
 
 def _add_stitch(sub) -> None:
@@ -177,6 +180,23 @@ def _job_line(result) -> str:
     return f"done    {result.rel}: " + "; ".join(parts) + f" in {result.seconds:.1f} s"
 
 
+def _memory(text: str) -> float:
+    """``--memory-limit``: a size in GB, with an optional unit (G, GB, M, MB)."""
+    t = text.strip().upper().removesuffix("B")
+    unit = 1.0
+    if t.endswith("G"):
+        t = t[:-1]
+    elif t.endswith("M"):
+        t, unit = t[:-1], 1e-3
+    try:
+        value = float(t) * unit
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"--memory-limit {text!r}: give a size such as 2G or 500M")
+    if not value > 0:
+        raise argparse.ArgumentTypeError(f"--memory-limit {text!r}: must be above 0")
+    return value
+
+
 def _lens(text: str) -> tuple[float, ...]:
     try:
         k = tuple(float(v) for v in text.split(","))
@@ -241,7 +261,7 @@ def _cmd_stitch(args) -> int:
 
 
 def _summary(pano, out: Path, n_files: int) -> str:
-    h, w = pano.image.shape[:2]
+    w, h = pano.size
     kind = pano.projection.name + (", a full turn" if pano.wrap else "")
     return f"stitched {len(pano.alignment.members)} of {n_files} images into {out} ({w}x{h}, {kind})"
 

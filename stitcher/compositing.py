@@ -23,18 +23,21 @@ import numpy as np
 from .blending import BLENDS, FeatherBlender, MultiBandBlender
 from .crop import largest_rectangle
 from .exposure import Gains, solve_gains
+from .output import ArraySink
 from .overview import build_overview, overview_factor
 from .projections import Projection
 from .seams import find_seams
 from .types import Transform
 from .warping import Canvas, feather_weights, image_boxes, premultiply, remap_tables, warp
 
-__all__ = ["output_format", "render", "Settings", "Composite", "compose_panorama", "ArraySink"]
+__all__ = ["output_format", "render", "Settings", "Composite", "compose_panorama", "PREVIEW_SIDE"]
 
 #: Rows of a strip (feathering, no blending) are chosen so a strip holds about this many pixels.
 _STRIP_PIXELS = 1_000_000
 #: Side of a multi-band tile (plus its margin on every side).
 TILE = 1024
+#: The longest side of the preview every composite also gives (thumbnails, results pages).
+PREVIEW_SIDE = 1024
 
 _WHITE = {np.dtype(np.uint8): 255.0, np.dtype(np.uint16): 65535.0}
 
@@ -72,7 +75,8 @@ class Settings:
 class Composite:
     """A rendered panorama: ``image`` (None when a sink other than the array took it), ``mask``
     (None likewise), ``crop`` (x, y, w, h) in pixels of the uncropped canvas or None, ``region``
-    the canvas box rendered, the images' ``gains``."""
+    the canvas box rendered, the images' ``gains``, ``shape`` of the image, and ``preview``
+    (the image shrunk to at most :data:`PREVIEW_SIDE` pixels on its longest side)."""
 
     image: np.ndarray | None
     mask: np.ndarray | None
@@ -81,24 +85,36 @@ class Composite:
     gains: Gains | None = None
     channels: int = 3
     dtype: np.dtype = field(default=np.dtype(np.uint8))
+    shape: tuple = ()
+    preview: np.ndarray | None = None
+
+
+#: An image is low-pass filtered (shrunk by area averaging) before warping when the panorama
+#: samples it more than this much more coarsely than its own pixels (``--scale`` below 1):
+#: bilinear sampling alone would alias.
+PREFILTER = 1.5
 
 
 @dataclass(frozen=True)
 class _Source:
     index: int
-    pixels: np.ndarray  # (h, w) or (h, w, 3) colour, native dtype
-    valid: np.ndarray | None  # (h, w) uint8, 255 where the image has content
+    pixels: np.ndarray  # (h', w') or (h', w', 3) colour, native dtype; shrunk when prefiltered
+    valid: np.ndarray | None  # (h', w') uint8 alpha, 255 where the image has content
     scale: np.float32  # native value → output value
     transform: Transform
     boxes: list  # (c0, r0, c1, r1) on the canvas: two for an image across a wrapping canvas's seam
+    shape: tuple  # (h, w): the full-resolution image, whose pixels the transform maps
 
 
 def _source(k: int, pixels: np.ndarray, transform: Transform, projection: Projection, canvas: Canvas,
-            white: float) -> _Source | None:
+            white: float, density: float = 1.0) -> _Source | None:
     """An image ready to warp (its alpha as validity), or None when it misses the canvas.  Pixels
-    are kept by reference, not copied or converted."""
+    are kept by reference, not copied or converted, unless the panorama samples the image
+    ``density`` > :data:`PREFILTER` times more coarsely than its pixels: then it is shrunk by
+    area averaging first to about 1.25 of its pixels per panorama pixel (no aliasing)."""
     pixels = np.asarray(pixels)
-    boxes = image_boxes(transform, pixels.shape[:2], projection, canvas)
+    shape = pixels.shape[:2]
+    boxes = image_boxes(transform, shape, projection, canvas)
     if not boxes:
         return None
     valid = None
@@ -108,23 +124,19 @@ def _source(k: int, pixels: np.ndarray, transform: Transform, projection: Projec
         pixels, valid = premultiply(pixels)
     elif pixels.ndim == 3 and pixels.shape[2] == 1:
         pixels = pixels[..., 0]
+    if density > PREFILTER:
+        f = 1.25 / density
+        size = (max(2, round(shape[1] * f)), max(2, round(shape[0] * f)))
+        pixels = cv2.resize(np.ascontiguousarray(pixels), size, interpolation=cv2.INTER_AREA)
+        if valid is not None:
+            valid = cv2.resize(valid, size, interpolation=cv2.INTER_AREA)
     scale = np.float32(white / _WHITE.get(pixels.dtype, white))
-    return _Source(k, np.ascontiguousarray(pixels), valid, scale, transform, boxes)
+    return _Source(k, np.ascontiguousarray(pixels), valid, scale, transform, boxes, shape)
 
 
-class ArraySink:
-    """Collects the rendered rows into one array (the panorama in memory)."""
-
-    def __init__(self, height: int, width: int, channels: int, dtype) -> None:
-        self.image = np.zeros((height, width, channels), dtype)
-        self.mask = np.zeros((height, width), bool)
-
-    def rows(self, y0: int, y1: int) -> tuple[np.ndarray, np.ndarray]:
-        """Where rows y0:y1 (of the region) are to be rendered."""
-        return self.image[y0:y1], self.mask[y0:y1]
-
-    def done(self, y0: int, y1: int) -> None:
-        pass
+def _sampling(src: _Source) -> tuple[float, float]:
+    """Stored pixels per full-resolution pixel of a source (x, y): 1 unless it was shrunk."""
+    return src.pixels.shape[1] / src.shape[1], src.pixels.shape[0] / src.shape[0]
 
 
 def _intersect(a, b):
@@ -165,8 +177,11 @@ def compose_panorama(
         raise ValueError(f"blend must be one of {BLENDS}, got {settings.blend!r}")
     members = sorted(transforms)
     channels, dtype, white = output_format([np.asarray(images[k]) for k in members])
-    sources = [s for k in members if (s := _source(k, images[k], transforms[k], projection, canvas, white)) is not None]
-    shapes = {s.index: s.pixels.shape[:2] for s in sources}
+    native = native or {}
+    sources = [s for k in members
+               if (s := _source(k, images[k], transforms[k], projection, canvas, white,
+                                native.get(k, canvas.scale) / canvas.scale)) is not None]
+    shapes = {s.index: s.shape for s in sources}
 
     # the low-resolution pass: gains, seams, crop
     gains = seams = None
@@ -185,7 +200,8 @@ def compose_panorama(
                 region = (x, y, x + w, y + h)
 
     height, width = region[3] - region[1], region[2] - region[0]
-    sink = (sink_factory or ArraySink)(height, width, channels + (1 if settings.alpha else 0), dtype)
+    out_channels = channels + (1 if settings.alpha else 0)
+    sink = (sink_factory or ArraySink)(height, width, out_channels, dtype)
     if settings.blend == "multiband":
         bands = settings.bands
         margin, align, tile = 4 * 2**bands, 2**bands, max(1, settings.tile)
@@ -194,6 +210,10 @@ def compose_panorama(
         margin, align = 0, 1
         tile = width
         rows_per_strip = max(8, _STRIP_PIXELS // max(width, 1))
+    m = getattr(sink, "row_multiple", 1)  # strips start where the sink can take them (TIFF tile rows)
+    rows_per_strip = -(-rows_per_strip // m) * m
+    shrink = min(1.0, PREVIEW_SIDE / max(width, height))
+    preview = np.zeros((max(1, round(height * shrink)), max(1, round(width * shrink)), out_channels), dtype)
 
     def render_tile(c0: int, r0: int, c1: int, r1: int, out: np.ndarray, mask: np.ndarray) -> None:
         """Blend canvas box (c0, r0, c1, r1) into ``out`` and ``mask`` (views of the sink's rows)."""
@@ -220,10 +240,10 @@ def compose_panorama(
                 if b is None:
                     continue
                 warped, cov, mx, my = warp(src.pixels, src.valid, src.transform, projection, canvas, b,
-                                           return_maps=True)
+                                           return_maps=True, shape=src.shape)
                 if not (cov > 0).any():
                     continue
-                field_ = gains.field(src.index, mx, my, src.pixels.shape) if gains is not None else None
+                field_ = gains.field(src.index, mx, my, src.shape) if gains is not None else None
                 if field_ is not None:
                     warped = warped.astype(np.float32) * (field_[..., None] if warped.ndim == 3 else field_)
                 g = src.scale * (gains.channel[src.index].astype(np.float32) if gains is not None else np.float32(1))
@@ -238,8 +258,8 @@ def compose_panorama(
             blender.blend(out, mask)
 
     rx0, ry0 = region[0], region[1]
-    for y0 in range(0, height, rows_per_strip):
-        y1 = min(height, y0 + rows_per_strip)
+
+    def render_strip(y0: int, y1: int) -> None:
         out, mask = sink.rows(y0, y1)
         tasks = []
         for x0 in range(0, width, tile):
@@ -250,11 +270,27 @@ def compose_panorama(
                 render_tile(*t)
         else:  # tiles of a row cover disjoint pixels: threads cannot collide
             run(render_tile, tasks)
+        p0 = round(y0 * shrink)
+        p1 = min(max(p0 + 1, round(y1 * shrink)), preview.shape[0])
+        if p1 > p0:
+            small = cv2.resize(out, (preview.shape[1], p1 - p0), interpolation=cv2.INTER_AREA)
+            preview[p0:p1] = small.reshape(p1 - p0, preview.shape[1], -1)
         sink.done(y0, y1)
+
+    try:
+        for y0 in range(0, height, rows_per_strip):
+            render_strip(y0, min(height, y0 + rows_per_strip))
+    except BaseException:
+        sink.close(False)
+        raise
+    sink.close(True)
     image = getattr(sink, "image", None)
-    if image is not None and channels == 1 and not settings.alpha:
-        image = image[..., 0]
-    return Composite(image, getattr(sink, "mask", None), crop, region, gains, channels, dtype)
+    if channels == 1 and not settings.alpha:
+        preview = preview[..., 0]
+        if image is not None:
+            image = image[..., 0]
+    shape = (height, width) if channels == 1 and not settings.alpha else (height, width, out_channels)
+    return Composite(image, getattr(sink, "mask", None), crop, region, gains, channels, dtype, shape, preview)
 
 
 def _shares(parts, seams, blend: str):
@@ -313,9 +349,11 @@ def _covered(sources: Sequence[_Source], projection: Projection, canvas: Canvas,
             if b is None:
                 continue
             mx, my = remap_tables(src.transform, projection, canvas, b)
-            inside = feather_weights(mx, my, src.pixels.shape[:2]) >= 1.0
+            inside = feather_weights(mx, my, src.shape) >= 1.0
             if src.valid is not None:
-                inside &= cv2.remap(src.valid, mx, my, cv2.INTER_NEAREST, borderMode=cv2.BORDER_CONSTANT) > 0
+                sx, sy = _sampling(src)
+                inside &= cv2.remap(src.valid, mx * sx + (sx - 1) / 2, my * sy + (sy - 1) / 2, cv2.INTER_NEAREST,
+                                    borderMode=cv2.BORDER_CONSTANT) > 0
             need[b[1] - r0:b[3] - r0, b[0] - c0:b[2] - c0] &= ~inside
             if not need.any():
                 return True

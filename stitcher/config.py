@@ -98,6 +98,12 @@ class StitchConfig:
         full turn.
     alpha : bool
         Transparent uncovered area (PNG/TIFF output).
+    memory_limit : float or None
+        Gigabytes the compositing may use (None: :func:`default_memory_limit`, 4 GB or three
+        quarters of the machine's memory if less).  A TIFF output is composed tile by tile within
+        it whatever its size; a panorama held in memory (JPEG, PNG, WebP outputs; the library's
+        ``Panorama.image``) that would not fit is refused before compositing, and images are kept
+        in a memory-mapped cache rather than in memory when they would take more than half of it.
     seed : int
         Seeds every random choice, so the same input gives the same panorama.
     threads : int or None
@@ -126,6 +132,7 @@ class StitchConfig:
     blend: str = "multiband"
     crop: bool | None = None
     alpha: bool = False
+    memory_limit: float | None = None
     seed: int = 0
     threads: int | None = 0
 
@@ -147,6 +154,7 @@ class StitchConfig:
             ("max_canvas_megapix", "number", False, lambda v: v > 0, "above 0"),
             ("scale", "number", False, lambda v: 0.01 <= v <= 16, "from 0.01 to 16"),
             ("max_stretch", "number", False, lambda v: v >= 1, "at least 1"),
+            ("memory_limit", "number", True, lambda v: 0.001 <= v <= 1e6, "at least 0.001 (GB), or None for the default"),
             ("seed", "int", False, lambda v: v >= 0, "0 or more"),
             ("threads", "int", True, lambda v: v >= 0, "0 or None (one per core), or more"),
         ]
@@ -190,6 +198,11 @@ class StitchConfig:
         return self.threads or os.cpu_count() or 1
 
     @property
+    def memory_bytes(self) -> int:
+        """The compositing's memory budget in bytes (``memory_limit`` or the default)."""
+        return int((self.memory_limit or default_memory_limit()) * 1e9)
+
+    @property
     def overlap_support(self) -> float:
         """The overlap-support threshold in force (``min_overlap_support`` or the detector's)."""
         return OVERLAP_SUPPORT[self.detector] if self.min_overlap_support is None else self.min_overlap_support
@@ -197,6 +210,20 @@ class StitchConfig:
     @classmethod
     def names(cls) -> list[str]:
         return [f.name for f in fields(cls)]
+
+
+def machine_memory() -> int:
+    """Bytes of physical memory (0 when the system does not say)."""
+    try:
+        return int(os.sysconf("SC_PHYS_PAGES") * os.sysconf("SC_PAGE_SIZE"))
+    except (ValueError, OSError, AttributeError):
+        return 0
+
+
+def default_memory_limit() -> float:
+    """The default ``memory_limit`` in GB: 4, or three quarters of the machine's memory if less."""
+    total = machine_memory()
+    return 4.0 if not total else min(4.0, 0.75 * total / 1e9)
 
 
 def _checked(name: str, value, kind: str, ok, rule: str):

@@ -83,11 +83,11 @@ def _graph_picture(pano: Panorama) -> np.ndarray:
 
 
 def _outline_picture(pano: Panorama, shapes) -> np.ndarray:
-    img = pano.image
+    img = pano.image if pano.image is not None else pano.preview  # a panorama streamed to a TIFF: its preview
     gray = to_gray8(img[..., :3] if img.ndim == 3 else img)
     small, s = _small(gray)
     small = cv2.resize(gray, None, fx=2 * s, fy=2 * s, interpolation=cv2.INTER_AREA) if 2 * s < 1 else gray
-    s = small.shape[1] / gray.shape[1]
+    s = small.shape[1] / pano.size[0]  # panorama pixels → picture pixels
     out = np.repeat(small[..., None], 3, axis=2)
     for k in pano.alignment.members:
         H = pano.homography_to_panorama(k)

@@ -13,6 +13,7 @@ __all__ = [
     "DegenerateError",
     "RegistrationError",
     "CanvasTooLargeError",
+    "MemoryLimitError",
 ]
 
 
@@ -37,3 +38,7 @@ class RegistrationError(StitchError):
 
 class CanvasTooLargeError(StitchError):
     """The output canvas would exceed the configured size limit."""
+
+
+class MemoryLimitError(StitchError):
+    """The work would not fit in the memory allowed (``memory_limit``)."""

@@ -22,10 +22,10 @@ import cv2
 import numpy as np
 from threadpoolctl import ThreadpoolController
 
-from .compositing import Settings, compose_panorama
+from .compositing import Settings, compose_panorama, output_format
 from .config import StitchConfig
 from .projections import canvas_scale, choose_projection, native_scales
-from .errors import CanvasTooLargeError, InputError, RegistrationError
+from .errors import CanvasTooLargeError, InputError, MemoryLimitError, RegistrationError
 from .features import detect, to_gray8
 from .graph import components
 from .io import Image, as_image
@@ -50,6 +50,8 @@ def stitch(
     *,
     masks: Sequence[object | None] | None = None,
     progress: Progress | None = None,
+    output: str | os.PathLike | None = None,
+    protect: Sequence[object] = (),
 ) -> Panorama:
     """Stitch overlapping photos into one panorama on the plane of a reference image.
 
@@ -62,6 +64,15 @@ def stitch(
         Per-image feature masks (non-zero where features may be detected), same size as the image.
     progress : callable(stage, done, total), optional
         Called as work advances (the CLI draws a progress bar with it).
+    output : path, optional
+        A file to write the panorama to (atomically: it appears complete or not at all).  A TIFF
+        (``.tif``/``.tiff``) is written as it is rendered, tile by tile (compressed; BigTIFF past
+        4 GB), so memory stays within ``config.memory_limit`` whatever the panorama's size;
+        ``Panorama.image`` and ``mask`` are then None (``preview`` holds a small copy).  Other
+        formats are written from memory, and a panorama too large for the format is refused
+        before compositing.
+    protect : paths, optional
+        Files that ``output`` must not be (the inputs are always protected).
 
     Returns
     -------
@@ -72,7 +83,10 @@ def stitch(
     Raises
     ------
     InputError
-        Unreadable input, fewer than two images, masks that do not fit.
+        Unreadable input, fewer than two images, masks that do not fit, an output that is not a
+        TIFF or is one of the inputs.
+    MemoryLimitError
+        The panorama would not fit in ``config.memory_limit`` (before compositing).
     RegistrationError
         No pair of images could be verified.
     CanvasTooLargeError
@@ -80,6 +94,8 @@ def stitch(
     """
     cfg = config or StitchConfig()
     report_progress = progress or _noop
+    output, protect = _output(output, tuple(protect) + tuple(p for p in images if isinstance(p, (str, os.PathLike))),
+                              cfg.alpha)
     timings: dict[str, float] = {}
     clock = time.perf_counter()
 
@@ -136,7 +152,7 @@ def stitch(
         lap("alignment")
 
         with _pool_threads_only(workers):
-            view = _compose(imgs, main, cfg, excluded, pool, report_progress)
+            view = _compose(imgs, main, cfg, excluded, pool, report_progress, output, protect)
         lap("blending")
 
     return _to_caller_order(Panorama(
@@ -157,6 +173,9 @@ def stitch(
         crop=view.crop,
         gains=view.gains or {},
         vignetting=view.vignetting,
+        shape=view.shape,
+        preview=view.preview,
+        output=view.output,
     ), order)
 
 
@@ -166,6 +185,8 @@ def compose(
     config: StitchConfig | None = None,
     *,
     progress: Progress | None = None,
+    output: str | os.PathLike | None = None,
+    protect: Sequence[object] = (),
 ) -> Panorama:
     """Render a panorama from geometry found before, without features or matching.
 
@@ -178,7 +199,12 @@ def compose(
         E.g. one of ``stitch(...).panoramas``: every connected set of images that
         :func:`stitch` found renders this way.
     config : StitchConfig, optional
-        Rendering settings: projection, scale, canvas limit, alpha, threads.
+        Rendering settings: projection, scale, exposure, seams, blend, crop, canvas and memory
+        limits, alpha, threads.
+    output : path, optional
+        A file to write the panorama to (a TIFF as it is rendered; see :func:`stitch`).
+    protect : paths, optional
+        Files that ``output`` must not be.
 
     Returns
     -------
@@ -188,6 +214,8 @@ def compose(
     cfg = config or StitchConfig()
     report_progress = progress or _noop
     items = list(images)
+    output, protect = _output(output, tuple(protect) + tuple(p for p in items if isinstance(p, (str, os.PathLike))),
+                              cfg.alpha)
     bad = [k for k in alignment.members if not 0 <= k < len(items)]
     if bad:
         raise InputError(f"the alignment refers to image {bad[0]}, but {len(items)} images were given")
@@ -196,18 +224,29 @@ def compose(
     excluded: dict[int, Exclusion] = {}
     workers = cfg.workers
     with ThreadPoolExecutor(max_workers=workers) as pool, _pool_threads_only(workers):
-        view = _compose(imgs, alignment, cfg, excluded, pool, report_progress)
+        view = _compose(imgs, alignment, cfg, excluded, pool, report_progress, output, protect)
     names = tuple(imgs[k].name if k in imgs else f"image {k}" for k in range(len(items)))
     return Panorama(image=view.image, mask=view.mask, alignment=view.alignment, panoramas=(alignment,),
                     exclusions=excluded, pairs=(), names=names, offset=np.array(view.canvas.offset),
                     timings={"blending": round(time.perf_counter() - t0, 4)}, scale=view.canvas.scale,
                     native_scales=view.native_scales, projection=view.projection, wrap=view.canvas.wrap,
-                    crop=view.crop, gains=view.gains or {}, vignetting=view.vignetting)
+                    crop=view.crop, gains=view.gains or {}, vignetting=view.vignetting, shape=view.shape,
+                    preview=view.preview, output=view.output)
 
 
 # --------------------------------------------------------------------------------------------
 # Helpers of stitch()
 # --------------------------------------------------------------------------------------------
+def _output(output, protect, alpha: bool = False) -> tuple[Path | None, tuple[Path, ...]]:
+    """The output's path, checked before any work, and the files it must not be."""
+    protect = tuple(Path(p) for p in protect if isinstance(p, (str, os.PathLike)))
+    if output is None:
+        return None, protect
+    out = Path(output)
+    check_output(out, protect, alpha)
+    return out, protect
+
+
 @contextlib.contextmanager
 def _pool_threads_only(workers: int):
     """While our pool runs tasks in parallel, let each task's BLAS and OpenCV calls run in its
@@ -527,25 +566,98 @@ class _View:
     crop: tuple | None = None
     gains: dict | None = None
     vignetting: tuple | None = None
+    shape: tuple = ()
+    preview: np.ndarray | None = None
+    output: str | None = None
 
 
 def _compose(imgs, alignment: Alignment, cfg: StitchConfig, excluded: dict[int, Exclusion],
-             pool: ThreadPoolExecutor, report_progress: Progress) -> _View:
-    """Choose the projection, leave out what it cannot hold, plan the canvas, render."""
+             pool: ThreadPoolExecutor, report_progress: Progress, output: Path | None = None,
+             protect: Sequence[Path] = ()) -> _View:
+    """Choose the projection, leave out what it cannot hold, plan the canvas, render (into
+    memory, or into ``output`` as it is rendered when that is a TIFF)."""
     shapes = {k: imgs[k].shape for k in alignment.members}
     labels = {k: imgs[k].label for k in alignment.members}
     rendered, projection, canvas, native = plan(alignment, shapes, labels, cfg, excluded)
+    pixels = {k: imgs[k].pixels for k in rendered.members}
+    tile, sink_factory = _budget(pixels, canvas, cfg, output, protect)
 
     def run(tile, tiles):  # the tiles of a row cover disjoint pixels: threads cannot collide
         _ordered(pool, [(lambda t=t: tile(*t)) for t in tiles], "blending", report_progress)
 
     crop = cfg.crop if cfg.crop is not None else not canvas.wrap
-    settings = Settings(exposure=cfg.exposure, seams=cfg.seams, blend=cfg.blend, crop=crop, alpha=cfg.alpha)
-    c = compose_panorama({k: imgs[k].pixels for k in rendered.members}, rendered.transforms, projection, canvas,
-                         settings, native, run=run)
+    settings = Settings(exposure=cfg.exposure, seams=cfg.seams, blend=cfg.blend, crop=crop, alpha=cfg.alpha, tile=tile)
+    c = compose_panorama(pixels, rendered.transforms, projection, canvas, settings, native,
+                         sink_factory=sink_factory, run=run)
+    if output is not None and c.image is not None:
+        from .io import write_image
+
+        write_image(output, c.image, protect=tuple(protect))
     gains = None if c.gains is None else {k: [float(v) for v in g] for k, g in c.gains.channel.items()}
     return _View(c.image, c.mask, rendered, projection, canvas, native, c.crop, gains,
-                 None if c.gains is None else c.gains.vignetting)
+                 None if c.gains is None else c.gains.vignetting, c.shape, c.preview,
+                 None if output is None else str(output))
+
+
+#: Bytes a rendering thread works in per multi-band tile pixel (with its margin): the tile's
+#: float pixels, two pyramids and the band sums, about six float planes per channel.
+_TILE_BYTES_PER_PIXEL = 6 * 4
+
+
+def _budget(pixels: Mapping[int, np.ndarray], canvas, cfg: StitchConfig, output: Path | None,
+            protect: Sequence[Path]):
+    """The multi-band tile side and the sink for a panorama of (at most) ``canvas``'s size
+    within ``cfg.memory_bytes``, or a MemoryLimitError saying what to change.
+
+    A TIFF output is written as it is rendered, three strips of tiles in memory at most: the
+    tiles shrink (1024 → 256 pixels) until they fit.  Any other output is held whole, so it
+    must fit beside the images; its format's size limit is checked too.
+    """
+    from .output import ArraySink, TiffSink, check_size, streams
+
+    limit = cfg.memory_bytes
+    channels, dtype, _ = output_format(list(pixels.values()))
+    channels += 1 if cfg.alpha else 0
+    item = np.dtype(dtype).itemsize
+    sources = sum(np.asarray(p).nbytes for p in pixels.values())
+    threads = cfg.workers
+
+    def working(tile: int) -> int:
+        margin = 4 * 2**5
+        return threads * (tile + 2 * margin) ** 2 * channels * _TILE_BYTES_PER_PIXEL
+
+    gb = 1e9
+    if output is not None and streams(output):
+        for tile in (1024, 512, 256):
+            need = sources + 3 * tile * canvas.width * channels * item + working(tile)
+            if need <= limit:
+                break
+        else:
+            raise MemoryLimitError(
+                f"composing the {canvas.width}x{canvas.height} panorama tile by tile needs about {need / gb:.1f} GB "
+                f"(the images {sources / gb:.1f} GB, strips of 256 rows), more than --memory-limit "
+                f"{limit / gb:g} GB; raise --memory-limit, or lower --scale")
+
+        def tiff(height, width, c, dt):
+            check_size(output, width, height)
+            return TiffSink(output, height, width, c, dt, protect)
+
+        return tile, tiff
+
+    def in_memory(height, width, c, dt):
+        if output is not None:
+            check_size(output, width, height)
+        need = sources + height * width * (c * np.dtype(dt).itemsize + 1) + working(1024)
+        if need > limit:
+            where = f"-o {Path(output).with_suffix('.tif').name}" if output is not None else "output= a .tif path"
+            raise MemoryLimitError(
+                f"the {width}x{height} panorama would need about {need / gb:.1f} GB in memory (the image "
+                f"{height * width * c * np.dtype(dt).itemsize / gb:.1f} GB, the source images {sources / gb:.1f} GB), "
+                f"more than --memory-limit {limit / gb:g} GB; write a TIFF ({where}), which is composed tile by tile "
+                "in bounded memory, or lower --scale, or raise --memory-limit")
+        return ArraySink(height, width, c, dt)
+
+    return 1024, in_memory
 
 
 def plan(alignment: Alignment, shapes: Mapping[int, tuple], labels: Mapping[int, str], cfg: StitchConfig,
@@ -633,13 +745,12 @@ def stitch_to_files(
     Every file is written atomically; inputs (and masks) are never written over.
     """
     cfg = config or StitchConfig()
-    from .io import write_image, write_json
+    from .io import write_json
 
     out = Path(out)
     protect = tuple(Path(f) for f in files) + tuple(Path(m) for m in (masks or []) if isinstance(m, (str, Path)))
     check_output(out, protect, cfg.alpha)
-    pano = stitch(files, cfg, masks=masks, progress=progress)
-    write_image(out, pano.image, protect=protect)
+    pano = stitch(files, cfg, masks=masks, progress=progress, output=out, protect=protect)
     written = [(out, pano)]
     outputs: list[str | None] = [str(out)]
     for n, alignment in enumerate(pano.panoramas[1:], 2):
@@ -647,8 +758,7 @@ def stitch_to_files(
             outputs.append(None)
             continue
         extra = out.with_name(f"{out.stem}_{n}{out.suffix}")
-        other = compose(files, alignment, cfg)
-        write_image(extra, other.image, protect=protect)
+        other = compose(files, alignment, cfg, output=extra, protect=protect)
         outputs.append(str(extra))
         written.append((extra, other))
     rep = None
@@ -709,7 +819,7 @@ def report(pano: Panorama, output: str | None = None, paths: Sequence[object] | 
         "model": main.model,
         "projection": pano.projection.name,
         "full_turn": bool(pano.wrap),
-        "size": [int(pano.image.shape[1]), int(pano.image.shape[0])],
+        "size": list(pano.size),
         "offset": [float(pano.offset[0]), float(pano.offset[1])],
         "scale": float(pano.scale),
         "alignment_rms_px": main.rms,

@@ -388,11 +388,12 @@ class Panorama:
 
     Attributes
     ----------
-    image : (H, W[, C]) ndarray
+    image : (H, W[, C]) ndarray or None
         The mosaic, in the input bit depth; RGBA when ``alpha`` was asked for.  Read-only
-        (``pano.image.copy()`` to draw on it).
-    mask : (H, W) bool ndarray
-        Pixels covered by at least one image.
+        (``pano.image.copy()`` to draw on it).  None when it was written straight to a file
+        (``output``) instead of being held in memory.
+    mask : (H, W) bool ndarray or None
+        Pixels covered by at least one image (None likewise).
     alignment : Alignment
         Geometry of the rendered panorama.
     panoramas : tuple of Alignment
@@ -434,6 +435,12 @@ class Panorama:
     vignetting : (a, b) or None
         The lens fall-off correction ``exp(a r² + b r⁴)`` applied to every image (r = 1 at an
         image's corners), when ``exposure`` measured it.
+    shape : tuple
+        The image's shape (H, W[, C]), also when it went to a file.
+    preview : ndarray or None
+        The image shrunk to at most 1024 pixels on its longest side.
+    output : str or None
+        The file the image was written to as it was rendered, if any.
     """
 
     image: np.ndarray
@@ -453,15 +460,25 @@ class Panorama:
     crop: tuple | None = None
     gains: Mapping = field(default_factory=dict)
     vignetting: tuple | None = None
+    shape: tuple = ()
+    preview: np.ndarray | None = None
+    output: str | None = None
 
     def __post_init__(self) -> None:
-        _freeze(self, "image", "mask", "offset")
+        if not self.shape and self.image is not None:
+            object.__setattr__(self, "shape", tuple(self.image.shape))
+        _freeze(self, "image", "mask", "offset", "preview")
         for n in ("exclusions", "timings", "native_scales", "gains"):
             object.__setattr__(self, n, FrozenMap(getattr(self, n)))
         if self.projection is None:
             from .projections import PlaneProjection
 
             object.__setattr__(self, "projection", PlaneProjection())
+
+    @property
+    def size(self) -> tuple[int, int]:
+        """(width, height) of the panorama in pixels."""
+        return int(self.shape[1]), int(self.shape[0])
 
     @property
     def _crop_origin(self) -> np.ndarray:

@@ -277,7 +277,8 @@ def premultiply(pixels: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
 
 
 def warp(pixels: np.ndarray, valid: np.ndarray | None, transform: Transform, projection: Projection,
-         canvas: Canvas, box: tuple[int, int, int, int], return_maps: bool = False):
+         canvas: Canvas, box: tuple[int, int, int, int], return_maps: bool = False,
+         shape: tuple[int, int] | None = None):
     """An image's pixels warped onto the canvas region ``box`` = (c0, r0, c1, r1), with a weight.
 
     Parameters
@@ -287,6 +288,9 @@ def warp(pixels: np.ndarray, valid: np.ndarray | None, transform: Transform, pro
     valid : (h, w) uint8 ndarray or None
         The image's alpha (255 where it has content), or None for all of it; then ``pixels``
         are premultiplied by it (:func:`premultiply`).
+    shape : (h, w), optional
+        The full-resolution image's size when ``pixels`` (and ``valid``) are a shrunk copy of it
+        (low-pass filtered for a coarse panorama); the transform maps full-resolution pixels.
 
     Returns
     -------
@@ -299,18 +303,25 @@ def warp(pixels: np.ndarray, valid: np.ndarray | None, transform: Transform, pro
         With ``return_maps``: each canvas pixel's source position.
     """
     c0, r0, c1, r1 = box
-    shape = (r1 - r0, c1 - c0)
-    warped = np.empty(shape + pixels.shape[2:], pixels.dtype if valid is None else np.float32)
-    weight = np.empty(shape, np.float32)
-    maps = (np.empty(shape, np.float32), np.empty(shape, np.float32)) if return_maps else None
+    full = pixels.shape[:2] if shape is None else tuple(shape[:2])
+    sx, sy = pixels.shape[1] / full[1], pixels.shape[0] / full[0]
+    out_shape = (r1 - r0, c1 - c0)
+    warped = np.empty(out_shape + pixels.shape[2:], pixels.dtype if valid is None else np.float32)
+    weight = np.empty(out_shape, np.float32)
+    maps = (np.empty(out_shape, np.float32), np.empty(out_shape, np.float32)) if return_maps else None
     for u0 in range(c0, c1, _TILE_COLS):
         u1 = min(c1, u0 + _TILE_COLS)
         mx, my = remap_tables(transform, projection, canvas, (u0, r0, u1, r1))
         part = slice(u0 - c0, u1 - c0)
-        p = cv2.remap(pixels, mx, my, cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT, borderValue=0)
-        w = feather_weights(mx, my, pixels.shape[:2])
+        if (sx, sy) == (1.0, 1.0):
+            qx, qy = mx, my
+        else:  # full-resolution positions → the shrunk copy's (pixel centres at integers)
+            qx = mx * np.float32(sx) + np.float32((sx - 1) / 2)
+            qy = my * np.float32(sy) + np.float32((sy - 1) / 2)
+        p = cv2.remap(pixels, qx, qy, cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT, borderValue=0)
+        w = feather_weights(mx, my, full)
         if valid is not None:
-            v = cv2.remap(valid, mx, my, cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT, borderValue=0)
+            v = cv2.remap(valid, qx, qy, cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT, borderValue=0)
             v = v.astype(np.float32) * np.float32(1 / 255)
             w *= v
             inv = np.divide(1.0, v, out=np.zeros_like(v), where=v > 0)

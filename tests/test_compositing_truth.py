@@ -330,3 +330,28 @@ def test_crop_of_a_full_turn_and_of_one_image(tmp_path):
     one = compose_panorama({k: image}, alone.transforms, projection, canvas, Settings(crop=True), native)
     x, y, w, h = one.crop
     assert one.mask.all() and w * h > 0.97 * image.shape[0] * image.shape[1]
+
+
+def test_a_coarse_scale_is_low_pass_filtered(moving_set, monkeypatch):
+    """--scale 0.25: each image is area-averaged before warping, so the panorama matches the
+    full-resolution one shrunk by area averaging far better than plain bilinear sampling does
+    (which aliases the fine texture)."""
+    import stitcher.compositing as compositing
+
+    files, truth, alignment = moving_set
+    cfg = dict(crop=False, exposure="none", seams="none", blend="feather")
+    full = compose(files, alignment, StitchConfig(**cfg))
+    coarse = compose(files, alignment, StitchConfig(scale=0.25, **cfg))
+    monkeypatch.setattr(compositing, "PREFILTER", float("inf"))
+    aliased = compose(files, alignment, StitchConfig(scale=0.25, **cfg))
+    h, w = coarse.image.shape[:2]
+    # the full panorama's pixels under the coarse one's (offsets agree to a coarse pixel's fraction)
+    x0, y0 = (np.asarray(coarse.offset) - np.asarray(full.offset)) * full.scale
+    M = np.array([[full.scale / coarse.scale, 0, x0], [0, full.scale / coarse.scale, y0]])
+    ref = cv2.warpAffine(cv2.GaussianBlur(full.image, (0, 0), 1.6), M, (w, h), flags=cv2.INTER_AREA | cv2.WARP_INVERSE_MAP)
+    inner = cv2.erode(coarse.mask.astype(np.uint8), np.ones((5, 5), np.uint8)) > 0
+
+    def err(p):
+        return np.abs(p.image.astype(float) - ref)[inner].mean()
+
+    assert err(coarse) < 0.7 * err(aliased), (err(coarse), err(aliased))

@@ -1,0 +1,124 @@
+"""Outputs: TIFF written tile by tile as it is rendered (same pixels as in memory), BigTIFF,
+format size limits and the memory limit refused before compositing, atomic files."""
+
+from __future__ import annotations
+
+import imageio.v3 as iio
+import numpy as np
+import pytest
+import tifffile
+
+from datasets_synth.render import RotatingSpec, render_rotating
+from stitcher import StitchConfig, compose, stitch
+from stitcher import output as output_mod
+from stitcher.errors import InputError, MemoryLimitError
+from stitcher.output import TIFF_TILE, check_size
+
+
+@pytest.fixture(scope="module")
+def views(tmp_path_factory):
+    d = tmp_path_factory.mktemp("views")
+    render_rotating(d, RotatingSpec(views=4, step_deg=18, seed=3))
+    files = sorted(d.glob("*.png"))
+    return files, stitch(files)
+
+
+def test_streamed_tiff_equals_the_panorama_in_memory(views, tmp_path):
+    files, pano = views
+    out = tmp_path / "pano.tif"
+    streamed = compose(files, pano.alignment, StitchConfig(), output=out)
+    assert streamed.image is None and streamed.mask is None and streamed.output == str(out)
+    with tifffile.TiffFile(out) as tf:
+        page = tf.pages[0]
+        assert page.is_tiled and page.tilewidth == TIFF_TILE and page.compression != 1
+        data = page.asarray()
+    assert data.shape == pano.image.shape and streamed.shape == pano.image.shape
+    assert np.array_equal(data, pano.image)
+    assert streamed.size == pano.size and streamed.preview.shape[1] == min(1024, pano.size[0])
+    assert not list(tmp_path.glob(".*")), "no temporary file left behind"
+
+
+def test_a_small_memory_limit_tiles_finer_and_changes_no_pixel(views, tmp_path, monkeypatch):
+    """With a limit that only fits 256-row strips the multi-band tiles shrink to 256 pixels; the
+    pixels equal the default run's, to rounding (tiles blend like one region)."""
+    files, pano = views
+    import stitcher.pipeline as pipeline
+
+    seen = []
+    real = pipeline.compose_panorama
+
+    def spy(*a, **k):
+        seen.append(a[4].tile)
+        return real(*a, **k)
+
+    monkeypatch.setattr(pipeline, "compose_panorama", spy)
+    sources = sum(iio.imread(f).nbytes for f in files)
+    w = pano.size[0] + 200
+    # room for 256-row strips and one thread's 512-px tiles, not for 512-row strips
+    limit = (sources + 3 * 300 * w * 3 + 2 * 512**2 * 3 * 24) / 1e9
+    out = tmp_path / "small.tif"
+    compose(files, pano.alignment, StitchConfig(memory_limit=limit, threads=2), output=out)
+    assert seen == [256]
+    diff = np.abs(tifffile.imread(out).astype(int) - pano.image.astype(int))
+    assert diff.max() <= 1 and (diff > 0).mean() < 0.01
+
+
+def test_bigtiff_past_its_threshold(views, tmp_path, monkeypatch):
+    files, pano = views
+    monkeypatch.setattr(output_mod, "BIGTIFF_BYTES", 0)
+    out = tmp_path / "big.tif"
+    compose(files, pano.alignment, StitchConfig(), output=out)
+    with tifffile.TiffFile(out) as tf:
+        assert tf.is_bigtiff
+        assert np.array_equal(tf.asarray(), pano.image)
+
+
+def test_memory_limit_refuses_an_in_memory_panorama_and_names_tiff(views, tmp_path):
+    files, pano = views
+    out = tmp_path / "pano.jpg"
+    with pytest.raises(MemoryLimitError, match=r"write a TIFF \(-o pano\.tif\)"):
+        compose(files, pano.alignment, StitchConfig(memory_limit=0.05), output=out)
+    assert not out.exists() and not list(tmp_path.iterdir())
+    with pytest.raises(MemoryLimitError, match="tile by tile"):
+        compose(files, pano.alignment, StitchConfig(memory_limit=0.01), output=tmp_path / "pano.tif")
+    assert not list(tmp_path.iterdir())
+
+
+def test_format_size_limits_are_checked_before_rendering(views, tmp_path, monkeypatch):
+    files, pano = views
+    with pytest.raises(InputError, match=r"JPEG holds at most 65535 pixels on a side; write a TIFF"):
+        check_size(tmp_path / "x.jpg", 70000, 100)
+    check_size(tmp_path / "x.tif", 70000, 100)
+    import stitcher.compositing as compositing
+
+    def no_tiles(*a, **k):
+        raise AssertionError("rendering started")
+
+    monkeypatch.setattr(compositing, "warp", no_tiles)
+    # 16x the scale: about 18000 pixels wide, more than WebP holds
+    with pytest.raises(InputError, match="WebP holds at most 16383"):
+        compose(files, pano.alignment, StitchConfig(scale=16, max_canvas_megapix=500, crop=False, exposure="none",
+                                                    seams="none"), output=tmp_path / "wide.webp")
+    assert not list(tmp_path.iterdir())
+
+
+def test_output_must_not_be_an_input(views):
+    files, pano = views
+    with pytest.raises(InputError, match="is one of the input files"):
+        compose(files, pano.alignment, StitchConfig(), output=files[0])
+
+
+def test_cli_writes_tiff_with_alpha_and_sixteen_bits(views, tmp_path):
+    from stitcher.cli import main
+
+    files, pano = views
+    deep = []
+    for f in files:
+        p = tmp_path / (f.stem + ".tif")
+        tifffile.imwrite(p, iio.imread(f).astype(np.uint16) * 257)
+        deep.append(p)
+    out = tmp_path / "deep.tif"
+    assert main(["stitch", *map(str, deep), "-o", str(out), "-q", "--alpha", "--no-crop"]) == 0
+    data = tifffile.imread(out)
+    assert data.dtype == np.uint16 and data.shape[2] == 4
+    assert set(np.unique(data[..., 3])) == {0, 65535}
