@@ -7,13 +7,13 @@ core (:mod:`stitcher.homography`, :mod:`stitcher.ransac`, :mod:`stitcher.bundle`
 in vectorised NumPy; OpenCV supplies features and pixel remapping.
 """
 
-__version__ = "0.3.0"
+__version__ = "0.4.0"
 
 from .config import StitchConfig
-from .errors import CanvasTooLargeError, InputError, RegistrationError, StitchError
+from .errors import CanvasTooLargeError, InputError, MemoryLimitError, RegistrationError, StitchError
 from .batch import BatchSummary, stitch_batch
 from .cameras import Camera
-from .pipeline import compose, report, stitch
+from .pipeline import compose, from_report, report, stitch
 from .ransac import HomographyFit, find_homography
 from .types import Alignment, Exclusion, Panorama, PairGeometry, Reason
 
@@ -24,6 +24,7 @@ __all__ = [
     "stitch_batch",
     "BatchSummary",
     "report",
+    "from_report",
     "Camera",
     "StitchConfig",
     "Panorama",
@@ -37,5 +38,6 @@ __all__ = [
     "InputError",
     "RegistrationError",
     "CanvasTooLargeError",
+    "MemoryLimitError",
     "__version__",
 ]

@@ -412,17 +412,29 @@ def _pipeline_worker(method: str, folder: str) -> dict:
 def _run_isolated(method: str, folder: Path, peer_python: str | None = None, time_limit: float | None = None) -> dict:
     """Run the worker in a fresh process, so peak memory (max RSS) is that run's alone; a run
     longer than ``time_limit`` seconds is killed and reported as timed out."""
-    import json
-    import signal
-    import subprocess
-    import threading
-
     if method == "stitching":
         files = _set_files(folder.parent, folder.name)
         cmd = [peer_python, "-c", _STITCHING_WORKER, *map(str, files)]
     else:
         cmd = [sys.executable, "-m", "stitcher.bench", "_pipeline_worker", method, str(folder)]
-    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.DEVNULL)
+    return _run_command(cmd, time_limit)
+
+
+def _run_command(cmd: list[str], time_limit: float | None = None, address_space: int | None = None) -> dict:
+    """Run a worker command in a fresh process and read the JSON line it prints last; with its
+    peak memory (``peak_mb``, max RSS).  A run longer than ``time_limit`` seconds is killed; with
+    ``address_space`` (bytes) its allocations beyond that fail (as on a machine that small)."""
+    import json
+    import resource
+    import signal
+    import subprocess
+    import threading
+
+    def limit():
+        if address_space:
+            resource.setrlimit(resource.RLIMIT_AS, (address_space, address_space))
+
+    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, preexec_fn=limit)
     expired = threading.Event()
     timer = None
     if time_limit:
@@ -761,6 +773,132 @@ def bench_scale(args) -> int:
     return 0
 
 
+# --------------------------------------------------------------------------------------------
+# Compositing at any size
+# --------------------------------------------------------------------------------------------
+def _compose_worker(report_path: str, out: str, scale: float) -> dict:
+    """Compose the report's panorama again at ``scale`` into ``out`` (a TIFF, tile by tile)."""
+    import dataclasses
+    import json
+
+    from .pipeline import compose, from_report
+
+    rep = json.loads(Path(report_path).read_text())
+    alignment, paths, cfg = from_report(rep, base=Path(report_path).parent)
+    cfg = dataclasses.replace(cfg, scale=scale, max_canvas_megapix=1e5)
+    t0 = time.perf_counter()
+    pano = compose(paths, alignment, cfg, output=out)
+    seconds = time.perf_counter() - t0
+    w, h = pano.size
+    return {"ok": True, "seconds": seconds, "size": [w, h], "megapix": w * h / 1e6,
+            "bytes": Path(out).stat().st_size}
+
+
+def _cv2_compose_worker(folder: str, megapix: float, upscale: float = 1.0) -> dict:
+    """cv2.Stitcher with its compositing resolution at ``megapix`` per image (-1: each image's
+    own), on the images enlarged ``upscale`` times first (bilinear; not timed)."""
+    import cv2
+
+    files = _set_files(Path(folder).parent, Path(folder).name)
+    imgs = [cv2.imread(str(f), cv2.IMREAD_COLOR) for f in files]
+    if upscale != 1.0:
+        imgs = [cv2.resize(im, None, fx=upscale, fy=upscale, interpolation=cv2.INTER_LINEAR) for im in imgs]
+    st = cv2.Stitcher_create(cv2.Stitcher_PANORAMA)
+    st.setCompositingResol(megapix)
+    t0 = time.perf_counter()
+    try:
+        status, pano = st.stitch(imgs)
+    except cv2.error as exc:
+        return {"ok": False, "error": str(exc).strip().splitlines()[-1][:60], "seconds": time.perf_counter() - t0}
+    seconds = time.perf_counter() - t0
+    if status != cv2.Stitcher_OK:
+        return {"ok": False, "error": f"status {status}", "seconds": seconds}
+    return {"ok": True, "seconds": seconds, "size": [pano.shape[1], pano.shape[0]],
+            "megapix": pano.shape[0] * pano.shape[1] / 1e6}
+
+
+def bench_compose(args) -> int:
+    import json
+    import tempfile
+
+    from .crop import largest_rectangle
+    from .pipeline import report, stitch
+
+    root = real_data_dir(args.real_data)
+    if root is None or not (root / args.set).is_dir():
+        print("real data not found: set STITCHER_REAL_DATA or pass --real-data", file=sys.stderr)
+        return 2
+    work = Path(tempfile.mkdtemp(prefix="stitcher-compose-"))
+    files = _set_files(root, args.set)
+    pano = stitch(files)
+    rep_path = work / "report.json"
+    rep_path.write_text(json.dumps(report(pano, None, files)))
+    w1, h1 = pano.size
+    src_mp = w1 * h1 / 1e6
+    print(f"# stitcher bench compose: {args.set} ({len(files)} images) composed again from its report into a TIFF "
+          f"(tiled, zlib), each run in its own process at the defaults (memory limit 4 GB); "
+          f"at --scale 1 the panorama is {w1}x{h1} ({src_mp:.0f} MP)")
+    print("# cv2.Stitcher: asked for the same size by its compositing resolution (it never composes above an "
+          "image's own pixels), then given the images enlarged to that size (bilinear, not timed; compositing at "
+          f"their full resolution), within {args.cv2_memory:g} GB of address space")
+    print(f"{'target':>8s} {'scale':>6s} | {'stitcher: size':>22s} {'MP':>6s} {'time s':>7s} {'ms/MP':>6s} {'peak MB':>8s} "
+          f"{'file MB':>8s} | {'cv2.Stitcher asked: size':>26s} {'time s':>7s} {'peak MB':>8s} | "
+          f"{'cv2.Stitcher on enlarged images: size':>38s} {'time s':>7s} {'peak MB':>8s}")
+    image_mp = float(np.mean([np.prod(_shape(f)) for f in files])) / 1e6
+    for target in args.targets:
+        scale = float(np.sqrt(target / src_mp))
+        out = work / f"pano_{target:g}.tif"
+        a = _run_command([sys.executable, "-m", "stitcher.bench", "_compose_worker", str(rep_path), str(out), str(scale)],
+                         time_limit=args.limit)
+        line = f"{target:>6g}MP {scale:6.2f} | "
+        if a.get("ok"):
+            line += (f"{a['size'][0]:>10d}x{a['size'][1]:<11d} {a['megapix']:6.0f} {a['seconds']:7.1f} "
+                     f"{1e3 * a['seconds'] / a['megapix']:6.1f} {a['peak_mb']:8.0f} {a['bytes'] / 1e6:8.0f}")
+        else:
+            line += f"{'fail':>22s} ({a.get('error', '')[:40]}) {a['peak_mb']:8.0f}"
+        out.unlink(missing_ok=True)
+        if not args.skip_cv2:
+            # cv2.Stitcher scales every image to its compositing resolution: the same panorama
+            # size asks each image for target / (the panorama's MP at scale 1) times its pixels
+            per_image = image_mp * target / src_mp
+            for megapix, up, width in ((per_image, 1.0, 26), (-1.0, scale, 38)):
+                b = _run_command([sys.executable, "-m", "stitcher.bench", "_cv2_compose_worker", str(root / args.set),
+                                  str(megapix), str(up)], time_limit=args.limit,
+                                 address_space=int(args.cv2_memory * 1e9))
+                if b.get("ok"):
+                    cell = f"{b['size'][0]}x{b['size'][1]}"
+                    line += f" | {cell:>{width}s} {b['seconds']:7.1f} {b['peak_mb']:8.0f}"
+                else:
+                    line += f" | {'fail: ' + b.get('error', '')[:width - 6]:>{width}s} {b['seconds']:7.1f} {b['peak_mb']:8.0f}"
+        print(line, flush=True)
+    # the crop's search on a 10 MP mask: this panorama's coverage (uncropped), scaled up
+    from .config import StitchConfig
+    from .pipeline import compose
+
+    whole = compose(files, pano.alignment, StitchConfig(crop=False, scale=0.5, exposure="none", seams="none"))
+    cov = cv2_resize_mask(whole.mask, 10e6)
+    t0 = time.perf_counter()
+    rect = largest_rectangle(cov)
+    print(f"crop: largest rectangle of a {cov.shape[1]}x{cov.shape[0]} coverage mask ({cov.size / 1e6:.0f} MP) in "
+          f"{time.perf_counter() - t0:.2f} s: {rect}")
+    return 0
+
+
+def _shape(path: Path) -> tuple[int, int]:
+    from .io import read_image
+
+    return read_image(path).shape[:2]
+
+
+def cv2_resize_mask(mask: np.ndarray, pixels: float) -> np.ndarray:
+    """A boolean mask resized (nearest) to about ``pixels`` pixels."""
+    import cv2
+
+    h, w = mask.shape
+    f = np.sqrt(pixels / (h * w))
+    return cv2.resize(mask.astype(np.uint8), (round(w * f), round(h * f)), interpolation=cv2.INTER_NEAREST) > 0
+
+
 def build_parser(parser: argparse.ArgumentParser | None = None) -> argparse.ArgumentParser:
     p = parser or argparse.ArgumentParser(prog="python -m stitcher.bench", description=__doc__.split("\n\n")[0])
     sub = p.add_subparsers(dest="bench", required=True)
@@ -796,6 +934,16 @@ def build_parser(parser: argparse.ArgumentParser | None = None) -> argparse.Argu
     c.add_argument("--peer-limit", type=float, default=300.0, help="seconds before cv2.Stitcher is stopped (default 300)")
     c.add_argument("--data", help="folder for the rendered spheres (kept; default a temporary folder)")
     c.set_defaults(func=bench_scale)
+    m = sub.add_parser("compose", help="compositing at any size: a set composed again into 300 MP and 1 GP TIFFs")
+    m.add_argument("--set", default="boat", help="the real set (default boat)")
+    m.add_argument("--targets", type=float, nargs="+", default=[300.0, 1000.0],
+                   help="output sizes in megapixels (default 300 1000)")
+    m.add_argument("--real-data", default=None, help="real photo sets folder (default $STITCHER_REAL_DATA)")
+    m.add_argument("--skip-cv2", action="store_true", help="do not run cv2.Stitcher")
+    m.add_argument("--cv2-memory", type=float, default=20.0,
+                   help="GB of address space cv2.Stitcher may allocate (default 20, below this machine's memory)")
+    m.add_argument("--limit", type=float, default=900.0, help="seconds before a run is stopped (default 900)")
+    m.set_defaults(func=bench_compose)
     g = sub.add_parser("snapshot", help="save or compare what stitch() finds on real sets (a refactoring's check)")
     g.add_argument("sets", nargs="*", help=f"set names (default: {', '.join(SNAPSHOT_SETS)})")
     g.add_argument("--real-data", default=None, help="real photo sets folder (default $STITCHER_REAL_DATA)")
@@ -811,6 +959,16 @@ def main(argv: list[str] | None = None) -> int:
         import json
 
         print(json.dumps(_pipeline_worker(argv[1], argv[2])))
+        return 0
+    if argv[:1] == ["_compose_worker"]:  # internal: one isolated run of bench_compose
+        import json
+
+        print(json.dumps(_compose_worker(argv[1], argv[2], float(argv[3]))))
+        return 0
+    if argv[:1] == ["_cv2_compose_worker"]:
+        import json
+
+        print(json.dumps(_cv2_compose_worker(argv[1], float(argv[2]), float(argv[3]))))
         return 0
     args = build_parser().parse_args(argv)
     return args.func(args)

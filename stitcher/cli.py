@@ -225,10 +225,30 @@ def _cmd_stitch(args) -> int:
                                  "need at least 2 to stitch")
     out = Path(args.output)
     check_output(out, files + [Path(m) for m in (args.masks or [])], args.alpha)  # before any work
+    progress, done = _progress_bar(args.quiet)
+    try:
+        written = stitch_to_files(files, out, cfg, report_path=Path(args.report) if args.report else None,
+                                  masks=args.masks, largest_only=args.largest_only, progress=progress)
+    finally:
+        done()
+    pano = written.panorama
+    if args.debug_dir:
+        from .debug import write_debug
+
+        write_debug(args.debug_dir, pano, [read for read in _pixels(files)], list(pano.features))
+    print(_summary(pano, out, len(files)) + _left_out(pano.exclusions, pano.names, len(written.outputs) > 1)
+          + _finer(pano, args.scale))
+    for extra, other in written.outputs[1:]:
+        print("also " + _summary(other, extra, len(files)))
+    return 0
+
+
+def _progress_bar(quiet: bool):
+    """A progress callback drawing one bar per stage on stderr (on a terminal), and its closer."""
     state = {"stage": None, "bar": None}
 
     def progress(stage: str, done: int, total: int) -> None:
-        if args.quiet:
+        if quiet:
             return
         bar = state["bar"]
         if stage != state["stage"]:  # one bar per stage, replaced in place
@@ -242,21 +262,76 @@ def _cmd_stitch(args) -> int:
         bar.n = done
         bar.refresh()
 
-    try:
-        written = stitch_to_files(files, out, cfg, report_path=Path(args.report) if args.report else None,
-                                  masks=args.masks, largest_only=args.largest_only, progress=progress)
-    finally:
+    def close() -> None:
         if state["bar"] is not None:
             state["bar"].close()
-    pano = written.panorama
-    if args.debug_dir:
-        from .debug import write_debug
 
-        write_debug(args.debug_dir, pano, [read for read in _pixels(files)], list(pano.features))
-    print(_summary(pano, out, len(files)) + _left_out(pano.exclusions, pano.names, len(written.outputs) > 1)
-          + _finer(pano, args.scale))
-    for extra, other in written.outputs[1:]:
-        print("also " + _summary(other, extra, len(files)))
+    return progress, close
+
+
+#: The settings ``stitcher compose`` may change (the rest render as the report says).
+_COMPOSE_SETTINGS = ("projection", "scale", "exposure", "seams", "blend", "crop", "alpha", "memory_limit",
+                     "max_canvas_megapix")
+
+
+def _add_compose(sub) -> None:
+    from .blending import BLENDS
+    from .config import PROJECTION_NAMES
+    from .exposure import EXPOSURE_MODES
+    from .seams import SEAM_METHODS
+
+    c = sub.add_parser("compose", help="render a panorama again from a report's geometry (no registration)",
+                       description="Render a panorama again from the geometry in a report written by stitcher stitch "
+                                   "--report: another projection, size, crop, blend or exposure in seconds, with no "
+                                   "features or matching. Settings not given are the report's.")
+    c.add_argument("--from-report", required=True, metavar="REPORT", help="the JSON report of a stitch")
+    c.add_argument("-o", "--output", required=True, help="output image (.jpg, .png, .tif: a TIFF is written tile by tile)")
+    c.add_argument("--panorama", type=int, default=1, metavar="N",
+                   help="which panorama of the report (1: the main one, 2: the one written to OUT_2, ...)")
+    c.add_argument("--report", help="write the new panorama's report to this file")
+    c.add_argument("--projection", choices=PROJECTION_NAMES, default=None)
+    c.add_argument("--scale", type=float, default=None, help="times the native resolution")
+    c.add_argument("--exposure", choices=EXPOSURE_MODES, default=None)
+    c.add_argument("--seams", choices=SEAM_METHODS, default=None)
+    c.add_argument("--blend", choices=BLENDS, default=None)
+    c.add_argument("--crop", dest="crop", action="store_true", default=None, help="crop to the largest covered rectangle")
+    c.add_argument("--no-crop", dest="crop", action="store_false", help="keep the whole canvas")
+    c.add_argument("--alpha", action="store_true", default=None, help="transparent background (PNG/TIFF)")
+    c.add_argument("--memory-limit", type=_memory, default=None, metavar="SIZE", help="e.g. 2G or 500M")
+    c.add_argument("--max-canvas-megapix", type=float, default=None)
+    c.add_argument("-q", "--quiet", action="store_true", help="no progress bar")
+    c.set_defaults(func=_cmd_compose)
+
+
+def _cmd_compose(args) -> int:
+    import dataclasses
+    import json
+
+    from .io import write_json
+    from .pipeline import check_output, compose, from_report, report
+
+    src = Path(args.from_report)
+    try:
+        rep = json.loads(src.read_text(encoding="utf-8"))
+    except (OSError, ValueError) as exc:
+        raise InputError(f"{src}: not a readable JSON report ({exc})") from None
+    alignment, paths, cfg = from_report(rep, args.panorama - 1, base=src.parent)
+    changes = {n: getattr(args, n) for n in _COMPOSE_SETTINGS if getattr(args, n) is not None}
+    if "projection" in changes and changes["projection"] not in ("auto", "plane") and alignment.model != "rotation":
+        raise InputError(f"--projection {changes['projection']} needs cameras; this panorama was aligned by "
+                         "homographies (stitch it again with --model rotation)")
+    cfg = dataclasses.replace(cfg, **changes)
+    out = Path(args.output)
+    check_output(out, paths, cfg.alpha)
+    progress, done = _progress_bar(args.quiet)
+    try:
+        pano = compose(paths, alignment, cfg, progress=progress, output=out, protect=[src])
+    finally:
+        done()
+    if args.report:
+        write_json(args.report, report(pano, str(out), paths), protect=tuple(paths) + (src, out))
+    print(f"composed {len(pano.alignment.members)} images into {out} ({pano.size[0]}x{pano.size[1]}, "
+          f"{pano.projection.name}{', a full turn' if pano.wrap else ''}) in {pano.timings['blending']:.1f} s")
     return 0
 
 
@@ -305,6 +380,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--version", action="version", version=f"stitcher {__version__}")
     sub = p.add_subparsers(dest="command", required=True)
     _add_stitch(sub)
+    _add_compose(sub)
     _add_batch(sub)
     from .bench import build_parser as bench_parser
 

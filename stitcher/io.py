@@ -18,7 +18,7 @@ import numpy as np
 from .errors import InputError
 
 __all__ = ["Image", "IMAGE_SUFFIXES", "read_image", "as_image", "list_images", "write_image", "write_json", "write_text", "publish",
-           "exif_camera", "TEMP_MARK"]
+           "exif_camera", "TEMP_MARK", "SourceCache"]
 
 #: Temporary files are named ``.<final name>.part-<random><suffix>`` in the destination folder:
 #: this mark finds what an interrupted run left (a killed process cannot remove its own).
@@ -258,6 +258,51 @@ def as_image(item: object, index: int) -> Image:
     if isinstance(item, (str, os.PathLike)):
         return read_image(item, index)
     raise InputError(f"image {index}: expected a file path or a numpy array, got {type(item).__name__}")
+
+
+class SourceCache:
+    """Keeps decoded images within a byte budget: past it, an image's pixels move to a
+    memory-mapped file in a temporary folder, which the system pages in as tiles need them and
+    can drop again, instead of holding them in memory.  Arrays a caller passed in stay as they are
+    (they are the caller's memory already).  Use as a context manager: the folder goes at exit.
+    """
+
+    def __init__(self, budget: int) -> None:
+        import threading
+
+        self.budget = int(budget)
+        self.used = 0
+        self.spilled = 0
+        self._lock = threading.Lock()
+        self._dir: tempfile.TemporaryDirectory | None = None
+
+    def __enter__(self) -> "SourceCache":
+        return self
+
+    def __exit__(self, *exc) -> None:
+        if self._dir is not None:
+            self._dir.cleanup()  # mappings still in use stay valid until they are dropped
+            self._dir = None
+
+    def keep(self, img: Image) -> Image:
+        """``img``, its pixels memory-mapped when they would take the budget past its limit."""
+        if img.path is None:
+            return img
+        n = img.pixels.nbytes
+        with self._lock:
+            if self.used + n <= self.budget:
+                self.used += n
+                return img
+            if self._dir is None:
+                self._dir = tempfile.TemporaryDirectory(prefix="stitcher-cache-")
+            self.spilled += 1
+            path = Path(self._dir.name) / f"{img.index}.npy"
+        mm = np.lib.format.open_memmap(path, mode="w+", dtype=img.pixels.dtype, shape=img.pixels.shape)
+        mm[...] = img.pixels
+        mm.flush()
+        del mm
+        pixels = np.load(path, mmap_mode="r")
+        return Image(img.index, img.name, pixels, img.path, img.input_index, img.focal, img.camera)
 
 
 def list_images(folder: str | os.PathLike) -> list[Path]:

@@ -32,6 +32,8 @@ _NAMES = {".jpg": "JPEG", ".jpeg": "JPEG", ".webp": "WebP", ".png": "PNG", ".bmp
           ".tiff": "TIFF"}
 #: Side of the TIFF tiles written (a multiple of 16, as TIFF requires).
 TIFF_TILE = 256
+#: Bytes of tiles tifffile compresses in one pass (the strips they come from stay in memory).
+BUFFER_BYTES = 32 * 2**20
 #: Past this many bytes a TIFF is written as BigTIFF (classic TIFF offsets are 32-bit).
 BIGTIFF_BYTES = 2**32 - 2**25
 
@@ -75,8 +77,8 @@ class ArraySink:
 class TiffSink:
     """Writes the rendered strips to a tiled, compressed TIFF as they finish.
 
-    Strips start on a multiple of :data:`TIFF_TILE` rows (``row_multiple``); at most two wait
-    for the writer, so memory is about three strips whatever the panorama's height.  The file is
+    Strips start on a multiple of :data:`TIFF_TILE` rows (``row_multiple``); one waits while the
+    writer encodes another, so memory is about three strips whatever the panorama's height.  The file is
     written under a temporary name in the output's folder and renamed into place by
     ``close(True)``; ``close(False)`` (an error) removes it.
 
@@ -103,7 +105,7 @@ class TiffSink:
         self.dtype = np.dtype(dtype)
         self.mask = None
         self.image = None
-        self._queue: queue.Queue = queue.Queue(maxsize=2)
+        self._queue: queue.Queue = queue.Queue(maxsize=1)
         self._error: BaseException | None = None
         fd, self._tmp = tempfile.mkstemp(prefix=f".{self.path.name}{TEMP_MARK}", suffix=self.path.suffix,
                                          dir=self.path.parent)
@@ -115,9 +117,12 @@ class TiffSink:
 
         def write() -> None:
             try:
+                # tifffile compresses tiles in passes of ``buffersize`` bytes (by default 512 MB,
+                # which would keep every strip of a 300 MP panorama alive): small passes, two threads
                 tifffile.imwrite(self._tmp, data=self._tiles(), shape=shape, dtype=self.dtype,
                                  tile=(TIFF_TILE, TIFF_TILE), compression="zlib", compressionargs={"level": 1},
-                                 photometric=photometric, bigtiff=nbytes > BIGTIFF_BYTES, **extra)
+                                 photometric=photometric, bigtiff=nbytes > BIGTIFF_BYTES, maxworkers=2,
+                                 buffersize=BUFFER_BYTES, **extra)
             except BaseException as exc:  # reported by done()/close() in the rendering thread
                 self._error = exc
                 while True:  # unblock the renderer: drain until it stops sending

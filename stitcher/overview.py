@@ -66,9 +66,10 @@ def overview_factor(canvas: Canvas, shapes: Mapping[int, tuple[int, int]], nativ
     ratios = []
     for k, shape in shapes.items():
         h, w = shape[:2]
-        # the image's pixels per canvas pixel at its native scale, and the shrink to megapix
+        # s: the image's pixels per canvas pixel; shrunk to megapix, it has s·√(megapix / its
+        # pixels) pixels per canvas pixel
         s = native.get(k, canvas.scale) / canvas.scale
-        ratios.append(min(1.0, np.sqrt(megapix * 1e6 / (h * w))) / max(s, 1e-6))
+        ratios.append(s * min(1.0, np.sqrt(megapix * 1e6 / (h * w))))
     return float(min(1.0, np.median(ratios))) if ratios else 1.0
 
 

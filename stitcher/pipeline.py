@@ -28,7 +28,7 @@ from .projections import canvas_scale, choose_projection, native_scales
 from .errors import CanvasTooLargeError, InputError, MemoryLimitError, RegistrationError
 from .features import detect, to_gray8
 from .graph import components
-from .io import Image, as_image
+from .io import Image, SourceCache, as_image
 from .matching import all_pairs, candidate_pairs, putative
 from .pairs import pair_geometry
 from .registration import CameraPriors, register
@@ -106,14 +106,15 @@ def stitch(
         clock = now
 
     workers = cfg.workers
-    with ThreadPoolExecutor(max_workers=workers) as pool:
+    # the decoded images may take half the memory limit; the rest are memory-mapped from a cache
+    with ThreadPoolExecutor(max_workers=workers) as pool, SourceCache(cfg.memory_bytes // 2) as cache:
         # Decoding, hashing, OpenCV and NumPy release the GIL in their heavy parts, so threads
         # use every core; each task is independent and seeded, so the result does not depend on
         # the scheduling.
         with _pool_threads_only(workers):
             # One task per image reads it, checks its mask and hashes its pixels; its detection
             # is queued as soon as it is read, behind the remaining reads.
-            given, digests, detecting, read_end = _read_all(images, masks, cfg, pool, report_progress)
+            given, digests, detecting, read_end = _read_all(images, masks, cfg, pool, report_progress, cache)
             # Work in an order fixed by content, not by the caller's list, so that any input
             # order gives the very same panorama; indices are mapped back to the caller's at
             # the end.  The digests are known once everything is read, long before the last
@@ -176,6 +177,7 @@ def stitch(
         shape=view.shape,
         preview=view.preview,
         output=view.output,
+        config=cfg,
     ), order)
 
 
@@ -220,18 +222,19 @@ def compose(
     if bad:
         raise InputError(f"the alignment refers to image {bad[0]}, but {len(items)} images were given")
     t0 = time.perf_counter()
-    imgs = {k: as_image(items[k], k) for k in alignment.members}
     excluded: dict[int, Exclusion] = {}
     workers = cfg.workers
-    with ThreadPoolExecutor(max_workers=workers) as pool, _pool_threads_only(workers):
-        view = _compose(imgs, alignment, cfg, excluded, pool, report_progress, output, protect)
+    with SourceCache(cfg.memory_bytes // 2) as cache:
+        imgs = {k: cache.keep(as_image(items[k], k)) for k in alignment.members}
+        with ThreadPoolExecutor(max_workers=workers) as pool, _pool_threads_only(workers):
+            view = _compose(imgs, alignment, cfg, excluded, pool, report_progress, output, protect)
     names = tuple(imgs[k].name if k in imgs else f"image {k}" for k in range(len(items)))
     return Panorama(image=view.image, mask=view.mask, alignment=view.alignment, panoramas=(alignment,),
                     exclusions=excluded, pairs=(), names=names, offset=np.array(view.canvas.offset),
                     timings={"blending": round(time.perf_counter() - t0, 4)}, scale=view.canvas.scale,
                     native_scales=view.native_scales, projection=view.projection, wrap=view.canvas.wrap,
                     crop=view.crop, gains=view.gains or {}, vignetting=view.vignetting, shape=view.shape,
-                    preview=view.preview, output=view.output)
+                    preview=view.preview, output=view.output, config=cfg)
 
 
 # --------------------------------------------------------------------------------------------
@@ -385,9 +388,10 @@ def _ordered(pool: ThreadPoolExecutor, tasks: list, stage: str, report_progress:
     return [f.result() for f in futures]
 
 
-def _read_all(images, masks, cfg: StitchConfig, pool: ThreadPoolExecutor, report_progress: Progress):
+def _read_all(images, masks, cfg: StitchConfig, pool: ThreadPoolExecutor, report_progress: Progress,
+              cache: SourceCache | None = None):
     """Read every image (and mask) on the pool, one task per image, and queue each image's
-    feature detection as soon as it is read.
+    feature detection as soon as it is read; ``cache`` memory-maps the images beyond its budget.
 
     Returns ``(images, digests, detecting, read_end)`` in the caller's order: ``detecting``
     holds the detection futures (:class:`Features` indexed by caller position), ``read_end`` is
@@ -406,7 +410,8 @@ def _read_all(images, masks, cfg: StitchConfig, pool: ThreadPoolExecutor, report
     def read(k: int) -> tuple[Image, np.ndarray | None, bytes, float]:
         img = as_image(items[k], k)
         mask = _load_mask(mask_items[k], img)
-        return img, mask, _digest(img), time.perf_counter()
+        digest = _digest(img)
+        return (img if cache is None else cache.keep(img)), mask, digest, time.perf_counter()
 
     def detection(img: Image, mask: np.ndarray | None) -> Features:
         return detect(img.pixels, img.index, detector=cfg.detector, work_megapix=cfg.work_megapix, mask=mask,
@@ -599,6 +604,11 @@ def _compose(imgs, alignment: Alignment, cfg: StitchConfig, excluded: dict[int, 
                  None if output is None else str(output))
 
 
+#: A streamed panorama's strips (a row of tiles) are kept below this when tiles of 256 rows or
+#: more allow it: up to four are alive at once (rendered, queued, being encoded).  Smaller tiles
+#: cost time (the margin is a larger part of them): 300 MP of boat, 1024-px tiles 18.9 s and
+#: 1.05 GB peak, 512-px tiles 21.2 s and 0.67 GB.
+_STRIP_BYTES = 64 * 2**20
 #: Bytes a rendering thread works in per multi-band tile pixel (with its margin): the tile's
 #: float pixels, two pyramids and the band sums, about six float planes per channel.
 _TILE_BYTES_PER_PIXEL = 6 * 4
@@ -609,8 +619,8 @@ def _budget(pixels: Mapping[int, np.ndarray], canvas, cfg: StitchConfig, output:
     """The multi-band tile side and the sink for a panorama of (at most) ``canvas``'s size
     within ``cfg.memory_bytes``, or a MemoryLimitError saying what to change.
 
-    A TIFF output is written as it is rendered, three strips of tiles in memory at most: the
-    tiles shrink (1024 → 256 pixels) until they fit.  Any other output is held whole, so it
+    A TIFF output is written as it is rendered, four strips of tiles in memory at most: the
+    tiles shrink (1024 → 256 pixels) until a strip is at most 64 MB and everything fits.  Any other output is held whole, so it
     must fit beside the images; its format's size limit is checked too.
     """
     from .output import ArraySink, TiffSink, check_size, streams
@@ -619,24 +629,27 @@ def _budget(pixels: Mapping[int, np.ndarray], canvas, cfg: StitchConfig, output:
     channels, dtype, _ = output_format(list(pixels.values()))
     channels += 1 if cfg.alpha else 0
     item = np.dtype(dtype).itemsize
-    sources = sum(np.asarray(p).nbytes for p in pixels.values())
+    sources = sum(p.nbytes for p in pixels.values() if not isinstance(p, np.memmap))  # mapped ones can be paged out
     threads = cfg.workers
 
     def working(tile: int) -> int:
         margin = 4 * 2**5
         return threads * (tile + 2 * margin) ** 2 * channels * _TILE_BYTES_PER_PIXEL
 
-    gb = 1e9
+    def gb(n: float) -> str:
+        return f"{n / 1e9:.2g} GB" if n < 1e9 else f"{n / 1e9:.1f} GB"
+
     if output is not None and streams(output):
         for tile in (1024, 512, 256):
-            need = sources + 3 * tile * canvas.width * channels * item + working(tile)
-            if need <= limit:
+            strip = tile * canvas.width * channels * item
+            need = sources + 4 * strip + working(tile)
+            if need <= limit and (strip <= _STRIP_BYTES or tile == 256):
                 break
         else:
             raise MemoryLimitError(
-                f"composing the {canvas.width}x{canvas.height} panorama tile by tile needs about {need / gb:.1f} GB "
-                f"(the images {sources / gb:.1f} GB, strips of 256 rows), more than --memory-limit "
-                f"{limit / gb:g} GB; raise --memory-limit, or lower --scale")
+                f"composing the {canvas.width}x{canvas.height} panorama tile by tile needs about {gb(need)} "
+                f"(the images {gb(sources)}, strips of 256 rows), more than --memory-limit "
+                f"{limit / 1e9:g} GB; raise --memory-limit, or lower --scale")
 
         def tiff(height, width, c, dt):
             check_size(output, width, height)
@@ -651,9 +664,9 @@ def _budget(pixels: Mapping[int, np.ndarray], canvas, cfg: StitchConfig, output:
         if need > limit:
             where = f"-o {Path(output).with_suffix('.tif').name}" if output is not None else "output= a .tif path"
             raise MemoryLimitError(
-                f"the {width}x{height} panorama would need about {need / gb:.1f} GB in memory (the image "
-                f"{height * width * c * np.dtype(dt).itemsize / gb:.1f} GB, the source images {sources / gb:.1f} GB), "
-                f"more than --memory-limit {limit / gb:g} GB; write a TIFF ({where}), which is composed tile by tile "
+                f"the {width}x{height} panorama would need about {gb(need)} in memory (the image "
+                f"{gb(height * width * c * np.dtype(dt).itemsize)}, the source images {gb(sources)}), "
+                f"more than --memory-limit {limit / 1e9:g} GB; write a TIFF ({where}), which is composed tile by tile "
                 "in bounded memory, or lower --scale, or raise --memory-limit")
         return ArraySink(height, width, c, dt)
 
@@ -771,6 +784,69 @@ def stitch_to_files(
 # --------------------------------------------------------------------------------------------
 # Report
 # --------------------------------------------------------------------------------------------
+def _settings(cfg: StitchConfig) -> dict:
+    """The settings as plain JSON values (tuples as lists)."""
+    return {n: list(v) if isinstance(v, tuple) else v for n in StitchConfig.names() for v in [getattr(cfg, n)]}
+
+
+def from_report(rep: dict, panorama: int = 0, base: Path | None = None) -> tuple[Alignment, list[Path], StitchConfig]:
+    """What :func:`compose` needs to render a panorama of a report again: its alignment (the
+    ``panorama``-th set of :func:`report`'s ``panoramas``, 0 the main one), the image paths (as
+    the report gives them; relative paths that do not exist from here are looked for beside
+    the report, in ``base``) and the settings it was made with.
+
+    Raises
+    ------
+    InputError
+        A report without the geometry (not written by ``stitcher stitch --report``), or with a
+        panorama index it does not have.
+    """
+    try:
+        sets = rep["panoramas"]
+        images = rep["images"]
+        entry = sets[panorama]
+        members = tuple(int(m) for m in entry["members"])
+        reference = int(entry["reference"])
+        model = entry.get("model", "homography")
+    except (KeyError, TypeError, ValueError) as exc:
+        raise InputError(f"the report lacks the geometry to compose from ({exc}); use a report written by "
+                         "stitcher stitch --report") from None
+    except IndexError:
+        raise InputError(f"the report has {len(rep.get('panoramas', []))} panorama(s); there is no panorama "
+                         f"{panorama + 1}") from None
+    if model == "rotation":
+        from .cameras import Camera
+
+        cams = entry.get("cameras") or {}
+        transforms = {k: Camera(np.array(cams[str(k)]["K"]), np.array(cams[str(k)]["R"]),
+                                cams[str(k)].get("distortion")) for k in members}
+    else:
+        hs = entry.get("homographies_to_reference") or {}
+        transforms = {k: np.array(hs[str(k)]) for k in members}
+    alignment = Alignment(reference, members, transforms, rep.get("projection", "plane"),
+                          float(entry.get("rms_px") or float("nan")), model, entry.get("note") or "")
+    paths = []
+    for item in images:
+        p = Path(item["path"])
+        if not p.is_absolute() and not p.exists() and base is not None and (Path(base) / p).exists():
+            p = Path(base) / p
+        elif not p.exists() and base is not None and (Path(base) / p.name).exists():
+            p = Path(base) / p.name
+        paths.append(p)
+    missing = [str(paths[k]) for k in members if not paths[k].exists()]
+    if missing:
+        raise InputError(f"image {missing[0]} of the report was not found (looked from here and beside the report)"
+                         + (f", nor {len(missing) - 1} more" if len(missing) > 1 else ""))
+    settings = {k: v for k, v in (rep.get("settings") or {}).items() if k in StitchConfig.names()}
+    if isinstance(settings.get("lens"), list):
+        settings["lens"] = tuple(settings["lens"])
+    try:
+        cfg = StitchConfig(**settings)
+    except InputError as exc:
+        raise InputError(f"the report's settings are not valid: {exc}") from None
+    return alignment, paths, cfg
+
+
 def report(pano: Panorama, output: str | None = None, paths: Sequence[object] | None = None,
            outputs: Sequence[str | None] | None = None) -> dict:
     """The JSON report (a plain dict): see README, "Report".
@@ -839,6 +915,7 @@ def report(pano: Panorama, output: str | None = None, paths: Sequence[object] | 
             for n, a in enumerate(pano.panoramas)
         ],
         "crop": None if pano.crop is None else [int(v) for v in pano.crop],
+        "settings": None if pano.config is None else _settings(pano.config),
         "vignetting": None if pano.vignetting is None else [float(v) for v in pano.vignetting],
         "timings": dict(pano.timings),
     }

@@ -440,7 +440,9 @@ class Panorama:
     preview : ndarray or None
         The image shrunk to at most 1024 pixels on its longest side.
     output : str or None
-        The file the image was written to as it was rendered, if any.
+        The file the image was written to, if any.
+    config : StitchConfig or None
+        The settings it was made with (the report keeps them, to compose it again).
     """
 
     image: np.ndarray
@@ -463,6 +465,7 @@ class Panorama:
     shape: tuple = ()
     preview: np.ndarray | None = None
     output: str | None = None
+    config: object = None
 
     def __post_init__(self) -> None:
         if not self.shape and self.image is not None:

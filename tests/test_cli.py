@@ -281,3 +281,55 @@ def test_model_projection_and_lens_flags(views, tmp_path, capsys):
     with pytest.raises(SystemExit) as e:
         main(["stitch", *files, "-o", str(out), "--lens", "abc"])
     assert e.value.code == 2
+
+
+def test_compose_from_report_renders_the_same_panorama_again(tmp_path, capsys):
+    """stitch --report, then compose --from-report: the same pixels with the report's settings,
+    another projection and size when asked, no registration."""
+    import json
+
+    from datasets_synth.render import RotatingSpec, render_rotating
+    import stitcher.pipeline as pipeline
+
+    d = tmp_path / "set"
+    render_rotating(d, RotatingSpec(views=4, step_deg=18, seed=3))
+    files = sorted(d.glob("*.png"))
+    out, rep = tmp_path / "pano.png", tmp_path / "pano.json"
+    assert main(["stitch", *map(str, files), "-o", str(out), "--report", str(rep), "-q", "--blend", "feather"]) == 0
+    report = json.loads(rep.read_text())
+    assert report["settings"]["blend"] == "feather" and report["model"] == "rotation"
+    again = tmp_path / "again.png"
+    called = []
+    real_stitch = pipeline.stitch
+    pipeline.stitch = lambda *a, **k: called.append(1) or real_stitch(*a, **k)
+    try:
+        assert main(["compose", "--from-report", str(rep), "-o", str(again), "-q"]) == 0
+    finally:
+        pipeline.stitch = real_stitch
+    assert not called, "compose registers nothing"
+    assert "composed 4 images into" in capsys.readouterr().out
+    assert np.array_equal(iio.imread(again), iio.imread(out))
+    other = tmp_path / "sphere.tif"
+    rep2 = tmp_path / "sphere.json"
+    assert main(["compose", "--from-report", str(rep), "-o", str(other), "-q", "--projection", "spherical",
+                 "--scale", "0.5", "--report", str(rep2)]) == 0
+    r2 = json.loads(rep2.read_text())
+    assert r2["projection"] == "spherical" and r2["settings"]["blend"] == "feather"
+    a, b = iio.imread(out), iio.imread(other)
+    assert abs(b.shape[1] - a.shape[1] / 2) < 0.1 * a.shape[1]
+    # the report's images found beside it when the working folder differs
+    moved = tmp_path / "moved"
+    moved.mkdir()
+    for f in files:
+        (moved / f.name).write_bytes(f.read_bytes())
+    report["images"] = [dict(i, path=Path(i["path"]).name) for i in report["images"]]
+    (moved / "pano.json").write_text(json.dumps(report))
+    assert main(["compose", "--from-report", str(moved / "pano.json"), "-o", str(tmp_path / "m.png"), "-q"]) == 0
+    assert np.array_equal(iio.imread(tmp_path / "m.png"), iio.imread(out))
+
+
+def test_compose_from_a_report_without_geometry_says_so(tmp_path, capsys):
+    bad = tmp_path / "r.json"
+    bad.write_text('{"images": []}')
+    assert main(["compose", "--from-report", str(bad), "-o", str(tmp_path / "x.png")]) == 1
+    assert "lacks the geometry" in capsys.readouterr().err

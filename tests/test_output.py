@@ -3,6 +3,8 @@ format size limits and the memory limit refused before compositing, atomic files
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import imageio.v3 as iio
 import numpy as np
 import pytest
@@ -122,3 +124,48 @@ def test_cli_writes_tiff_with_alpha_and_sixteen_bits(views, tmp_path):
     data = tifffile.imread(out)
     assert data.dtype == np.uint16 and data.shape[2] == 4
     assert set(np.unique(data[..., 3])) == {0, 65535}
+
+
+def test_images_beyond_half_the_memory_limit_are_memory_mapped(views, tmp_path, monkeypatch):
+    """stitch() keeps decoded images within half the memory limit; past that budget they go to a
+    memory-mapped cache (removed afterwards) and the panorama is the same."""
+    from stitcher import io as io_mod
+    import stitcher.pipeline as pipeline
+
+    files, pano = views
+    one = iio.imread(files[0]).nbytes
+    caches = []
+
+    class Spy(io_mod.SourceCache):
+        # the views are small next to the tiles' working memory, so the budget is narrowed to
+        # two images here; what stitch() asked for is checked separately
+        def __init__(self, budget):
+            super().__init__(2 * one)
+            self.asked = budget
+            caches.append(self)
+
+    monkeypatch.setattr(pipeline, "SourceCache", Spy)
+    out = tmp_path / "mapped.tif"
+    cfg = StitchConfig(memory_limit=0.5)
+    small = stitch(files, cfg, output=out)
+    assert caches and caches[0].asked == cfg.memory_bytes // 2
+    assert caches[0].spilled == len(files) - 2 and caches[0].used <= caches[0].budget
+    assert caches[0]._dir is None, "the cache folder is removed"
+    diff = np.abs(tifffile.imread(out).astype(int) - pano.image.astype(int))
+    assert small.size == pano.size and diff.max() <= 1
+
+
+def test_source_cache_maps_what_exceeds_its_budget(tmp_path):
+    from stitcher.io import Image, SourceCache
+
+    rng = np.random.default_rng(0)
+    imgs = [Image(i, f"{i}.png", rng.integers(0, 255, (40, 50, 3), dtype=np.uint8), tmp_path / f"{i}.png", i, None, None)
+            for i in range(3)]
+    given = Image(3, "array", imgs[0].pixels.copy(), None, 3, None, None)
+    with SourceCache(2 * imgs[0].pixels.nbytes) as cache:
+        kept = [cache.keep(im) for im in imgs + [given]]
+        assert [isinstance(k.pixels, np.memmap) for k in kept] == [False, False, True, False]
+        assert all(np.array_equal(k.pixels, im.pixels) for k, im in zip(kept, imgs + [given]))
+        folder = cache._dir.name
+        assert Path(folder).is_dir()
+    assert not Path(folder).exists()
