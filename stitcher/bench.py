@@ -809,7 +809,9 @@ def _cv2_compose_worker(folder: str, megapix: float, upscale: float = 1.0) -> di
     try:
         status, pano = st.stitch(imgs)
     except cv2.error as exc:
-        return {"ok": False, "error": str(exc).strip().splitlines()[-1][:60], "seconds": time.perf_counter() - t0}
+        # OpenCV's message starts with its source path; the part after "error:" says what failed
+        last = str(exc).strip().splitlines()[-1]
+        return {"ok": False, "error": last.split("error:", 1)[-1].strip()[:80], "seconds": time.perf_counter() - t0}
     seconds = time.perf_counter() - t0
     if status != cv2.Stitcher_OK:
         return {"ok": False, "error": f"status {status}", "seconds": seconds}

@@ -17,25 +17,31 @@ SEARCH_PIXELS = 250_000
 
 
 def _largest_in_histograms(mask: np.ndarray) -> tuple[int, int, int, int] | None:
-    """The largest all-True rectangle (x, y, w, h) of a small boolean mask: for each row, the
-    histogram of True runs above it and the largest rectangle under it (a stack, O(cells))."""
+    """The largest all-True rectangle (x, y, w, h) of a small boolean mask (exact).
+
+    Row by row, each column keeps the height of its True run ending on this row and the widest
+    span [left, right) around it that run's height allows (the maximal-rectangle recurrence);
+    every step is a NumPy operation over a row, so the cost is a few calls per row rather than
+    Python work per cell.
+    """
     H, W = mask.shape
-    heights = np.zeros(W, np.int64)
+    idx = np.arange(W)
+    height = np.zeros(W, np.int64)
+    left = np.zeros(W, np.int64)
+    right = np.full(W, W, np.int64)
     best, best_area = None, 0
     for y in range(H):
-        heights = np.where(mask[y], heights + 1, 0)
-        if heights.max(initial=0) * W <= best_area:
-            continue  # no rectangle ending on this row can beat the best
-        stack: list[int] = []
-        hs = heights.tolist() + [0]
-        for x, h in enumerate(hs):
-            while stack and hs[stack[-1]] >= h:
-                top = stack.pop()
-                left = stack[-1] + 1 if stack else 0
-                area = hs[top] * (x - left)
-                if area > best_area:
-                    best_area, best = area, (left, y - hs[top] + 1, x - left, hs[top])
-            stack.append(x)
+        row = mask[y]
+        height = np.where(row, height + 1, 0)
+        run_left = np.maximum.accumulate(np.where(row, 0, idx + 1))  # start of the run holding x
+        run_right = np.minimum.accumulate(np.where(row, W, idx)[::-1])[::-1]  # its exclusive end
+        left = np.where(row, np.maximum(left, run_left), 0)
+        right = np.where(row, np.minimum(right, run_right), W)
+        area = (right - left) * height
+        k = int(np.argmax(area))
+        if area[k] > best_area:
+            best_area = int(area[k])
+            best = (int(left[k]), y - int(height[k]) + 1, int(right[k] - left[k]), int(height[k]))
     return best
 
 

@@ -108,6 +108,8 @@ def _overlaps(ov: Overview) -> list[_Overlap]:
     interpolation blurs), not clipped in either, and not disagreeing beyond :data:`OUTLIER`;
     views of one image across a seam count together."""
     keys = sorted(ov.views)
+    # each view's usable pixels once, not once per pair it is in
+    usable = {id(v): (v.weight > 1.0) & _unclipped(v.pixels) for k in keys for v in ov.views[k]}
     out = []
     for a in range(len(keys)):
         for b in range(a + 1, len(keys)):
@@ -121,8 +123,7 @@ def _overlaps(ov: Overview) -> list[_Overlap]:
                         continue
                     si = (slice(r0 - vi.box[1], r1 - vi.box[1]), slice(c0 - vi.box[0], c1 - vi.box[0]))
                     sj = (slice(r0 - vj.box[1], r1 - vj.box[1]), slice(c0 - vj.box[0], c1 - vj.box[0]))
-                    both = (vi.weight[si] > 1.0) & (vj.weight[sj] > 1.0)
-                    both &= _unclipped(vi.pixels[si]) & _unclipped(vj.pixels[sj])
+                    both = usable[id(vi)][si] & usable[id(vj)][sj]
                     if both.any():
                         parts.append((vi.pixels[si][both], vj.pixels[sj][both], vi.mx[si][both], vi.my[si][both],
                                       vj.mx[sj][both], vj.my[sj][both]))
@@ -139,7 +140,12 @@ def _overlaps(ov: Overview) -> list[_Overlap]:
 
 def _unclipped(p: np.ndarray) -> np.ndarray:
     """(h, w) bool: pixels of an overview view (h, w, C) with no channel near black or white."""
-    return (p.min(axis=2) > CLIPPED[0]) & (p.max(axis=2) < CLIPPED[1])
+    # channel by channel: a reduction over a short last axis is several times slower in NumPy
+    lo, hi = p[..., 0].copy(), p[..., 0].copy()
+    for c in range(1, p.shape[2]):
+        np.minimum(lo, p[..., c], out=lo)
+        np.maximum(hi, p[..., c], out=hi)
+    return (lo > CLIPPED[0]) & (hi < CLIPPED[1])
 
 
 def _channel_gains(keys, overlaps: list[_Overlap], channels: int) -> dict:
