@@ -725,7 +725,9 @@ def bench_batch(args) -> int:
 
 #: Dask settings that keep a worker from slowing the stitching it runs: the nanny's
 #: MALLOC_TRIM_THRESHOLD_ of 64 KiB returns freed memory to the system at once, so every large
-#: temporary costs fresh page faults again; the profiler, memory monitor and ticks take the GIL.
+#: temporary costs fresh page faults again (setting it at all also freezes glibc's mmap
+#: threshold, which each batch job raises for itself); the profiler, memory monitor and ticks
+#: take the GIL.
 #: As environment variables for ``dask worker``: DASK_DISTRIBUTED__NANNY__PRE_SPAWN_ENVIRON__
 #: MALLOC_TRIM_THRESHOLD_=1073741824, DASK_DISTRIBUTED__WORKER__PROFILE__ENABLED=False, …
 DASK_QUIET = {"distributed.nanny.pre-spawn-environ.MALLOC_TRIM_THRESHOLD_": 2**30,

@@ -179,6 +179,36 @@ def test_the_memory_budget_limits_jobs_at_once(tree, tmp_path, monkeypatch):
     assert peak[0] == 1, "the budget holds about one job: they run one at a time"
 
 
+@pytest.mark.skipif(not sys.platform.startswith("linux"), reason="glibc's malloc tunables")
+def test_a_job_takes_its_arrays_from_the_heap_where_dask_froze_the_mmap_threshold():
+    """Under MALLOC_TRIM_THRESHOLD_ (as Dask's nanny sets it) every 1 MB array is a fresh mmap
+    whose pages fault in again; inside a job's context they come from the heap and are reused.
+    Counted as page faults (not time), in a child process with that environment."""
+    code = """
+import resource, numpy as np
+from stitcher.batch import _arrays_from_the_heap
+def faults():
+    before = resource.getrusage(resource.RUSAGE_SELF).ru_minflt
+    for _ in range(100):
+        a = np.ones(1 << 17)  # 1 MiB, written
+        del a
+    return resource.getrusage(resource.RUSAGE_SELF).ru_minflt - before
+outside = faults()
+with _arrays_from_the_heap():
+    faults()  # the heap grows once
+    inside = faults()
+after = faults()
+print(outside, inside, after)
+"""
+    env = dict(os.environ, MALLOC_TRIM_THRESHOLD_="65536")
+    env.pop("MALLOC_MMAP_THRESHOLD_", None)
+    out = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True, check=True).stdout
+    outside, inside, after = map(int, out.split())
+    assert outside >= 100 * 200, "each fresh mmap faults in its 256 pages"
+    assert inside * 20 < outside
+    assert after >= 100 * 200, "the threshold is restored after the job"
+
+
 def test_a_dask_cluster_gives_the_same_outputs(tree, reference_run, tmp_path):
     distributed = pytest.importorskip("distributed")
     ref_out, _ = reference_run
