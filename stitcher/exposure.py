@@ -87,6 +87,11 @@ class Gains:
 #: left out of the means.
 OUTLIER = 0.15
 
+#: Overview pixels an overlap's box is sampled down to (every t-th row and column): means over
+#: them are as good as over all, and a set of 90 images spent 2.3 s on every pixel of its 500
+#: overlapping pairs.
+SAMPLE_PIXELS = 4096
+
 
 @dataclass(frozen=True)
 class _Overlap:
@@ -121,8 +126,9 @@ def _overlaps(ov: Overview) -> list[_Overlap]:
                     c1, r1 = min(vi.box[2], vj.box[2]), min(vi.box[3], vj.box[3])
                     if c0 >= c1 or r0 >= r1:
                         continue
-                    si = (slice(r0 - vi.box[1], r1 - vi.box[1]), slice(c0 - vi.box[0], c1 - vi.box[0]))
-                    sj = (slice(r0 - vj.box[1], r1 - vj.box[1]), slice(c0 - vj.box[0], c1 - vj.box[0]))
+                    t = max(1, int(np.sqrt((c1 - c0) * (r1 - r0) / SAMPLE_PIXELS)))  # a regular sample suffices
+                    si = (slice(r0 - vi.box[1], r1 - vi.box[1], t), slice(c0 - vi.box[0], c1 - vi.box[0], t))
+                    sj = (slice(r0 - vj.box[1], r1 - vj.box[1], t), slice(c0 - vj.box[0], c1 - vj.box[0], t))
                     both = usable[id(vi)][si] & usable[id(vj)][sj]
                     if both.any():
                         parts.append((vi.pixels[si][both], vj.pixels[sj][both], vi.mx[si][both], vi.my[si][both],

@@ -21,6 +21,9 @@ __all__ = ["SEAM_METHODS", "Seams", "find_seams"]
 #: overview), its graph cut (3-6 s there: its cost grows faster than the overview's size), none.
 SEAM_METHODS = ("dp", "graphcut", "none")
 
+#: Pixels of all views together that the seam finder works on at most.
+SEAM_PIXELS = 4_000_000
+
 
 class Seams:
     """The label map (overview pixels: image index, −1 where none) and how to read it at full
@@ -29,12 +32,22 @@ class Seams:
     def __init__(self, labels: np.ndarray, factor: float, keys, soften: float = 1.5) -> None:
         self.labels = labels
         self.factor = factor
-        # softened indicators per image (for feathering along the seam): Gaussian of σ overview px
-        self.soft = {}
+        self._labels_f = labels.astype(np.float32)  # cv2.remap reads float32; converted once
+        # softened indicators per image (for feathering along the seam): Gaussian of σ overview
+        # px, each kept only over its label's box plus the kernel's reach (a whole overview per
+        # image was 1.1 GB for 90 images): beyond that the softened value is exactly 0
+        reach = int(np.ceil(4 * soften)) + 2
+        H, W = labels.shape
+        self.soft: dict[int, tuple[int, int, np.ndarray]] = {}
         for k in keys:
-            ind = (labels == k).astype(np.float32)
-            if ind.any():
-                self.soft[k] = cv2.GaussianBlur(ind, (0, 0), soften, borderType=cv2.BORDER_REPLICATE)
+            ind = labels == k
+            rows, cols = np.flatnonzero(ind.any(axis=1)), np.flatnonzero(ind.any(axis=0))
+            if not len(rows):
+                continue
+            y0, y1 = max(0, rows[0] - reach), min(H, rows[-1] + 1 + reach)
+            x0, x1 = max(0, cols[0] - reach), min(W, cols[-1] + 1 + reach)
+            part = ind[y0:y1, x0:x1].astype(np.float32)
+            self.soft[k] = (int(x0), int(y0), cv2.GaussianBlur(part, (0, 0), soften, borderType=cv2.BORDER_REPLICATE))
 
     def _coords(self, box):
         c0, r0, c1, r1 = box
@@ -70,18 +83,20 @@ class Seams:
         """(h, w) bool: the full-resolution canvas pixels of ``box`` whose label is image k
         (nearest overview pixel)."""
         mx, my = self._coords(box)
-        lab = cv2.remap(self.labels.astype(np.float32), np.ascontiguousarray(mx), np.ascontiguousarray(my),
+        lab = cv2.remap(self._labels_f, np.ascontiguousarray(mx), np.ascontiguousarray(my),
                         cv2.INTER_NEAREST, borderMode=cv2.BORDER_REPLICATE)
         return lab == k
 
     def softness(self, k: int, box) -> np.ndarray:
         """(h, w) float32 in [0, 1]: image k's softened share of the pixels of ``box``."""
-        soft = self.soft.get(k)
-        if soft is None:
+        if k not in self.soft:
             return np.zeros((box[3] - box[1], box[2] - box[0]), np.float32)
+        x0, y0, soft = self.soft[k]
         mx, my = self._coords(box)
-        return cv2.remap(soft, np.ascontiguousarray(mx), np.ascontiguousarray(my), cv2.INTER_LINEAR,
-                         borderMode=cv2.BORDER_REPLICATE)
+        # replicating the part's border is exact: at the canvas's edges as before, and where the
+        # part ends inside the canvas its values are 0
+        return cv2.remap(soft, np.ascontiguousarray(mx - np.float32(x0)), np.ascontiguousarray(my - np.float32(y0)),
+                         cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
 
 
 def find_seams(ov: Overview, method: str, gains=None) -> Seams | None:
@@ -93,14 +108,29 @@ def find_seams(ov: Overview, method: str, gains=None) -> Seams | None:
     if method == "none" or len(ov.views) < 2:
         return None
     pieces = [(k, v) for k in sorted(ov.views) for v in ov.views[k]]
+    # OpenCV's finders cost grows with every overlap's pixels: a large set's views are shrunk
+    # (90 views of 0.1 MP: 3.0 s at full overview resolution)
+    total = sum(v.weight.size for _, v in pieces)
+    d = max(1, int(np.ceil(np.sqrt(total / SEAM_PIXELS))))
     imgs, corners, masks = [], [], []
     for k, v in pieces:
         p = v.pixels * (gains.channel[k].astype(np.float32) if gains is not None else np.float32(1))
         if p.shape[2] == 1:
             p = np.repeat(p, 3, axis=2)
+        m = np.where(v.weight > 0, np.uint8(255), np.uint8(0))
+        if d > 1:
+            # each view padded onto the shrunk grid (d x d blocks of the overview), so that
+            # the views stay registered to each other exactly
+            c0, r0, c1, r1 = v.box
+            pad = ((r0 % d, -r1 % d), (c0 % d, -c1 % d))
+            p = np.pad(p, pad + ((0, 0),))
+            m = np.pad(m, pad)
+            size = (p.shape[1] // d, p.shape[0] // d)
+            p = cv2.resize(p, size, interpolation=cv2.INTER_AREA)
+            m = cv2.resize(m, size, interpolation=cv2.INTER_NEAREST)
         imgs.append(cv2.UMat(np.ascontiguousarray(p * 255.0, dtype=np.float32)))
-        corners.append((int(v.box[0]), int(v.box[1])))
-        masks.append(cv2.UMat(np.where(v.weight > 0, np.uint8(255), np.uint8(0))))
+        corners.append((int(v.box[0]) // d, int(v.box[1]) // d))
+        masks.append(cv2.UMat(m))
     if method == "graphcut":
         finder = cv2.detail_GraphCutSeamFinder("COST_COLOR")
     elif method == "dp":
@@ -113,8 +143,11 @@ def find_seams(ov: Overview, method: str, gains=None) -> Seams | None:
     best = np.zeros((H, W), np.float32)  # a pixel no seam mask claims goes to the image deepest inside
     claimed = np.zeros((H, W), bool)
     for (k, v), m in zip(pieces, out):
-        m = (m.get() if isinstance(m, cv2.UMat) else np.asarray(m)) > 0
+        m = m.get() if isinstance(m, cv2.UMat) else np.asarray(m)
         c0, r0, c1, r1 = v.box
+        if d > 1:
+            m = np.repeat(np.repeat(m, d, axis=0), d, axis=1)[r0 % d:r0 % d + r1 - r0, c0 % d:c0 % d + c1 - c0]
+        m = m > 0
         lab = labels[r0:r1, c0:c1]
         cl = claimed[r0:r1, c0:c1]
         bw = best[r0:r1, c0:c1]

@@ -182,6 +182,31 @@ def test_moving_object_is_whole_or_absent(moving_set, seams, blend, misalignment
     assert obj > 0.9 or bg > 0.9, f"the object is cut or ghosted: {obj:.0%} object, {bg:.0%} background"
 
 
+def test_seams_found_on_a_shrunk_overview_keep_the_object_whole(moving_set, monkeypatch):
+    """A large set's seams are found on views shrunk onto a coarser grid: still whole or absent,
+    and the panorama as good against the truth (within 0.3 dB)."""
+    import stitcher.compositing as compositing_mod
+    from stitcher import seams as seams_mod
+
+    files, truth, alignment = moving_set
+    shifted = turned(alignment, 0.7)
+    sizes = []
+
+    def spy(ov, method, gains=None):
+        sizes.append(sum(v.weight.size for vs in ov.views.values() for v in vs))
+        return seams_mod.find_seams(ov, method, gains)
+
+    monkeypatch.setattr(compositing_mod, "find_seams", spy)
+    full = compose(files, shifted, StitchConfig(crop=False))
+    assert sizes and sizes[0] <= seams_mod.SEAM_PIXELS, "this small set's seams use the whole overview"
+    monkeypatch.setattr(seams_mod, "SEAM_PIXELS", sizes[0] / 9)  # views shrunk 3x each way
+    shrunk = compose(files, shifted, StitchConfig(crop=False))
+    obj, bg = _object_verdict(shrunk, files, truth)
+    assert obj > 0.9 or bg > 0.9, f"the object is cut or ghosted: {obj:.0%} object, {bg:.0%} background"
+    assert not np.array_equal(shrunk.image, full.image), "the shrunk seams differ"
+    assert psnr(shrunk, truth, files) > psnr(full, truth, files) - 0.3
+
+
 def test_feathering_ghosts_the_moving_object(moving_set):
     """What the seams prevent: averaged across the overlap, the object is neither there nor gone."""
     files, truth, alignment = moving_set

@@ -22,7 +22,12 @@ def views(tmp_path_factory):
     d = tmp_path_factory.mktemp("views")
     render_rotating(d, RotatingSpec(views=4, step_deg=18, seed=3))
     files = sorted(d.glob("*.png"))
-    return files, stitch(files)
+    # the in-memory panorama by compose(), as the outputs below: stitch() numbers the images in
+    # its processing order, and the exposure solve's rounding follows it (a pixel can differ by 1)
+    stitched = stitch(files)
+    pano = compose(files, stitched.alignment, StitchConfig())
+    assert np.abs(pano.image.astype(int) - stitched.image.astype(int)).max() <= 1
+    return files, pano
 
 
 def test_streamed_tiff_equals_the_panorama_in_memory(views, tmp_path):
