@@ -87,16 +87,20 @@ class Gains:
 #: left out of the means.
 OUTLIER = 0.15
 
-#: Overview pixels an overlap's box is sampled down to (every t-th row and column): means over
-#: them are as good as over all, and a set of 90 images spent 2.3 s on every pixel of its 500
-#: overlapping pairs.
-SAMPLE_PIXELS = 4096
+#: Overview pixels an overlap's box is sampled down to (every t-th row and column), which bounds
+#: a large set's cost (90 views: 2.3 s with every pixel, 1.5 s).  The gains move with the
+#: sample: by up to 0.5 % at this size on halfdome, boat and budapest against every pixel
+#: (2 % at 4096).
+SAMPLE_PIXELS = 16384
+
+_EMPTY = np.zeros(0, np.float32)
 
 
 @dataclass(frozen=True)
 class _Overlap:
     """The overview pixels two images i < j both show well: their values ``pi``, ``pj`` (M, C)
-    and each one's source positions (M,) ``xi, yi``, ``xj, yj``."""
+    and each one's source positions (M,) ``xi, yi``, ``xj, yj``; or, where only the means are
+    needed, ``pi`` and ``pj`` (1, C) the means of ``n`` pixels and no positions."""
 
     i: int
     j: int
@@ -106,12 +110,18 @@ class _Overlap:
     yi: np.ndarray
     xj: np.ndarray
     yj: np.ndarray
+    n: int = 0
+
+    @property
+    def count(self) -> int:
+        return self.n or len(self.pi)
 
 
-def _overlaps(ov: Overview) -> list[_Overlap]:
+def _overlaps(ov: Overview, positions: bool = True) -> list[_Overlap]:
     """Every pair of overlapping images' shared pixels: away from either image's edge (where
     interpolation blurs), not clipped in either, and not disagreeing beyond :data:`OUTLIER`;
-    views of one image across a seam count together."""
+    views of one image across a seam count together.  Without ``positions`` (the plain gains
+    need none) the source positions are left empty."""
     keys = sorted(ov.views)
     # each view's usable pixels once, not once per pair it is in
     usable = {id(v): (v.weight > 1.0) & _unclipped(v.pixels) for k in keys for v in ov.views[k]}
@@ -126,21 +136,29 @@ def _overlaps(ov: Overview) -> list[_Overlap]:
                     c1, r1 = min(vi.box[2], vj.box[2]), min(vi.box[3], vj.box[3])
                     if c0 >= c1 or r0 >= r1:
                         continue
-                    t = max(1, int(np.sqrt((c1 - c0) * (r1 - r0) / SAMPLE_PIXELS)))  # a regular sample suffices
+                    t = max(1, int(np.sqrt((c1 - c0) * (r1 - r0) / SAMPLE_PIXELS)))  # every t-th row and column
                     si = (slice(r0 - vi.box[1], r1 - vi.box[1], t), slice(c0 - vi.box[0], c1 - vi.box[0], t))
                     sj = (slice(r0 - vj.box[1], r1 - vj.box[1], t), slice(c0 - vj.box[0], c1 - vj.box[0], t))
                     both = usable[id(vi)][si] & usable[id(vj)][sj]
-                    if both.any():
+                    if not both.any():
+                        continue
+                    if positions:
                         parts.append((vi.pixels[si][both], vj.pixels[sj][both], vi.mx[si][both], vi.my[si][both],
                                       vj.mx[sj][both], vj.my[sj][both]))
+                    else:
+                        parts.append((vi.pixels[si][both], vj.pixels[sj][both]) + (_EMPTY,) * 4)
             if not parts:
                 continue
             pi, pj, xi, yi, xj, yj = (np.concatenate(c) for c in zip(*parts))
             li, lj = _luma(pi), _luma(pj)
             ratio = np.median(li / lj)
             keep = np.abs(li - ratio * lj) <= OUTLIER * np.maximum(li, ratio * lj)
-            if keep.sum() >= 16:
+            n = int(keep.sum())
+            if n >= 16 and positions:
                 out.append(_Overlap(i, j, pi[keep], pj[keep], xi[keep], yi[keep], xj[keep], yj[keep]))
+            elif n >= 16:  # the means are all the plain gains need (a large set's pixels took 0.3 GB)
+                mi, mj = pi[keep].mean(axis=0, keepdims=True), pj[keep].mean(axis=0, keepdims=True)
+                out.append(_Overlap(i, j, mi, mj, _EMPTY, _EMPTY, _EMPTY, _EMPTY, n))
     return out
 
 
@@ -157,7 +175,7 @@ def _unclipped(p: np.ndarray) -> np.ndarray:
 def _channel_gains(keys, overlaps: list[_Overlap], channels: int) -> dict:
     lut = {k: n for n, k in enumerate(keys)}
     out = np.ones((len(keys), channels))
-    stats = {(o.i, o.j): (len(o.pi), o.pi.mean(axis=0), o.pj.mean(axis=0)) for o in overlaps}
+    stats = {(o.i, o.j): (o.count, o.pi.mean(axis=0), o.pj.mean(axis=0)) for o in overlaps}
     for c in range(channels):
         rows, rhs = [], []
         for (i, j), (n, mi, mj) in stats.items():
@@ -308,7 +326,7 @@ def solve_gains(ov: Overview, mode: str, shapes) -> Gains:
         raise ValueError(f"exposure must be one of {', '.join(EXPOSURE_MODES)}, got {mode!r}")
     if mode == "none" or len(keys) < 2:
         return Gains({k: np.ones(ov.channels) for k in keys}, {})
-    overlaps = _overlaps(ov)
+    overlaps = _overlaps(ov, positions=mode != "gain")
     vignetting = _vignetting(overlaps, keys, shapes) if mode in ("vignetting", "blocks") else None
     overlaps = _corrected(overlaps, vignetting, shapes)
     channel = _channel_gains(keys, overlaps, ov.channels)
