@@ -53,7 +53,8 @@ def stitch(
     output: str | os.PathLike | None = None,
     protect: Sequence[object] = (),
 ) -> Panorama:
-    """Stitch overlapping photos into one panorama on the plane of a reference image.
+    """Stitch overlapping photos into a panorama: cameras or homographies found from the images,
+    then composited on the plane, a cylinder or the sphere.
 
     Parameters
     ----------

@@ -260,6 +260,22 @@ def _failure(n: int, reason: str, iterations: int, thr: float) -> HomographyFit:
     return HomographyFit(None, np.zeros(n, dtype=bool), False, reason, iterations, np.nan, thr)
 
 
+def _prepared(src, dst, scores, seed):
+    """Validated (N, 2) point arrays — in PROSAC order (ascending ``scores``) when scores are
+    given, with that ``order`` (else None) — and the random generator."""
+    src, dst = _validate_points(src, dst)
+    n = len(src)
+    rng = seed if isinstance(seed, np.random.Generator) else np.random.default_rng(seed)
+    order = None
+    if scores is not None:
+        sc = np.asarray(scores, dtype=np.float64).ravel()
+        if sc.shape != (n,) or not np.isfinite(sc).all():
+            raise InputError(f"scores must be {n} finite numbers (one per correspondence), got shape {sc.shape}")
+        order = np.argsort(sc, kind="stable")
+        src, dst = src[order], dst[order]
+    return src, dst, order, rng
+
+
 def find_homography(
     src: np.ndarray,
     dst: np.ndarray,
@@ -322,18 +338,9 @@ def find_homography(
                              "(options=RansacOptions(...) or the keywords)")
     opts = options or RansacOptions(sigma=sigma, threshold=threshold, confidence=confidence, max_iters=max_iters,
                                     min_support=min_support)
-    src, dst = _validate_points(src, dst)
+    src, dst, order, rng = _prepared(src, dst, scores, seed)
     n = len(src)
     thr = opts.inlier_threshold
-    rng = seed if isinstance(seed, np.random.Generator) else np.random.default_rng(seed)
-
-    order = None
-    if scores is not None:
-        sc = np.asarray(scores, dtype=np.float64).ravel()
-        if sc.shape != (n,) or not np.isfinite(sc).all():
-            raise InputError(f"scores must be {n} finite numbers (one per correspondence), got shape {sc.shape}")
-        order = np.argsort(sc, kind="stable")
-        src, dst = src[order], dst[order]
 
     try:
         sn, Ts = hartley_normalize(src)
@@ -782,17 +789,9 @@ def find_rotation(
 
     opts = RansacOptions(sigma=sigma, threshold=threshold, confidence=confidence, max_iters=max_iters,
                          min_support=min_support)
-    src, dst = _validate_points(src, dst)
+    src, dst, order, rng = _prepared(src, dst, scores, seed)
     n = len(src)
     thr = opts.inlier_threshold
-    rng = seed if isinstance(seed, np.random.Generator) else np.random.default_rng(seed)
-    order = None
-    if scores is not None:
-        sc = np.asarray(scores, dtype=np.float64).ravel()
-        if sc.shape != (n,) or not np.isfinite(sc).all():
-            raise InputError(f"scores must be {n} finite numbers (one per correspondence), got shape {sc.shape}")
-        order = np.argsort(sc, kind="stable")
-        src, dst = src[order], dst[order]
     K_src, K_dst = np.asarray(K_src, float), np.asarray(K_dst, float)
     est = _RotationEstimator(_unit_rays(K_src, src), _unit_rays(K_dst, dst), K_dst, thr)
     found = consensus(est, thr * thr, opts, rng, prosac=order is not None)
