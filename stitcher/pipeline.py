@@ -684,7 +684,7 @@ def plan(alignment: Alignment, shapes: Mapping[int, tuple], labels: Mapping[int,
     rendered = replace(rendered, projection=projection.name,
                        note="; ".join(x for x in (rendered.note, why) if x))
     canvas = plan_canvas(rendered.transforms, shapes, labels, cfg.max_canvas_megapix,
-                         canvas_scale(rendered, projection, cfg), projection)
+                         canvas_scale(rendered, projection, cfg), projection, setting=cfg.scale)
     return rendered, projection, canvas, native_scales(rendered, projection, shapes)
 
 

@@ -53,9 +53,10 @@ def plan_canvas(
     max_megapix: float,
     scale: float,
     projection: Projection,
+    setting: float | None = None,
 ) -> Canvas:
     """The bounding box of every image's outline in the projection, sampled ``scale`` canvas
-    pixels per unit.
+    pixels per unit (``setting``: the ``--scale`` that gave it, for messages; default ``scale``).
 
     On a periodic projection (cylindrical, spherical) the box starts where the images leave the
     largest gap around the turn; when they leave none (a full 360° turn) the canvas is exactly one
@@ -68,8 +69,9 @@ def plan_canvas(
         When an image's outline leaves what the projection can show (a plane's horizon), or the
         canvas would exceed ``max_megapix`` — before allocating anything.
     """
+    setting = scale if setting is None else setting
     if getattr(projection, "periodic", False):
-        return _plan_periodic(transforms, shapes, labels, max_megapix, scale, projection)
+        return _plan_periodic(transforms, shapes, labels, max_megapix, scale, projection, setting)
     lo = np.array([np.inf, np.inf])
     hi = -lo
     for k, t in transforms.items():
@@ -90,23 +92,27 @@ def plan_canvas(
     x0, y0 = np.floor(lo + 1e-3)
     x1, y1 = np.ceil(hi - 1e-3)
     width, height = int(x1 - x0) + 1, int(y1 - y0) + 1
-    _check_size(width, height, max_megapix, scale, projection)
+    _check_size(width, height, max_megapix, setting, projection)
     return Canvas((float(x0) / scale, float(y0) / scale), width, height, float(scale))
 
 
-def _check_size(width: int, height: int, max_megapix: float, scale: float, projection: Projection) -> None:
+def _check_size(width: int, height: int, max_megapix: float, setting: float, projection: Projection) -> None:
+    """Refuse a canvas over ``max_megapix``; ``setting`` is the user's ``--scale``."""
     mp = width * height / 1e6
     if mp > max_megapix:
         what = ("the images span too wide a view for a flat (planar) panorama, or the alignment is wrong"
                 if projection.name == "plane" else f"the {projection.name} panorama is that large at this scale")
+        fits = setting * np.sqrt(max_megapix / mp) * 0.99  # pixels scale with its square
+        step = 10.0 ** (np.floor(np.log10(fits)) - 1)
+        fits = np.floor(fits / step) * step  # two significant digits, rounded down so that it fits
         raise CanvasTooLargeError(
             f"the panorama would be {width}x{height} pixels ({mp:.0f} MP), more than the limit of "
             f"{max_megapix:g} MP: {what}; stitch fewer images, or raise --max-canvas-megapix if you have the memory"
-            + (f" (or lower --scale, now {scale:g})" if scale > 1 else "")
+            + (f" (or lower --scale to about {fits:.2g}; it is {setting:g})" if setting > 1 else "")
         )
 
 
-def _plan_periodic(transforms, shapes, labels, max_megapix, scale, projection) -> Canvas:
+def _plan_periodic(transforms, shapes, labels, max_megapix, scale, projection, setting) -> Canvas:
     ext = {k: periodic_extent(projection, t, shapes[k]) for k, t in transforms.items()}
     for k, e in ext.items():
         if not np.all(np.isfinite(e[:4])):
@@ -129,7 +135,7 @@ def _plan_periodic(transforms, shapes, labels, max_megapix, scale, projection) -
     y0 = np.floor(v_lo * scale + 1e-3)
     y1 = np.ceil(v_hi * scale - 1e-3)
     height = int(y1 - y0) + 1
-    _check_size(width, height, max_megapix, scale, projection)
+    _check_size(width, height, max_megapix, setting, projection)
     # u0 is a multiple-free angle: keep it in (-π, π] so the report reads naturally
     u0 = (u0 + np.pi) % turn - np.pi
     return Canvas((float(u0), float(y0) / scale), width, height, float(scale), bool(full))

@@ -60,8 +60,15 @@ def test_canvas_limits_are_clean_errors():
     shapes = {0: (100, 200), 1: (100, 200)}
     labels = {0: "image 0 (a.png)", 1: "image 1 (b.png)"}
     big = {0: Homography(np.eye(3)), 1: Homography(_similarity(1.0, 0, 5000, 0))}
-    with pytest.raises(CanvasTooLargeError, match=r"10399x199 pixels \(2 MP\), more than the limit of 0.1 MP.*lower --scale, now 2"):
+    with pytest.raises(CanvasTooLargeError, match=r"10399x199 pixels \(2 MP\), more than the limit of 0.1 MP.*"
+                                                  r"lower --scale to about 0.43; it is 2\)") as e:
         plan_canvas(big, shapes, labels, 0.1, 2.0, PlaneProjection())
+    # on the cylinder or sphere the canvas scale is pixels per radian: the message names --scale
+    with pytest.raises(CanvasTooLargeError, match=r"it is 8\)"):
+        plan_canvas(big, shapes, labels, 0.1, 2.0, PlaneProjection(), setting=8.0)
+    fits = float(str(e.value).split("about ")[1].split(";")[0])
+    c = plan_canvas(big, shapes, labels, 0.1, fits, PlaneProjection())
+    assert c.width * c.height <= 0.1e6, "the suggested scale fits"
     behind = np.array([[1.0, 0, 0], [0, 1, 0], [-0.01, 0, 1]])  # x > 100 lies beyond the horizon
     with pytest.raises(CanvasTooLargeError, match=r"image 1 \(b.png\) lies beyond the horizon"):
         plan_canvas({0: Homography(np.eye(3)), 1: Homography(behind)}, shapes, labels, 100.0, 1.0, PlaneProjection())
