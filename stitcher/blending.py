@@ -196,9 +196,15 @@ class MultiBandBlender:
             sizes.append((h, w))
         return sizes
 
-    def feed(self, pixels: np.ndarray, weight: np.ndarray, tl: tuple[int, int], gain=1.0) -> None:
+    def feed(self, pixels: np.ndarray, weight: np.ndarray, tl: tuple[int, int], gain=1.0,
+             support: np.ndarray | None = None) -> None:
         """Add warped pixels with their mask (``weight`` > 0: this image shows the pixel; the
         masks of a region's images should partition it) at canvas position ``tl``.
+
+        ``support`` (bool, the pixels' shape) says where the pixels are the image's own; beyond
+        it the image's pyramid is filled in from its own coarser levels instead of black.  Without
+        that, a seam near an image's edge blends the edge's drop to black into the neighbour's
+        side: on parrington a step of 57 → 82 grey levels where the images differ by 65 → 70.
 
         The pyramids are built over the pixels' own box plus the blender's margin (its origin on
         the pyramid grid), not over the whole region: beyond the margin an image's bands are
@@ -209,11 +215,30 @@ class MultiBandBlender:
             self._add(*first)
         elif self.lap is None and tl == self.roi[:2] and weight.shape == self.shape and weight.min(initial=1) >= 1.0:
             # the first image covers the whole region: if no other comes, its blend is itself
-            self._whole = (pixels, weight, tl, gain)
+            self._whole = (pixels, weight, tl, gain, support)
             return
-        self._add(pixels, weight, tl, gain)
+        self._add(pixels, weight, tl, gain, support)
 
-    def _add(self, pixels: np.ndarray, weight: np.ndarray, tl: tuple[int, int], gain) -> None:
+    def _filled_pyramid(self, img: np.ndarray, support: np.ndarray) -> list[np.ndarray]:
+        """The Gaussian pyramid of ``img`` (H, W, C) over ``support`` (H, W) float32 0/1, each
+        level normalised by the support's pyramid and, where no support reaches, taken from the
+        coarser level up-sampled (push-pull): inside the support the levels are the image's own."""
+        num = self._pyramid(img * support[..., None])
+        den = self._pyramid(support)
+        levels: list[np.ndarray] = [None] * (self.bands + 1)
+        for level in range(self.bands, -1, -1):
+            d = den[level][..., None] if num[level].ndim == 3 else den[level]
+            inv = np.divide(1.0, d, out=np.zeros_like(d), where=d > 1e-4)
+            g = num[level] * inv
+            if level < self.bands:
+                up = cv2.pyrUp(levels[level + 1], dstsize=(g.shape[1], g.shape[0]))
+                up = up if up.ndim == g.ndim else up[..., None]
+                g = np.where(d > 1e-4, g, up)
+            levels[level] = g
+        return levels
+
+    def _add(self, pixels: np.ndarray, weight: np.ndarray, tl: tuple[int, int], gain,
+             support: np.ndarray | None = None) -> None:
         """Add an image's bands, weighted by its mask's pyramid, to the region's sums."""
         c0, r0 = self.roi[:2]
         H, W = self.shape
@@ -229,7 +254,11 @@ class MultiBandBlender:
         m = cv2.copyMakeBorder(np.ascontiguousarray(weight, np.float32), *pad, cv2.BORDER_CONSTANT, value=0)
         self.covered[y:y + h, x:x + w] |= weight > 0
         gm = self._pyramid(m)
-        gi = self._pyramid(img)
+        if support is not None and (any(pad) or not support.all()):
+            sup = cv2.copyMakeBorder(np.ascontiguousarray(support, np.float32), *pad, cv2.BORDER_CONSTANT, value=0)
+            gi = self._filled_pyramid(img, sup)
+        else:
+            gi = self._pyramid(img)
         if self.lap is None:
             self.lap = [np.zeros(s + (self.channels,), np.float32) for s in self._levels()]
             self.wts = [np.zeros(s, np.float32) for s in self._levels()]
@@ -251,7 +280,7 @@ class MultiBandBlender:
         if self._whole is not None:
             # one image over all of the region (every band's weight 1): collapsing its pyramid
             # gives back its pixels, to rounding
-            pixels, weight, _, gain = self._whole
+            pixels, weight, _, gain, _ = self._whole
             acc = _scaled(pixels, gain, self.channels)
             if acc.ndim == 2:
                 acc = acc[..., None]

@@ -250,8 +250,11 @@ def compose_panorama(
                 if channels == 1:
                     g = g.reshape(-1)[0]
                 parts.append((src.index, b, warped, cov, g))
-        for k, b, warped, weight, g in _shares(parts, seams, settings.blend):
-            blender.feed(warped, weight, (b[0], b[1]), g)
+        for (k, b, warped, weight, g), (*_, cov, _g) in zip(_shares(parts, seams, settings.blend), parts):
+            if settings.blend == "multiband":  # the image's own pixels: its pyramid is filled beyond them
+                blender.feed(warped, weight, (b[0], b[1]), g, support=cov >= 1.0)
+            else:
+                blender.feed(warped, weight, (b[0], b[1]), g)
         if settings.blend == "multiband":
             blender.blend(out, mask, inner=(c0, r0, c1, r1))
         else:

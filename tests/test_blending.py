@@ -45,3 +45,34 @@ def test_zero_weight_contributes_nothing():
     bl.feed(np.full((1, 3, 3), 1000, np.uint16), np.array([[1, 1, 0]], np.float32), (0, 0))
     out, mask = bl.blend()
     assert out[0, :, 0].tolist() == [1000, 30500, 60000] and mask.all()
+
+
+def test_multiband_seam_at_an_image_edge_makes_no_step():
+    """B (brighter) starts 2 px left of the seam: filled beyond its own pixels, its pyramid does
+    not carry its drop to black across the seam, so the blend stays between A and B (monotonic);
+    built over black, it overshoots on both sides (what parrington's grass showed)."""
+    from stitcher.blending import MultiBandBlender
+
+    H, W = 64, 256
+    a = np.full((H, W, 3), 100, np.uint8)
+    b = np.zeros((H, W, 3), np.uint8)
+    b[:, 126:] = 120
+    own = np.zeros((H, W), bool)
+    own[:, 126:] = True
+    seam = np.zeros((H, W), np.float32)
+    seam[:, 128:] = 1
+
+    def run(filled: bool) -> np.ndarray:
+        bl = MultiBandBlender(3, np.uint8)
+        bl.prepare((0, 0, W, H))
+        bl.feed(a, 1 - seam, (0, 0), 1.0, support=np.ones((H, W), bool) if filled else None)
+        bl.feed(b, seam, (0, 0), 1.0, support=own if filled else None)
+        out, _ = bl.blend()
+        return out[H // 2, :, 0].astype(int)
+
+    row = run(True)
+    assert row.min() >= 99 and row.max() <= 121, row
+    assert (np.diff(row) >= -1).all(), "monotonic from A to B"
+    assert row[:64].max() <= 101 and row[-64:].min() >= 119
+    old = run(False)
+    assert old.min() < 95 or old.max() > 125, "over black the edge leaks across the seam"
