@@ -254,11 +254,15 @@ class MultiBandBlender:
         m = cv2.copyMakeBorder(np.ascontiguousarray(weight, np.float32), *pad, cv2.BORDER_CONSTANT, value=0)
         self.covered[y:y + h, x:x + w] |= weight > 0
         gm = self._pyramid(m)
-        if support is not None and (any(pad) or not support.all()):
-            sup = cv2.copyMakeBorder(np.ascontiguousarray(support, np.float32), *pad, cv2.BORDER_CONSTANT, value=0)
-            gi = self._filled_pyramid(img, sup)
-        else:
-            gi = self._pyramid(img)
+        sup = None
+        if support is not None:
+            sup = cv2.copyMakeBorder(np.ascontiguousarray(support, np.uint8), *pad, cv2.BORDER_CONSTANT, value=0)
+            # it matters only where the mask's pyramid reaches beyond the image's own pixels (the
+            # region's border is reflected, not black, for every image alike)
+            rows, cols = np.flatnonzero((m > 0).any(axis=1)), np.flatnonzero((m > 0).any(axis=0))
+            if not len(rows) or sup[max(0, rows[0] - m_):rows[-1] + 1 + m_, max(0, cols[0] - m_):cols[-1] + 1 + m_].all():
+                sup = None
+        gi = self._pyramid(img) if sup is None else self._filled_pyramid(img, sup.astype(np.float32))
         if self.lap is None:
             self.lap = [np.zeros(s + (self.channels,), np.float32) for s in self._levels()]
             self.wts = [np.zeros(s, np.float32) for s in self._levels()]
