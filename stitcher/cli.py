@@ -317,9 +317,6 @@ def _cmd_compose(args) -> int:
         raise InputError(f"{src}: not a readable JSON report ({exc})") from None
     alignment, paths, cfg = from_report(rep, args.panorama - 1, base=src.parent)
     changes = {n: getattr(args, n) for n in _COMPOSE_SETTINGS if getattr(args, n) is not None}
-    if "projection" in changes and changes["projection"] not in ("auto", "plane") and alignment.model != "rotation":
-        raise InputError(f"--projection {changes['projection']} needs cameras; this panorama was aligned by "
-                         "homographies (stitch it again with --model rotation)")
     cfg = dataclasses.replace(cfg, **changes)
     out = Path(args.output)
     check_output(out, paths, cfg.alpha)

@@ -222,6 +222,9 @@ def compose(
     bad = [k for k in alignment.members if not 0 <= k < len(items)]
     if bad:
         raise InputError(f"the alignment refers to image {bad[0]}, but {len(items)} images were given")
+    if cfg.projection not in ("auto", "plane") and alignment.model != "rotation":
+        raise InputError(f"a {cfg.projection} panorama needs cameras, but this one was aligned by homographies; "
+                         "stitch it again with the rotation model (--model rotation)")
     t0 = time.perf_counter()
     excluded: dict[int, Exclusion] = {}
     workers = cfg.workers
@@ -839,8 +842,6 @@ def from_report(rep: dict, panorama: int = 0, base: Path | None = None) -> tuple
         raise InputError(f"image {missing[0]} of the report was not found (looked from here and beside the report)"
                          + (f", nor {len(missing) - 1} more" if len(missing) > 1 else ""))
     settings = {k: v for k, v in (rep.get("settings") or {}).items() if k in StitchConfig.names()}
-    if isinstance(settings.get("lens"), list):
-        settings["lens"] = tuple(settings["lens"])
     try:
         cfg = StitchConfig(**settings)
     except InputError as exc:

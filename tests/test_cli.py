@@ -333,3 +333,35 @@ def test_compose_from_a_report_without_geometry_says_so(tmp_path, capsys):
     bad.write_text('{"images": []}')
     assert main(["compose", "--from-report", str(bad), "-o", str(tmp_path / "x.png")]) == 1
     assert "lacks the geometry" in capsys.readouterr().err
+
+
+def test_compose_refuses_a_curved_projection_for_homographies(tmp_path, capsys):
+    """A cylinder needs cameras: from homographies compose() refuses (the library and the CLI)
+    instead of rendering a plane."""
+    import json
+
+    from datasets_synth.render import RotatingSpec, render_rotating
+    from stitcher import StitchConfig, compose, stitch
+    from stitcher.errors import InputError
+
+    d = tmp_path / "set"
+    render_rotating(d, RotatingSpec(views=3, step_deg=18, seed=3))
+    files = sorted(d.glob("*.png"))
+    rep = tmp_path / "pano.json"
+    assert main(["stitch", *map(str, files), "-o", str(tmp_path / "p.png"), "--report", str(rep), "-q",
+                 "--model", "homography"]) == 0
+    report = json.loads(rep.read_text())
+    assert report["model"] == "homography"
+    assert main(["compose", "--from-report", str(rep), "-o", str(tmp_path / "c.png"), "-q",
+                 "--projection", "cylindrical"]) == 1
+    assert "needs the rotating-camera model" in capsys.readouterr().err  # the settings say homography
+    # settings of 'auto' (which chose homographies for this set): the geometry decides
+    report["settings"]["model"] = "auto"
+    rep.write_text(json.dumps(report))
+    assert main(["compose", "--from-report", str(rep), "-o", str(tmp_path / "c.png"), "-q",
+                 "--projection", "cylindrical"]) == 1
+    assert "cylindrical panorama needs cameras" in capsys.readouterr().err
+    assert not (tmp_path / "c.png").exists()
+    pano = stitch(files, StitchConfig(model="homography"))
+    with pytest.raises(InputError, match="needs cameras"):
+        compose(files, pano.alignment, StitchConfig(projection="cylindrical"))
