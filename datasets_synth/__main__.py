@@ -36,6 +36,10 @@ def main(argv: list[str] | None = None) -> int:
     r.add_argument("--zoom", type=float, default=RotatingSpec.zoom, help="each view's focal within ±this fraction")
     r.add_argument("--tilt", type=float, default=RotatingSpec.tilt_deg, help="pitch of every view, degrees (+: down)")
     r.add_argument("--moving-object", action="store_true", help="paste an object into one view only (it moved)")
+    r.add_argument("--repeat", type=int, default=0, metavar="N",
+                   help="show each of three large pictures N times around the turn (some mirrored)")
+    r.add_argument("--pattern", choices=("floor", "facades"), default="",
+                   help="a tiled floor below the horizon, or a row of identical façades along it")
     q = sub.add_parser("planar", help="views of a flat document under general homographies")
     q.add_argument("--out", required=True)
     q.add_argument("--views", type=int, default=PlanarSpec.views)
@@ -50,7 +54,7 @@ def main(argv: list[str] | None = None) -> int:
                             gain_range=tuple(a.gain), jitter_deg=a.jitter_deg, k1=a.k1, k2=a.k2,
                             vignetting=a.vignetting, distractor=a.distractor, seed=a.seed, full_turn=a.full_turn,
                             rows=a.rows, row_pitch_deg=a.row_pitch, zoom=a.zoom, tilt_deg=a.tilt,
-                            moving_object=a.moving_object)
+                            moving_object=a.moving_object, repeat=a.repeat, pattern=a.pattern)
         truth = render_rotating(a.out, spec)
     else:
         spec = PlanarSpec(views=a.views, size=a.size, overlap=a.overlap, noise=a.noise, distractor=a.distractor, seed=a.seed)

@@ -21,8 +21,8 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-__all__ = ["RotatingSpec", "PlanarSpec", "world_texture", "render_rotating", "render_planar", "rotation", "true_view",
-           "OBJECT_RGB"]
+__all__ = ["RotatingSpec", "PlanarSpec", "CourtyardSpec", "world_texture", "render_rotating", "render_planar",
+           "render_courtyard", "rotation", "true_view", "OBJECT_RGB", "scene_world", "repeat_content"]
 
 
 def rotation(yaw_deg: float, pitch_deg: float = 0.0, roll_deg: float = 0.0) -> np.ndarray:
@@ -91,6 +91,86 @@ def world_texture(width: int, height: int, seed: int = 0, tile: int | None = Non
     return np.clip(world, 0, 255).astype(np.uint8)
 
 
+PATTERNS = ("", "floor", "facades")
+
+
+def scene_world(scene: dict) -> np.ndarray:
+    """The latitude–longitude texture of a rotating set's world from its description (the
+    ``world`` entry of ``truth.json``): :func:`world_texture` and, when asked, repeated content."""
+    world = world_texture(scene["width"], scene["height"], scene["seed"], tile=scene["tile"])
+    if scene.get("repeat") or scene.get("pattern"):
+        world = repeat_content(world, scene["ppr"], scene["lat0"], scene.get("repeat", 0), scene.get("pattern", ""),
+                               scene["seed"])
+    return world
+
+
+def repeat_content(world: np.ndarray, ppr: float, lat0: float, repeat: int = 0, pattern: str = "",
+                   seed: int = 0) -> np.ndarray:
+    """``world`` (a latitude–longitude texture, ``ppr`` pixels per radian, first row at latitude
+    ``lat0``) with content that repeats around the turn, as real scenes do.
+
+    A yaw of the camera shifts the texture along its rows, so content copied to other longitudes
+    at the same latitude looks exactly the same from the views that face it: two views far apart
+    then share a picture, not the scene.
+
+    - ``repeat`` ≥ 2: three pictures (about 40° × 30° each, cut from the world itself) are each
+      shown ``repeat`` times, evenly spread around the turn with some jitter; every other copy
+      is mirrored (a poster on facing walls, a printed pattern).
+    - ``pattern="floor"``: everything more than 12° below the horizon is a floor of identical
+      square tiles, one unit below the camera and half a unit wide, seen in perspective;
+      ``"facades"``: a band from 15° above to 10° below the horizon is one 45°-wide façade
+      repeated around the turn (a courtyard of eight identical buildings).
+    """
+    if pattern not in PATTERNS:
+        raise ValueError(f"pattern must be one of {PATTERNS}, not {pattern!r}")
+    rng = np.random.default_rng(seed + 7919)
+    out = world.copy()
+    th, tw = out.shape[:2]
+
+    def row(lat: float) -> int:
+        return int(np.clip(round((lat - lat0) * ppr), 0, th))
+
+    if pattern == "floor":
+        # a floor one unit below the camera, of square tiles 0.5 units wide, seen in perspective
+        # (the ground a camera on a tripod sees; beyond 12° below the horizon, where the tiles
+        # would shrink past the texture's resolution, the world's own content stays)
+        r0 = row(np.radians(12))
+        if r0 < th:
+            side = 256
+            y0 = int(rng.integers(0, max(1, th - side)))
+            x0 = int(rng.integers(0, tw - side))
+            cell = np.ascontiguousarray(world[y0:y0 + side, x0:x0 + side])
+            lat = lat0 + (np.arange(r0, th) + 0.0) / ppr
+            lon = np.arange(tw) / ppr - np.pi
+            cot = 1.0 / np.tan(lat)[:, None]
+            fx, fz = cot * np.sin(lon)[None, :], cot * np.cos(lon)[None, :]
+            mx = (np.mod(fx / 0.5, 1.0) * side).astype(np.float32)
+            my = (np.mod(fz / 0.5, 1.0) * side).astype(np.float32)
+            out[r0:] = cv2.remap(cell, mx, my, cv2.INTER_LINEAR, borderMode=cv2.BORDER_WRAP)
+    elif pattern == "facades":
+        period = tw // 8
+        r0, r1 = row(np.radians(-15)), row(np.radians(10))
+        if r1 > r0:
+            x0 = int(rng.integers(0, tw - period))
+            facade = world[r0:r1, x0:x0 + period]
+            out[r0:r1] = np.tile(facade, (1, -(-tw // period), 1))[:, :tw]
+    if repeat >= 2:
+        pw, ph = int(np.radians(40) * ppr), int(np.radians(30) * ppr)
+        ph = min(ph, th)
+        for _ in range(3):
+            lat = rng.uniform(-0.25, 0.25)
+            y = int(np.clip(row(lat) - ph // 2, 0, th - ph))
+            xs = int(rng.integers(0, tw - pw))
+            picture = world[y:y + ph, xs:xs + pw].copy()
+            start = rng.uniform(0, tw)
+            for c in range(repeat):
+                x = int(start + c * tw / repeat + rng.uniform(-0.04, 0.04) * tw) % tw
+                copy = picture[:, ::-1] if c % 2 else picture
+                cols = (x + np.arange(pw)) % tw
+                out[y:y + ph, cols] = copy
+    return out
+
+
 def _radial_inverse(d: np.ndarray, k1: float, k2: float) -> np.ndarray:
     """Undistorted focal-normalised points n (N, 2) with ``n (1 + k1 |n|² + k2 |n|⁴) = d``, by
     fixed-point iteration (written here, independent of the code under test)."""
@@ -127,7 +207,11 @@ class RotatingSpec:
     ``jitter_deg`` random pitch and roll per view (none on the reference), ``tilt_deg`` a pitch
     common to all views (positive: looking down), ``k1``, ``k2`` the radial distortion of
     focal-normalised points.  ``moving_object`` pastes an object into one view only (something that
-    moved between shots), where that view overlaps the next.
+    moved between shots), where that view overlaps the next.  Repeated content (see
+    :func:`repeat_content`): ``repeat`` shows each of a few large pictures that many times around
+    the turn (some mirrored), as a room with the same poster on several walls; ``pattern``
+    ``"floor"`` tiles the ground below the horizon with one small tile, ``"facades"`` lines the
+    horizon with one façade repeated every 45°.
     """
 
     views: int = 4
@@ -148,6 +232,8 @@ class RotatingSpec:
     zoom: float = 0.0
     tilt_deg: float = 0.0
     moving_object: bool = False
+    repeat: int = 0
+    pattern: str = ""
 
 
 def _directions(K: np.ndarray, R: np.ndarray, size, k1: float, k2: float) -> np.ndarray:
@@ -196,13 +282,15 @@ def render_rotating(out: str | Path, spec: RotatingSpec = RotatingSpec()) -> dic
     if tw * th > 80e6:
         raise ValueError("the views need too large a texture; use a smaller focal length or fewer rows")
     tile = max(64, int(ppr * 0.3))
-    world = world_texture(tw, th, spec.seed, tile=tile)
+    scene = {"width": tw, "height": th, "seed": spec.seed, "tile": tile, "ppr": ppr, "lat0": lat0,
+             "repeat": int(spec.repeat), "pattern": spec.pattern}
+    world = scene_world(scene)
     names = _names(rng, len(poses), "view")
     truth = {"kind": "rotating", "reference": names[ref], "size": [w, h], "full_turn": spec.full_turn,
              "rows": n_rows, "k1": spec.k1, "k2": spec.k2, "images": {},
              # enough to render the world again (true_view): the texture's size, seed and tiles,
-             # and its sampling (pixels per radian; the latitude of its first row)
-             "world": {"width": tw, "height": th, "seed": spec.seed, "tile": tile, "ppr": ppr, "lat0": lat0}}
+             # its sampling (pixels per radian; the latitude of its first row), repeated content
+             "world": scene}
     moving = (ref + 1) % len(poses) if spec.moving_object and len(poses) > 1 else None
     for k, (K, R, d, a) in enumerate(zip(Ks, Rs, dirs, lat)):
         lon = np.arctan2(d[..., 0], d[..., 2])
@@ -255,7 +343,7 @@ def true_view(truth: dict, rays: np.ndarray, view: str | None = None) -> np.ndar
     without noise, vignetting or the moving object, as float32 RGB (..., 3) 0–255 — the true
     panorama of a set, for whatever projection, size and crop a panorama of it was rendered at."""
     wd = truth["world"]
-    world = world_texture(wd["width"], wd["height"], wd["seed"], tile=wd["tile"])
+    world = scene_world(wd)
     R_ref = np.asarray(truth["images"][view or truth["reference"]]["R"])
     d = np.asarray(rays, np.float64).reshape(-1, 3) @ R_ref  # camera frame → world: Rᵀ d
     lon = np.arctan2(d[:, 0], d[:, 2])
@@ -334,3 +422,137 @@ def render_planar(out: str | Path, spec: PlanarSpec = PlanarSpec()) -> dict:
         _write_distractor(out, rng, (w, h), truth)
     (out / "truth.json").write_text(json.dumps(truth, indent=2))
     return truth
+
+
+@dataclass(frozen=True)
+class CourtyardSpec:
+    """Parameters of :func:`render_courtyard`: a hand-held turn in a courtyard, with parallax.
+
+    ``views`` around a full turn (or ``step_deg`` apart), ``size`` and ``focal`` in pixels.  The
+    camera turns about a vertical axis it is ``offset`` metres in front of (a photographer turning
+    on the spot holds the camera at arm's length), with ``wobble`` metres of random shift and
+    ``jitter_deg`` of pitch and roll per view.  The courtyard: walls ``radius`` metres away and 8 m
+    high, a paved floor 1.5 m below the camera, and ``pillars`` columns 0.3 m thick between 2.5 and
+    5 m away, so near and far things shift against each other from view to view.
+    """
+
+    views: int = 24
+    full_turn: bool = True
+    step_deg: float = 15.0
+    size: tuple[int, int] = (720, 480)
+    focal: float = 480.0
+    offset: float = 0.15
+    wobble: float = 0.02
+    jitter_deg: float = 1.5
+    radius: float = 9.0
+    pillars: int = 6
+    noise: float = 2.0
+    gain_range: tuple[float, float] = (0.9, 1.1)
+    seed: int = 0
+
+
+def render_courtyard(out: str | Path, spec: CourtyardSpec = CourtyardSpec()) -> dict:
+    """Render a hand-held turn in a courtyard (see :class:`CourtyardSpec`) by ray casting into
+    ``out``; returns (and writes) the truth dict: per file ``K``, ``R`` (world → camera, x right,
+    y down, z forward) and ``centre`` (the camera's position in metres; the turning axis is the
+    world's y axis through the origin).  No homography relates the views exactly (the scene has
+    depth); ``homography_to_reference`` is null."""
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    rng = np.random.default_rng(spec.seed)
+    w, h = spec.size
+    K = np.array([[spec.focal, 0, (w - 1) / 2], [0, spec.focal, (h - 1) / 2], [0, 0, 1.0]])
+    # surfaces' textures: walls in (angle around, height), floor in (x, z), pillars in (angle, height)
+    px_per_m = 1.5 * spec.focal / 2.5  # about a view's resolution at the nearest pillar, finer further
+    wall_w = int(2 * np.pi * spec.radius * px_per_m / 3)
+    wall = world_texture(wall_w, int(8.0 * px_per_m / 3), spec.seed, tile=max(64, int(1.5 * px_per_m / 3)))  # a third of the resolution
+    side = int(2 * spec.radius * px_per_m / 3)
+    floor_tex = world_texture(side, side, spec.seed + 1, tile=max(64, int(0.6 * px_per_m / 3)))
+    pillar_tex = world_texture(int(2 * np.pi * 0.3 * px_per_m), int(8.0 * px_per_m / 3), spec.seed + 2)
+    ang = rng.uniform(0, 2 * np.pi, spec.pillars)
+    dist = rng.uniform(0.25 * spec.radius, 0.55 * spec.radius, spec.pillars)
+    pillars = np.c_[dist * np.sin(ang), dist * np.cos(ang)]  # (x, z) of each column
+    ref = spec.views // 2
+    names = _names(rng, spec.views, "view")
+    truth = {"kind": "courtyard", "reference": names[ref], "size": [w, h], "full_turn": spec.full_turn,
+             "rows": 1, "k1": 0.0, "k2": 0.0, "images": {}}
+    for k in range(spec.views):
+        yaw = (k - ref) * (360.0 / spec.views if spec.full_turn else spec.step_deg)
+        jit = (0.0, 0.0) if k == ref else tuple(rng.uniform(-spec.jitter_deg, spec.jitter_deg, 2))
+        R = rotation(yaw, jit[0], jit[1])
+        # the camera sits `offset` in front of the axis, along its own viewing direction
+        fwd = R[2] * np.array([1.0, 0.0, 1.0])
+        fwd /= np.linalg.norm(fwd)
+        C = spec.offset * fwd + (rng.normal(0, spec.wobble, 3) if k != ref else 0.0)
+        img = _cast(K, R, C, (w, h), spec, wall, floor_tex, pillar_tex, pillars, px_per_m)
+        gain = float(rng.uniform(*spec.gain_range))
+        img = _finish_view(img, rng, spec.noise, gain, 0.0)
+        cv2.imwrite(str(out / names[k]), img[..., ::-1])
+        truth["images"][names[k]] = {"K": K.tolist(), "R": R.tolist(), "centre": [float(v) for v in C],
+                                     "homography_to_reference": None, "gain": gain, "yaw_deg": yaw,
+                                     "pitch_deg": jit[0], "roll_deg": jit[1], "focal": spec.focal}
+    (out / "truth.json").write_text(json.dumps(truth, indent=2))
+    return truth
+
+
+def _cast(K, R, C, size, spec: CourtyardSpec, wall, floor_tex, pillar_tex, pillars, px_per_m) -> np.ndarray:
+    """One view of the courtyard: each pixel's ray from ``C`` to the nearest surface, textured."""
+    w, h = size
+    d = _directions(K, R, (w, h), 0.0, 0.0).reshape(-1, 3)
+    d /= np.linalg.norm(d, axis=1, keepdims=True)
+    n = len(d)
+    floor_y, top_y = 1.5, -6.5
+    best = np.full(n, np.inf)
+    u = np.zeros(n, np.float32)
+    v = np.zeros(n, np.float32)
+    which = np.zeros(n, np.int8)  # 0 sky, 1 wall, 2 floor, 3 pillar
+    # walls: |C_xz + t d_xz| = radius, the far root
+    a = d[:, 0] ** 2 + d[:, 2] ** 2
+    b = C[0] * d[:, 0] + C[2] * d[:, 2]
+    c = C[0] ** 2 + C[2] ** 2 - spec.radius ** 2
+    with np.errstate(invalid="ignore", divide="ignore"):
+        t = (-b + np.sqrt(b * b - a * c)) / a
+    y = C[1] + t * d[:, 1]
+    hit = np.isfinite(t) & (t > 0) & (y <= floor_y) & (y >= top_y)
+    best[hit] = t[hit]
+    which[hit] = 1
+    P = C + t[:, None] * d
+    u[hit] = (np.arctan2(P[hit, 0], P[hit, 2]) + np.pi) / (2 * np.pi) * wall.shape[1]
+    v[hit] = (y[hit] - top_y) / (floor_y - top_y) * wall.shape[0]
+    # floor
+    with np.errstate(invalid="ignore", divide="ignore"):
+        t = (floor_y - C[1]) / d[:, 1]
+    P = C + t[:, None] * d
+    hit = (d[:, 1] > 0) & (t < best) & (P[:, 0] ** 2 + P[:, 2] ** 2 < spec.radius ** 2)
+    best[hit] = t[hit]
+    which[hit] = 2
+    u[hit] = (P[hit, 0] + spec.radius) / (2 * spec.radius) * floor_tex.shape[1]
+    v[hit] = (P[hit, 2] + spec.radius) / (2 * spec.radius) * floor_tex.shape[0]
+    # pillars: |C_xz + t d_xz − p| = 0.3, the near root
+    for k, (px, pz) in enumerate(pillars):
+        bx, bz = C[0] - px, C[2] - pz
+        b = bx * d[:, 0] + bz * d[:, 2]
+        c = bx * bx + bz * bz - 0.09
+        with np.errstate(invalid="ignore", divide="ignore"):
+            t = (-b - np.sqrt(b * b - a * c)) / a
+        y = C[1] + t * d[:, 1]
+        hit = np.isfinite(t) & (t > 0) & (t < best) & (y <= floor_y) & (y >= top_y)
+        best[hit] = t[hit]
+        which[hit] = 3
+        P = C + t[:, None] * d
+        around = np.arctan2(P[hit, 0] - px, P[hit, 2] - pz) + np.pi + k  # each pillar its own strip
+        u[hit] = np.mod(around / (2 * np.pi), 1.0) * pillar_tex.shape[1]
+        v[hit] = (y[hit] - top_y) / (floor_y - top_y) * pillar_tex.shape[0]
+    img = np.zeros((n, 3), np.float32)
+    for code, tex in ((1, wall), (2, floor_tex), (3, pillar_tex)):
+        sel = which == code
+        if sel.any():
+            m = int(sel.sum())
+            side = 1024
+            pad = -m % side
+            mx = np.r_[u[sel], np.zeros(pad)].astype(np.float32).reshape(-1, side)
+            my = np.r_[v[sel], np.zeros(pad)].astype(np.float32).reshape(-1, side)
+            img[sel] = cv2.remap(tex, mx, my, cv2.INTER_LINEAR, borderMode=cv2.BORDER_WRAP).reshape(-1, 3)[:m]
+    sky = which == 0
+    img[sky] = np.array([150.0, 190.0, 230.0]) * (0.8 + 0.2 * np.clip(-d[sky, 1:2], 0, 1))
+    return img.reshape(h, w, 3)

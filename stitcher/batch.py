@@ -34,8 +34,8 @@ from pathlib import Path
 
 from . import __version__
 from .config import StitchConfig
-from .errors import InputError, StitchError
-from .io import IMAGE_SUFFIXES, TEMP_MARK, write_json
+from .errors import CANNOT_WRITE_MORE, InputError, OutputError, StitchError
+from .io import IMAGE_SUFFIXES, TEMP_MARK, write_error, write_json
 
 __all__ = ["Job", "JobResult", "BatchSummary", "discover", "stitch_batch", "run_job", "BatchLockedError"]
 
@@ -49,6 +49,8 @@ THUMB_SIDE = 480
 
 class BatchLockedError(StitchError):
     """Another batch is writing to the same output folder."""
+
+    code = "batch_locked"
 
 
 @dataclass(frozen=True)
@@ -87,6 +89,7 @@ class JobResult:
     seconds: float = 0.0
     panoramas: tuple = ()
     fingerprint: str = ""
+    code: str = ""  #: a failure's reason code (that of the StitchError, or "internal")
 
     def to_json(self) -> dict:
         return dataclasses.asdict(self) | {"panoramas": [dict(p) for p in self.panoramas]}
@@ -285,14 +288,17 @@ def run_job(job: Job, out_root: str, config: StitchConfig, ext: str = ".jpg") ->
             })
         return JobResult(job.rel, "done", "", time.perf_counter() - t0, tuple(panoramas), job.fingerprint)
     except StitchError as exc:
-        message = str(exc)
+        message, code = str(exc), exc.code
+    except OSError as exc:  # the job's folder or a thumbnail could not be written
+        err = write_error(out_dir, exc)
+        message, code = str(err), err.code
     except Exception as exc:  # a bug or an unexpected failure: recorded, the batch goes on
-        message = f"internal error: {type(exc).__name__}: {exc}"
+        message, code = f"internal error: {type(exc).__name__}: {exc}", "internal"
     try:
         out_dir.rmdir()  # only when empty: a folder that failed leaves no empty output folder
     except OSError:
         pass
-    return JobResult(job.rel, "failed", message, time.perf_counter() - t0, (), job.fingerprint)
+    return JobResult(job.rel, "failed", message, time.perf_counter() - t0, (), job.fingerprint, code)
 
 
 # --------------------------------------------------------------------------------------------
@@ -415,6 +421,11 @@ def stitch_batch(
         Another batch is writing to ``out_dir``.
     InputError
         ``root`` is not a folder.
+    OutputError
+        ``out_dir`` took no more output (a full or read-only file system: code ``no_space`` or
+        ``read_only``): no job is started after the first that could not write, the manifest
+        keeps the last state it could write (every write is atomic), and the same command run
+        again once there is room resumes with the folders not done.
     """
     t0 = time.perf_counter()
     root, out_dir = Path(root), Path(out_dir)
@@ -424,8 +435,11 @@ def stitch_batch(
     if ext.lower() not in IMAGE_SUFFIXES:
         raise InputError(f"output format {ext!r}: use one of {', '.join(IMAGE_SUFFIXES)}")
     cfg = config or StitchConfig()
-    out_dir.mkdir(parents=True, exist_ok=True)
-    lock = _Lock(out_dir)
+    try:
+        out_dir.mkdir(parents=True, exist_ok=True)
+        lock = _Lock(out_dir)
+    except OSError as exc:
+        raise write_error(out_dir, exc) from None
     try:
         _remove_leftovers(out_dir)
         local = executor is None
@@ -446,6 +460,8 @@ def stitch_batch(
                 todo.append(job)
         total = len(jobs)
 
+        unwritable: list[OutputError] = []  # why OUTDIR takes no more output, once it does not
+
         def record(result: JobResult) -> None:
             old = manifest.get(result.rel, {})
             results[result.rel] = result
@@ -456,23 +472,48 @@ def stitch_batch(
                     for k in ("image", "thumbnail"):
                         if p[k] not in now:
                             (out_dir / p[k]).unlink(missing_ok=True)
-            write_json(out_dir / MANIFEST, {"version": 1, "root": str(root.resolve()), "jobs": manifest})
+            if result.code in CANNOT_WRITE_MORE and not unwritable:
+                unwritable.append(OutputError(result.message, code=result.code))
+            try:
+                write_json(out_dir / MANIFEST, {"version": 1, "root": str(root.resolve()), "jobs": manifest})
+            except OutputError as exc:  # the manifest written last survives whole (atomic writes)
+                unwritable.append(exc)
             if progress is not None:
                 progress(result, len(results), total)
+
+        def stopped() -> str:
+            """Why no more jobs start (empty while OUTDIR takes output)."""
+            return str(unwritable[0]) if unwritable else ""
 
         if progress is not None:
             for k, r in enumerate(list(results.values()), 1):
                 progress(r, k, total)
         if todo:
             budget = memory_budget if memory_budget is not None else (_memory_budget() if local else None)
-            _run(todo, out_dir, job_cfg, ext, executor, n_workers if (local or workers) else None, budget, record)
+            _run(todo, out_dir, job_cfg, ext, executor, n_workers if (local or workers) else None, budget, record,
+                 stopped)
+        for job in jobs:  # the jobs a full output folder kept from starting
+            if job.rel not in results:
+                results[job.rel] = JobResult(job.rel, "failed", f"not started: {stopped()}", 0.0, (), job.fingerprint,
+                                             unwritable[0].code)
         ordered = tuple(results[j.rel] for j in jobs)
         counts = {s: sum(r.status == s for r in ordered) for s in ("done", "failed", "skipped")}
         summary = BatchSummary(out_dir, ordered, time.perf_counter() - t0, counts)
-        write_json(out_dir / SUMMARY, summary.to_json())
-        from .results_page import write_index
+        if not unwritable:
+            try:
+                write_json(out_dir / SUMMARY, summary.to_json())
+                from .results_page import write_index
 
-        write_index(out_dir, summary)
+                write_index(out_dir, summary)
+            except OutputError as exc:
+                unwritable.append(exc)
+        if unwritable:
+            first = unwritable[0]
+            raise OutputError(
+                f"the batch could not write to {out_dir} ({first}); {counts['done']} of {total} folders were stitched "
+                f"({counts['skipped']} unchanged), {counts['failed']} failed or were not started. Free space there "
+                "(or give another output folder) and run the same command again: the folders done are kept",
+                code=first.code)
         return summary
     finally:
         lock.release()
@@ -497,21 +538,23 @@ def _job_entry():
 
 
 def _run(todo: deque, out_dir: Path, cfg: StitchConfig, ext: str, executor: Executor | None,
-         limit: int | None, budget: int | None, record: Callable[[JobResult], None]) -> None:
+         limit: int | None, budget: int | None, record: Callable[[JobResult], None],
+         stopped: Callable[[], str] = lambda: "") -> None:
     """Run the jobs on ``executor`` (default: local process pools), at most ``limit`` at once and
     with their expected memory within ``budget`` (a job larger than it runs alone); a job whose
-    worker process died is run again alone."""
+    worker process died is run again alone.  Once ``stopped()`` says why (the output folder takes
+    no more), no further job starts: those running finish, the rest stay in ``todo``."""
     suspects: deque[Job] = deque()  # jobs running when a worker died
-    while todo or suspects:
+    while (todo or suspects) and not stopped():
         alone = bool(suspects)
         queue = suspects if alone else todo
         pool = executor or ProcessPoolExecutor(max_workers=1 if alone else (limit or os.cpu_count() or 1),
                                                mp_context=_worker_context())
         running: dict[Future, Job] = {}
         try:
-            while queue or running:
+            while (queue and not stopped()) or running:
                 cap = 1 if alone else (limit or 10**9)
-                while queue and len(running) < cap and (
+                while queue and len(running) < cap and not stopped() and (
                         budget is None or not running
                         or sum(job_memory(j) for j in running.values()) + job_memory(queue[0]) <= budget):
                     job = queue.popleft()

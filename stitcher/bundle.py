@@ -104,6 +104,8 @@ def robust_solve(
     full, _ = problem.solve(start, options, w)
     for _ in range(passes):
         e = problem.errors(full) * np.ravel(scale)
+        if not np.all(np.isfinite(e)):  # only where the start itself is outside the model
+            raise FloatingPointError("the adjustment's start cannot be evaluated")
         sigma = location_sigma(e, size2)
         z = e / sigma
         k = HUBER_K * 1.4826 * max(float(np.median(z)), 1e-9)
@@ -133,17 +135,29 @@ def _transfer_residuals(rows: DirectedRows, members: list[int], X: np.ndarray, Y
     tb = np.array([lut[b] for b in rows.target], np.int64)
     edge = rows.edge_of_row
 
+    # conditioned images span about [-1, 1]²: a residual is capped at their diagonal, and a row
+    # sent through the target plane's horizon is an outlier at that cap (see _camera_residuals)
+    cap = 2.0 * np.sqrt(2.0)
+
     def residuals(params: list[np.ndarray], jacobian: bool):
         G = np.stack([np.append(p, 1.0).reshape(3, 3) for p in params])
+        if not np.all(np.isfinite(G)):
+            return None, None
         try:
             Ginv = np.linalg.inv(G)
         except np.linalg.LinAlgError:
             return None, None
         Mt = np.matmul(Ginv[tb], G[sa])[edge]  # (M, 3, 3): source → target, per row
         q = np.einsum("mij,mj->mi", Mt, X)
+        undefined = ~(q[:, 2] > 1e-9) | ~np.all(np.isfinite(q), axis=1)
+        q = np.where(undefined[:, None], np.array([0.0, 0.0, 1.0]), q)
         inv = 1.0 / q[:, 2]
         u = q[:, :2] * inv[:, None]
         r = u - Y
+        length = np.hypot(r[:, 0], r[:, 1])
+        capped = undefined | (length > cap)
+        r *= np.where(capped, cap / np.maximum(length, 1e-300), 1.0)[:, None]
+        r[undefined] = [cap, 0.0]
         if not jacobian:
             return r, None
         Bi = Ginv[tb][edge]  # (M, 3, 3)
@@ -152,6 +166,8 @@ def _transfer_residuals(rows: DirectedRows, members: list[int], X: np.ndarray, Y
         n = len(X)
         Ja = (D[:, :, :, None] * X[:, None, None, :]).reshape(n, 2, 9)[:, :, :8]
         Jb = (D[:, :, :, None] * -q[:, None, None, :]).reshape(n, 2, 9)[:, :, :8]
+        Ja[capped] = 0.0
+        Jb[capped] = 0.0
         return r, [Ja, Jb]
 
     return residuals
@@ -187,7 +203,8 @@ def refine_homographies(
     maps : dict int → (3, 3) ndarray
         Refined maps, ``H[2, 2] == 1``.
     rms : float
-        Final RMS residual, in the images' own pixels.
+        Final RMS residual, in the images' own pixels; NaN (and the initial maps) when the
+        refinement could not be evaluated.
     """
     members = sorted(initial)
     Tr = _conditioner(shapes[reference])
@@ -210,7 +227,11 @@ def refine_homographies(
         _transfer_residuals(rows, members, X, Y))
     scale = (1.0 / Ttgt[:, 0, 0])[:, None]  # conditioned units → pixels of the target image
     start = problem.pack([G[m].ravel()[:8] for m in members])
-    full, e, _ = robust_solve(problem, start, scale, rows.size2, options)
+    try:
+        with np.errstate(all="ignore"):
+            full, e, _ = robust_solve(problem, start, scale, rows.size2, options)
+    except (np.linalg.LinAlgError, ValueError, FloatingPointError):
+        return {m: initial[m] / initial[m][2, 2] for m in members}, float("nan")
     out = {}
     for m, p in zip(members, problem.unpack(full)):
         H = np.linalg.inv(Tr) @ np.append(p, 1.0).reshape(3, 3) @ T[m]
@@ -277,6 +298,13 @@ def _camera_residuals(rows: DirectedRows, members: list[int], R0: np.ndarray, ce
     prior_f0 = np.array([f for _, f in priors])
     prior_w = np.sqrt(np.median(np.diff(rows.bounds))) / FOCAL_PRIOR_SPREAD if len(rows.bounds) > 1 else 0.0
 
+    # A row that cannot be evaluated (its point behind the target camera, or outside the
+    # distortion model's reach) is an outlier, not a reason to reject the parameters: its
+    # residual is capped at the target image's diagonal, with no Jacobian, and so is any
+    # residual beyond that (continuously: its length is clipped).  One wrong correspondence then
+    # costs a constant instead of failing the whole adjustment.
+    cap = 2.0 * np.hypot(centres[tb, 0], centres[tb, 1]) + 1.0
+
     def residuals(params: list[np.ndarray], jacobian: bool):
         w = np.stack(params[:n_rot])
         E = rotvec_to_matrix(w)
@@ -284,20 +312,29 @@ def _camera_residuals(rows: DirectedRows, members: list[int], R0: np.ndarray, ce
         f = np.array([params[n_rot + k][0] for k in range(len(params) - n_rot - (k_block is not None))])
         k = (float(params[-1][0]), k_fixed[1], k_fixed[2]) if k_block is not None else k_fixed
         distorted = bool(any(k))
+        if not (np.all(f > 0) and np.all(np.isfinite(f)) and np.all(np.isfinite(w)) and np.all(np.isfinite(k))):
+            return None, None  # parameters outside the model: the step is rejected
         f_a, f_b = f[fa], f[fb]
-        if np.any(f <= 0):
-            return None, None
         d = xa / f_a[:, None]
         n = undistort(d, k) if distorted else d
+        bad_n = ~np.all(np.isfinite(n), axis=1)
+        n = np.where(bad_n[:, None], 0.0, n)
         m = np.c_[n, np.ones(M)]
         A = np.matmul(R[tb], np.transpose(R[sa], (0, 2, 1)))  # (M, 3, 3): camera a → camera b
         q = np.einsum("mij,mj->mi", A, m)
-        if np.any(q[:, 2] <= 0) or not np.all(np.isfinite(n)):
-            return None, None
+        behind = bad_n | ~(q[:, 2] > 1e-9)
+        q = np.where(behind[:, None], np.array([0.0, 0.0, 1.0]), q)
         u = q[:, :2] / q[:, 2:3]
         Du = distort(u, k) if distorted else u
+        bad_d = ~np.all(np.isfinite(Du), axis=1)
+        Du = np.where(bad_d[:, None], 0.0, Du)
         r = np.empty((M + P, 2))
         r[:M] = f_b[:, None] * Du - xb
+        length = np.hypot(r[:M, 0], r[:M, 1])
+        undefined = behind | bad_d
+        capped = undefined | (length > cap)
+        r[:M] *= np.where(capped, cap / np.maximum(length, 1e-300), 1.0)[:, None]
+        r[:M][undefined] = np.c_[cap, np.zeros(M)][undefined]
         r[M:, 0] = (f[prior_block - n_rot] / prior_f0 - 1.0) * prior_w
         r[M:, 1] = 0.0
         if not jacobian:
@@ -340,6 +377,10 @@ def _camera_residuals(rows: DirectedRows, members: list[int], R0: np.ndarray, ce
                 else -n * np.einsum("ij,ij->i", n, n)[:, None]
             J_k[:M, :, 0] = f_b[:, None] * (u * r2u[:, None]) + np.einsum("mij,mj->mi", GA[:, :, :2], dn_dk)
             jac.append(J_k)
+        if capped.any():
+            rows = np.flatnonzero(capped)
+            for J in jac:
+                J[rows] = 0.0
         return r, jac
 
     return residuals

@@ -256,13 +256,12 @@ def left_jacobian(w: np.ndarray) -> np.ndarray:
 
 
 def nearest_rotation(M: np.ndarray) -> np.ndarray:
-    """The rotation closest to M (3, 3) in the Frobenius norm (the polar factor, det +1)."""
+    """The rotation closest to M (3, 3), or to each of a stack (..., 3, 3), in the Frobenius norm
+    (the polar factor, det +1)."""
     U, _, Vt = np.linalg.svd(M)
-    R = U @ Vt
-    if np.linalg.det(R) < 0:
-        U[:, -1] = -U[:, -1]
-        R = U @ Vt
-    return R
+    flip = np.linalg.det(U @ Vt) < 0
+    U[..., :, -1] *= np.where(flip, -1.0, 1.0)[..., None]
+    return U @ Vt
 
 
 def rotation_from_rays(a: np.ndarray, b: np.ndarray, weights: np.ndarray | None = None) -> np.ndarray:

@@ -64,6 +64,10 @@ def to_gray8(image: np.ndarray) -> np.ndarray:
     return np.clip(img + 0.5, 0, 255).astype(np.uint8)
 
 
+#: Images (at the work resolution) narrower than this either way hold no usable features.
+MIN_SIDE = 8
+
+
 def work_scale_for(shape: tuple[int, ...], work_megapix: float) -> float:
     """Scale (≤ 1) that brings an image of ``shape`` to about ``work_megapix`` megapixels."""
     h, w = shape[:2]
@@ -124,8 +128,11 @@ def detect(
         m = (to_gray8(m) > 0).astype(np.uint8) * 255
         work_mask = cv2.resize(m, (work.shape[1], work.shape[0]), interpolation=cv2.INTER_NEAREST)
     factory, binary = DETECTORS[detector]
-    kps, desc = factory(max_features).detectAndCompute(work, work_mask)
-    if detector == "sift":
+    if min(work.shape[:2]) < MIN_SIDE:  # a sliver or a thumbnail: nothing a detector can use
+        kps, desc = (), None
+    else:
+        kps, desc = factory(max_features).detectAndCompute(work, work_mask)
+    if detector == "sift" and desc is not None:
         # a low-contrast image (sea, sky, haze) yields few features at SIFT's default threshold;
         # a lower one finds the faint texture it has (a blank image still has none)
         enough = max(64, (max_features or 2000) // 4)

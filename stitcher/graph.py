@@ -23,7 +23,7 @@ from .projections import Projection
 from .types import Alignment, Features, Homography, PairGeometry, Transform, transfer
 
 __all__ = ["components", "spanning_tree", "choose_reference", "verified_among", "chain", "chain_on_reference",
-           "tree_contradictions", "inconsistent_pair", "median_transfer_error"]
+           "tree_contradictions", "inconsistent_pair", "median_transfer_error", "agreeing"]
 
 
 class _DisjointSets:
@@ -154,7 +154,7 @@ def inconsistent_pair(
         return None
     med = np.array([median_transfer_error(e, a.transforms, features) for e in edges])
     typical = float(np.median(med))
-    limit = max(_INCONSISTENT_PX, _INCONSISTENT_RATIO * typical)
+    limit = _agreement_limit(typical)
     members = tuple(sorted(near))
     for k in np.argsort(-med, kind="stable"):
         if not med[k] > limit:
@@ -169,6 +169,23 @@ def inconsistent_pair(
             "(a chance match, e.g. on repeated texture)"
         )
     return None
+
+
+def _agreement_limit(typical: float) -> float:
+    """The median transfer error (px) beyond which a pair contradicts maps under which a typical
+    pair's is ``typical``."""
+    return max(_INCONSISTENT_PX, _INCONSISTENT_RATIO * typical)
+
+
+def agreeing(candidates: list[PairGeometry], edges: list[PairGeometry], transforms: Mapping[int, Transform],
+             features: Mapping[int, Features]) -> list[bool]:
+    """Which ``candidates`` the ``transforms`` (fitted to ``edges``) explain: their inliers within
+    the limit :func:`inconsistent_pair` applies of their partners (median)."""
+    if not candidates:
+        return []
+    typical = float(np.median([median_transfer_error(e, transforms, features) for e in edges])) if edges else 0.0
+    limit = _agreement_limit(typical)
+    return [median_transfer_error(e, transforms, features) <= limit for e in candidates]
 
 
 def verified_among(pairs: list[PairGeometry], images) -> list[PairGeometry]:

@@ -15,7 +15,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .errors import InputError
+from .errors import InputError, OutputError
 
 __all__ = ["Image", "IMAGE_SUFFIXES", "read_image", "as_image", "list_images", "write_image", "write_json", "write_text", "publish",
            "exif_camera", "TEMP_MARK", "SourceCache"]
@@ -76,8 +76,6 @@ def _check_pixels(a: np.ndarray, what: str) -> np.ndarray:
         a = a[..., 0]
     if a.ndim not in (2, 3) or (a.ndim == 3 and a.shape[2] not in (3, 4)):
         raise InputError(f"{what}: expected a gray, RGB or RGBA image, got an array of shape {a.shape}")
-    if a.shape[0] < 8 or a.shape[1] < 8:
-        raise InputError(f"{what}: image is only {a.shape[1]}x{a.shape[0]} pixels; too small to stitch")
     if a.dtype == np.uint8 or a.dtype == np.uint16:
         return a
     if a.dtype == np.bool_:
@@ -350,8 +348,7 @@ def write_image(path: str | os.PathLike, pixels: np.ndarray, *, protect: tuple[P
         data = data[..., :3]
     if data.dtype == np.float32 and suffix not in (".tif", ".tiff"):  # TIFF holds float32 as it is
         data = np.clip(data * (255.0 if data.max(initial=0) <= 1.0 else 1.0), 0, 255).astype(np.uint8)
-    fd, tmp = tempfile.mkstemp(prefix=f".{out.name}{TEMP_MARK}", suffix=out.suffix, dir=out.parent)
-    os.close(fd)
+    tmp = temporary_beside(out)
     try:
         if suffix == ".png" and data.dtype == np.uint16 and data.ndim == 3:
             # Pillow cannot write 16-bit colour PNGs; OpenCV's writer can (imageio swaps to BGR)
@@ -361,8 +358,26 @@ def write_image(path: str | os.PathLike, pixels: np.ndarray, *, protect: tuple[P
         publish(tmp, out)
     except Exception as exc:
         Path(tmp).unlink(missing_ok=True)
-        raise InputError(f"output {out}: could not be written ({exc})") from None
+        raise write_error(out, exc) from None
     return out
+
+
+def write_error(out: Path, exc: BaseException) -> OutputError:
+    """The :class:`OutputError` for a failed write of ``out`` (the system's errno kept)."""
+    no = getattr(exc, "errno", None)
+    if no is None and isinstance(exc.__context__, OSError):  # a library that wrapped the OSError
+        no = exc.__context__.errno
+    return OutputError(f"output {out}: could not be written ({exc})", errno=no)
+
+
+def temporary_beside(out: Path) -> str:
+    """A new temporary file beside ``out`` (marked, so an interrupted run's leftovers can be found)."""
+    try:
+        fd, tmp = tempfile.mkstemp(prefix=f".{out.name}{TEMP_MARK}", suffix=out.suffix, dir=out.parent)
+    except OSError as exc:
+        raise write_error(out, exc) from None
+    os.close(fd)
+    return tmp
 
 
 def write_text(path: str | os.PathLike, text: str, *, protect: tuple[Path, ...] = ()) -> Path:
@@ -373,13 +388,15 @@ def write_text(path: str | os.PathLike, text: str, *, protect: tuple[Path, ...] 
         raise InputError(f"refusing to write {out} over an input file; choose another path")
     if not out.parent.exists():
         raise InputError(f"{out}: folder {out.parent} does not exist")
-    fd, tmp = tempfile.mkstemp(prefix=f".{out.name}{TEMP_MARK}", suffix=out.suffix, dir=out.parent)
+    tmp = temporary_beside(out)
     try:
-        with os.fdopen(fd, "w", encoding="utf-8") as f:
+        with open(tmp, "w", encoding="utf-8") as f:
             f.write(text)
         publish(tmp, out)
-    except BaseException:
+    except BaseException as exc:
         Path(tmp).unlink(missing_ok=True)
+        if isinstance(exc, OSError):
+            raise write_error(out, exc) from None
         raise
     return out
 

@@ -362,10 +362,14 @@ class BlockSparseProblem:
         return (JtJ.toarray() if P <= _DENSE_MAX else JtJ.tocsr()), g
 
     def errors(self, full: np.ndarray) -> np.ndarray:
-        """Length of each row's unweighted residual (M,) at the full parameters ``full``."""
+        """Length of each row's unweighted residual (M,) at the full parameters ``full``; ``inf``
+        for every row where the parameters are outside the model (the residuals return None)."""
         with np.errstate(all="ignore"):
             r, _ = self.residuals(self.unpack(full), False)
-        return np.sqrt(np.sum(r * r, axis=1))
+        if r is None:
+            return np.full(int(self.bounds[-1]), np.inf)
+        e = np.sqrt(np.sum(r * r, axis=1))
+        return np.where(np.isfinite(e), e, np.inf)
 
     def solve(self, full: np.ndarray, options: LMOptions, weights=None) -> tuple[np.ndarray, LMResult]:
         """Run :func:`levenberg_marquardt` on the free parameters; returns the full vector reached."""

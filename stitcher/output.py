@@ -14,14 +14,13 @@ from __future__ import annotations
 
 import os
 import queue
-import tempfile
 import threading
 from pathlib import Path
 
 import numpy as np
 
-from .errors import InputError, StitchError
-from .io import TEMP_MARK, publish
+from .errors import InputError
+from .io import publish, temporary_beside, write_error
 
 __all__ = ["ArraySink", "TiffSink", "check_size", "streams", "FORMAT_LIMITS", "TIFF_TILE"]
 
@@ -107,9 +106,7 @@ class TiffSink:
         self.image = None
         self._queue: queue.Queue = queue.Queue(maxsize=1)
         self._error: BaseException | None = None
-        fd, self._tmp = tempfile.mkstemp(prefix=f".{self.path.name}{TEMP_MARK}", suffix=self.path.suffix,
-                                         dir=self.path.parent)
-        os.close(fd)
+        self._tmp = temporary_beside(self.path)
         nbytes = height * width * channels * self.dtype.itemsize
         shape = (height, width) if channels == 1 else (height, width, channels)
         photometric = "rgb" if channels >= 3 else "minisblack"
@@ -168,7 +165,7 @@ class TiffSink:
 
     def _check(self) -> None:
         if self._error is not None:
-            raise StitchError(f"output {self.path}: could not be written ({self._error})") from self._error
+            raise write_error(self.path, self._error) from self._error
 
     def close(self, ok: bool) -> None:
         """Finish the file (``ok``) or abandon it (an error happened), and wait for the writer."""
@@ -178,6 +175,9 @@ class TiffSink:
         try:
             if ok:
                 self._check()
-                publish(self._tmp, self.path)
+                try:
+                    publish(self._tmp, self.path)
+                except OSError as exc:
+                    raise write_error(self.path, exc) from None
         finally:
             Path(self._tmp).unlink(missing_ok=True)

@@ -14,7 +14,20 @@ from .matching import guided, pair_distances
 from .ransac import find_homography, refit_homography
 from .types import Features, Matches, PairGeometry, Reason
 
-__all__ = ["pair_geometry", "overlap_features", "overlap_support"]
+__all__ = ["pair_geometry", "overlap_features", "overlap_support", "matches_in_overlap", "orientation"]
+
+
+def orientation(H: np.ndarray, points_i: np.ndarray) -> float:
+    """The sign (±1) that makes ``H``'s third coordinate positive at the pair's points ``points_i``
+    (N, 2) of image i (most of them).
+
+    A homography is defined up to scale, and ``H[2, 2] = 1`` can leave every point of the overlap
+    with ``w < 0``: views 60° apart with an 83° lens send image i's corner (0, 0) behind camera j.
+    Which points lie in front of camera j (``s·w > 0``) is then told by the inliers, not by the
+    sign of ``H[2, 2]``.
+    """
+    w = H[2, 0] * points_i[:, 0] + H[2, 1] * points_i[:, 1] + H[2, 2]
+    return 1.0 if float(np.median(w)) >= 0 else -1.0
 
 
 def _sane(H: np.ndarray, points_i: np.ndarray) -> str:
@@ -30,11 +43,12 @@ def _sane(H: np.ndarray, points_i: np.ndarray) -> str:
     lo, hi = points_i.min(0), points_i.max(0)
     corners = np.array([[lo[0], lo[1]], [hi[0], lo[1]], [lo[0], hi[1]], [hi[0], hi[1]]])
     g = np.concatenate([points_i, corners])
-    wv = H[2, 0] * g[:, 0] + H[2, 1] * g[:, 1] + H[2, 2]
+    Hs = orientation(H, points_i) * np.asarray(H, np.float64)  # the same map, w > 0 in front
+    wv = Hs[2, 0] * g[:, 0] + Hs[2, 1] * g[:, 1] + Hs[2, 2]
     if np.any(wv <= 0):
         return "the homography folds the image over the horizon"
     # local area scale: det of the Jacobian of the projective map = det(H) / w³
-    area = np.linalg.det(H) / wv**3
+    area = np.linalg.det(Hs) / wv**3
     if np.any(area <= 0):
         return "the homography mirrors the image"
     if area.max() / area.min() > 20 or area.max() > 20 or area.min() < 1 / 20:
@@ -42,17 +56,42 @@ def _sane(H: np.ndarray, points_i: np.ndarray) -> str:
     return ""
 
 
-def overlap_features(H: np.ndarray, fi: Features, fj: Features, shape_i, shape_j) -> int:
-    """Features in the area of overlap that ``H`` (i → j) implies: the fewer of image i's
-    keypoints that land inside image j and image j's that ``H⁻¹`` lands inside image i."""
-    def inside(p, shape):
-        h, w = shape[:2]
-        return int(np.count_nonzero((p[:, 0] >= -0.5) & (p[:, 0] <= w - 0.5) & (p[:, 1] >= -0.5) & (p[:, 1] <= h - 0.5)))
-
+def _in_overlap(H: np.ndarray, sign: float, p: np.ndarray, shape) -> np.ndarray:
+    """Which points ``p`` (N, 2) ``H`` sends in front of the other camera and inside an image of
+    ``shape`` (N,) bool."""
+    h, w = shape[:2]
+    z = (H[2, 0] * p[:, 0] + H[2, 1] * p[:, 1] + H[2, 2]) * sign
     with np.errstate(all="ignore"):  # points sent to infinity fail the comparisons
-        n_i = inside(apply_homography(H, fi.keypoints), shape_j) if len(fi) else 0
-        n_j = inside(apply_homography(np.linalg.inv(H), fj.keypoints), shape_i) if len(fj) else 0
+        q = apply_homography(H, p)
+        return (z > 0) & (q[:, 0] >= -0.5) & (q[:, 0] <= w - 0.5) & (q[:, 1] >= -0.5) & (q[:, 1] <= h - 0.5)
+
+
+def overlap_features(H: np.ndarray, fi: Features, fj: Features, shape_i, shape_j,
+                     points_i: np.ndarray | None = None) -> int:
+    """Features in the area of overlap that ``H`` (i → j) implies: the fewer of image i's
+    keypoints that land inside image j and image j's that ``H⁻¹`` lands inside image i.
+
+    ``points_i`` (the pair's inliers in image i) tell which side of ``H``'s horizon faces
+    camera j (see :func:`orientation`); without them, the side where ``H[2, 2]`` puts it.
+    """
+    sign = 1.0 if points_i is None or len(points_i) == 0 else orientation(H, points_i)
+    n_i = int(np.count_nonzero(_in_overlap(H, sign, fi.keypoints, shape_j))) if len(fi) else 0
+    n_j = int(np.count_nonzero(_in_overlap(np.linalg.inv(H), sign, fj.keypoints, shape_i))) if len(fj) else 0
     return min(n_i, n_j)
+
+
+def matches_in_overlap(H: np.ndarray, src: np.ndarray, dst: np.ndarray, points_i: np.ndarray,
+                       shape_i, shape_j) -> int:
+    """Putative matches (``src`` in image i, ``dst`` in image j, (M, 2) each) both of whose points
+    lie in the area of overlap that ``H`` (i → j) implies: Brown & Lowe's ``n_f``.
+
+    Matches outside the overlap cannot be inliers of ``H`` whatever its quality, so they say
+    nothing against it: on a row of identical façades a feature whose true partner lies outside
+    image j is matched to its copy inside it, and those matches (often a third of all) would
+    otherwise fail a correct pair.
+    """
+    sign = orientation(H, points_i)
+    return int(np.count_nonzero(_in_overlap(H, sign, src, shape_j) & _in_overlap(np.linalg.inv(H), sign, dst, shape_i)))
 
 
 def pair_geometry(
@@ -68,8 +107,9 @@ def pair_geometry(
     correspondences is stable or ``config.guided_rounds`` is reached.
 
     Verification (Brown & Lowe 2007): the RANSAC inliers among the putative matches satisfy
-    ``inliers > 8 + 0.3 · putative matches`` and ``inliers ≥ config.min_inliers`` (checked before
-    guided matching, which only runs on pairs that pass); then the final inliers must be at least
+    ``inliers > 8 + 0.3 · n_f`` and ``inliers ≥ config.min_inliers``, where ``n_f`` counts the
+    putative matches in the area of overlap that H implies (:func:`matches_in_overlap`; checked
+    before guided matching, which only runs on pairs that pass); then the final inliers must be at least
     ``config.overlap_support`` of the features in the area of overlap that H implies (Brown
     & Lowe's ``n_f``; see :func:`overlap_features`), and :func:`_sane` must accept the map.
 
@@ -84,6 +124,7 @@ def pair_geometry(
     ``shape_j`` defaults to ``shape_i``.
     """
     i, j = fi.index, fj.index
+    shape_j = shape_i if shape_j is None else shape_j
     n_put = len(matches)
     none = np.zeros((0, 2), np.int64)
     if n_put < 4:
@@ -92,24 +133,27 @@ def pair_geometry(
     # keypoints are located to ~sigma pixels of the *work* resolution, i.e. sigma / scale pixels
     # of the full-resolution coordinates the geometry is computed in
     sigma = config.sigma / min(fi.work_scale, fj.work_scale)
-    # the least support the verification below accepts: a pair that has no such consensus is
-    # given up as soon as one would have been found (it used to cost the full 10 000 samples)
-    need = max(config.min_inliers, int(np.floor(8 + 0.3 * n_put)) + 1)
-    fit = find_homography(src, dst, sigma=sigma, scores=matches.scores, seed=config.seed, min_support=need)
+    # Brown & Lowe's need over all putative matches: a pair without such a consensus is given up
+    # as soon as one would have been found (sampling stops there; the best model found is kept)
+    need_all = max(config.min_inliers, int(np.floor(8 + 0.3 * n_put)) + 1)
+    fit = find_homography(src, dst, sigma=sigma, scores=matches.scores, seed=config.seed, min_support=need_all)
     if not fit.success:
         return PairGeometry(i, j, None, none, n_put, (0,), False, fit.reason, Reason.NO_CONSENSUS)
     H = fit.H
     pairs = matches.pairs[fit.inliers]
     rounds = [len(pairs)]
-    # Brown & Lowe's test weighs the inliers against the putative matches they were found
-    # among, so it is made here, before guided matching: guided partners are searched near the
-    # positions H predicts, so even a wrong H gathers some of them on repetitive texture, and
-    # counting those would let a chance consensus pass (seen on a synthetic set: 15 of 47
-    # putative matches, grown to 32 by guided rounds, on a map 1500 px off).
+    # Brown & Lowe's test weighs the inliers against the putative matches in the overlap that H
+    # implies (their n_f), so it is made here, before guided matching: guided partners are
+    # searched near the positions H predicts, so even a wrong H gathers some of them on
+    # repetitive texture, and counting those would let a chance consensus pass (seen on a
+    # synthetic set: 15 of 47 putative matches, grown to 32 by guided rounds, on a map 1500 px off).
+    n_f = matches_in_overlap(H, src, dst, src[fit.inliers], shape_i, shape_j)
+    need = max(config.min_inliers, int(np.floor(8 + 0.3 * n_f)) + 1)
     if len(pairs) < need:
         return PairGeometry(
             i, j, H, pairs, n_put, tuple(rounds), False,
-            f"{len(pairs)} inliers < {need} needed (8 + 0.3 x {n_put} matches, at least {config.min_inliers})",
+            f"{len(pairs)} inliers < {need} needed (8 + 0.3 x {n_f} matches in the overlap, at least "
+            f"{config.min_inliers})",
             Reason.FEW_INLIERS,
         )
     # a partner may sit up to the inlier threshold from its prediction, plus the error of H itself
@@ -131,7 +175,7 @@ def pair_geometry(
         rounds.append(len(pairs))
         if stable:
             break
-    n_ov = overlap_features(H, fi, fj, shape_i, shape_i if shape_j is None else shape_j)
+    n_ov = overlap_features(H, fi, fj, shape_i, shape_j, fi.keypoints[pairs[:, 0]])
     if len(pairs) < config.overlap_support * n_ov:
         return PairGeometry(
             i, j, H, pairs, n_put, tuple(rounds), False,
@@ -150,5 +194,6 @@ def pair_geometry(
 
 def overlap_support(e: PairGeometry, features, shapes) -> float:
     """A pair's inliers over the features in the overlap its map implies (see :func:`pair_geometry`)."""
-    n_ov = overlap_features(e.H, features[e.i], features[e.j], shapes[e.i], shapes[e.j])
+    n_ov = overlap_features(e.H, features[e.i], features[e.j], shapes[e.i], shapes[e.j],
+                            features[e.i].keypoints[e.pairs[:, 0]])
     return e.inliers / max(n_ov, 1)

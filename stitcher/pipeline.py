@@ -26,7 +26,7 @@ from .compositing import Settings, compose_panorama, output_format
 from .config import StitchConfig
 from .projections import canvas_scale, choose_projection, native_scales
 from .errors import CanvasTooLargeError, InputError, MemoryLimitError, RegistrationError
-from .features import detect, to_gray8
+from .features import MIN_SIDE, detect, to_gray8
 from .graph import components
 from .io import Image, SourceCache, as_image
 from .matching import all_pairs, candidate_pairs, putative
@@ -307,11 +307,23 @@ def _digest(img: Image) -> bytes:
     return h.digest()
 
 
+def _too_small(im: Image) -> bool:
+    return min(im.shape[:2]) < MIN_SIDE
+
+
 def _distinct(imgs: list[Image], copies: dict[int, int]) -> list[int]:
-    """The images that are not copies of another, in processing order."""
-    distinct = [k for k in range(len(imgs)) if k not in copies]
+    """The images worth matching, in processing order: not a copy of another, and large enough
+    to hold features (a sliver or a thumbnail among good photos is left out, not fatal)."""
+    usable = [k for k in range(len(imgs)) if not _too_small(imgs[k])]
+    distinct = [k for k in usable if k not in copies]
+    if len(usable) < 2:
+        small = [im for im in imgs if _too_small(im)]
+        raise InputError(f"only {len(usable)} of the {len(imgs)} images {'is' if len(usable) == 1 else 'are'} large "
+                         f"enough to stitch ({', '.join(f'{im.label} is {im.shape[1]}x{im.shape[0]}' for im in small[:3])}"
+                         f"{', ...' if len(small) > 3 else ''}); an image needs at least {MIN_SIDE} pixels each way, "
+                         "and a panorama at least 2 images")
     if len(distinct) < 2:
-        raise InputError(f"all {len(imgs)} images have the same pixels ({', '.join(im.label for im in imgs)}); "
+        raise InputError(f"all {len(usable)} images have the same pixels ({', '.join(imgs[k].label for k in usable)}); "
                          "need at least 2 different overlapping images")
     return distinct
 
@@ -540,6 +552,11 @@ def _exclusions(imgs, feats, pairs, main: Alignment, alignments: list[Alignment]
     out = {}
     for k, im in enumerate(imgs):
         if k in main.members:
+            continue
+        if _too_small(im):
+            out[k] = Exclusion(Reason.TOO_SMALL, (
+                f"{im.label} is only {im.shape[1]}x{im.shape[0]} pixels: too small to match (an image needs at least "
+                f"{MIN_SIDE} pixels each way)"))
             continue
         if _featureless(feats[k]):  # no match could be verified: say why first
             out[k] = Exclusion(Reason.FEATURELESS, (

@@ -215,8 +215,9 @@ class _Sampler:
         k = np.searchsorted(self.t_prime, t, side="right")
         return np.minimum(k + self.s, self.n)
 
-    def draw(self, t0: int, count: int) -> tuple[np.ndarray, int]:
-        """Return ``(samples (B, s) int, drawn)`` with distinct indices per row.
+    def draw(self, t0: int, count: int, uniform: bool = False) -> tuple[np.ndarray, int]:
+        """Return ``(samples (B, s) int, drawn)`` with distinct indices per row; ``uniform``
+        draws from all points whatever the PROSAC schedule.
 
         ``drawn`` ≥ B counts rejected rows (repeated indices) too, so iteration counts are honest.
         """
@@ -229,7 +230,7 @@ class _Sampler:
             want = count - got
             extra = want + 8 + want // 4
             t = t0 + drawn + np.arange(extra)
-            if self.prosac and t0 + drawn < self.t_prosac_end:
+            if self.prosac and not uniform and t0 + drawn < self.t_prosac_end:
                 nt = self.subset_size(t)
                 first = (rng.random((extra, s - 1)) * (nt - 1)[:, None]).astype(np.int64)
                 # Early PROSAC samples have n_t = s or s + 1, which can make the draws collide;
@@ -501,15 +502,13 @@ def consensus(estimator: Estimator, thr2: float, opts: RansacOptions, rng: np.ra
         best_spread = _spread(err2, inl)
         return True
 
-    while t < min(k_needed, opts.max_iters):
-        count = int(min(batch, max(1, math.ceil(min(k_needed, opts.max_iters) - t))))
-        samples, drawn = sampler.draw(t, count)
-        t += drawn
+    def run_batch(samples: np.ndarray) -> bool:
+        """Score one batch of samples; True when the best model changed."""
+        nonlocal valid_seen
         Hs, valid = estimator.minimal(samples)
         Hs = Hs[valid]
-        batch = min(batch * 2, opts.max_batch)
         if len(Hs) == 0:
-            continue
+            return False
         valid_seen += len(Hs)
         # Score: every hypothesis on every point when N is small, else a pre-test on a random
         # subset; either way only the few best go on, with their full residuals (K, N).
@@ -533,12 +532,40 @@ def consensus(estimator: Estimator, thr2: float, opts: RansacOptions, rng: np.ra
             if rank > 0 and n_top[c_i] <= best_n:
                 break
             improved |= consider(Hs[top[c_i]], err_top[c_i])
-        if improved:
+        return improved
+
+    while t < min(k_needed, opts.max_iters):
+        count = int(min(batch, max(1, math.ceil(min(k_needed, opts.max_iters) - t))))
+        samples, drawn = sampler.draw(t, count)
+        t += drawn
+        batch = min(batch * 2, opts.max_batch)
+        if run_batch(samples):
             k_needed = required_iterations(best_n / n, opts.confidence, s)
             if prosac and k_needed > t:  # PROSAC's rule can only stop us earlier
                 k_needed = min(k_needed, _prosac_bound(best_err2 < thr2, sampler, opts.confidence))
             if opts.min_support is None or best_n < opts.min_support:
                 k_needed = min(k_needed, k_hopeless)
+
+    # PROSAC's stops (its own rule, and the hopeless bound counted over its samples) vouch for
+    # the best model of the top of the quality order only.  Scores can rank a coherent group of
+    # wrong matches first: on a row of identical façades, the matches whose true partner is out of
+    # view are unique, so they pass the ratio test best, and the copies' shifted model (150
+    # inliers) hid the true one (492 of 716).  So a stop made before the sampler turned uniform
+    # is checked by uniform samples: enough to find, with the set confidence, a model with twice
+    # the best support (or the least support worth finding, if more).
+    if prosac and t < sampler.t_prosac_end:
+        def guard_size() -> float:
+            target = max(2 * best_n, opts.min_support or 0, s)
+            return required_iterations(min(target, n) / n, opts.confidence, s)
+
+        g, g_needed = 0, guard_size()
+        while g < g_needed and t < opts.max_iters:
+            count = int(min(opts.max_batch, max(1, math.ceil(min(g_needed - g, opts.max_iters - t)))))
+            samples, drawn = sampler.draw(t, count, uniform=True)
+            t += drawn
+            g += drawn
+            if run_batch(samples):
+                g_needed = guard_size()
 
     if best_H is None or best_n < s:
         return Consensus(None, None, best_n, t, valid_seen)

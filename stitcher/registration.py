@@ -25,13 +25,15 @@ import numpy as np
 
 from .bundle import adjust_cameras, refine_homographies
 from .cameras import Camera, focals_from_homography, intrinsics, rays, rotation_from_rays, straighten
-from .graph import (chain_on_reference, choose_reference, inconsistent_pair, median_transfer_error, spanning_tree,
-                    tree_contradictions, verified_among)
+from .config import OVERLAP_SUPPORT
+from .consistency import focal_candidates, rotation_consensus
+from .graph import (agreeing, chain_on_reference, choose_reference, inconsistent_pair, median_transfer_error,
+                    spanning_tree, tree_contradictions, verified_among)
 from .projections import PlaneProjection
 from .types import Alignment, Features, Homography, PairGeometry, Reason
 
 __all__ = ["HomographyModel", "RotationModel", "CameraPriors", "align_component", "align", "choose_model",
-           "initial_focal", "register"]
+           "register"]
 
 #: Rounds of "align, then drop the pair that most contradicts the result" (see inconsistent_pair).
 MAX_REJECTIONS = 3
@@ -59,6 +61,10 @@ class HomographyModel:
     def chain(self, members, edges, shapes):
         return chain_on_reference(members, edges, shapes, self.projection)
 
+    def contradictions(self, members, pairs, features, shapes) -> list[tuple[PairGeometry, str]]:
+        """Verified pairs that contradict the others around a loop (see :func:`tree_contradictions`)."""
+        return tree_contradictions(members, pairs, features, shapes, self)
+
     def held(self, transforms, shapes) -> dict:
         return self.projection.fit(transforms, shapes)[0]
 
@@ -70,6 +76,8 @@ class HomographyModel:
             refined, rms = refine_homographies(reference, {k: t.linear for k, t in near.items()}, near_edges,
                                                features, shapes)
             out.update({k: Homography(H) for k, H in refined.items()})
+            if not np.isfinite(rms):
+                note = "the joint refinement could not be evaluated; the maps chained along the spanning tree are kept"
         return out, rms, note
 
 
@@ -99,88 +107,72 @@ def _inlier_points(e: PairGeometry, features: Mapping[int, Features]) -> tuple[n
     return features[e.i].keypoints[e.pairs[:, 0]], features[e.j].keypoints[e.pairs[:, 1]]
 
 
-def initial_focal(edges: list[PairGeometry], features: Mapping[int, Features], shapes) -> float | None:
-    """One focal length (pixels) for a set of images from their verified pair homographies, or
-    None when they imply none.
-
-    Each homography gives up to two estimates (Szeliski & Shum, :func:`~stitcher.cameras.focals_from_homography`);
-    a pair's own is the geometric mean of its two (or the one it has).  Pairs related by nearly a
-    pure yaw or pitch give noisy estimates, so a few candidates (the median and quantiles of the
-    pairs' estimates) are each scored by the rotation model's transfer error over the strongest
-    pairs — each pair's best rotation for its inliers' rays at that focal — and the best
-    candidate is kept.
-    """
-    per_pair = []
-    for e in edges:
-        fi, fj = focals_from_homography(np.asarray(e.H), shapes[e.i], shapes[e.j])
-        got = [f for f in (fi, fj) if np.isfinite(f) and f > 0]
-        if got:
-            per_pair.append(float(np.sqrt(np.prod(got))) if len(got) == 2 else got[0])
-    if not per_pair:
-        return None
-    cands = sorted({float(np.median(per_pair))} | {float(q) for q in np.quantile(per_pair, [0.1, 0.25, 0.4, 0.6, 0.75, 0.9])})
-    strongest = sorted(edges, key=lambda e: -e.inliers)[:30]
-
-    def score(f: float) -> float:
-        errs = []
-        for e in strongest:
-            Ki, Kj = intrinsics(f, shapes[e.i]), intrinsics(f, shapes[e.j])
-            pa, pb = _inlier_points(e, features)
-            Hr = Kj @ rotation_from_rays(rays(Ki, pa), rays(Kj, pb)) @ np.linalg.inv(Ki)
-            q = np.c_[pa, np.ones(len(pa))] @ Hr.T
-            with np.errstate(all="ignore"):
-                d = np.linalg.norm(q[:, :2] / q[:, 2:] - pb, axis=1)
-            errs.append(float(np.median(np.where(np.isfinite(d), d, 1e9))))
-        return float(np.median(errs))
-
-    return min(cands, key=score)
-
-
 class RotationModel:
     """A camera turning about its centre: per image a :class:`~stitcher.cameras.Camera`.
 
-    Focal lengths start from ``priors.focals`` (EXIF) where known, else from the verified pair
-    homographies (:func:`initial_focal`); rotations are chained along the spanning tree
-    (``R_b = R_ab R_a``, ``R_ab`` the rotation that best turns the pair's inlier rays); the bundle adjustment
-    (:func:`~stitcher.bundle.adjust_cameras`) then refines rotations and focal lengths (and k1 when
-    asked) over every verified inlier, and the result is straightened (:func:`~stitcher.cameras.straighten`).
-    Every image takes part: cylindrical and spherical projections have no limit.
+    Focal lengths and rotations start from the cameras that most of the verified pairs agree on
+    (:func:`~stitcher.consistency.rotation_consensus`, with focal lengths from EXIF where known,
+    else tried among those the pair homographies imply), refined by a quick bundle adjustment;
+    the pairs those cameras contradict are chance matches and are taken out.  The bundle
+    adjustment of :meth:`refine` (:func:`~stitcher.bundle.adjust_cameras`) then refines rotations
+    and focal lengths (and k1 when asked) over every verified inlier, and the result is
+    straightened (:func:`~stitcher.cameras.straighten`).  Every image takes part: cylindrical and
+    spherical projections have no limit.
     """
 
     name = "rotation"
 
-    def __init__(self, priors: CameraPriors = CameraPriors(), features: Mapping[int, Features] | None = None) -> None:
+    def __init__(self, priors: CameraPriors = CameraPriors(), features: Mapping[int, Features] | None = None,
+                 overlap_support: float = 0.2) -> None:
         self.priors = priors
         self.features = features
+        self.overlap_support = overlap_support
         self._focal: dict[tuple, dict[int, float]] = {}
+        self._rejected: dict[tuple, list[tuple[PairGeometry, str]]] = {}
 
-    def focals(self, members, edges, shapes) -> dict[int, float]:
-        """Focal lengths to start a component's cameras from.
+    def _start(self, members, edges, shapes) -> tuple:
+        """Find (once per component) the starting focal lengths and the pairs they contradict.
 
-        The verified pair homographies give one (:func:`initial_focal`), but a chain of views
-        turning about one axis hardly constrains it; a loop does (a full turn must add up to
-        360°), so a quick bundle adjustment over all verified pairs (at most 50 inliers each)
-        refines the focal lengths before the chain check judges the loops (parrington: 828 →
-        705-708 px; autostitch found 705-707).  It estimates one focal per image unless the
-        priors say one camera at one focal length: photos of one set can differ in zoom (weir's do:
-        one shared focal fits them to 23 px).
+        The consensus cameras (:func:`~stitcher.consistency.rotation_consensus`) are refined by a
+        quick bundle adjustment over the pairs they explain (at most 50 inliers each): a chain of
+        views turning about one axis hardly constrains the focal length, a loop does (a full turn
+        must add up to 360°: parrington's 828 px from the pair homographies become 705-708 px;
+        autostitch found 705-707).  A pair the consensus contradicted but the adjusted cameras
+        explain (a loop-closing pair of a turn whose focal was a few percent off) is kept after
+        all.  One focal per image unless the priors say one camera at one focal length: photos
+        of one set can differ in zoom (weir's do: one shared focal fits them to 23 px).
         """
         key = tuple(sorted(members))
-        if key not in self._focal:
-            known = self.priors.focals or {}
-            f0 = initial_focal(edges, self.features, shapes)
-            if f0 is None:
-                f0 = float(np.median([max(shapes[m][:2]) for m in members]))
-            start = {m: known.get(m, f0) for m in members}
-            out = start
-            if len(members) > 2:
-                root, cams, _ = self._chained(members, edges, shapes, start)
-                fit = adjust_cameras(root, cams, edges, self.features, shared_focal=self.priors.shared_focal,
-                                     focal_priors={m: f for m, f in known.items() if m in cams}, max_rows_per_pair=50)
-                if fit.converged and np.isfinite(fit.rms):
-                    out = {m: c.focal for m, c in fit.cameras.items()}
-            self._focal[key] = out
-        return self._focal[key]
+        if key in self._focal:
+            return key
+        known = {m: f for m, f in (self.priors.focals or {}).items() if m in key}
+        cons = rotation_consensus(key, edges, self.features, shapes, focal_candidates(edges, shapes), known,
+                                  overlap_support=self.overlap_support)
+        focals, rejected = cons.focals, cons.rejected
+        if len(key) > 2 and cons.consistent:
+            cams = {m: Camera(intrinsics(focals[m], shapes[m]), cons.rotations[m], self.priors.distortion)
+                    for m in key}
+            fit = adjust_cameras(cons.root, cams, cons.consistent, self.features,
+                                 shared_focal=self.priors.shared_focal, focal_priors=known, max_rows_per_pair=50)
+            if fit.converged and np.isfinite(fit.rms):
+                focals = {m: c.focal for m, c in fit.cameras.items()}
+                keep = agreeing([e for e, _ in rejected], cons.consistent, fit.cameras, self.features)
+                rejected = [r for r, ok in zip(rejected, keep) if not ok]
+        self._focal[key], self._rejected[key] = focals, rejected
+        return key
+
+    def focals(self, members, edges, shapes) -> dict[int, float]:
+        """Focal lengths to start a component's cameras from (see :meth:`_start`)."""
+        return self._focal[self._start(members, edges, shapes)]
+
+    def contradictions(self, members, pairs, features, shapes) -> list[tuple[PairGeometry, str]]:
+        """The verified pairs the consensus cameras contradict, then any that still break a loop
+        of the rest (:func:`~stitcher.graph.tree_contradictions`)."""
+        edges = verified_among(pairs, members)
+        out = list(self._rejected[self._start(members, edges, shapes)])
+        gone = {(e.i, e.j) for e, _ in out}
+        rest = [p for p in pairs if (p.i, p.j) not in gone]
+        return out + tree_contradictions(members, rest, features, shapes, self)
 
     def _chained(self, members, edges, shapes, focals):
         """Cameras with ``focals``, rotations chained along the spanning tree from its root."""
@@ -338,7 +330,7 @@ def align(
     pick = models if callable(models) and not hasattr(models, "chain") else (lambda g, p: models)
     chosen = [pick(g, pairs) for g in groups]
     pairs = unverify(pairs, {(p.i, p.j): reason for g, m in zip(groups, chosen)
-                             for p, reason in tree_contradictions(g, pairs, features, shapes, m)},
+                             for p, reason in m.contradictions(g, pairs, features, shapes)},
                      Reason.BREAKS_LOOP)
     alignments = [align_component(g, pairs, features, shapes, m) for g, m in zip(groups, chosen)]
     todo = range(len(groups))  # the groups whose alignment may still hold a contradicting pair
@@ -353,44 +345,83 @@ def align(
     return alignments, pairs
 
 
+#: An estimated k1 beyond this magnitude is not a lens (ordinary lenses: about -0.3 to 0.1 of
+#: focal-normalised points): the fit bought with it is not taken as evidence for the model.
+PLAUSIBLE_K1 = 0.5
+
+
 def register(groups: list[tuple[int, ...]], pairs: list[PairGeometry], features: Mapping[int, Features],
              shapes: Mapping[int, tuple[int, int]], config, priors: CameraPriors = CameraPriors()
              ) -> tuple[list[Alignment], list[PairGeometry]]:
     """Align every group under the model ``config`` asks for (``config.registration_model``).
 
-    With ``"auto"`` every group is aligned under the rotation model first; a group whose
+    With ``"auto"`` every group is aligned under the rotation model first.  A group whose
     alignment fits its verified matches clearly worse than the pairs' own homographies
-    (:func:`choose_model`) is aligned again under the homography model.  Each alignment's note
-    says which model it has and why.
+    (:func:`choose_model`) is aligned again with the lens's radial distortion k1 estimated (when
+    no lens was given), since a distorting lens is what most often leaves a turning camera's
+    matches a pixel or two off; if that fits, it is taken.  Otherwise the group is aligned under
+    the homography model, unless the plane that model renders on would leave out images that the
+    rotation model keeps: a model that cannot show the whole set does not win on fit alone (a
+    hand-held turn has parallax that no rotation explains, but a plane cannot hold a turn
+    either).  Each alignment's note says which model it has and why.
     """
     homography = HomographyModel(PlaneProjection(config.max_stretch))
-    rotation = RotationModel(priors, features)
+    # the evidence rates describe the detector (how many of its features repeat), whatever
+    # threshold the user set for pair verification
+    rotation = RotationModel(priors, features, OVERLAP_SUPPORT[config.detector])
     mode = config.registration_model
     if mode == "homography":
         return align(groups, pairs, features, shapes, homography)
     if mode == "rotation":
         return align(groups, pairs, features, shapes, rotation)
+
+    def note(a: Alignment, why: str) -> Alignment:
+        return replace(a, note="; ".join(x for x in (why, a.note) if x))
+
+    out: list[Alignment | None] = [None] * len(groups)
+    source: dict[int, list[PairGeometry]] = {}  # the verdicts each group's pairs are taken from
     # groups whose pair homographies already rule out one camera go straight to the homography
     # model; the others are aligned as rotations and judged by the result
     flat = {k: why for k, g in enumerate(groups) if (why := focal_disagreement(verified_among(pairs, g), shapes))}
     turning = [k for k in range(len(groups)) if k not in flat]
-    out: list[Alignment | None] = [None] * len(groups)
-    verdicts = pairs
+    rotated: dict[int, tuple[Alignment, list[PairGeometry]]] = {}  # rotation alignments that fit too poorly
     if turning:
-        alignments, verdicts = align([groups[k] for k in turning], pairs, features, shapes, rotation)
+        alignments, r_verdicts = align([groups[k] for k in turning], pairs, features, shapes, rotation)
         for k, a in zip(turning, alignments):
-            ok, why = choose_model(a, verdicts, features, shapes)
+            ok, why = choose_model(a, r_verdicts, features, shapes)
             if ok:
-                out[k] = replace(a, note="; ".join(x for x in (f"rotation model: {why}", a.note) if x))
+                out[k], source[k] = note(a, f"rotation model: {why}"), r_verdicts
             else:
-                flat[k] = why
+                flat[k], rotated[k] = why, (a, r_verdicts)
+    lens_free = priors.distortion is None and not priors.estimate_k1
+    retry = [k for k in rotated if lens_free]
+    if retry:
+        lens = RotationModel(replace(priors, estimate_k1=True), features, OVERLAP_SUPPORT[config.detector])
+        alignments, l_verdicts = align([groups[k] for k in retry], pairs, features, shapes, lens)
+        for k, a in zip(retry, alignments):
+            ok, why = choose_model(a, l_verdicts, features, shapes)
+            k1 = a.transforms[a.reference].distortion[0] if a.transforms[a.reference].distortion else 0.0
+            if ok and abs(k1) <= PLAUSIBLE_K1:
+                out[k], source[k] = note(a, f"rotation model with the lens's distortion estimated (k1 = {k1:.3f}): "
+                                            f"with it, {why}; without it, {flat.pop(k)}"), l_verdicts
+                del rotated[k]
+            elif abs(k1) <= PLAUSIBLE_K1 and a.rms < rotated[k][0].rms:
+                rotated[k] = (a, l_verdicts)
     if flat:
         redo = sorted(flat)
         again, h_verdicts = align([groups[k] for k in redo], pairs, features, shapes, homography)
-        in_redo = {m: k for k in redo for m in groups[k]}
         for k, a in zip(redo, again):
-            out[k] = replace(a, note="; ".join(x for x in (f"homography model: {flat[k]}", a.note) if x))
-        h_by_pair = {(p.i, p.j): p for p in h_verdicts}
-        verdicts = [h_by_pair[(p.i, p.j)] if p.i in in_redo and in_redo.get(p.j) == in_redo[p.i] else p
-                    for p in verdicts]
+            _, dropped = homography.projection.fit(a.transforms, shapes)
+            if dropped and k in rotated:
+                r, r_verdicts = rotated[k]
+                out[k], source[k] = note(r, (
+                    f"rotation model: {flat[k]}, but a flat panorama of homographies would leave out {len(dropped)} "
+                    f"of the {len(a.members)} images, which the rotation model keeps (the parallax or lens "
+                    "distortion it does not explain remains)")), r_verdicts
+            else:
+                out[k], source[k] = note(a, f"homography model: {flat[k]}"), h_verdicts
+    group_of = {m: k for k, g in enumerate(groups) for m in g}
+    chosen = {k: {(p.i, p.j): p for p in v} for k, v in source.items()}
+    verdicts = [chosen[group_of[p.i]][(p.i, p.j)] if group_of.get(p.i) == group_of.get(p.j) and group_of.get(p.i) in chosen
+                else p for p in pairs]
     return out, verdicts

@@ -81,6 +81,7 @@ class Reason(str, enum.Enum):
 
     # images
     COPY = "copy"  #: the same pixels as another input
+    TOO_SMALL = "too_small"  #: fewer than 8 pixels across or down: a sliver, a line, a thumbnail
     FEATURELESS = "featureless"  #: (almost) no features: blank, blurred, or masked away
     NO_OVERLAP = "no_overlap"  #: no verified match with any other image
     SEPARATE = "separate_panorama"  #: belongs to another connected set of images

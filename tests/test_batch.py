@@ -284,3 +284,37 @@ def test_the_results_page_in_a_real_browser(reference_run, tmp_path):
         driver.quit()
     img = iio.imread(shot)
     assert img.std() > 20, "the page rendered (not a blank screenshot)"
+
+
+@pytest.fixture
+def small_file_system(tmp_path):
+    """A folder on a file system of 48 KiB (tmpfs) to fill up; skipped where one cannot be
+    mounted (mounting needs root)."""
+    mnt = tmp_path / "small"
+    mnt.mkdir()
+    got = subprocess.run(["mount", "-t", "tmpfs", "-o", "size=48k", "tmpfs", str(mnt)], capture_output=True, text=True)
+    if got.returncode != 0:
+        pytest.skip(f"cannot mount a small file system here ({got.stderr.strip() or got.returncode})")
+    try:
+        yield mnt
+    finally:
+        subprocess.run(["umount", "-l", str(mnt)], capture_output=True)
+
+
+def test_a_full_output_file_system_fails_cleanly(tree, small_file_system, capsys):
+    """OUTDIR on a file system that fills up after a folder or two: the job that cannot write
+    fails with the system's reason (code no_space), no job starts after it, the manifest stays
+    readable JSON, and the command exits 1 with a message naming OUTDIR, no traceback."""
+    out = small_file_system / "out"
+    rc = main(["batch", str(tree / "trip"), "-o", str(out), "--workers", "1", "-q"])
+    err = capsys.readouterr().err
+    assert rc == 1
+    assert "Traceback" not in err and f"could not write to {out}" in err and "No space left on device" in err, err
+    with pytest.raises(batch.OutputError) as caught:
+        stitch_batch(tree, out, workers=1)
+    assert caught.value.code == "no_space" and str(out) in str(caught.value)
+    manifest = out / "manifest.json"
+    if manifest.exists():  # written while there was room: whole, never half a file
+        jobs = json.loads(manifest.read_text())["jobs"]
+        assert all(j["status"] in ("done", "failed") for j in jobs.values())
+    assert not [p for p in out.rglob("*") if batch.TEMP_MARK in p.name], "no temporary files left"

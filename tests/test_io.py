@@ -51,8 +51,8 @@ def test_arrays_validated():
         as_image(np.zeros((10, 10, 5)), 0)
     with pytest.raises(InputError, match="NaN"):
         as_image(np.full((10, 10), np.nan, np.float32), 0)
-    with pytest.raises(InputError, match="too small"):
-        as_image(np.zeros((4, 4), np.uint8), 0)
+    # a tiny image is read (stitch() leaves it out with a reason, see test_pipeline_synthetic)
+    assert as_image(np.zeros((4, 4), np.uint8), 0).shape == (4, 4)
 
 
 def test_write_refuses_input_and_leaves_nothing_on_error(tmp_path):

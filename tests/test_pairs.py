@@ -8,8 +8,9 @@ import pytest
 from stitcher.types import Features
 
 def test_verification_weighs_ransac_inliers_against_putative_matches_before_guided_growth():
-    """15 consistent matches among 47 putative ones fail Brown & Lowe (need > 8 + 0.3·47);
-    guided matching could add 40 more partners near H's predictions, but they must not count."""
+    """15 consistent matches among 47 putative ones fail Brown & Lowe (need > 8 + 0.3·n_f, n_f the
+    putative matches inside the overlap the map implies); guided matching could add 40 more
+    partners near H's predictions, but they must not count."""
     from stitcher.config import StitchConfig
     from stitcher.pairs import pair_geometry
     from stitcher.types import Matches
@@ -29,7 +30,11 @@ def test_verification_weighs_ransac_inliers_against_putative_matches_before_guid
     pg = pair_geometry(fi, fj, m, (500, 500), StitchConfig())
     assert not pg.verified
     assert pg.rounds == (15,), "no guided rounds for a pair that failed verification"
-    assert "15 inliers < 23 needed (8 + 0.3 x 47 matches" in pg.reason
+    # the putative matches both of whose points the shift keeps inside the other image
+    inside = lambda p: np.all((p >= -0.5) & (p <= 499.5), axis=1)
+    n_f = int(np.count_nonzero(inside(pi[:47] + shift) & inside(pj[:47] - shift)))
+    assert 30 < n_f < 47
+    assert f"15 inliers < {int(8 + 0.3 * n_f) + 1} needed (8 + 0.3 x {n_f} matches in the overlap" in pg.reason
 
 
 def _repeated_pattern_pair(share_scene: bool, n_other: int = 1000, seed: int = 3):
