@@ -1,11 +1,11 @@
-"""``python -m datasets_synth rotating|planar --out DIR ...``: write a synthetic set + truth.json."""
+"""``python -m datasets_synth rotating|planar|courtyard --out DIR ...``: write a synthetic set + truth.json."""
 
 from __future__ import annotations
 
 import argparse
 import sys
 
-from .render import PlanarSpec, RotatingSpec, render_planar, render_rotating
+from .render import CourtyardSpec, PlanarSpec, RotatingSpec, render_courtyard, render_planar, render_rotating
 
 
 def _size(text: str) -> tuple[int, int]:
@@ -48,6 +48,16 @@ def main(argv: list[str] | None = None) -> int:
     q.add_argument("--overlap", type=float, default=PlanarSpec.overlap)
     q.add_argument("--noise", type=float, default=PlanarSpec.noise)
     q.add_argument("--distractor", action="store_true")
+    c = sub.add_parser("courtyard", help="a hand-held turn in a courtyard: the camera off the turning axis (parallax)")
+    c.add_argument("--out", required=True)
+    c.add_argument("--views", type=int, default=CourtyardSpec.views, help="views around a full turn")
+    c.add_argument("--size", type=_size, default=CourtyardSpec.size, help="WxH, e.g. 720x480")
+    c.add_argument("--focal", type=float, default=CourtyardSpec.focal, help="focal length, pixels")
+    c.add_argument("--offset", type=float, default=CourtyardSpec.offset,
+                   help="metres the camera is held in front of the turning axis")
+    c.add_argument("--wobble", type=float, default=CourtyardSpec.wobble, help="random shift of the camera, metres")
+    c.add_argument("--radius", type=float, default=CourtyardSpec.radius, help="metres to the courtyard's walls")
+    c.add_argument("--seed", type=int, default=0)
     a = p.parse_args(argv)
     if a.kind == "rotating":
         spec = RotatingSpec(views=a.views, step_deg=a.step_deg, size=a.size, focal=a.focal, noise=a.noise,
@@ -56,6 +66,9 @@ def main(argv: list[str] | None = None) -> int:
                             rows=a.rows, row_pitch_deg=a.row_pitch, zoom=a.zoom, tilt_deg=a.tilt,
                             moving_object=a.moving_object, repeat=a.repeat, pattern=a.pattern)
         truth = render_rotating(a.out, spec)
+    elif a.kind == "courtyard":
+        truth = render_courtyard(a.out, CourtyardSpec(views=a.views, size=a.size, focal=a.focal, offset=a.offset,
+                                                      wobble=a.wobble, radius=a.radius, seed=a.seed))
     else:
         spec = PlanarSpec(views=a.views, size=a.size, overlap=a.overlap, noise=a.noise, distractor=a.distractor, seed=a.seed)
         truth = render_planar(a.out, spec)

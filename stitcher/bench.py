@@ -394,7 +394,8 @@ def _pipeline_worker(method: str, folder: str) -> dict:
     if method == "stitcher":
         try:
             pano = stitch(files)
-            out = {"included": len(pano.alignment.members), "ok": True, "size": list(pano.image.shape[:2])}
+            out = {"included": len(pano.alignment.members), "ok": True, "size": list(pano.image.shape[:2]),
+                   "rotation_error_deg": _rotation_error(pano, Path(folder), files)}
         except StitchError as exc:
             out = {"included": 0, "ok": False, "error": str(exc)[:100]}
     else:
@@ -407,6 +408,27 @@ def _pipeline_worker(method: str, folder: str) -> dict:
             out = {"included": 0, "ok": False, "error": f"status {status}"}
     out["seconds"] = time.perf_counter() - t0
     return out
+
+
+def _rotation_error(pano, folder: Path, files) -> float | None:
+    """Median error (degrees) of the relative rotations between included views against a
+    rendered set's truth; None for a set without one (or under the homography model)."""
+    import json
+
+    truth_file = folder / "truth.json"
+    if not truth_file.is_file() or pano.alignment.model != "rotation":
+        return None
+    T = json.loads(truth_file.read_text())["images"]
+    al = pano.alignment
+    names = [f.name for f in files]
+    R = {k: np.asarray(al.transforms[k].R) for k in al.members if names[k] in T}
+    errs = []
+    for a in R:
+        for b in R:
+            if a < b:
+                D = (R[b] @ R[a].T) @ (np.array(T[names[b]]["R"]) @ np.array(T[names[a]]["R"]).T).T
+                errs.append(np.degrees(np.arccos(np.clip((np.trace(D) - 1) / 2, -1, 1))))
+    return float(np.median(errs)) if errs else None
 
 
 def _run_isolated(method: str, folder: Path, peer_python: str | None = None, time_limit: float | None = None) -> dict:
@@ -757,17 +779,25 @@ def bench_scale(args) -> int:
     root = Path(args.data) if args.data else Path(tempfile.mkdtemp(prefix="stitcher-scale-"))
     print(f"# stitcher bench scale: synthetic full-turn spheres, rows x {args.views} views of 480x360 px (f 550 px), "
           f"each run in its own process at its defaults; peers limited to {args.peer_limit:g} s")
-    print(f"{'set':<14s} {'n':>4s} | {'stitcher: incl  time s  peak MB  ms/img':>40s} | {'cv2.Stitcher: incl  time s  peak MB':>38s}")
-    for rows in args.rows:
-        d = root / f"sphere_{rows}x{args.views}"
+    print(f"{'set':<23s} {'n':>4s} | {'stitcher: incl  time s  peak MB  ms/img':>40s} | {'cv2.Stitcher: incl  time s  peak MB':>38s}")
+    from dataclasses import replace
+
+    # each sphere of the world as it is, and the largest again in a scene that repeats itself
+    # (four copies of each of three pictures, a tiled floor)
+    runs = [(rows, "") for rows in args.rows] + ([(max(args.rows), "_repeated")] if args.repeated else [])
+    for rows, kind in runs:
+        d = root / f"sphere_{rows}x{args.views}{kind}"
         if not (d / "truth.json").is_file():
-            render_rotating(d, sphere_spec(rows, args.views))
+            spec = sphere_spec(rows, args.views)
+            render_rotating(d, replace(spec, repeat=4, pattern="floor") if kind else spec)
         n = len(_set_files(d.parent, d.name))
         a = _run_isolated("stitcher", d)
-        line = f"{d.name:<14s} {n:>4d} | "
+        line = f"{d.name:<23s} {n:>4d} | "
+        err = a.get("rotation_error_deg")
         line += (f"{a['included']:>10d}/{n:<4d} {a['seconds']:7.2f} {a['peak_mb']:8.0f} {1e3 * a['seconds'] / n:8.0f}"
+                 + (f" ({err:.3f} deg)" if err is not None else "")
                  if a["ok"] else f"{'fail':>15s} ({a.get('error', '')[:30]})")
-        if rows in args.peer_rows:
+        if rows in args.peer_rows and not kind:
             b = _run_isolated("cv2_stitcher", d, time_limit=args.peer_limit)
             line += " | " + (f"{b['included']:>12d}/{n:<4d} {b['seconds']:7.2f} {b['peak_mb']:8.0f}" if b["ok"] else
                              f"{'fail':>13s} {b['seconds']:7.1f} {b['peak_mb']:8.0f} ({b.get('error', '')[:28]})")
@@ -937,6 +967,8 @@ def build_parser(parser: argparse.ArgumentParser | None = None) -> argparse.Argu
     c.add_argument("--peer-rows", type=int, nargs="*", default=[3], help="sizes cv2.Stitcher also runs on (default 3)")
     c.add_argument("--peer-limit", type=float, default=300.0, help="seconds before cv2.Stitcher is stopped (default 300)")
     c.add_argument("--data", help="folder for the rendered spheres (kept; default a temporary folder)")
+    c.add_argument("--no-repeated", dest="repeated", action="store_false",
+                   help="skip the largest sphere in a scene that repeats itself (pictures and a tiled floor)")
     c.set_defaults(func=bench_scale)
     m = sub.add_parser("compose", help="compositing at any size: a set composed again into 300 MP and 1 GP TIFFs")
     m.add_argument("--set", default="boat", help="the real set (default boat)")
@@ -954,7 +986,62 @@ def build_parser(parser: argparse.ArgumentParser | None = None) -> argparse.Argu
     g.add_argument("--save", metavar="FILE", help="write the snapshot to FILE (JSON)")
     g.add_argument("--compare", metavar="FILE", help="compare with a snapshot saved earlier; exit 1 on a difference")
     g.set_defaults(func=bench_snapshot)
+    z = sub.add_parser("fuzz", help="stitch() on random synthetic sets: a panorama or a StitchError, never a traceback")
+    z.add_argument("--runs", type=int, default=200, help="random sets (default 200)")
+    z.add_argument("--seed", type=int, default=0, help="seed of the draw (default 0)")
+    z.add_argument("--keep", metavar="DIR", help="keep the sets that raised anything but a StitchError here")
+    z.set_defaults(func=bench_fuzz)
     return p
+
+
+def bench_fuzz(args) -> int:
+    """Draw ``--runs`` random sets (datasets_synth.fuzz) and stitch each: count the panoramas,
+    the StitchErrors by code and the defects (any other exception), which are listed with
+    their specs.  Exit 1 when there is a defect."""
+    import shutil
+    import tempfile
+    import time
+    import traceback
+    from collections import Counter
+
+    from datasets_synth.fuzz import describe, random_spec, render_case
+
+    from .errors import StitchError
+    from .pipeline import stitch
+
+    rng = np.random.default_rng(args.seed)
+    counts: Counter = Counter()
+    defects, included, seconds = [], [], []
+    print(f"# stitcher bench fuzz: {args.runs} random sets (seed {args.seed}), datasets_synth.fuzz.RANGES")
+    for n in range(args.runs):
+        spec = random_spec(rng)
+        folder = Path(tempfile.mkdtemp(prefix="stitcher-fuzz-"))
+        try:
+            inputs = render_case(spec, folder)
+            t0 = time.perf_counter()
+            try:
+                pano = stitch(inputs)
+                counts["panorama"] += 1
+                included.append(len(pano.alignment.members) / len(inputs))
+            except StitchError as exc:
+                counts[f"StitchError {exc.code}"] += 1
+            except Exception as exc:  # a defect
+                counts["defect"] += 1
+                defects.append((spec, f"{type(exc).__name__}: {exc}", traceback.format_exc(limit=-3)))
+                if args.keep:
+                    shutil.copytree(folder, Path(args.keep) / f"case_{n}", dirs_exist_ok=True)
+            seconds.append(time.perf_counter() - t0)
+        finally:
+            shutil.rmtree(folder, ignore_errors=True)
+        if (n + 1) % 25 == 0:
+            print(f"  {n + 1} sets: " + ", ".join(f"{k} {v}" for k, v in sorted(counts.items())), flush=True)
+    print(f"sets {args.runs}: " + ", ".join(f"{k} {v}" for k, v in sorted(counts.items())))
+    if included:
+        print(f"panoramas include a median {100 * float(np.median(included)):.0f}% of their inputs; "
+              f"stitch() took a median {float(np.median(seconds)):.2f} s (max {max(seconds):.1f} s)")
+    for spec, what, tb in defects:
+        print(f"DEFECT {what}\n  {describe(spec)}\n{tb}")
+    return 1 if defects else 0
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -398,3 +398,13 @@ def main(argv: list[str] | None = None) -> int:
     except StitchError as exc:
         print(f"stitcher: error: {exc}", file=sys.stderr)
         return 1
+    except KeyboardInterrupt:
+        print("stitcher: interrupted", file=sys.stderr)
+        return 130
+    except Exception as exc:  # a defect of stitcher's, never the user's: said in one line, not a traceback
+        import traceback
+
+        where = traceback.extract_tb(exc.__traceback__)[-1]
+        print(f"stitcher: internal error: {type(exc).__name__}: {exc} (at {Path(where.filename).name}:{where.lineno}); "
+              "this is a defect in stitcher, please report it with the command and its input", file=sys.stderr)
+        return 3

@@ -26,7 +26,6 @@ All coordinates are full-resolution pixels (x, y), pixel centres at integers.
 from __future__ import annotations
 
 import math
-from collections import deque
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 
@@ -311,12 +310,17 @@ def rotation_consensus(
     llr = pair_evidence(inl, in_ov, rates)
     against = math.log((1 - rates[1]) / (1 - rates[0]))  # per feature the hypothesis lays over another
     gain = np.maximum(llr, 0.0) + 1e-3 * inl  # what an explained pair adds (a weak one still a little)
+    steer = np.maximum(llr, 0.0)  # a pair no likelier than chance does not steer the focal length
     rng = np.random.default_rng(seed)
-    weightings = [gain, inl] + [gain * np.exp(rng.normal(0.0, 1.0, len(edges))) for _ in range(RANDOM_TREES)]
+    # Perturbed evidence explores trees near the strongest; uniformly random trees also reach
+    # those that leave out a chance pair stronger than any true one (a whole view repeated).
+    weightings = ([gain, inl] + [gain * np.exp(rng.normal(0.0, 1.0, len(edges))) for _ in range(RANDOM_TREES // 2)]
+                  + [rng.random(len(edges)) for _ in range(RANDOM_TREES - RANDOM_TREES // 2)])
     trees = [_Tree(members, edges, t) for t in _trees(members, edges, weightings)]
     pair_feat = np.array([min(n_feat[e.i], n_feat[e.j]) for e in edges], np.float64)
-    ii = np.array([members.index(e.i) for e in edges])
-    jj = np.array([members.index(e.j) for e in edges])
+    pos = {m: k for k, m in enumerate(members)}
+    ii = np.array([pos[e.i] for e in edges])
+    jj = np.array([pos[e.j] for e in edges])
     width = float(np.median([shapes[m][1] for m in members]))
     # keypoint noise in full-resolution pixels (about a pixel where the features were found)
     noise = 1.0 / min(features[m].work_scale for m in members)
@@ -345,15 +349,16 @@ def rotation_consensus(
         return tree.root, dict(zip(members, Rs)), implied, _angles_deg(np.transpose(R_edge, (0, 2, 1)) @ implied)
 
     def spread(f, tree) -> float:
-        """A smooth measure of how badly the hypothesis explains the pairs: each pair's gain times
-        log(1 + (offset / tolerance)²) for its disagreement with the chain (a closing pair lowers
-        it steeply as its loop closes, while chance pairs' large offsets hardly change it); with a
-        small weight, the same of each pair's own rotation's transfer error over its keypoint
-        noise, which tells the focal length of a pair that turns about more than one axis where
-        no loop tells it (it must not outvote a loop: lens distortion biases it)."""
+        """A smooth measure of how badly the hypothesis explains the pairs: each pair's evidence
+        (when positive) times log(1 + (offset / tolerance)²) for its disagreement with the chain
+        (a closing pair lowers it steeply as its loop closes, while chance pairs' large offsets
+        hardly change it); with a small weight, the same of each pair's own rotation's transfer
+        error over its keypoint noise, which tells the focal length of a pair that turns about
+        more than one axis where no loop tells it (it must not outvote a loop: lens distortion
+        biases it)."""
         _, R_edge, fit, tol, _ = at_focal(f)
         off = offsets(tree, R_edge)[3]
-        return float((gain * (np.log1p((off / tol) ** 2) + 1e-3 * np.log1p((fit / noise) ** 2))).sum())
+        return float((steer * (np.log1p((off / tol) ** 2) + 1e-3 * np.log1p((fit / noise) ** 2))).sum())
 
     def evaluate(f, tree):
         f_of, R_edge, _, tol, grids = at_focal(f)

@@ -128,11 +128,9 @@ def detect(
         m = (to_gray8(m) > 0).astype(np.uint8) * 255
         work_mask = cv2.resize(m, (work.shape[1], work.shape[0]), interpolation=cv2.INTER_NEAREST)
     factory, binary = DETECTORS[detector]
-    if min(work.shape[:2]) < MIN_SIDE:  # a sliver or a thumbnail: nothing a detector can use
-        kps, desc = (), None
-    else:
-        kps, desc = factory(max_features).detectAndCompute(work, work_mask)
-    if detector == "sift" and desc is not None:
+    tiny = min(work.shape[:2]) < MIN_SIDE  # a sliver or a thumbnail: nothing a detector can use
+    kps, desc = ((), None) if tiny else factory(max_features).detectAndCompute(work, work_mask)
+    if detector == "sift" and not tiny:
         # a low-contrast image (sea, sky, haze) yields few features at SIFT's default threshold;
         # a lower one finds the faint texture it has (a blank image still has none)
         enough = max(64, (max_features or 2000) // 4)

@@ -58,3 +58,47 @@ def test_joint_refinement_weights_correspondences_by_keypoint_size():
 
     with_sizes, without = error(size), error(None)
     assert with_sizes < 0.7 * without, (with_sizes, without)
+
+
+def test_camera_adjustment_takes_a_correspondence_behind_a_camera_as_an_outlier():
+    """Three cameras 20° apart with exact correspondences, and a fourth, 170° from the first,
+    that shares only a picture with it: that pair's rows are far off or behind a camera.  They are
+    outliers at a capped residual, not a reason to reject the whole parameter vector (which
+    once ended in a TypeError): the adjustment converges on the true rotations."""
+    from datasets_synth.render import rotation
+    from stitcher.bundle import adjust_cameras
+    from stitcher.cameras import Camera, intrinsics
+
+    rng = np.random.default_rng(3)
+    shape, f = (480, 640), 500.0
+    K = intrinsics(f, shape)
+    R = {0: rotation(-20, 1, 0), 1: rotation(0), 2: rotation(20, -1, 0.5), 3: rotation(150, 0, 0)}
+    dirs = rng.normal(size=(3000, 3))
+    dirs /= np.linalg.norm(dirs, axis=1, keepdims=True)
+
+    def seen(m):
+        q = dirs @ R[m].T @ K.T
+        ok = q[:, 2] > 0
+        with np.errstate(all="ignore"):
+            p = q[:, :2] / q[:, 2:]
+        return ok & (p[:, 0] >= 0) & (p[:, 0] < 640) & (p[:, 1] >= 0) & (p[:, 1] < 480), p
+
+    vis, pix = zip(*(seen(m) for m in range(4)))
+    feats = {m: Features(m, np.nan_to_num(pix[m]), np.zeros((len(dirs), 1), np.float32)) for m in range(4)}
+    edges = []
+    for i, j in ((0, 1), (1, 2), (0, 2)):
+        both = np.flatnonzero(vis[i] & vis[j])
+        edges.append(PairGeometry(i, j, None, np.stack([both, both], 1), len(both), (), True))
+    # the chance pair: view 0's points "matched" to view 3's (a picture seen in two directions)
+    a = np.flatnonzero(vis[0])[:80]
+    b = np.flatnonzero(vis[3])[:80]
+    edges.append(PairGeometry(0, 3, None, np.stack([a, b], 1), 80, (), True))
+    # view 3 starts where it truly looks: the chance pair's rows, 170° apart, lie behind the
+    # other camera from the start
+    start = {m: Camera(K, rotation(0.5 * m, 0.3, 0) @ R[m], None) for m in range(4)}
+    fit = adjust_cameras(1, start, edges, feats)
+    assert fit.converged and np.isfinite(fit.rms)
+    for m in (0, 2):
+        rel = np.asarray(fit.cameras[m].R) @ np.asarray(fit.cameras[1].R).T
+        true = R[m] @ R[1].T
+        assert np.degrees(np.arccos(np.clip((np.trace(rel @ true.T) - 1) / 2, -1, 1))) < 0.05

@@ -365,3 +365,39 @@ def test_compose_refuses_a_curved_projection_for_homographies(tmp_path, capsys):
     pano = stitch(files, StitchConfig(model="homography"))
     with pytest.raises(InputError, match="needs cameras"):
         compose(files, pano.alignment, StitchConfig(projection="cylindrical"))
+
+
+def test_a_defect_is_one_line_and_exit_3_not_a_traceback(views, tmp_path, capsys, monkeypatch):
+    """Were stitcher itself to fail (anything but a StitchError), the command says so in one line
+    naming where, and exits 3, rather than print a traceback at the user."""
+    from stitcher import pipeline
+
+    def broken(*a, **k):
+        raise TypeError("unsupported operand type(s) for *: 'NoneType' and 'NoneType'")
+
+    monkeypatch.setattr(pipeline, "stitch", broken)
+    files = sorted(views[0].glob("*.png"))[:2]
+    assert main(["stitch", *map(str, files), "-o", str(tmp_path / "p.jpg")]) == 3
+    err = capsys.readouterr().err
+    assert err.startswith("stitcher: internal error: TypeError: unsupported operand") and "Traceback" not in err
+    assert "test_cli.py:" in err and "please report it" in err
+
+
+def test_a_full_file_system_is_a_clear_error(views, tmp_path, capsys):
+    """-o onto a file system with no room: one line with the system's reason, exit 1 (skipped
+    where a small file system cannot be mounted)."""
+    import subprocess
+
+    mnt = tmp_path / "small"
+    mnt.mkdir()
+    got = subprocess.run(["mount", "-t", "tmpfs", "-o", "size=8k", "tmpfs", str(mnt)], capture_output=True, text=True)
+    if got.returncode != 0:
+        pytest.skip(f"cannot mount a small file system here ({got.stderr.strip() or got.returncode})")
+    files = sorted(views[0].glob("*.png"))[:2]
+    try:
+        assert main(["stitch", *map(str, files), "-o", str(mnt / "p.jpg"), "-q"]) == 1
+        err = capsys.readouterr().err
+        assert "could not be written ([Errno 28] No space left on device)" in err and "Traceback" not in err, err
+        assert not list(mnt.iterdir()), "nothing left behind"
+    finally:
+        subprocess.run(["umount", "-l", str(mnt)], capture_output=True)

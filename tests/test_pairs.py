@@ -92,3 +92,58 @@ def test_a_pair_sharing_only_a_repeated_pattern_is_not_verified():
     pg = pair_geometry(fi, fj, m, shape, StitchConfig(), shape)
     assert pg.verified, pg.reason
     assert pg.inliers > 500
+
+
+def test_a_wide_pair_whose_map_sends_the_corner_behind_the_camera_is_plausible():
+    """Views 60° apart through an 83° lens: scaled to H[2, 2] = 1, the map has w < 0 at every
+    point of the overlap (the image's corner (0, 0) lies behind camera j).  Which side of the
+    horizon faces camera j is told by the inliers: the pair is not 'folded', and the overlap
+    holds the points that really land in image j in front of camera j."""
+    from datasets_synth.render import rotation
+    from stitcher.pairs import _sane, orientation, overlap_features
+
+    K = np.array([[361.7, 0, 319.5], [0, 361.7, 239.5], [0, 0, 1.0]])
+    H = K @ rotation(-60, 1, 0) @ np.linalg.inv(K)  # w > 0 in front of camera j
+    rng = np.random.default_rng(0)
+    pts = rng.uniform([0, 0], [639, 479], (3000, 2))
+    in_front = pts @ H[2, :2] + H[2, 2] > 0
+    H = H / H[2, 2]  # H[2, 2] < 0: the scaling flips w
+    w = pts @ H[2, :2] + H[2, 2]
+    q = (np.c_[pts, np.ones(len(pts))] @ H.T)[:, :2] / w[:, None]
+    lands = (q[:, 0] >= -0.5) & (q[:, 0] <= 639.5) & (q[:, 1] >= -0.5) & (q[:, 1] <= 479.5)  # pixel edges
+    inside = lands & in_front
+    assert inside.sum() > 100 and np.all(w[inside] < 0), "the overlap's w is negative under H[2, 2] = 1"
+    inl = pts[inside]
+    assert orientation(H, inl) == -1.0
+    assert _sane(H, inl) == ""
+    # points behind camera j also "land" in image j when divided by w; they are not counted
+    fi = Features(0, pts, np.zeros((len(pts), 1), np.float32))
+    fj = Features(1, q[inside], np.zeros((int(inside.sum()), 1), np.float32))
+    assert overlap_features(H, fi, fj, (480, 640), (480, 640), inl) == int(inside.sum())
+    # taken from the sign of H[2, 2], the overlap would face away from camera j
+    assert overlap_features(H, fi, fj, (480, 640), (480, 640)) == 0
+
+
+def test_matches_outside_the_overlap_do_not_count_against_a_pair():
+    """Brown & Lowe's n_f is the putative matches in the overlap the map implies: matches whose
+    point in image i lands outside image j (copies of a façade whose true partner is out of
+    view) cannot be inliers of any correct map, and a correct pair with many of them passes."""
+    from stitcher.config import StitchConfig
+    from stitcher.pairs import matches_in_overlap, pair_geometry
+    from stitcher.types import Matches
+
+    rng = np.random.default_rng(4)
+    shift = np.array([300.0, 0.0])  # image i's left 300 px lie beyond image j's left edge
+    true_i = rng.uniform([300, 0], [640, 480], (150, 2))  # in the overlap
+    copy_i = rng.uniform([0, 0], [300, 480], (500, 2))  # outside it, matched to copies in j
+    pi = np.concatenate([true_i, copy_i])
+    pj = np.concatenate([true_i - shift + rng.normal(0, 0.3, true_i.shape), rng.uniform(0, 640, (500, 2)) * [1, 0.75]])
+    desc = rng.uniform(0, 100, (len(pi), 128)).astype(np.float32)
+    fi, fj = Features(0, pi, desc), Features(1, pj, desc + 0.1)
+    m = Matches(0, 1, np.stack([np.arange(len(pi))] * 2, 1), np.linspace(0.3, 0.7, len(pi)))
+    H = np.array([[1.0, 0, -300.0], [0, 1, 0], [0, 0, 1]])
+    n_f = matches_in_overlap(H, pi, pj, true_i, (480, 640), (480, 640))
+    assert 150 <= n_f < 160, n_f  # the true ones, and copies whose partner happens to lie right
+    # over all 650 matches the pair would need 8 + 0.3 x 650 = 203 inliers; in the overlap, 56
+    pg = pair_geometry(fi, fj, m, (480, 640), StitchConfig(min_overlap_support=0.0), (480, 640))
+    assert pg.verified and pg.inliers >= 145, pg.reason

@@ -310,3 +310,23 @@ def test_find_rotation_recovers_a_camera_rotation_at_low_inlier_ratios(inlier_ra
     assert grid_distance(fit.H, H, (640, 480)) < 0.5
     if inlier_ratio == 0.1:
         assert fit.iterations < 2000
+
+
+def test_prosac_does_not_stop_on_a_wrong_group_that_its_scores_rank_first():
+    """A row of identical façades: the matches whose true partner is out of view are unique, so
+    their Lowe ratios are the best, and they agree on a shifted model (120 of them); the true
+    model has 450 of 700, ranked behind.  PROSAC's own stop vouches only for the top of the
+    order, so it is checked by uniform samples, which find the true model."""
+    rng = np.random.default_rng(5)
+    H_true = np.array([[1.0, 0.02, 150.0], [-0.01, 1.0, 20.0], [0.0, 0.0, 1.0]])
+    H_copy = np.array([[1.0, 0.02, -120.0], [-0.01, 1.0, 22.0], [0.0, 0.0, 1.0]])
+    src_t, src_c = rng.uniform(0, 640, (450, 2)), rng.uniform(0, 640, (120, 2))
+    src_o = rng.uniform(0, 640, (130, 2))
+    apply = lambda H, p: (np.c_[p, np.ones(len(p))] @ H.T)[:, :2]  # affine: no division needed
+    src = np.concatenate([src_c, src_t, src_o])
+    dst = np.concatenate([apply(H_copy, src_c), apply(H_true, src_t) + rng.normal(0, 0.5, (450, 2)),
+                          rng.uniform(0, 640, (130, 2))])
+    scores = np.concatenate([rng.uniform(0.1, 0.3, 120), rng.uniform(0.4, 0.8, 450), rng.uniform(0.5, 0.8, 130)])
+    fit = find_homography(src, dst, scores=scores, seed=0, min_support=int(8 + 0.3 * 700) + 1)
+    assert fit.success and fit.num_inliers >= 440, fit.num_inliers
+    assert fit.inliers[120:570].mean() > 0.97 and not fit.inliers[:120].any()
