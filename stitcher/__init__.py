@@ -12,9 +12,9 @@ __version__ = "0.4.0"
 from .config import StitchConfig
 from .errors import CanvasTooLargeError, InputError, MemoryLimitError, RegistrationError, StitchError
 from .batch import BatchSummary, stitch_batch
-from .cameras import Camera
+from .geometry.cameras import Camera
 from .pipeline import compose, from_report, report, stitch
-from .ransac import HomographyFit, find_homography
+from .geometry.ransac import HomographyFit, find_homography
 from .types import Alignment, Exclusion, Panorama, PairGeometry, Reason
 
 

@@ -32,7 +32,7 @@ import numpy as np
 from datasets_synth.correspondences import make_correspondences
 from datasets_synth.metrics import grid_distance
 
-from .ransac import find_homography
+from .geometry.ransac import find_homography
 
 __all__ = ["main", "adobe_pairs", "adobe_correspondences", "overlap_error", "adobe_errors", "ground_truth_cameras"]
 
@@ -79,8 +79,8 @@ def adobe_correspondences(set_dir: Path, detector: str = "sift"):
 
     Yields ``(name, src, dst, scores, H_true, src_shape, dst_shape)``.
     """
-    from .features import detect
-    from .matching import putative
+    from .registration.features import detect
+    from .registration.matching import putative
 
     pairs = adobe_pairs(set_dir)
     images = {k: adobe_image(set_dir, k) for k in sorted({p[0] for p in pairs} | {p[1] for p in pairs})}
@@ -110,8 +110,8 @@ def ground_truth_cameras(set_dir: Path, shape: tuple[int, int], n: int = 25):
     rotation model as stitch() aligns features.  The dataset's pair maps were fitted pair by pair
     and are not exactly consistent, so no cameras reproduce them all: these show what cameras
     can reach.  Returns the Alignment (indices are the set's image numbers)."""
-    from .graph import components
-    from .registration import CameraPriors, RotationModel, align_component
+    from .registration.graph import components
+    from .registration.align import CameraPriors, RotationModel, align_component
     from .types import Features, PairGeometry
 
     pairs = adobe_pairs(set_dir)
@@ -639,12 +639,12 @@ def bench_rotation(args) -> int:
     with the focal lengths stitch() found; single-threaded, best of 3 calls each."""
     import cv2
 
-    from .cameras import intrinsics
+    from .geometry.cameras import intrinsics
     from .io import read_image
-    from .matching import putative
+    from .registration.matching import putative
     from .pipeline import stitch
     from .config import StitchConfig
-    from .ransac import find_rotation
+    from .geometry.ransac import find_rotation
 
     cv2.setNumThreads(1)
     root = real_data_dir(args.real_data)
@@ -855,7 +855,7 @@ def bench_compose(args) -> int:
     import json
     import tempfile
 
-    from .crop import largest_rectangle
+    from .compositing.crop import largest_rectangle
     from .pipeline import report, stitch
 
     root = real_data_dir(args.real_data)

@@ -23,11 +23,11 @@ _UNITS = {"matching": "pair", "blending": "strip"}
 
 def _add_settings(s) -> None:
     """The stitching settings (StitchConfig), shared by ``stitch`` and ``batch``."""
-    from .blending import BLENDS
+    from .compositing.blending import BLENDS
     from .config import MODELS, PROJECTION_NAMES, StitchConfig
-    from .exposure import EXPOSURE_MODES
-    from .features import DETECTORS
-    from .seams import SEAM_METHODS
+    from .compositing.exposure import EXPOSURE_MODES
+    from .registration.features import DETECTORS
+    from .compositing.seams import SEAM_METHODS
 
     d = StitchConfig()
     g = s.add_argument_group("stitching settings")
@@ -275,10 +275,10 @@ _COMPOSE_SETTINGS = ("projection", "scale", "exposure", "seams", "blend", "crop"
 
 
 def _add_compose(sub) -> None:
-    from .blending import BLENDS
+    from .compositing.blending import BLENDS
     from .config import PROJECTION_NAMES
-    from .exposure import EXPOSURE_MODES
-    from .seams import SEAM_METHODS
+    from .compositing.exposure import EXPOSURE_MODES
+    from .compositing.seams import SEAM_METHODS
 
     c = sub.add_parser("compose", help="render a panorama again from a report's geometry (no registration)",
                        description="Render a panorama again from the geometry in a report written by stitcher stitch "

@@ -8,10 +8,10 @@ from dataclasses import dataclass, fields
 import numpy as np
 
 from .errors import InputError
-from .blending import BLENDS
-from .exposure import EXPOSURE_MODES
-from .features import DETECTORS
-from .seams import SEAM_METHODS
+from .compositing.blending import BLENDS
+from .compositing.exposure import EXPOSURE_MODES
+from .registration.features import DETECTORS
+from .compositing.seams import SEAM_METHODS
 
 __all__ = ["StitchConfig", "OVERLAP_SUPPORT"]
 

@@ -22,18 +22,18 @@ import cv2
 import numpy as np
 from threadpoolctl import ThreadpoolController
 
-from .compositing import Settings, compose_panorama, output_format
+from .compositing.render import Settings, compose_panorama, output_format
 from .config import StitchConfig
-from .projections import canvas_scale, choose_projection, native_scales
+from .geometry.projections import canvas_scale, choose_projection, native_scales
 from .errors import CanvasTooLargeError, InputError, MemoryLimitError, RegistrationError
-from .features import MIN_SIDE, detect, to_gray8
-from .graph import components
+from .registration.features import MIN_SIDE, detect, to_gray8
+from .registration.graph import components
 from .io import Image, SourceCache, as_image
-from .matching import all_pairs, candidate_pairs, putative
-from .pairs import pair_geometry
-from .registration import CameraPriors, register
+from .registration.matching import all_pairs, candidate_pairs, putative
+from .registration.pairs import pair_geometry
+from .registration.align import CameraPriors, register
 from .types import Alignment, Exclusion, Features, Panorama, PairGeometry, Reason
-from .warping import plan_canvas
+from .compositing.warping import plan_canvas
 
 __all__ = ["stitch", "compose", "report", "stitch_to_files", "check_output", "Written"]
 
@@ -644,7 +644,7 @@ def _budget(pixels: Mapping[int, np.ndarray], canvas, cfg: StitchConfig, output:
     tiles shrink (1024 → 256 pixels) until a strip is at most 64 MB and everything fits.  Any other output is held whole, so it
     must fit beside the images; its format's size limit is checked too.
     """
-    from .output import ArraySink, TiffSink, check_size, streams
+    from .compositing.output import ArraySink, TiffSink, check_size, streams
 
     limit = cfg.memory_bytes
     channels, dtype, _ = output_format(list(pixels.values()))
@@ -836,7 +836,7 @@ def from_report(rep: dict, panorama: int = 0, base: Path | None = None) -> tuple
         raise InputError(f"the report has {len(rep.get('panoramas', []))} panorama(s); there is no panorama "
                          f"{panorama + 1}") from None
     if model == "rotation":
-        from .cameras import Camera
+        from .geometry.cameras import Camera
 
         cams = entry.get("cameras") or {}
         transforms = {k: Camera(np.array(cams[str(k)]["K"]), np.array(cams[str(k)]["R"]),

@@ -311,7 +311,7 @@ def _linear_grid(M: np.ndarray, X, Y, Z) -> tuple[np.ndarray, np.ndarray]:
 def transfer(transforms: Mapping[int, Transform], i: int, j: int, points: np.ndarray) -> np.ndarray:
     """Image ``i``'s pixels (N, 2) mapped into image ``j`` by the two images' transforms (inf or
     nan where a point has no image)."""
-    from .homography import apply_homography
+    from .geometry.homography import apply_homography
 
     ti, tj = transforms[i], transforms[j]
     if ti.linear is not None and tj.linear is not None:
@@ -475,7 +475,7 @@ class Panorama:
         for n in ("exclusions", "timings", "native_scales", "gains"):
             object.__setattr__(self, n, FrozenMap(getattr(self, n)))
         if self.projection is None:
-            from .projections import PlaneProjection
+            from .geometry.projections import PlaneProjection
 
             object.__setattr__(self, "projection", PlaneProjection())
 

@@ -5,7 +5,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from stitcher.blending import FeatherBlender
+from stitcher.compositing.blending import FeatherBlender
 
 
 def test_weighted_average_of_regions_fed_at_their_origins():
@@ -51,7 +51,7 @@ def test_multiband_seam_at_an_image_edge_makes_no_step():
     """B (brighter) starts 2 px left of the seam: filled beyond its own pixels, its pyramid does
     not carry its drop to black across the seam, so the blend stays between A and B (monotonic);
     built over black, it overshoots on both sides (what parrington's grass showed)."""
-    from stitcher.blending import MultiBandBlender
+    from stitcher.compositing.blending import MultiBandBlender
 
     H, W = 64, 256
     a = np.full((H, W, 3), 100, np.uint8)

@@ -11,7 +11,7 @@ import pytest
 
 from datasets_synth.render import RotatingSpec, render_rotating, rotation
 from stitcher import StitchConfig, stitch
-from stitcher.cameras import (Camera, distort, focals_from_homography, intrinsics, left_jacobian, matrix_to_rotvec,
+from stitcher.geometry.cameras import (Camera, distort, focals_from_homography, intrinsics, left_jacobian, matrix_to_rotvec,
                               rotvec_to_matrix, straighten, undistort)
 
 
@@ -198,7 +198,7 @@ def test_exif_like_focal_priors_start_the_cameras(tmp_path):
     import dataclasses
 
     from stitcher import pipeline
-    from stitcher.registration import CameraPriors
+    from stitcher.registration.align import CameraPriors
 
     files, names, truth = _render(tmp_path, views=5, step_deg=20.0, seed=7)
     real = pipeline._camera_priors

@@ -9,11 +9,11 @@ import cv2
 import numpy as np
 import pytest
 
-from stitcher import compositing
-from stitcher.compositing import render
-from stitcher.projections import PlaneProjection
+from stitcher.compositing import render as compositing
+from stitcher.compositing.render import render
+from stitcher.geometry.projections import PlaneProjection
 from stitcher.types import Homography
-from stitcher.warping import Canvas
+from stitcher.compositing.warping import Canvas
 
 
 def _shift(dx, dy):

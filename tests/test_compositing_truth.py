@@ -18,8 +18,8 @@ import pytest
 
 from datasets_synth.render import OBJECT_RGB, RotatingSpec, render_rotating, true_view
 from stitcher import StitchConfig, compose, stitch
-from stitcher.compositing import Settings, compose_panorama
-from stitcher.crop import largest_rectangle
+from stitcher.compositing.render import Settings, compose_panorama
+from stitcher.compositing.crop import largest_rectangle
 from stitcher.pipeline import plan
 
 
@@ -185,8 +185,8 @@ def test_moving_object_is_whole_or_absent(moving_set, seams, blend, misalignment
 def test_seams_found_on_a_shrunk_overview_keep_the_object_whole(moving_set, monkeypatch):
     """A large set's seams are found on views shrunk onto a coarser grid: still whole or absent,
     and the panorama as good against the truth (within 0.3 dB)."""
-    import stitcher.compositing as compositing_mod
-    from stitcher import seams as seams_mod
+    import stitcher.compositing.render as compositing_mod
+    from stitcher.compositing import seams as seams_mod
 
     files, truth, alignment = moving_set
     shifted = turned(alignment, 0.7)
@@ -361,7 +361,7 @@ def test_a_coarse_scale_is_low_pass_filtered(moving_set, monkeypatch):
     """--scale 0.25: each image is area-averaged before warping, so the panorama matches the
     full-resolution one shrunk by area averaging far better than plain bilinear sampling does
     (which aliases the fine texture)."""
-    import stitcher.compositing as compositing
+    import stitcher.compositing.render as compositing
 
     files, truth, alignment = moving_set
     cfg = dict(crop=False, exposure="none", seams="none", blend="feather")

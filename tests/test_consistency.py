@@ -7,8 +7,8 @@ import numpy as np
 import pytest
 
 from datasets_synth.render import rotation
-from stitcher.cameras import intrinsics
-from stitcher.consistency import evidence_rates, focal_candidates, pair_evidence, rotation_consensus
+from stitcher.geometry.cameras import intrinsics
+from stitcher.registration.consistency import evidence_rates, focal_candidates, pair_evidence, rotation_consensus
 from stitcher.types import Features, PairGeometry
 
 SHAPE = (480, 640)
@@ -76,7 +76,7 @@ def test_a_wrong_tree_loses_to_the_one_that_explains_the_set():
     as convincing alone as a true pair): the tree of most inliers runs through them, but the
     cameras it gives contradict the true neighbours of the views they move, and the consensus
     keeps the true cameras and rejects exactly them."""
-    from stitcher.graph import spanning_tree
+    from stitcher.registration.graph import spanning_tree
 
     wrong = [(0, 6, 2400), (3, 9, 2300), (1, 8, 2200)]
     edges, feats, shapes, R = _turn(wrong, seed=1)

@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from stitcher.errors import InputError
-from stitcher.features import detect, to_gray8, work_scale_for
+from stitcher.registration.features import detect, to_gray8, work_scale_for
 
 
 def _blobs(shape=(600, 800), step=80, sigma=5.0):

@@ -6,9 +6,9 @@ from __future__ import annotations
 import numpy as np
 
 from datasets_synth.metrics import apply
-from stitcher.graph import choose_reference, components
-from stitcher.projections import PlaneProjection
-from stitcher.registration import HomographyModel
+from stitcher.registration.graph import choose_reference, components
+from stitcher.geometry.projections import PlaneProjection
+from stitcher.registration.align import HomographyModel
 from stitcher.types import Features, PairGeometry
 
 def _edge(i, j, n, verified=True):
@@ -82,7 +82,7 @@ def _shift_h(dx, dy):
 
 
 def test_inconsistent_pair_names_the_pair_that_contradicts_the_loop():
-    from stitcher.graph import inconsistent_pair
+    from stitcher.registration.graph import inconsistent_pair
 
     rng = np.random.default_rng(8)
     al, edges, feats, shapes = _loop_scene(rng)
@@ -96,7 +96,7 @@ def test_inconsistent_pair_names_the_pair_that_contradicts_the_loop():
 
 def test_inconsistent_pair_never_names_a_bridge():
     """The only link of image 4 is never dropped, however bad: the panorama would fall apart."""
-    from stitcher.graph import inconsistent_pair
+    from stitcher.registration.graph import inconsistent_pair
 
     rng = np.random.default_rng(9)
     al, edges, feats, shapes = _loop_scene(rng, bad_offset=0.0, extra_bridge=True)
@@ -114,7 +114,7 @@ def test_a_chance_pair_inside_the_spanning_tree_is_the_one_taken_out():
     shift) outweighs the correct but weak pair 1-2 (150 inliers), so the spanning tree holds the
     chance pair and the correct pair is the one that contradicts the chain.  The loop they close
     holds the wrong pair; the weakest overlap support (16 %, the correct pairs 29 % and more) names it."""
-    from stitcher.graph import tree_contradictions
+    from stitcher.registration.graph import tree_contradictions
 
     rng = np.random.default_rng(5)
     shape = (480, 640)

@@ -8,7 +8,7 @@ import pytest
 from datasets_synth.correspondences import random_homography
 from datasets_synth.metrics import grid_distance
 from stitcher.errors import DegenerateError
-from stitcher.homography import (
+from stitcher.geometry.homography import (
     apply_homography,
     dlt,
     hartley_normalize,
@@ -139,7 +139,7 @@ def test_refine_lm_exact_data_stays_exact():
 
 
 def test_symmetric_jacobian_matches_finite_differences():
-    from stitcher.homography import _sym_residuals_and_jacobian
+    from stitcher.geometry.homography import _sym_residuals_and_jacobian
 
     rng = np.random.default_rng(7)
     src = rng.normal(size=(15, 2))

@@ -5,8 +5,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from stitcher import matching
-from stitcher.matching import candidate_pairs, guided, nearest_rows, putative
+from stitcher.registration import matching
+from stitcher.registration.matching import candidate_pairs, guided, nearest_rows, putative
 from stitcher.types import Features
 
 

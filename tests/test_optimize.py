@@ -6,9 +6,9 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from stitcher import optimize
+from stitcher.geometry import optimize
 from stitcher.errors import InputError
-from stitcher.optimize import (BlockSparseProblem, Linearization, LMOptions, huber_weights, levenberg_marquardt,
+from stitcher.geometry.optimize import (BlockSparseProblem, Linearization, LMOptions, huber_weights, levenberg_marquardt,
                                location_sigma)
 
 

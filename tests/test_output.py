@@ -12,9 +12,9 @@ import tifffile
 
 from datasets_synth.render import RotatingSpec, render_rotating
 from stitcher import StitchConfig, compose, stitch
-from stitcher import output as output_mod
+from stitcher.compositing import output as output_mod
 from stitcher.errors import InputError, MemoryLimitError
-from stitcher.output import TIFF_TILE, check_size
+from stitcher.compositing.output import TIFF_TILE, check_size
 
 
 @pytest.fixture(scope="module")
@@ -96,7 +96,7 @@ def test_format_size_limits_are_checked_before_rendering(views, tmp_path, monkey
     with pytest.raises(InputError, match=r"JPEG holds at most 65535 pixels on a side; write a TIFF"):
         check_size(tmp_path / "x.jpg", 70000, 100)
     check_size(tmp_path / "x.tif", 70000, 100)
-    import stitcher.compositing as compositing
+    import stitcher.compositing.render as compositing
 
     def no_tiles(*a, **k):
         raise AssertionError("rendering started")

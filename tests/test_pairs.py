@@ -12,7 +12,7 @@ def test_verification_weighs_ransac_inliers_against_putative_matches_before_guid
     putative matches inside the overlap the map implies); guided matching could add 40 more
     partners near H's predictions, but they must not count."""
     from stitcher.config import StitchConfig
-    from stitcher.pairs import pair_geometry
+    from stitcher.registration.pairs import pair_geometry
     from stitcher.types import Matches
 
     rng = np.random.default_rng(7)
@@ -69,7 +69,7 @@ def test_a_pair_sharing_only_a_repeated_pattern_is_not_verified():
     of each view over the other and there only the pattern's 60 of about 760 features match.
     Every detector's default threshold rejects it."""
     from stitcher.config import StitchConfig
-    from stitcher.pairs import pair_geometry
+    from stitcher.registration.pairs import pair_geometry
 
     fi, fj, m, shape = _repeated_pattern_pair(share_scene=False)
     pg = pair_geometry(fi, fj, m, shape, StitchConfig(), shape)
@@ -81,7 +81,7 @@ def test_a_pair_sharing_only_a_repeated_pattern_is_not_verified():
     # the test can be turned off
     assert pair_geometry(fi, fj, m, shape, StitchConfig(min_overlap_support=0.0), shape).verified
     from stitcher.config import OVERLAP_SUPPORT
-    from stitcher.features import DETECTORS
+    from stitcher.registration.features import DETECTORS
 
     assert set(OVERLAP_SUPPORT) == set(DETECTORS), "every detector has a default"
     with pytest.raises(ValueError, match="min_overlap_support"):
@@ -100,7 +100,7 @@ def test_a_wide_pair_whose_map_sends_the_corner_behind_the_camera_is_plausible()
     horizon faces camera j is told by the inliers: the pair is not 'folded', and the overlap
     holds the points that really land in image j in front of camera j."""
     from datasets_synth.render import rotation
-    from stitcher.pairs import _sane, orientation, overlap_features
+    from stitcher.registration.pairs import _sane, orientation, overlap_features
 
     K = np.array([[361.7, 0, 319.5], [0, 361.7, 239.5], [0, 0, 1.0]])
     H = K @ rotation(-60, 1, 0) @ np.linalg.inv(K)  # w > 0 in front of camera j
@@ -129,7 +129,7 @@ def test_matches_outside_the_overlap_do_not_count_against_a_pair():
     point in image i lands outside image j (copies of a façade whose true partner is out of
     view) cannot be inliers of any correct map, and a correct pair with many of them passes."""
     from stitcher.config import StitchConfig
-    from stitcher.pairs import matches_in_overlap, pair_geometry
+    from stitcher.registration.pairs import matches_in_overlap, pair_geometry
     from stitcher.types import Matches
 
     rng = np.random.default_rng(4)

@@ -137,7 +137,7 @@ def test_barcode_with_masks(real_data):
 def test_wide_sets_under_the_homography_model_stitch_the_flat_part_and_name_the_rest(real_data, set_name):
     """Forced onto the reference plane, sets wider than a plane can hold keep the part near the
     reference; every image left out is named with the reason and code too_wide."""
-    from stitcher.projections import plane_stretch
+    from stitcher.geometry.projections import plane_stretch
     from stitcher.types import Reason
 
     files = _files(real_data, set_name)

@@ -13,7 +13,7 @@ from datasets_synth.render import PlanarSpec, RotatingSpec, render_planar, rende
 from datasets_synth.metrics import grid_distance
 from stitcher import StitchConfig, stitch
 from stitcher.errors import InputError, RegistrationError
-from stitcher.homography import apply_homography
+from stitcher.geometry.homography import apply_homography
 from stitcher.pipeline import report
 
 
@@ -224,7 +224,7 @@ def test_a_chance_pair_contradicting_the_loops_is_rejected(rotating_set, monkeyp
     (code breaks_loop); without that check, the maps refined over all pairs put its inliers far
     from their partners (code inconsistent).  Either way that pair, and only it, is reported and
     the panorama is aligned without it."""
-    from stitcher import registration
+    from stitcher.registration import align as registration
     from stitcher.types import Reason
 
     arrays, names, chance = _chance_pair_set(rotating_set)

@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from stitcher.projections import PlaneProjection, plane_stretch
+from stitcher.geometry.projections import PlaneProjection, plane_stretch
 from stitcher.types import Homography
 
 
@@ -44,7 +44,7 @@ def test_the_plane_holds_views_up_to_its_stretch_limit():
 
 
 def test_native_scales_on_the_plane():
-    from stitcher.projections import native_scales
+    from stitcher.geometry.projections import native_scales
     from stitcher.types import Alignment
 
     shapes = {0: (100, 200), 1: (200, 400)}

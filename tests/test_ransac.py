@@ -13,8 +13,8 @@ from hypothesis import strategies as st
 
 from datasets_synth.correspondences import make_correspondences, random_homography
 from datasets_synth.metrics import grid_distance
-from stitcher.homography import apply_homography
-from stitcher.ransac import HomographyFit, RansacOptions, find_homography, refit_homography, required_iterations
+from stitcher.geometry.homography import apply_homography
+from stitcher.geometry.ransac import HomographyFit, RansacOptions, find_homography, refit_homography, required_iterations
 
 #: The synthetic correspondences' image size (datasets_synth.correspondences' default).
 SIZE = (1000, 1000)
@@ -271,7 +271,7 @@ def test_min_support_gives_up_on_hopeless_data_and_changes_nothing_else():
     """No consensus worth finding (pure outliers): with the least support worth finding, RANSAC
     stops after the samples that would have found one with the set confidence, not at max_iters.
     Where a model with that support exists, the result is the very same."""
-    from stitcher.ransac import required_iterations
+    from stitcher.geometry.ransac import required_iterations
 
     rng = np.random.default_rng(3)
     src, dst = rng.uniform(0, 1000, (200, 2)), rng.uniform(0, 1000, (200, 2))
@@ -291,8 +291,8 @@ def test_find_rotation_recovers_a_camera_rotation_at_low_inlier_ratios(inlier_ra
     """Two cameras of known focal: the 2-point rotation through the same loop finds the rotation
     even at 10 % inliers (where the 4-point homography needs far more samples than its cap)."""
     from datasets_synth.render import rotation
-    from stitcher.cameras import intrinsics
-    from stitcher.ransac import find_rotation
+    from stitcher.geometry.cameras import intrinsics
+    from stitcher.geometry.ransac import find_rotation
 
     rng = np.random.default_rng(0)
     K = intrinsics(600.0, (480, 640))

@@ -8,9 +8,9 @@ import pytest
 
 from datasets_synth.metrics import apply
 from stitcher.errors import CanvasTooLargeError
-from stitcher.projections import PlaneProjection, outline
+from stitcher.geometry.projections import PlaneProjection, outline
 from stitcher.types import Homography
-from stitcher.warping import Canvas, image_box, plan_canvas, remap_tables, warp
+from stitcher.compositing.warping import Canvas, image_box, plan_canvas, remap_tables, warp
 
 
 class _PointByPoint:
@@ -121,7 +121,7 @@ def test_warp_shifts_pixels_and_weights_by_distance_to_the_edge():
 
 
 def test_wide_regions_are_remapped_in_pieces(monkeypatch):
-    from stitcher import warping
+    from stitcher.compositing import warping
 
     img = cv2.GaussianBlur(np.random.default_rng(1).integers(0, 256, (30, 200), dtype=np.uint8), (0, 0), 2)
     canvas = Canvas((0.0, 0.0), 220, 40)

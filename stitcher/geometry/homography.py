@@ -19,7 +19,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .errors import DegenerateError
+from ..errors import DegenerateError
 from .optimize import Linearization, LMOptions, levenberg_marquardt
 
 __all__ = [

@@ -31,9 +31,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .cameras import intrinsics, nearest_rotation
+from ..geometry.cameras import intrinsics, nearest_rotation
 from .pairs import overlap_features
-from .types import Features, PairGeometry
+from ..types import Features, PairGeometry
 
 __all__ = ["pair_evidence", "evidence_rates", "RotationConsensus", "rotation_consensus", "focal_candidates"]
 
@@ -71,7 +71,7 @@ def focal_candidates(edges: Sequence[PairGeometry], shapes: Mapping[int, tuple[i
     """Focal lengths (pixels) worth trying for a set: the median and deciles of the estimates
     that the pair homographies imply (Szeliski & Shum; noisy for pairs related by a pure yaw or
     pitch, so several are tried); empty when they imply none."""
-    from .cameras import focals_from_homography
+    from ..geometry.cameras import focals_from_homography
 
     per_pair = []
     for e in edges:

@@ -23,14 +23,14 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 
-from .bundle import adjust_cameras, refine_homographies
-from .cameras import Camera, focals_from_homography, intrinsics, rays, rotation_from_rays, straighten
-from .config import OVERLAP_SUPPORT
+from ..geometry.bundle import adjust_cameras, refine_homographies
+from ..geometry.cameras import Camera, focals_from_homography, intrinsics, rays, rotation_from_rays, straighten
+from ..config import OVERLAP_SUPPORT
 from .consistency import focal_candidates, rotation_consensus
 from .graph import (agreeing, chain_on_reference, choose_reference, inconsistent_pair, median_transfer_error,
                     spanning_tree, tree_contradictions, verified_among)
-from .projections import PlaneProjection
-from .types import Alignment, Features, Homography, PairGeometry, Reason
+from ..geometry.projections import PlaneProjection
+from ..types import Alignment, Features, Homography, PairGeometry, Reason
 
 __all__ = ["HomographyModel", "RotationModel", "CameraPriors", "align_component", "align", "choose_model",
            "register"]
@@ -233,7 +233,7 @@ def align_component(members: tuple[int, ...], pairs: list[PairGeometry], feature
 
 def _pair_homography_error(e: PairGeometry, features: Mapping[int, Features]) -> float:
     """Median transfer error (pixels of image j) of a pair's inliers under its own homography."""
-    from .homography import apply_homography
+    from ..geometry.homography import apply_homography
 
     pa = features[e.i].keypoints[e.pairs[:, 0]]
     pb = features[e.j].keypoints[e.pairs[:, 1]]

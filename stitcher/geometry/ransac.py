@@ -30,7 +30,7 @@ from typing import Protocol
 
 import numpy as np
 
-from .errors import DegenerateError, InputError
+from ..errors import DegenerateError, InputError
 from .homography import (
     _dlt_normalized,
     hartley_normalize,

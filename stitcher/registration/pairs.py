@@ -8,11 +8,11 @@ from __future__ import annotations
 
 import numpy as np
 
-from .config import StitchConfig
-from .homography import apply_homography
+from ..config import StitchConfig
+from ..geometry.homography import apply_homography
 from .matching import guided, pair_distances
-from .ransac import find_homography, refit_homography
-from .types import Features, Matches, PairGeometry, Reason
+from ..geometry.ransac import find_homography, refit_homography
+from ..types import Features, Matches, PairGeometry, Reason
 
 __all__ = ["pair_geometry", "overlap_features", "overlap_support", "matches_in_overlap", "orientation"]
 

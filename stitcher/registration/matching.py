@@ -7,7 +7,7 @@ from collections.abc import Sequence
 
 import numpy as np
 
-from .types import Features, Matches
+from ..types import Features, Matches
 
 __all__ = ["putative", "guided", "nearest_rows", "pair_distances", "all_pairs", "candidate_pairs"]
 
@@ -175,7 +175,7 @@ def guided(
     Matches
         ``scores`` are the ratios (1 for single candidates; lower is better).
     """
-    from .homography import apply_homography
+    from ..geometry.homography import apply_homography
 
     ni, nj = len(fi), len(fj)
     empty = Matches(fi.index, fj.index, np.zeros((0, 2), np.int64), np.zeros(0))

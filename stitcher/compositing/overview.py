@@ -15,8 +15,8 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
-from .projections import Projection
-from .types import Transform
+from ..geometry.projections import Projection
+from ..types import Transform
 from .warping import Canvas, image_boxes, premultiply, remap_tables
 
 __all__ = ["View", "Overview", "build_overview", "OVERVIEW_MEGAPIX"]

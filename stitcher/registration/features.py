@@ -7,8 +7,8 @@ import math
 import cv2
 import numpy as np
 
-from .errors import InputError
-from .types import Features
+from ..errors import InputError
+from ..types import Features
 
 __all__ = ["DETECTORS", "detect", "to_gray8", "work_scale_for"]
 

@@ -19,8 +19,8 @@ from collections.abc import Mapping
 import numpy as np
 
 from .pairs import overlap_support
-from .projections import Projection
-from .types import Alignment, Features, Homography, PairGeometry, Transform, transfer
+from ..geometry.projections import Projection
+from ..types import Alignment, Features, Homography, PairGeometry, Transform, transfer
 
 __all__ = ["components", "spanning_tree", "choose_reference", "verified_among", "chain", "chain_on_reference",
            "tree_contradictions", "inconsistent_pair", "median_transfer_error", "agreeing"]

@@ -19,8 +19,8 @@ from pathlib import Path
 
 import numpy as np
 
-from .errors import InputError
-from .io import publish, temporary_beside, write_error
+from ..errors import InputError
+from ..io import publish, temporary_beside, write_error
 
 __all__ = ["ArraySink", "TiffSink", "check_size", "streams", "FORMAT_LIMITS", "TIFF_TILE"]
 

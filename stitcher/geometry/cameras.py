@@ -20,7 +20,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .types import readonly
+from ..types import readonly
 
 __all__ = ["Camera", "intrinsics", "distort", "undistort", "rotvec_to_matrix", "matrix_to_rotvec",
            "left_jacobian", "focals_from_homography", "relative_rotation", "rotation_from_rays", "rays",
@@ -153,7 +153,7 @@ class Camera:
         """Pixels (two float32 arrays) of world directions given as grids X, Y, Z; −1 where a
         direction is behind the camera."""
         if not self.distortion:
-            from .types import _linear_grid
+            from ..types import _linear_grid
 
             return _linear_grid(self.K @ self.R, X, Y, Z)
         r = self.R.astype(np.float32)
@@ -163,7 +163,7 @@ class Camera:
     def from_world_sum(self, cols: np.ndarray, rows: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """As :meth:`from_world_grid` for the directions ``cols[:, c] + rows[:, r]`` ((3, C),
         (3, R)): a few operations per pixel (:func:`stitcher.types.sum_grid`)."""
-        from .types import _divide, sum_grid
+        from ..types import _divide, sum_grid
 
         if not self.distortion:
             return _divide(*sum_grid(self.K @ self.R, cols, rows))
