@@ -5,7 +5,7 @@ camera at any step (overlapping or not), any lens and distortion, jitter, exposu
 repeated content, and odd inputs mixed in — blank views, an unrelated distractor, slivers,
 thumbnails, thin strips, copies.  :func:`render_case` writes it and returns the inputs to give
 ``stitch()`` (file paths and arrays).  The test suite draws specs with Hypothesis from the same
-ranges; ``stitcher bench fuzz`` draws many with :func:`random_spec`.
+ranges; ``python -m benchmarks fuzz`` draws many with :func:`random_spec`.
 """
 
 from __future__ import annotations

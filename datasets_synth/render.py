@@ -22,7 +22,7 @@ import cv2
 import numpy as np
 
 __all__ = ["RotatingSpec", "PlanarSpec", "CourtyardSpec", "world_texture", "render_rotating", "render_planar",
-           "render_courtyard", "rotation", "true_view", "OBJECT_RGB", "scene_world", "repeat_content"]
+           "render_courtyard", "rotation", "true_view", "sphere_spec", "OBJECT_RGB", "scene_world", "repeat_content"]
 
 
 def rotation(yaw_deg: float, pitch_deg: float = 0.0, roll_deg: float = 0.0) -> np.ndarray:
@@ -376,6 +376,14 @@ def _write_distractor(out: Path, rng, size, truth: dict) -> None:
     name = _names(rng, 1, "view")[0]
     cv2.imwrite(str(out / name), np.clip(img, 0, 255).astype(np.uint8)[..., ::-1])
     truth["distractor"] = name
+
+
+def sphere_spec(rows: int, views: int = 30) -> RotatingSpec:
+    """The synthetic sphere of ``bench scale``: ``rows`` rows (25° apart) of ``views`` views making
+    full turns, 480 × 360 px, f = 550 px (a 47° × 36° view; neighbours overlap 72 % across, 30 %
+    between rows)."""
+    return RotatingSpec(views=views, rows=rows, row_pitch_deg=25.0, full_turn=True, size=(480, 360), focal=550.0,
+                        seed=9)
 
 
 @dataclass(frozen=True)

@@ -1,4 +1,5 @@
-"""Command-line front end: ``stitcher stitch …``, ``stitcher batch …`` and ``stitcher bench …``.
+"""Command-line front end: ``stitcher stitch …``, ``stitcher compose …``, ``stitcher batch …`` (and
+``stitcher bench …``, which runs the source checkout's benchmarks).
 
 Exit codes: 0 success, 1 a stitching failure (:class:`StitchError`: the message names the failing
 images and what to try), 2 bad usage.
@@ -379,15 +380,37 @@ def build_parser() -> argparse.ArgumentParser:
     _add_stitch(sub)
     _add_compose(sub)
     _add_batch(sub)
-    from .bench import build_parser as bench_parser
-
-    bench_parser(sub.add_parser("bench", help="benchmarks against OpenCV (see python -m stitcher.bench)"))
+    b = sub.add_parser("bench", help="benchmarks against OpenCV, from a source checkout (python -m benchmarks)",
+                       add_help=False)
+    b.add_argument("rest", nargs=argparse.REMAINDER)
+    b.set_defaults(func=_cmd_bench)
     return p
 
 
+def _cmd_bench(args) -> int:
+    """``stitcher bench NAME ...`` is ``python -m benchmarks NAME ...``: the benchmarks live in the
+    source checkout (they are not part of the installed package), found beside the package or in
+    the current folder."""
+    import importlib
+    import os
+
+    for root in (Path(__file__).resolve().parents[1], Path.cwd()):
+        if (root / "benchmarks" / "__main__.py").is_file():
+            if str(root) not in sys.path:
+                sys.path.insert(0, str(root))
+            os.environ["PYTHONPATH"] = os.pathsep.join(filter(None, [str(root), os.environ.get("PYTHONPATH")]))
+            return importlib.import_module("benchmarks.__main__").main(args.rest)
+    raise InputError("the benchmarks are in stitcher's source checkout (benchmarks/), not in the installed package: "
+                     "run `python -m benchmarks NAME` (or `stitcher bench NAME`) from the checkout")
+
+
 def main(argv: list[str] | None = None) -> int:
+    argv = sys.argv[1:] if argv is None else list(argv)
     parser = build_parser()
-    args = parser.parse_args(argv)
+    if argv[:1] == ["bench"]:  # everything after it is the benchmarks' own (--help included)
+        args = argparse.Namespace(func=_cmd_bench, rest=argv[1:])
+    else:
+        args = parser.parse_args(argv)
     # tifffile logs its own complaint about a damaged file ("... contains no pages") before the
     # error that stitch() turns into one clean message naming the file; the command owns its
     # process's logging, so it keeps that noise off stderr (a library caller's logging is left

@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from stitcher import StitchConfig, stitch
-from stitcher.bench import adobe_errors, ground_truth_cameras
+from datasets_synth.adobe import adobe_errors, ground_truth_cameras
 from stitcher.io import list_images, read_image
 from stitcher.pipeline import report
 

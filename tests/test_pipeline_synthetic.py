@@ -412,7 +412,7 @@ def test_a_long_planar_strip_keeps_its_length(tmp_path):
 def _assert_verified_pairs_are_true(pano, files, truth) -> None:
     """Every verified pair's own map lies within 20 px of the true one over its overlap (chance
     pairs on repeated crops are off by hundreds)."""
-    from stitcher.bench import overlap_error
+    from datasets_synth.adobe import overlap_error
 
     names = [f.name for f in files]
     Ht = {k: np.array(v["homography_to_reference"]) for k, v in truth["images"].items()}

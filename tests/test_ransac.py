@@ -227,7 +227,7 @@ def test_property_corner_error_bounded(seed, outlier_ratio, sigma, n, kind):
 # ------------------------------------------------------------------------------------------
 @pytest.mark.parametrize("set_name", ["adobe_goldengate"])
 def test_real_adobe_pairs_match_ground_truth(real_data, set_name):
-    from stitcher.bench import adobe_correspondences, overlap_error
+    from datasets_synth.adobe import adobe_correspondences, overlap_error
 
     errors = []
     for name, src, dst, scores, H, ss, ds in adobe_correspondences(real_data / set_name):

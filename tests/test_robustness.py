@@ -13,7 +13,7 @@ import pytest
 
 from datasets_synth.render import CourtyardSpec, RotatingSpec, render_courtyard, render_rotating
 from stitcher import stitch
-from stitcher.bench import sphere_spec
+from datasets_synth.render import sphere_spec
 from stitcher.errors import InputError
 from stitcher.types import Reason
 
@@ -185,7 +185,7 @@ def test_any_set_ends_in_a_panorama_or_a_stitch_error(tmp_path_factory, spec):
     """Hypothesis draws sets over rows, step, lens, jitter, gains, distortion, repeated content,
     blank and distractor views, slivers, thumbnails, strips and copies (datasets_synth.fuzz):
     stitch() returns a panorama of at least two images or raises a StitchError with a code.
-    ``stitcher bench fuzz`` runs many more of the same (counts in docs/robustness.md)."""
+    ``python -m benchmarks fuzz`` runs many more of the same (counts in docs/robustness.md)."""
     inputs = render_case(spec, tmp_path_factory.mktemp("fuzz"))
     try:
         pano = stitch(inputs)

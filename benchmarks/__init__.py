@@ -1,0 +1,1 @@
+"""stitcher's benchmarks: ``python -m benchmarks --help``."""

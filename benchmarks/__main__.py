@@ -1,0 +1,109 @@
+"""Benchmarks and profiles of stitcher against OpenCV (and peers), measured in the same run.
+
+Usage: ``python -m benchmarks NAME [options]`` from a source checkout (``stitcher bench NAME`` runs
+the same there).  Real photo sets come from ``--real-data DIR`` or ``$STITCHER_REAL_DATA``.  Each
+benchmark is one module of this folder; ``common`` holds what they share.
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib
+import json
+import os
+import sys
+
+
+def _lazy(module: str, function: str):
+    """The benchmark's function, imported only when it runs (``--help`` imports none)."""
+    def run(args):
+        return getattr(importlib.import_module(f"benchmarks.{module}"), function)(args)
+
+    return run
+
+
+def build_parser(parser: argparse.ArgumentParser | None = None) -> argparse.ArgumentParser:
+    p = parser or argparse.ArgumentParser(prog="python -m benchmarks", description=__doc__.split("\n\n")[0])
+    sub = p.add_subparsers(dest="bench", required=True)
+    r = sub.add_parser("ransac", help="find_homography vs cv2.findHomography (RANSAC, USAC_MAGSAC)")
+    r.add_argument("--quick", action="store_true", help="a small subset (a few seconds)")
+    r.add_argument("--profile", action="store_true", help="print where stitcher's time goes (cProfile)")
+    r.add_argument("--real-data", default=None, help="real photo sets folder (default $STITCHER_REAL_DATA)")
+    r.add_argument("--repeats", type=int, default=0, help="repeats per case (default 5, quick 3)")
+    r.add_argument("--sigma", type=float, default=1.0, help="noise level that sets the threshold √5.99·σ")
+    r.add_argument("-v", "--verbose", action="store_true", help="one line per case as well")
+    r.set_defaults(func=_lazy("ransac", "bench_ransac"))
+    q = sub.add_parser("pipeline", help="stitcher.stitch vs cv2.Stitcher on the real photo sets")
+    q.add_argument("--real-data", default=None, help="real photo sets folder (default $STITCHER_REAL_DATA)")
+    q.add_argument("sets", nargs="*", help="set names (default: all)")
+    q.add_argument("--repeats", type=int, default=3, help="runs per method and set (default 3)")
+    q.add_argument("--peer-python", default=os.environ.get("STITCHER_PEER_PYTHON"),
+                   help="a Python with the stitching package installed, to add it as a peer "
+                        "(default $STITCHER_PEER_PYTHON; it needs opencv-python, so not this environment)")
+    q.set_defaults(func=_lazy("pipeline", "bench_pipeline"))
+    o = sub.add_parser("rotation", help="pair verification's RANSAC: 4-point homography vs 2-point rotation")
+    o.add_argument("sets", nargs="*", help="set names (default: halfdome, diamondhead, parrington, boat)")
+    o.add_argument("--real-data", default=None, help="real photo sets folder (default $STITCHER_REAL_DATA)")
+    o.set_defaults(func=_lazy("rotation", "bench_rotation"))
+    b = sub.add_parser("batch", help="stitch_batch throughput: 1 vs 2 local workers, and a Dask cluster")
+    b.add_argument("--folders", type=int, default=8, help="synthetic folders (default 8)")
+    b.add_argument("--views", type=int, default=6, help="views per folder (default 6)")
+    b.add_argument("--data", help="folder for the rendered sets (kept; default a temporary folder)")
+    b.set_defaults(func=_lazy("batch", "bench_batch"))
+    c = sub.add_parser("scale", help="stitch() on synthetic full-turn spheres of 30 to 90 views (time per image)")
+    c.add_argument("--rows", type=int, nargs="+", default=[1, 2, 3], help="rows of the spheres (default 1 2 3)")
+    c.add_argument("--views", type=int, default=30, help="views per row (default 30)")
+    c.add_argument("--peer-rows", type=int, nargs="*", default=[3], help="sizes cv2.Stitcher also runs on (default 3)")
+    c.add_argument("--peer-limit", type=float, default=300.0, help="seconds before cv2.Stitcher is stopped (default 300)")
+    c.add_argument("--data", help="folder for the rendered spheres (kept; default a temporary folder)")
+    c.add_argument("--no-repeated", dest="repeated", action="store_false",
+                   help="skip the largest sphere in a scene that repeats itself (pictures and a tiled floor)")
+    c.set_defaults(func=_lazy("scale", "bench_scale"))
+    m = sub.add_parser("compose", help="compositing at any size: a set composed again into 300 MP and 1 GP TIFFs")
+    m.add_argument("--set", default="boat", help="the real set (default boat)")
+    m.add_argument("--targets", type=float, nargs="+", default=[300.0, 1000.0],
+                   help="output sizes in megapixels (default 300 1000)")
+    m.add_argument("--real-data", default=None, help="real photo sets folder (default $STITCHER_REAL_DATA)")
+    m.add_argument("--skip-cv2", action="store_true", help="do not run cv2.Stitcher")
+    m.add_argument("--cv2-memory", type=float, default=20.0,
+                   help="GB of address space cv2.Stitcher may allocate (default 20, below this machine's memory)")
+    m.add_argument("--limit", type=float, default=900.0, help="seconds before a run is stopped (default 900)")
+    m.set_defaults(func=_lazy("compose", "bench_compose"))
+    g = sub.add_parser("snapshot", help="save or compare what stitch() finds on real sets (a refactoring's check)")
+    g.add_argument("sets", nargs="*", help="set names (default: goldengate, halfdome, weir, budapest, parrington)")
+    g.add_argument("--real-data", default=None, help="real photo sets folder (default $STITCHER_REAL_DATA)")
+    g.add_argument("--save", metavar="FILE", help="write the snapshot to FILE (JSON)")
+    g.add_argument("--compare", metavar="FILE", help="compare with a snapshot saved earlier; exit 1 on a difference")
+    g.set_defaults(func=_lazy("snapshot", "bench_snapshot"))
+    z = sub.add_parser("fuzz", help="stitch() on random synthetic sets: a panorama or a StitchError, never a traceback")
+    z.add_argument("--runs", type=int, default=200, help="random sets (default 200)")
+    z.add_argument("--seed", type=int, default=0, help="seed of the draw (default 0)")
+    z.add_argument("--keep", metavar="DIR", help="keep the sets that raised anything but a StitchError here")
+    z.set_defaults(func=_lazy("fuzz", "bench_fuzz"))
+    return p
+
+
+def main(argv: list[str] | None = None) -> int:
+    argv = sys.argv[1:] if argv is None else argv
+    # internal: one isolated run of a benchmark's worker, in a fresh process
+    if argv[:1] == ["_pipeline_worker"]:
+        from .common import pipeline_worker
+
+        print(json.dumps(pipeline_worker(argv[1], argv[2])))
+        return 0
+    if argv[:1] == ["_compose_worker"]:
+        from .compose import _compose_worker
+
+        print(json.dumps(_compose_worker(argv[1], argv[2], float(argv[3]))))
+        return 0
+    if argv[:1] == ["_cv2_compose_worker"]:
+        from .compose import _cv2_compose_worker
+
+        print(json.dumps(_cv2_compose_worker(argv[1], float(argv[2]), float(argv[3]))))
+        return 0
+    args = build_parser().parse_args(argv)
+    return args.func(args)
+
+
+if __name__ == "__main__":
+    sys.exit(main())
