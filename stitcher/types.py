@@ -8,65 +8,16 @@ result types hold read-only arrays and mappings: a frozen result cannot be edite
 from __future__ import annotations
 
 import enum
-from collections.abc import Iterator, Mapping
+from collections.abc import Mapping
 from dataclasses import dataclass, field
-from typing import Protocol, runtime_checkable
 
 import numpy as np
 
-__all__ = ["Features", "Matches", "PairGeometry", "Alignment", "Panorama", "Reason", "Exclusion", "Transform",
-           "Homography", "FrozenMap", "transfer"]
+from .frozen import FrozenMap, freeze, readonly
+from .geometry.projections import PlaneProjection
+from .geometry.transforms import Homography, Transform, reference_to_raster, transfer
 
-
-# --------------------------------------------------------------------------------------------
-# Read-only containers
-# --------------------------------------------------------------------------------------------
-def readonly(a) -> np.ndarray | None:
-    """A read-only view of ``a`` as an ndarray (no copy; the caller's own array stays writable)."""
-    if a is None:
-        return None
-    v = np.asarray(a).view()
-    v.flags.writeable = False
-    return v
-
-
-class FrozenMap(Mapping):
-    """A read-only mapping (a frozen result's dict): lookups as a dict, no item assignment.
-
-    Unlike :class:`types.MappingProxyType` it pickles, so results can cross process boundaries.
-    """
-
-    __slots__ = ("_d",)
-
-    def __init__(self, data=()) -> None:
-        self._d = dict(data)
-
-    def __getitem__(self, key):
-        return self._d[key]
-
-    def __iter__(self) -> Iterator:
-        return iter(self._d)
-
-    def __len__(self) -> int:
-        return len(self._d)
-
-    def __repr__(self) -> str:
-        return f"FrozenMap({self._d!r})"
-
-    def __eq__(self, other) -> bool:
-        return dict(self._d) == dict(other) if isinstance(other, Mapping) else NotImplemented
-
-    def __hash__(self):
-        raise TypeError("FrozenMap is not hashable")
-
-    def __reduce__(self):
-        return FrozenMap, (self._d,)
-
-
-def _freeze(obj, *names: str) -> None:
-    """Replace the named fields of a frozen dataclass by read-only views."""
-    for n in names:
-        object.__setattr__(obj, n, readonly(getattr(obj, n)))
+__all__ = ["Features", "Matches", "PairGeometry", "Alignment", "Panorama", "Reason", "Exclusion"]
 
 
 # --------------------------------------------------------------------------------------------
@@ -139,7 +90,7 @@ class Features:
     sizes: np.ndarray | None = None
 
     def __post_init__(self) -> None:
-        _freeze(self, "keypoints", "descriptors", "sizes")
+        freeze(self, "keypoints", "descriptors", "sizes")
 
     def __len__(self) -> int:
         return len(self.keypoints)
@@ -165,7 +116,7 @@ class Matches:
     scores: np.ndarray
 
     def __post_init__(self) -> None:
-        _freeze(self, "pairs", "scores")
+        freeze(self, "pairs", "scores")
 
     def __len__(self) -> int:
         return len(self.pairs)
@@ -210,113 +161,11 @@ class PairGeometry:
     code: Reason | None = None
 
     def __post_init__(self) -> None:
-        _freeze(self, "H", "pairs")
+        freeze(self, "H", "pairs")
 
     @property
     def inliers(self) -> int:
         return len(self.pairs)
-
-
-# --------------------------------------------------------------------------------------------
-# One transform per image
-# --------------------------------------------------------------------------------------------
-@runtime_checkable
-class Transform(Protocol):
-    """How an image's pixels relate to its panorama's world.
-
-    ``to_world`` maps pixels (N, 2) to homogeneous world coordinates (N, 3) and ``from_world``
-    back (``from_world_grid`` the same for grids of directions, float32, for remap tables); the pair map from image i to image j is ``T_j.from_world(T_i.to_world(p))`` whatever
-    the model (:func:`transfer`).  ``linear`` is the (3, 3) matrix of ``to_world`` when it is a
-    homography (image pixels → world), else None: projections and checks then take exact
-    shortcuts.
-    """
-
-    def to_world(self, points: np.ndarray) -> np.ndarray: ...
-
-    def from_world(self, X: np.ndarray) -> np.ndarray: ...
-
-    def from_world_grid(self, X: np.ndarray, Y: np.ndarray, Z: np.ndarray) -> tuple[np.ndarray, np.ndarray]: ...
-
-    @property
-    def linear(self) -> np.ndarray | None: ...
-
-
-@dataclass(frozen=True)
-class Homography:
-    """The homography model's transform: ``H`` (3, 3) maps an image's pixels to the reference
-    image's pixels, so the world is the reference image's plane (homogeneous (x, y, 1))."""
-
-    H: np.ndarray
-
-    def __post_init__(self) -> None:
-        _freeze(self, "H")
-
-    @property
-    def linear(self) -> np.ndarray:
-        return self.H
-
-    def to_world(self, points: np.ndarray) -> np.ndarray:
-        p = np.asarray(points, dtype=np.float64)
-        return np.c_[p, np.ones(len(p))] @ self.H.T
-
-    def from_world(self, X: np.ndarray) -> np.ndarray:
-        q = np.asarray(X, dtype=np.float64) @ np.linalg.inv(self.H).T
-        with np.errstate(divide="ignore", invalid="ignore"):
-            return q[:, :2] / q[:, 2:3]
-
-    def from_world_grid(self, X, Y, Z) -> tuple[np.ndarray, np.ndarray]:
-        return _linear_grid(np.linalg.inv(self.H), X, Y, Z)
-
-    def from_world_sum(self, cols: np.ndarray, rows: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """As :meth:`from_world_grid` for the directions ``cols[:, c] + rows[:, r]``."""
-        return _divide(*sum_grid(np.linalg.inv(self.H), cols, rows))
-
-
-def sum_grid(M: np.ndarray, cols: np.ndarray, rows: np.ndarray) -> tuple[np.ndarray, ...]:
-    """``M @ d`` for the grid of directions ``d[r, c] = cols[:, c] + rows[:, r]`` ((3, C) and
-    (3, R)): three float32 (R, C) arrays, each one broadcast sum (a cylinder's or a sphere's
-    directions are such sums, so their remap tables cost a few operations per pixel)."""
-    a = (M @ cols).astype(np.float32)
-    b = (M @ rows).astype(np.float32)
-    return tuple(np.add(a[i][None, :], b[i][:, None]) for i in range(3))
-
-
-def _divide(x: np.ndarray, y: np.ndarray, w: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Homogeneous (x, y, w) → pixels x/w, y/w in place; −1 where w ≤ 0 (behind, at infinity)."""
-    behind = ~(w > 0)
-    with np.errstate(divide="ignore", invalid="ignore"):
-        np.divide(1.0, w, out=w)
-        x *= w
-        y *= w
-    x[behind] = -1.0
-    y[behind] = -1.0
-    return x, y
-
-
-def _linear_grid(M: np.ndarray, X, Y, Z) -> tuple[np.ndarray, np.ndarray]:
-    """Pixels (two float32 arrays) of world directions given as grids X, Y, Z, through the
-    world → pixel matrix ``M`` (3, 3); −1 where a direction is behind (or at infinity)."""
-    m = M.astype(np.float32)
-    w = m[2, 0] * X + m[2, 1] * Y + m[2, 2] * Z
-    behind = ~(w > 0)
-    with np.errstate(divide="ignore", invalid="ignore"):
-        inv = np.float32(1.0) / w
-        x = (m[0, 0] * X + m[0, 1] * Y + m[0, 2] * Z) * inv
-        y = (m[1, 0] * X + m[1, 1] * Y + m[1, 2] * Z) * inv
-    x[behind] = -1.0
-    y[behind] = -1.0
-    return x, y
-
-
-def transfer(transforms: Mapping[int, Transform], i: int, j: int, points: np.ndarray) -> np.ndarray:
-    """Image ``i``'s pixels (N, 2) mapped into image ``j`` by the two images' transforms (inf or
-    nan where a point has no image)."""
-    from .geometry.homography import apply_homography
-
-    ti, tj = transforms[i], transforms[j]
-    if ti.linear is not None and tj.linear is not None:
-        return apply_homography(np.linalg.inv(tj.linear) @ ti.linear, points)
-    return tj.from_world(ti.to_world(points))
 
 
 def _as_transform(t) -> Transform:
@@ -371,7 +220,7 @@ class Alignment:
         to_ref = np.linalg.inv(ref.linear)
         out = {}
         for k, t in self.transforms.items():
-            if not hasattr(t, "R"):  # the homography model's maps go to the reference's plane already
+            if isinstance(t, Homography):  # the homography model's maps go to the reference's plane already
                 out[k] = t.linear
             elif t.linear is not None and float(np.asarray(t.R)[2] @ np.asarray(ref.R)[2]) > 0:
                 H = to_ref @ t.linear
@@ -471,12 +320,10 @@ class Panorama:
     def __post_init__(self) -> None:
         if not self.shape and self.image is not None:
             object.__setattr__(self, "shape", tuple(self.image.shape))
-        _freeze(self, "image", "mask", "offset", "preview")
+        freeze(self, "image", "mask", "offset", "preview")
         for n in ("exclusions", "timings", "native_scales", "gains"):
             object.__setattr__(self, n, FrozenMap(getattr(self, n)))
         if self.projection is None:
-            from .geometry.projections import PlaneProjection
-
             object.__setattr__(self, "projection", PlaneProjection())
 
     @property
@@ -524,11 +371,3 @@ class Panorama:
             return None
         to_image = np.array([[1.0, 0, -self._crop_origin[0]], [0, 1.0, -self._crop_origin[1]], [0, 0, 1]])
         return to_image @ reference_to_raster(self.offset, self.scale) @ H
-
-
-def reference_to_raster(offset, scale: float = 1.0) -> np.ndarray:
-    """(3, 3) map from reference pixels to the pixels of a raster whose pixel (0, 0) is reference
-    point ``offset`` (x, y), sampled ``scale`` raster pixels per reference pixel: a translation,
-    then the scale."""
-    s = float(scale)
-    return np.array([[s, 0, -s * offset[0]], [0, s, -s * offset[1]], [0, 0, 1.0]])

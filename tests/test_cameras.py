@@ -4,7 +4,6 @@ full turns, several rows, zoom, lens distortion, wide lenses."""
 
 from __future__ import annotations
 
-import json
 
 import numpy as np
 import pytest

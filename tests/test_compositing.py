@@ -12,7 +12,7 @@ import pytest
 from stitcher.compositing import render as compositing
 from stitcher.compositing.render import render
 from stitcher.geometry.projections import PlaneProjection
-from stitcher.types import Homography
+from stitcher.geometry.transforms import Homography
 from stitcher.compositing.warping import Canvas
 
 

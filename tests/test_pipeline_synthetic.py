@@ -13,7 +13,6 @@ from datasets_synth.render import PlanarSpec, RotatingSpec, render_planar, rende
 from datasets_synth.metrics import grid_distance
 from stitcher import StitchConfig, stitch
 from stitcher.errors import InputError, RegistrationError
-from stitcher.geometry.homography import apply_homography
 from stitcher.pipeline import report
 
 

@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from stitcher.geometry.projections import PlaneProjection, plane_stretch
-from stitcher.types import Homography
+from stitcher.geometry.transforms import Homography
 
 
 def _turn(yaw_deg, f=500.0, shape=(400, 600)):

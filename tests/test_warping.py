@@ -9,7 +9,7 @@ import pytest
 from datasets_synth.metrics import apply
 from stitcher.errors import CanvasTooLargeError
 from stitcher.geometry.projections import PlaneProjection, outline
-from stitcher.types import Homography
+from stitcher.geometry.transforms import Homography
 from stitcher.compositing.warping import Canvas, image_box, plan_canvas, remap_tables, warp
 
 

@@ -16,7 +16,7 @@ import cv2
 import numpy as np
 
 from ..geometry.projections import Projection
-from ..types import Transform
+from ..geometry.transforms import Transform
 from .warping import Canvas, image_boxes, premultiply, remap_tables
 
 __all__ = ["View", "Overview", "build_overview", "OVERVIEW_MEGAPIX"]
@@ -82,7 +82,9 @@ def build_overview(images: Mapping[int, np.ndarray], transforms: Mapping[int, Tr
     """
     ow = max(8, int(round(canvas.width * factor)))
     oh = max(8, int(round(canvas.height * factor)))
-    fx, fy = ow / canvas.width, oh / canvas.height
+    # one factor both ways (a canvas's pixels are square): the width's, which the rounding of
+    # the height may leave a fraction of a pixel off
+    fx = ow / canvas.width
     small = Canvas(canvas.offset, ow, oh, canvas.scale * fx, canvas.wrap)
     channels = 3 if any(np.asarray(p).ndim == 3 for p in images.values()) else 1
     views: dict[int, list[View]] = {}

@@ -27,7 +27,7 @@ from .output import ArraySink
 from .overview import build_overview, overview_factor
 from ..geometry.projections import Projection
 from .seams import find_seams
-from ..types import Transform
+from ..geometry.transforms import Transform
 from .warping import Canvas, feather_weights, image_boxes, premultiply, remap_tables, warp
 
 __all__ = ["output_format", "render", "Settings", "Composite", "compose_panorama", "PREVIEW_SIDE"]

@@ -15,8 +15,8 @@ import cv2
 import numpy as np
 
 from ..errors import CanvasTooLargeError
-from ..geometry.projections import PER_EDGE, Projection, magnification, outline, periodic_extent, turn_coverage
-from ..types import Transform, reference_to_raster
+from ..geometry.projections import PER_EDGE, Projection, outline, periodic_extent, turn_coverage
+from ..geometry.transforms import Transform, reference_to_raster
 
 __all__ = ["Canvas", "plan_canvas", "image_box", "image_boxes", "remap_tables", "remap_maps", "warp",
            "feather_weights", "premultiply"]

@@ -20,7 +20,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ..types import readonly
+from ..frozen import readonly
+from .transforms import divide, linear_grid, sum_grid
 
 __all__ = ["Camera", "intrinsics", "distort", "undistort", "rotvec_to_matrix", "matrix_to_rotvec",
            "left_jacobian", "focals_from_homography", "relative_rotation", "rotation_from_rays", "rays",
@@ -153,20 +154,16 @@ class Camera:
         """Pixels (two float32 arrays) of world directions given as grids X, Y, Z; −1 where a
         direction is behind the camera."""
         if not self.distortion:
-            from ..types import _linear_grid
-
-            return _linear_grid(self.K @ self.R, X, Y, Z)
+            return linear_grid(self.K @ self.R, X, Y, Z)
         r = self.R.astype(np.float32)
         z = r[2, 0] * X + r[2, 1] * Y + r[2, 2] * Z
         return self._distorted(r[0, 0] * X + r[0, 1] * Y + r[0, 2] * Z, r[1, 0] * X + r[1, 1] * Y + r[1, 2] * Z, z)
 
     def from_world_sum(self, cols: np.ndarray, rows: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """As :meth:`from_world_grid` for the directions ``cols[:, c] + rows[:, r]`` ((3, C),
-        (3, R)): a few operations per pixel (:func:`stitcher.types.sum_grid`)."""
-        from ..types import _divide, sum_grid
-
+        (3, R)): a few operations per pixel (:func:`~stitcher.geometry.transforms.sum_grid`)."""
         if not self.distortion:
-            return _divide(*sum_grid(self.K @ self.R, cols, rows))
+            return divide(*sum_grid(self.K @ self.R, cols, rows))
         return self._distorted(*sum_grid(self.R, cols, rows))
 
     def _distorted(self, x: np.ndarray, y: np.ndarray, z: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

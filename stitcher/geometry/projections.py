@@ -20,7 +20,7 @@ from collections.abc import Mapping
 
 import numpy as np
 
-from ..types import Transform
+from .transforms import Transform
 
 __all__ = ["Projection", "PlaneProjection", "CylindricalProjection", "SphericalProjection", "StereographicProjection",
            "PROJECTIONS", "outline", "plane_stretch", "periodic_extent", "turn_coverage", "field_of_view"]

@@ -30,7 +30,8 @@ from .consistency import focal_candidates, rotation_consensus
 from .graph import (agreeing, chain_on_reference, choose_reference, inconsistent_pair, median_transfer_error,
                     spanning_tree, tree_contradictions, verified_among)
 from ..geometry.projections import PlaneProjection
-from ..types import Alignment, Features, Homography, PairGeometry, Reason
+from ..types import Alignment, Features, PairGeometry, Reason
+from ..geometry.transforms import Homography
 
 __all__ = ["HomographyModel", "RotationModel", "CameraPriors", "align_component", "align", "choose_model",
            "register"]
