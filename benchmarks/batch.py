@@ -14,7 +14,6 @@ def bench_batch(args) -> int:
     import tempfile
 
     from datasets_synth.render import RotatingSpec, render_rotating
-
     from stitcher.batch import stitch_batch
 
     root = Path(args.data) if args.data else Path(tempfile.mkdtemp(prefix="stitcher-batch-"))

@@ -11,12 +11,14 @@ import numpy as np
 
 from .common import need_real_data, run_command, set_files
 
+
 def _compose_worker(report_path: str, out: str, scale: float) -> dict:
     """Compose the report's panorama again at ``scale`` into ``out`` (a TIFF, tile by tile)."""
     import dataclasses
     import json
 
-    from stitcher.pipeline import compose, from_report
+    from stitcher.pipeline import compose
+    from stitcher.report import from_report
 
     rep = json.loads(Path(report_path).read_text())
     alignment, paths, cfg = from_report(rep, base=Path(report_path).parent)
@@ -59,7 +61,8 @@ def bench_compose(args) -> int:
     import tempfile
 
     from stitcher.compositing.crop import largest_rectangle
-    from stitcher.pipeline import report, stitch
+    from stitcher.pipeline import stitch
+    from stitcher.report import report
 
     root = need_real_data(args.real_data, args.set)
     if root is None:

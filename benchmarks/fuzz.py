@@ -18,7 +18,6 @@ def bench_fuzz(args) -> int:
     from collections import Counter
 
     from datasets_synth.fuzz import describe, random_spec, render_case
-
     from stitcher.errors import StitchError
     from stitcher.pipeline import stitch
 

@@ -11,18 +11,19 @@ from stitcher.geometry.ransac import find_homography
 
 from .common import need_real_data, set_files
 
+
 def bench_rotation(args) -> int:
     """Both RANSAC estimators on every examined pair of real rotating sets, as pair verification
     runs them (Lowe ratios as scores, Brown & Lowe's need as the least support), the rotation
     with the focal lengths stitch() found; single-threaded, best of 3 calls each."""
     import cv2
 
-    from stitcher.geometry.cameras import intrinsics
-    from stitcher.io import read_image
-    from stitcher.registration.matching import putative
-    from stitcher.pipeline import stitch
     from stitcher.config import StitchConfig
+    from stitcher.geometry.cameras import intrinsics
     from stitcher.geometry.ransac import find_rotation
+    from stitcher.io import read_image
+    from stitcher.pipeline import stitch
+    from stitcher.registration.matching import putative
 
     cv2.setNumThreads(1)
     root = need_real_data(args.real_data)

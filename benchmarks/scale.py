@@ -9,6 +9,7 @@ from datasets_synth.render import sphere_spec
 
 from .common import run_isolated, set_files
 
+
 def bench_scale(args) -> int:
     import tempfile
 

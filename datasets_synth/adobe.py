@@ -71,8 +71,8 @@ def ground_truth_cameras(set_dir: Path, shape: tuple[int, int], n: int = 25):
     rotation model as stitch() aligns features.  The dataset's pair maps were fitted pair by pair
     and are not exactly consistent, so no cameras reproduce them all: these show what cameras
     can reach.  Returns the Alignment (indices are the set's image numbers)."""
-    from stitcher.registration.graph import components
     from stitcher.registration.align import CameraPriors, RotationModel, align_component
+    from stitcher.registration.graph import components
     from stitcher.types import Features, PairGeometry
 
     pairs = adobe_pairs(set_dir)

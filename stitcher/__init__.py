@@ -9,14 +9,14 @@ in vectorised NumPy; OpenCV supplies features and pixel remapping.
 
 __version__ = "0.4.0"
 
+from .batch import BatchSummary, stitch_batch
 from .config import StitchConfig
 from .errors import CanvasTooLargeError, InputError, MemoryLimitError, RegistrationError, StitchError
-from .batch import BatchSummary, stitch_batch
 from .geometry.cameras import Camera
-from .pipeline import compose, from_report, report, stitch
 from .geometry.ransac import HomographyFit, find_homography
-from .types import Alignment, Exclusion, Panorama, PairGeometry, Reason
-
+from .pipeline import compose, stitch
+from .report import from_report, report
+from .types import Alignment, Exclusion, PairGeometry, Panorama, Reason
 
 __all__ = [
     "stitch",

@@ -335,8 +335,10 @@ def _remove_leftovers(out_dir: Path) -> None:
 
 
 def _settings(config: StitchConfig, ext: str) -> dict:
-    """The settings that decide a job's outputs (threads do not)."""
-    d = dataclasses.asdict(config)
+    """The settings that decide a job's outputs (threads do not), as reports write them."""
+    from .report import settings_to_json
+
+    d = settings_to_json(config)
     d.pop("threads", None)
     return d | {"format": ext, "version": __version__}
 

@@ -25,10 +25,10 @@ _UNITS = {"matching": "pair", "blending": "strip"}
 def _add_settings(s) -> None:
     """The stitching settings (StitchConfig), shared by ``stitch`` and ``batch``."""
     from .compositing.blending import BLENDS
-    from .config import MODELS, PROJECTION_NAMES, StitchConfig
     from .compositing.exposure import EXPOSURE_MODES
-    from .registration.features import DETECTORS
     from .compositing.seams import SEAM_METHODS
+    from .config import MODELS, PROJECTION_NAMES, StitchConfig
+    from .registration.features import DETECTORS
 
     d = StitchConfig()
     g = s.add_argument_group("stitching settings")
@@ -209,8 +209,8 @@ def _lens(text: str) -> tuple[float, ...]:
 
 
 def _cmd_stitch(args) -> int:
-    from .io import IMAGE_SUFFIXES, list_images
-    from .pipeline import check_output, stitch_to_files
+    from .io import IMAGE_SUFFIXES, check_output, list_images
+    from .pipeline import stitch_to_files
 
     cfg = _config(args)
     files = []
@@ -277,9 +277,9 @@ _COMPOSE_SETTINGS = ("projection", "scale", "exposure", "seams", "blend", "crop"
 
 def _add_compose(sub) -> None:
     from .compositing.blending import BLENDS
-    from .config import PROJECTION_NAMES
     from .compositing.exposure import EXPOSURE_MODES
     from .compositing.seams import SEAM_METHODS
+    from .config import PROJECTION_NAMES
 
     c = sub.add_parser("compose", help="render a panorama again from a report's geometry (no registration)",
                        description="Render a panorama again from the geometry in a report written by stitcher stitch "
@@ -308,8 +308,9 @@ def _cmd_compose(args) -> int:
     import dataclasses
     import json
 
-    from .io import write_json
-    from .pipeline import check_output, compose, from_report, report
+    from .io import check_output, write_json
+    from .pipeline import compose
+    from .report import from_report, report
 
     src = Path(args.from_report)
     try:

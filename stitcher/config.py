@@ -7,11 +7,11 @@ from dataclasses import dataclass, fields
 
 import numpy as np
 
-from .errors import InputError
 from .compositing.blending import BLENDS
 from .compositing.exposure import EXPOSURE_MODES
-from .registration.features import DETECTORS
 from .compositing.seams import SEAM_METHODS
+from .errors import InputError
+from .registration.features import DETECTORS
 
 __all__ = ["StitchConfig", "OVERLAP_SUPPORT"]
 

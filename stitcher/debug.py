@@ -8,9 +8,9 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from .registration.features import to_gray8
-from .io import write_image
 from .geometry.projections import outline
+from .io import write_image
+from .registration.features import to_gray8
 from .types import Features, Panorama, Reason
 
 __all__ = ["write_debug"]

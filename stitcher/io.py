@@ -10,6 +10,7 @@ from __future__ import annotations
 import os
 import tempfile
 import warnings
+from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -406,3 +407,27 @@ def write_json(path: str | os.PathLike, data, *, protect: tuple[Path, ...] = ())
     import json
 
     return write_text(path, json.dumps(data, indent=2), protect=protect)
+
+
+def checked_output(output, protect, alpha: bool = False) -> tuple[Path | None, tuple[Path, ...]]:
+    """The output's path, checked before any work, and the files it must not be."""
+    protect = tuple(Path(p) for p in protect if isinstance(p, (str, os.PathLike)))
+    if output is None:
+        return None, protect
+    out = Path(output)
+    check_output(out, protect, alpha)
+    return out, protect
+
+
+def check_output(out: Path, inputs: Sequence[Path], alpha: bool = False) -> None:
+    """Refuse an output path before any work: one of the inputs, a missing folder, an unknown
+    format, or a format without transparency for ``alpha``."""
+    out = Path(out)
+    if any(out.resolve() == Path(p).resolve() for p in inputs):
+        raise InputError(f"output {out} is one of the input files; choose another output path")
+    if not out.parent.exists():
+        raise InputError(f"output {out}: folder {out.parent} does not exist")
+    if out.suffix.lower() not in IMAGE_SUFFIXES:
+        raise InputError(f"output {out}: unknown image format {out.suffix!r}; use one of {', '.join(IMAGE_SUFFIXES)}")
+    if alpha and out.suffix.lower() not in (".png", ".tif", ".tiff", ".webp"):
+        raise InputError(f"--alpha needs an output format with transparency (PNG, TIFF, WebP), not {out.suffix}")

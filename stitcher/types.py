@@ -254,6 +254,8 @@ class Panorama:
         Every pair that was examined.
     names : tuple of str
         Input names (file names, or ``array k``), by index.
+    paths : tuple of str or None
+        The path each image was read from (None for an image given as an array), by index.
     offset : (2,) ndarray
         The projection's coordinates ``uv`` of the panorama's pixel (0, 0): on the plane
         reference-image pixels (x, y); cylindrical (θ, h), spherical (θ, φ) in radians,
@@ -316,6 +318,7 @@ class Panorama:
     preview: np.ndarray | None = None
     output: str | None = None
     config: object = None
+    paths: tuple = ()
 
     def __post_init__(self) -> None:
         if not self.shape and self.image is not None:

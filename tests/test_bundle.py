@@ -8,6 +8,7 @@ from datasets_synth.correspondences import random_homography
 from stitcher.geometry.bundle import refine_homographies
 from stitcher.types import Features, PairGeometry
 
+
 def test_joint_refinement_closes_a_loop():
     """Three images with exact correspondences; a perturbed start is pulled back to the truth."""
     rng = np.random.default_rng(1)

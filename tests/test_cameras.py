@@ -4,14 +4,24 @@ full turns, several rows, zoom, lens distortion, wide lenses."""
 
 from __future__ import annotations
 
+import dataclasses
 
 import numpy as np
 import pytest
 
 from datasets_synth.render import RotatingSpec, render_rotating, rotation
 from stitcher import StitchConfig, stitch
-from stitcher.geometry.cameras import (Camera, distort, focals_from_homography, intrinsics, left_jacobian, matrix_to_rotvec,
-                              rotvec_to_matrix, straighten, undistort)
+from stitcher.geometry.cameras import (
+    Camera,
+    distort,
+    focals_from_homography,
+    intrinsics,
+    left_jacobian,
+    matrix_to_rotvec,
+    rotvec_to_matrix,
+    straighten,
+    undistort,
+)
 
 
 # --------------------------------------------------------------------------------------------
@@ -192,21 +202,12 @@ def test_lens_distortion_known_and_estimated(tmp_path):
 
 
 def test_exif_like_focal_priors_start_the_cameras(tmp_path):
-    """A wrong-by-20 % focal prior for every view (one camera, one focal length) is a start and a
-    weak prior: the data win, and one focal is estimated for all."""
-    import dataclasses
-
-    from stitcher import pipeline
-    from stitcher.registration.align import CameraPriors
+    """A wrong-by-20 % focal prior for every view (one camera, one focal length, as EXIF would
+    say) is a start and a weak prior: the data win, and one focal is estimated for all."""
+    from stitcher.io import as_image
 
     files, names, truth = _render(tmp_path, views=5, step_deg=20.0, seed=7)
-    real = pipeline._camera_priors
-    try:
-        pipeline._camera_priors = lambda imgs, cfg: dataclasses.replace(
-            real(imgs, cfg), focals={k: 480.0 for k in range(len(imgs))}, shared_focal=True)
-        pano = stitch(files)
-    finally:
-        pipeline._camera_priors = real
+    images = [dataclasses.replace(as_image(f, k), focal=480.0, camera="Camera X at 25 mm") for k, f in enumerate(files)]
+    pano = stitch(images)
     focals = {round(pano.alignment.transforms[k].focal, 6) for k in pano.alignment.members}
     assert len(focals) == 1 and abs(focals.pop() / 600 - 1) < 0.01
-    assert isinstance(CameraPriors(), CameraPriors)

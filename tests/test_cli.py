@@ -288,8 +288,8 @@ def test_compose_from_report_renders_the_same_panorama_again(tmp_path, capsys):
     another projection and size when asked, no registration."""
     import json
 
-    from datasets_synth.render import RotatingSpec, render_rotating
     import stitcher.pipeline as pipeline
+    from datasets_synth.render import RotatingSpec, render_rotating
 
     d = tmp_path / "set"
     render_rotating(d, RotatingSpec(views=4, step_deg=18, seed=3))
@@ -328,11 +328,18 @@ def test_compose_from_report_renders_the_same_panorama_again(tmp_path, capsys):
     assert np.array_equal(iio.imread(tmp_path / "m.png"), iio.imread(out))
 
 
-def test_compose_from_a_report_without_geometry_says_so(tmp_path, capsys):
+def test_compose_from_a_report_of_another_version_or_without_geometry_says_so(tmp_path, capsys):
+    """A report without a schema version (written before reports were versioned), of a version
+    this stitcher does not read, or lacking fields is refused with what to do; nothing is taken
+    as a default."""
     bad = tmp_path / "r.json"
-    bad.write_text('{"images": []}')
-    assert main(["compose", "--from-report", str(bad), "-o", str(tmp_path / "x.png")]) == 1
-    assert "lacks the geometry" in capsys.readouterr().err
+    for text, said in (('{"images": []}', "has no schema_version"),
+                       ('{"schema_version": 99, "images": []}', "has schema_version 99; this stitcher reads"),
+                       ('{"schema_version": 1, "images": []}', "the report's top level lacks output, reference, model")):
+        bad.write_text(text)
+        assert main(["compose", "--from-report", str(bad), "-o", str(tmp_path / "x.png")]) == 1
+        err = capsys.readouterr().err
+        assert said in err and "Traceback" not in err, err
 
 
 def test_compose_refuses_a_curved_projection_for_homographies(tmp_path, capsys):

@@ -9,11 +9,10 @@ import cv2
 import numpy as np
 import pytest
 
-from stitcher.compositing import render as compositing
 from stitcher.compositing.render import render
+from stitcher.compositing.warping import Canvas
 from stitcher.geometry.projections import PlaneProjection
 from stitcher.geometry.transforms import Homography
-from stitcher.compositing.warping import Canvas
 
 
 def _shift(dx, dy):
@@ -54,19 +53,18 @@ def _scene(rng):
     return [a, b, c], Hs
 
 
-def _render(images, Hs, canvas, alpha=False, run=None):
+def _render(images, Hs, canvas, alpha=False, run=None, strip_pixels=1_000_000):
     """Render images (pixels) with their maps to the canvas plane."""
     return render(dict(enumerate(images)), {k: Homography(H) for k, H in enumerate(Hs)}, PlaneProjection(), canvas,
-                  alpha, run)
+                  alpha, run, strip_pixels)
 
 
 @pytest.mark.parametrize("strip_pixels", [4_000_000, 2_000])  # one strip, and many thin ones
-def test_blend_matches_the_whole_canvas_reference(monkeypatch, strip_pixels):
-    monkeypatch.setattr(compositing, "_STRIP_PIXELS", strip_pixels)
+def test_blend_matches_the_whole_canvas_reference(strip_pixels):
     rng = np.random.default_rng(0)
     images, Hs = _scene(rng)
     canvas = Canvas((0.0, 0.0), 260, 200)
-    out, mask = _render(images, Hs, canvas)
+    out, mask = _render(images, Hs, canvas, strip_pixels=strip_pixels)
     ref, cov = _reference(images, Hs, canvas, 65535.0)
     assert out.dtype == np.uint16 and out.shape == (200, 260, 3)
     # the two may disagree only where a pixel is within half a pixel of some image border
@@ -78,15 +76,15 @@ def test_blend_matches_the_whole_canvas_reference(monkeypatch, strip_pixels):
     assert np.median(diff) < 5 and np.percentile(diff, 99) < 300, (np.median(diff), np.percentile(diff, 99))
 
 
-def test_threads_and_strips_do_not_change_a_single_pixel(monkeypatch):
+def test_threads_and_strips_do_not_change_a_single_pixel():
     rng = np.random.default_rng(1)
     images, Hs = _scene(rng)
     images = [(im >> 8).astype(np.uint8) if im.dtype == np.uint16 else im for im in images]  # an 8-bit panorama
     canvas = Canvas((0.0, 0.0), 260, 200)
     one, m1 = _render(images, Hs, canvas, alpha=True)
-    monkeypatch.setattr(compositing, "_STRIP_PIXELS", 1_000)
     with ThreadPoolExecutor(2) as pool:
-        many, m2 = _render(images, Hs, canvas, alpha=True, run=lambda f, strips: list(pool.map(lambda s: f(*s), strips)))
+        many, m2 = _render(images, Hs, canvas, alpha=True, run=lambda f, strips: list(pool.map(lambda s: f(*s), strips)),
+                           strip_pixels=1_000)
     assert np.array_equal(one, many) and np.array_equal(m1, m2)
     assert one.shape[2] == 4 and set(np.unique(one[..., 3])) <= {0, 255}
     assert np.array_equal(one[..., 3] == 255, m1)

@@ -18,9 +18,9 @@ import pytest
 
 from datasets_synth.render import OBJECT_RGB, RotatingSpec, render_rotating, true_view
 from stitcher import StitchConfig, compose, stitch
-from stitcher.compositing.render import Settings, compose_panorama
 from stitcher.compositing.crop import largest_rectangle
-from stitcher.pipeline import plan
+from stitcher.compositing.plan import plan
+from stitcher.compositing.render import Settings, compose_panorama
 
 
 # --------------------------------------------------------------------------------------------
@@ -182,25 +182,24 @@ def test_moving_object_is_whole_or_absent(moving_set, seams, blend, misalignment
     assert obj > 0.9 or bg > 0.9, f"the object is cut or ghosted: {obj:.0%} object, {bg:.0%} background"
 
 
-def test_seams_found_on_a_shrunk_overview_keep_the_object_whole(moving_set, monkeypatch):
+def test_seams_found_on_a_shrunk_overview_keep_the_object_whole(moving_set):
     """A large set's seams are found on views shrunk onto a coarser grid: still whole or absent,
     and the panorama as good against the truth (within 0.3 dB)."""
-    import stitcher.compositing.render as compositing_mod
-    from stitcher.compositing import seams as seams_mod
+    from stitcher.compositing.overview import build_overview, overview_factor
+    from stitcher.compositing.seams import SEAM_PIXELS
 
     files, truth, alignment = moving_set
     shifted = turned(alignment, 0.7)
-    sizes = []
-
-    def spy(ov, method, gains=None):
-        sizes.append(sum(v.weight.size for vs in ov.views.values() for v in vs))
-        return seams_mod.find_seams(ov, method, gains)
-
-    monkeypatch.setattr(compositing_mod, "find_seams", spy)
+    # the overview's pixels, as the compositor builds it
+    shapes = {k: iio.imread(files[k]).shape[:2] for k in shifted.members}
+    rendered, projection, canvas, native = plan(shifted, shapes, {k: str(k) for k in shapes}, StitchConfig(crop=False))
+    pixels = {k: iio.imread(files[k]) for k in rendered.members}
+    ov = build_overview(pixels, rendered.transforms, projection, canvas, overview_factor(canvas, shapes, native),
+                        {k: 255.0 for k in pixels})
+    views = sum(v.weight.size for vs in ov.views.values() for v in vs)
+    assert views <= SEAM_PIXELS, "this small set's seams use the whole overview"
     full = compose(files, shifted, StitchConfig(crop=False))
-    assert sizes and sizes[0] <= seams_mod.SEAM_PIXELS, "this small set's seams use the whole overview"
-    monkeypatch.setattr(seams_mod, "SEAM_PIXELS", sizes[0] / 9)  # views shrunk 3x each way
-    shrunk = compose(files, shifted, StitchConfig(crop=False))
+    shrunk = compose(files, shifted, StitchConfig(crop=False), tuning={"seam_pixels": views // 9})  # 3x each way
     obj, bg = _object_verdict(shrunk, files, truth)
     assert obj > 0.9 or bg > 0.9, f"the object is cut or ghosted: {obj:.0%} object, {bg:.0%} background"
     assert not np.array_equal(shrunk.image, full.image), "the shrunk seams differ"
@@ -357,18 +356,15 @@ def test_crop_of_a_full_turn_and_of_one_image(tmp_path):
     assert one.mask.all() and w * h > 0.97 * image.shape[0] * image.shape[1]
 
 
-def test_a_coarse_scale_is_low_pass_filtered(moving_set, monkeypatch):
+def test_a_coarse_scale_is_low_pass_filtered(moving_set):
     """--scale 0.25: each image is area-averaged before warping, so the panorama matches the
     full-resolution one shrunk by area averaging far better than plain bilinear sampling does
     (which aliases the fine texture)."""
-    import stitcher.compositing.render as compositing
-
     files, truth, alignment = moving_set
     cfg = dict(crop=False, exposure="none", seams="none", blend="feather")
     full = compose(files, alignment, StitchConfig(**cfg))
     coarse = compose(files, alignment, StitchConfig(scale=0.25, **cfg))
-    monkeypatch.setattr(compositing, "PREFILTER", float("inf"))
-    aliased = compose(files, alignment, StitchConfig(scale=0.25, **cfg))
+    aliased = compose(files, alignment, StitchConfig(scale=0.25, **cfg), tuning={"prefilter": float("inf")})
     h, w = coarse.image.shape[:2]
     # the full panorama's pixels under the coarse one's (offsets agree to a coarse pixel's fraction)
     x0, y0 = (np.asarray(coarse.offset) - np.asarray(full.offset)) * full.scale

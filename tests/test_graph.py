@@ -6,10 +6,11 @@ from __future__ import annotations
 import numpy as np
 
 from datasets_synth.metrics import apply
-from stitcher.registration.graph import choose_reference, components
 from stitcher.geometry.projections import PlaneProjection
 from stitcher.registration.align import HomographyModel
+from stitcher.registration.graph import choose_reference, components
 from stitcher.types import Features, PairGeometry
+
 
 def _edge(i, j, n, verified=True):
     return PairGeometry(i, j, np.eye(3), np.zeros((n, 2), np.int64), n, (n,), verified)

@@ -5,7 +5,6 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from stitcher.registration import matching
 from stitcher.registration.matching import candidate_pairs, guided, nearest_rows, putative
 from stitcher.types import Features
 
@@ -29,13 +28,12 @@ def _reference_putative(a, b, ratio):
 
 
 @pytest.mark.parametrize("block", [16_000_000, 1000])  # one block, and many small ones
-def test_putative_equals_brute_force(monkeypatch, block):
-    monkeypatch.setattr(matching, "_BLOCK", block)
+def test_putative_equals_brute_force(block):
     rng = np.random.default_rng(3)
     b = rng.uniform(0, 100, (300, 128)).astype(np.float32)
     # 150 true partners with small perturbations, 100 unrelated features
     a = np.concatenate([b[:150] + rng.normal(0, 3, (150, 128)), rng.uniform(0, 100, (100, 128))]).astype(np.float32)
-    got = putative(_features(0, a), _features(1, b), ratio=0.8)
+    got = putative(_features(0, a), _features(1, b), ratio=0.8, block=block)
     want_pairs, want_ratio = _reference_putative(a, b, 0.8)
     np.testing.assert_array_equal(got.pairs, want_pairs)
     np.testing.assert_allclose(got.scores, want_ratio, rtol=1e-4)

@@ -6,10 +6,16 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from stitcher.geometry import optimize
 from stitcher.errors import InputError
-from stitcher.geometry.optimize import (BlockSparseProblem, Linearization, LMOptions, huber_weights, levenberg_marquardt,
-                               location_sigma)
+from stitcher.geometry import optimize
+from stitcher.geometry.optimize import (
+    BlockSparseProblem,
+    Linearization,
+    LMOptions,
+    huber_weights,
+    levenberg_marquardt,
+    location_sigma,
+)
 
 
 def test_lm_fits_a_nonlinear_model_exactly():
@@ -51,7 +57,7 @@ def test_lm_options_are_checked(kw, said):
         LMOptions(**kw)
 
 
-def _toy_problem(shared_scale: bool):
+def _toy_problem(shared_scale: bool, dense_max: int = optimize.DENSE_MAX):
     """Blocks: points p_k (2 each, block 0 fixed) and one or two scale blocks (1 each).  Edge
     (a, b) has residuals s·p_b − p_a − d for observed offsets d: each edge touches two point
     blocks and a scale block, which several edges share."""
@@ -87,15 +93,13 @@ def _toy_problem(shared_scale: bool):
     sizes = [2] * n + [1] * len(scale)
     fixed = [True] + [False] * (n - 1) + [False] * len(scale)
     start = np.concatenate([p[0], (p[1:] + 0.3).ravel(), np.ones(len(scale))])
-    return BlockSparseProblem(sizes, fixed, sl, bounds, residuals), start
+    return BlockSparseProblem(sizes, fixed, sl, bounds, residuals, dense_max=dense_max), start
 
 
 @pytest.mark.parametrize("shared", [True, False])
 @pytest.mark.parametrize("sparse", [False, True])
-def test_block_normal_equations_equal_the_dense_jacobian(monkeypatch, shared, sparse):
-    if sparse:
-        monkeypatch.setattr(optimize, "_DENSE_MAX", 0)
-    prob, full = _toy_problem(shared)
+def test_block_normal_equations_equal_the_dense_jacobian(shared, sparse):
+    prob, full = _toy_problem(shared, dense_max=0 if sparse else optimize.DENSE_MAX)
     w = np.linspace(0.5, 2.0, prob.bounds[-1])
     JtJ, g = prob.normal_equations(prob.unpack(full), w[:, None])
     JtJ = JtJ.toarray() if sparse else JtJ
@@ -111,10 +115,8 @@ def test_block_normal_equations_equal_the_dense_jacobian(monkeypatch, shared, sp
 
 
 @pytest.mark.parametrize("sparse", [False, True])
-def test_block_problem_solves_and_keeps_fixed_blocks(monkeypatch, sparse):
-    if sparse:
-        monkeypatch.setattr(optimize, "_DENSE_MAX", 0)
-    prob, start = _toy_problem(True)
+def test_block_problem_solves_and_keeps_fixed_blocks(sparse):
+    prob, start = _toy_problem(True, dense_max=0 if sparse else optimize.DENSE_MAX)
     full, res = prob.solve(start, LMOptions(max_iterations=50))
     assert np.array_equal(full[:2], start[:2]), "the fixed block stays"
     assert res.cost < 0.01 * res.cost_initial

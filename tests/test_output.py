@@ -13,8 +13,8 @@ import tifffile
 from datasets_synth.render import RotatingSpec, render_rotating
 from stitcher import StitchConfig, compose, stitch
 from stitcher.compositing import output as output_mod
-from stitcher.errors import InputError, MemoryLimitError
 from stitcher.compositing.output import TIFF_TILE, check_size
+from stitcher.errors import InputError, MemoryLimitError
 
 
 @pytest.fixture(scope="module")
@@ -70,14 +70,26 @@ def test_a_small_memory_limit_tiles_finer_and_changes_no_pixel(views, tmp_path, 
     assert diff.max() <= 1 and (diff > 0).mean() < 0.01
 
 
-def test_bigtiff_past_its_threshold(views, tmp_path, monkeypatch):
+def test_bigtiff_past_its_threshold(views, tmp_path):
+    """A TIFF whose pixels pass the threshold is a BigTIFF, written strip by strip as any other
+    (a real one would take over 4 GB of pixels; the threshold is the sink's parameter)."""
     files, pano = views
-    monkeypatch.setattr(output_mod, "BIGTIFF_BYTES", 0)
     out = tmp_path / "big.tif"
-    compose(files, pano.alignment, StitchConfig(), output=out)
+    h, w = pano.image.shape[:2]
+    sink = output_mod.TiffSink(out, h, w, pano.image.shape[2], pano.image.dtype, bigtiff_bytes=0)
+    for y0 in range(0, h, output_mod.TIFF_TILE):
+        y1 = min(h, y0 + output_mod.TIFF_TILE)
+        rows, _ = sink.rows(y0, y1)
+        rows[...] = pano.image[y0:y1]
+        sink.done(y0, y1)
+    sink.close(True)
     with tifffile.TiffFile(out) as tf:
         assert tf.is_bigtiff
         assert np.array_equal(tf.asarray(), pano.image)
+    small = tmp_path / "small.tif"
+    compose(files, pano.alignment, StitchConfig(), output=small)
+    with tifffile.TiffFile(small) as tf:
+        assert not tf.is_bigtiff
 
 
 def test_memory_limit_refuses_an_in_memory_panorama_and_names_tiff(views, tmp_path):
@@ -134,8 +146,8 @@ def test_cli_writes_tiff_with_alpha_and_sixteen_bits(views, tmp_path):
 def test_images_beyond_half_the_memory_limit_are_memory_mapped(views, tmp_path, monkeypatch):
     """stitch() keeps decoded images within half the memory limit; past that budget they go to a
     memory-mapped cache (removed afterwards) and the panorama is the same."""
-    from stitcher import io as io_mod
     import stitcher.pipeline as pipeline
+    from stitcher import io as io_mod
 
     files, pano = views
     one = iio.imread(files[0]).nbytes

@@ -7,6 +7,7 @@ import pytest
 
 from stitcher.types import Features
 
+
 def test_verification_weighs_ransac_inliers_against_putative_matches_before_guided_growth():
     """15 consistent matches among 47 putative ones fail Brown & Lowe (need > 8 + 0.3·n_f, n_f the
     putative matches inside the overlap the map implies); guided matching could add 40 more

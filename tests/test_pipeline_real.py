@@ -7,10 +7,10 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from stitcher import StitchConfig, stitch
 from datasets_synth.adobe import adobe_errors, ground_truth_cameras
+from stitcher import StitchConfig, stitch
 from stitcher.io import list_images, read_image
-from stitcher.pipeline import report
+from stitcher.report import report
 
 
 def _files(root, name):

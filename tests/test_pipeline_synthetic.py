@@ -9,11 +9,11 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from datasets_synth.render import PlanarSpec, RotatingSpec, render_planar, render_rotating
 from datasets_synth.metrics import grid_distance
+from datasets_synth.render import PlanarSpec, RotatingSpec, render_planar, render_rotating
 from stitcher import StitchConfig, stitch
 from stitcher.errors import InputError, RegistrationError
-from stitcher.pipeline import report
+from stitcher.report import report
 
 
 def _truth_to(truth: dict, name: str, ref: str) -> np.ndarray:
@@ -94,7 +94,7 @@ def test_accuracy_does_not_depend_on_the_processing_order(rotating_set, monkeypa
         random.Random(perm_seed).shuffle(order)
         return order
 
-    monkeypatch.setattr(pipeline, "_canonical_order", permuted)
+    monkeypatch.setattr(pipeline, "canonical_order", permuted)
     d, truth = rotating_set
     files = sorted(d.glob("*.png"))
     rep = report(stitch(files), None, files)
@@ -223,13 +223,13 @@ def test_a_chance_pair_contradicting_the_loops_is_rejected(rotating_set, monkeyp
     (code breaks_loop); without that check, the maps refined over all pairs put its inliers far
     from their partners (code inconsistent).  Either way that pair, and only it, is reported and
     the panorama is aligned without it."""
-    from stitcher.registration import align as registration
+    from stitcher.registration import models
     from stitcher.types import Reason
 
     arrays, names, chance = _chance_pair_set(rotating_set)
     code = Reason.BREAKS_LOOP
     if check == "refined maps":
-        monkeypatch.setattr(registration, "tree_contradictions", lambda *a, **k: [])
+        monkeypatch.setattr(models, "tree_contradictions", lambda *a, **k: [])
         code = Reason.INCONSISTENT
     pano = stitch(arrays, StitchConfig(min_overlap_support=0.0))
     rejected = {frozenset((names[p.i], names[p.j])): p for p in pano.pairs
@@ -275,7 +275,7 @@ def test_several_bad_inputs_report_the_first_in_the_callers_list(rotating_set, t
     """Images are read and detected concurrently, one task each; whichever task fails first in
     time, the error names the first bad input of the caller's list, and images queued after a
     failure are not processed."""
-    from stitcher import pipeline
+    from stitcher import parallel
 
     d, _ = rotating_set
     good = sorted(d.glob("*.png"))
@@ -283,8 +283,8 @@ def test_several_bad_inputs_report_the_first_in_the_callers_list(rotating_set, t
     late.write_bytes(b"not a png")
     early.write_bytes(b"not a png either")
     calls = []
-    real_detect = pipeline.detect
-    monkeypatch.setattr(pipeline, "detect", lambda *a, **k: calls.append(1) or real_detect(*a, **k))
+    real_detect = parallel.detect
+    monkeypatch.setattr(parallel, "detect", lambda *a, **k: calls.append(1) or real_detect(*a, **k))
     many = [good[0], early, good[1], late] + [good[k % len(good)] for k in range(40)]
     with pytest.raises(InputError, match="image 1 \\(early.png\\)"):
         stitch(many, StitchConfig(threads=2))

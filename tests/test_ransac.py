@@ -14,7 +14,13 @@ from hypothesis import strategies as st
 from datasets_synth.correspondences import make_correspondences, random_homography
 from datasets_synth.metrics import grid_distance
 from stitcher.geometry.homography import apply_homography
-from stitcher.geometry.ransac import HomographyFit, RansacOptions, find_homography, refit_homography, required_iterations
+from stitcher.geometry.ransac import (
+    HomographyFit,
+    RansacOptions,
+    find_homography,
+    refit_homography,
+    required_iterations,
+)
 
 #: The synthetic correspondences' image size (datasets_synth.correspondences' default).
 SIZE = (1000, 1000)

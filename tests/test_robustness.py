@@ -11,9 +11,8 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
-from datasets_synth.render import CourtyardSpec, RotatingSpec, render_courtyard, render_rotating
+from datasets_synth.render import CourtyardSpec, RotatingSpec, render_courtyard, render_rotating, sphere_spec
 from stitcher import stitch
-from datasets_synth.render import sphere_spec
 from stitcher.errors import InputError
 from stitcher.types import Reason
 

@@ -7,10 +7,10 @@ import numpy as np
 import pytest
 
 from datasets_synth.metrics import apply
+from stitcher.compositing.warping import Canvas, image_box, plan_canvas, remap_tables, warp
 from stitcher.errors import CanvasTooLargeError
 from stitcher.geometry.projections import PlaneProjection, outline
 from stitcher.geometry.transforms import Homography
-from stitcher.compositing.warping import Canvas, image_box, plan_canvas, remap_tables, warp
 
 
 class _PointByPoint:
@@ -120,14 +120,11 @@ def test_warp_shifts_pixels_and_weights_by_distance_to_the_edge():
     assert (wv[10 - r0, 14 - c0 : 40 - c0] == 0).all() and (wv[10 - r0, 45 - c0 :60 - c0] > 0).all()
 
 
-def test_wide_regions_are_remapped_in_pieces(monkeypatch):
-    from stitcher.compositing import warping
-
+def test_wide_regions_are_remapped_in_pieces():
     img = cv2.GaussianBlur(np.random.default_rng(1).integers(0, 256, (30, 200), dtype=np.uint8), (0, 0), 2)
     canvas = Canvas((0.0, 0.0), 220, 40)
     t = Homography(_similarity(1.0, 3, 5.5, 2.25))
     box = image_box(t, img.shape, PlaneProjection(), canvas)
     whole = warp(img, None, t, PlaneProjection(), canvas, box)
-    monkeypatch.setattr(warping, "_TILE_COLS", 17)
-    pieces = warp(img, None, t, PlaneProjection(), canvas, box)
+    pieces = warp(img, None, t, PlaneProjection(), canvas, box, piece_cols=17)
     assert np.array_equal(whole[0], pieces[0]) and np.array_equal(whole[1], pieces[1])

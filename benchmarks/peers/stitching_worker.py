@@ -3,9 +3,13 @@
 cannot share an environment with stitcher's, so a peer interpreter runs this file.  Prints one
 JSON line: the images it included, whether it succeeded, its seconds."""
 
-import json, sys, time
+import json
+import sys
+import time
+
 files = sys.argv[1:]  # the very files stitcher and cv2.Stitcher get
 from stitching import Stitcher
+
 kept = {}
 _subset = Stitcher.subset
 def subset(self, *a):

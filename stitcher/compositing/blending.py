@@ -1,21 +1,57 @@
 """Blenders: warped pixels in, one blended region out (prepare → feed → blend).
 
-A blender never warps: it is fed pixels already warped onto the canvas (:func:`stitcher.warping.warp`)
-with a weight mask and the canvas position of their top-left pixel, as OpenCV's
-``detail::Blender::feed(img, mask, tl)`` is.  It blends one region at a time (a strip or tile of
-the canvas, :mod:`stitcher.compositing` streams them), so its memory is that region's
-accumulators, whatever the size of the panorama.
+A blender never warps: it is fed pixels already warped onto the canvas
+(:func:`~stitcher.compositing.warping.warp`) with a weight mask and the canvas position of their
+top-left pixel, as OpenCV's ``detail::Blender::feed(img, mask, tl)`` is.  It blends one region
+at a time (a strip or tile of the canvas, :mod:`~stitcher.compositing.render` streams them), so
+its memory is that region's accumulators, whatever the size of the panorama.
+
+Every blender has the same interface (:class:`Blender`); the compositor picks one from
+:data:`BLENDERS` by the ``blend`` setting, once, and asks it how an image's weight in a tile
+comes from its coverage and the seams (:meth:`Blender.share`), how far beyond a tile its blend
+reaches (``margin``) and whether it blends in tiles or whole-width strips (``tiled``).
 """
 
 from __future__ import annotations
 
+from typing import Protocol
+
 import cv2
 import numpy as np
 
-__all__ = ["FeatherBlender", "MultiBandBlender", "BLENDS"]
+__all__ = ["Blender", "FeatherBlender", "HardCutBlender", "MultiBandBlender", "BLENDERS", "BLENDS"]
 
-#: Blending methods: multi-band (default), feathering, or none (each pixel from one image).
-BLENDS = ("multiband", "feather", "none")
+
+class Blender(Protocol):
+    """One blending method (see the module docstring)."""
+
+    #: Pixels beyond a region that its blend depends on (0: none), and the grid (in canvas
+    #: pixels) a region's origin must lie on so that regions blended apart agree.
+    margin: int
+    align: int
+    #: Blends in square tiles (True) or in strips the canvas wide (False).
+    tiled: bool
+    #: Seams shape an image's weight softly (feathered across them) rather than as a hard cut.
+    soft: bool
+
+    def prepare(self, roi: tuple[int, int, int, int]) -> None:
+        """Start the region ``roi`` = (c0, r0, c1, r1) of the canvas (exclusive ends)."""
+
+    def feed(self, pixels: np.ndarray, weight: np.ndarray, tl: tuple[int, int], gain=1.0,
+             support: np.ndarray | None = None) -> None:
+        """Add warped pixels (h, w[, c]) with their weight (h, w) at canvas position ``tl``;
+        ``support`` (h, w) bool: where the pixels are the image's own (not filled in)."""
+
+    def blend(self, out: np.ndarray | None = None, mask: np.ndarray | None = None,
+              inner: tuple[int, int, int, int] | None = None) -> tuple[np.ndarray, np.ndarray]:
+        """The blended region (or its ``inner`` canvas box) in the output dtype, and its coverage."""
+
+    def share(self, cov: np.ndarray, seams, k: int, box) -> np.ndarray:
+        """Image ``k``'s weight over canvas ``box`` from its coverage ``cov`` and the seams
+        (None: no seams), before pixels no image was given are handed out (:meth:`orphan`)."""
+
+    def orphan(self, share: np.ndarray, cov: np.ndarray, orphan: np.ndarray, deepest: np.ndarray) -> None:
+        """Give image's share the covered pixels no image was given (in place)."""
 
 
 class FeatherBlender:
@@ -31,6 +67,8 @@ class FeatherBlender:
         Append an alpha channel (``white`` where any image covers the pixel, else 0).
     """
 
+    margin, align, tiled, soft = 0, 1, False, True
+
     def __init__(self, channels: int, dtype=np.uint8, white: float = 255.0, alpha: bool = False) -> None:
         self.channels = channels
         self.dtype = np.dtype(dtype)
@@ -45,8 +83,17 @@ class FeatherBlender:
         self.acc = np.zeros((r1 - r0, c1 - c0, self.channels), np.float32)
         self.wsum = np.zeros((r1 - r0, c1 - c0), np.float32)
 
-    def feed(self, pixels: np.ndarray, weight: np.ndarray, tl: tuple[int, int], gain: float = 1.0) -> None:
-        """Add warped pixels.
+    def share(self, cov: np.ndarray, seams, k: int, box) -> np.ndarray:
+        """Coverage times the image's softened share along the seams."""
+        return cov if seams is None else cov * seams.softness(k, box)
+
+    def orphan(self, share: np.ndarray, cov: np.ndarray, orphan: np.ndarray, deepest: np.ndarray) -> None:
+        share[orphan] = cov[orphan]  # by weight
+
+    def feed(self, pixels: np.ndarray, weight: np.ndarray, tl: tuple[int, int], gain=1.0,
+             support: np.ndarray | None = None) -> None:
+        """Add warped pixels (``support`` is not needed: every image's weight falls to 0 at its
+        border).
 
         Parameters
         ----------
@@ -74,13 +121,17 @@ class FeatherBlender:
             part += (pixels[..., None] if pixels.ndim == 2 else pixels) * (weight[..., None] * g)
         self.wsum[y : y + h, x : x + w] += weight
 
-    def blend(self, out: np.ndarray | None = None, mask: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
-        """The blended region in the output dtype, and where any image covered it.
+    def blend(self, out: np.ndarray | None = None, mask: np.ndarray | None = None,
+              inner: tuple[int, int, int, int] | None = None) -> tuple[np.ndarray, np.ndarray]:
+        """The blended region in the output dtype, and where any image covered it (``inner``, a
+        region with no margin, is the region itself).
 
         ``out`` ((h, w, channels [+ 1 alpha]), output dtype) and ``mask`` ((h, w) bool) may be
         given to write into (e.g. views of the whole panorama); else they are allocated.
         """
         c0, r0, c1, r1 = self.roi
+        if inner is not None and tuple(inner) != tuple(self.roi):
+            raise ValueError(f"a feathered region has no margin: inner {inner} must be the region {self.roi}")
         shape = (r1 - r0, c1 - c0)
         if out is None:
             out = np.zeros(shape + (self.channels + (1 if self.alpha else 0),), self.dtype)
@@ -101,6 +152,27 @@ class FeatherBlender:
         mask[...] = covered
         self.acc = self.wsum = None
         return out, mask
+
+
+class HardCutBlender(FeatherBlender):
+    """No blending: each pixel from the one image the seams give it (without seams, the image
+    that reaches deepest inside its own border there)."""
+
+    soft = False
+
+    def share(self, cov: np.ndarray, seams, k: int, box) -> np.ndarray:
+        return _hard_share(cov, seams, k, box, np.zeros_like(cov))
+
+    def orphan(self, share: np.ndarray, cov: np.ndarray, orphan: np.ndarray, deepest: np.ndarray) -> None:
+        share[orphan & (cov >= deepest)] = 1.0  # the deepest image
+
+
+def _hard_share(cov: np.ndarray, seams, k: int, box, without: np.ndarray) -> np.ndarray:
+    """The pixels the seams give image ``k`` where it reaches at least half a pixel inside its
+    border (``without`` when there are no seams)."""
+    if seams is None:
+        return without
+    return np.where(seams.mask(k, box) & (cov >= 1.0), np.float32(1), np.float32(0))
 
 
 def _finish(acc: np.ndarray, covered: np.ndarray, dtype: np.dtype, white: float, alpha: bool, channels: int,
@@ -154,6 +226,8 @@ class MultiBandBlender:
         Pyramid levels below full resolution (5: the coarsest band 32 pixels).
     """
 
+    tiled, soft = True, False
+
     def __init__(self, channels: int, dtype=np.uint8, white: float = 255.0, alpha: bool = False, bands: int = 5) -> None:
         self.channels = channels
         self.dtype = np.dtype(dtype)
@@ -170,6 +244,14 @@ class MultiBandBlender:
     @property
     def align(self) -> int:
         return 2**self.bands
+
+    def share(self, cov: np.ndarray, seams, k: int, box) -> np.ndarray:
+        """The pixels the seams give the image (without seams its coverage: the pyramid's
+        weights then blend the images across their whole overlap)."""
+        return _hard_share(cov, seams, k, box, cov)
+
+    def orphan(self, share: np.ndarray, cov: np.ndarray, orphan: np.ndarray, deepest: np.ndarray) -> None:
+        share[orphan & (cov >= deepest)] = 1.0  # the deepest image
 
     def prepare(self, roi: tuple[int, int, int, int]) -> None:
         c0, r0, c1, r1 = roi
@@ -308,3 +390,9 @@ class MultiBandBlender:
             covered = covered[y0 - r0:y1 - r0, x0 - c0:x1 - c0]
         self.lap = self.wts = None
         return _finish(np.ascontiguousarray(acc), covered, self.dtype, self.white, self.alpha, self.channels, out, mask)
+
+
+#: The blending methods by their ``blend`` setting: multi-band (default), feathering, or none
+#: (a hard cut, each pixel from one image).
+BLENDERS = {"multiband": MultiBandBlender, "feather": FeatherBlender, "none": HardCutBlender}
+BLENDS = tuple(BLENDERS)

@@ -27,11 +27,8 @@ import numpy as np
 
 from .overview import Overview
 
-__all__ = ["Gains", "solve_gains", "EXPOSURE_MODES", "BLOCKS"]
+__all__ = ["Gains", "GainCompensator", "NoCompensator", "COMPENSATORS", "solve_gains", "EXPOSURE_MODES", "BLOCKS"]
 
-#: gain: a gain per image and channel; vignetting: and the lens's radial fall-off (one model
-#: shared by the images); blocks: and a smooth grid of gains over each image (uneven light).
-EXPOSURE_MODES = ("gain", "vignetting", "blocks", "none")
 #: Overlap pixels per pair used to fit the vignetting model (a random subset beyond this).
 VIGNETTING_SAMPLES = 4000
 #: Cells of the block-gain grid along each side of an image.
@@ -317,18 +314,47 @@ def _corrected(overlaps: list[_Overlap], vignetting, shapes) -> list[_Overlap]:
     return out
 
 
+@dataclass(frozen=True)
+class GainCompensator:
+    """Exposure compensation from the overlaps of an overview: a gain per image and colour channel
+    (Brown & Lowe), fitted after the lens's shared radial fall-off when ``vignetting``, and
+    refined by a smooth grid of luminance gains over each image when ``blocks``."""
+
+    name: str = "gain"
+    vignetting: bool = False
+    blocks: bool = False
+
+    def solve(self, ov: Overview, shapes) -> Gains:
+        """Gains for every image of the overview (all 1 when it holds fewer than two)."""
+        keys = sorted(ov.views)
+        if len(keys) < 2:
+            return NoCompensator().solve(ov, shapes)
+        overlaps = _overlaps(ov, positions=self.vignetting or self.blocks)
+        vignetting = _vignetting(overlaps, keys, shapes) if self.vignetting else None
+        overlaps = _corrected(overlaps, vignetting, shapes)
+        channel = _channel_gains(keys, overlaps, ov.channels)
+        blocks = _block_gains(overlaps, keys, channel, shapes) if self.blocks else {}
+        return Gains(channel, blocks, vignetting)
+
+
+@dataclass(frozen=True)
+class NoCompensator:
+    """No exposure compensation: every gain 1."""
+
+    name: str = "none"
+
+    def solve(self, ov: Overview, shapes) -> Gains:
+        return Gains({k: np.ones(ov.channels) for k in sorted(ov.views)}, {})
+
+
+#: The exposure compensators by their ``exposure`` setting.
+COMPENSATORS = {"gain": GainCompensator(), "vignetting": GainCompensator("vignetting", vignetting=True),
+                "blocks": GainCompensator("blocks", vignetting=True, blocks=True), "none": NoCompensator()}
+EXPOSURE_MODES = tuple(COMPENSATORS)
+
+
 def solve_gains(ov: Overview, mode: str, shapes) -> Gains:
-    """Gains for every image of the overview: ``mode`` ``"gain"`` (per channel),
-    ``"vignetting"`` (the shared radial fall-off, then per channel), ``"blocks"`` (both, then a
-    block grid of luminance gains) or ``"none"`` (all 1)."""
-    keys = sorted(ov.views)
-    if mode not in EXPOSURE_MODES:
+    """Gains for every image of the overview by the compensator of ``mode`` (:data:`COMPENSATORS`)."""
+    if mode not in COMPENSATORS:
         raise ValueError(f"exposure must be one of {', '.join(EXPOSURE_MODES)}, got {mode!r}")
-    if mode == "none" or len(keys) < 2:
-        return Gains({k: np.ones(ov.channels) for k in keys}, {})
-    overlaps = _overlaps(ov, positions=mode != "gain")
-    vignetting = _vignetting(overlaps, keys, shapes) if mode in ("vignetting", "blocks") else None
-    overlaps = _corrected(overlaps, vignetting, shapes)
-    channel = _channel_gains(keys, overlaps, ov.channels)
-    blocks = _block_gains(overlaps, keys, channel, shapes) if mode == "blocks" else {}
-    return Gains(channel, blocks, vignetting)
+    return COMPENSATORS[mode].solve(ov, shapes)

@@ -89,11 +89,14 @@ class TiffSink:
         The panorama's size and pixel type (channels 1, 3, or 4 with alpha).
     protect : paths
         Inputs that must not be written over.
+    bigtiff_bytes : int
+        Past this many bytes of pixels the file is a BigTIFF (a classic TIFF ends at 4 GB).
     """
 
     row_multiple = TIFF_TILE
 
-    def __init__(self, path, height: int, width: int, channels: int, dtype, protect=()) -> None:
+    def __init__(self, path, height: int, width: int, channels: int, dtype, protect=(),
+                 bigtiff_bytes: int = BIGTIFF_BYTES) -> None:
         import tifffile
 
         self.path = Path(path)
@@ -118,7 +121,7 @@ class TiffSink:
                 # which would keep every strip of a 300 MP panorama alive): small passes, two threads
                 tifffile.imwrite(self._tmp, data=self._tiles(), shape=shape, dtype=self.dtype,
                                  tile=(TIFF_TILE, TIFF_TILE), compression="zlib", compressionargs={"level": 1},
-                                 photometric=photometric, bigtiff=nbytes > BIGTIFF_BYTES, maxworkers=2,
+                                 photometric=photometric, bigtiff=nbytes > bigtiff_bytes, maxworkers=2,
                                  buffersize=BUFFER_BYTES, **extra)
             except BaseException as exc:  # reported by done()/close() in the rendering thread
                 self._error = exc

@@ -20,20 +20,24 @@ from dataclasses import dataclass, field
 import cv2
 import numpy as np
 
-from .blending import BLENDS, FeatherBlender, MultiBandBlender
+from ..geometry.projections import Projection
+from ..geometry.transforms import Transform
+from .blending import BLENDERS, MultiBandBlender
 from .crop import largest_rectangle
-from .exposure import Gains, solve_gains
+from .exposure import COMPENSATORS, Gains, NoCompensator
 from .output import ArraySink
 from .overview import build_overview, overview_factor
-from ..geometry.projections import Projection
-from .seams import find_seams
-from ..geometry.transforms import Transform
+from .seams import SEAM_FINDERS, SEAM_PIXELS, NoSeams
 from .warping import Canvas, feather_weights, image_boxes, premultiply, remap_tables, warp
 
 __all__ = ["output_format", "render", "Settings", "Composite", "compose_panorama", "PREVIEW_SIDE"]
 
 #: Rows of a strip (feathering, no blending) are chosen so a strip holds about this many pixels.
-_STRIP_PIXELS = 1_000_000
+STRIP_PIXELS = 1_000_000
+#: An image is low-pass filtered (shrunk by area averaging) before warping when the panorama
+#: samples it more than this much more coarsely than its own pixels (``--scale`` below 1):
+#: bilinear sampling alone would alias.
+PREFILTER = 1.5
 #: Side of a multi-band tile (plus its margin on every side).
 TILE = 1024
 #: The longest side of the preview every composite also gives (thumbnails, results pages).
@@ -57,10 +61,13 @@ def output_format(images: Sequence[np.ndarray]) -> tuple[int, np.dtype, float]:
 
 @dataclass(frozen=True)
 class Settings:
-    """How to composite: ``exposure`` ∈ {gain, blocks, none}, ``seams`` ∈ {dp, graphcut, none},
-    ``blend`` ∈ {multiband, feather, none}, ``bands`` of the multi-band blender, ``crop`` to
-    the largest rectangle inside the covered area, ``alpha`` channel, ``tile`` side of the
-    multi-band tiles (each blended with a margin of ``4 · 2**bands`` pixels around it)."""
+    """How to composite: ``exposure`` (a key of :data:`~stitcher.compositing.exposure.COMPENSATORS`),
+    ``seams`` (of :data:`~stitcher.compositing.seams.SEAM_FINDERS`), ``blend`` (of
+    :data:`~stitcher.compositing.blending.BLENDERS`), ``bands`` of the multi-band blender, ``crop``
+    to the largest rectangle inside the covered area, ``alpha`` channel, ``tile`` side of the
+    tiles of a tiled blender (each blended with its margin around it), ``strip_pixels`` about
+    as many pixels in a strip of an untiled one, ``seam_pixels`` the most overview pixels the seam
+    finder works on, ``prefilter`` the coarsening beyond which an image is area-averaged first."""
 
     exposure: str = "gain"
     seams: str = "dp"
@@ -69,6 +76,9 @@ class Settings:
     crop: bool = False
     alpha: bool = False
     tile: int = TILE
+    strip_pixels: int = STRIP_PIXELS
+    seam_pixels: int = SEAM_PIXELS
+    prefilter: float = PREFILTER
 
 
 @dataclass(frozen=True)
@@ -89,12 +99,6 @@ class Composite:
     preview: np.ndarray | None = None
 
 
-#: An image is low-pass filtered (shrunk by area averaging) before warping when the panorama
-#: samples it more than this much more coarsely than its own pixels (``--scale`` below 1):
-#: bilinear sampling alone would alias.
-PREFILTER = 1.5
-
-
 @dataclass(frozen=True)
 class _Source:
     index: int
@@ -107,11 +111,11 @@ class _Source:
 
 
 def _source(k: int, pixels: np.ndarray, transform: Transform, projection: Projection, canvas: Canvas,
-            white: float, density: float = 1.0) -> _Source | None:
+            white: float, density: float = 1.0, prefilter: float = PREFILTER) -> _Source | None:
     """An image ready to warp (its alpha as validity), or None when it misses the canvas.  Pixels
     are kept by reference, not copied or converted, unless the panorama samples the image
-    ``density`` > :data:`PREFILTER` times more coarsely than its pixels: then it is shrunk by
-    area averaging first to about 1.25 of its pixels per panorama pixel (no aliasing)."""
+    ``density`` > ``prefilter`` times more coarsely than its pixels: then it is shrunk by area
+    averaging first to about 1.25 of its pixels per panorama pixel (no aliasing)."""
     pixels = np.asarray(pixels)
     shape = pixels.shape[:2]
     boxes = image_boxes(transform, shape, projection, canvas)
@@ -124,7 +128,7 @@ def _source(k: int, pixels: np.ndarray, transform: Transform, projection: Projec
         pixels, valid = premultiply(pixels)
     elif pixels.ndim == 3 and pixels.shape[2] == 1:
         pixels = pixels[..., 0]
-    if density > PREFILTER:
+    if density > prefilter:
         f = 1.25 / density
         size = (max(2, round(shape[1] * f)), max(2, round(shape[0] * f)))
         pixels = cv2.resize(np.ascontiguousarray(pixels), size, interpolation=cv2.INTER_AREA)
@@ -173,26 +177,36 @@ def compose_panorama(
     -------
     Composite
     """
-    if settings.blend not in BLENDS:
-        raise ValueError(f"blend must be one of {BLENDS}, got {settings.blend!r}")
+    # the stages, chosen once from the settings
+    for name, choices in (("blend", BLENDERS), ("exposure", COMPENSATORS), ("seams", SEAM_FINDERS)):
+        if getattr(settings, name) not in choices:
+            raise ValueError(f"{name} must be one of {', '.join(choices)}, got {getattr(settings, name)!r}")
+    compensator, seam_finder = COMPENSATORS[settings.exposure], SEAM_FINDERS[settings.seams]
+    kind = BLENDERS[settings.blend]
+
+    def new_blender():
+        if kind is MultiBandBlender:
+            return MultiBandBlender(channels, dtype, white, settings.alpha, settings.bands)
+        return kind(channels, dtype, white, settings.alpha)
+
     members = sorted(transforms)
     channels, dtype, white = output_format([np.asarray(images[k]) for k in members])
     native = native or {}
     sources = [s for k in members
                if (s := _source(k, images[k], transforms[k], projection, canvas, white,
-                                native.get(k, canvas.scale) / canvas.scale)) is not None]
+                                native.get(k, canvas.scale) / canvas.scale, settings.prefilter)) is not None]
     shapes = {s.index: s.shape for s in sources}
 
     # the low-resolution pass: gains, seams, crop
     gains = seams = None
     region = (0, 0, canvas.width, canvas.height)
     crop = None
-    if settings.exposure != "none" or settings.seams != "none" or settings.crop:
+    if not isinstance(compensator, NoCompensator) or not isinstance(seam_finder, NoSeams) or settings.crop:
         factor = overview_factor(canvas, shapes, native or {})
         whites = {s.index: _WHITE.get(np.asarray(images[s.index]).dtype, 1.0) for s in sources}
         ov = build_overview({s.index: images[s.index] for s in sources}, transforms, projection, canvas, factor, whites)
-        gains = solve_gains(ov, settings.exposure, shapes)
-        seams = find_seams(ov, settings.seams, gains)
+        gains = compensator.solve(ov, shapes)
+        seams = seam_finder.find(ov, gains, settings.seam_pixels)
         if settings.crop:
             crop = _crop(ov, canvas, lambda box: _covered(sources, projection, canvas, box))
             if crop is not None:
@@ -202,14 +216,14 @@ def compose_panorama(
     height, width = region[3] - region[1], region[2] - region[0]
     out_channels = channels + (1 if settings.alpha else 0)
     sink = (sink_factory or ArraySink)(height, width, out_channels, dtype)
-    if settings.blend == "multiband":
-        bands = settings.bands
-        margin, align, tile = 4 * 2**bands, 2**bands, max(1, settings.tile)
+    probe = new_blender()
+    margin, align = probe.margin, probe.align
+    if probe.tiled:
+        tile = max(1, settings.tile)
         rows_per_strip = tile
     else:
-        margin, align = 0, 1
         tile = width
-        rows_per_strip = max(8, _STRIP_PIXELS // max(width, 1))
+        rows_per_strip = max(8, settings.strip_pixels // max(width, 1))
     m = getattr(sink, "row_multiple", 1)  # strips start where the sink can take them (TIFF tile rows)
     rows_per_strip = -(-rows_per_strip // m) * m
     shrink = min(1.0, PREVIEW_SIDE / max(width, height))
@@ -217,21 +231,15 @@ def compose_panorama(
 
     def render_tile(c0: int, r0: int, c1: int, r1: int, out: np.ndarray, mask: np.ndarray) -> None:
         """Blend canvas box (c0, r0, c1, r1) into ``out`` and ``mask`` (views of the sink's rows)."""
-        if settings.blend == "multiband":
-            blender = MultiBandBlender(channels, dtype, white, settings.alpha, settings.bands)
-            # the tile plus its margin, its origin on the pyramid's grid (clipped to the canvas)
-            e0 = max(0, (c0 - margin) // align * align)
-            f0 = max(0, (r0 - margin) // align * align)
-            e1 = min(canvas.width, c1 + margin)
-            f1 = min(canvas.height, r1 + margin)
-            roi = (e0, f0, e1, f1)
-        else:
-            blender = FeatherBlender(channels, dtype, white, settings.alpha)
-            roi = (c0, r0, c1, r1)
+        blender = new_blender()
+        # the tile plus the blender's margin, its origin on the blender's grid (clipped to the canvas)
+        e0 = max(0, (c0 - margin) // align * align)
+        f0 = max(0, (r0 - margin) // align * align)
+        roi = (e0, f0, min(canvas.width, c1 + margin), min(canvas.height, r1 + margin))
         blender.prepare(roi)
         parts = []
-        # how far beyond its seam an image's pixels count: the pyramid's reach, or the softened seam
-        pad = margin if settings.blend == "multiband" else (int(np.ceil(6 / seams.factor)) if seams else 0)
+        # how far beyond its seam an image's pixels count: the blender's reach, or the softened seam
+        pad = margin if margin else (int(np.ceil(6 / seams.factor)) if seams else 0)
         for src in sources:  # the same order for every tile and thread
             for box in src.boxes:
                 b = _intersect(box, roi)
@@ -250,15 +258,10 @@ def compose_panorama(
                 if channels == 1:
                     g = g.reshape(-1)[0]
                 parts.append((src.index, b, warped, cov, g))
-        for (k, b, warped, weight, g), (*_, cov, _g) in zip(_shares(parts, seams, settings.blend), parts):
-            if settings.blend == "multiband":  # the image's own pixels: its pyramid is filled beyond them
-                blender.feed(warped, weight, (b[0], b[1]), g, support=cov >= 1.0)
-            else:
-                blender.feed(warped, weight, (b[0], b[1]), g)
-        if settings.blend == "multiband":
-            blender.blend(out, mask, inner=(c0, r0, c1, r1))
-        else:
-            blender.blend(out, mask)
+        for (k, b, warped, weight, g), (*_, cov, _g) in zip(_shares(parts, seams, blender), parts):
+            # the image's own pixels (a blender with a reach fills its bands in beyond them)
+            blender.feed(warped, weight, (b[0], b[1]), g, support=cov >= 1.0)
+        blender.blend(out, mask, inner=(c0, r0, c1, r1))
 
     rx0, ry0 = region[0], region[1]
 
@@ -296,26 +299,18 @@ def compose_panorama(
     return Composite(image, getattr(sink, "mask", None), crop, region, gains, channels, dtype, shape, preview)
 
 
-def _shares(parts, seams, blend: str):
-    """Each image's weight in a tile: its coverage, shaped by the seams.
-
-    Feathering: coverage × the image's softened share along the seams.  Multi-band and no
-    blending: the pixels the seams give the image (where it reaches at least half a pixel
-    inside its border).  Where the low-resolution seams give a covered pixel to nobody (at the
-    images' edges), the coverage decides: feathering by weight, the others the deepest image.
+def _shares(parts, seams, blender):
+    """Each image's weight in a tile: its coverage, shaped by the seams as the blender says
+    (:meth:`~stitcher.compositing.blending.Blender.share`: feathering softly, multi-band and no
+    blending by the pixels the seams give the image).  Where the low-resolution seams give a
+    covered pixel to nobody (at the images' edges), the coverage decides
+    (:meth:`~stitcher.compositing.blending.Blender.orphan`).
     """
     if not parts:
         return []
-    if seams is None and blend == "feather":
+    if seams is None and blender.soft:  # the coverage itself, no pixel unclaimed
         return parts
-    shares = []
-    for k, b, warped, cov, g in parts:
-        if seams is None:
-            shares.append(cov if blend == "multiband" else np.zeros_like(cov))
-        elif blend == "feather":
-            shares.append(cov * seams.softness(k, b))
-        else:
-            shares.append(np.where(seams.mask(k, b) & (cov >= 1.0), np.float32(1), np.float32(0)))
+    shares = [blender.share(cov, seams, k, b) for k, b, warped, cov, g in parts]
     # where nobody was given a covered pixel, give it by coverage
     c0 = min(b[0] for _, b, *_ in parts)
     r0 = min(b[1] for _, b, *_ in parts)
@@ -333,10 +328,7 @@ def _shares(parts, seams, blend: str):
         orphan = (claimed[sl] <= 0) & (cov > 0)
         if orphan.any():
             s = s.copy()
-            if blend == "feather":
-                s[orphan] = cov[orphan]
-            else:
-                s[orphan & (cov >= deepest[sl])] = 1.0
+            blender.orphan(s, cov, orphan, deepest[sl])
         out.append((k, b, warped, s, g))
     return out
 
@@ -429,9 +421,10 @@ def _move_side(r: list, side: int, reach: int, limit: int, covered: Callable) ->
     return p + outward * lo
 
 
-def render(images, transforms, projection, canvas, alpha: bool = False, run=None):
+def render(images, transforms, projection, canvas, alpha: bool = False, run=None, strip_pixels: int = STRIP_PIXELS):
     """Feathered rendering of the whole canvas without exposure compensation or seams:
     ``(image, mask)``."""
     c = compose_panorama(images, transforms, projection, canvas,
-                         Settings(exposure="none", seams="none", blend="feather", alpha=alpha), run=run)
+                         Settings(exposure="none", seams="none", blend="feather", alpha=alpha,
+                                  strip_pixels=strip_pixels), run=run)
     return c.image, c.mask

@@ -10,16 +10,14 @@ resolution for every tile: as masks for the multi-band blender, or softened for 
 
 from __future__ import annotations
 
+from dataclasses import dataclass
+
 import cv2
 import numpy as np
 
 from .overview import Overview
 
-__all__ = ["SEAM_METHODS", "Seams", "find_seams"]
-
-#: Seam finders: OpenCV's dynamic-programming one (the default: 0.27 s on halfdome's 14-image
-#: overview), its graph cut (3-6 s there: its cost grows faster than the overview's size), none.
-SEAM_METHODS = ("dp", "graphcut", "none")
+__all__ = ["SEAM_METHODS", "SEAM_FINDERS", "Seams", "OpenCVSeamFinder", "NoSeams", "find_seams"]
 
 #: Pixels of all views together that the seam finder works on at most.
 SEAM_PIXELS = 4_000_000
@@ -99,62 +97,93 @@ class Seams:
                          cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
 
 
-def find_seams(ov: Overview, method: str, gains=None) -> Seams | None:
-    """The seams of the overview's images (None for ``method == "none"``).
+@dataclass(frozen=True)
+class OpenCVSeamFinder:
+    """Seams by one of OpenCV's finders on the exposure-corrected overview: ``dp`` (dynamic
+    programming on colour and gradient differences, the default: 0.27 s on halfdome's 14-image
+    overview) or ``graphcut`` (a min-cut on colour differences: better on odd overlaps, 3–6 s
+    there, its cost growing faster than the overview's size)."""
 
-    ``gains`` (:class:`~stitcher.exposure.Gains`) are applied to the overview first, so that an
-    exposure difference is not taken for a difference of content.
-    """
-    if method == "none" or len(ov.views) < 2:
-        return None
-    pieces = [(k, v) for k in sorted(ov.views) for v in ov.views[k]]
-    # OpenCV's finders cost grows with every overlap's pixels: a large set's views are shrunk
-    # (90 views of 0.1 MP: 3.0 s at full overview resolution)
-    total = sum(v.weight.size for _, v in pieces)
-    d = max(1, int(np.ceil(np.sqrt(total / SEAM_PIXELS))))
-    imgs, corners, masks = [], [], []
-    for k, v in pieces:
-        p = v.pixels * (gains.channel[k].astype(np.float32) if gains is not None else np.float32(1))
-        if p.shape[2] == 1:
-            p = np.repeat(p, 3, axis=2)
-        m = np.where(v.weight > 0, np.uint8(255), np.uint8(0))
-        if d > 1:
-            # each view padded onto the shrunk grid (d x d blocks of the overview), so that
-            # the views stay registered to each other exactly
+    name: str
+
+    def _finder(self):
+        if self.name == "graphcut":
+            return cv2.detail_GraphCutSeamFinder("COST_COLOR")
+        return cv2.detail_DpSeamFinder("COLOR_GRAD")
+
+    def find(self, ov: Overview, gains=None, max_pixels: int = SEAM_PIXELS) -> Seams | None:
+        """The seams of the overview's images (None for fewer than two).
+
+        ``gains`` (:class:`~stitcher.compositing.exposure.Gains`) are applied to the overview
+        first, so that an exposure difference is not taken for a difference of content.  Past
+        ``max_pixels`` of views the views are shrunk onto a coarser grid, exactly registered.
+        """
+        if len(ov.views) < 2:
+            return None
+        pieces = [(k, v) for k in sorted(ov.views) for v in ov.views[k]]
+        # OpenCV's finders cost grows with every overlap's pixels: a large set's views are shrunk
+        # (90 views of 0.1 MP: 3.0 s at full overview resolution)
+        total = sum(v.weight.size for _, v in pieces)
+        d = max(1, int(np.ceil(np.sqrt(total / max_pixels))))
+        imgs, corners, masks = [], [], []
+        for k, v in pieces:
+            p = v.pixels * (gains.channel[k].astype(np.float32) if gains is not None else np.float32(1))
+            if p.shape[2] == 1:
+                p = np.repeat(p, 3, axis=2)
+            m = np.where(v.weight > 0, np.uint8(255), np.uint8(0))
+            if d > 1:
+                # each view padded onto the shrunk grid (d x d blocks of the overview), so that
+                # the views stay registered to each other exactly
+                c0, r0, c1, r1 = v.box
+                pad = ((r0 % d, -r1 % d), (c0 % d, -c1 % d))
+                p = np.pad(p, pad + ((0, 0),))
+                m = np.pad(m, pad)
+                size = (p.shape[1] // d, p.shape[0] // d)
+                p = cv2.resize(p, size, interpolation=cv2.INTER_AREA)
+                m = cv2.resize(m, size, interpolation=cv2.INTER_NEAREST)
+            imgs.append(cv2.UMat(np.ascontiguousarray(p * 255.0, dtype=np.float32)))
+            corners.append((int(v.box[0]) // d, int(v.box[1]) // d))
+            masks.append(cv2.UMat(m))
+        out = self._finder().find(imgs, corners, masks)
+        H, W = ov.canvas.height, ov.canvas.width
+        labels = np.full((H, W), -1, np.int32)
+        best = np.zeros((H, W), np.float32)  # a pixel no seam mask claims goes to the image deepest inside
+        claimed = np.zeros((H, W), bool)
+        for (k, v), m in zip(pieces, out):
+            m = m.get() if isinstance(m, cv2.UMat) else np.asarray(m)
             c0, r0, c1, r1 = v.box
-            pad = ((r0 % d, -r1 % d), (c0 % d, -c1 % d))
-            p = np.pad(p, pad + ((0, 0),))
-            m = np.pad(m, pad)
-            size = (p.shape[1] // d, p.shape[0] // d)
-            p = cv2.resize(p, size, interpolation=cv2.INTER_AREA)
-            m = cv2.resize(m, size, interpolation=cv2.INTER_NEAREST)
-        imgs.append(cv2.UMat(np.ascontiguousarray(p * 255.0, dtype=np.float32)))
-        corners.append((int(v.box[0]) // d, int(v.box[1]) // d))
-        masks.append(cv2.UMat(m))
-    if method == "graphcut":
-        finder = cv2.detail_GraphCutSeamFinder("COST_COLOR")
-    elif method == "dp":
-        finder = cv2.detail_DpSeamFinder("COLOR_GRAD")
-    else:
+            if d > 1:
+                m = np.repeat(np.repeat(m, d, axis=0), d, axis=1)[r0 % d:r0 % d + r1 - r0, c0 % d:c0 % d + c1 - c0]
+            m = m > 0
+            lab = labels[r0:r1, c0:c1]
+            cl = claimed[r0:r1, c0:c1]
+            bw = best[r0:r1, c0:c1]
+            take = m & (v.weight > 0)
+            lab[take] = k
+            cl |= take
+            spare = (v.weight > bw) & ~cl
+            lab[spare] = k
+            np.maximum(bw, v.weight, out=bw)
+        return Seams(labels, ov.factor, sorted(ov.views))
+
+
+@dataclass(frozen=True)
+class NoSeams:
+    """No seams: the blender weighs the images by their coverage alone."""
+
+    name: str = "none"
+
+    def find(self, ov: Overview, gains=None, max_pixels: int = SEAM_PIXELS) -> None:
+        return None
+
+
+#: The seam finders by their ``seams`` setting.
+SEAM_FINDERS = {"dp": OpenCVSeamFinder("dp"), "graphcut": OpenCVSeamFinder("graphcut"), "none": NoSeams()}
+SEAM_METHODS = tuple(SEAM_FINDERS)
+
+
+def find_seams(ov: Overview, method: str, gains=None) -> Seams | None:
+    """The seams of the overview's images by the finder of ``method`` (:data:`SEAM_FINDERS`)."""
+    if method not in SEAM_FINDERS:
         raise ValueError(f"unknown seam method {method!r}; use one of {', '.join(SEAM_METHODS)}")
-    out = finder.find(imgs, corners, masks)
-    H, W = ov.canvas.height, ov.canvas.width
-    labels = np.full((H, W), -1, np.int32)
-    best = np.zeros((H, W), np.float32)  # a pixel no seam mask claims goes to the image deepest inside
-    claimed = np.zeros((H, W), bool)
-    for (k, v), m in zip(pieces, out):
-        m = m.get() if isinstance(m, cv2.UMat) else np.asarray(m)
-        c0, r0, c1, r1 = v.box
-        if d > 1:
-            m = np.repeat(np.repeat(m, d, axis=0), d, axis=1)[r0 % d:r0 % d + r1 - r0, c0 % d:c0 % d + c1 - c0]
-        m = m > 0
-        lab = labels[r0:r1, c0:c1]
-        cl = claimed[r0:r1, c0:c1]
-        bw = best[r0:r1, c0:c1]
-        take = m & (v.weight > 0)
-        lab[take] = k
-        cl |= take
-        spare = (v.weight > bw) & ~cl
-        lab[spare] = k
-        np.maximum(bw, v.weight, out=bw)
-    return Seams(labels, ov.factor, sorted(ov.views))
+    return SEAM_FINDERS[method].find(ov, gains)

@@ -22,7 +22,7 @@ __all__ = ["Canvas", "plan_canvas", "image_box", "image_boxes", "remap_tables", 
            "feather_weights", "premultiply"]
 
 #: cv2.remap handles at most 32767 pixels on a side; wider regions are remapped in pieces.
-_TILE_COLS = 8192
+PIECE_COLS = 8192
 
 
 @dataclass(frozen=True)
@@ -284,7 +284,7 @@ def premultiply(pixels: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
 
 def warp(pixels: np.ndarray, valid: np.ndarray | None, transform: Transform, projection: Projection,
          canvas: Canvas, box: tuple[int, int, int, int], return_maps: bool = False,
-         shape: tuple[int, int] | None = None):
+         shape: tuple[int, int] | None = None, piece_cols: int = PIECE_COLS):
     """An image's pixels warped onto the canvas region ``box`` = (c0, r0, c1, r1), with a weight.
 
     Parameters
@@ -297,6 +297,8 @@ def warp(pixels: np.ndarray, valid: np.ndarray | None, transform: Transform, pro
     shape : (h, w), optional
         The full-resolution image's size when ``pixels`` (and ``valid``) are a shrunk copy of it
         (low-pass filtered for a coarse panorama); the transform maps full-resolution pixels.
+    piece_cols : int
+        Columns remapped at once (cv2.remap takes maps of at most 32767 columns).
 
     Returns
     -------
@@ -315,8 +317,8 @@ def warp(pixels: np.ndarray, valid: np.ndarray | None, transform: Transform, pro
     warped = np.empty(out_shape + pixels.shape[2:], pixels.dtype if valid is None else np.float32)
     weight = np.empty(out_shape, np.float32)
     maps = (np.empty(out_shape, np.float32), np.empty(out_shape, np.float32)) if return_maps else None
-    for u0 in range(c0, c1, _TILE_COLS):
-        u1 = min(c1, u0 + _TILE_COLS)
+    for u0 in range(c0, c1, piece_cols):
+        u1 = min(c1, u0 + piece_cols)
         mx, my = remap_tables(transform, projection, canvas, (u0, r0, u1, r1))
         part = slice(u0 - c0, u1 - c0)
         if (sx, sy) == (1.0, 1.0):

@@ -16,8 +16,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .optimize import HUBER_K, BlockSparseProblem, LMOptions, huber_weights, location_sigma
 from ..types import Features, PairGeometry
+from .optimize import HUBER_K, BlockSparseProblem, LMOptions, huber_weights, location_sigma
 
 __all__ = ["DirectedRows", "directed_rows", "robust_solve", "refine_homographies", "HOMOGRAPHY_LM"]
 

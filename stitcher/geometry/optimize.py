@@ -41,7 +41,7 @@ HUBER_K = 1.345
 
 #: Normal equations up to this many free parameters are solved densely (a Cholesky-sized solve of
 #: 1500 unknowns is a few tens of ms); larger ones as sparse matrices.
-_DENSE_MAX = 1500
+DENSE_MAX = 1500
 
 
 @dataclass(frozen=True)
@@ -136,9 +136,10 @@ def _solve(JtJ, g: np.ndarray, lam: float) -> np.ndarray:
     if isinstance(JtJ, np.ndarray):
         diag = np.maximum(np.diag(JtJ), 1e-12)
         return np.linalg.solve(JtJ + np.diag(lam * diag), -g)
+    import warnings
+
     from scipy.sparse import diags
     from scipy.sparse.linalg import MatrixRankWarning, spsolve
-    import warnings
 
     diag = np.maximum(JtJ.diagonal(), 1e-12)
     with warnings.catch_warnings():
@@ -248,6 +249,9 @@ class BlockSparseProblem:
         block), else ``None``.
     weights : (M,) or (M, 1) or (M, d) array_like, optional
         Multiply the residuals (1/σ per row, robust weights, unit conversion).
+    dense_max : int
+        Normal equations of up to this many free parameters are solved densely, larger ones as
+        sparse matrices.
     """
 
     def __init__(
@@ -258,7 +262,9 @@ class BlockSparseProblem:
         bounds,
         residuals: Callable,
         weights=None,
+        dense_max: int = DENSE_MAX,
     ) -> None:
+        self.dense_max = int(dense_max)
         self.sizes = np.asarray(block_sizes, dtype=np.int64)
         self.fixed = np.asarray(fixed, dtype=bool)
         self.slots = np.asarray(slots, dtype=np.int64).reshape(len(bounds) - 1, -1)
@@ -317,7 +323,7 @@ class BlockSparseProblem:
         return evaluate
 
     def normal_equations(self, params: list[np.ndarray], weights=None):
-        """``JᵀJ`` (dense up to :data:`_DENSE_MAX` free parameters, else CSR) and ``Jᵀr`` at ``params``.
+        """``JᵀJ`` (dense up to ``dense_max`` free parameters, else CSR) and ``Jᵀr`` at ``params``.
 
         Per edge, the slots' Jacobians side by side form a (rows·d, Σ slot sizes) matrix ``A``;
         one BLAS product ``AᵀA`` gives every slot pair's block at once, and ``Aᵀr`` the gradient;
@@ -359,7 +365,7 @@ class BlockSparseProblem:
         from scipy.sparse import coo_matrix
 
         JtJ = coo_matrix((blocks[pair_ok], (ri, ci)), shape=(P, P))
-        return (JtJ.toarray() if P <= _DENSE_MAX else JtJ.tocsr()), g
+        return (JtJ.toarray() if P <= self.dense_max else JtJ.tocsr()), g
 
     def errors(self, full: np.ndarray) -> np.ndarray:
         """Length of each row's unweighted residual (M,) at the full parameters ``full``; ``inf``

@@ -33,11 +33,11 @@ import numpy as np
 from ..errors import DegenerateError, InputError
 from .homography import (
     _dlt_normalized,
-    hartley_normalize,
-    normalize_h,
     _refine_normalized,
-    solve_minimal,
+    hartley_normalize,
     homogeneous_t,
+    normalize_h,
+    solve_minimal,
     transfer_error,
     transfer_error_t,
 )

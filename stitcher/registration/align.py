@@ -1,40 +1,32 @@
 """Global registration: the verified pairs of each connected component become one panorama's
-geometry, under one of two models.
+geometry, under one of two models (:mod:`.models`).
 
-- The **rotation** model (:class:`RotationModel`): a camera turning about its centre; each image
-  a camera (focal length, rotation, optionally lens distortion).  What most panoramas are.
-- The **homography** model (:class:`HomographyModel`): each image's homography to the reference
-  image's plane; for documents, maps and murals shot from different places.
-
-Per component and model: chain the pair relations along the maximum-weight spanning tree from the
-reference, take out pairs that contradict that chain (:func:`stitcher.graph.tree_contradictions`),
-refine every image's transform jointly over all verified inliers (:mod:`stitcher.bundle`), and
-take out, one at a time, pairs that contradict the refined transforms
-(:func:`stitcher.graph.inconsistent_pair`).  With ``model="auto"`` each component takes the
-rotation model when it explains the verified inliers nearly as well as the pairs' own free
-homographies do, else the homography model (:func:`choose_model`).
+Per component and model: take out the pairs that contradict the others
+(:meth:`~.models.RegistrationModel.contradictions`: the rotation consensus and the chain check),
+chain the rest along the maximum-weight spanning tree from the reference, refine every image's
+transform jointly over all verified inliers (:mod:`stitcher.geometry.bundle`), and take out,
+one at a time, pairs that contradict the refined transforms
+(:func:`~stitcher.registration.graph.inconsistent_pair`).  With ``model="auto"`` each component
+takes the model the evidence supports (:func:`register`).
 """
 
 from __future__ import annotations
 
-from collections import deque
 from collections.abc import Mapping
-from dataclasses import dataclass, replace
+from dataclasses import replace
 
 import numpy as np
 
-from ..geometry.bundle import adjust_cameras, refine_homographies
-from ..geometry.cameras import Camera, focals_from_homography, intrinsics, rays, rotation_from_rays, straighten
 from ..config import OVERLAP_SUPPORT
-from .consistency import focal_candidates, rotation_consensus
-from .graph import (agreeing, chain_on_reference, choose_reference, inconsistent_pair, median_transfer_error,
-                    spanning_tree, tree_contradictions, verified_among)
+from ..geometry.cameras import focals_from_homography
 from ..geometry.projections import PlaneProjection
-from ..types import Alignment, Features, PairGeometry, Reason
 from ..geometry.transforms import Homography
+from ..types import Alignment, Features, PairGeometry, Reason
+from .graph import inconsistent_pair, median_transfer_error, verified_among
+from .models import CameraPriors, HomographyModel, RegistrationModel, RotationModel
 
-__all__ = ["HomographyModel", "RotationModel", "CameraPriors", "align_component", "align", "choose_model",
-           "register"]
+__all__ = ["HomographyModel", "RotationModel", "CameraPriors", "RegistrationModel", "align_component", "align",
+           "choose_model", "register"]
 
 #: Rounds of "align, then drop the pair that most contradicts the result" (see inconsistent_pair).
 MAX_REJECTIONS = 3
@@ -46,183 +38,16 @@ ROTATION_FACTOR = 1.5
 ROTATION_MARGIN_PX = 0.5
 
 
-class HomographyModel:
-    """Each image's homography to the reference image's plane (8 free entries each).
-
-    The plane's limits (``projection``, a :class:`~stitcher.projections.PlaneProjection`) decide
-    which images the joint refinement holds: a plane cannot close a loop around the camera, and
-    forcing it to would bend the images it can hold.
-    """
-
-    name = "homography"
-
-    def __init__(self, projection: PlaneProjection) -> None:
-        self.projection = projection
-
-    def chain(self, members, edges, shapes):
-        return chain_on_reference(members, edges, shapes, self.projection)
-
-    def contradictions(self, members, pairs, features, shapes) -> list[tuple[PairGeometry, str]]:
-        """Verified pairs that contradict the others around a loop (see :func:`tree_contradictions`)."""
-        return tree_contradictions(members, pairs, features, shapes, self)
-
-    def held(self, transforms, shapes) -> dict:
-        return self.projection.fit(transforms, shapes)[0]
-
-    def refine(self, reference, transforms, near, edges, features, shapes):
-        near_edges = verified_among(edges, near)
-        out = dict(transforms)
-        rms, note = float("nan"), ""
-        if len(near) > 1 and near_edges:
-            refined, rms = refine_homographies(reference, {k: t.linear for k, t in near.items()}, near_edges,
-                                               features, shapes)
-            out.update({k: Homography(H) for k, H in refined.items()})
-            if not np.isfinite(rms):
-                note = "the joint refinement could not be evaluated; the maps chained along the spanning tree are kept"
-        return out, rms, note
 
 
-@dataclass(frozen=True)
-class CameraPriors:
-    """What is known of the cameras before registration.
-
-    Attributes
-    ----------
-    focals : mapping int → float
-        Focal lengths in pixels (from EXIF), per image; a start and a weak prior.
-    shared_focal : bool
-        One camera at one focal length for all images (EXIF says so): one focal is estimated.
-    distortion : (k1, k2, k3) or None
-        Known lens distortion (``--lens``).
-    estimate_k1 : bool
-        Estimate k1 in the bundle adjustment.
-    """
-
-    focals: Mapping = None
-    shared_focal: bool = False
-    distortion: tuple | None = None
-    estimate_k1: bool = False
 
 
-def _inlier_points(e: PairGeometry, features: Mapping[int, Features]) -> tuple[np.ndarray, np.ndarray]:
-    return features[e.i].keypoints[e.pairs[:, 0]], features[e.j].keypoints[e.pairs[:, 1]]
 
 
-class RotationModel:
-    """A camera turning about its centre: per image a :class:`~stitcher.cameras.Camera`.
-
-    Focal lengths and rotations start from the cameras that most of the verified pairs agree on
-    (:func:`~stitcher.consistency.rotation_consensus`, with focal lengths from EXIF where known,
-    else tried among those the pair homographies imply), refined by a quick bundle adjustment;
-    the pairs those cameras contradict are chance matches and are taken out.  The bundle
-    adjustment of :meth:`refine` (:func:`~stitcher.bundle.adjust_cameras`) then refines rotations
-    and focal lengths (and k1 when asked) over every verified inlier, and the result is
-    straightened (:func:`~stitcher.cameras.straighten`).  Every image takes part: cylindrical and
-    spherical projections have no limit.
-    """
-
-    name = "rotation"
-
-    def __init__(self, priors: CameraPriors = CameraPriors(), features: Mapping[int, Features] | None = None,
-                 overlap_support: float = 0.2) -> None:
-        self.priors = priors
-        self.features = features
-        self.overlap_support = overlap_support
-        self._focal: dict[tuple, dict[int, float]] = {}
-        self._rejected: dict[tuple, list[tuple[PairGeometry, str]]] = {}
-
-    def _start(self, members, edges, shapes) -> tuple:
-        """Find (once per component) the starting focal lengths and the pairs they contradict.
-
-        The consensus cameras (:func:`~stitcher.consistency.rotation_consensus`) are refined by a
-        quick bundle adjustment over the pairs they explain (at most 50 inliers each): a chain of
-        views turning about one axis hardly constrains the focal length, a loop does (a full turn
-        must add up to 360°: parrington's 828 px from the pair homographies become 705-708 px;
-        autostitch found 705-707).  A pair the consensus contradicted but the adjusted cameras
-        explain (a loop-closing pair of a turn whose focal was a few percent off) is kept after
-        all.  One focal per image unless the priors say one camera at one focal length: photos
-        of one set can differ in zoom (weir's do: one shared focal fits them to 23 px).
-        """
-        key = tuple(sorted(members))
-        if key in self._focal:
-            return key
-        known = {m: f for m, f in (self.priors.focals or {}).items() if m in key}
-        cons = rotation_consensus(key, edges, self.features, shapes, focal_candidates(edges, shapes), known,
-                                  overlap_support=self.overlap_support)
-        focals, rejected = cons.focals, cons.rejected
-        if len(key) > 2 and cons.consistent:
-            cams = {m: Camera(intrinsics(focals[m], shapes[m]), cons.rotations[m], self.priors.distortion)
-                    for m in key}
-            fit = adjust_cameras(cons.root, cams, cons.consistent, self.features,
-                                 shared_focal=self.priors.shared_focal, focal_priors=known, max_rows_per_pair=50)
-            if fit.converged and np.isfinite(fit.rms):
-                focals = {m: c.focal for m, c in fit.cameras.items()}
-                keep = agreeing([e for e, _ in rejected], cons.consistent, fit.cameras, self.features)
-                rejected = [r for r, ok in zip(rejected, keep) if not ok]
-        self._focal[key], self._rejected[key] = focals, rejected
-        return key
-
-    def focals(self, members, edges, shapes) -> dict[int, float]:
-        """Focal lengths to start a component's cameras from (see :meth:`_start`)."""
-        return self._focal[self._start(members, edges, shapes)]
-
-    def contradictions(self, members, pairs, features, shapes) -> list[tuple[PairGeometry, str]]:
-        """The verified pairs the consensus cameras contradict, then any that still break a loop
-        of the rest (:func:`~stitcher.graph.tree_contradictions`)."""
-        edges = verified_among(pairs, members)
-        out = list(self._rejected[self._start(members, edges, shapes)])
-        gone = {(e.i, e.j) for e, _ in out}
-        rest = [p for p in pairs if (p.i, p.j) not in gone]
-        return out + tree_contradictions(members, rest, features, shapes, self)
-
-    def _chained(self, members, edges, shapes, focals):
-        """Cameras with ``focals``, rotations chained along the spanning tree from its root."""
-        tree = spanning_tree(members, edges)
-        root = choose_reference(members, edges)
-        K = {m: intrinsics(focals[m], shapes[m]) for m in members}
-        by_pair = {(e.i, e.j): e for e in edges}
-        R = {root: np.eye(3)}
-        q = deque([root])
-        while q:
-            a = q.popleft()
-            for b in tree[a]:
-                if b in R:
-                    continue
-                # R_ab = R_b R_aᵀ turns image a's rays onto image b's, fitted to the pair's inliers:
-                # from the homography (K_b⁻¹ H K_a made orthonormal) it was ~3° off on parrington
-                e = by_pair[(a, b)] if (a, b) in by_pair else by_pair[(b, a)]
-                pa, pb = _inlier_points(e, self.features)
-                if e.i != a:
-                    pa, pb = pb, pa
-                R[b] = rotation_from_rays(rays(K[a], pa), rays(K[b], pb)) @ R[a]
-                q.append(b)
-        return root, {m: Camera(K[m], R[m], self.priors.distortion) for m in members}, tree
-
-    def chain(self, members, edges, shapes):
-        root, cams, tree = self._chained(members, edges, shapes, self.focals(members, edges, shapes))
-        return root, cams, tree, cams
-
-    def held(self, transforms, shapes) -> dict:
-        return dict(transforms)
-
-    def refine(self, reference, transforms, near, edges, features, shapes):
-        # EXIF focal lengths are priors; so, without them, are the starting ones: where the data
-        # hardly tell the focal (two narrow views) it otherwise wanders along a flat valley, and
-        # where they do, a weak prior does not pull (parrington's loop moved 828 px to 706)
-        known = self.priors.focals or {}
-        fit = adjust_cameras(reference, dict(transforms), edges, features, shared_focal=self.priors.shared_focal,
-                             focal_priors={m: known.get(m, t.focal) for m, t in transforms.items()},
-                             estimate_k1=self.priors.estimate_k1,
-                             max_rows_per_pair=None if len(transforms) <= 30 else 300)
-        note = "" if fit.converged else ("the bundle adjustment did not converge; the cameras chained along the "
-                                         "spanning tree are kept")
-        W, kind = straighten({m: c.R for m, c in fit.cameras.items()}, reference)
-        cams = {m: replace(c, R=np.asarray(c.R) @ W.T) for m, c in fit.cameras.items()}
-        return cams, fit.rms, note + ("" if not note else "; ") + f"straightened as a {kind} panorama"
 
 
 def align_component(members: tuple[int, ...], pairs: list[PairGeometry], features: Mapping[int, Features],
-                    shapes: Mapping[int, tuple[int, int]], model) -> Alignment:
+                    shapes: Mapping[int, tuple[int, int]], model: RegistrationModel) -> Alignment:
     """Reference, chaining and joint refinement of one connected component under ``model``."""
     edges = verified_among(pairs, members)
     if len(members) == 1:
@@ -308,19 +133,17 @@ def align(
     pairs: list[PairGeometry],
     features: Mapping[int, Features],
     shapes: Mapping[int, tuple[int, int]],
-    models,
+    model: RegistrationModel,
 ) -> tuple[list[Alignment], list[PairGeometry]]:
-    """Global alignment of every group (connected component).
+    """Global alignment of every group (connected component) under ``model``.
 
-    ``models`` is one model for all groups, or a callable ``models(group, pairs) -> model`` that
-    chooses per group (see :func:`choose_model`).
-
-    Verified pairs that the spanning tree's chain contradicts are marked unverified first (code
-    :attr:`~stitcher.types.Reason.BREAKS_LOOP`): the joint refinement would bend the maps to fit
-    them and hide them from the loop check.  Then a pair that contradicts its panorama's refined
-    transforms is marked unverified (:attr:`~stitcher.types.Reason.INCONSISTENT`) and the group
-    aligned again without it, one pair a round: a wrong pair drags the transforms of its
-    neighbours, so after removing the worst the others are judged afresh.
+    Verified pairs that contradict the others (:meth:`~.models.RegistrationModel.contradictions`)
+    are marked unverified first (code :attr:`~stitcher.types.Reason.BREAKS_LOOP`): the joint
+    refinement would bend the maps to fit them and hide them from the loop check.  Then a pair
+    that contradicts its panorama's refined transforms is marked unverified
+    (:attr:`~stitcher.types.Reason.INCONSISTENT`) and the group aligned again without it, one
+    pair a round: a wrong pair drags the transforms of its neighbours, so after removing the
+    worst the others are judged afresh.
 
     Returns the alignments (in the order of ``groups``) and the pairs with those verdicts.
     """
@@ -328,20 +151,18 @@ def align(
         return [replace(p, verified=False, reason=why[(p.i, p.j)], code=code) if (p.i, p.j) in why else p
                 for p in pairs]
 
-    pick = models if callable(models) and not hasattr(models, "chain") else (lambda g, p: models)
-    chosen = [pick(g, pairs) for g in groups]
-    pairs = unverify(pairs, {(p.i, p.j): reason for g, m in zip(groups, chosen)
-                             for p, reason in m.contradictions(g, pairs, features, shapes)},
+    pairs = unverify(pairs, {(p.i, p.j): reason for g in groups
+                             for p, reason in model.contradictions(g, pairs, features, shapes)},
                      Reason.BREAKS_LOOP)
-    alignments = [align_component(g, pairs, features, shapes, m) for g, m in zip(groups, chosen)]
+    alignments = [align_component(g, pairs, features, shapes, model) for g in groups]
     todo = range(len(groups))  # the groups whose alignment may still hold a contradicting pair
     for _ in range(MAX_REJECTIONS):
-        bad = {k: b for k in todo if (b := inconsistent_pair(alignments[k], pairs, features, shapes, chosen[k]))}
+        bad = {k: b for k in todo if (b := inconsistent_pair(alignments[k], pairs, features, shapes, model))}
         if not bad:
             break
         pairs = unverify(pairs, {(p.i, p.j): reason for p, reason in bad.values()}, Reason.INCONSISTENT)
         for k in bad:  # only these changed; the others were judged consistent as they stand
-            alignments[k] = align_component(groups[k], pairs, features, shapes, chosen[k])
+            alignments[k] = align_component(groups[k], pairs, features, shapes, model)
         todo = list(bad)
     return alignments, pairs
 

@@ -32,8 +32,8 @@ from dataclasses import dataclass
 import numpy as np
 
 from ..geometry.cameras import intrinsics, nearest_rotation
-from .pairs import overlap_features
 from ..types import Features, PairGeometry
+from .pairs import overlap_features
 
 __all__ = ["pair_evidence", "evidence_rates", "RotationConsensus", "rotation_consensus", "focal_candidates"]
 

@@ -68,6 +68,12 @@ def to_gray8(image: np.ndarray) -> np.ndarray:
 MIN_SIDE = 8
 
 
+def too_small(shape: tuple[int, ...]) -> bool:
+    """An image of ``shape`` (h, w[, c]) is a sliver, a line or a thumbnail: under
+    :data:`MIN_SIDE` pixels across or down."""
+    return min(shape[:2]) < MIN_SIDE
+
+
 def work_scale_for(shape: tuple[int, ...], work_megapix: float) -> float:
     """Scale (≤ 1) that brings an image of ``shape`` to about ``work_megapix`` megapixels."""
     h, w = shape[:2]

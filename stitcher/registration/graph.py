@@ -18,10 +18,10 @@ from collections.abc import Mapping
 
 import numpy as np
 
-from .pairs import overlap_support
 from ..geometry.projections import Projection
-from ..types import Alignment, Features, PairGeometry
 from ..geometry.transforms import Homography, Transform, transfer
+from ..types import Alignment, Features, PairGeometry
+from .pairs import overlap_support
 
 __all__ = ["components", "spanning_tree", "choose_reference", "verified_among", "chain", "chain_on_reference",
            "tree_contradictions", "inconsistent_pair", "median_transfer_error", "agreeing"]

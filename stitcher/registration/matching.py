@@ -12,7 +12,7 @@ from ..types import Features, Matches
 __all__ = ["putative", "guided", "nearest_rows", "pair_distances", "all_pairs", "candidate_pairs"]
 
 #: Distance-matrix entries computed at once: 16 M float32 = 64 MB per block, whatever the counts.
-_BLOCK = 16_000_000
+BLOCK = 16_000_000
 
 
 def _as_vectors(desc: np.ndarray, binary: bool) -> np.ndarray:
@@ -30,7 +30,7 @@ def pair_distances(fi: Features, fj: Features, pairs: np.ndarray) -> np.ndarray:
     return np.sqrt(((va - vb) ** 2).sum(1))
 
 
-def nearest_rows(q: np.ndarray, ref: np.ndarray, *, second: bool = False, exclude=None):
+def nearest_rows(q: np.ndarray, ref: np.ndarray, *, second: bool = False, exclude=None, block: int = BLOCK):
     """Nearest row of ``ref`` for every row of ``q`` (squared L2), in blocks of bounded memory.
 
     The search forms only ``|r|² − 2 q·r``: ``|q|²`` is constant along a row, so it changes no
@@ -47,6 +47,8 @@ def nearest_rows(q: np.ndarray, ref: np.ndarray, *, second: bool = False, exclud
         Also return the second-nearest row (needs ``Nr ≥ 2``).
     exclude : callable(start, stop, E), optional
         Called on each block ``E`` (rows ``start:stop`` of ``q``) to set forbidden entries to inf.
+    block : int
+        Distance-matrix entries computed at once (float32: 4 bytes each).
 
     Returns
     -------
@@ -59,7 +61,7 @@ def nearest_rows(q: np.ndarray, ref: np.ndarray, *, second: bool = False, exclud
     ref_m2 = (-2.0 * ref).astype(np.float32)
     best = np.empty(nq, np.int64)
     nxt = np.empty(nq, np.int64)
-    chunk = max(64, _BLOCK // max(nr, 1))
+    chunk = max(64, block // max(nr, 1))
     rows = np.arange(min(chunk, nq))
     for s in range(0, nq, chunk):  # blocks of rows, not a loop over points
         E = q[s : s + chunk] @ ref_m2.T
@@ -84,13 +86,13 @@ def nearest_rows(q: np.ndarray, ref: np.ndarray, *, second: bool = False, exclud
     return best, sq(best), nxt, sq(nxt)
 
 
-def putative(fi: Features, fj: Features, *, ratio: float = 0.8, mutual: bool = True) -> Matches:
+def putative(fi: Features, fj: Features, *, ratio: float = 0.8, mutual: bool = True, block: int = BLOCK) -> Matches:
     """Match features of image i to image j.
 
     A match ``(a, b)`` is kept when ``d1 / d2 < ratio`` (Lowe; L2 distance for float
     descriptors, Hamming for binary ones) and, with ``mutual``, ``a`` is also the nearest
     neighbour of ``b`` among image i's features.  The ratio is kept as the match score (lower is
-    better).
+    better).  ``block`` bounds the memory of the search (:func:`nearest_rows`).
 
     Returns
     -------
@@ -102,7 +104,7 @@ def putative(fi: Features, fj: Features, *, ratio: float = 0.8, mutual: bool = T
         return Matches(fi.index, fj.index, np.zeros((0, 2), np.int64), np.zeros(0))
     va = _as_vectors(fi.descriptors, fi.binary)
     vb = _as_vectors(fj.descriptors, fj.binary)
-    best, d1, _, d2 = nearest_rows(va, vb, second=True)
+    best, d1, _, d2 = nearest_rows(va, vb, second=True, block=block)
     with np.errstate(divide="ignore", invalid="ignore"):
         r = np.sqrt(np.where(d2 > 0, d1 / d2, np.where(d1 > 0, 1.0, 0.0)))
     keep = r < ratio
@@ -110,7 +112,7 @@ def putative(fi: Features, fj: Features, *, ratio: float = 0.8, mutual: bool = T
         # the reverse search is needed only for the partners that passed the ratio test
         cols = np.unique(best[keep])
         back = np.full(nj, -1, np.int64)
-        back[cols] = nearest_rows(vb[cols], va)[0]
+        back[cols] = nearest_rows(vb[cols], va, block=block)[0]
         keep &= back[best] == np.arange(ni)
     a = np.flatnonzero(keep)
     pairs = np.stack([a, best[a]], axis=1)

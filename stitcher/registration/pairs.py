@@ -10,9 +10,9 @@ import numpy as np
 
 from ..config import StitchConfig
 from ..geometry.homography import apply_homography
-from .matching import guided, pair_distances
 from ..geometry.ransac import find_homography, refit_homography
 from ..types import Features, Matches, PairGeometry, Reason
+from .matching import guided, pair_distances
 
 __all__ = ["pair_geometry", "overlap_features", "overlap_support", "matches_in_overlap", "orientation"]
 

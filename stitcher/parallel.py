@@ -1,0 +1,219 @@
+"""The thread pool a stitch runs on: each image read and its features detected as soon as it can
+be, pairs matched as soon as both images' features are ready, rendering tiles side by side; and
+the BLAS and OpenCV thread settings that keep nested pools off the same cores.
+
+Decoding, hashing, OpenCV and NumPy release the GIL in their heavy parts, so threads use every
+core; each task is independent and seeded, so no result depends on the scheduling.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import functools
+import os
+import threading
+import time
+from collections.abc import Callable
+from concurrent.futures import FIRST_COMPLETED, Future, ThreadPoolExecutor, as_completed, wait
+from dataclasses import replace
+from pathlib import Path
+
+import cv2
+import numpy as np
+from threadpoolctl import ThreadpoolController
+
+from .config import StitchConfig
+from .errors import InputError
+from .io import Image, SourceCache, as_image
+from .ordering import digest
+from .registration.features import detect, to_gray8
+from .registration.matching import putative
+from .registration.pairs import pair_geometry
+from .types import Features, PairGeometry
+
+__all__ = ["Progress", "noop", "pool_threads_only", "ordered", "read_all", "detect_and_match", "match_pairs",
+           "load_mask"]
+
+Progress = Callable[[str, int, int], None]
+
+
+def noop(stage: str, done: int, total: int) -> None:
+    pass
+
+
+@contextlib.contextmanager
+def pool_threads_only(workers: int):
+    """While our pool runs tasks in parallel, let each task's BLAS and OpenCV calls run in its
+    own thread, without their own worker threads.
+
+    Otherwise every pool thread starts a full set of BLAS and OpenCV threads on the same cores.
+    Measured on 2 cores (adobe_halfdome): the matching stage 1.07 s → 0.72 s with one BLAS thread
+    each, the 14 SIFT detections 1.30–1.60 s → 1.07–1.09 s with OpenCV's threading off
+    (``cv2.setNumThreads(0)``), the strip blending 0.23 s → 0.19 s.  Both settings are
+    process-wide while they hold and are restored afterwards.
+    """
+    if workers <= 1:
+        yield
+        return
+    # Overlapping stitch() calls (a program's own threads) take turns here: they would share the
+    # cores anyway, and with OpenBLAS's own threading only the thread that set a limit can set
+    # it back (threadpoolctl ignores the others), so setting and restoring must stay together.
+    with _pool_lock:
+        cv_threads = cv2.getNumThreads()
+        cv2.setNumThreads(0)
+        try:
+            with _blas_controller().limit(limits=1, user_api="blas"):
+                yield
+        finally:
+            cv2.setNumThreads(cv_threads)
+
+
+_pool_lock = threading.Lock()
+
+
+@functools.lru_cache(maxsize=1)
+def _blas_controller() -> ThreadpoolController:
+    """The process's thread pools, found once (the search reads /proc/self/maps: ~5 ms a time)."""
+    return ThreadpoolController()
+
+
+def ordered(pool: ThreadPoolExecutor, tasks: list, stage: str, report_progress: Progress) -> list:
+    """Run ``tasks`` (callables) on ``pool``; results in task order, progress as they finish."""
+    futures = [pool.submit(t) for t in tasks]
+    for done, _ in enumerate(as_completed(futures), 1):
+        report_progress(stage, done, len(futures))
+    return [f.result() for f in futures]
+
+
+def read_all(images, masks, cfg: StitchConfig, pool: ThreadPoolExecutor, report_progress: Progress,
+              cache: SourceCache | None = None):
+    """Read every image (and mask) on the pool, one task per image, and queue each image's
+    feature detection as soon as it is read; ``cache`` memory-maps the images beyond its budget.
+
+    Returns ``(images, digests, detecting, read_end)`` in the caller's order: ``detecting``
+    holds the detection futures (:class:`Features` indexed by caller position), ``read_end`` is
+    when the last image had been read.  When several inputs are bad, the first in the caller's
+    list is the one reported, and no detection is left running.
+    """
+    if isinstance(images, (str, Path, np.ndarray)):
+        raise InputError("stitch() takes a list of images (paths or arrays), not a single image")
+    items = list(images)
+    if len(items) < 2:
+        raise InputError(f"need at least 2 images to stitch, got {len(items)}")
+    mask_items = [None] * len(items) if masks is None else list(masks)
+    if len(mask_items) != len(items):
+        raise InputError(f"got {len(mask_items)} masks for {len(items)} images; give one mask (or None) per image")
+
+    def read(k: int) -> tuple[Image, np.ndarray | None, bytes, float]:
+        img = as_image(items[k], k)
+        mask = load_mask(mask_items[k], img)
+        return (img if cache is None else cache.keep(img)), mask, digest(img), time.perf_counter()
+
+    def detection(img: Image, mask: np.ndarray | None) -> Features:
+        return detect(img.pixels, img.index, detector=cfg.detector, work_megapix=cfg.work_megapix, mask=mask,
+                      max_features=cfg.max_features)
+
+    reads = [pool.submit(read, k) for k in range(len(items))]
+    position = {f: k for k, f in enumerate(reads)}
+    detecting: dict[int, Future] = {}
+    try:
+        for fut in as_completed(reads):
+            if fut.exception() is not None:
+                break  # the run stops: no point reading or detecting the rest
+            k = position[fut]
+            img, mask, _, _ = fut.result()
+            detecting[k] = pool.submit(detection, img, mask)
+    finally:
+        failed = len(detecting) < len(reads)  # a read failed, or an interrupt
+        if failed:
+            # Tasks start in list order, so every image before the failing one has started and
+            # is waited for, and the error raised below is the first in the caller's list,
+            # whatever the timing.
+            for f in [*reads, *detecting.values()]:
+                f.cancel()
+            wait([*reads, *detecting.values()])
+    results = [f.result() for f in reads]  # the first failure (before any cancelled task) raises
+    return ([r[0] for r in results], [r[2] for r in results], [detecting[k] for k in range(len(reads))],
+            max(r[3] for r in results))
+
+
+def detect_and_match(detecting: list[Future], imgs: list[Image], early: list[tuple[int, int]], cfg: StitchConfig,
+                      pool: ThreadPoolExecutor, report_progress: Progress):
+    """Collect the detections (futures, in processing order) and, meanwhile, match and verify the
+    pairs ``early`` as soon as both their images' features are ready.
+
+    Putative matching runs on the pool (behind the detections still queued); verification runs
+    in this thread, as each pair's matches arrive (see :func:`match_pairs`).
+
+    Returns ``(features, pairs, features_end)``: features in processing order, the verified
+    geometry of ``early`` in its order, and when the last detection ended.
+    """
+    n = len(detecting)
+    feats: list[Features | None] = [None] * n
+    image_of = {f: k for k, f in enumerate(detecting)}
+    matching: dict[Future, tuple[int, int]] = {}
+    todo = list(early)
+    found: dict[tuple[int, int], PairGeometry] = {}
+    features_end = None
+    pending = set(detecting)
+    try:
+        while pending:
+            done, pending = wait(pending, return_when=FIRST_COMPLETED)
+            # detections first: their pairs are queued before this thread verifies others
+            for fut in sorted(done, key=lambda f: f not in image_of):
+                if fut in image_of:
+                    k = image_of[fut]
+                    feats[k] = replace(fut.result(), index=k)
+                    ready = [(i, j) for i, j in todo if feats[i] is not None and feats[j] is not None]
+                    todo = [q for q in todo if q not in ready]
+                    for i, j in ready:
+                        f = pool.submit(putative, feats[i], feats[j], ratio=cfg.ratio)
+                        matching[f] = (i, j)
+                        pending.add(f)
+                    got = n - sum(f is None for f in feats)
+                    report_progress("features", got, n)
+                    if got == n:
+                        features_end = time.perf_counter()
+                else:
+                    i, j = matching.pop(fut)
+                    found[i, j] = pair_geometry(feats[i], feats[j], fut.result(), imgs[i].shape, cfg, imgs[j].shape)
+                    if features_end is not None:
+                        report_progress("matching", len(found), len(early))
+    finally:
+        for f in pending:  # after a failure: drop what has not started
+            f.cancel()
+    return feats, [found[q] for q in early], features_end
+
+
+def match_pairs(feats, imgs, cands: list[tuple[int, int]], cfg: StitchConfig, pool: ThreadPoolExecutor,
+                 report_progress: Progress) -> list[PairGeometry]:
+    """Putative matches and verified pair geometry of the candidate pairs.
+
+    Putative matching (BLAS, long reductions: the GIL released) runs on the pool while this
+    thread verifies each pair as soon as its matches are ready.  Pair geometry is many small
+    NumPy calls that hold the GIL: two threads ran it slower than one (0.30-0.42 s vs 0.24 s on
+    halfdome), so it stays in one thread, in pair order.
+    """
+    futures = [pool.submit(putative, feats[i], feats[j], ratio=cfg.ratio) for i, j in cands]
+    pairs: list[PairGeometry] = []
+    for (i, j), fut in zip(cands, futures):
+        pairs.append(pair_geometry(feats[i], feats[j], fut.result(), imgs[i].shape, cfg, imgs[j].shape))
+        report_progress("matching", len(pairs), len(cands))
+    return pairs
+
+
+def load_mask(item: object | None, img: Image) -> np.ndarray | None:
+    """A feature mask (bool, the image's size) from a path or array; ``None`` stays ``None``."""
+    if item is None:
+        return None
+    try:
+        mi = as_image(item, img.index).pixels
+    except InputError as exc:  # its message would name the mask as if it were the image
+        what = Path(item).name if isinstance(item, (str, os.PathLike)) else "array"
+        raise InputError(f"mask {what} of {img.label}: {str(exc).split(': ', 1)[-1]}") from None
+    if mi.shape[:2] != img.shape:
+        raise InputError(
+            f"mask of {img.label} is {mi.shape[1]}x{mi.shape[0]}, but the image is "
+            f"{img.shape[1]}x{img.shape[0]}; a mask must have its image's size"
+        )
+    return to_gray8(mi) > 0

@@ -1,0 +1,289 @@
+"""The JSON report (``--report``): what a panorama is made of, as versioned dataclasses.
+
+:class:`Report` holds every field README's "Report" section describes; :meth:`Report.to_json`
+writes it and :meth:`Report.from_json` reads it back, refusing (with an :class:`InputError` that
+says what to do) a report of another schema version or one with fields missing — nothing is
+silently defaulted.  A report holds everything :func:`~stitcher.pipeline.compose` needs to render
+a panorama again: each panorama's transforms under its own model (cameras, or homographies to
+its reference), the settings, and the paths the images were read from (absolute, so a report
+recomposes from anywhere; images moved beside the report are found there too).
+
+The settings are serialised one way for reports and batch manifests alike
+(:func:`settings_to_json`, :func:`settings_from_json`).
+"""
+
+from __future__ import annotations
+
+import os
+from collections.abc import Mapping, Sequence
+from dataclasses import asdict, dataclass, fields
+from pathlib import Path
+
+import numpy as np
+
+from .config import StitchConfig
+from .errors import InputError
+from .geometry.cameras import Camera
+from .geometry.transforms import Homography
+from .types import Alignment, Panorama
+
+__all__ = ["SCHEMA_VERSION", "Report", "ImageEntry", "PairEntry", "PanoramaEntry", "report", "from_report",
+           "settings_to_json", "settings_from_json"]
+
+#: The report's schema version: raised whenever a field changes meaning or goes.
+SCHEMA_VERSION = 1
+
+
+def settings_to_json(cfg: StitchConfig) -> dict:
+    """The settings as plain JSON values (tuples as lists), every field named."""
+    return {n: list(v) if isinstance(v, tuple) else v for n in StitchConfig.names() for v in [getattr(cfg, n)]}
+
+
+def settings_from_json(d: Mapping) -> StitchConfig:
+    """The :class:`StitchConfig` of :func:`settings_to_json`'s dict (fields it does not name keep
+    their defaults: settings added since); an unknown name or an invalid value is an error."""
+    unknown = sorted(set(d) - set(StitchConfig.names()))
+    if unknown:
+        raise InputError(f"the settings name {', '.join(unknown)}, which this stitcher does not know; "
+                         "they were written by a newer stitcher")
+    return StitchConfig(**dict(d))
+
+
+def _mat(H) -> list | None:
+    return None if H is None else [[float(v) for v in row] for row in np.asarray(H)]
+
+
+def _camera_json(t: Camera) -> dict:
+    out = {"K": _mat(t.K), "R": _mat(t.R)}
+    if t.distortion:
+        out["distortion"] = [float(v) for v in t.distortion]
+    return out
+
+
+@dataclass(frozen=True)
+class ImageEntry:
+    """One input image: where it was read from, whether the main panorama includes it (and which
+    panorama does), why not, and its geometry and gains in the main panorama."""
+
+    path: str
+    included: bool
+    panorama: int | None
+    reason: str | None
+    code: str | None
+    homography_to_reference: list | None
+    camera: dict | None
+    native_scale: float | None
+    gains: list | None
+
+
+@dataclass(frozen=True)
+class PairEntry:
+    """One examined pair: its matches, inliers (per round), verdict and own homography (i → j)."""
+
+    i: int
+    j: int
+    matches: int
+    inliers: int
+    rounds: list
+    verified: bool
+    reason: str | None
+    code: str | None
+    homography: list | None
+
+
+@dataclass(frozen=True)
+class PanoramaEntry:
+    """One connected set of images: its members, output file, model and transforms — ``cameras``
+    (image → K, R[, distortion]) under the rotation model, ``homographies_to_reference`` under the
+    homography model, the other None."""
+
+    reference: int
+    members: list
+    output: str | None
+    model: str
+    rms_px: float | None
+    note: str | None
+    homographies_to_reference: dict | None
+    cameras: dict | None
+
+    def alignment(self, projection: str) -> Alignment:
+        """The :class:`Alignment` this entry describes."""
+        m = self.members
+        if self.model == "rotation":
+            cams = self.cameras or {}
+            missing = [k for k in m if str(k) not in cams]
+            if missing:
+                raise InputError(f"the report's panorama of {self.reference} has no camera for image {missing[0]}")
+            transforms = {k: Camera(np.array(cams[str(k)]["K"]), np.array(cams[str(k)]["R"]),
+                                    cams[str(k)].get("distortion")) for k in m}
+        elif self.model == "homography":
+            hs = self.homographies_to_reference or {}
+            missing = [k for k in m if str(k) not in hs]
+            if missing:
+                raise InputError(f"the report's panorama of {self.reference} has no map for image {missing[0]}")
+            transforms = {k: Homography(np.array(hs[str(k)], dtype=np.float64)) for k in m}
+        else:
+            raise InputError(f"the report's panorama has model {self.model!r}; expected 'rotation' or 'homography'")
+        rms = float("nan") if self.rms_px is None else float(self.rms_px)
+        return Alignment(self.reference, tuple(m), transforms, projection, rms, self.model, self.note or "")
+
+
+@dataclass(frozen=True)
+class Report:
+    """The report of one stitch (README, "Report").  ``schema_version`` is :data:`SCHEMA_VERSION`."""
+
+    output: str | None
+    reference: int
+    model: str
+    projection: str
+    full_turn: bool
+    size: list
+    offset: list
+    scale: float
+    alignment_rms_px: float | None
+    note: str | None
+    images: tuple
+    pairs: tuple
+    panoramas: tuple
+    crop: list | None
+    settings: dict | None
+    vignetting: list | None
+    timings: dict
+    schema_version: int = SCHEMA_VERSION
+
+    def to_json(self) -> dict:
+        """The report as plain JSON values."""
+        return asdict(self)
+
+    @classmethod
+    def from_json(cls, d: Mapping) -> Report:
+        """The report of a dict read from a JSON file; an :class:`InputError` for a report of
+        another schema version or one that lacks fields."""
+        if not isinstance(d, Mapping):
+            raise InputError("a report is a JSON object; this file holds something else")
+        version = d.get("schema_version")
+        if version != SCHEMA_VERSION:
+            seen = "no schema_version (written before reports were versioned)" if version is None else \
+                f"schema_version {version!r}"
+            raise InputError(f"the report has {seen}; this stitcher reads schema_version {SCHEMA_VERSION}: "
+                             "stitch the images again with --report to write a report it can read")
+
+        def build(kind, data, where: str):
+            names = [f.name for f in fields(kind)]
+            if not isinstance(data, Mapping):
+                raise InputError(f"the report's {where} is not an object")
+            missing = [n for n in names if n not in data and n != "schema_version"]
+            if missing:
+                raise InputError(f"the report's {where} lacks {', '.join(missing)}; use a report written by "
+                                 "stitcher stitch --report")
+            return {n: data[n] for n in names if n in data}
+
+        top = build(cls, d, "top level")
+        try:
+            top["images"] = tuple(ImageEntry(**build(ImageEntry, x, f"image {k}")) for k, x in enumerate(d["images"]))
+            top["pairs"] = tuple(PairEntry(**build(PairEntry, x, f"pair {k}")) for k, x in enumerate(d["pairs"]))
+            top["panoramas"] = tuple(PanoramaEntry(**build(PanoramaEntry, x, f"panorama {k}"))
+                                     for k, x in enumerate(d["panoramas"]))
+        except TypeError:
+            raise InputError("the report's images, pairs and panoramas must be lists") from None
+        return cls(**top)
+
+    def config(self) -> StitchConfig:
+        """The settings the panorama was made with."""
+        if self.settings is None:
+            raise InputError("the report holds no settings; use a report written by stitcher stitch --report")
+        try:
+            return settings_from_json(self.settings)
+        except InputError as exc:
+            raise InputError(f"the report's settings are not valid: {exc}") from None
+
+    def image_paths(self, base: str | os.PathLike | None = None) -> list[Path]:
+        """The images' paths: as the report gives them, or, when they are not there, beside the
+        report (``base``) under the same relative path or the same name."""
+        out = []
+        for item in self.images:
+            p = Path(item.path)
+            if not p.exists() and base is not None:
+                for cand in ((Path(base) / p) if not p.is_absolute() else None, Path(base) / p.name):
+                    if cand is not None and cand.exists():
+                        p = cand
+                        break
+            out.append(p)
+        return out
+
+
+def report(pano: Panorama, output: str | None = None, paths: Sequence[object] | None = None,
+           outputs: Sequence[str | None] | None = None) -> dict:
+    """The JSON report of a panorama (a plain dict, :class:`Report`'s ``to_json``): see README,
+    "Report".
+
+    ``paths`` are the images as the caller gave them (default: the paths :func:`stitch` read,
+    or the names of images given as arrays); they are written absolute.  ``outputs`` names the
+    file written for each of ``pano.panoramas`` (the first is ``output``).
+    """
+    sources = list(paths) if paths is not None else [p if p is not None else n for p, n in zip(pano.paths, pano.names)]
+    names = [str(Path(p).resolve()) if isinstance(p, (str, os.PathLike)) and Path(p).exists() else str(p)
+             for p in sources]
+    main = pano.alignment
+    where = {m: n for n, a in enumerate(pano.panoramas) for m in a.members if len(a.members) > 1}
+    files = list(outputs) if outputs is not None else [output] + [None] * (len(pano.panoramas) - 1)
+    homographies = main.homographies
+    images = []
+    for k, name in enumerate(names):
+        ex = pano.exclusions.get(k)
+        t = main.transforms.get(k) if k in main.members else None
+        images.append(ImageEntry(
+            path=name, included=k in main.members, panorama=where.get(k),
+            reason=None if ex is None else ex.message, code=None if ex is None else ex.code.value,
+            homography_to_reference=_mat(homographies.get(k)) if k in main.members else None,
+            camera=_camera_json(t) if isinstance(t, Camera) else None,
+            native_scale=pano.native_scales.get(k), gains=pano.gains.get(k)))
+    pairs = [PairEntry(p.i, p.j, p.matches, p.inliers, list(p.rounds), p.verified, p.reason or None,
+                       None if p.code is None else p.code.value, _mat(p.H) if p.verified else None)
+             for p in pano.pairs]
+    panoramas = []
+    for n, a in enumerate(pano.panoramas):
+        rotation = a.model == "rotation"
+        panoramas.append(PanoramaEntry(
+            reference=a.reference, members=list(a.members), output=files[n] if n < len(files) else None,
+            model=a.model, rms_px=None if not np.isfinite(a.rms) else float(a.rms), note=a.note or None,
+            homographies_to_reference=None if rotation else {str(k): _mat(t.linear) for k, t in a.transforms.items()},
+            cameras={str(k): _camera_json(t) for k, t in a.transforms.items()} if rotation else None))
+    rep = Report(
+        output=output, reference=main.reference, model=main.model, projection=pano.projection.name,
+        full_turn=bool(pano.wrap), size=list(pano.size), offset=[float(pano.offset[0]), float(pano.offset[1])],
+        scale=float(pano.scale), alignment_rms_px=None if not np.isfinite(main.rms) else float(main.rms),
+        note=main.note or None, images=tuple(images), pairs=tuple(pairs), panoramas=tuple(panoramas),
+        crop=None if pano.crop is None else [int(v) for v in pano.crop],
+        settings=None if pano.config is None else settings_to_json(pano.config),
+        vignetting=None if pano.vignetting is None else [float(v) for v in pano.vignetting],
+        timings=dict(pano.timings))
+    return rep.to_json()
+
+
+def from_report(rep: Mapping, panorama: int = 0, base: str | os.PathLike | None = None
+                ) -> tuple[Alignment, list[Path], StitchConfig]:
+    """What :func:`~stitcher.pipeline.compose` needs to render a panorama of a report again: its
+    alignment (the ``panorama``-th of the report's ``panoramas``, 0 the main one), the image
+    paths (see :meth:`Report.image_paths`; ``base`` is the report's folder) and the settings.
+
+    Raises
+    ------
+    InputError
+        A report of another schema version, without the geometry, with a panorama index it does
+        not have, or whose images cannot be found.
+    """
+    r = Report.from_json(rep)
+    if not 0 <= panorama < len(r.panoramas):
+        raise InputError(f"the report has {len(r.panoramas)} panorama(s); there is no panorama {panorama + 1}")
+    entry = r.panoramas[panorama]
+    alignment = entry.alignment(r.projection)
+    paths = r.image_paths(base)
+    bad = [k for k in entry.members if not 0 <= k < len(paths)]
+    if bad:
+        raise InputError(f"the report's panorama refers to image {bad[0]}, but it lists {len(paths)} images")
+    missing = [str(paths[k]) for k in entry.members if not paths[k].exists()]
+    if missing:
+        raise InputError(f"image {missing[0]} of the report was not found (looked where the report says and beside "
+                         "the report)" + (f", nor {len(missing) - 1} more" if len(missing) > 1 else ""))
+    return alignment, paths, r.config()
