@@ -21,7 +21,7 @@ import numpy as np
 from datasets_synth.adobe import adobe_correspondences, overlap_error
 from datasets_synth.correspondences import make_correspondences
 from datasets_synth.metrics import grid_distance
-from stitcher.geometry.ransac import find_homography
+from stitcher.geometry.homography import find_homography
 
 from .common import geo, median_err, real_data_dir
 

@@ -7,7 +7,7 @@ import time
 
 import numpy as np
 
-from stitcher.geometry.ransac import find_homography
+from stitcher.geometry.homography import find_homography
 
 from .common import need_real_data, set_files
 
@@ -19,8 +19,7 @@ def bench_rotation(args) -> int:
     import cv2
 
     from stitcher.config import StitchConfig
-    from stitcher.geometry.cameras import intrinsics
-    from stitcher.geometry.ransac import find_rotation
+    from stitcher.geometry.cameras import find_rotation, intrinsics
     from stitcher.io import read_image
     from stitcher.pipeline import stitch
     from stitcher.registration.matching import putative

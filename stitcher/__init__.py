@@ -13,7 +13,7 @@ from .batch import BatchSummary, stitch_batch
 from .config import StitchConfig
 from .errors import CanvasTooLargeError, InputError, MemoryLimitError, RegistrationError, StitchError
 from .geometry.cameras import Camera
-from .geometry.ransac import HomographyFit, find_homography
+from .geometry.homography import HomographyFit, find_homography
 from .pipeline import compose, stitch
 from .report import from_report, report
 from .types import Alignment, Exclusion, PairGeometry, Panorama, Reason

@@ -13,14 +13,8 @@ from hypothesis import strategies as st
 
 from datasets_synth.correspondences import make_correspondences, random_homography
 from datasets_synth.metrics import grid_distance
-from stitcher.geometry.homography import apply_homography
-from stitcher.geometry.ransac import (
-    HomographyFit,
-    RansacOptions,
-    find_homography,
-    refit_homography,
-    required_iterations,
-)
+from stitcher.geometry.homography import HomographyFit, apply_homography, find_homography, refit_homography
+from stitcher.geometry.ransac import RansacOptions, required_iterations
 
 #: The synthetic correspondences' image size (datasets_synth.correspondences' default).
 SIZE = (1000, 1000)
@@ -297,8 +291,7 @@ def test_find_rotation_recovers_a_camera_rotation_at_low_inlier_ratios(inlier_ra
     """Two cameras of known focal: the 2-point rotation through the same loop finds the rotation
     even at 10 % inliers (where the 4-point homography needs far more samples than its cap)."""
     from datasets_synth.render import rotation
-    from stitcher.geometry.cameras import intrinsics
-    from stitcher.geometry.ransac import find_rotation
+    from stitcher.geometry.cameras import find_rotation, intrinsics
 
     rng = np.random.default_rng(0)
     K = intrinsics(600.0, (480, 640))
@@ -336,3 +329,22 @@ def test_prosac_does_not_stop_on_a_wrong_group_that_its_scores_rank_first():
     fit = find_homography(src, dst, scores=scores, seed=0, min_support=int(8 + 0.3 * 700) + 1)
     assert fit.success and fit.num_inliers >= 440, fit.num_inliers
     assert fit.inliers[120:570].mean() > 0.97 and not fit.inliers[:120].any()
+
+
+def test_each_estimator_asks_for_its_own_minimum():
+    """A rotation is fitted from 3 correspondences (it needs 2); a homography needs 4, and each
+    says so in its own words."""
+    from datasets_synth.render import rotation
+    from stitcher.errors import InputError
+    from stitcher.geometry.cameras import find_rotation, intrinsics
+
+    K = intrinsics(600.0, (480, 640))
+    R = rotation(10, 2, 0)
+    src = np.array([[100.0, 120.0], [400.0, 300.0], [250.0, 50.0]])
+    dst = apply_homography(K @ R @ np.linalg.inv(K), src)
+    fit = find_rotation(src, dst, K, K, seed=0)
+    assert fit.success and np.allclose(fit.R, R, atol=1e-9)
+    with pytest.raises(InputError, match="a rotation needs at least 2 correspondences, got 1"):
+        find_rotation(src[:1], dst[:1], K, K)
+    with pytest.raises(InputError, match="a homography needs at least 4 correspondences, got 3"):
+        find_homography(src, dst)

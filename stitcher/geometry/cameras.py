@@ -16,16 +16,18 @@ lengths (Szeliski & Shum), :func:`relative_rotation` for the rotation.
 from __future__ import annotations
 
 from collections.abc import Iterable, Mapping
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 
+from ..errors import DegenerateError
 from ..frozen import readonly
+from .ransac import Ransac, RansacOptions, in_input_order, prepared_points
 from .transforms import divide, linear_grid, sum_grid
 
 __all__ = ["Camera", "intrinsics", "distort", "undistort", "rotvec_to_matrix", "matrix_to_rotvec",
            "left_jacobian", "focals_from_homography", "relative_rotation", "rotation_from_rays", "rays",
-           "straighten", "angle_between"]
+           "straighten", "angle_between", "RotationEstimator", "RotationFit", "find_rotation"]
 
 
 def intrinsics(f: float, shape: tuple[int, int], principal: tuple[float, float] | None = None) -> np.ndarray:
@@ -383,3 +385,151 @@ def straighten(rotations: Mapping[int, np.ndarray], reference: int) -> tuple[np.
 def mean_focal(cameras: Iterable[Camera]) -> float:
     """The median focal length of a set of cameras."""
     return float(np.median([c.focal for c in cameras]))
+
+
+# --------------------------------------------------------------------------------------------
+# The rotation between two cameras of known intrinsics, robustly
+# --------------------------------------------------------------------------------------------
+@dataclass(frozen=True)
+class RotationFit:
+    """Result of :func:`find_rotation`.
+
+    Attributes
+    ----------
+    R : (3, 3) ndarray or None
+        Rotation from the source camera's frame to the target's (``R_dst R_srcᵀ``).
+    H : (3, 3) ndarray or None
+        The pixel map it implies, ``K_dst R K_src⁻¹`` (``H[2, 2] == 1``).
+    inliers : (N,) bool ndarray
+    success : bool
+    reason : str
+    iterations : int
+    inlier_rms : float
+        RMS transfer error of the inliers, pixels of the target image.
+    threshold : float
+    """
+
+    R: np.ndarray | None
+    H: np.ndarray | None
+    inliers: np.ndarray
+    success: bool
+    reason: str
+    iterations: int
+    inlier_rms: float
+    threshold: float = field(default=np.nan)
+
+    @property
+    def num_inliers(self) -> int:
+        return int(np.count_nonzero(self.inliers))
+
+
+class RotationEstimator:
+    """2-point rotations between unit rays ``a`` → ``b`` (N, 3); residuals in the target's pixels.
+
+    A minimal sample's two rays must keep their angle under a rotation: samples whose angles
+    differ by more than the threshold allows are rejected before scoring (most mismatched pairs).
+    """
+
+    sample_size = 2
+
+    def __init__(self, a: np.ndarray, b: np.ndarray, K_dst: np.ndarray, threshold: float) -> None:
+        self.a, self.b = a, b
+        self.n = len(a)
+        self.at = np.ascontiguousarray(a.T)
+        self.f, self.c = float(K_dst[0, 0]), K_dst[:2, 2]
+        q = b[:, :2] / b[:, 2:3]
+        self.yt = np.ascontiguousarray((q * self.f + self.c).T)  # (2, N) target pixels
+        self.angle_tol = 3.0 * threshold / self.f
+
+    def minimal(self, samples: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        a1, a2 = self.a[samples[:, 0]], self.a[samples[:, 1]]
+        b1, b2 = self.b[samples[:, 0]], self.b[samples[:, 1]]
+
+        def frame(u, v):  # an orthonormal frame symmetric in the two rays (B, 3, 3), rows
+            m = u + v
+            m /= np.linalg.norm(m, axis=1, keepdims=True)
+            n = np.cross(u, v)
+            s = np.linalg.norm(n, axis=1, keepdims=True)
+            n = n / np.where(s > 0, s, 1.0)
+            return np.stack([m, n, np.cross(m, n)], axis=1), s[:, 0]
+
+        A, sa = frame(a1, a2)
+        B, sb = frame(b1, b2)
+        ca, cb = np.einsum("ij,ij->i", a1, a2), np.einsum("ij,ij->i", b1, b2)
+        valid = (sa > 1e-6) & (sb > 1e-6) & (np.abs(np.arctan2(sa, ca) - np.arctan2(sb, cb)) < self.angle_tol)
+        return np.matmul(np.transpose(B, (0, 2, 1)), A), valid
+
+    def errors(self, models: np.ndarray, subset: np.ndarray | None = None) -> np.ndarray:
+        at = self.at if subset is None else self.at[:, subset]
+        yt = self.yt if subset is None else self.yt[:, subset]
+        B = models.shape[0]
+        q = (models.reshape(3 * B, 3) @ at).reshape(B, 3, -1)
+        with np.errstate(divide="ignore", invalid="ignore"):
+            inv = np.where(q[:, 2] > 0, self.f / q[:, 2], np.nan)
+            ex = q[:, 0] * inv + self.c[0] - yt[0]
+            ey = q[:, 1] * inv + self.c[1] - yt[1]
+        return ex * ex + ey * ey
+
+    def fit(self, indices: np.ndarray) -> np.ndarray:
+        if len(indices) < 2:
+            raise DegenerateError("a rotation needs two rays")
+        return rotation_from_rays(self.a[indices], self.b[indices])
+
+
+def find_rotation(
+    src: np.ndarray,
+    dst: np.ndarray,
+    K_src: np.ndarray,
+    K_dst: np.ndarray,
+    *,
+    sigma: float = 1.0,
+    threshold: float | None = None,
+    confidence: float = 0.999,
+    max_iters: int = 10_000,
+    scores: np.ndarray | None = None,
+    seed: int | np.random.Generator | None = None,
+    min_support: int | None = None,
+) -> RotationFit:
+    """Robustly fit the rotation between two cameras of known intrinsics from correspondences.
+
+    The same RANSAC loop as :func:`~stitcher.geometry.homography.find_homography`
+    (:class:`~stitcher.geometry.ransac.Ransac`) with a 2-point minimal
+    solver: far fewer samples find an all-inlier one at a low inlier ratio (w² against w⁴: at
+    w = 0.2, 170 samples against 4300 for 99.9 %).  Residuals are transfer errors in the target
+    image's pixels, the threshold as :func:`find_homography`'s; the result is refit on all
+    inliers (the rotation that best turns their rays, Wahba's problem) and the inliers recomputed.
+
+    Parameters
+    ----------
+    src, dst : (N, 2) array_like
+        Correspondences, pixels (x, y), of the source and target image.
+    K_src, K_dst : (3, 3) ndarray
+        Pinhole intrinsics (undistorted points).
+
+    Returns
+    -------
+    RotationFit
+    """
+    opts = RansacOptions(sigma=sigma, threshold=threshold, confidence=confidence, max_iters=max_iters,
+                         min_support=min_support)
+    src, dst, order, rng = prepared_points(src, dst, scores, seed, RotationEstimator.sample_size, "rotation")
+    n = len(src)
+    thr = opts.inlier_threshold
+    K_src, K_dst = np.asarray(K_src, float), np.asarray(K_dst, float)
+    est = RotationEstimator(rays(K_src, src), rays(K_dst, dst), K_dst, thr)
+    found = Ransac(est, thr * thr, opts, rng, prosac=order is not None).run()
+
+    def failure(reason: str) -> RotationFit:
+        return RotationFit(None, None, np.zeros(n, bool), False, reason, found.iterations, np.nan, thr)
+
+    if found.model is None:
+        return failure(f"no consensus: no rotation had at least 2 inliers within {thr:.3g} px")
+    inl = found.err2 < thr * thr
+    R = rotation_from_rays(est.a[inl], est.b[inl])
+    err2 = est.errors(R[None])[0]
+    final = err2 < thr * thr
+    if final.sum() < 2:
+        return failure("refitting left fewer than 2 inliers")
+    H = K_dst @ R @ np.linalg.inv(K_src)
+    rms = float(np.sqrt(err2[final].mean()))
+    return RotationFit(R, H / H[2, 2], in_input_order(final, order), True, "ok", found.iterations, rms, thr)

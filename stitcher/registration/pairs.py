@@ -9,8 +9,7 @@ from __future__ import annotations
 import numpy as np
 
 from ..config import StitchConfig
-from ..geometry.homography import apply_homography
-from ..geometry.ransac import find_homography, refit_homography
+from ..geometry.homography import apply_homography, find_homography, refit_homography
 from ..types import Features, Matches, PairGeometry, Reason
 from .matching import guided, pair_distances
 
