@@ -3,12 +3,12 @@
 ``stitch(images, config)`` builds a panorama — a rotating camera's cylindrical, spherical or flat
 mosaic, or a flat mosaic of a document — and returns it with the geometry it found; ``compose``
 renders any panorama again from that geometry.  The homography, RANSAC and bundle adjustment
-core (:mod:`stitcher.homography`, :mod:`stitcher.ransac`, :mod:`stitcher.bundle`) is written here
-in vectorised NumPy; OpenCV supplies features and pixel remapping.
+core (:mod:`stitcher.geometry.homography`, :mod:`stitcher.geometry.ransac`,
+:mod:`stitcher.registration.bundle`) is written here in vectorised NumPy; OpenCV supplies features
+and pixel remapping.
 """
 
-__version__ = "0.4.0"
-
+from ._version import __version__
 from .batch import BatchSummary, stitch_batch
 from .config import StitchConfig
 from .errors import CanvasTooLargeError, InputError, MemoryLimitError, RegistrationError, StitchError

@@ -32,7 +32,7 @@ from concurrent.futures.process import BrokenProcessPool
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from . import __version__
+from ._version import __version__
 from .config import StitchConfig
 from .errors import CANNOT_WRITE_MORE, InputError, OutputError, StitchError
 from .io import IMAGE_SUFFIXES, TEMP_MARK, write_error, write_json

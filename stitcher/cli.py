@@ -12,7 +12,7 @@ import logging
 import sys
 from pathlib import Path
 
-from . import __version__
+from ._version import __version__
 from .errors import InputError, StitchError
 
 __all__ = ["main", "build_parser"]
@@ -24,11 +24,7 @@ _UNITS = {"matching": "pair", "blending": "strip"}
 
 def _add_settings(s) -> None:
     """The stitching settings (StitchConfig), shared by ``stitch`` and ``batch``."""
-    from .compositing.blending import BLENDS
-    from .compositing.exposure import EXPOSURE_MODES
-    from .compositing.seams import SEAM_METHODS
-    from .config import MODELS, PROJECTION_NAMES, StitchConfig
-    from .registration.features import DETECTORS
+    from .config import BLENDS, DETECTORS, EXPOSURE_MODES, MODELS, PROJECTION_NAMES, SEAM_METHODS, StitchConfig
 
     d = StitchConfig()
     g = s.add_argument_group("stitching settings")
@@ -276,10 +272,7 @@ _COMPOSE_SETTINGS = ("projection", "scale", "exposure", "seams", "blend", "crop"
 
 
 def _add_compose(sub) -> None:
-    from .compositing.blending import BLENDS
-    from .compositing.exposure import EXPOSURE_MODES
-    from .compositing.seams import SEAM_METHODS
-    from .config import PROJECTION_NAMES
+    from .config import BLENDS, EXPOSURE_MODES, PROJECTION_NAMES, SEAM_METHODS
 
     c = sub.add_parser("compose", help="render a panorama again from a report's geometry (no registration)",
                        description="Render a panorama again from the geometry in a report written by stitcher stitch "

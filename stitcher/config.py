@@ -7,21 +7,23 @@ from dataclasses import dataclass, fields
 
 import numpy as np
 
-from .compositing.blending import BLENDS
-from .compositing.exposure import EXPOSURE_MODES
-from .compositing.seams import SEAM_METHODS
 from .errors import InputError
-from .registration.features import DETECTORS
 
-__all__ = ["StitchConfig", "OVERLAP_SUPPORT"]
+__all__ = ["StitchConfig", "OVERLAP_SUPPORT", "DETECTORS", "MODELS", "PROJECTION_NAMES", "EXPOSURE_MODES",
+           "SEAM_METHODS", "BLENDS"]
 
 #: Default overlap-support threshold per detector (see ``StitchConfig.min_overlap_support``),
 #: between the chance pairs' highest and the correct pairs' lowest share measured for each.
 OVERLAP_SUPPORT = {"sift": 0.2, "akaze": 0.15, "orb": 0.1}
 
-#: Values of ``StitchConfig.model`` and ``StitchConfig.projection``.
+#: The names each choice of a stage accepts.  The settings own this vocabulary; each stage keeps
+#: a registry of its implementations under these names (tests check that the two agree).
+DETECTORS = ("sift", "orb", "akaze")
 MODELS = ("auto", "rotation", "homography")
 PROJECTION_NAMES = ("auto", "plane", "cylindrical", "spherical", "stereographic")
+EXPOSURE_MODES = ("gain", "vignetting", "blocks", "none")
+SEAM_METHODS = ("dp", "graphcut", "none")
+BLENDS = ("multiband", "feather", "none")
 
 
 @dataclass(frozen=True)

@@ -191,7 +191,7 @@ class Alignment:
     rms : float
         RMS distance between matched inliers after joint refinement, in the images' own pixels.
     model : str
-        ``"homography"`` or ``"rotation"`` (transforms are :class:`~stitcher.cameras.Camera`).
+        ``"homography"`` or ``"rotation"`` (transforms are :class:`~stitcher.geometry.cameras.Camera`).
     note : str
         What the alignment says of itself (why this model; a bundle adjustment that did not
         converge; how it was straightened).
@@ -259,13 +259,13 @@ class Panorama:
     offset : (2,) ndarray
         The projection's coordinates ``uv`` of the panorama's pixel (0, 0): on the plane
         reference-image pixels (x, y); cylindrical (θ, h), spherical (θ, φ) in radians,
-        stereographic (u, v) (see :mod:`stitcher.projections`).
+        stereographic (u, v) (see :mod:`stitcher.geometry.projections`).
     scale : float
         Panorama pixels per unit of ``uv``: panorama pixel (c, r) is ``offset + (c, r) / scale``
         (on the plane ``StitchConfig.scale``; on the others that times the median focal length).
     native_scales : mapping int → float
         For each rendered image, the ``scale`` at which its pixels would keep their own size at
-        its centre, in the units of :attr:`scale` (:func:`stitcher.projections.native_scales`):
+        its centre, in the units of :attr:`scale` (:func:`stitcher.geometry.projections.native_scales`):
         on the plane about 2 for an image with twice the reference's resolution.
     timings : mapping str → float
         Wall seconds per stage: ``read`` (until the last image had been read), ``features``
@@ -275,7 +275,7 @@ class Panorama:
     features : tuple of Features
         The keypoints (full-resolution x, y) and descriptors of every image, by index.
     projection : Projection
-        How the world lies on the panorama (:mod:`stitcher.projections`): panorama pixel (c, r)
+        How the world lies on the panorama (:mod:`stitcher.geometry.projections`): panorama pixel (c, r)
         is the projection's point ``uv = offset + (c, r) / scale``.
     wrap : bool
         The panorama is one full turn: its last column meets its first.

@@ -23,6 +23,8 @@ from stitcher import StitchConfig, batch
 from stitcher.batch import BatchLockedError, stitch_batch
 from stitcher.cli import main
 
+pytestmark = pytest.mark.slow  # worker processes, a Dask cluster, a browser
+
 SMALL = dict(size=(320, 240), focal=300.0, step_deg=18.0)
 WEIRD = "<img src=x onerror=alert(1)>"
 

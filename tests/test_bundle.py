@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 
 from datasets_synth.correspondences import random_homography
-from stitcher.geometry.bundle import refine_homographies
+from stitcher.registration.bundle import refine_homographies
 from stitcher.types import Features, PairGeometry
 
 
@@ -67,8 +67,8 @@ def test_camera_adjustment_takes_a_correspondence_behind_a_camera_as_an_outlier(
     outliers at a capped residual, not a reason to reject the whole parameter vector (which
     once ended in a TypeError): the adjustment converges on the true rotations."""
     from datasets_synth.render import rotation
-    from stitcher.geometry.bundle import adjust_cameras
     from stitcher.geometry.cameras import Camera, intrinsics
+    from stitcher.registration.bundle import adjust_cameras
 
     rng = np.random.default_rng(3)
     shape, f = (480, 640), 500.0

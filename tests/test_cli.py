@@ -283,17 +283,16 @@ def test_model_projection_and_lens_flags(views, tmp_path, capsys):
     assert e.value.code == 2
 
 
-def test_compose_from_report_renders_the_same_panorama_again(tmp_path, capsys):
+def test_compose_from_report_renders_the_same_panorama_again(tmp_path, capsys, rendered):
     """stitch --report, then compose --from-report: the same pixels with the report's settings,
     another projection and size when asked, no registration."""
     import json
 
-    import stitcher.pipeline as pipeline
-    from datasets_synth.render import RotatingSpec, render_rotating
+    from conftest import FOUR_VIEWS
 
-    d = tmp_path / "set"
-    render_rotating(d, RotatingSpec(views=4, step_deg=18, seed=3))
-    files = sorted(d.glob("*.png"))
+    import stitcher.pipeline as pipeline
+
+    _, files, _ = rendered(**FOUR_VIEWS)
     out, rep = tmp_path / "pano.png", tmp_path / "pano.json"
     assert main(["stitch", *map(str, files), "-o", str(out), "--report", str(rep), "-q", "--blend", "feather"]) == 0
     report = json.loads(rep.read_text())

@@ -132,22 +132,26 @@ def test_known_gains_are_recovered_and_exposures_agree(gain_set):
     rel = prod / prod.mean(axis=0)
     assert np.abs(rel - 1).max() < 0.02, rel
     # the output: every image's pixels, divided by what the image saw without its gain
-    ratios = []
-    for k, f in enumerate(files):
-        src = iio.imread(f).astype(np.float64)
-        h, w = src.shape[:2]
-        xs, ys = np.meshgrid(np.linspace(40, w - 41, 16), np.linspace(40, h - 41, 12))
-        pts = np.c_[xs.ravel(), ys.ravel()]
-        q = pano.project(k, pts).astype(np.float32)
-        got = cv2.remap(np.ascontiguousarray(pano.image), q[:, :1], q[:, 1:], cv2.INTER_LINEAR).reshape(-1, 3)
-        seen = src[np.rint(pts[:, 1]).astype(int), np.rint(pts[:, 0]).astype(int)] / true[k]
-        ok = (seen > 30).all(axis=1) & (seen < 200).all(axis=1)
-        ratios.append(np.median(got[ok].sum(axis=1) / seen[ok].sum(axis=1)))
-    ratios = np.array(ratios)
-    assert ratios.max() / ratios.min() < 1.03, ratios
-    # and without compensation they do not agree (the test can fail)
+    def agreement(p) -> float:
+        ratios = []
+        for k, f in enumerate(files):
+            src = iio.imread(f).astype(np.float64)
+            h, w = src.shape[:2]
+            xs, ys = np.meshgrid(np.linspace(40, w - 41, 16), np.linspace(40, h - 41, 12))
+            pts = np.c_[xs.ravel(), ys.ravel()]
+            q = p.project(k, pts).astype(np.float32)
+            got = cv2.remap(np.ascontiguousarray(p.image), q[:, :1], q[:, 1:], cv2.INTER_LINEAR).reshape(-1, 3)
+            seen = src[np.rint(pts[:, 1]).astype(int), np.rint(pts[:, 0]).astype(int)] / true[k]
+            ok = (seen > 30).all(axis=1) & (seen < 200).all(axis=1)
+            ratios.append(np.median(got[ok].sum(axis=1) / seen[ok].sum(axis=1)))
+        return float(np.max(ratios) / np.min(ratios))
+
+    assert agreement(pano) < 1.03
+    # without compensation the images keep their own exposures, which this measure sees: the
+    # 20 % spread of the rendered gains shows in the output
     plain = stitch(files, StitchConfig(crop=False, exposure="none"))
     assert all(np.allclose(plain.gains.get(k, 1.0), 1.0) for k in range(len(files)))
+    assert agreement(plain) > 1.1, agreement(plain)
 
 
 def test_vignetting_is_measured_and_corrected(tmp_path):

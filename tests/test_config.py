@@ -65,3 +65,17 @@ def test_overlap_support_follows_the_detector_unless_set():
     for d, v in OVERLAP_SUPPORT.items():
         assert StitchConfig(detector=d).overlap_support == v
     assert StitchConfig(min_overlap_support=0.0).overlap_support == 0.0
+
+
+def test_every_name_the_settings_accept_has_an_implementation_and_no_more():
+    """The settings own the names; each stage's registry implements exactly those."""
+    from stitcher import config
+    from stitcher.compositing.blending import BLENDERS
+    from stitcher.compositing.exposure import COMPENSATORS
+    from stitcher.compositing.seams import SEAM_FINDERS
+    from stitcher.registration.features import DETECTOR_FACTORIES
+
+    assert set(DETECTOR_FACTORIES) == set(config.DETECTORS)
+    assert set(COMPENSATORS) == set(config.EXPOSURE_MODES)
+    assert set(SEAM_FINDERS) == set(config.SEAM_METHODS)
+    assert set(BLENDERS) == set(config.BLENDS)

@@ -32,11 +32,15 @@ def test_16bit_png_and_gray_roundtrip(tmp_path):
 
 
 def test_rgba_kept(tmp_path):
+    """An RGBA image round-trips with its alpha (not just four channels)."""
     a = np.zeros((20, 30, 4), np.uint8)
+    a[..., 0] = 200
     a[..., 3] = 128
+    a[5:10, 7:20, 3] = 0  # a transparent patch
     p = tmp_path / "a.png"
     write_image(p, a)
-    assert read_image(p).pixels.shape == (20, 30, 4)
+    b = read_image(p).pixels
+    assert b.shape == (20, 30, 4) and np.array_equal(b[..., 3], a[..., 3]) and np.array_equal(b, a)
 
 
 def test_not_an_image(tmp_path):

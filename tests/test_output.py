@@ -9,8 +9,8 @@ import imageio.v3 as iio
 import numpy as np
 import pytest
 import tifffile
+from conftest import FOUR_VIEWS
 
-from datasets_synth.render import RotatingSpec, render_rotating
 from stitcher import StitchConfig, compose, stitch
 from stitcher.compositing import output as output_mod
 from stitcher.compositing.output import TIFF_TILE, check_size
@@ -18,15 +18,12 @@ from stitcher.errors import InputError, MemoryLimitError
 
 
 @pytest.fixture(scope="module")
-def views(tmp_path_factory):
-    d = tmp_path_factory.mktemp("views")
-    render_rotating(d, RotatingSpec(views=4, step_deg=18, seed=3))
-    files = sorted(d.glob("*.png"))
+def views(stitched):
+    files, _, first = stitched(**FOUR_VIEWS)
     # the in-memory panorama by compose(), as the outputs below: stitch() numbers the images in
     # its processing order, and the exposure solve's rounding follows it (a pixel can differ by 1)
-    stitched = stitch(files)
-    pano = compose(files, stitched.alignment, StitchConfig())
-    assert np.abs(pano.image.astype(int) - stitched.image.astype(int)).max() <= 1
+    pano = compose(files, first.alignment, StitchConfig())
+    assert np.abs(pano.image.astype(int) - first.image.astype(int)).max() <= 1
     return files, pano
 
 

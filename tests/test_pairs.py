@@ -81,8 +81,7 @@ def test_a_pair_sharing_only_a_repeated_pattern_is_not_verified():
         assert not pair_geometry(fi, fj, m, shape, StitchConfig(detector=detector), shape).verified
     # the test can be turned off
     assert pair_geometry(fi, fj, m, shape, StitchConfig(min_overlap_support=0.0), shape).verified
-    from stitcher.config import OVERLAP_SUPPORT
-    from stitcher.registration.features import DETECTORS
+    from stitcher.config import DETECTORS, OVERLAP_SUPPORT
 
     assert set(OVERLAP_SUPPORT) == set(DETECTORS), "every detector has a default"
     with pytest.raises(ValueError, match="min_overlap_support"):

@@ -12,6 +12,7 @@ from stitcher import StitchConfig, stitch
 from stitcher.io import list_images, read_image
 from stitcher.report import report
 
+pytestmark = pytest.mark.slow  # the real photo sets
 
 def _files(root, name):
     return [p for p in list_images(root / name) if not p.name.startswith("mask")]

@@ -8,9 +8,10 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from conftest import FOUR_VIEWS
 
 from datasets_synth.metrics import grid_distance
-from datasets_synth.render import PlanarSpec, RotatingSpec, render_planar, render_rotating
+from datasets_synth.render import PlanarSpec, render_planar
 from stitcher import StitchConfig, stitch
 from stitcher.errors import InputError, RegistrationError
 from stitcher.report import report
@@ -39,9 +40,8 @@ def _check_against_truth(rep: dict, truth: dict, tol: float) -> list[float]:
 
 
 @pytest.fixture(scope="module")
-def rotating_set(tmp_path_factory):
-    d = tmp_path_factory.mktemp("rotating")
-    truth = render_rotating(d, RotatingSpec(views=4, step_deg=18, distractor=True, seed=3))
+def rotating_set(rendered):
+    d, _, truth = rendered(**FOUR_VIEWS, distractor=True)
     return d, truth
 
 

@@ -137,14 +137,18 @@ def test_degenerate_duplicated_points():
     _assert_clean_failure(fit, 30)
 
 
-def test_no_consensus_pure_noise_fails_cleanly_or_has_tiny_support():
-    rng = np.random.default_rng(9)
+@pytest.mark.parametrize("seed", range(5))
+def test_pure_noise_has_only_chance_support(seed):
+    """Pure noise has no model: whatever the seed, the best a homography can do is the few points
+    chance puts near it (far below Brown & Lowe's 8 + 0.3 · 200), or a clean failure."""
+    rng = np.random.default_rng(9 + seed)
     src = rng.uniform(0, 1000, (200, 2))
     dst = rng.uniform(0, 1000, (200, 2))
     fit = find_homography(src, dst, seed=0)
-    # pure noise has no real model; whatever it returns, it must be well-formed
+    # a failure has no inliers; a success only the few chance puts near the best of 10 000 maps
+    assert fit.num_inliers < 20, fit.num_inliers
     if fit.success:
-        assert np.isfinite(fit.H).all() and fit.num_inliers < 20
+        assert np.isfinite(fit.H).all() and np.isfinite(fit.inlier_rms)
     else:
         _assert_clean_failure(fit, 200)
 
@@ -225,6 +229,7 @@ def test_property_corner_error_bounded(seed, outlier_ratio, sigma, n, kind):
 # ------------------------------------------------------------------------------------------
 # Real correspondences with ground truth (Adobe panoramas)
 # ------------------------------------------------------------------------------------------
+@pytest.mark.slow
 @pytest.mark.parametrize("set_name", ["adobe_goldengate"])
 def test_real_adobe_pairs_match_ground_truth(real_data, set_name):
     from datasets_synth.adobe import adobe_correspondences, overlap_error

@@ -70,6 +70,7 @@ def test_a_full_turn_whose_scene_repeats_itself(tmp_path, content):
             assert _apart(truth, names, p) < 83, (names[p.i], names[p.j], p.inliers)
 
 
+@pytest.mark.slow
 def test_a_90_view_sphere_with_repeated_pictures_and_a_tiled_floor(tmp_path):
     """Three rows of 30 views (bench scale's sphere) in a scene with four copies of each of three
     pictures and a tiled floor: all 90 views, each within a tenth of a degree."""
@@ -80,6 +81,7 @@ def test_a_90_view_sphere_with_repeated_pictures_and_a_tiled_floor(tmp_path):
     assert np.median(errors) <= 0.1, (np.median(errors), max(errors))
 
 
+@pytest.mark.slow
 def test_a_hand_held_turn_with_parallax_keeps_every_image(tmp_path):
     """A photographer turning on the spot with the camera at arm's length in a courtyard: near
     pillars and floor shift against the walls, no rotation explains the matches to a pixel, and
@@ -102,6 +104,7 @@ def test_a_hand_held_turn_with_parallax_keeps_every_image(tmp_path):
     assert 10 < np.median(steps) < 20 and max(steps) < 30, steps
 
 
+@pytest.mark.slow
 def test_an_undeclared_distorting_lens_is_estimated(tmp_path):
     """A full turn through a lens with k1 = -0.05 (71° across): the pinhole cameras explain the
     matches clearly worse than the pairs' homographies, which once made auto choose a plane

@@ -19,7 +19,7 @@ from typing import Protocol
 import cv2
 import numpy as np
 
-__all__ = ["Blender", "FeatherBlender", "HardCutBlender", "MultiBandBlender", "BLENDERS", "BLENDS"]
+__all__ = ["Blender", "FeatherBlender", "HardCutBlender", "MultiBandBlender", "BLENDERS"]
 
 
 class Blender(Protocol):
@@ -395,4 +395,3 @@ class MultiBandBlender:
 #: The blending methods by their ``blend`` setting: multi-band (default), feathering, or none
 #: (a hard cut, each pixel from one image).
 BLENDERS = {"multiband": MultiBandBlender, "feather": FeatherBlender, "none": HardCutBlender}
-BLENDS = tuple(BLENDERS)

@@ -27,7 +27,7 @@ import numpy as np
 
 from .overview import Overview
 
-__all__ = ["Gains", "GainCompensator", "NoCompensator", "COMPENSATORS", "solve_gains", "EXPOSURE_MODES", "BLOCKS"]
+__all__ = ["Gains", "GainCompensator", "NoCompensator", "COMPENSATORS", "solve_gains", "BLOCKS"]
 
 #: Overlap pixels per pair used to fit the vignetting model (a random subset beyond this).
 VIGNETTING_SAMPLES = 4000
@@ -350,11 +350,10 @@ class NoCompensator:
 #: The exposure compensators by their ``exposure`` setting.
 COMPENSATORS = {"gain": GainCompensator(), "vignetting": GainCompensator("vignetting", vignetting=True),
                 "blocks": GainCompensator("blocks", vignetting=True, blocks=True), "none": NoCompensator()}
-EXPOSURE_MODES = tuple(COMPENSATORS)
 
 
 def solve_gains(ov: Overview, mode: str, shapes) -> Gains:
     """Gains for every image of the overview by the compensator of ``mode`` (:data:`COMPENSATORS`)."""
     if mode not in COMPENSATORS:
-        raise ValueError(f"exposure must be one of {', '.join(EXPOSURE_MODES)}, got {mode!r}")
+        raise ValueError(f"exposure must be one of {', '.join(COMPENSATORS)}, got {mode!r}")
     return COMPENSATORS[mode].solve(ov, shapes)

@@ -1,11 +1,11 @@
 """Compositing a panorama tile by tile: exposure, seams, blending, crop, any output size.
 
-First a low-resolution pass (:mod:`stitcher.overview`) decides everything that needs the whole
-panorama — the images' gains (:mod:`stitcher.exposure`), the seams (:mod:`stitcher.seams`) and the
-crop rectangle (:mod:`stitcher.crop`) — from small arrays.  Then the kept region of the canvas is
+First a low-resolution pass (:mod:`stitcher.compositing.overview`) decides everything that needs the whole
+panorama — the images' gains (:mod:`stitcher.compositing.exposure`), the seams (:mod:`stitcher.compositing.seams`) and the
+crop rectangle (:mod:`stitcher.compositing.crop`) — from small arrays.  Then the kept region of the canvas is
 rendered in rows of tiles: for each tile every image that reaches it is warped from its own pixels
-(:func:`stitcher.warping.warp`), given its gains and its share along the seams, and fed to a blender
-(:mod:`stitcher.blending`: multi-band, feathering, or none); the multi-band blender works on the
+(:func:`stitcher.compositing.warping.warp`), given its gains and its share along the seams, and fed to a blender
+(:mod:`stitcher.compositing.blending`: multi-band, feathering, or none); the multi-band blender works on the
 tile plus a margin as deep as its pyramid reaches, so tiles blended apart equal one whole blend.
 Each finished row of tiles goes to a sink — the output array, or a TIFF written tile by tile — so
 memory is a row of tiles and the images' pixels, whatever the output's size.  Every pixel sums its
@@ -165,7 +165,7 @@ def compose_panorama(
     Parameters
     ----------
     native : mapping int → float, optional
-        Each image's native scale (canvas units, :func:`stitcher.projections.native_scales`),
+        Each image's native scale (canvas units, :func:`stitcher.geometry.projections.native_scales`),
         which sizes the overview.
     sink_factory : callable(height, width, channels, dtype) → sink, optional
         Where the rendered region goes, a row of tiles at a time (default :class:`ArraySink`).

@@ -17,7 +17,7 @@ import numpy as np
 
 from .overview import Overview
 
-__all__ = ["SEAM_METHODS", "SEAM_FINDERS", "Seams", "OpenCVSeamFinder", "NoSeams", "find_seams"]
+__all__ = ["SEAM_FINDERS", "Seams", "OpenCVSeamFinder", "NoSeams", "find_seams"]
 
 #: Pixels of all views together that the seam finder works on at most.
 SEAM_PIXELS = 4_000_000
@@ -179,11 +179,10 @@ class NoSeams:
 
 #: The seam finders by their ``seams`` setting.
 SEAM_FINDERS = {"dp": OpenCVSeamFinder("dp"), "graphcut": OpenCVSeamFinder("graphcut"), "none": NoSeams()}
-SEAM_METHODS = tuple(SEAM_FINDERS)
 
 
 def find_seams(ov: Overview, method: str, gains=None) -> Seams | None:
     """The seams of the overview's images by the finder of ``method`` (:data:`SEAM_FINDERS`)."""
     if method not in SEAM_FINDERS:
-        raise ValueError(f"unknown seam method {method!r}; use one of {', '.join(SEAM_METHODS)}")
+        raise ValueError(f"unknown seam method {method!r}; use one of {', '.join(SEAM_FINDERS)}")
     return SEAM_FINDERS[method].find(ov, gains)

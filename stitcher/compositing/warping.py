@@ -1,7 +1,7 @@
 """Warping into a panorama: the canvas, each image's box on it, remap tables, warped pixels.
 
 Coordinates are full-resolution pixels (x, y) with pixel centres at integers.  The canvas is a
-window of a projection's coordinates ``uv`` (:mod:`stitcher.projections`), sampled ``scale``
+window of a projection's coordinates ``uv`` (:mod:`stitcher.geometry.projections`), sampled ``scale``
 canvas pixels per unit: canvas pixel (c, r) is ``uv = offset + (c, r) / scale`` (on the plane,
 ``uv`` are reference-image pixels).
 """

@@ -454,7 +454,7 @@ def _refine_normalized(
     rel_tol: float,
 ) -> tuple[np.ndarray, float, float, int, str]:
     """LM on Hartley-normalised points (see :func:`refine_lm`), by the shared
-    :func:`stitcher.optimize.levenberg_marquardt`.
+    :func:`stitcher.geometry.optimize.levenberg_marquardt`.
 
     ``s_src`` and ``s_dst`` are the normalisation scales; residuals are divided by them so that
     the objective is the symmetric transfer error in *pixels*.  This problem gets its Jacobian

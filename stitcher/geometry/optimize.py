@@ -1,9 +1,9 @@
 """Non-linear least squares: one Levenberg–Marquardt loop, block-sparse problems, robust weights.
 
 Every refinement in stitcher goes through :func:`levenberg_marquardt`: the maximum-likelihood
-refinement of one homography (:mod:`stitcher.homography`, an 8-parameter dense problem), the joint
+refinement of one homography (:mod:`stitcher.geometry.homography`, an 8-parameter dense problem), the joint
 refinement of a panorama's homographies and the bundle adjustment of its cameras
-(:mod:`stitcher.bundle`, block-sparse problems built with :class:`BlockSparseProblem`).
+(:mod:`stitcher.registration.bundle`, block-sparse problems built with :class:`BlockSparseProblem`).
 
 A problem hands the loop an ``evaluate(x)`` function that returns a :class:`Linearization` (the
 cost at ``x`` and, on demand, the normal equations ``JᵀJ``, ``Jᵀr`` there) or ``None`` where the

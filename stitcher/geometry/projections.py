@@ -2,7 +2,7 @@
 
 A projection maps homogeneous world coordinates (N, 3) to its own 2-D coordinates ``uv`` (N, 2)
 (``forward``) and back (``inverse``).  A canvas samples those coordinates: canvas pixel (c, r) is
-``uv = offset + (c, r) / scale`` (:class:`stitcher.warping.Canvas`).  Canvas planning, rendering
+``uv = offset + (c, r) / scale`` (:class:`stitcher.compositing.warping.Canvas`).  Canvas planning, rendering
 and the report all go through these objects.
 
 A projection may also limit what it can hold (:meth:`Projection.fit`): a plane cannot show a

@@ -4,7 +4,7 @@ geometry, under one of two models (:mod:`.models`).
 Per component and model: take out the pairs that contradict the others
 (:meth:`~.models.RegistrationModel.contradictions`: the rotation consensus and the chain check),
 chain the rest along the maximum-weight spanning tree from the reference, refine every image's
-transform jointly over all verified inliers (:mod:`stitcher.geometry.bundle`), and take out,
+transform jointly over all verified inliers (:mod:`stitcher.registration.bundle`), and take out,
 one at a time, pairs that contradict the refined transforms
 (:func:`~stitcher.registration.graph.inconsistent_pair`).  With ``model="auto"`` each component
 takes the model the evidence supports (:func:`register`).

@@ -10,7 +10,7 @@ import numpy as np
 from ..errors import InputError
 from ..types import Features
 
-__all__ = ["DETECTORS", "detect", "to_gray8", "work_scale_for"]
+__all__ = ["DETECTOR_FACTORIES", "detect", "to_gray8", "work_scale_for"]
 
 #: SIFT's default contrast threshold, and the lower ones tried, in turn, on an image where it finds
 #: few features (low-contrast sea and sky: diamondhead-04 has 17 at the default, 868 at 0.01).
@@ -24,7 +24,7 @@ def _sift(n: int, contrast: float = SIFT_CONTRAST[0]):
 
 
 #: Detector name → (factory(max_features), binary descriptors?)
-DETECTORS = {
+DETECTOR_FACTORIES = {
     "sift": (_sift, False),
     "orb": (lambda n: cv2.ORB_create(nfeatures=n or 5000), True),
     "akaze": (lambda n: _akaze(), True),
@@ -114,8 +114,8 @@ def detect(
         ``keypoints`` (N, 2) float64 (x, y) and ``sizes`` (N,) diameters, in full-resolution
         pixels.
     """
-    if detector not in DETECTORS:
-        raise InputError(f"unknown detector {detector!r}; choose one of {sorted(DETECTORS)}")
+    if detector not in DETECTOR_FACTORIES:
+        raise InputError(f"unknown detector {detector!r}; choose one of {sorted(DETECTOR_FACTORIES)}")
     gray = to_gray8(image)
     scale = work_scale_for(gray.shape, work_megapix)
     if scale < 1.0:
@@ -133,7 +133,7 @@ def detect(
             )
         m = (to_gray8(m) > 0).astype(np.uint8) * 255
         work_mask = cv2.resize(m, (work.shape[1], work.shape[0]), interpolation=cv2.INTER_NEAREST)
-    factory, binary = DETECTORS[detector]
+    factory, binary = DETECTOR_FACTORIES[detector]
     tiny = min(work.shape[:2]) < MIN_SIDE  # a sliver or a thumbnail: nothing a detector can use
     kps, desc = ((), None) if tiny else factory(max_features).detectAndCompute(work, work_mask)
     if detector == "sift" and not tiny:

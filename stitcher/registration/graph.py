@@ -97,7 +97,7 @@ def choose_reference(
     verified-pair graph (ties → most inliers, then lowest index).
 
     With ``chained`` (homographies of every member to any one member's plane), ``shapes`` and a
-    ``projection`` that limits what it holds (:meth:`~stitcher.projections.Projection.fit`):
+    ``projection`` that limits what it holds (:meth:`~stitcher.geometry.projections.Projection.fit`):
     first the number of images that each candidate's plane would hold counts, since on a wide set
     the graph centre can lie off the geometric middle (a dense graph has many images of equal
     eccentricity) and an end image's plane cannot hold the far end of the set; then

@@ -17,11 +17,11 @@ from typing import Protocol
 
 import numpy as np
 
-from ..geometry.bundle import adjust_cameras, refine_homographies
 from ..geometry.cameras import Camera, intrinsics, rays, rotation_from_rays, straighten
 from ..geometry.projections import PlaneProjection
 from ..geometry.transforms import Homography, Transform
 from ..types import Features, PairGeometry
+from .bundle import adjust_cameras, refine_homographies
 from .consistency import focal_candidates, rotation_consensus
 from .graph import agreeing, chain_on_reference, choose_reference, spanning_tree, tree_contradictions, verified_among
 
@@ -51,7 +51,7 @@ class RegistrationModel(Protocol):
 class HomographyModel:
     """Each image's homography to the reference image's plane (8 free entries each).
 
-    The plane's limits (``projection``, a :class:`~stitcher.projections.PlaneProjection`) decide
+    The plane's limits (``projection``, a :class:`~stitcher.geometry.projections.PlaneProjection`) decide
     which images the joint refinement holds: a plane cannot close a loop around the camera, and
     forcing it to would bend the images it can hold.
     """
@@ -111,15 +111,15 @@ def _inlier_points(e: PairGeometry, features: Mapping[int, Features]) -> tuple[n
 
 
 class RotationModel:
-    """A camera turning about its centre: per image a :class:`~stitcher.cameras.Camera`.
+    """A camera turning about its centre: per image a :class:`~stitcher.geometry.cameras.Camera`.
 
     Focal lengths and rotations start from the cameras that most of the verified pairs agree on
-    (:func:`~stitcher.consistency.rotation_consensus`, with focal lengths from EXIF where known,
+    (:func:`~stitcher.registration.consistency.rotation_consensus`, with focal lengths from EXIF where known,
     else tried among those the pair homographies imply), refined by a quick bundle adjustment;
     the pairs those cameras contradict are chance matches and are taken out.  The bundle
-    adjustment of :meth:`refine` (:func:`~stitcher.bundle.adjust_cameras`) then refines rotations
+    adjustment of :meth:`refine` (:func:`~stitcher.registration.bundle.adjust_cameras`) then refines rotations
     and focal lengths (and k1 when asked) over every verified inlier, and the result is
-    straightened (:func:`~stitcher.cameras.straighten`).  Every image takes part: cylindrical and
+    straightened (:func:`~stitcher.geometry.cameras.straighten`).  Every image takes part: cylindrical and
     spherical projections have no limit.
     """
 
@@ -136,7 +136,7 @@ class RotationModel:
     def _start(self, members, edges, shapes) -> tuple:
         """Find (once per component) the starting focal lengths and the pairs they contradict.
 
-        The consensus cameras (:func:`~stitcher.consistency.rotation_consensus`) are refined by a
+        The consensus cameras (:func:`~stitcher.registration.consistency.rotation_consensus`) are refined by a
         quick bundle adjustment over the pairs they explain (at most 50 inliers each): a chain of
         views turning about one axis hardly constrains the focal length, a loop does (a full turn
         must add up to 360°: parrington's 828 px from the pair homographies become 705-708 px;
@@ -170,7 +170,7 @@ class RotationModel:
 
     def contradictions(self, members, pairs, features, shapes) -> list[tuple[PairGeometry, str]]:
         """The verified pairs the consensus cameras contradict, then any that still break a loop
-        of the rest (:func:`~stitcher.graph.tree_contradictions`)."""
+        of the rest (:func:`~stitcher.registration.graph.tree_contradictions`)."""
         edges = verified_among(pairs, members)
         out = list(self._rejected[self._start(members, edges, shapes)])
         gone = {(e.i, e.j) for e, _ in out}
@@ -190,8 +190,9 @@ class RotationModel:
             for b in tree[a]:
                 if b in R:
                     continue
-                # R_ab = R_b R_aᵀ turns image a's rays onto image b's, fitted to the pair's inliers:
-                # from the homography (K_b⁻¹ H K_a made orthonormal) it was ~3° off on parrington
+                # R_ab = R_b R_aᵀ turns image a's rays onto image b's, fitted to the pair's inliers
+                # rather than read off K_b⁻¹ H K_a: a homography absorbs lens error and parallax that a
+                # rotation cannot, so orthonormalising it can be degrees off the rays' best rotation
                 e = by_pair[(a, b)] if (a, b) in by_pair else by_pair[(b, a)]
                 pa, pb = _inlier_points(e, self.features)
                 if e.i != a:

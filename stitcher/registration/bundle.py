@@ -4,7 +4,7 @@ The homography model (:func:`refine_homographies`): every image's map to the ref
 8 free entries each, refined together so that chains do not drift and loops close.  Both models
 share the pieces here: the verified inliers stacked as *directed rows* (each correspondence in
 both directions, so that the error is symmetric), the keypoint-size error model, and the
-robust reweighting recipe, all solved by :class:`stitcher.optimize.BlockSparseProblem`.
+robust reweighting recipe, all solved by :class:`stitcher.geometry.optimize.BlockSparseProblem`.
 
 All coordinates are full-resolution pixels (x, y), pixel centres at integers.
 """
@@ -12,12 +12,13 @@ All coordinates are full-resolution pixels (x, y), pixel centres at integers.
 from __future__ import annotations
 
 from collections.abc import Callable
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 
+from ..geometry.cameras import Camera, distort, distortion_jacobian, left_jacobian, rotvec_to_matrix, undistort
+from ..geometry.optimize import HUBER_K, BlockSparseProblem, LMOptions, huber_weights, location_sigma
 from ..types import Features, PairGeometry
-from .optimize import HUBER_K, BlockSparseProblem, LMOptions, huber_weights, location_sigma
 
 __all__ = ["DirectedRows", "directed_rows", "robust_solve", "refine_homographies", "HOMOGRAPHY_LM"]
 
@@ -94,7 +95,7 @@ def robust_solve(
     has a heavy tail besides.
 
     ``scale`` (M,) or (M, 1) turns each row's residual into pixels of its target image; after the
-    first solve the variance model of :func:`~stitcher.optimize.location_sigma` is fitted to the
+    first solve the variance model of :func:`~stitcher.geometry.optimize.location_sigma` is fitted to the
     residuals and each row weighted by ``1/σ`` and a Huber loss on ``e/σ`` (IRLS).
 
     Returns the full parameter vector, the final pixel residual lengths (M,) and the weights
@@ -285,7 +286,6 @@ def _camera_residuals(rows: DirectedRows, members: list[int], R0: np.ndarray, ce
     pixels.  Prior rows (one per focal prior): ``√n (f / f₀ − 1) / FOCAL_PRIOR_SPREAD`` with n the
     median number of rows of a directed edge.
     """
-    from .cameras import distort, distortion_jacobian, left_jacobian, rotvec_to_matrix, undistort
 
     lut = {m: k for k, m in enumerate(members)}
     sa = np.array([lut[a] for a in rows.source], np.int64)[rows.edge_of_row]
@@ -415,7 +415,6 @@ def adjust_cameras(
     Returns the adjusted cameras, or the start with ``converged=False`` when the adjustment could
     not lower the cost.
     """
-    from .cameras import Camera, rotvec_to_matrix
 
     members = sorted(cameras)
     lut = {m: k for k, m in enumerate(members)}
@@ -485,7 +484,5 @@ def adjust_cameras(
 
 def _thinned(e: PairGeometry, n: int) -> PairGeometry:
     """The pair with only ``n`` of its inliers, evenly spread over its list."""
-    from dataclasses import replace
-
     keep = np.linspace(0, e.inliers - 1, n).round().astype(int)
     return replace(e, pairs=np.asarray(e.pairs)[keep])
