@@ -40,6 +40,11 @@ def build_parser(parser: argparse.ArgumentParser | None = None) -> argparse.Argu
     q.add_argument("--peer-python", default=os.environ.get("STITCHER_PEER_PYTHON"),
                    help="a Python with the stitching package installed, to add it as a peer "
                         "(default $STITCHER_PEER_PYTHON; it needs opencv-python, so not this environment)")
+    q.add_argument("--cli", action="store_true",
+                   help="time what a user waits for: `stitcher stitch ... -o out.jpg` and a cv2.Stitcher script, "
+                        "each a fresh process, with stitcher's time by stage")
+    q.add_argument("--profile", metavar="SET",
+                   help="with --cli: cProfile and import times of one `stitcher stitch` run on SET")
     q.set_defaults(func=_lazy("pipeline", "bench_pipeline"))
     o = sub.add_parser("rotation", help="pair verification's RANSAC: 4-point homography vs 2-point rotation")
     o.add_argument("sets", nargs="*", help="set names (default: halfdome, diamondhead, parrington, boat)")

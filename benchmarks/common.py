@@ -54,12 +54,9 @@ def pipeline_worker(method: str, folder: str) -> dict:
     files = set_files(Path(folder).parent, Path(folder).name)
     if method == "stitcher":
         # Libraries are imported before the clock starts, for both methods: cv2 (imported above)
-        # brings its image reader with it, while stitcher reads through imageio and its Pillow
-        # plugin, which it only imports on first use (about 90 ms of plugin discovery, then
-        # about 50 ms for Pillow and its common format modules): that is import time, not
-        # stitching, and a long-running program pays it once.
-        import imageio.plugins.pillow  # noqa: F401
-        import imageio.v3  # noqa: F401
+        # brings its image reader with it, while stitcher reads JPEG and PNG through Pillow,
+        # imported on first use (about 50 ms with its common format modules): import time, not
+        # stitching, which a long-running program pays once.  `pipeline --cli` counts it.
         from PIL import Image
 
         Image.preinit()  # imports Pillow's JPEG, PNG, BMP, GIF and PPM modules

@@ -8,15 +8,50 @@ core (:mod:`stitcher.geometry.homography`, :mod:`stitcher.geometry.ransac`,
 and pixel remapping.
 """
 
+from typing import TYPE_CHECKING
+
 from ._version import __version__
-from .batch import BatchSummary, stitch_batch
-from .config import StitchConfig
-from .errors import CanvasTooLargeError, InputError, MemoryLimitError, RegistrationError, StitchError
-from .geometry.cameras import Camera
-from .geometry.homography import HomographyFit, find_homography
-from .pipeline import compose, stitch
+
+# `report` is both a module and its function: imported here, so that importing the module later
+# (the import system then sets the package's attribute of that name) cannot hide the function.
 from .report import from_report, report
-from .types import Alignment, Exclusion, PairGeometry, Panorama, Reason
+
+# Every other public name is imported on first use (PEP 562), so `stitcher stitch` loads the
+# stitching path only, not the batch job.
+_PUBLIC = {
+    "stitch": "pipeline", "compose": "pipeline",
+    "stitch_batch": "batch", "BatchSummary": "batch",
+    "Camera": "geometry.cameras",
+    "find_homography": "geometry.homography", "HomographyFit": "geometry.homography",
+    "StitchConfig": "config",
+    "Panorama": "types", "Alignment": "types", "PairGeometry": "types", "Reason": "types", "Exclusion": "types",
+    "StitchError": "errors", "InputError": "errors", "RegistrationError": "errors",
+    "CanvasTooLargeError": "errors", "MemoryLimitError": "errors",
+}
+
+if TYPE_CHECKING:
+    from .batch import BatchSummary, stitch_batch
+    from .config import StitchConfig
+    from .errors import CanvasTooLargeError, InputError, MemoryLimitError, RegistrationError, StitchError
+    from .geometry.cameras import Camera
+    from .geometry.homography import HomographyFit, find_homography
+    from .pipeline import compose, stitch
+    from .types import Alignment, Exclusion, PairGeometry, Panorama, Reason
+
+
+def __getattr__(name: str):
+    if name in _PUBLIC:
+        import importlib
+
+        value = getattr(importlib.import_module(f".{_PUBLIC[name]}", __name__), name)
+        globals()[name] = value
+        return value
+    raise AttributeError(f"module 'stitcher' has no attribute {name!r}")
+
+
+def __dir__() -> list[str]:
+    return sorted(set(globals()) | set(_PUBLIC))
+
 
 __all__ = [
     "stitch",

@@ -102,8 +102,6 @@ def read_image(path: str | os.PathLike, index: int = 0) -> Image:
     InputError
         The file is missing, empty, not an image, or an unsupported layout — naming the file.
     """
-    import imageio.v3 as iio
-
     p = Path(path)
     if p.is_dir():
         raise InputError(f"image {index} ({p}): is a folder, not an image file")
@@ -119,12 +117,17 @@ def read_image(path: str | os.PathLike, index: int = 0) -> Image:
             # Pillow reads 16-bit colour PNGs as 8-bit; OpenCV's reader keeps the depth, but knows
             # nothing of EXIF orientation, which is then applied here
             import cv2
+            import imageio.v3 as iio
 
             a = _oriented(iio.imread(p, plugin="opencv", flags=cv2.IMREAD_UNCHANGED), _exif_orientation(p))
+        elif p.suffix.lower() in (".jpg", ".jpeg", ".png"):
+            a = _read_pillow(p)
         else:
             # EXIF orientation, as a viewer shows it; layouts the pipeline does not know are
             # converted by Pillow: CMYK (print JPEGs; its 4th channel is no alpha) to RGB, gray
             # or palette + alpha to RGBA
+            import imageio.v3 as iio
+
             a = iio.imread(p, plugin="pillow", rotate=True, **_pillow_mode(p))
     except Exception as exc:  # imageio raises many types; all mean "not a readable image"
         raise InputError(f"image {index} ({p.name}): cannot be read as an image ({exc.__class__.__name__}: {exc})") from None
@@ -134,6 +137,37 @@ def read_image(path: str | os.PathLike, index: int = 0) -> Image:
     a = _check_pixels(a, f"image {index} ({p.name})")
     focal, camera = exif_camera(p, a.shape)
     return Image(index, p.name, a, p, focal=focal, camera=camera)
+
+
+def _read_pillow(p: Path) -> np.ndarray:
+    """A JPEG or PNG (its first frame) through Pillow directly, as imageio's Pillow reader gives it
+    (EXIF orientation applied; CMYK to RGB, gray or palette + alpha to RGBA, a palette to its
+    colours, 16-bit gray as uint16); imageio's plugin discovery and Pillow's full set of format
+    modules, ~0.1 s of a small stitch, are then not imported."""
+    from PIL import Image as PILImage
+
+    with PILImage.open(p) as im:
+        orientation = _orientation_of(im)
+        if im.mode == "CMYK":
+            im = im.convert("RGB")
+        elif im.mode in ("LA", "La", "PA"):
+            im = im.convert("RGBA")
+        elif im.mode == "P":
+            im = im.convert(im.palette.mode)
+        elif im.format == "PNG" and im.mode == "I":
+            im = im.convert("I;16")
+        a = np.asarray(im)
+    return _oriented(a, orientation)
+
+
+def _orientation_of(im) -> int:
+    """The EXIF orientation tag of an open Pillow image (1 when there is none or it is unreadable)."""
+    try:
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")  # "corrupt EXIF data": the pixels' reader judges the file
+            return int(im.getexif().get(0x0112, 1))
+    except Exception:
+        return 1
 
 
 def _is_deep_colour_png(p: Path) -> bool:
@@ -330,8 +364,6 @@ def write_image(path: str | os.PathLike, pixels: np.ndarray, *, protect: tuple[P
     suffix; PNG and TIFF keep 16 bits (TIFF also float32), JPEG, WebP and BMP output of 16-bit data
     is reduced to 8 bits, float data elsewhere becomes 8-bit, and alpha is dropped for JPEG.
     """
-    import imageio.v3 as iio
-
     out = Path(path)
     target = out.resolve()
     for q in protect:
@@ -353,8 +385,18 @@ def write_image(path: str | os.PathLike, pixels: np.ndarray, *, protect: tuple[P
     try:
         if suffix == ".png" and data.dtype == np.uint16 and data.ndim == 3:
             # Pillow cannot write 16-bit colour PNGs; OpenCV's writer can (imageio swaps to BGR)
+            import imageio.v3 as iio
+
             iio.imwrite(tmp, data, plugin="opencv")
+        elif suffix in (".jpg", ".jpeg"):
+            # Pillow directly, as imageio would call it (its defaults: quality 75), without
+            # imageio's plugin discovery and Pillow's every format module (~0.1 s of a small stitch)
+            from PIL import Image as PILImage
+
+            PILImage.fromarray(np.ascontiguousarray(data)).save(tmp, format="JPEG")
         else:
+            import imageio.v3 as iio
+
             iio.imwrite(tmp, data, extension=out.suffix)
         publish(tmp, out)
     except Exception as exc:

@@ -31,7 +31,7 @@ from .registration.matching import putative
 from .registration.pairs import pair_geometry
 from .types import Features, PairGeometry
 
-__all__ = ["Progress", "noop", "pool_threads_only", "ordered", "read_all", "detect_and_match", "match_pairs",
+__all__ = ["Progress", "noop", "pool_threads_only", "detection_pool", "return_freed_memory", "ordered", "read_all", "detect_and_match", "match_pairs",
            "load_mask"]
 
 Progress = Callable[[str, int, int], None]
@@ -48,9 +48,9 @@ def pool_threads_only(workers: int):
 
     Otherwise every pool thread starts a full set of BLAS and OpenCV threads on the same cores.
     Measured on 2 cores (adobe_halfdome): the matching stage 1.07 s → 0.72 s with one BLAS thread
-    each, the 14 SIFT detections 1.30–1.60 s → 1.07–1.09 s with OpenCV's threading off
-    (``cv2.setNumThreads(0)``), the strip blending 0.23 s → 0.19 s.  Both settings are
-    process-wide while they hold and are restored afterwards.
+    each, the strip blending 0.23 s → 0.19 s with OpenCV's threading off
+    (``cv2.setNumThreads(0)``).  Both settings are process-wide while they hold and are restored
+    afterwards.  Feature detection is the exception (:func:`one_detection_at_a_time`).
     """
     if workers <= 1:
         yield
@@ -69,6 +69,41 @@ def pool_threads_only(workers: int):
 
 
 _pool_lock = threading.Lock()
+def detection_pool() -> ThreadPoolExecutor:
+    """The one thread every feature detection of a stitch runs on, with OpenCV's own threads.
+
+    SIFT's scale space of a 0.6 MP image (upscaled 2x) takes ~120 MB; two detections side by side
+    hold two, and so does each pool thread that ever ran one (glibc keeps a freed arena per
+    thread).  One thread detecting on all of OpenCV's threads is about as fast on 2 cores
+    (goldengate's six images: 0.66-0.73 s against 0.60-0.67 s for two single-threaded detections
+    side by side) at a peak of 172 MB instead of 405 MB; the pool reads and matches beside it.
+    The keypoints and descriptors are the same for any thread count.
+    """
+    return ThreadPoolExecutor(max_workers=1, thread_name_prefix="stitcher-detect")
+
+
+def return_freed_memory() -> None:
+    """Give the memory freed so far back to the system (glibc's ``malloc_trim``; elsewhere nothing).
+
+    The detections' scale spaces are freed when they end, but glibc keeps the freed heap for
+    reuse, so the process's size would stay ~70-120 MB above what it holds through the
+    compositing that follows (goldengate: peak 361 MB without, 285 MB with).  One call, ~1 ms.
+    """
+    libc = _libc()
+    if libc is not None:
+        libc.malloc_trim(0)
+
+
+@functools.lru_cache(maxsize=1)
+def _libc():
+    import ctypes
+    import ctypes.util
+
+    try:
+        libc = ctypes.CDLL(ctypes.util.find_library("c") or "libc.so.6")
+        return libc if hasattr(libc, "malloc_trim") else None
+    except OSError:
+        return None
 
 
 @functools.lru_cache(maxsize=1)
@@ -86,9 +121,10 @@ def ordered(pool: ThreadPoolExecutor, tasks: list, stage: str, report_progress: 
 
 
 def read_all(images, masks, cfg: StitchConfig, pool: ThreadPoolExecutor, report_progress: Progress,
-              cache: SourceCache | None = None):
+              cache: SourceCache | None = None, detector: ThreadPoolExecutor | None = None):
     """Read every image (and mask) on the pool, one task per image, and queue each image's
-    feature detection as soon as it is read; ``cache`` memory-maps the images beyond its budget.
+    feature detection as soon as it is read, on ``detector`` (:func:`detection_pool`; default the
+    pool); ``cache`` memory-maps the images beyond its budget.
 
     Returns ``(images, digests, detecting, read_end)`` in the caller's order: ``detecting``
     holds the detection futures (:class:`Features` indexed by caller position), ``read_end`` is
@@ -110,8 +146,13 @@ def read_all(images, masks, cfg: StitchConfig, pool: ThreadPoolExecutor, report_
         return (img if cache is None else cache.keep(img)), mask, digest(img), time.perf_counter()
 
     def detection(img: Image, mask: np.ndarray | None) -> Features:
-        return detect(img.pixels, img.index, detector=cfg.detector, work_megapix=cfg.work_megapix, mask=mask,
-                      max_features=cfg.max_features)
+        before = cv2.getNumThreads()
+        cv2.setNumThreads(cfg.workers)  # the pool's tasks run without OpenCV threads; this one has them all
+        try:
+            return detect(img.pixels, img.index, detector=cfg.detector, work_megapix=cfg.work_megapix, mask=mask,
+                          max_features=cfg.max_features)
+        finally:
+            cv2.setNumThreads(before)
 
     reads = [pool.submit(read, k) for k in range(len(items))]
     position = {f: k for k, f in enumerate(reads)}
@@ -122,7 +163,7 @@ def read_all(images, masks, cfg: StitchConfig, pool: ThreadPoolExecutor, report_
                 break  # the run stops: no point reading or detecting the rest
             k = position[fut]
             img, mask, _, _ = fut.result()
-            detecting[k] = pool.submit(detection, img, mask)
+            detecting[k] = (detector or pool).submit(detection, img, mask)
     finally:
         failed = len(detecting) < len(reads)  # a read failed, or an interrupt
         if failed:

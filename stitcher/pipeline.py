@@ -25,7 +25,17 @@ from .config import StitchConfig
 from .errors import InputError, RegistrationError
 from .io import Image, SourceCache, as_image, check_output, checked_output, write_image, write_json
 from .ordering import canonical_order, distinct, duplicates, to_caller_order
-from .parallel import Progress, detect_and_match, match_pairs, noop, ordered, pool_threads_only, read_all
+from .parallel import (
+    Progress,
+    detect_and_match,
+    detection_pool,
+    match_pairs,
+    noop,
+    ordered,
+    pool_threads_only,
+    read_all,
+    return_freed_memory,
+)
 from .registration.align import CameraPriors, register
 from .registration.exclusions import exclusions, no_pair_message
 from .registration.graph import components
@@ -100,9 +110,9 @@ def stitch(
 
     # the decoded images may take half the memory limit; the rest are memory-mapped from a cache
     with ThreadPoolExecutor(max_workers=cfg.workers) as pool, SourceCache(cfg.memory_bytes // 2) as cache:
-        with pool_threads_only(cfg.workers):
+        with pool_threads_only(cfg.workers), detection_pool() as detector:
             # each image is read, hashed and its detection queued as soon as it is read
-            given, digests, detecting, read_end = read_all(images, masks, cfg, pool, progress, cache)
+            given, digests, detecting, read_end = read_all(images, masks, cfg, pool, progress, cache, detector)
             # processing in an order fixed by the pixels: any input order gives the same panorama
             order = canonical_order(given, digests)
             imgs = [replace(given[p], index=k, input_index=p) for k, p in enumerate(order)]
@@ -112,6 +122,7 @@ def stitch(
             early = all_pairs(matched, cfg.candidate_pairs)
             feats, pairs, features_end = detect_and_match([detecting[p] for p in order], imgs, early or [], cfg,
                                                           pool, progress)
+        return_freed_memory()  # the detections' scale spaces, before matching and compositing
         timings["read"] = round(read_end - clock, 4)  # until the last image was read
         timings["features"] = round(features_end - read_end, 4)  # until the last detection ended
         clock = features_end

@@ -407,3 +407,27 @@ def test_a_full_file_system_is_a_clear_error(views, tmp_path, capsys):
         assert not list(mnt.iterdir()), "nothing left behind"
     finally:
         subprocess.run(["umount", "-l", str(mnt)], capture_output=True)
+
+
+def test_a_stitch_imports_only_what_it_uses(views, tmp_path):
+    """`stitcher stitch` on JPEGs pays for no import it does not use (each is 0.05-0.2 s of a small
+    set's wait): not SciPy (small bundle adjustments solve densely), not imageio (JPEG goes
+    through Pillow), not the batch job, Dask or the progress bar under --quiet."""
+    import subprocess
+    import sys
+
+    from PIL import Image as PILImage
+
+    d, _ = views
+    jpegs = []
+    for p in sorted(d.glob("*.png")):
+        q = tmp_path / (p.stem + ".jpg")
+        PILImage.open(p).convert("RGB").save(q, quality=95)
+        jpegs.append(str(q))
+    code = ("import sys; from stitcher.cli import main; "
+            f"rc = main(['stitch', *{jpegs!r}, '-o', {str(tmp_path / 'p.jpg')!r}, '-q']); "
+            "print(rc, sorted({m.split('.')[0] for m in sys.modules} & "
+            "{'scipy', 'imageio', 'distributed', 'dask', 'tqdm', 'skimage'}), 'stitcher.batch' in sys.modules)")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout.split("\n")
+    assert out[-2] == "0 [] False", out
+    assert (tmp_path / "p.jpg").is_file()

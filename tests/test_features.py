@@ -99,3 +99,20 @@ def test_work_scale():
     assert work_scale_for((1000, 1000), 0.25) == pytest.approx(0.5)
     assert work_scale_for((100, 100), 0.6) == 1.0, "never upsampled"
     assert work_scale_for((1000, 1000), 0) == 1.0, "≤ 0: full resolution"
+
+
+def test_the_features_do_not_depend_on_opencvs_thread_count():
+    """Detections run one at a time on all of OpenCV's threads (to hold one scale space, not
+    one per pool thread); the keypoints and descriptors must be those of a single thread."""
+    rng = np.random.default_rng(4)
+    img = cv2.GaussianBlur(rng.integers(0, 256, (480, 640)).astype(np.uint8), (0, 0), 2.0)
+    before = cv2.getNumThreads()
+    try:
+        cv2.setNumThreads(1)
+        one = detect(img, 0)
+        cv2.setNumThreads(4)
+        many = detect(img, 0)
+    finally:
+        cv2.setNumThreads(before)
+    assert len(one.keypoints) > 100
+    assert np.array_equal(one.keypoints, many.keypoints) and np.array_equal(one.descriptors, many.descriptors)

@@ -189,3 +189,60 @@ def test_lzw_and_jpeg_compressed_tiffs(tmp_path):
     assert b16.dtype == np.uint16 and np.array_equal(b16, a16)
     tifffile.imwrite(tmp_path / "turned.tif", a, extratags=[(274, "H", 1, 6, True)])  # Orientation = 6
     assert np.array_equal(read_image(tmp_path / "turned.tif").pixels, np.rot90(a, -1))
+
+
+def _layouts(tmp_path):
+    """One small file of every JPEG and PNG layout the reader meets, some EXIF-turned."""
+    rng = np.random.default_rng(5)
+    rgb = rng.integers(0, 256, (24, 32, 3)).astype(np.uint8)
+    files = []
+
+    def save(im, name, orientation=None, **kw):
+        p = tmp_path / name
+        if orientation:
+            exif = im.getexif()
+            exif[0x0112] = orientation
+            kw["exif"] = exif
+        im.save(p, **kw)
+        files.append(p)
+
+    save(PILImage.fromarray(rgb), "rgb.jpg")
+    for o in (2, 3, 5, 6, 7, 8):
+        save(PILImage.fromarray(rgb), f"turned{o}.jpg", o)
+    save(PILImage.fromarray(rgb[..., 0]), "gray.jpg")
+    save(PILImage.fromarray(rgb).convert("CMYK"), "cmyk.jpg")
+    save(PILImage.fromarray(rgb), "rgb.png", 6)
+    save(PILImage.fromarray(np.dstack([rgb, rgb[..., :1]])), "rgba.png")
+    save(PILImage.fromarray(np.stack([rgb[..., 0], rgb[..., 1]], -1), "LA"), "la.png")
+    save(PILImage.fromarray(rgb).convert("P"), "palette.png")
+    save(PILImage.fromarray(np.dstack([rgb, rgb[..., :1]])).convert("P"), "palette_alpha.png")  # tRNS
+    save(PILImage.fromarray((rgb[..., 0].astype(np.uint16) * 257)), "gray16.png")
+    save(PILImage.fromarray(rgb[..., 0] > 128), "bilevel.png")
+    return files
+
+
+def test_jpeg_and_png_read_as_imageio_reads_them(tmp_path):
+    """JPEG and PNG go through Pillow directly (no imageio import on a stitch's path): the pixels
+    must be those imageio's Pillow reader gives, with EXIF orientation, for every layout."""
+    import imageio.v3 as iio
+
+    from stitcher.io import _pillow_mode
+
+    for p in _layouts(tmp_path):
+        ours = read_image(p).pixels
+        theirs = np.asarray(iio.imread(p, plugin="pillow", rotate=True, **_pillow_mode(p)))
+        if theirs.dtype == bool:
+            theirs = theirs.astype(np.uint8) * 255  # as the image check converts a bilevel image
+        assert ours.shape == theirs.shape and ours.dtype == theirs.dtype, p.name
+        assert np.array_equal(ours, theirs), p.name
+
+
+def test_jpeg_written_as_imageio_writes_it(tmp_path):
+    """JPEG output through Pillow directly: the same bytes as imageio's writer (quality 75)."""
+    import imageio.v3 as iio
+
+    a = np.random.default_rng(1).integers(0, 256, (40, 60, 3)).astype(np.uint8)
+    for data in (a, a[..., 0]):
+        write_image(tmp_path / "ours.jpg", data)
+        iio.imwrite(tmp_path / "theirs.jpg", data, extension=".jpg")
+        assert (tmp_path / "ours.jpg").read_bytes() == (tmp_path / "theirs.jpg").read_bytes()

@@ -208,6 +208,19 @@ def _scaled(pixels: np.ndarray, gain, channels: int) -> np.ndarray:
     return cv2.multiply(pixels, tuple(g) + (0.0,) * (4 - channels), dtype=cv2.CV_32F)
 
 
+def _times_plane(a: np.ndarray, plane: np.ndarray) -> np.ndarray:
+    """``a`` (H, W, C) float32 times ``plane`` (H, W) float32, in place; returns ``a``.
+
+    One OpenCV pass: NumPy broadcasting over a last axis of 3 runs its inner loop 3 elements at
+    a time (10.5 ms against 5.3 ms on 1.4 MP); the products are the same IEEE multiplications.
+    """
+    if a.shape[2] == 1:
+        np.multiply(a[..., 0], plane, out=a[..., 0])
+    else:
+        cv2.multiply(a, cv2.merge([plane] * a.shape[2]), dst=a)
+    return a
+
+
 class MultiBandBlender:
     """Multi-band blending (Burt & Adelson): each image's Laplacian pyramid weighted by the
     Gaussian pyramid of its mask, summed band by band and collapsed, so that coarse structure
@@ -305,17 +318,23 @@ class MultiBandBlender:
         """The Gaussian pyramid of ``img`` (H, W, C) over ``support`` (H, W) float32 0/1, each
         level normalised by the support's pyramid and, where no support reaches, taken from the
         coarser level up-sampled (push-pull): inside the support the levels are the image's own."""
-        num = self._pyramid(img * support[..., None])
+        own = (support > 0).astype(np.uint8)
+        num = self._pyramid(cv2.copyTo(img, own, np.zeros_like(img)))  # img × support (0 or 1)
         den = self._pyramid(support)
         levels: list[np.ndarray] = [None] * (self.bands + 1)
         for level in range(self.bands, -1, -1):
-            d = den[level][..., None] if num[level].ndim == 3 else den[level]
-            inv = np.divide(1.0, d, out=np.zeros_like(d), where=d > 1e-4)
-            g = num[level] * inv
-            if level < self.bands:
+            if level == 0:
+                # full resolution: the support is 0 or 1, so num / den is the image's own pixels
+                g, inside = num[0], own
+            else:
+                d = den[level]
+                inv = np.divide(1.0, d, out=np.zeros_like(d), where=d > 1e-4)
+                g = _times_plane(num[level], inv)
+                inside = (d > 1e-4).astype(np.uint8)
+            if level < self.bands:  # where no support reaches: the coarser level up-sampled
                 up = cv2.pyrUp(levels[level + 1], dstsize=(g.shape[1], g.shape[0]))
-                up = up if up.ndim == g.ndim else up[..., None]
-                g = np.where(d > 1e-4, g, up)
+                g = cv2.copyTo(g, inside, up if up.ndim == g.ndim else up[..., None])
+                g = g if g.ndim == 3 else g[..., None]
             levels[level] = g
         return levels
 
@@ -355,7 +374,7 @@ class MultiBandBlender:
                 np.subtract(band, up if up.ndim == 3 else up[..., None], out=band)
             oy, ox = sy0 >> level, sx0 >> level
             lh, lw = gm[level].shape
-            np.multiply(band, gm[level][..., None], out=band)
+            _times_plane(band, gm[level])
             self.lap[level][oy:oy + lh, ox:ox + lw] += band
             self.wts[level][oy:oy + lh, ox:ox + lw] += gm[level]
 
@@ -378,7 +397,7 @@ class MultiBandBlender:
             for lap, w in zip(self.lap, self.wts):
                 # 1/w where some weight arrived, 0 where none did (one pass over the channels)
                 inv = np.divide(1.0, w, out=np.zeros_like(w), where=w > 1e-6)
-                lap *= inv[..., None]
+                _times_plane(lap, inv)
             acc = self.lap[-1]
             for level in range(self.bands - 1, -1, -1):
                 up = cv2.pyrUp(acc, dstsize=(self.lap[level].shape[1], self.lap[level].shape[0]))

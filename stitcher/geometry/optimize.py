@@ -362,10 +362,11 @@ class BlockSparseProblem:
         pair_ok = ok[:, :, None] & ok[:, None, :]
         ri = np.broadcast_to(loc2glob[:, :, None], blocks.shape)[pair_ok]
         ci = np.broadcast_to(loc2glob[:, None, :], blocks.shape)[pair_ok]
+        if P <= self.dense_max:  # summed straight into the dense matrix: no SciPy import on small sets
+            return np.bincount(ri * P + ci, weights=blocks[pair_ok], minlength=P * P).reshape(P, P), g
         from scipy.sparse import coo_matrix
 
-        JtJ = coo_matrix((blocks[pair_ok], (ri, ci)), shape=(P, P))
-        return (JtJ.toarray() if P <= self.dense_max else JtJ.tocsr()), g
+        return coo_matrix((blocks[pair_ok], (ri, ci)), shape=(P, P)).tocsr(), g
 
     def errors(self, full: np.ndarray) -> np.ndarray:
         """Length of each row's unweighted residual (M,) at the full parameters ``full``; ``inf``
