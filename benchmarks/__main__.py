@@ -85,7 +85,19 @@ def build_parser(parser: argparse.ArgumentParser | None = None) -> argparse.Argu
     z.add_argument("--seed", type=int, default=0, help="seed of the draw (default 0)")
     z.add_argument("--keep", metavar="DIR", help="keep the sets that raised anything but a StitchError here")
     z.set_defaults(func=_lazy("fuzz", "bench_fuzz"))
+    v = sub.add_parser("video", help="a panning video: keyframe selection, the stitch, and one frame a second")
+    v.add_argument("--seconds", type=float, default=60.0, help="length of the rendered pan (default 60)")
+    v.add_argument("--size", type=_size, default=(1920, 1080), help="WxH (default 1920x1080)")
+    v.add_argument("--sweep-deg", type=float, default=180.0, help="yaw the pan turns through (default 180)")
+    v.add_argument("--seed", type=int, default=0)
+    v.add_argument("--data", help="folder for the rendered video (kept and reused; default a temporary folder)")
+    v.set_defaults(func=_lazy("video", "bench_video"))
     return p
+
+
+def _size(text: str) -> tuple[int, int]:
+    w, _, h = text.lower().partition("x")
+    return int(w), int(h)
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -95,6 +107,16 @@ def main(argv: list[str] | None = None) -> int:
         from .common import pipeline_worker
 
         print(json.dumps(pipeline_worker(argv[1], argv[2])))
+        return 0
+    if argv[:1] == ["_video_select_worker"]:
+        from .video import _select_worker
+
+        print(json.dumps(_select_worker(argv[1])))
+        return 0
+    if argv[:1] == ["_video_cut_worker"]:
+        from .video import _cut_worker
+
+        print(json.dumps(_cut_worker(argv[1], argv[2])))
         return 0
     if argv[:1] == ["_compose_worker"]:
         from .compose import _compose_worker

@@ -6,6 +6,7 @@ import argparse
 import sys
 
 from .render import CourtyardSpec, PlanarSpec, RotatingSpec, render_courtyard, render_planar, render_rotating
+from .video import VideoSpec, render_video
 
 
 def _size(text: str) -> tuple[int, int]:
@@ -58,7 +59,21 @@ def main(argv: list[str] | None = None) -> int:
     c.add_argument("--wobble", type=float, default=CourtyardSpec.wobble, help="random shift of the camera, metres")
     c.add_argument("--radius", type=float, default=CourtyardSpec.radius, help="metres to the courtyard's walls")
     c.add_argument("--seed", type=int, default=0)
+    v = sub.add_parser("video", help="a panning video (30 fps, motion blur, noise, a pause, a shaky stretch)")
+    v.add_argument("--out", required=True, help="the video file (.mp4, .mkv, ...); the truth goes to OUT.json")
+    v.add_argument("--seconds", type=float, default=VideoSpec.seconds)
+    v.add_argument("--fps", type=int, default=VideoSpec.fps)
+    v.add_argument("--size", type=_size, default=VideoSpec.size, help="WxH, e.g. 1920x1080")
+    v.add_argument("--focal", type=float, default=VideoSpec.focal, help="focal length, pixels")
+    v.add_argument("--sweep-deg", type=float, default=VideoSpec.sweep_deg, help="yaw the pan turns through")
+    v.add_argument("--rotation-tag", type=int, default=0, help="display rotation to write (degrees, counter-clockwise)")
+    v.add_argument("--seed", type=int, default=0)
     a = p.parse_args(argv)
+    if a.kind == "video":
+        truth = render_video(a.out, VideoSpec(seconds=a.seconds, fps=a.fps, size=a.size, focal=a.focal,
+                                              sweep_deg=a.sweep_deg, rotation_tag=a.rotation_tag, seed=a.seed))
+        print(f"wrote {len(truth['frames'])} frames to {a.out} and its truth to {a.out}.json")
+        return 0
     if a.kind == "rotating":
         spec = RotatingSpec(views=a.views, step_deg=a.step_deg, size=a.size, focal=a.focal, noise=a.noise,
                             gain_range=tuple(a.gain), jitter_deg=a.jitter_deg, k1=a.k1, k2=a.k2,

@@ -36,6 +36,7 @@ from ._version import __version__
 from .config import StitchConfig
 from .errors import CANNOT_WRITE_MORE, InputError, OutputError, StitchError
 from .io import IMAGE_SUFFIXES, TEMP_MARK, write_error, write_json
+from .video import VIDEO_SUFFIXES
 
 __all__ = ["Job", "JobResult", "BatchSummary", "discover", "stitch_batch", "run_job", "BatchLockedError"]
 
@@ -125,7 +126,7 @@ def _images_in(folder: Path, pattern: str | None) -> list[Path]:
         if pattern is not None:
             if fnmatch.fnmatch(p.name.lower(), pattern.lower()):
                 out.append(p)
-        elif p.suffix.lower() in IMAGE_SUFFIXES:
+        elif p.suffix.lower() in IMAGE_SUFFIXES + VIDEO_SUFFIXES:
             out.append(p)
     return out
 
@@ -168,7 +169,7 @@ def discover(root: Path, out_dir: Path | None = None, *, pattern: str | None = N
         dirs[:] = sorted(d for d in dirs if not d.startswith(".")
                          and (skip is None or (here / d).resolve() != skip))
         files = _images_in(here, pattern)
-        if len(files) < 2:
+        if len(files) < 2 and not any(f.suffix.lower() in VIDEO_SUFFIXES for f in files):  # a video: its frames
             continue
         rel = here.relative_to(root).as_posix()
         jobs.append(Job(rel, tuple(str(f) for f in files), fingerprint(files, settings or {}),
@@ -273,7 +274,7 @@ def run_job(job: Job, out_root: str, config: StitchConfig, ext: str = ".jpg") ->
         panoramas = []
         for path, pano in written.outputs:
             thumb = _thumbnail(path.with_name(f"{path.stem}.thumb.jpg"), pano.preview)
-            names = [Path(f).name for f in job.files]
+            names = list(pano.names)  # a video's keyframes are named video#frame
             w, h = pano.size
             panoramas.append({
                 "image": path.relative_to(out_root).as_posix(),

@@ -65,6 +65,12 @@ def _add_settings(s) -> None:
                    help="memory the compositing may use, e.g. 2G or 500M (default: 4G, or 3/4 of the machine's "
                         "memory if less); a TIFF output is composed tile by tile within it whatever its size")
     g.add_argument("--seed", type=int, default=d.seed, help="seed of every random choice")
+    v = s.add_argument_group("video input (a .mp4, .mov, .mkv, .webm, .avi or .m4v file stands for its keyframes)")
+    v.add_argument("--frame-overlap", type=float, default=d.frame_overlap,
+                   help=f"overlap of consecutive keyframes, a fraction of the frame (default {d.frame_overlap})")
+    v.add_argument("--frame-step", type=int, default=d.frame_step,
+                   help="take every N-th frame instead of choosing by motion and sharpness (default: choose)")
+    v.add_argument("--max-frames", type=int, default=d.max_frames, help="at most this many keyframes (default: no limit)")
 
 
 def _config(args):
@@ -75,7 +81,8 @@ def _config(args):
                         max_canvas_megapix=args.max_canvas_megapix, scale=args.scale, model=args.model,
                         projection=args.projection, lens=args.lens, estimate_distortion=args.estimate_distortion,
                         exposure=args.exposure, seams=args.seams, blend=args.blend, crop=args.crop,
-                        alpha=args.alpha, memory_limit=args.memory_limit, seed=args.seed)
+                        alpha=args.alpha, memory_limit=args.memory_limit, seed=args.seed,
+                        frame_overlap=args.frame_overlap, frame_step=args.frame_step, max_frames=args.max_frames)
 
 
 def _add_stitch(sub) -> None:
@@ -212,7 +219,9 @@ def _cmd_stitch(args) -> int:
     files = []
     for f in map(Path, args.files):  # a folder stands for the images in it
         files.extend(list_images(f) if f.is_dir() else [f])
-    if len(files) < 2:  # say why there are too few: a pattern that matched nothing, an empty folder
+    from .video import is_video
+
+    if len(files) < 2 and not any(map(is_video, files)):  # say why: a pattern that matched nothing, an empty folder
         for f in map(Path, args.files):
             if not f.exists():
                 hint = " (no file matches this pattern)" if any(c in f.name for c in "*?[") else ""
@@ -232,12 +241,22 @@ def _cmd_stitch(args) -> int:
     if args.debug_dir:
         from .debug import write_debug
 
-        write_debug(args.debug_dir, pano, [read for read in _pixels(files)], list(pano.features))
-    print(_summary(pano, out, len(files)) + _left_out(pano.exclusions, pano.names, len(written.outputs) > 1)
-          + _finer(pano, args.scale))
+        write_debug(args.debug_dir, pano, list(_pixels(pano, files)), list(pano.features))
+    print(_summary(pano, out, len(pano.names)) + _left_out(pano.exclusions, pano.names, len(written.outputs) > 1)
+          + _finer(pano, args.scale) + _videos(pano))
     for extra, other in written.outputs[1:]:
-        print("also " + _summary(other, extra, len(files)))
+        print("also " + _summary(other, extra, len(pano.names)))
     return 0
+
+
+def _videos(pano) -> str:
+    """What was taken from each video: keyframes of frames, and why the others were skipped."""
+    parts = []
+    for v in pano.videos:
+        why = ", ".join(f"{n} {k.replace('_', ' ')}" for k, n in v.skipped.items())
+        parts.append(f"{Path(v.path).name}: {len(v.keyframes)} keyframes of {v.frames} frames"
+                     + (f" (skipped: {why})" if why else "") + (f"; {v.note}" if v.note else ""))
+    return "".join(f"\n  {p}" for p in parts)
 
 
 def _progress_bar(quiet: bool):
@@ -314,14 +333,15 @@ def _cmd_compose(args) -> int:
     changes = {n: getattr(args, n) for n in _COMPOSE_SETTINGS if getattr(args, n) is not None}
     cfg = dataclasses.replace(cfg, **changes)
     out = Path(args.output)
-    check_output(out, paths, cfg.alpha)
+    files = [Path(getattr(p, "path", p)) for p in paths]  # a video's keyframe: the video
+    check_output(out, files, cfg.alpha)
     progress, done = _progress_bar(args.quiet)
     try:
-        pano = compose(paths, alignment, cfg, progress=progress, output=out, protect=[src])
+        pano = compose(paths, alignment, cfg, progress=progress, output=out, protect=[src, *files])
     finally:
         done()
     if args.report:
-        write_json(args.report, report(pano, str(out), paths), protect=tuple(paths) + (src, out))
+        write_json(args.report, report(pano, str(out), files), protect=tuple(files) + (src, out))
     print(f"composed {len(pano.alignment.members)} images into {out} ({pano.size[0]}x{pano.size[1]}, "
           f"{pano.projection.name}{', a full turn' if pano.wrap else ''}) in {pano.timings['blending']:.1f} s")
     return 0
@@ -360,9 +380,15 @@ def _left_out(exclusions, names, others_written: bool = False) -> str:
     return "; left out: " + "; ".join(parts) if parts else ""
 
 
-def _pixels(files):
-    from .io import read_image
+def _pixels(pano, files):
+    """The images' pixels in the panorama's order (a video's keyframes decoded again)."""
+    from .io import as_image, read_image
+    from .video import FrameRef, with_pixels
 
+    if pano.frames:
+        refs = [p if f is None else FrameRef(Path(p), f["frame"], f["time_s"]) for p, f in zip(pano.paths, pano.frames)]
+        yield from (as_image(r, k).pixels for k, r in enumerate(with_pixels(refs, range(len(refs)))))
+        return
     for k, f in enumerate(files):
         yield read_image(f, k).pixels
 

@@ -111,6 +111,13 @@ class StitchConfig:
     threads : int or None
         Threads for feature detection, pair matching and rendering (0 or None: one per core).
         Results do not depend on it.
+    frame_overlap : float
+        For a video input: the overlap (fraction of the frame) at which the next keyframe is taken
+        (:mod:`stitcher.video`).
+    frame_step : int
+        For a video input: every ``frame_step``-th frame instead (0: chosen by motion and sharpness).
+    max_frames : int
+        For a video input: at most this many keyframes (0: no limit).
     """
 
     detector: str = "sift"
@@ -137,6 +144,9 @@ class StitchConfig:
     memory_limit: float | None = None
     seed: int = 0
     threads: int | None = 0
+    frame_overlap: float = 0.6
+    frame_step: int = 0
+    max_frames: int = 0
 
     def __post_init__(self) -> None:
         if not isinstance(self.detector, str) or self.detector not in DETECTORS:
@@ -159,6 +169,9 @@ class StitchConfig:
             ("memory_limit", "number", True, lambda v: 0.001 <= v <= 1e6, "at least 0.001 (GB), or None for the default"),
             ("seed", "int", False, lambda v: v >= 0, "0 or more"),
             ("threads", "int", True, lambda v: v >= 0, "0 or None (one per core), or more"),
+            ("frame_overlap", "number", False, lambda v: 0.3 <= v <= 0.9, "from 0.3 to 0.9"),
+            ("frame_step", "int", False, lambda v: v >= 0, "0 (chosen by motion) or more"),
+            ("max_frames", "int", False, lambda v: v == 0 or v >= 2, "0 (no limit) or at least 2"),
         ]
         for name, kind, nullable, ok, rule in rules:
             value = getattr(self, name)

@@ -90,9 +90,11 @@ def _outline_picture(pano: Panorama, shapes) -> np.ndarray:
     s = small.shape[1] / pano.size[0]  # panorama pixels → picture pixels
     out = np.repeat(small[..., None], 3, axis=2)
     for k in pano.alignment.members:
-        H = pano.homography_to_panorama(k)
-        q = np.c_[outline(shapes[k]), np.ones(4 * 16)] @ H.T
-        pts = (q[:, :2] / q[:, 2:] * s).astype(np.int32)
+        q = np.asarray(pano.project(k, outline(shapes[k])), np.float64)  # any projection, not only the plane
+        q = q[np.all(np.isfinite(q), axis=1)]
+        if len(q) < 2:
+            continue
+        pts = (q * s).astype(np.int32)
         col = (0, 80, 255) if k == pano.alignment.reference else (0, 200, 255)
         cv2.polylines(out, [pts], True, col, 2, cv2.LINE_AA)
         cx, cy = pts.mean(0).astype(int)

@@ -49,6 +49,8 @@ class Image:
     camera : str or None
         Camera make, model and focal length from EXIF: images with the same string were taken
         by one camera at one focal length.
+    frame, time_s, sharpness : int, float, float or None
+        For a keyframe of a video (``path`` is the video): its frame index, time and sharpness.
     """
 
     index: int
@@ -58,6 +60,9 @@ class Image:
     input_index: int | None = None
     focal: float | None = None
     camera: str | None = None
+    frame: int | None = None
+    time_s: float | None = None
+    sharpness: float | None = None
 
     @property
     def shape(self) -> tuple[int, int]:
@@ -285,7 +290,16 @@ def _oriented(a: np.ndarray, orientation: int) -> np.ndarray:
 def as_image(item: object, index: int) -> Image:
     """A path or an ndarray → :class:`Image`."""
     if isinstance(item, Image):
-        return Image(index, item.name, item.pixels, item.path, focal=item.focal, camera=item.camera)
+        return Image(index, item.name, item.pixels, item.path, focal=item.focal, camera=item.camera,
+                     frame=item.frame, time_s=item.time_s, sharpness=item.sharpness)
+    from .video import FrameRef, is_video, read_frame
+
+    if isinstance(item, FrameRef):
+        return Image(index, item.name, _check_pixels(read_frame(item), f"image {index} ({item.name})"), Path(item.path),
+                     frame=item.frame, time_s=item.time_s, sharpness=item.sharpness)
+    if is_video(item):
+        raise InputError(f"image {index} ({Path(item).name}): a video stands for its keyframes; give it to "
+                         "stitch() (or the stitcher command), which chooses them")
     if isinstance(item, np.ndarray):
         return Image(index, f"array {index}", _check_pixels(item, f"image {index} (array)"))
     if isinstance(item, (str, os.PathLike)):
@@ -339,11 +353,13 @@ class SourceCache:
 
 
 def list_images(folder: str | os.PathLike) -> list[Path]:
-    """Image files directly inside ``folder``, sorted by name."""
+    """Image and video files directly inside ``folder``, sorted by name."""
+    from .video import VIDEO_SUFFIXES
+
     d = Path(folder)
     if not d.is_dir():
         raise InputError(f"{d}: not a folder")
-    return sorted(p for p in d.iterdir() if p.is_file() and p.suffix.lower() in IMAGE_SUFFIXES)
+    return sorted(p for p in d.iterdir() if p.is_file() and p.suffix.lower() in IMAGE_SUFFIXES + VIDEO_SUFFIXES)
 
 
 def publish(tmp: str | os.PathLike, out: str | os.PathLike) -> None:

@@ -84,5 +84,6 @@ def to_caller_order(pano: Panorama, order: list[int]) -> Panorama:
         pairs=tuple(sorted(pairs, key=lambda p: (p.i, p.j))),
         names=tuple(pano.names[k] for k in inverse),
         paths=tuple(pano.paths[k] for k in inverse) if pano.paths else (),
+        frames=tuple(pano.frames[k] for k in inverse) if pano.frames else (),
         features=tuple(replace(pano.features[k], index=order[k]) for k in inverse),
     )

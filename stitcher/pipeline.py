@@ -42,6 +42,7 @@ from .registration.graph import components
 from .registration.matching import all_pairs, candidate_pairs
 from .report import report
 from .types import Alignment, Exclusion, Panorama, Reason
+from .video import FrameRef, expand_videos, with_pixels
 
 __all__ = ["stitch", "compose", "stitch_to_files", "Written"]
 
@@ -101,6 +102,13 @@ def stitch(
                                      cfg.alpha)
     timings: dict[str, float] = {}
     clock = time.perf_counter()
+    # a video stands for its keyframes, chosen in one streamed pass
+    images, videos = expand_videos(images, cfg.frame_overlap, cfg.frame_step, cfg.max_frames)
+    if videos:
+        if masks is not None:
+            raise InputError("feature masks cannot be given with a video input; stitch the video without --masks")
+        timings["frames"] = round(time.perf_counter() - clock, 4)
+        clock = time.perf_counter()
 
     def lap(stage: str) -> None:
         nonlocal clock
@@ -127,7 +135,7 @@ def stitch(
         timings["features"] = round(features_end - read_end, 4)  # until the last detection ended
         clock = features_end
         if early is None:  # a larger set chooses its pairs from all the features
-            cands = _candidates(feats, matched, cfg)  # one big product: all BLAS threads
+            cands = _candidates(feats, matched, cfg, imgs)  # one big product: all BLAS threads
             with pool_threads_only(cfg.workers):
                 pairs = match_pairs(feats, imgs, cands, cfg, pool, progress)
         lap("matching")  # the pairs matched while features were detected count as "features"
@@ -149,7 +157,10 @@ def stitch(
     pano = _panorama(view, cfg, tuple(im.name for im in imgs), tuple(None if im.path is None else str(im.path)
                                                                       for im in imgs),
                      panoramas=tuple(alignments), exclusions=excluded, pairs=tuple(pairs), features=tuple(feats),
-                     timings=timings)
+                     timings=timings, videos=videos,
+                     frames=tuple(None if im.frame is None else {"frame": im.frame, "time_s": im.time_s,
+                                                                 "sharpness": im.sharpness} for im in imgs)
+                     if videos else ())
     return to_caller_order(pano, order)
 
 
@@ -202,6 +213,7 @@ def compose(
         raise InputError(f"a {cfg.projection} panorama needs cameras, but this one was aligned by homographies; "
                          "stitch it again with the rotation model (--model rotation)")
     t0 = time.perf_counter()
+    items = with_pixels(items, alignment.members)  # a video's keyframes, decoded in one pass
     excluded: dict[int, Exclusion] = {}
     with SourceCache(cfg.memory_bytes // 2) as cache:
         imgs = {k: cache.keep(as_image(items[k], k)) for k in alignment.members}
@@ -210,7 +222,10 @@ def compose(
     names = tuple(imgs[k].name if k in imgs else f"image {k}" for k in range(len(items)))
     paths = tuple(str(p) if isinstance(p, (str, os.PathLike)) else None for p in items)
     return _panorama(view, cfg, names, paths, panoramas=(alignment,), exclusions=excluded, pairs=(),
-                     timings={"blending": round(time.perf_counter() - t0, 4)})
+                     timings={"blending": round(time.perf_counter() - t0, 4)},
+                     frames=tuple({"frame": it.frame, "time_s": it.time_s, "sharpness": it.sharpness}
+                                  if isinstance(it, FrameRef) else None for it in items)
+                     if any(isinstance(it, FrameRef) for it in items) else ())
 
 
 # --------------------------------------------------------------------------------------------
@@ -224,10 +239,22 @@ def _camera_priors(imgs: list[Image], cfg: StitchConfig) -> CameraPriors:
     return CameraPriors(focals, shared, cfg.lens, cfg.estimate_distortion)
 
 
-def _candidates(feats, matched: list[int], cfg: StitchConfig) -> list[tuple[int, int]]:
-    """Candidate pairs among the images worth matching (copies and slivers are left out)."""
-    return [(matched[a], matched[b])
-            for a, b in candidate_pairs([feats[k] for k in matched], cfg.candidate_pairs, cfg.seed)]
+def _candidates(feats, matched: list[int], cfg: StitchConfig, imgs: list[Image]) -> list[tuple[int, int]]:
+    """Candidate pairs among the images worth matching (copies and slivers are left out): those
+    the features choose, and a video's keyframes with their next two in time."""
+    pairs = [(matched[a], matched[b]) for a, b in candidate_pairs([feats[k] for k in matched], cfg.candidate_pairs,
+                                                                  cfg.seed)]
+    by_video: dict[str, list[tuple[int, int]]] = {}
+    for k in matched:
+        if imgs[k].frame is not None:
+            by_video.setdefault(str(imgs[k].path), []).append((imgs[k].frame, k))
+    if not by_video:
+        return pairs
+    known = set(pairs)
+    for keys in by_video.values():
+        ks = [k for _, k in sorted(keys)]
+        known.update((min(a, b), max(a, b)) for n, a in enumerate(ks) for b in ks[n + 1:n + 3])
+    return sorted(known)
 
 
 @dataclass(frozen=True)
@@ -323,6 +350,9 @@ def stitch_to_files(
     protect = tuple(Path(f) for f in files) + tuple(Path(m) for m in (masks or []) if isinstance(m, (str, Path)))
     check_output(out, protect, cfg.alpha)
     pano = stitch(files, cfg, masks=masks, progress=progress, output=out, protect=protect)
+    if pano.frames:  # the images a video stood for, as compose needs them
+        files = [p if f is None else FrameRef(Path(p), f["frame"], f["time_s"], f["sharpness"])
+                 for p, f in zip(pano.paths, pano.frames)]
     written = [(out, pano)]
     outputs: list[str | None] = [str(out)]
     for n, alignment in enumerate(pano.panoramas[1:], 2):

@@ -16,7 +16,7 @@ from __future__ import annotations
 
 import os
 from collections.abc import Mapping, Sequence
-from dataclasses import asdict, dataclass, fields
+from dataclasses import asdict, dataclass, field, fields
 from pathlib import Path
 
 import numpy as np
@@ -74,6 +74,13 @@ class ImageEntry:
     camera: dict | None
     native_scale: float | None
     gains: list | None
+    frame: int | None = None
+    time_s: float | None = None
+    sharpness: float | None = None
+
+
+#: Fields a report may lack (written before they were added): their defaults apply.
+OPTIONAL_FIELDS = frozenset({"frame", "time_s", "sharpness", "videos"})
 
 
 @dataclass(frozen=True)
@@ -149,6 +156,7 @@ class Report:
     settings: dict | None
     vignetting: list | None
     timings: dict
+    videos: list = field(default_factory=list)
     schema_version: int = SCHEMA_VERSION
 
     def to_json(self) -> dict:
@@ -172,7 +180,7 @@ class Report:
             names = [f.name for f in fields(kind)]
             if not isinstance(data, Mapping):
                 raise InputError(f"the report's {where} is not an object")
-            missing = [n for n in names if n not in data and n != "schema_version"]
+            missing = [n for n in names if n not in data and n != "schema_version" and n not in OPTIONAL_FIELDS]
             if missing:
                 raise InputError(f"the report's {where} lacks {', '.join(missing)}; use a report written by "
                                  "stitcher stitch --report")
@@ -197,9 +205,12 @@ class Report:
         except InputError as exc:
             raise InputError(f"the report's settings are not valid: {exc}") from None
 
-    def image_paths(self, base: str | os.PathLike | None = None) -> list[Path]:
+    def image_paths(self, base: str | os.PathLike | None = None) -> list:
         """The images' paths: as the report gives them, or, when they are not there, beside the
-        report (``base``) under the same relative path or the same name."""
+        report (``base``) under the same relative path or the same name; a video's keyframe is a
+        :class:`~stitcher.video.FrameRef` to that frame of the video."""
+        from .video import FrameRef
+
         out = []
         for item in self.images:
             p = Path(item.path)
@@ -208,7 +219,8 @@ class Report:
                     if cand is not None and cand.exists():
                         p = cand
                         break
-            out.append(p)
+            out.append(p if item.frame is None else FrameRef(p, int(item.frame), float(item.time_s or 0.0),
+                                                             item.sharpness))
         return out
 
 
@@ -221,7 +233,10 @@ def report(pano: Panorama, output: str | None = None, paths: Sequence[object] | 
     or the names of images given as arrays); they are written absolute.  ``outputs`` names the
     file written for each of ``pano.panoramas`` (the first is ``output``).
     """
+    if pano.frames:  # a video gave several images: the caller's list does not line up with them
+        paths = None
     sources = list(paths) if paths is not None else [p if p is not None else n for p, n in zip(pano.paths, pano.names)]
+    frames = list(pano.frames) or [None] * len(sources)
     names = [str(Path(p).resolve()) if isinstance(p, (str, os.PathLike)) and Path(p).exists() else str(p)
              for p in sources]
     main = pano.alignment
@@ -237,7 +252,8 @@ def report(pano: Panorama, output: str | None = None, paths: Sequence[object] | 
             reason=None if ex is None else ex.message, code=None if ex is None else ex.code.value,
             homography_to_reference=_mat(homographies.get(k)) if k in main.members else None,
             camera=_camera_json(t) if isinstance(t, Camera) else None,
-            native_scale=pano.native_scales.get(k), gains=pano.gains.get(k)))
+            native_scale=pano.native_scales.get(k), gains=pano.gains.get(k),
+            **(frames[k] if k < len(frames) and frames[k] else {})))
     pairs = [PairEntry(p.i, p.j, p.matches, p.inliers, list(p.rounds), p.verified, p.reason or None,
                        None if p.code is None else p.code.value, _mat(p.H) if p.verified else None)
              for p in pano.pairs]
@@ -257,12 +273,12 @@ def report(pano: Panorama, output: str | None = None, paths: Sequence[object] | 
         crop=None if pano.crop is None else [int(v) for v in pano.crop],
         settings=None if pano.config is None else settings_to_json(pano.config),
         vignetting=None if pano.vignetting is None else [float(v) for v in pano.vignetting],
-        timings=dict(pano.timings))
+        timings=dict(pano.timings), videos=[v.to_json() for v in pano.videos])
     return rep.to_json()
 
 
 def from_report(rep: Mapping, panorama: int = 0, base: str | os.PathLike | None = None
-                ) -> tuple[Alignment, list[Path], StitchConfig]:
+                ) -> tuple[Alignment, list, StitchConfig]:
     """What :func:`~stitcher.pipeline.compose` needs to render a panorama of a report again: its
     alignment (the ``panorama``-th of the report's ``panoramas``, 0 the main one), the image
     paths (see :meth:`Report.image_paths`; ``base`` is the report's folder) and the settings.
@@ -282,7 +298,8 @@ def from_report(rep: Mapping, panorama: int = 0, base: str | os.PathLike | None 
     bad = [k for k in entry.members if not 0 <= k < len(paths)]
     if bad:
         raise InputError(f"the report's panorama refers to image {bad[0]}, but it lists {len(paths)} images")
-    missing = [str(paths[k]) for k in entry.members if not paths[k].exists()]
+    missing = [str(getattr(paths[k], "path", paths[k])) for k in entry.members
+               if not Path(getattr(paths[k], "path", paths[k])).exists()]
     if missing:
         raise InputError(f"image {missing[0]} of the report was not found (looked where the report says and beside "
                          "the report)" + (f", nor {len(missing) - 1} more" if len(missing) > 1 else ""))

@@ -295,6 +295,11 @@ class Panorama:
         The file the image was written to, if any.
     config : StitchConfig or None
         The settings it was made with (the report keeps them, to compose it again).
+    frames : tuple of dict or None
+        Per image: ``{"frame", "time_s", "sharpness"}`` when it is a keyframe of a video, else None
+        (empty when no video was given).
+    videos : tuple of VideoSummary
+        What was done with each video given: frames decoded, keyframes chosen, frames skipped and why.
     """
 
     image: np.ndarray
@@ -319,6 +324,8 @@ class Panorama:
     output: str | None = None
     config: object = None
     paths: tuple = ()
+    frames: tuple = ()
+    videos: tuple = ()
 
     def __post_init__(self) -> None:
         if not self.shape and self.image is not None:
