@@ -180,7 +180,8 @@ def select_keyframes(path: str | os.PathLike, overlap: float = 0.6, step: int = 
         prev = window = None
         kf_pos = np.zeros(2)
         lo, hi = FIRST_WINDOW, 1.01  # the candidates' overlap with the last keyframe (first: frame 0)
-        best = tail = None  # (sharpness, FrameRef, pos)
+        # best: (sharpness, FrameRef, position, its skip reason if passed over); tail: (sharpness, FrameRef, reason)
+        best = tail = None
         for index, frame in enumerate(_frames(container, stream, notes)):
             n = index + 1
             if index == 0:
