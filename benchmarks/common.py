@@ -7,11 +7,13 @@ import math
 import os
 import sys
 import time
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 
-__all__ = ["real_data_dir", "need_real_data", "set_files", "run_isolated", "run_command", "pipeline_worker",
+__all__ = ["real_data_dir", "need_real_data", "set_files", "run_isolated", "Process", "run_process", "run_command",
+           "pipeline_worker",
            "rotation_error", "geo", "median_err"]
 
 
@@ -112,23 +114,34 @@ def run_isolated(method: str, folder: Path, peer_python: str | None = None, time
     return run_command(cmd, time_limit)
 
 
-def run_command(cmd: list[str], time_limit: float | None = None, address_space: int | None = None) -> dict:
-    """Run a worker command in a fresh process and read the JSON line it prints last; with its
-    peak memory (``peak_mb``, max RSS).  A run longer than ``time_limit`` seconds is killed; with
-    ``address_space`` (bytes) its allocations beyond that fail (as on a machine that small)."""
-    import json
+@dataclass(frozen=True)
+class Process:
+    """One finished fresh process: wall seconds from start to exit, peak memory (max RSS, MB), exit
+    code, what it printed, and whether ``time_limit`` stopped it."""
+
+    wall: float
+    peak_mb: float
+    code: int
+    stdout: str
+    expired: bool = False
+
+
+def run_process(cmd: list[str], env: dict | None = None, time_limit: float | None = None,
+                address_space: int | None = None) -> Process:
+    """Run ``cmd`` as a fresh process and wait for it.  A run longer than ``time_limit`` seconds is
+    killed; with ``address_space`` (bytes) its allocations beyond that fail (as on a machine that
+    small).  Its max RSS starts from this process's size at the fork (Linux), so callers keep small."""
     import resource
     import signal
     import subprocess
     import threading
 
     def limit():
-        if address_space:
-            resource.setrlimit(resource.RLIMIT_AS, (address_space, address_space))
+        resource.setrlimit(resource.RLIMIT_AS, (address_space, address_space))
 
-    # the workers run `python -m benchmarks ...`: they find this folder whatever the caller's
-    env = dict(os.environ, PYTHONPATH=os.pathsep.join(filter(None, [str(CHECKOUT), os.environ.get("PYTHONPATH")])))
-    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, preexec_fn=limit, env=env)
+    t0 = time.perf_counter()
+    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.DEVNULL,
+                            preexec_fn=limit if address_space else None, env=env)
     expired = threading.Event()
     timer = None
     if time_limit:
@@ -140,17 +153,29 @@ def run_command(cmd: list[str], time_limit: float | None = None, address_space: 
         timer.start()
     out_text = proc.stdout.read().decode()
     _, status, usage = os.wait4(proc.pid, 0)
+    wall = time.perf_counter() - t0
     if timer is not None:
         timer.cancel()
     proc.returncode = os.waitstatus_to_exitcode(status)
-    if expired.is_set():
+    return Process(wall, usage.ru_maxrss / 1024.0, proc.returncode, out_text, expired.is_set())  # Linux: KB
+
+
+def run_command(cmd: list[str], time_limit: float | None = None, address_space: int | None = None) -> dict:
+    """Run a worker command in a fresh process (:func:`run_process`) and read the JSON line it
+    prints last; with its peak memory (``peak_mb``, max RSS)."""
+    import json
+
+    # the workers run `python -m benchmarks ...`: they find this folder whatever the caller's
+    env = dict(os.environ, PYTHONPATH=os.pathsep.join(filter(None, [str(CHECKOUT), os.environ.get("PYTHONPATH")])))
+    run = run_process(cmd, env, time_limit, address_space)
+    if run.expired:
         res = {"included": 0, "ok": False, "error": f"timed out after {time_limit:g} s", "seconds": float(time_limit)}
     else:
         try:
-            res = json.loads(out_text.strip().splitlines()[-1])
+            res = json.loads(run.stdout.strip().splitlines()[-1])
         except (ValueError, IndexError):
-            res = {"included": 0, "ok": False, "error": f"crashed (exit {proc.returncode})", "seconds": math.nan}
-    res["peak_mb"] = usage.ru_maxrss / 1024.0  # Linux: kilobytes
+            res = {"included": 0, "ok": False, "error": f"crashed (exit {run.code})", "seconds": math.nan}
+    res["peak_mb"] = run.peak_mb
     return res
 
 

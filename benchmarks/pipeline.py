@@ -10,12 +10,11 @@ import os
 import subprocess
 import sys
 import tempfile
-import time
 from pathlib import Path
 
 import numpy as np
 
-from .common import geo, need_real_data, run_isolated, set_files
+from .common import geo, need_real_data, run_isolated, run_process, set_files
 
 PIPELINE_METHODS = ("stitcher", "cv2_stitcher")
 
@@ -114,25 +113,17 @@ def _stitcher_command() -> list[str]:
     return [str(script)] if script.is_file() else [sys.executable, "-m", "stitcher"]
 
 
-def _timed(cmd: list[str], env: dict) -> tuple[float, float, int, str]:
-    """Wall seconds from start to exit, peak RSS (MB), exit code and stdout of one fresh process."""
-    t0 = time.perf_counter()
-    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, env=env)
-    out = proc.stdout.read().decode()
-    _, status, usage = os.wait4(proc.pid, 0)
-    wall = time.perf_counter() - t0
-    return wall, usage.ru_maxrss / 1024.0, os.waitstatus_to_exitcode(status), out
-
-
 def _run_cli(method: str, files: list[Path], work: Path, env: dict) -> dict:
     out = work / f"{method}.jpg"
     out.unlink(missing_ok=True)
     if method == "stitcher":
         rep = work / "report.json"
         rep.unlink(missing_ok=True)
-        wall, peak, code, _ = _timed(_stitcher_command() + ["stitch", *map(str, files), "-o", str(out),
-                                                             "--report", str(rep), "--quiet"], env)
-        res = {"seconds": wall, "peak_mb": peak, "ok": code == 0 and out.is_file(), "included": 0, "timings": {}}
+        run = run_process(_stitcher_command() + ["stitch", *map(str, files), "-o", str(out), "--report", str(rep),
+                                                  "--quiet"], env)
+        code = run.code
+        res = {"seconds": run.wall, "peak_mb": run.peak_mb, "ok": code == 0 and out.is_file(), "included": 0,
+               "timings": {}}
         if res["ok"] and rep.is_file():
             r = json.loads(rep.read_text())
             res["included"] = sum(1 for im in r["images"] if im["included"] and im.get("panorama", 0) == 0)
@@ -141,10 +132,11 @@ def _run_cli(method: str, files: list[Path], work: Path, env: dict) -> dict:
             res["error"] = f"exit {code}"
         return res
     worker = Path(__file__).parent / "peers" / "cv2_cli_worker.py"
-    wall, peak, code, text = _timed([sys.executable, str(worker), str(out), *map(str, files)], env)
-    res = {"seconds": wall, "peak_mb": peak, "ok": code == 0 and out.is_file(), "included": 0}
+    run = run_process([sys.executable, str(worker), str(out), *map(str, files)], env)
+    code = run.code
+    res = {"seconds": run.wall, "peak_mb": run.peak_mb, "ok": code == 0 and out.is_file(), "included": 0}
     try:
-        res.update(json.loads(text.strip().splitlines()[-1]))
+        res.update(json.loads(run.stdout.strip().splitlines()[-1]))
     except (ValueError, IndexError):
         res["error"] = f"exit {code}"
     res["ok"] = res["ok"] and code == 0

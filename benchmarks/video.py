@@ -11,7 +11,8 @@ import time
 from dataclasses import asdict
 from pathlib import Path
 
-from .pipeline import _cli_env, _stitcher_command, _timed
+from .common import run_process
+from .pipeline import _cli_env, _stitcher_command
 
 
 def _select_worker(video: str) -> dict:
@@ -67,38 +68,40 @@ def bench_video(args) -> int:
         print(f"# python -m benchmarks video: a {args.seconds:g} s {w}x{h} pan at {fps} fps ({n} frames, "
               f"{args.sweep_deg:g}° of yaw, a pause, a shaky stretch, jerks); each step a fresh process; "
               f"peak = max RSS")
-        wall, peak, code, text = _timed([sys.executable, "-m", "benchmarks", "_video_select_worker", str(video)], env)
-        sel = json.loads(text.strip().splitlines()[-1]) if code == 0 else {}
+        run = run_process([sys.executable, "-m", "benchmarks", "_video_select_worker", str(video)], env)
+        sel = json.loads(run.stdout.strip().splitlines()[-1]) if run.code == 0 else {}
         if sel:
             blurred = sum(truth["frames"][k]["jerk"] for k in sel["keyframes"])
             print(f"decode + selection: {sel['seconds']:.2f} s for {sel['frames']} frames = "
                   f"{sel['frames'] / sel['seconds']:.0f} frames/s, {sel['frames'] / sel['seconds'] / fps:.1f}x real time; "
-                  f"{len(sel['keyframes'])} keyframes ({blurred} blurred by a jerk); process {wall:.2f} s, {peak:.0f} MB")
+                  f"{len(sel['keyframes'])} keyframes ({blurred} blurred by a jerk); process {run.wall:.2f} s, {run.peak_mb:.0f} MB")
         out = work / "pano_video.jpg"
         rep = work / "pano_video.json"
-        wall, peak, code, _ = _timed(_stitcher_command() + ["stitch", str(video), "-o", str(out), "--report", str(rep),
-                                                             "--quiet"], env)
+        whole = run_process(_stitcher_command() + ["stitch", str(video), "-o", str(out), "--report", str(rep), "--quiet"],
+                            env)
+        wall, peak, code = whole.wall, whole.peak_mb, whole.code
         inc = sum(im["included"] for im in json.loads(rep.read_text())["images"]) if code == 0 else 0
         imgs = len(json.loads(rep.read_text())["images"]) if code == 0 else 0
         print(f"stitcher stitch {video.name}: {wall:.2f} s, {peak:.0f} MB, {inc}/{imgs} keyframes included"
               + ("" if code == 0 else f" (exit {code})"))
         frames_dir = work / "one_a_second"
         frames_dir.mkdir(exist_ok=True)
-        _, _, _, text = _timed([sys.executable, "-m", "benchmarks", "_video_cut_worker", str(video), str(frames_dir)], env)
-        cut = json.loads(text.strip().splitlines()[-1])
+        cut = json.loads(run_process([sys.executable, "-m", "benchmarks", "_video_cut_worker", str(video),
+                                      str(frames_dir)], env).stdout.strip().splitlines()[-1])
         files, cut_s = [Path(f) for f in cut["files"]], cut["seconds"]
         blurred = sum(truth["frames"][int(p.stem.split("_")[1])]["jerk"] for p in files)
         print(f"one frame a second: {len(files)} frames cut in {cut_s:.2f} s ({blurred} of them blurred by a jerk)")
         out2 = work / "pano_frames.jpg"
         rep2 = work / "pano_frames.json"
-        wall2, peak2, code2, _ = _timed(_stitcher_command() + ["stitch", *map(str, files), "-o", str(out2),
-                                                               "--report", str(rep2), "--quiet"], env)
+        frames_run = run_process(_stitcher_command() + ["stitch", *map(str, files), "-o", str(out2), "--report", str(rep2),
+                                                         "--quiet"], env)
+        wall2, peak2, code2 = frames_run.wall, frames_run.peak_mb, frames_run.code
         inc2 = sum(im["included"] for im in json.loads(rep2.read_text())["images"]) if code2 == 0 else 0
         print(f"  stitcher on them: {wall2:.2f} s, {peak2:.0f} MB, {inc2}/{len(files)} included"
               + ("" if code2 == 0 else f" (exit {code2})"))
         worker = Path(__file__).parent / "peers" / "cv2_cli_worker.py"
-        wall3, peak3, code3, text3 = _timed([sys.executable, str(worker), str(work / "pano_cv2.jpg"), *map(str, files)],
-                                            env)
+        peer = run_process([sys.executable, str(worker), str(work / "pano_cv2.jpg"), *map(str, files)], env)
+        wall3, peak3, code3, text3 = peer.wall, peer.peak_mb, peer.code, peer.stdout
         try:
             res3 = json.loads(text3.strip().splitlines()[-1])
         except (ValueError, IndexError):

@@ -383,10 +383,10 @@ def _left_out(exclusions, names, others_written: bool = False) -> str:
 def _pixels(pano, files):
     """The images' pixels in the panorama's order (a video's keyframes decoded again)."""
     from .io import as_image, read_image
-    from .video import FrameRef, with_pixels
+    from .video import frame_refs, with_pixels
 
     if pano.frames:
-        refs = [p if f is None else FrameRef(Path(p), f["frame"], f["time_s"]) for p, f in zip(pano.paths, pano.frames)]
+        refs = frame_refs(pano.paths, pano.frames)
         yield from (as_image(r, k).pixels for k, r in enumerate(with_pixels(refs, range(len(refs)))))
         return
     for k, f in enumerate(files):

@@ -226,7 +226,7 @@ def _exif_orientation(p: Path) -> int:
         with warnings.catch_warnings():
             warnings.simplefilter("ignore")  # "corrupt EXIF data": the pixels' reader judges the file
             with PILImage.open(p) as im:
-                return int(im.getexif().get(0x0112, 1))
+                return _orientation_of(im)
     except Exception:  # a layout Pillow cannot parse: the pixels' reader decides whether it is an image
         return 1
 

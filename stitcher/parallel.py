@@ -31,8 +31,8 @@ from .registration.matching import putative
 from .registration.pairs import pair_geometry
 from .types import Features, PairGeometry
 
-__all__ = ["Progress", "noop", "pool_threads_only", "detection_pool", "return_freed_memory", "ordered", "read_all", "detect_and_match", "match_pairs",
-           "load_mask"]
+__all__ = ["Progress", "noop", "pool_threads_only", "detection_pool", "return_freed_memory", "ordered", "read_all",
+           "detect_and_match", "match_pairs", "load_mask"]
 
 Progress = Callable[[str, int, int], None]
 
@@ -50,7 +50,7 @@ def pool_threads_only(workers: int):
     Measured on 2 cores (adobe_halfdome): the matching stage 1.07 s → 0.72 s with one BLAS thread
     each, the strip blending 0.23 s → 0.19 s with OpenCV's threading off
     (``cv2.setNumThreads(0)``).  Both settings are process-wide while they hold and are restored
-    afterwards.  Feature detection is the exception (:func:`one_detection_at_a_time`).
+    afterwards.  Feature detection is the exception (:func:`detection_pool`).
     """
     if workers <= 1:
         yield
@@ -69,6 +69,8 @@ def pool_threads_only(workers: int):
 
 
 _pool_lock = threading.Lock()
+
+
 def detection_pool() -> ThreadPoolExecutor:
     """The one thread every feature detection of a stitch runs on, with OpenCV's own threads.
 

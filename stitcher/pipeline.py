@@ -42,7 +42,7 @@ from .registration.graph import components
 from .registration.matching import all_pairs, candidate_pairs
 from .report import report
 from .types import Alignment, Exclusion, Panorama, Reason
-from .video import FrameRef, expand_videos, with_pixels
+from .video import FrameRef, expand_videos, frame_entry, frame_refs, with_pixels
 
 __all__ = ["stitch", "compose", "stitch_to_files", "Written"]
 
@@ -157,10 +157,7 @@ def stitch(
     pano = _panorama(view, cfg, tuple(im.name for im in imgs), tuple(None if im.path is None else str(im.path)
                                                                       for im in imgs),
                      panoramas=tuple(alignments), exclusions=excluded, pairs=tuple(pairs), features=tuple(feats),
-                     timings=timings, videos=videos,
-                     frames=tuple(None if im.frame is None else {"frame": im.frame, "time_s": im.time_s,
-                                                                 "sharpness": im.sharpness} for im in imgs)
-                     if videos else ())
+                     timings=timings, videos=videos, frames=tuple(map(frame_entry, imgs)) if videos else ())
     return to_caller_order(pano, order)
 
 
@@ -223,9 +220,7 @@ def compose(
     paths = tuple(str(p) if isinstance(p, (str, os.PathLike)) else None for p in items)
     return _panorama(view, cfg, names, paths, panoramas=(alignment,), exclusions=excluded, pairs=(),
                      timings={"blending": round(time.perf_counter() - t0, 4)},
-                     frames=tuple({"frame": it.frame, "time_s": it.time_s, "sharpness": it.sharpness}
-                                  if isinstance(it, FrameRef) else None for it in items)
-                     if any(isinstance(it, FrameRef) for it in items) else ())
+                     frames=tuple(map(frame_entry, items)) if any(isinstance(it, FrameRef) for it in items) else ())
 
 
 # --------------------------------------------------------------------------------------------
@@ -351,8 +346,7 @@ def stitch_to_files(
     check_output(out, protect, cfg.alpha)
     pano = stitch(files, cfg, masks=masks, progress=progress, output=out, protect=protect)
     if pano.frames:  # the images a video stood for, as compose needs them
-        files = [p if f is None else FrameRef(Path(p), f["frame"], f["time_s"], f["sharpness"])
-                 for p, f in zip(pano.paths, pano.frames)]
+        files = frame_refs(pano.paths, pano.frames)
     written = [(out, pano)]
     outputs: list[str | None] = [str(out)]
     for n, alignment in enumerate(pano.panoramas[1:], 2):

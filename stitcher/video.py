@@ -22,7 +22,7 @@ import numpy as np
 from .errors import InputError
 
 __all__ = ["VIDEO_SUFFIXES", "is_video", "FrameRef", "VideoSummary", "select_keyframes", "read_frame",
-           "with_pixels", "expand_videos"]
+           "frame_entry", "frame_refs", "with_pixels", "expand_videos"]
 
 VIDEO_SUFFIXES = (".mp4", ".mov", ".mkv", ".webm", ".avi", ".m4v")
 
@@ -226,16 +226,15 @@ def select_keyframes(path: str | os.PathLike, overlap: float = 0.6, step: int = 
                     break
                 # beyond the window: the best candidate becomes the keyframe (or, after a jump past
                 # the whole window, this frame), and this frame is judged again against it
-                if best is None:
+                jumped = best is None
+                if jumped:
                     s = _sharpness(g)
                     best = (s, FrameRef(p, index, t, s, _rgb(frame, turns)), pos.copy(), "")
-                    keys.append(best[1])
-                    kf_pos, best, tail = best[2], None, None
-                    lo, hi = overlap - WINDOW, overlap + WINDOW
-                    break
                 keys.append(best[1])
                 kf_pos, best, tail = best[2], None, None
                 lo, hi = overlap - WINDOW, overlap + WINDOW
+                if jumped:
+                    break
         if best is not None:
             keys.append(best[1])  # the sweep ended near a keyframe's point
         elif tail is not None:  # it ended short of one: its sharpest frame that shows new ground
@@ -260,19 +259,24 @@ def select_keyframes(path: str | os.PathLike, overlap: float = 0.6, step: int = 
 def read_frame(ref: FrameRef) -> np.ndarray:
     """The pixels of one frame of a video (decoding it again from the start: frames are counted in
     decoding order, which seeking cannot promise to keep)."""
-    if ref.pixels is not None:
-        return ref.pixels
-    container, stream = _open(Path(ref.path))
-    try:
-        turns = None
-        for index, frame in enumerate(_frames(container, stream, [])):
-            if turns is None:
-                turns = _quarter_turns(frame, Path(ref.path).name)
-            if index == ref.frame:
-                return _rgb(frame, turns)
-    finally:
-        container.close()
-    raise InputError(f"video {Path(ref.path).name}: has no frame {ref.frame}")
+    pixels = with_pixels([ref], [0])[0].pixels
+    if pixels is None:
+        raise InputError(f"video {Path(ref.path).name}: has no frame {ref.frame}")
+    return pixels
+
+
+def frame_entry(item) -> dict | None:
+    """``{"frame", "time_s", "sharpness"}`` of a video's keyframe (a :class:`FrameRef`, or an image
+    read from one), None for anything else: what the report and :class:`Panorama` keep of it."""
+    if getattr(item, "frame", None) is None:
+        return None
+    return {"frame": item.frame, "time_s": item.time_s, "sharpness": item.sharpness}
+
+
+def frame_refs(paths, frames) -> list:
+    """The inputs a panorama's images stand for (its ``paths`` and ``frames``): a video's keyframe as
+    a :class:`FrameRef` (to decode again), any other image as its path."""
+    return [p if f is None else FrameRef(Path(p), f["frame"], f["time_s"], f["sharpness"]) for p, f in zip(paths, frames)]
 
 
 def with_pixels(items: list, wanted) -> list:
