@@ -92,6 +92,11 @@ def build_parser(parser: argparse.ArgumentParser | None = None) -> argparse.Argu
     v.add_argument("--seed", type=int, default=0)
     v.add_argument("--data", help="folder for the rendered video (kept and reused; default a temporary folder)")
     v.set_defaults(func=_lazy("video", "bench_video"))
+    x = sub.add_parser("parallax", help="local warps vs the global model: held-out error, warp and compose time")
+    x.add_argument("--real-data", default=None, help="real photo sets folder (default $STITCHER_REAL_DATA)")
+    x.add_argument("sets", nargs="*", help="real set names (default: all)")
+    x.add_argument("--no-real", action="store_true", help="only the parallax pairs and the synthetic hand-held walks")
+    x.set_defaults(func=_lazy("parallax", "bench_parallax"))
     return p
 
 

@@ -1,11 +1,20 @@
-"""``python -m datasets_synth rotating|planar|courtyard --out DIR ...``: write a synthetic set + truth.json."""
+"""``python -m datasets_synth rotating|planar|courtyard|handheld --out DIR ...``: write a synthetic set + truth.json."""
 
 from __future__ import annotations
 
 import argparse
 import sys
 
-from .render import CourtyardSpec, PlanarSpec, RotatingSpec, render_courtyard, render_planar, render_rotating
+from .render import (
+    CourtyardSpec,
+    HandheldSpec,
+    PlanarSpec,
+    RotatingSpec,
+    render_courtyard,
+    render_handheld,
+    render_planar,
+    render_rotating,
+)
 from .video import VideoSpec, render_video
 
 
@@ -59,6 +68,15 @@ def main(argv: list[str] | None = None) -> int:
     c.add_argument("--wobble", type=float, default=CourtyardSpec.wobble, help="random shift of the camera, metres")
     c.add_argument("--radius", type=float, default=CourtyardSpec.radius, help="metres to the courtyard's walls")
     c.add_argument("--seed", type=int, default=0)
+    hh = sub.add_parser("handheld", help="a hand-held walk-and-turn: the camera moves between shots (parallax, with "
+                                         "depth maps: every pixel's true correspondence is known)")
+    hh.add_argument("--out", required=True)
+    hh.add_argument("--views", type=int, default=HandheldSpec.views)
+    hh.add_argument("--step-deg", type=float, default=HandheldSpec.step_deg, help="yaw between views")
+    hh.add_argument("--walk", type=float, default=HandheldSpec.walk, help="metres the camera moves between views")
+    hh.add_argument("--size", type=_size, default=HandheldSpec.size, help="WxH, e.g. 640x480")
+    hh.add_argument("--focal", type=float, default=HandheldSpec.focal, help="focal length, pixels")
+    hh.add_argument("--seed", type=int, default=0)
     v = sub.add_parser("video", help="a panning video (30 fps, motion blur, noise, a pause, a shaky stretch)")
     v.add_argument("--out", required=True, help="the video file (.mp4, .mkv, ...); the truth goes to OUT.json")
     v.add_argument("--seconds", type=float, default=VideoSpec.seconds)
@@ -81,6 +99,9 @@ def main(argv: list[str] | None = None) -> int:
                             rows=a.rows, row_pitch_deg=a.row_pitch, zoom=a.zoom, tilt_deg=a.tilt,
                             moving_object=a.moving_object, repeat=a.repeat, pattern=a.pattern)
         truth = render_rotating(a.out, spec)
+    elif a.kind == "handheld":
+        truth = render_handheld(a.out, HandheldSpec(views=a.views, step_deg=a.step_deg, walk=a.walk, size=a.size,
+                                                    focal=a.focal, seed=a.seed))
     elif a.kind == "courtyard":
         truth = render_courtyard(a.out, CourtyardSpec(views=a.views, size=a.size, focal=a.focal, offset=a.offset,
                                                       wobble=a.wobble, radius=a.radius, seed=a.seed))

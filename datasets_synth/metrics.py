@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import numpy as np
 
-__all__ = ["apply", "grid", "grid_distance"]
+__all__ = ["apply", "grid", "grid_distance", "overlap_error"]
 
 
 def apply(H: np.ndarray, p: np.ndarray) -> np.ndarray:
@@ -45,3 +45,32 @@ def grid_distance(H_est, H_true, size, n: int = 10, *, within=None) -> float:
             g, t = g[inside], t[inside]
     d = np.linalg.norm((H_est(g) if callable(H_est) else apply(H_est, g)) - t, axis=1)
     return float(d.mean()) if np.all(np.isfinite(d)) else float("inf")
+
+
+def overlap_error(folder, truth: dict, project, members, n: int = 40, pairs=None) -> dict:
+    """The true misalignment of a panorama of a :func:`~datasets_synth.render.render_handheld`
+    set in the overlaps: for every two views ``a``, ``b`` among ``members`` ({index: file name}),
+    the points of an n×n grid over ``a`` that ``b`` also sees (from the depth maps), and the
+    distance between where the panorama shows them through ``a`` and through ``b``:
+    ``project(index, points)`` gives panorama pixels (e.g. ``Panorama.project``); ``pairs``
+    limits it to those index pairs (e.g. the verified ones: the overlaps that are blended).  Returns
+    ``{(a, b): (RMS px, points)}`` for the pairs that share at least 20 points."""
+    from .render import true_correspondence
+
+    out = {}
+    keys = sorted(members)
+    size = tuple(truth["size"])
+    for x, a in enumerate(keys):
+        for b in keys[x + 1:]:
+            if pairs is not None and (a, b) not in pairs:
+                continue
+            p = grid(size, n)
+            q = true_correspondence(folder, truth, members[a], members[b], p)
+            seen = np.isfinite(q).all(1)
+            if seen.sum() < 20:
+                continue
+            d = np.asarray(project(a, p[seen])) - np.asarray(project(b, q[seen]))
+            e = np.hypot(d[:, 0], d[:, 1])
+            e = e[np.isfinite(e)]
+            out[(a, b)] = (float(np.sqrt(np.mean(e ** 2))), int(len(e)))
+    return out

@@ -21,8 +21,8 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-__all__ = ["RotatingSpec", "PlanarSpec", "CourtyardSpec", "world_texture", "render_rotating", "render_planar",
-           "render_courtyard", "rotation", "true_view", "sphere_spec", "OBJECT_RGB", "scene_world", "repeat_content"]
+__all__ = ["RotatingSpec", "PlanarSpec", "CourtyardSpec", "HandheldSpec", "world_texture", "render_rotating",
+           "render_planar", "render_courtyard", "render_handheld", "true_correspondence", "rotation", "true_view", "sphere_spec", "OBJECT_RGB", "scene_world", "repeat_content"]
 
 
 def rotation(yaw_deg: float, pitch_deg: float = 0.0, roll_deg: float = 0.0) -> np.ndarray:
@@ -459,6 +459,23 @@ class CourtyardSpec:
     seed: int = 0
 
 
+def _courtyard_scene(spec: CourtyardSpec, rng, pillar_angles: np.ndarray | None = None):
+    """The courtyard's camera matrix, textures and pillar positions (x, z)."""
+    w, h = spec.size
+    K = np.array([[spec.focal, 0, (w - 1) / 2], [0, spec.focal, (h - 1) / 2], [0, 0, 1.0]])
+    # surfaces' textures: walls in (angle around, height), floor in (x, z), pillars in (angle, height)
+    px_per_m = 1.5 * spec.focal / 2.5  # about a view's resolution at the nearest pillar, finer further
+    wall_w = int(2 * np.pi * spec.radius * px_per_m / 3)
+    wall = world_texture(wall_w, int(8.0 * px_per_m / 3), spec.seed, tile=max(64, int(1.5 * px_per_m / 3)))  # a third of the resolution
+    side = int(2 * spec.radius * px_per_m / 3)
+    floor_tex = world_texture(side, side, spec.seed + 1, tile=max(64, int(0.6 * px_per_m / 3)))
+    pillar_tex = world_texture(int(2 * np.pi * 0.3 * px_per_m), int(8.0 * px_per_m / 3), spec.seed + 2)
+    ang = rng.uniform(0, 2 * np.pi, spec.pillars) if pillar_angles is None else np.asarray(pillar_angles, float)
+    dist = rng.uniform(0.25 * spec.radius, 0.55 * spec.radius, len(ang))
+    pillars = np.c_[dist * np.sin(ang), dist * np.cos(ang)]  # (x, z) of each column
+    return K, (wall, floor_tex, pillar_tex, pillars, px_per_m)
+
+
 def render_courtyard(out: str | Path, spec: CourtyardSpec = CourtyardSpec()) -> dict:
     """Render a hand-held turn in a courtyard (see :class:`CourtyardSpec`) by ray casting into
     ``out``; returns (and writes) the truth dict: per file ``K``, ``R`` (world → camera, x right,
@@ -469,17 +486,7 @@ def render_courtyard(out: str | Path, spec: CourtyardSpec = CourtyardSpec()) -> 
     out.mkdir(parents=True, exist_ok=True)
     rng = np.random.default_rng(spec.seed)
     w, h = spec.size
-    K = np.array([[spec.focal, 0, (w - 1) / 2], [0, spec.focal, (h - 1) / 2], [0, 0, 1.0]])
-    # surfaces' textures: walls in (angle around, height), floor in (x, z), pillars in (angle, height)
-    px_per_m = 1.5 * spec.focal / 2.5  # about a view's resolution at the nearest pillar, finer further
-    wall_w = int(2 * np.pi * spec.radius * px_per_m / 3)
-    wall = world_texture(wall_w, int(8.0 * px_per_m / 3), spec.seed, tile=max(64, int(1.5 * px_per_m / 3)))  # a third of the resolution
-    side = int(2 * spec.radius * px_per_m / 3)
-    floor_tex = world_texture(side, side, spec.seed + 1, tile=max(64, int(0.6 * px_per_m / 3)))
-    pillar_tex = world_texture(int(2 * np.pi * 0.3 * px_per_m), int(8.0 * px_per_m / 3), spec.seed + 2)
-    ang = rng.uniform(0, 2 * np.pi, spec.pillars)
-    dist = rng.uniform(0.25 * spec.radius, 0.55 * spec.radius, spec.pillars)
-    pillars = np.c_[dist * np.sin(ang), dist * np.cos(ang)]  # (x, z) of each column
+    K, scene = _courtyard_scene(spec, rng)
     ref = spec.views // 2
     names = _names(rng, spec.views, "view")
     truth = {"kind": "courtyard", "reference": names[ref], "size": [w, h], "full_turn": spec.full_turn,
@@ -492,7 +499,7 @@ def render_courtyard(out: str | Path, spec: CourtyardSpec = CourtyardSpec()) -> 
         fwd = R[2] * np.array([1.0, 0.0, 1.0])
         fwd /= np.linalg.norm(fwd)
         C = spec.offset * fwd + (rng.normal(0, spec.wobble, 3) if k != ref else 0.0)
-        img = _cast(K, R, C, (w, h), spec, wall, floor_tex, pillar_tex, pillars, px_per_m)
+        img, _ = _cast(K, R, C, (w, h), spec, *scene)
         gain = float(rng.uniform(*spec.gain_range))
         img = _finish_view(img, rng, spec.noise, gain, 0.0)
         cv2.imwrite(str(out / names[k]), img[..., ::-1])
@@ -503,8 +510,101 @@ def render_courtyard(out: str | Path, spec: CourtyardSpec = CourtyardSpec()) -> 
     return truth
 
 
-def _cast(K, R, C, size, spec: CourtyardSpec, wall, floor_tex, pillar_tex, pillars, px_per_m) -> np.ndarray:
-    """One view of the courtyard: each pixel's ray from ``C`` to the nearest surface, textured."""
+@dataclass(frozen=True)
+class HandheldSpec:
+    """Parameters of :func:`render_handheld`: a photographer walking sideways while turning.
+
+    ``views`` photos ``step_deg`` apart in yaw, the camera moving ``walk`` metres to its right
+    between shots (plus ``wobble`` metres of random shift, ``jitter_deg`` of pitch and roll), in
+    the courtyard of :class:`CourtyardSpec` (walls ``radius`` metres away, a floor 1.5 m below
+    the camera) with ``pillars`` columns placed across the views, 2.2 to 5 m away: near and far
+    surfaces shift against each other by tens of pixels from view to view.
+    """
+
+    views: int = 5
+    step_deg: float = 16.0
+    walk: float = 0.25
+    size: tuple[int, int] = (640, 480)
+    focal: float = 520.0
+    wobble: float = 0.02
+    jitter_deg: float = 1.0
+    radius: float = 9.0
+    pillars: int = 4
+    noise: float = 2.0
+    gain_range: tuple[float, float] = (0.95, 1.05)
+    seed: int = 0
+
+
+def render_handheld(out: str | Path, spec: HandheldSpec = HandheldSpec()) -> dict:
+    """Render a hand-held walk-and-turn (see :class:`HandheldSpec`) into ``out``, with each view's
+    depth: ``depth_<name>.npy`` (float32 (h, w), metres along each pixel's ray, inf for the sky),
+    so that the true correspondence of every pixel is known (:func:`true_correspondence`).
+    Returns (and writes) the truth dict: per file ``K``, ``R``, ``centre`` and ``depth``."""
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    rng = np.random.default_rng(spec.seed)
+    w, h = spec.size
+    court = CourtyardSpec(size=spec.size, focal=spec.focal, radius=spec.radius, pillars=spec.pillars,
+                          noise=spec.noise, seed=spec.seed)
+    ref = spec.views // 2
+    span = np.radians(spec.step_deg * (spec.views - 1))
+    angles = np.linspace(-span / 2, span / 2, max(spec.pillars, 1)) + rng.uniform(-0.1, 0.1, max(spec.pillars, 1))
+    K, scene = _courtyard_scene(court, rng, angles[:spec.pillars])
+    names = _names(rng, spec.views, "hand")
+    truth = {"kind": "handheld", "reference": names[ref], "size": [w, h], "full_turn": False, "rows": 1,
+             "k1": 0.0, "k2": 0.0, "images": {}}
+    for k in range(spec.views):
+        yaw = (k - ref) * spec.step_deg
+        jit = (0.0, 0.0) if k == ref else tuple(rng.uniform(-spec.jitter_deg, spec.jitter_deg, 2))
+        R = rotation(yaw, jit[0], jit[1])
+        C = np.array([(k - ref) * spec.walk, 0.0, 0.0]) + (rng.normal(0, spec.wobble, 3) if k != ref else 0.0)
+        img, depth = _cast(K, R, C, (w, h), court, *scene)
+        gain = float(rng.uniform(*spec.gain_range))
+        img = _finish_view(img, rng, spec.noise, gain, 0.0)
+        cv2.imwrite(str(out / names[k]), img[..., ::-1])
+        dname = f"depth_{Path(names[k]).stem}.npy"
+        np.save(out / dname, depth.astype(np.float32))
+        truth["images"][names[k]] = {"K": K.tolist(), "R": R.tolist(), "centre": [float(v) for v in C],
+                                     "homography_to_reference": None, "gain": gain, "yaw_deg": yaw,
+                                     "pitch_deg": jit[0], "roll_deg": jit[1], "focal": spec.focal, "depth": dname}
+    (out / "truth.json").write_text(json.dumps(truth, indent=2))
+    return truth
+
+
+def true_correspondence(folder: str | Path, truth: dict, a: str, b: str, points: np.ndarray) -> np.ndarray:
+    """Where pixels ``points`` (N, 2) of view ``a`` of a :func:`render_handheld` set show in view
+    ``b`` (N, 2): each pixel's surface point (from ``a``'s depth) projected into ``b``; NaN where
+    ``b`` does not see it (outside the frame, behind, occluded, or sky)."""
+    folder = Path(folder)
+    ta, tb = truth["images"][a], truth["images"][b]
+    Ka, Ra, Ca = (np.array(ta[n], float) for n in ("K", "R", "centre"))
+    Kb, Rb, Cb = (np.array(tb[n], float) for n in ("K", "R", "centre"))
+    da = np.load(folder / ta["depth"])
+    db = np.load(folder / tb["depth"])
+    p = np.asarray(points, float).reshape(-1, 2)
+    ix = np.clip(np.rint(p).astype(int), 0, [da.shape[1] - 1, da.shape[0] - 1])
+    t = da[ix[:, 1], ix[:, 0]].astype(float)
+    ray = np.c_[p, np.ones(len(p))] @ np.linalg.inv(Ka).T @ Ra  # world directions of a's pixels
+    ray /= np.linalg.norm(ray, axis=1, keepdims=True)
+    X = Ca + t[:, None] * ray
+    q = (X - Cb) @ Rb.T
+    with np.errstate(all="ignore"):
+        x = q @ Kb.T
+        xb = x[:, :2] / x[:, 2:3]
+    h, w = db.shape
+    inside = np.isfinite(t) & (q[:, 2] > 0) & (xb[:, 0] >= 0) & (xb[:, 0] <= w - 1) & (xb[:, 1] >= 0) & (xb[:, 1] <= h - 1)
+    out = np.full_like(xb, np.nan)
+    jb = np.clip(np.rint(np.nan_to_num(xb)).astype(int), 0, [w - 1, h - 1])
+    seen = db[jb[:, 1], jb[:, 0]].astype(float)
+    dist = np.linalg.norm(X - Cb, axis=1)
+    visible = inside & (np.abs(seen - dist) <= 0.02 * dist)  # not hidden behind a nearer surface
+    out[visible] = xb[visible]
+    return out
+
+
+def _cast(K, R, C, size, spec: CourtyardSpec, wall, floor_tex, pillar_tex, pillars, px_per_m):
+    """One view of the courtyard: each pixel's ray from ``C`` to the nearest surface, textured;
+    returns the image (h, w, 3) and each ray's length to its surface (h, w), inf for the sky."""
     w, h = size
     d = _directions(K, R, (w, h), 0.0, 0.0).reshape(-1, 3)
     d /= np.linalg.norm(d, axis=1, keepdims=True)
@@ -563,4 +663,4 @@ def _cast(K, R, C, size, spec: CourtyardSpec, wall, floor_tex, pillar_tex, pilla
             img[sel] = cv2.remap(tex, mx, my, cv2.INTER_LINEAR, borderMode=cv2.BORDER_WRAP).reshape(-1, 3)[:m]
     sky = which == 0
     img[sky] = np.array([150.0, 190.0, 230.0]) * (0.8 + 0.2 * np.clip(-d[sky, 1:2], 0, 1))
-    return img.reshape(h, w, 3)
+    return img.reshape(h, w, 3), best.reshape(h, w)

@@ -24,7 +24,7 @@ _UNITS = {"matching": "pair", "blending": "strip"}
 
 def _add_settings(s) -> None:
     """The stitching settings (StitchConfig), shared by ``stitch`` and ``batch``."""
-    from .config import BLENDS, DETECTORS, EXPOSURE_MODES, MODELS, PROJECTION_NAMES, SEAM_METHODS, StitchConfig
+    from .config import BLENDS, DETECTORS, EXPOSURE_MODES, MODELS, PROJECTION_NAMES, SEAM_METHODS, WARPS, StitchConfig
 
     d = StitchConfig()
     g = s.add_argument_group("stitching settings")
@@ -57,6 +57,10 @@ def _add_settings(s) -> None:
                    help="where images meet: the path of least difference in each overlap (dynamic programming, or "
                         "a slower graph cut), or none (default dp)")
     g.add_argument("--blend", choices=BLENDS, default=d.blend, help="multi-band, feathering or none (default multiband)")
+    g.add_argument("--warp", choices=WARPS, default=d.warp,
+                   help="local warps for photos taken from slightly different places (parallax): local, global (one "
+                        "transform per image), or auto: local where the held-out error shows that they remove clear "
+                        "misalignment (default auto; the report says which and why)")
     g.add_argument("--crop", dest="crop", action="store_true", default=None,
                    help="crop to the largest rectangle inside the covered area (the default, but for a full turn)")
     g.add_argument("--no-crop", dest="crop", action="store_false", help="keep the whole canvas")
@@ -80,7 +84,7 @@ def _config(args):
                         min_inliers=args.min_inliers, min_overlap_support=args.min_overlap_support,
                         max_canvas_megapix=args.max_canvas_megapix, scale=args.scale, model=args.model,
                         projection=args.projection, lens=args.lens, estimate_distortion=args.estimate_distortion,
-                        exposure=args.exposure, seams=args.seams, blend=args.blend, crop=args.crop,
+                        exposure=args.exposure, seams=args.seams, blend=args.blend, warp=args.warp, crop=args.crop,
                         alpha=args.alpha, memory_limit=args.memory_limit, seed=args.seed,
                         frame_overlap=args.frame_overlap, frame_step=args.frame_step, max_frames=args.max_frames)
 

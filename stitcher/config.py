@@ -10,7 +10,7 @@ import numpy as np
 from .errors import InputError
 
 __all__ = ["StitchConfig", "OVERLAP_SUPPORT", "DETECTORS", "MODELS", "PROJECTION_NAMES", "EXPOSURE_MODES",
-           "SEAM_METHODS", "BLENDS"]
+           "SEAM_METHODS", "BLENDS", "WARPS"]
 
 #: Default overlap-support threshold per detector (see ``StitchConfig.min_overlap_support``),
 #: between the chance pairs' highest and the correct pairs' lowest share measured for each.
@@ -24,6 +24,7 @@ PROJECTION_NAMES = ("auto", "plane", "cylindrical", "spherical", "stereographic"
 EXPOSURE_MODES = ("gain", "vignetting", "blocks", "none")
 SEAM_METHODS = ("dp", "graphcut", "none")
 BLENDS = ("multiband", "feather", "none")
+WARPS = ("auto", "global", "local")
 
 
 @dataclass(frozen=True)
@@ -95,6 +96,13 @@ class StitchConfig:
         (overlaps are averaged).
     blend : {"multiband", "feather", "none"}
         Blending across the seams: multi-band (Burt & Adelson), feathering, or none (a hard cut).
+    warp : {"auto", "global", "local"}
+        Local warps on top of the global alignment, for photos taken from slightly different
+        places (a hand-held camera that moved between shots: parallax).  ``local``: each image
+        gets a smooth deformation fitted to its matches with its neighbours, fading to the global
+        transform away from them; ``global``: one transform per image; ``auto``: local where the
+        held-out error shows that the global model leaves misalignment and the local warp removes a
+        clear part of it (:mod:`stitcher.registration.warps`).
     crop : bool or None
         Crop to the largest rectangle inside the covered area; None: yes unless the panorama is a
         full turn.
@@ -139,6 +147,7 @@ class StitchConfig:
     exposure: str = "gain"
     seams: str = "dp"
     blend: str = "multiband"
+    warp: str = "auto"
     crop: bool | None = None
     alpha: bool = False
     memory_limit: float | None = None
@@ -185,7 +194,7 @@ class StitchConfig:
         if self.crop is not None and not isinstance(self.crop, (bool, np.bool_)):
             raise InputError(f"invalid setting crop={self.crop!r}: must be True, False or None (not for a full turn)")
         for name, allowed in (("model", MODELS), ("projection", PROJECTION_NAMES), ("exposure", EXPOSURE_MODES),
-                              ("seams", SEAM_METHODS), ("blend", BLENDS)):
+                              ("seams", SEAM_METHODS), ("blend", BLENDS), ("warp", WARPS)):
             if not isinstance(getattr(self, name), str) or getattr(self, name) not in allowed:
                 raise InputError(f"invalid setting {name}={getattr(self, name)!r}: must be one of {', '.join(allowed)}")
         if self.model == "homography" and self.projection not in ("auto", "plane"):

@@ -63,7 +63,8 @@ def to_caller_order(pano: Panorama, order: list[int]) -> Panorama:
     """Rename processing positions to the caller's indices everywhere in a Panorama."""
     def align(a: Alignment) -> Alignment:
         return replace(a, reference=order[a.reference], members=tuple(sorted(order[m] for m in a.members)),
-                       transforms={order[k]: t for k, t in a.transforms.items()})
+                       transforms={order[k]: t for k, t in a.transforms.items()},
+                       pair_heldout={tuple(sorted((order[i], order[j]))): v for (i, j), v in a.pair_heldout.items()})
 
     pairs = []
     for p in pano.pairs:
@@ -72,7 +73,8 @@ def to_caller_order(pano: Panorama, order: list[int]) -> Panorama:
             pairs.append(replace(p, i=i, j=j))
         else:  # keep i < j: the map and the index columns turn round
             H = None if p.H is None else np.linalg.inv(p.H) / np.linalg.inv(p.H)[2, 2]
-            pairs.append(replace(p, i=j, j=i, H=H, pairs=p.pairs[:, ::-1].copy()))
+            pairs.append(replace(p, i=j, j=i, H=H, pairs=p.pairs[:, ::-1].copy(),
+                                 local_pairs=None if p.local_pairs is None else p.local_pairs[:, ::-1].copy()))
     inverse = np.argsort(order)
     return replace(
         pano,

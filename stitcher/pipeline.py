@@ -1,7 +1,8 @@
 """``stitch()``: the pipeline as one readable list of calls.
 
 Images → features → candidate pairs → putative matches → verified pair geometry (RANSAC, ML,
-guided matching) → match graph, consensus and global alignment (registration) → projection,
+guided matching) → match graph, consensus and global alignment (registration) → local warps where
+parallax asks for them → projection,
 canvas, exposure, seams, multi-band blending, tile by tile (compositing).  The CLI and the batch
 job call :func:`stitch` (through :func:`stitch_to_files`); nothing else knows the stage order.
 Where the stages run — which thread, how early — is :mod:`stitcher.parallel`'s business.
@@ -40,6 +41,7 @@ from .registration.align import CameraPriors, register
 from .registration.exclusions import exclusions, no_pair_message
 from .registration.graph import components
 from .registration.matching import all_pairs, candidate_pairs
+from .registration.warps import local_warps
 from .report import report
 from .types import Alignment, Exclusion, Panorama, Reason
 from .video import FrameRef, expand_videos, frame_entry, frame_refs, with_pixels
@@ -149,6 +151,9 @@ def stitch(
         for k, first in copies.items():
             excluded[k] = Exclusion(Reason.COPY, f"{imgs[k].label} is a copy of {imgs[first].label} (the same pixels)")
         lap("alignment")
+        # parallax: local warps on top of the global transforms, where the held-out error asks for them
+        alignments = [local_warps(a, pairs, dict(enumerate(feats)), shapes, cfg) for a in alignments]
+        lap("warps")
 
         with pool_threads_only(cfg.workers):
             view = _compose(imgs, alignments[0], cfg, excluded, pool, progress, output, protect)

@@ -24,6 +24,7 @@ import numpy as np
 from .config import StitchConfig
 from .errors import InputError
 from .geometry.cameras import Camera
+from .geometry.deformation import Mesh, Warped, unwarped
 from .geometry.transforms import Homography
 from .types import Alignment, Panorama
 
@@ -47,6 +48,11 @@ def settings_from_json(d: Mapping) -> StitchConfig:
         raise InputError(f"the settings name {', '.join(unknown)}, which this stitcher does not know; "
                          "they were written by a newer stitcher")
     return StitchConfig(**dict(d))
+
+
+def _px(v) -> float | None:
+    """A pixel measure for JSON: rounded to 1/1000, None when unknown."""
+    return None if v is None or not np.isfinite(v) else round(float(v), 3)
 
 
 def _mat(H) -> list | None:
@@ -80,12 +86,15 @@ class ImageEntry:
 
 
 #: Fields a report may lack (written before they were added): their defaults apply.
-OPTIONAL_FIELDS = frozenset({"frame", "time_s", "sharpness", "videos"})
+OPTIONAL_FIELDS = frozenset({"frame", "time_s", "sharpness", "videos", "local_inliers", "note", "heldout_global_px",
+                             "heldout_local_px", "warp", "warp_note", "heldout_px", "warps"})
 
 
 @dataclass(frozen=True)
 class PairEntry:
-    """One examined pair: its matches, inliers (per round), verdict and own homography (i → j)."""
+    """One examined pair: its matches, inliers (per round), verdict and own homography (i → j);
+    its correspondences under a local model (parallax), how it passed when that says more, and
+    its held-out error in panorama pixels under the global model and with local warps."""
 
     i: int
     j: int
@@ -96,13 +105,19 @@ class PairEntry:
     reason: str | None
     code: str | None
     homography: list | None
+    local_inliers: int | None = None
+    note: str | None = None
+    heldout_global_px: float | None = None
+    heldout_local_px: float | None = None
 
 
 @dataclass(frozen=True)
 class PanoramaEntry:
     """One connected set of images: its members, output file, model and transforms — ``cameras``
     (image → K, R[, distortion]) under the rotation model, ``homographies_to_reference`` under the
-    homography model, the other None."""
+    homography model, the other None — and its warps: ``warp`` ("local" or "global") and why,
+    its held-out error (``{"global", "local"}``, panorama pixels), and with local warps each
+    warped image's displacement mesh (``warps``: image → origin, step, dx, dy)."""
 
     reference: int
     members: list
@@ -112,6 +127,10 @@ class PanoramaEntry:
     note: str | None
     homographies_to_reference: dict | None
     cameras: dict | None
+    warp: str | None = None
+    warp_note: str | None = None
+    heldout_px: dict | None = None
+    warps: dict | None = None
 
     def alignment(self, projection: str) -> Alignment:
         """The :class:`Alignment` this entry describes."""
@@ -131,8 +150,17 @@ class PanoramaEntry:
             transforms = {k: Homography(np.array(hs[str(k)], dtype=np.float64)) for k in m}
         else:
             raise InputError(f"the report's panorama has model {self.model!r}; expected 'rotation' or 'homography'")
+        for k, mesh in (self.warps or {}).items():
+            if int(k) in transforms:
+                try:
+                    transforms[int(k)] = Warped(transforms[int(k)], Mesh.from_json(mesh))
+                except (KeyError, TypeError, ValueError) as exc:
+                    raise InputError(f"the report's warp of image {k} is not valid ({exc}); use a report written "
+                                     "by stitcher stitch --report") from None
         rms = float("nan") if self.rms_px is None else float(self.rms_px)
-        return Alignment(self.reference, tuple(m), transforms, projection, rms, self.model, self.note or "")
+        return Alignment(self.reference, tuple(m), transforms, projection, rms, self.model, self.note or "",
+                         warp=self.warp or "global", warp_note=self.warp_note or "",
+                         heldout=dict(self.heldout_px or {}))
 
 
 @dataclass(frozen=True)
@@ -251,20 +279,28 @@ def report(pano: Panorama, output: str | None = None, paths: Sequence[object] | 
             path=name, included=k in main.members, panorama=where.get(k),
             reason=None if ex is None else ex.message, code=None if ex is None else ex.code.value,
             homography_to_reference=_mat(homographies.get(k)) if k in main.members else None,
-            camera=_camera_json(t) if isinstance(t, Camera) else None,
+            camera=_camera_json(unwarped(t)) if isinstance(unwarped(t), Camera) else None,
             native_scale=pano.native_scales.get(k), gains=pano.gains.get(k),
             **(frames[k] if k < len(frames) and frames[k] else {})))
+    heldout = {key: v for a in pano.panoramas for key, v in a.pair_heldout.items()}
     pairs = [PairEntry(p.i, p.j, p.matches, p.inliers, list(p.rounds), p.verified, p.reason or None,
-                       None if p.code is None else p.code.value, _mat(p.H) if p.verified else None)
+                       None if p.code is None else p.code.value, _mat(p.H) if p.verified else None,
+                       None if p.local_pairs is None else len(p.local_pairs), p.note or None,
+                       *(_px(v) for v in heldout.get((p.i, p.j), (None, None))))
              for p in pano.pairs]
     panoramas = []
     for n, a in enumerate(pano.panoramas):
         rotation = a.model == "rotation"
+        base = a.global_transforms
+        meshes = {str(k): t.mesh.to_json() for k, t in a.transforms.items() if isinstance(t, Warped)}
         panoramas.append(PanoramaEntry(
             reference=a.reference, members=list(a.members), output=files[n] if n < len(files) else None,
             model=a.model, rms_px=None if not np.isfinite(a.rms) else float(a.rms), note=a.note or None,
-            homographies_to_reference=None if rotation else {str(k): _mat(t.linear) for k, t in a.transforms.items()},
-            cameras={str(k): _camera_json(t) for k, t in a.transforms.items()} if rotation else None))
+            homographies_to_reference=None if rotation else {str(k): _mat(t.linear) for k, t in base.items()},
+            cameras={str(k): _camera_json(t) for k, t in base.items()} if rotation else None,
+            warp=a.warp, warp_note=a.warp_note or None,
+            heldout_px={k: _px(v) for k, v in a.heldout.items()} if a.heldout else None,
+            warps=meshes or None))
     rep = Report(
         output=output, reference=main.reference, model=main.model, projection=pano.projection.name,
         full_turn=bool(pano.wrap), size=list(pano.size), offset=[float(pano.offset[0]), float(pano.offset[1])],

@@ -14,6 +14,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from .frozen import FrozenMap, freeze, readonly
+from .geometry.deformation import unwarped
 from .geometry.projections import PlaneProjection
 from .geometry.transforms import Homography, Transform, reference_to_raster, transfer
 
@@ -148,6 +149,12 @@ class PairGeometry:
         Why it was rejected (empty when verified).
     code : Reason or None
         The reason's code (None when verified).
+    local_pairs : (L, 2) int64 ndarray or None
+        Correspondences under a local model (``H`` plus a smooth field of the inliers' residuals,
+        grown by guided matching): the parallax a scene with depth adds to ``H``'s inliers; None
+        when not sought (``warp="global"``, or a pair rejected before).
+    note : str
+        How a verified pair passed when it says more than the inliers (verified under parallax).
     """
 
     i: int
@@ -159,9 +166,11 @@ class PairGeometry:
     verified: bool
     reason: str = ""
     code: Reason | None = None
+    local_pairs: np.ndarray | None = None
+    note: str = ""
 
     def __post_init__(self) -> None:
-        freeze(self, "H", "pairs")
+        freeze(self, "H", "pairs", "local_pairs")
 
     @property
     def inliers(self) -> int:
@@ -195,6 +204,16 @@ class Alignment:
     note : str
         What the alignment says of itself (why this model; a bundle adjustment that did not
         converge; how it was straightened).
+    warp : str
+        ``"local"`` when the transforms carry local warps
+        (:class:`~stitcher.geometry.deformation.Warped`), else ``"global"``.
+    warp_note : str
+        Why (:mod:`stitcher.registration.warps`).
+    heldout : mapping
+        The panorama's held-out error, RMS in panorama pixels (at scale 1): ``{"global": …,
+        "local": …}`` (``local`` None when no local warp was fitted); empty when not measured.
+    pair_heldout : mapping (i, j) → (global, local)
+        The same per verified pair (local None when no local warp was fitted).
     """
 
     reference: int
@@ -204,9 +223,20 @@ class Alignment:
     rms: float = float("nan")
     model: str = "homography"
     note: str = ""
+    warp: str = "global"
+    warp_note: str = ""
+    heldout: Mapping = field(default_factory=dict)
+    pair_heldout: Mapping = field(default_factory=dict)
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "transforms", FrozenMap({k: _as_transform(t) for k, t in self.transforms.items()}))
+        object.__setattr__(self, "heldout", FrozenMap(self.heldout))
+        object.__setattr__(self, "pair_heldout", FrozenMap(self.pair_heldout))
+
+    @property
+    def global_transforms(self) -> FrozenMap:
+        """The transforms without their local warps (the global model's)."""
+        return FrozenMap({k: unwarped(t) for k, t in self.transforms.items()})
 
     @property
     def homographies(self) -> FrozenMap:
@@ -214,12 +244,13 @@ class Alignment:
         every member under the homography model; under the rotation model
         ``K_ref R_ref R_kᵀ K_k⁻¹`` for cameras without distortion less than 90° from the
         reference's axis."""
-        ref = self.transforms.get(self.reference)
+        transforms = self.global_transforms
+        ref = transforms.get(self.reference)
         if ref is None or ref.linear is None:
             return FrozenMap()
         to_ref = np.linalg.inv(ref.linear)
         out = {}
-        for k, t in self.transforms.items():
+        for k, t in transforms.items():
             if isinstance(t, Homography):  # the homography model's maps go to the reference's plane already
                 out[k] = t.linear
             elif t.linear is not None and float(np.asarray(t.R)[2] @ np.asarray(ref.R)[2]) > 0:

@@ -15,6 +15,7 @@ import cv2
 import numpy as np
 
 from ..errors import CanvasTooLargeError
+from ..geometry.deformation import Warped
 from ..geometry.projections import PER_EDGE, Projection, outline, periodic_extent, turn_coverage
 from ..geometry.transforms import Transform, reference_to_raster
 
@@ -228,6 +229,8 @@ def remap_tables(transform: Transform, projection: Projection, canvas: Canvas,
                  box: tuple[int, int, int, int]) -> tuple[np.ndarray, np.ndarray]:
     """Source (x, y) float32 tables (r1 − r0, c1 − c0) of the canvas pixels in ``box`` = (c0, r0,
     c1, r1) for an image with ``transform``; −1 where a pixel shows no point of it."""
+    if isinstance(transform, Warped):  # the global model's tables, then the warp's inverse
+        return transform.mesh.inverse_maps(*remap_tables(transform.base, projection, canvas, box))
     c0, r0, c1, r1 = box
     H = projection.homography(transform)
     if H is not None:

@@ -150,6 +150,7 @@ def guided(
     radius: float,
     ratio: float = 0.9,
     max_distance: float = np.inf,
+    predicted: np.ndarray | None = None,
 ) -> Matches:
     """Guided matching: search each keypoint's partner near its position transferred by ``H``.
 
@@ -171,6 +172,9 @@ def guided(
         Search radius in image j, full-resolution pixels.
     max_distance : float
         Largest accepted descriptor distance (L2 for float descriptors, Hamming for binary).
+    predicted : (Ni, 2) ndarray, optional
+        Each keypoint's predicted position in image j instead of ``H``'s (a local model's; ``H``
+        is then ignored and may be None).
 
     Returns
     -------
@@ -183,7 +187,7 @@ def guided(
     empty = Matches(fi.index, fj.index, np.zeros((0, 2), np.int64), np.zeros(0))
     if ni == 0 or nj == 0:
         return empty
-    proj = apply_homography(H, fi.keypoints)
+    proj = apply_homography(H, fi.keypoints) if predicted is None else np.asarray(predicted, np.float64)
     ok = np.isfinite(proj).all(1)
     qidx = np.flatnonzero(ok)
     proj = proj[ok]

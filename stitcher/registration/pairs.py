@@ -9,11 +9,20 @@ from __future__ import annotations
 import numpy as np
 
 from ..config import StitchConfig
+from ..geometry.deformation import fade, fit_elastic
 from ..geometry.homography import apply_homography, find_homography, refit_homography
 from ..types import Features, Matches, PairGeometry, Reason
 from .matching import guided, pair_distances
 
-__all__ = ["pair_geometry", "overlap_features", "overlap_support", "matches_in_overlap", "orientation"]
+__all__ = ["pair_geometry", "overlap_features", "overlap_support", "matches_in_overlap", "orientation",
+           "local_inliers"]
+
+#: The local model's search radii, in multiples of the homography's inlier threshold, round by round.
+TOLERANCES = (2.0, 1.5, 1.0)
+#: A field of the inliers' residuals smaller than this (RMS, in thresholds) is noise, not parallax.
+FLAT = 0.15
+#: A local model's field fades out over this fraction of the image's longer side beyond the inliers.
+FADE_REACH = 0.3
 
 
 def orientation(H: np.ndarray, points_i: np.ndarray) -> float:
@@ -175,18 +184,68 @@ def pair_geometry(
         if stable:
             break
     n_ov = overlap_features(H, fi, fj, shape_i, shape_j, fi.keypoints[pairs[:, 0]])
-    if len(pairs) < config.overlap_support * n_ov:
-        return PairGeometry(
-            i, j, H, pairs, n_put, tuple(rounds), False,
-            f"its {len(pairs)} inliers are only {100 * len(pairs) / n_ov:.0f}% of the {n_ov} features in the "
-            f"overlap its map implies (at least {100 * config.overlap_support:.0f}% needed): the images "
-            "probably share a repeated pattern, not the scene",
-            Reason.REPEATED_PATTERN,
-        )
+    need_support = config.overlap_support * n_ov
+    # under parallax one homography explains only part of the overlap: the local model's
+    # correspondences feed local warps and, where H alone falls short, the support test
+    local = None
+    if config.warp != "global" or len(pairs) < need_support:
+        # a pair short of support always searches; a passing one stops when its residuals are flat
+        local = local_inliers(fi, fj, H, pairs, fit.threshold, max_distance, shape_i,
+                              flat_exit=len(pairs) >= need_support)
+    note = ""
+    if len(pairs) < need_support:
+        if local is None or len(local) < need_support:
+            return PairGeometry(
+                i, j, H, pairs, n_put, tuple(rounds), False,
+                f"its {len(pairs)} inliers are only {100 * len(pairs) / n_ov:.0f}% of the {n_ov} features in the "
+                f"overlap its map implies (at least {100 * config.overlap_support:.0f}% needed"
+                + (f"; {len(local)} with a local model for parallax" if local is not None else "")
+                + "): the images probably share a repeated pattern, not the scene",
+                Reason.REPEATED_PATTERN,
+            )
+        note = (f"verified under parallax: {len(pairs)} inliers of one homography ({100 * len(pairs) / n_ov:.0f}% "
+                f"of the {n_ov} features in the overlap), {len(local)} ({100 * len(local) / n_ov:.0f}%) under a "
+                "local model")
     why = _sane(H, fi.keypoints[pairs[:, 0]])
     if why:
         return PairGeometry(i, j, H, pairs, n_put, tuple(rounds), False, why, Reason.IMPLAUSIBLE)
-    return PairGeometry(i, j, H, pairs, n_put, tuple(rounds), True)
+    return PairGeometry(i, j, H, pairs, n_put, tuple(rounds), True, local_pairs=local, note=note)
+
+
+def local_inliers(fi: Features, fj: Features, H: np.ndarray, pairs: np.ndarray, threshold: float,
+                  max_distance: float, shape_i, rounds: int = 3, flat_exit: bool = True) -> np.ndarray:
+    """The pair's correspondences under a local model: ``H`` plus a smooth field of its inliers'
+    residuals (a thin-plate spline that fades out beyond them; :func:`fit_elastic`), grown by
+    guided matching around the local predictions, the field refitted on what it found, up to
+    ``rounds`` times.  Returns keypoint index pairs (L, 2), at least ``pairs``.  With
+    ``flat_exit`` it returns ``pairs`` at once when their residuals show no structure (a field
+    under ``FLAT`` thresholds RMS): a rotating camera's pairs then cost one spline fit.
+
+    A chance consensus on a repeated pattern is not helped: its inliers fit ``H`` on the pattern
+    and nowhere else, so their field is flat and predicts what ``H`` predicts; a scene with depth
+    shows residuals that vary smoothly with depth, and the field follows them into the parts of
+    the overlap at other depths.
+    """
+    size = float(max(shape_i[:2]))
+    at = fi.keypoints[:, None, :]  # the spline is evaluated at image i's keypoints
+    base = apply_homography(H, fi.keypoints)
+    current = pairs = np.asarray(pairs)
+    # the search widens beyond H's threshold where the field says so, then tightens to it
+    for tol in TOLERANCES[-rounds:]:
+        xi, xj = fi.keypoints[current[:, 0]], fj.keypoints[current[:, 1]]
+        res = xj - apply_homography(H, xi)
+        field = fit_elastic(xi, res, at, size)[:, 0] * fade(at, xi, FADE_REACH * size)[:, :1]
+        if flat_exit and current is pairs and np.sqrt(np.mean(np.sum(field[current[:, 0]] ** 2, 1))) < FLAT * threshold:
+            return current  # the residuals have no structure: no parallax for a local model to follow
+        predicted = base + field
+        g = guided(fi, fj, None, radius=tol * threshold, max_distance=max_distance, predicted=predicted)
+        if len(g) == 0:
+            break
+        err = np.hypot(*(fj.keypoints[g.pairs[:, 1]] - predicted[g.pairs[:, 0]]).T)
+        found = g.pairs[err <= tol * threshold]
+        if len(found) >= len(current) or tol == 1.0:
+            current = found if len(found) >= len(pairs) else current
+    return current
 
 
 
