@@ -49,6 +49,23 @@ def _estimators(pano, shapes) -> dict:
     return out
 
 
+def _true_median(folder: Path, truth: dict, files: list, pano) -> float:
+    """Median true misalignment (px) over the verified pairs' overlaps of a hand-held set."""
+    from datasets_synth.metrics import grid
+    from datasets_synth.render import true_correspondence
+
+    errs = []
+    for q in pano.pairs:
+        if q.verified:
+            p = grid(tuple(truth["size"]), 40)
+            t = true_correspondence(folder, truth, Path(files[q.i]).name, Path(files[q.j]).name, p)
+            ok = np.isfinite(t).all(1)
+            d = pano.project(q.i, p[ok]) - pano.project(q.j, t[ok])
+            errs.append(np.hypot(d[:, 0], d[:, 1]))
+    e = np.concatenate(errs) if errs else np.zeros(0)
+    return float(np.median(e[np.isfinite(e)])) if len(e) else float("nan")
+
+
 def _one(name: str, files: list, truth_dir: Path | None = None) -> dict:
     import imageio.v3 as iio
 
@@ -63,7 +80,9 @@ def _one(name: str, files: list, truth_dir: Path | None = None) -> dict:
     shapes = {k: iio.improps(f).shape[:2] for k, f in enumerate(files)}
     row = {"set": name, "images": f"{n}/{len(files)}", "heldout_global": loc.alignment.heldout.get("global"),
            "heldout_local": loc.alignment.heldout.get("local"), "auto": auto.alignment.warp,
-           "warp_s_per_image": loc.timings["warps"] / max(n, 1),
+           # the warps' stage, and the local models that pair verification fits (in "matching")
+           "warp_s_per_image": (loc.timings["warps"] + max(0.0, loc.timings["matching"] - g.timings["matching"]))
+           / max(n, 1),
            "compose_global": g.timings["blending"], "compose_local": loc.timings["blending"],
            "estimators": _estimators(loc, shapes)}
     if truth_dir is not None:
@@ -77,6 +96,8 @@ def _one(name: str, files: list, truth_dir: Path | None = None) -> dict:
             return float(np.sqrt(sum(r * r * c for r, c in e.values()) / max(sum(c for _, c in e.values()), 1)))
 
         row["true_global"], row["true_local"] = true_rms(g), true_rms(loc)
+        row["true_median_global"], row["true_median_local"] = _true_median(truth_dir, truth, files, g), \
+            _true_median(truth_dir, truth, files, loc)
     return row
 
 
@@ -87,7 +108,11 @@ def bench_parallax(args) -> int:
         if folder.is_dir():
             sets.append((name, sorted(str(p) for p in folder.iterdir() if p.suffix.lower() in (".jpg", ".png")), None))
     tmp = tempfile.TemporaryDirectory()
-    from datasets_synth.render import HandheldSpec, render_handheld
+    from datasets_synth.render import HandheldSpec, RotatingSpec, render_handheld, render_rotating
+
+    folder = Path(tmp.name) / "rotating"
+    render_rotating(folder, RotatingSpec(views=6, seed=3))
+    sets.append(("rotating (no parallax)", sorted(str(p) for p in folder.glob("*.png")), None))
 
     for walk in (0.1, 0.25):
         folder = Path(tmp.name) / f"handheld_{walk}"
@@ -113,19 +138,27 @@ def bench_parallax(args) -> int:
         ratio = loc / g if g and loc is not None else float("nan")
         apap = r["estimators"]["apap"][0]
         cr = r["compose_local"] / r["compose_global"]
-        true = f"  {r['true_global']:.2f}/{r['true_local']:.2f}" if "true_global" in r else ""
+        true = (f"  {r['true_global']:.2f}/{r['true_local']:.2f} (median {r['true_median_global']:.2f}/"
+                f"{r['true_median_local']:.2f})" if "true_global" in r else "")
         print(f"{name:<22}{r['images']:>6}{g:>8.2f}{loc:>8.2f}{ratio:>7.2f}{r['auto']:>7}{apap:>7.2f}"
               f"{r['warp_s_per_image']:>8.3f}{r['compose_global']:>7.2f}/{r['compose_local']:<5.2f}{cr:>7.2f}{true}")
     if not rows:
         return 1
+    def ratio_of(group):
+        return geo([r["heldout_local"] / r["heldout_global"] for r in group])
+
     parallax = [r for r in rows if r["set"] in ("railtracks", "temple") or r["set"].startswith("handheld")]
-    rotating = [r for r in rows if r not in parallax]
+    rotating = [r for r in rows if r["set"].startswith("rotating")]
+    real = [r for r in rows if r not in parallax and r not in rotating]
     if parallax:
-        print(f"parallax sets: local/global held-out geomean {geo([r['heldout_local'] / r['heldout_global'] for r in parallax]):.2f} "
-              "(target <= 0.5)")
+        print(f"parallax sets: local/global held-out geomean {ratio_of(parallax):.2f} (target <= 0.5); every image "
+              f"included on {sum(r['images'].split('/')[0] == r['images'].split('/')[1] for r in parallax)}/{len(parallax)}")
     if rotating:
-        print(f"real sets: local/global held-out geomean {geo([r['heldout_local'] / r['heldout_global'] for r in rotating]):.3f} "
-              f"(target within 5 %), auto kept global on {sum(r['auto'] == 'global' for r in rotating)}/{len(rotating)}")
+        print(f"rotating camera (no parallax): local/global held-out {ratio_of(rotating):.3f} (target within 5 %), "
+              f"auto kept global on {sum(r['auto'] == 'global' for r in rotating)}/{len(rotating)}")
+    if real:
+        print(f"real hand-held sets: local/global held-out geomean {ratio_of(real):.2f}, auto chose local on "
+              f"{sum(r['auto'] == 'local' for r in real)}/{len(real)}")
     print(f"warp estimation: max {max(r['warp_s_per_image'] for r in rows):.3f} s/image (target <= 0.3); compose "
           f"local/global geomean {geo([r['compose_local'] / r['compose_global'] for r in rows]):.2f} (target <= 1.3)")
     tmp.cleanup()

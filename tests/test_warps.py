@@ -11,8 +11,8 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from datasets_synth.metrics import overlap_error
-from datasets_synth.render import HandheldSpec, RotatingSpec, render_handheld, render_rotating
+from datasets_synth.metrics import grid, overlap_error
+from datasets_synth.render import HandheldSpec, RotatingSpec, render_handheld, render_rotating, true_correspondence
 from stitcher import StitchConfig, compose, from_report, report, stitch
 from stitcher.compositing.warping import Canvas, remap_tables
 from stitcher.errors import InputError
@@ -145,12 +145,28 @@ def _true_error(folder, truth, files, pano) -> float:
     return float(np.sqrt(sum(r * r * n for r, n in e.values()) / sum(n for _, n in e.values())))
 
 
+def _true_median(folder, truth, files, pano) -> float:
+    errs = []
+    for p in pano.pairs:
+        if p.verified:
+            pts = grid(tuple(truth["size"]), 40)
+            q = true_correspondence(folder, truth, Path(files[p.i]).name, Path(files[p.j]).name, pts)
+            ok = np.isfinite(q).all(1)
+            d = pano.project(p.i, pts[ok]) - pano.project(p.j, q[ok])
+            errs.append(np.hypot(d[:, 0], d[:, 1]))
+    return float(np.median(np.concatenate(errs)))
+
+
 def test_local_warps_reduce_the_true_misalignment_of_a_scene_with_depth(handheld):
     folder, truth, files, runs = handheld
     g, loc = runs["global"], runs["local"]
     assert len(g.alignment.members) == len(loc.alignment.members) == len(files)
+    # the true misalignment over the overlaps, from the depth maps: RMS (dominated by the pillars'
+    # edges, which no smooth warp can mend) and median (the bulk of each overlap)
     e_g, e_l = _true_error(folder, truth, files, g), _true_error(folder, truth, files, loc)
     assert e_l < 0.95 * e_g, (e_g, e_l)
+    m_g, m_l = _true_median(folder, truth, files, g), _true_median(folder, truth, files, loc)
+    assert m_l < 0.75 * m_g, (m_g, m_l)
     h = loc.alignment.heldout
     assert h["local"] < 0.7 * h["global"], dict(h)
     # auto sees it too, and says why
@@ -230,3 +246,45 @@ def test_pair_verification_under_parallax_keeps_true_pairs(handheld):
         assert len(p.local_pairs) > p.inliers
     assert len(pano.alignment.members) == len(files)
     assert cfg.overlap_support > 0
+
+
+def test_the_depth_maps_truth_agrees_with_the_matches(handheld):
+    """The ground truth itself: SIFT's verified correspondences land where the depth maps say."""
+    folder, truth, files, runs = handheld
+    pano = runs["local"]
+    errs = []
+    for p in pano.pairs:
+        if p.verified:
+            xi = pano.features[p.i].keypoints[p.pairs[:, 0]]
+            xj = pano.features[p.j].keypoints[p.pairs[:, 1]]
+            q = true_correspondence(folder, truth, Path(files[p.i]).name, Path(files[p.j]).name, xi)
+            ok = np.isfinite(q).all(1)
+            errs.append(np.hypot(*(q[ok] - xj[ok]).T))
+    assert np.median(np.concatenate(errs)) < 1.0
+
+
+@settings(max_examples=3, deadline=None)
+@given(seed=st.integers(0, 1000), walk=st.floats(0.05, 0.2), step=st.floats(12.0, 18.0))
+def test_hand_held_walks_keep_every_image_and_local_warps_never_hurt(tmp_path_factory, seed, walk, step):
+    folder = tmp_path_factory.mktemp("walk")
+    render_handheld(folder, HandheldSpec(views=4, walk=walk, step_deg=step, size=(480, 360), focal=400.0, seed=seed))
+    files = sorted(str(f) for f in folder.glob("*.png"))
+    pano = stitch(files, StitchConfig(warp="local"))
+    assert len(pano.alignment.members) == len(files), dict(pano.excluded)
+    h = pano.alignment.heldout
+    assert h["local"] <= 1.05 * h["global"] + 0.05, dict(h)
+
+
+def test_without_the_local_model_a_wider_walk_splits(tmp_path, monkeypatch):
+    """At 0.25 m between shots two true pairs fall below the support bar under one homography;
+    the local model keeps them, and the set whole."""
+    from stitcher.registration import pairs as pair_module
+
+    render_handheld(tmp_path, HandheldSpec(walk=0.25, seed=0))
+    files = sorted(str(f) for f in tmp_path.glob("*.png"))
+    whole = stitch(files, StitchConfig(warp="global"))
+    assert len(whole.alignment.members) == len(files)
+    assert any(p.note.startswith("verified under parallax") for p in whole.pairs)
+    monkeypatch.setattr(pair_module, "local_inliers", lambda fi, fj, H, pairs, *a, **k: np.asarray(pairs))
+    split = stitch(files, StitchConfig(warp="global"))
+    assert len(split.alignment.members) < len(files)

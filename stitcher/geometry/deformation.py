@@ -32,7 +32,7 @@ from ..errors import DegenerateError
 from ..frozen import freeze
 from .homography import hartley_normalize
 
-__all__ = ["Mesh", "Warped", "mesh_for", "fit_elastic", "fit_apap", "fade", "unfold", "min_jacobian",
+__all__ = ["Mesh", "Warped", "mesh_for", "grid_nodes", "fit_on_mesh", "fit_elastic", "fit_apap", "fade", "unfold", "min_jacobian",
            "ESTIMATORS", "unwarped"]
 
 #: Nodes along an image's longer side (the mesh has one fewer cells).
@@ -79,7 +79,7 @@ class Mesh:
         object.__setattr__(self, "d", np.asarray(self.d, dtype=np.float64))
         object.__setattr__(self, "origin", (float(self.origin[0]), float(self.origin[1])))
         object.__setattr__(self, "step", float(self.step))
-        object.__setattr__(self, "_inverse", self._invert())
+        object.__setattr__(self, "_inverse", None)  # computed when first needed (a held-out fit never does)
         freeze(self, "d")
 
     @property
@@ -103,6 +103,13 @@ class Mesh:
         gx, gy = self._grid(p[ok])
         out[ok] = _bilinear(self.d, gx, gy)
         return out
+
+    @property
+    def _inv(self) -> np.ndarray:
+        """The inverse displacement at the nodes (see :meth:`_invert`), computed once."""
+        if self._inverse is None:
+            object.__setattr__(self, "_inverse", self._invert())
+        return self._inverse
 
     def _invert(self) -> np.ndarray:
         """The inverse displacement ``e`` at the nodes: ``y + e(y)`` is the pixel that ``x + d(x)``
@@ -129,7 +136,7 @@ class Mesh:
         ok = np.isfinite(y).all(1)
         out = np.full_like(y, np.nan)
         gx, gy = self._grid(y[ok])
-        x = y[ok] + _bilinear(self._inverse.astype(np.float64), gx, gy)
+        x = y[ok] + _bilinear(self._inv.astype(np.float64), gx, gy)
         for _ in range(100):  # polish the interpolated inverse (it is coarse beyond the mesh's border)
             nxt = y[ok] - self.at(x)
             done = np.abs(nxt - x).max(initial=0.0) < 1e-6
@@ -145,10 +152,9 @@ class Mesh:
         s = np.float32(1.0 / self.step)
         gx = (mx - np.float32(self.origin[0])) * s
         gy = (my - np.float32(self.origin[1])) * s
-        ex = cv2.remap(np.ascontiguousarray(self._inverse[..., 0]), gx, gy, cv2.INTER_LINEAR,
-                       borderMode=cv2.BORDER_REPLICATE)
-        ey = cv2.remap(np.ascontiguousarray(self._inverse[..., 1]), gx, gy, cv2.INTER_LINEAR,
-                       borderMode=cv2.BORDER_REPLICATE)
+        inv = self._inv
+        ex = cv2.remap(np.ascontiguousarray(inv[..., 0]), gx, gy, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
+        ey = cv2.remap(np.ascontiguousarray(inv[..., 1]), gx, gy, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
         none = mx < -0.999  # −1: no pixel (behind the camera); keep it so
         x = mx + ex
         y = my + ey
@@ -230,6 +236,28 @@ def mesh_for(shape: tuple[int, int], nodes: int = MESH_NODES) -> tuple[tuple[flo
     cols = int(np.ceil(w / step)) + 1
     rows = int(np.ceil(h / step)) + 1
     return (-0.5, -0.5), float(step), (rows, cols)
+
+
+def grid_nodes(origin: tuple[float, float], step: float, rows: int, cols: int) -> np.ndarray:
+    """Node positions (rows, cols, 2) of a mesh."""
+    xs = origin[0] + step * np.arange(cols)
+    ys = origin[1] + step * np.arange(rows)
+    return np.stack(np.meshgrid(xs, ys), axis=-1)
+
+
+def fit_on_mesh(estimator: str, points: np.ndarray, offsets: np.ndarray, shape: tuple[int, int],
+                nodes: int = MESH_NODES, **params) -> tuple[tuple[float, float], float, np.ndarray]:
+    """``(origin, step, d)``: the ``estimator``'s displacement (:data:`ESTIMATORS`) on the mesh of
+    an image of ``shape`` (:func:`mesh_for`).  Both estimators' fields are smooth at the scale of
+    their samples (binned at 1/48 of the image), so they are evaluated at every other node and
+    interpolated between: a quarter of the kernel evaluations, well under 0.01 px apart."""
+    origin, step, (rows, cols) = mesh_for(shape, nodes)
+    coarse = grid_nodes(origin, 2 * step, rows // 2 + 1, cols // 2 + 1)
+    size = float(max(shape[:2]))
+    dc = ESTIMATORS[estimator](points, offsets, coarse, size, **params)
+    r, c = np.mgrid[0:rows, 0:cols]
+    d = _bilinear(dc, (c / 2.0).ravel(), (r / 2.0).ravel()).reshape(rows, cols, 2)
+    return origin, step, d
 
 
 def _smoothstep(t: np.ndarray) -> np.ndarray:

@@ -9,7 +9,7 @@ from __future__ import annotations
 import numpy as np
 
 from ..config import StitchConfig
-from ..geometry.deformation import fade, fit_elastic
+from ..geometry.deformation import Mesh, fade, fit_elastic, grid_nodes, mesh_for
 from ..geometry.homography import apply_homography, find_homography, refit_homography
 from ..types import Features, Matches, PairGeometry, Reason
 from .matching import guided, pair_distances
@@ -19,6 +19,10 @@ __all__ = ["pair_geometry", "overlap_features", "overlap_support", "matches_in_o
 
 #: The local model's search radii, in multiples of the homography's inlier threshold, round by round.
 TOLERANCES = (2.0, 1.5, 1.0)
+#: Nodes along the longer side of the mesh a pair's local model is evaluated on.
+LOCAL_NODES = 17
+#: At most this many (binned) samples in a pair's local model: a pair needs its trend, not detail.
+LOCAL_SAMPLES = 200
 #: A field of the inliers' residuals smaller than this (RMS, in thresholds) is noise, not parallax.
 FLAT = 0.15
 #: A local model's field fades out over this fraction of the image's longer side beyond the inliers.
@@ -227,14 +231,17 @@ def local_inliers(fi: Features, fj: Features, H: np.ndarray, pairs: np.ndarray, 
     the overlap at other depths.
     """
     size = float(max(shape_i[:2]))
-    at = fi.keypoints[:, None, :]  # the spline is evaluated at image i's keypoints
+    # the spline is evaluated on a coarse mesh over image i and interpolated at its keypoints
+    origin, step, (rows, cols) = mesh_for(shape_i, LOCAL_NODES)
+    nodes = grid_nodes(origin, step, rows, cols)
     base = apply_homography(H, fi.keypoints)
     current = pairs = np.asarray(pairs)
     # the search widens beyond H's threshold where the field says so, then tightens to it
     for tol in TOLERANCES[-rounds:]:
         xi, xj = fi.keypoints[current[:, 0]], fj.keypoints[current[:, 1]]
         res = xj - apply_homography(H, xi)
-        field = fit_elastic(xi, res, at, size)[:, 0] * fade(at, xi, FADE_REACH * size)[:, :1]
+        d = fit_elastic(xi, res, nodes, size, rounds=1, most=LOCAL_SAMPLES) * fade(nodes, xi, FADE_REACH * size)[..., None]
+        field = Mesh(origin, step, d).at(fi.keypoints)
         if flat_exit and current is pairs and np.sqrt(np.mean(np.sum(field[current[:, 0]] ** 2, 1))) < FLAT * threshold:
             return current  # the residuals have no structure: no parallax for a local model to follow
         predicted = base + field

@@ -11,9 +11,10 @@ Whether to use it is measured, not guessed (``StitchConfig.warp = "auto"``): eac
 inliers are split in two seeded halves, the warps fitted on one half of every pair, and the RMS
 distance in panorama pixels between the two images' projections of the other half's
 correspondences is the *held-out error*, for the global model and for the local warps.  ``auto``
-keeps the local warps when they remove a clear part of the global model's held-out error; the
-panorama's note and the report say which and why.  The rendered warps are then fitted on all
-inliers.
+uses local warps where the global model leaves misalignment (a held-out error of at least
+:data:`ALIGNED_PX`) and they remove a clear part of it (to at most :data:`CLEAR_GAIN` of it, by at
+least :data:`CLEAR_PIXELS`); the panorama's note and the report say which and why.  The rendered
+warps are then fitted on all the correspondences.
 """
 
 from __future__ import annotations
@@ -24,19 +25,23 @@ from dataclasses import replace
 import numpy as np
 
 from ..config import StitchConfig
-from ..geometry.deformation import ESTIMATORS, Mesh, Warped, fade, mesh_for, unfold, unwarped
+from ..geometry.deformation import Mesh, Warped, fade, fit_on_mesh, grid_nodes, unfold, unwarped
 from ..geometry.projections import canvas_scale, choose_projection
 from ..geometry.transforms import transfer
 from ..types import Alignment, Features, PairGeometry
 
-__all__ = ["local_warps", "heldout_errors", "fit_meshes", "correspondences", "PARAMETERS", "CLEAR_GAIN"]
+__all__ = ["local_warps", "heldout_errors", "fit_meshes", "correspondences", "PARAMETERS", "ALIGNED_PX",
+           "CLEAR_GAIN", "CLEAR_PIXELS"]
 
 #: The candidate settings of each estimator; the one with the lowest held-out error is used.
 PARAMETERS = {
     "elastic": ({"smoothing": 0.1}, {"smoothing": 1.0}, {"smoothing": 10.0}),
     "apap": ({"sigma": 0.08}, {"sigma": 0.15}),
 }
-#: ``auto`` keeps local warps when they leave at most this fraction of the global held-out error…
+#: ``auto`` fits local warps only where the global model's held-out error reaches this (panorama
+#: pixels): below it the panorama is aligned to about the keypoints' own noise (0.3–1 px).
+ALIGNED_PX = 1.0
+#: ``auto`` keeps them when they leave at most this fraction of the global held-out error…
 CLEAR_GAIN = 0.75
 #: …and remove at least this much of it (panorama pixels): noise-level differences do not count.
 CLEAR_PIXELS = 0.3
@@ -80,19 +85,17 @@ def _samples(transforms, corr) -> dict[int, tuple[np.ndarray, np.ndarray]]:
 def fit_meshes(transforms: Mapping, corr, shapes: Mapping[int, tuple], estimator: str = "elastic",
                **params) -> dict[int, Mesh]:
     """Each image's displacement mesh from the correspondences ``corr`` (see :func:`correspondences`)
-    under the global ``transforms``: fitted by ``estimator`` (:data:`ESTIMATORS`), faded to zero
+    under the global ``transforms``: fitted by ``estimator``
+    (:data:`~stitcher.geometry.deformation.ESTIMATORS`), faded to zero
     beyond the matches and scaled down where it would fold (see
     :mod:`stitcher.geometry.deformation`)."""
     meshes = {}
     for k, (pts, off) in _samples(transforms, corr).items():
         if len(pts) < 8:
             continue
-        origin, step, (rows, cols) = mesh_for(shapes[k])
-        xs = origin[0] + step * np.arange(cols)
-        ys = origin[1] + step * np.arange(rows)
-        nodes = np.stack(np.meshgrid(xs, ys), axis=-1)
+        origin, step, d = fit_on_mesh(estimator, pts, off, shapes[k], **params)
+        nodes = grid_nodes(origin, step, *d.shape[:2])
         size = float(max(shapes[k][:2]))
-        d = ESTIMATORS[estimator](pts, off, nodes, size, **params)
         d = d * fade(nodes, pts, FADE_REACH * size)[..., None]
         d, _ = unfold(d, step)
         meshes[k] = Mesh(origin, step, d)
@@ -174,10 +177,10 @@ def local_warps(alignment: Alignment, pairs: Sequence[PairGeometry], features: M
                        pair_heldout=per)
     if cfg.warp == "auto":
         per, g, _ = heldout_errors(base, None, test, projection, scale)
-        if not g >= CLEAR_PIXELS / (1 - CLEAR_GAIN):  # no local warp could clear both bars: not fitted
+        if not g >= ALIGNED_PX:  # aligned to about the keypoints' noise: nothing for a local warp to do
             return replace(plain, warp="global", heldout={"global": g, "local": None}, pair_heldout=per,
-                           warp_note=f"global transforms: held-out error {g:.2f} px under the global model, too "
-                                     "little misalignment for local warps to remove")
+                           warp_note=f"global transforms: held-out error {g:.2f} px under the global model (under "
+                                     f"{ALIGNED_PX:g} px: aligned), local warps not needed")
     best = None
     for params in PARAMETERS[estimator]:
         warped = _with(base, fit_meshes(base, fit, shapes, estimator, **params))
@@ -185,7 +188,7 @@ def local_warps(alignment: Alignment, pairs: Sequence[PairGeometry], features: M
         if best is None or loc < best[2]:
             best = (per, g, loc, params)
     per, g, loc, params = best
-    clear = loc <= CLEAR_GAIN * g and g - loc >= CLEAR_PIXELS
+    clear = g >= ALIGNED_PX and loc <= CLEAR_GAIN * g and g - loc >= CLEAR_PIXELS
     use = cfg.warp == "local" or clear
     numbers = f"held-out error {g:.2f} px under the global model, {loc:.2f} px with local warps"
     if cfg.warp == "local":
