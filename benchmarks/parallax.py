@@ -2,7 +2,8 @@
 
 Per set: the held-out error (RMS, panorama pixels, of the correspondences left out of the fit)
 under the global model and with local warps, what ``--warp auto`` chose, the warp estimation's
-time per image, and the compose time with and without the warps — on the parallax pairs
+time per image, and the compose time with and without the warps (the local run's alignment
+composed again, with and without its meshes, medians of three) — on the parallax pairs
 (``../shared/data/parallax``: railtracks, temple), a synthetic hand-held walk with depth (whose
 true misalignment in the overlaps is measured too, from its depth maps) and the real sets.  The
 two estimators (elastic thin-plate spline, APAP moving DLT) are compared on the same halves.
@@ -66,6 +67,24 @@ def _true_median(folder: Path, truth: dict, files: list, pano) -> float:
     return float(np.median(e[np.isfinite(e)])) if len(e) else float("nan")
 
 
+def _compose_times(files: list, pano, repeats: int = 3) -> dict:
+    """Median seconds of :func:`compose` with the local run's warps and with its global transforms
+    alone, interleaved ``repeats`` times (a single run here moves by tens of percent)."""
+    from dataclasses import replace
+
+    from stitcher import compose
+
+    a = pano.alignment
+    plain = replace(a, transforms=dict(a.global_transforms), warp="global")
+    times: dict[str, list] = {"compose_global": [], "compose_local": []}
+    for _ in range(repeats):
+        for key, alignment in (("compose_global", plain), ("compose_local", a)):
+            t0 = time.perf_counter()
+            compose(files, alignment, pano.config)
+            times[key].append(time.perf_counter() - t0)
+    return {k: float(np.median(v)) for k, v in times.items()}
+
+
 def _one(name: str, files: list, truth_dir: Path | None = None) -> dict:
     import imageio.v3 as iio
 
@@ -83,7 +102,7 @@ def _one(name: str, files: list, truth_dir: Path | None = None) -> dict:
            # the warps' stage, and the local models that pair verification fits (in "matching")
            "warp_s_per_image": (loc.timings["warps"] + max(0.0, loc.timings["matching"] - g.timings["matching"]))
            / max(n, 1),
-           "compose_global": g.timings["blending"], "compose_local": loc.timings["blending"],
+           **_compose_times(files, loc),
            "estimators": _estimators(loc, shapes)}
     if truth_dir is not None:
         from datasets_synth.metrics import overlap_error
@@ -123,7 +142,7 @@ def bench_parallax(args) -> int:
         for name in args.sets or sorted(p.name for p in root.iterdir() if p.is_dir()):
             sets.append((name, [str(p) for p in set_files(root, name)], None))
     print("held-out error: RMS px (panorama, scale 1) of the correspondences left out of the fit; "
-          "warp: estimation s/image; compose: s")
+          "warp: estimation s/image; compose: s (median of 3 compose() calls each)")
     print(f"{'set':<22}{'imgs':>6}{'global':>8}{'local':>8}{'ratio':>7}{'auto':>7}{'apap':>7}{'warp s':>8}"
           f"{'compose g/l':>13}{'ratio':>7}  true error g/l")
     rows = []

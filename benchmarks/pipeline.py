@@ -96,7 +96,7 @@ def bench_pipeline(args) -> int:
 # --------------------------------------------------------------------------------------------
 # What a user waits for: `stitcher stitch` as a fresh process against a cv2.Stitcher script
 # --------------------------------------------------------------------------------------------
-STAGES = ("read", "features", "matching", "alignment", "blending")
+STAGES = ("read", "features", "matching", "alignment", "warps", "blending")
 
 
 def _cli_env() -> dict:

@@ -22,6 +22,7 @@ _PUBLIC = {
     "stitch": "pipeline", "compose": "pipeline",
     "stitch_batch": "batch", "BatchSummary": "batch",
     "Camera": "geometry.cameras",
+    "Warped": "geometry.deformation", "Mesh": "geometry.deformation",
     "find_homography": "geometry.homography", "HomographyFit": "geometry.homography",
     "StitchConfig": "config",
     "Panorama": "types", "Alignment": "types", "PairGeometry": "types", "Reason": "types", "Exclusion": "types",
@@ -34,6 +35,7 @@ if TYPE_CHECKING:
     from .config import StitchConfig
     from .errors import CanvasTooLargeError, InputError, MemoryLimitError, RegistrationError, StitchError
     from .geometry.cameras import Camera
+    from .geometry.deformation import Mesh, Warped
     from .geometry.homography import HomographyFit, find_homography
     from .pipeline import compose, stitch
     from .types import Alignment, Exclusion, PairGeometry, Panorama, Reason
@@ -61,6 +63,8 @@ __all__ = [
     "report",
     "from_report",
     "Camera",
+    "Warped",
+    "Mesh",
     "StitchConfig",
     "Panorama",
     "Alignment",

@@ -288,3 +288,22 @@ def test_without_the_local_model_a_wider_walk_splits(tmp_path, monkeypatch):
     monkeypatch.setattr(pair_module, "local_inliers", lambda fi, fj, H, pairs, *a, **k: np.asarray(pairs))
     split = stitch(files, StitchConfig(warp="global"))
     assert len(split.alignment.members) < len(files)
+
+
+def test_cli_warp_flag_reaches_the_report_and_compose_renders_the_warps(handheld, tmp_path):
+    from stitcher.cli import main
+
+    folder, truth, files, runs = handheld
+    rep = tmp_path / "r.json"
+    assert main(["stitch", *files, "-o", str(tmp_path / "p.png"), "--warp", "local", "--report", str(rep), "-q"]) == 0
+    r = json.loads(rep.read_text())
+    assert r["settings"]["warp"] == "local" and r["panoramas"][0]["warp"] == "local"
+    assert r["panoramas"][0]["warps"]
+    assert main(["compose", "--from-report", str(rep), "-o", str(tmp_path / "q.png"), "-q"]) == 0
+    import imageio.v3 as iio
+
+    a, b = iio.imread(tmp_path / "p.png").astype(float), iio.imread(tmp_path / "q.png").astype(float)
+    assert a.shape == b.shape and np.abs(a - b).mean() < 0.5
+    assert main(["stitch", *files, "-o", str(tmp_path / "g.png"), "--warp", "global", "--report", str(rep), "-q"]) == 0
+    r = json.loads(rep.read_text())
+    assert r["panoramas"][0]["warp"] == "global" and r["panoramas"][0]["warps"] is None

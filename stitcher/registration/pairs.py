@@ -21,6 +21,8 @@ __all__ = ["pair_geometry", "overlap_features", "overlap_support", "matches_in_o
 TOLERANCES = (2.0, 1.5, 1.0)
 #: Nodes along the longer side of the mesh a pair's local model is evaluated on.
 LOCAL_NODES = 17
+#: A pair short of support passes under its local model only with this many times H's inliers.
+PARALLAX_GAIN = 1.15
 #: At most this many (binned) samples in a pair's local model: a pair needs its trend, not detail.
 LOCAL_SAMPLES = 200
 #: A field of the inliers' residuals smaller than this (RMS, in thresholds) is noise, not parallax.
@@ -198,7 +200,10 @@ def pair_geometry(
                               flat_exit=len(pairs) >= need_support)
     note = ""
     if len(pairs) < need_support:
-        if local is None or len(local) < need_support:
+        # the local model must follow parallax, not nudge a count over the bar: a chance pair on a
+        # repeated pattern gains a few correspondences at most (314 -> 316 on identical facades),
+        # a true pair with depth a quarter or more
+        if local is None or len(local) < need_support or len(local) < PARALLAX_GAIN * len(pairs):
             return PairGeometry(
                 i, j, H, pairs, n_put, tuple(rounds), False,
                 f"its {len(pairs)} inliers are only {100 * len(pairs) / n_ov:.0f}% of the {n_ov} features in the "
