@@ -52,8 +52,8 @@ def _estimators(pano, shapes) -> dict:
 
 def _true_median(folder: Path, truth: dict, files: list, pano) -> float:
     """Median true misalignment (px) over the verified pairs' overlaps of a hand-held set."""
+    from datasets_synth.depth import true_correspondence
     from datasets_synth.metrics import grid
-    from datasets_synth.render import true_correspondence
 
     errs = []
     for q in pano.pairs:

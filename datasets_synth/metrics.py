@@ -9,6 +9,8 @@ from __future__ import annotations
 
 import numpy as np
 
+from .depth import true_correspondence
+
 __all__ = ["apply", "grid", "grid_distance", "overlap_error"]
 
 
@@ -55,8 +57,6 @@ def overlap_error(folder, truth: dict, project, members, n: int = 40, pairs=None
     ``project(index, points)`` gives panorama pixels (e.g. ``Panorama.project``); ``pairs``
     limits it to those index pairs (e.g. the verified ones: the overlaps that are blended).  Returns
     ``{(a, b): (RMS px, points)}`` for the pairs that share at least 20 points."""
-    from .render import true_correspondence
-
     out = {}
     keys = sorted(members)
     size = tuple(truth["size"])

@@ -22,7 +22,7 @@ import cv2
 import numpy as np
 
 __all__ = ["RotatingSpec", "PlanarSpec", "CourtyardSpec", "HandheldSpec", "world_texture", "render_rotating",
-           "render_planar", "render_courtyard", "render_handheld", "true_correspondence", "rotation", "true_view", "sphere_spec", "OBJECT_RGB", "scene_world", "repeat_content"]
+           "render_planar", "render_courtyard", "render_handheld", "rotation", "true_view", "sphere_spec", "OBJECT_RGB", "scene_world", "repeat_content"]
 
 
 def rotation(yaw_deg: float, pitch_deg: float = 0.0, roll_deg: float = 0.0) -> np.ndarray:
@@ -538,7 +538,8 @@ class HandheldSpec:
 def render_handheld(out: str | Path, spec: HandheldSpec = HandheldSpec()) -> dict:
     """Render a hand-held walk-and-turn (see :class:`HandheldSpec`) into ``out``, with each view's
     depth: ``depth_<name>.npy`` (float32 (h, w), metres along each pixel's ray, inf for the sky),
-    so that the true correspondence of every pixel is known (:func:`true_correspondence`).
+    so that the true correspondence of every pixel is known
+    (:func:`datasets_synth.depth.true_correspondence`).
     Returns (and writes) the truth dict: per file ``K``, ``R``, ``centre`` and ``depth``."""
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
@@ -569,37 +570,6 @@ def render_handheld(out: str | Path, spec: HandheldSpec = HandheldSpec()) -> dic
                                      "pitch_deg": jit[0], "roll_deg": jit[1], "focal": spec.focal, "depth": dname}
     (out / "truth.json").write_text(json.dumps(truth, indent=2))
     return truth
-
-
-def true_correspondence(folder: str | Path, truth: dict, a: str, b: str, points: np.ndarray) -> np.ndarray:
-    """Where pixels ``points`` (N, 2) of view ``a`` of a :func:`render_handheld` set show in view
-    ``b`` (N, 2): each pixel's surface point (from ``a``'s depth) projected into ``b``; NaN where
-    ``b`` does not see it (outside the frame, behind, occluded, or sky)."""
-    folder = Path(folder)
-    ta, tb = truth["images"][a], truth["images"][b]
-    Ka, Ra, Ca = (np.array(ta[n], float) for n in ("K", "R", "centre"))
-    Kb, Rb, Cb = (np.array(tb[n], float) for n in ("K", "R", "centre"))
-    da = np.load(folder / ta["depth"])
-    db = np.load(folder / tb["depth"])
-    p = np.asarray(points, float).reshape(-1, 2)
-    ix = np.clip(np.rint(p).astype(int), 0, [da.shape[1] - 1, da.shape[0] - 1])
-    t = da[ix[:, 1], ix[:, 0]].astype(float)
-    ray = np.c_[p, np.ones(len(p))] @ np.linalg.inv(Ka).T @ Ra  # world directions of a's pixels
-    ray /= np.linalg.norm(ray, axis=1, keepdims=True)
-    X = Ca + t[:, None] * ray
-    q = (X - Cb) @ Rb.T
-    with np.errstate(all="ignore"):
-        x = q @ Kb.T
-        xb = x[:, :2] / x[:, 2:3]
-    h, w = db.shape
-    inside = np.isfinite(t) & (q[:, 2] > 0) & (xb[:, 0] >= 0) & (xb[:, 0] <= w - 1) & (xb[:, 1] >= 0) & (xb[:, 1] <= h - 1)
-    out = np.full_like(xb, np.nan)
-    jb = np.clip(np.rint(np.nan_to_num(xb)).astype(int), 0, [w - 1, h - 1])
-    seen = db[jb[:, 1], jb[:, 0]].astype(float)
-    dist = np.linalg.norm(X - Cb, axis=1)
-    visible = inside & (np.abs(seen - dist) <= 0.02 * dist)  # not hidden behind a nearer surface
-    out[visible] = xb[visible]
-    return out
 
 
 def _cast(K, R, C, size, spec: CourtyardSpec, wall, floor_tex, pillar_tex, pillars, px_per_m):

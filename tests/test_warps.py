@@ -11,8 +11,9 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
+from datasets_synth.depth import true_correspondence
 from datasets_synth.metrics import grid, overlap_error
-from datasets_synth.render import HandheldSpec, RotatingSpec, render_handheld, render_rotating, true_correspondence
+from datasets_synth.render import HandheldSpec, RotatingSpec, render_handheld, render_rotating
 from stitcher import StitchConfig, compose, from_report, report, stitch
 from stitcher.compositing.warping import Canvas, remap_tables
 from stitcher.errors import InputError
