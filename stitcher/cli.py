@@ -354,6 +354,10 @@ def _cmd_compose(args) -> int:
 def _summary(pano, out: Path, n_files: int) -> str:
     w, h = pano.size
     kind = pano.projection.name + (", a full turn" if pano.wrap else "")
+    if pano.alignment.warp == "local":  # parallax: say so, with the held-out error it removed
+        held = pano.alignment.heldout
+        kind += (f", local warps: held-out error {held['global']:.1f} -> {held['local']:.1f} px" if held.get("local")
+                 else ", local warps")
     return f"stitched {len(pano.alignment.members)} of {n_files} images into {out} ({w}x{h}, {kind})"
 
 

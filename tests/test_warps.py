@@ -4,6 +4,7 @@ depth whose every pixel's true correspondence is known (datasets_synth handheld)
 from __future__ import annotations
 
 import json
+import re
 from pathlib import Path
 
 import numpy as np
@@ -291,12 +292,14 @@ def test_without_the_local_model_a_wider_walk_splits(tmp_path, monkeypatch):
     assert len(split.alignment.members) < len(files)
 
 
-def test_cli_warp_flag_reaches_the_report_and_compose_renders_the_warps(handheld, tmp_path):
+def test_cli_warp_flag_reaches_the_report_and_compose_renders_the_warps(handheld, tmp_path, capsys):
     from stitcher.cli import main
 
     folder, truth, files, runs = handheld
     rep = tmp_path / "r.json"
     assert main(["stitch", *files, "-o", str(tmp_path / "p.png"), "--warp", "local", "--report", str(rep), "-q"]) == 0
+    said = capsys.readouterr().out
+    assert "local warps: held-out error" in said and re.search(r"\(\d+x\d+, plane, local warps", said), said
     r = json.loads(rep.read_text())
     assert r["settings"]["warp"] == "local" and r["panoramas"][0]["warp"] == "local"
     assert r["panoramas"][0]["warps"]
