@@ -347,7 +347,8 @@ def _cmd_compose(args) -> int:
     if args.report:
         write_json(args.report, report(pano, str(out), files), protect=tuple(files) + (src, out))
     print(f"composed {len(pano.alignment.members)} images into {out} ({pano.size[0]}x{pano.size[1]}, "
-          f"{pano.projection.name}{', a full turn' if pano.wrap else ''}) in {pano.timings['blending']:.1f} s")
+          f"{pano.projection.name}{', a full turn' if pano.wrap else ''}"
+          f"{', local warps' if pano.alignment.warp == 'local' else ''}) in {pano.timings['blending']:.1f} s")
     return 0
 
 

@@ -314,6 +314,7 @@ def test_cli_warp_flag_reaches_the_report_and_compose_renders_the_warps(handheld
     assert r["settings"]["warp"] == "local" and r["panoramas"][0]["warp"] == "local"
     assert r["panoramas"][0]["warps"]
     assert main(["compose", "--from-report", str(rep), "-o", str(tmp_path / "q.png"), "-q"]) == 0
+    assert "local warps) in" in capsys.readouterr().out
     import imageio.v3 as iio
 
     a, b = iio.imread(tmp_path / "p.png").astype(float), iio.imread(tmp_path / "q.png").astype(float)
