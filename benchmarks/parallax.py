@@ -26,45 +26,18 @@ PARALLAX = CHECKOUT.parent / "shared" / "data" / "parallax"
 
 def _estimators(pano, shapes) -> dict:
     """Held-out local error of each estimator and setting on the same halves as the stage."""
-    from dataclasses import replace
-
-    from stitcher.geometry.projections import canvas_scale, choose_projection
     from stitcher.registration import warps as W
 
     a = pano.alignment
-    base = dict(a.global_transforms)
-    plain = replace(a, transforms=base)
-    cfg = pano.config
-    projection, _ = choose_projection(plain, shapes, cfg)
-    scale = canvas_scale(plain, projection, cfg) / cfg.scale
-    corr = W.correspondences(a, pano.pairs, dict(enumerate(pano.features)))
-    fit, test = W._halves(corr, cfg.seed)
+    m = W.HeldOut.of(a, pano.pairs, dict(enumerate(pano.features)), shapes, pano.config)
     out = {}
     for name, options in W.PARAMETERS.items():
         best = np.inf
         t0 = time.perf_counter()
         for params in options:
-            warped = W._with(base, W.fit_meshes(base, fit, shapes, name, **params))
-            best = min(best, W.heldout_errors(base, warped, test, projection, scale)[2])
+            best = min(best, m.errors(W._with(m.base, W.fit_meshes(m.base, m.fit, shapes, name, **params)))[1])
         out[name] = (best, (time.perf_counter() - t0) / max(len(a.members), 1))
     return out
-
-
-def _true_median(folder: Path, truth: dict, files: list, pano) -> float:
-    """Median true misalignment (px) over the verified pairs' overlaps of a hand-held set."""
-    from datasets_synth.depth import true_correspondence
-    from datasets_synth.metrics import grid
-
-    errs = []
-    for q in pano.pairs:
-        if q.verified:
-            p = grid(tuple(truth["size"]), 40)
-            t = true_correspondence(folder, truth, Path(files[q.i]).name, Path(files[q.j]).name, p)
-            ok = np.isfinite(t).all(1)
-            d = pano.project(q.i, p[ok]) - pano.project(q.j, t[ok])
-            errs.append(np.hypot(d[:, 0], d[:, 1]))
-    e = np.concatenate(errs) if errs else np.zeros(0)
-    return float(np.median(e[np.isfinite(e)])) if len(e) else float("nan")
 
 
 def _compose_times(files: list, pano, repeats: int = 3) -> dict:
@@ -105,18 +78,14 @@ def _one(name: str, files: list, truth_dir: Path | None = None) -> dict:
            **_compose_times(files, loc),
            "estimators": _estimators(loc, shapes)}
     if truth_dir is not None:
-        from datasets_synth.metrics import overlap_error
+        from datasets_synth.metrics import overlap_summary
 
         truth = json.loads((truth_dir / "truth.json").read_text())
-
-        def true_rms(p):
+        for key, p in (("global", g), ("local", loc)):
             members = {k: Path(files[k]).name for k in p.alignment.members}
-            e = overlap_error(truth_dir, truth, p.project, members, pairs={(q.i, q.j) for q in p.pairs if q.verified})
-            return float(np.sqrt(sum(r * r * c for r, c in e.values()) / max(sum(c for _, c in e.values()), 1)))
-
-        row["true_global"], row["true_local"] = true_rms(g), true_rms(loc)
-        row["true_median_global"], row["true_median_local"] = _true_median(truth_dir, truth, files, g), \
-            _true_median(truth_dir, truth, files, loc)
+            verified = {(q.i, q.j) for q in p.pairs if q.verified}
+            row[f"true_{key}"], row[f"true_median_{key}"] = overlap_summary(truth_dir, truth, p.project, members,
+                                                                            pairs=verified)
     return row
 
 

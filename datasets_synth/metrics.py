@@ -11,7 +11,7 @@ import numpy as np
 
 from .depth import true_correspondence
 
-__all__ = ["apply", "grid", "grid_distance", "overlap_error"]
+__all__ = ["apply", "grid", "grid_distance", "overlap_distances", "overlap_error", "overlap_summary"]
 
 
 def apply(H: np.ndarray, p: np.ndarray) -> np.ndarray:
@@ -49,14 +49,15 @@ def grid_distance(H_est, H_true, size, n: int = 10, *, within=None) -> float:
     return float(d.mean()) if np.all(np.isfinite(d)) else float("inf")
 
 
-def overlap_error(folder, truth: dict, project, members, n: int = 40, pairs=None) -> dict:
+def overlap_distances(folder, truth: dict, project, members, n: int = 40, pairs=None) -> dict:
     """The true misalignment of a panorama of a :func:`~datasets_synth.render.render_handheld`
     set in the overlaps: for every two views ``a``, ``b`` among ``members`` ({index: file name}),
     the points of an n×n grid over ``a`` that ``b`` also sees (from the depth maps), and the
     distance between where the panorama shows them through ``a`` and through ``b``:
     ``project(index, points)`` gives panorama pixels (e.g. ``Panorama.project``); ``pairs``
     limits it to those index pairs (e.g. the verified ones: the overlaps that are blended).  Returns
-    ``{(a, b): (RMS px, points)}`` for the pairs that share at least 20 points."""
+    ``{(a, b): distances (K,)}`` (px, where the panorama shows both) for the pairs that share at
+    least 20 points."""
     out = {}
     keys = sorted(members)
     size = tuple(truth["size"])
@@ -71,6 +72,17 @@ def overlap_error(folder, truth: dict, project, members, n: int = 40, pairs=None
                 continue
             d = np.asarray(project(a, p[seen])) - np.asarray(project(b, q[seen]))
             e = np.hypot(d[:, 0], d[:, 1])
-            e = e[np.isfinite(e)]
-            out[(a, b)] = (float(np.sqrt(np.mean(e ** 2))), int(len(e)))
+            out[(a, b)] = e[np.isfinite(e)]
     return out
+
+
+def overlap_error(folder, truth: dict, project, members, n: int = 40, pairs=None) -> dict:
+    """``{(a, b): (RMS px, points)}`` of :func:`overlap_distances`."""
+    return {k: (float(np.sqrt(np.mean(e ** 2))), int(len(e)))
+            for k, e in overlap_distances(folder, truth, project, members, n, pairs).items()}
+
+
+def overlap_summary(folder, truth: dict, project, members, n: int = 40, pairs=None) -> tuple[float, float]:
+    """``(RMS, median)`` px of :func:`overlap_distances` over all its pairs together."""
+    e = np.concatenate(list(overlap_distances(folder, truth, project, members, n, pairs).values()) or [np.zeros(0)])
+    return (float(np.sqrt(np.mean(e ** 2))), float(np.median(e))) if len(e) else (float("nan"), float("nan"))

@@ -146,13 +146,14 @@ def stitch(
         groups = [g for g in components(len(imgs), pairs) if len(g) > 1]
         if not groups:
             raise RegistrationError(no_pair_message(imgs, feats, pairs, cfg))
-        alignments, pairs = register(groups, pairs, dict(enumerate(feats)), shapes, cfg, _camera_priors(imgs, cfg))
+        by_index = dict(enumerate(feats))
+        alignments, pairs = register(groups, pairs, by_index, shapes, cfg, _camera_priors(imgs, cfg))
         excluded = exclusions(imgs, feats, pairs, alignments[0], alignments, cfg)
         for k, first in copies.items():
             excluded[k] = Exclusion(Reason.COPY, f"{imgs[k].label} is a copy of {imgs[first].label} (the same pixels)")
         lap("alignment")
         # parallax: local warps on top of the global transforms, where the held-out error asks for them
-        alignments = [local_warps(a, pairs, dict(enumerate(feats)), shapes, cfg) for a in alignments]
+        alignments = [local_warps(a, pairs, by_index, shapes, cfg) for a in alignments]
         lap("warps")
 
         with pool_threads_only(cfg.workers):

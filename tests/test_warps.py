@@ -13,7 +13,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from datasets_synth.depth import true_correspondence
-from datasets_synth.metrics import grid, overlap_error
+from datasets_synth.metrics import overlap_summary
 from datasets_synth.render import HandheldSpec, RotatingSpec, render_handheld, render_rotating
 from stitcher import StitchConfig, compose, from_report, report, stitch
 from stitcher.compositing.warping import Canvas, remap_tables
@@ -24,6 +24,7 @@ from stitcher.geometry.deformation import (
     Warped,
     fit_apap,
     fit_elastic,
+    grid_nodes,
     mesh_for,
     min_jacobian,
     unfold,
@@ -34,9 +35,7 @@ from stitcher.geometry.transforms import Homography
 
 def _nodes(shape):
     origin, step, (rows, cols) = mesh_for(shape)
-    xs = origin[0] + step * np.arange(cols)
-    ys = origin[1] + step * np.arange(rows)
-    return origin, step, np.stack(np.meshgrid(xs, ys), axis=-1)
+    return origin, step, grid_nodes(origin, step, rows, cols)
 
 
 # --------------------------------------------------------------------------------------------
@@ -140,23 +139,11 @@ def handheld(tmp_path_factory):
     return folder, truth, files, runs
 
 
-def _true_error(folder, truth, files, pano) -> float:
+def _true_error(folder, truth, files, pano) -> tuple[float, float]:
+    """(RMS, median) true misalignment over the verified pairs' overlaps."""
     members = {k: Path(files[k]).name for k in pano.alignment.members}
     verified = {(p.i, p.j) for p in pano.pairs if p.verified}
-    e = overlap_error(folder, truth, pano.project, members, pairs=verified)
-    return float(np.sqrt(sum(r * r * n for r, n in e.values()) / sum(n for _, n in e.values())))
-
-
-def _true_median(folder, truth, files, pano) -> float:
-    errs = []
-    for p in pano.pairs:
-        if p.verified:
-            pts = grid(tuple(truth["size"]), 40)
-            q = true_correspondence(folder, truth, Path(files[p.i]).name, Path(files[p.j]).name, pts)
-            ok = np.isfinite(q).all(1)
-            d = pano.project(p.i, pts[ok]) - pano.project(p.j, q[ok])
-            errs.append(np.hypot(d[:, 0], d[:, 1]))
-    return float(np.median(np.concatenate(errs)))
+    return overlap_summary(folder, truth, pano.project, members, pairs=verified)
 
 
 def test_local_warps_reduce_the_true_misalignment_of_a_scene_with_depth(handheld):
@@ -165,9 +152,8 @@ def test_local_warps_reduce_the_true_misalignment_of_a_scene_with_depth(handheld
     assert len(g.alignment.members) == len(loc.alignment.members) == len(files)
     # the true misalignment over the overlaps, from the depth maps: RMS (dominated by the pillars'
     # edges, which no smooth warp can mend) and median (the bulk of each overlap)
-    e_g, e_l = _true_error(folder, truth, files, g), _true_error(folder, truth, files, loc)
+    (e_g, m_g), (e_l, m_l) = _true_error(folder, truth, files, g), _true_error(folder, truth, files, loc)
     assert e_l < 0.95 * e_g, (e_g, e_l)
-    m_g, m_l = _true_median(folder, truth, files, g), _true_median(folder, truth, files, loc)
     assert m_l < 0.75 * m_g, (m_g, m_l)
     h = loc.alignment.heldout
     assert h["local"] < 0.7 * h["global"], dict(h)

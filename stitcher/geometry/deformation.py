@@ -85,10 +85,7 @@ class Mesh:
     @property
     def nodes(self) -> np.ndarray:
         """Node positions (R, C, 2) in image pixels."""
-        R, C = self.d.shape[:2]
-        xs = self.origin[0] + self.step * np.arange(C)
-        ys = self.origin[1] + self.step * np.arange(R)
-        return np.stack(np.meshgrid(xs, ys), axis=-1)
+        return grid_nodes(self.origin, self.step, *self.d.shape[:2])
 
     def _grid(self, points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         p = np.asarray(points, dtype=np.float64).reshape(-1, 2)
@@ -116,14 +113,19 @@ class Mesh:
         sends to ``y``.  Fixed-point iteration ``x ← y − d(x)`` converges because :func:`unfold`
         keeps ``d``'s gradient below one."""
         y = self.nodes.reshape(-1, 2)
-        x = y.copy()
-        for _ in range(200):
+        x = self._solve(y, y.copy(), tol=1e-4, most=200)
+        return (x - y).reshape(self.d.shape).astype(np.float32)
+
+    def _solve(self, y: np.ndarray, x: np.ndarray, tol: float, most: int) -> np.ndarray:
+        """The fixed point of ``x ← y − d(x)`` from the start ``x`` (N, 2): the pixels that
+        ``x + d(x)`` sends to ``y``, to ``tol`` pixels or after ``most`` steps."""
+        for _ in range(most):
             nxt = y - self.at(x)
-            done = np.abs(nxt - x).max(initial=0.0) < 1e-4
+            done = np.abs(nxt - x).max(initial=0.0) < tol
             x = nxt
             if done:
                 break
-        return (x - y).reshape(self.d.shape).astype(np.float32)
+        return x
 
     def forward(self, points: np.ndarray) -> np.ndarray:
         """``x + d(x)`` for image pixels ``points`` (N, 2)."""
@@ -136,14 +138,9 @@ class Mesh:
         ok = np.isfinite(y).all(1)
         out = np.full_like(y, np.nan)
         gx, gy = self._grid(y[ok])
-        x = y[ok] + _bilinear(self._inv.astype(np.float64), gx, gy)
-        for _ in range(100):  # polish the interpolated inverse (it is coarse beyond the mesh's border)
-            nxt = y[ok] - self.at(x)
-            done = np.abs(nxt - x).max(initial=0.0) < 1e-6
-            x = nxt
-            if done:
-                break
-        out[ok] = x
+        start = y[ok] + _bilinear(self._inv.astype(np.float64), gx, gy)
+        # polish the interpolated inverse (it is coarse beyond the mesh's border)
+        out[ok] = self._solve(y[ok], start, tol=1e-6, most=100)
         return out
 
     def inverse_maps(self, mx: np.ndarray, my: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -309,9 +306,10 @@ def unfold(d: np.ndarray, step: float, floor: float = MIN_JACOBIAN) -> tuple[np.
     """``d`` scaled down (by the largest factor in [0, 1] found by bisection) until every cell's
     Jacobian determinant is at least ``floor`` and no displacement gradient reaches one (the
     inverse's fixed point then exists); returns ``(d, factor)``."""
+    gradient = max(np.abs(np.diff(d, axis=0)).max(initial=0), np.abs(np.diff(d, axis=1)).max(initial=0)) / step
+
     def ok(s: float) -> bool:
-        g = np.abs(np.diff(d, axis=0)).max(initial=0) / step, np.abs(np.diff(d, axis=1)).max(initial=0) / step
-        return min_jacobian(s * d, step) >= floor and s * max(g) < 0.9
+        return min_jacobian(s * d, step) >= floor and s * gradient < 0.9
 
     if ok(1.0):
         return d, 1.0

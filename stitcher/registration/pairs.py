@@ -242,12 +242,13 @@ def local_inliers(fi: Features, fj: Features, H: np.ndarray, pairs: np.ndarray, 
     base = apply_homography(H, fi.keypoints)
     current = pairs = np.asarray(pairs)
     # the search widens beyond H's threshold where the field says so, then tightens to it
-    for tol in TOLERANCES[-rounds:]:
-        xi, xj = fi.keypoints[current[:, 0]], fj.keypoints[current[:, 1]]
-        res = xj - apply_homography(H, xi)
+    tolerances = TOLERANCES[-rounds:]
+    for n, tol in enumerate(tolerances):
+        xi = fi.keypoints[current[:, 0]]
+        res = fj.keypoints[current[:, 1]] - base[current[:, 0]]
         d = fit_elastic(xi, res, nodes, size, rounds=1, most=LOCAL_SAMPLES) * fade(nodes, xi, FADE_REACH * size)[..., None]
         field = Mesh(origin, step, d).at(fi.keypoints)
-        if flat_exit and current is pairs and np.sqrt(np.mean(np.sum(field[current[:, 0]] ** 2, 1))) < FLAT * threshold:
+        if flat_exit and n == 0 and np.sqrt(np.mean(np.sum(field[current[:, 0]] ** 2, 1))) < FLAT * threshold:
             return current  # the residuals have no structure: no parallax for a local model to follow
         predicted = base + field
         g = guided(fi, fj, None, radius=tol * threshold, max_distance=max_distance, predicted=predicted)
@@ -255,8 +256,9 @@ def local_inliers(fi: Features, fj: Features, H: np.ndarray, pairs: np.ndarray, 
             break
         err = np.hypot(*(fj.keypoints[g.pairs[:, 1]] - predicted[g.pairs[:, 0]]).T)
         found = g.pairs[err <= tol * threshold]
-        if len(found) >= len(current) or tol == 1.0:
-            current = found if len(found) >= len(pairs) else current
+        # a wider round keeps what grows the set; the last, at H's threshold, what H alone found at least
+        if len(found) >= (len(pairs) if n == len(tolerances) - 1 else len(current)):
+            current = found
     return current
 
 

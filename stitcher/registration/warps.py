@@ -20,7 +20,7 @@ warps are then fitted on all the correspondences.
 from __future__ import annotations
 
 from collections.abc import Mapping, Sequence
-from dataclasses import replace
+from dataclasses import dataclass, replace
 
 import numpy as np
 
@@ -30,7 +30,7 @@ from ..geometry.projections import canvas_scale, choose_projection
 from ..geometry.transforms import transfer
 from ..types import Alignment, Features, PairGeometry
 
-__all__ = ["local_warps", "heldout_errors", "fit_meshes", "correspondences", "PARAMETERS", "ALIGNED_PX",
+__all__ = ["local_warps", "HeldOut", "fit_meshes", "correspondences", "PARAMETERS", "ALIGNED_PX",
            "CLEAR_GAIN", "CLEAR_PIXELS"]
 
 #: The candidate settings of each estimator; the one with the lowest held-out error is used.
@@ -134,21 +134,35 @@ def _rms(values) -> float:
     return float(np.sqrt(np.mean(v ** 2))) if len(v) else float("nan")
 
 
-def heldout_errors(transforms: Mapping, warped: Mapping | None, test, projection, scale: float
-                   ) -> tuple[dict, float, float]:
-    """Held-out errors: per pair ``(global, local)`` RMS in panorama pixels (local None without
-    ``warped``) and the panorama's two RMS over all test correspondences."""
-    per, g_all, l_all = {}, [], []
-    for (i, j), (xi, xj) in test.items():
-        g = _distances(projection, scale, transforms[i], transforms[j], xi, xj)
-        g_all.append(g)
-        if warped is None:
-            per[(i, j)] = (_rms([g]), None)
-            continue
-        loc = _distances(projection, scale, warped[i], warped[j], xi, xj)
-        l_all.append(loc)
-        per[(i, j)] = (_rms([g]), _rms([loc]))
-    return per, _rms(g_all), (_rms(l_all) if warped is not None else float("nan"))
+@dataclass(frozen=True)
+class HeldOut:
+    """The held-out measure of one panorama: its global transforms (``base``), the projection and
+    panorama scale (pixels per unit of uv at scale 1) the distances are taken in, the pairs'
+    correspondences and their seeded halves (``fit``, ``test``)."""
+
+    base: Mapping
+    projection: object
+    scale: float
+    corr: Mapping
+    fit: Mapping
+    test: Mapping
+
+    @classmethod
+    def of(cls, alignment: Alignment, pairs: Sequence[PairGeometry], features: Mapping[int, Features],
+           shapes: Mapping[int, tuple], cfg: StitchConfig) -> HeldOut:
+        base = {k: unwarped(t) for k, t in alignment.transforms.items()}
+        plain = replace(alignment, transforms=base)
+        projection, _ = choose_projection(plain, shapes, cfg)
+        corr = correspondences(alignment, pairs, features)
+        fit, test = _halves(corr, cfg.seed)
+        return cls(base, projection, canvas_scale(plain, projection, cfg) / cfg.scale, corr, fit, test)
+
+    def errors(self, transforms: Mapping) -> tuple[dict, float]:
+        """Per tested pair the RMS panorama-pixel distance between its test correspondences'
+        projections through ``transforms``, and the panorama's RMS over all of them."""
+        d = {(i, j): _distances(self.projection, self.scale, transforms[i], transforms[j], xi, xj)
+             for (i, j), (xi, xj) in self.test.items()}
+        return {k: _rms([v]) for k, v in d.items()}, _rms(list(d.values()))
 
 
 def _with(transforms: Mapping, meshes: Mapping[int, Mesh]) -> dict:
@@ -163,31 +177,29 @@ def local_warps(alignment: Alignment, pairs: Sequence[PairGeometry], features: M
     held-out errors filled in."""
     if len(alignment.members) < 2:
         return alignment
-    base = {k: unwarped(t) for k, t in alignment.transforms.items()}
+    m = HeldOut.of(alignment, pairs, features, shapes, cfg)
+    base = m.base
     plain = replace(alignment, transforms=base)
-    projection, _ = choose_projection(plain, shapes, cfg)
-    scale = canvas_scale(plain, projection, cfg) / cfg.scale  # in pixels of the panorama at --scale 1
-    corr = correspondences(alignment, pairs, features)
-    fit, test = _halves(corr, cfg.seed)
-    if cfg.warp == "global" or not test:
-        per, g, _ = heldout_errors(base, None, test, projection, scale)
-        why = "global transforms (--warp global)" if cfg.warp == "global" else \
-            "global transforms: no pair has enough inliers to measure a local warp"
+    per_global, g = m.errors(base)  # the global model's, measured once
+
+    def global_only(why: str) -> Alignment:
         return replace(plain, warp="global", warp_note=why, heldout={"global": g, "local": None},
-                       pair_heldout=per)
-    if cfg.warp == "auto":
-        per, g, _ = heldout_errors(base, None, test, projection, scale)
-        if not g >= ALIGNED_PX:  # aligned to about the keypoints' noise: nothing for a local warp to do
-            return replace(plain, warp="global", heldout={"global": g, "local": None}, pair_heldout=per,
-                           warp_note=f"global transforms: held-out error {g:.2f} px under the global model (under "
-                                     f"{ALIGNED_PX:g} px: aligned), local warps not needed")
+                       pair_heldout={k: (v, None) for k, v in per_global.items()})
+
+    if cfg.warp == "global":
+        return global_only("global transforms (--warp global)")
+    if not m.test:
+        return global_only("global transforms: no pair has enough inliers to measure a local warp")
+    if cfg.warp == "auto" and not g >= ALIGNED_PX:  # aligned to about the keypoints' noise
+        return global_only(f"global transforms: held-out error {g:.2f} px under the global model (under "
+                           f"{ALIGNED_PX:g} px: aligned), local warps not needed")
     best = None
     for params in PARAMETERS[estimator]:
-        warped = _with(base, fit_meshes(base, fit, shapes, estimator, **params))
-        per, g, loc = heldout_errors(base, warped, test, projection, scale)
-        if best is None or loc < best[2]:
-            best = (per, g, loc, params)
-    per, g, loc, params = best
+        per_local, loc = m.errors(_with(base, fit_meshes(base, m.fit, shapes, estimator, **params)))
+        if best is None or loc < best[1]:
+            best = (per_local, loc, params)
+    per_local, loc, params = best
+    per = {k: (v, per_local[k]) for k, v in per_global.items()}
     clear = g >= ALIGNED_PX and loc <= CLEAR_GAIN * g and g - loc >= CLEAR_PIXELS
     use = cfg.warp == "local" or clear
     numbers = f"held-out error {g:.2f} px under the global model, {loc:.2f} px with local warps"
@@ -201,4 +213,4 @@ def local_warps(alignment: Alignment, pairs: Sequence[PairGeometry], features: M
                   pair_heldout=per)
     if not use:
         return out
-    return replace(out, transforms=_with(base, fit_meshes(base, corr, shapes, estimator, **params)))
+    return replace(out, transforms=_with(base, fit_meshes(base, m.corr, shapes, estimator, **params)))
