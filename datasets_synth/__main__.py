@@ -50,6 +50,14 @@ def main(argv: list[str] | None = None) -> int:
                    help="show each of three large pictures N times around the turn (some mirrored)")
     r.add_argument("--pattern", choices=("floor", "facades"), default="",
                    help="a tiled floor below the horizon, or a row of identical façades along it")
+    r.add_argument("--texture", choices=("foliage", "water", "lowtex"), default="",
+                   help="the world instead of the photo mosaic: leaves that all look alike, water under a bare sky "
+                        "(a shore band between), or smooth walls with few marks")
+    r.add_argument("--wind", type=float, default=0.0, metavar="PX",
+                   help="move the scene non-rigidly by about this many pixels between views (leaves in the wind)")
+    r.add_argument("--blur", type=float, default=0.0, metavar="PX", help="horizontal motion blur of every view")
+    r.add_argument("--pitch-ramp", type=float, default=0.0, metavar="DEG",
+                   help="tilt the last third of the views down by up to this many degrees")
     q = sub.add_parser("planar", help="views of a flat document under general homographies")
     q.add_argument("--out", required=True)
     q.add_argument("--views", type=int, default=PlanarSpec.views)
@@ -67,6 +75,7 @@ def main(argv: list[str] | None = None) -> int:
                    help="metres the camera is held in front of the turning axis")
     c.add_argument("--wobble", type=float, default=CourtyardSpec.wobble, help="random shift of the camera, metres")
     c.add_argument("--radius", type=float, default=CourtyardSpec.radius, help="metres to the courtyard's walls")
+    c.add_argument("--depth", action="store_true", help="write each view's depth map beside it")
     c.add_argument("--seed", type=int, default=0)
     hh = sub.add_parser("handheld", help="a hand-held walk-and-turn: the camera moves between shots (parallax, with "
                                          "depth maps: every pixel's true correspondence is known)")
@@ -97,14 +106,15 @@ def main(argv: list[str] | None = None) -> int:
                             gain_range=tuple(a.gain), jitter_deg=a.jitter_deg, k1=a.k1, k2=a.k2,
                             vignetting=a.vignetting, distractor=a.distractor, seed=a.seed, full_turn=a.full_turn,
                             rows=a.rows, row_pitch_deg=a.row_pitch, zoom=a.zoom, tilt_deg=a.tilt,
-                            moving_object=a.moving_object, repeat=a.repeat, pattern=a.pattern)
+                            moving_object=a.moving_object, repeat=a.repeat, pattern=a.pattern, texture=a.texture,
+                            wind_px=a.wind, blur_px=a.blur, pitch_ramp_deg=a.pitch_ramp)
         truth = render_rotating(a.out, spec)
     elif a.kind == "handheld":
         truth = render_handheld(a.out, HandheldSpec(views=a.views, step_deg=a.step_deg, walk=a.walk, size=a.size,
                                                     focal=a.focal, seed=a.seed))
     elif a.kind == "courtyard":
         truth = render_courtyard(a.out, CourtyardSpec(views=a.views, size=a.size, focal=a.focal, offset=a.offset,
-                                                      wobble=a.wobble, radius=a.radius, seed=a.seed))
+                                                      wobble=a.wobble, radius=a.radius, seed=a.seed, depth=a.depth))
     else:
         spec = PlanarSpec(views=a.views, size=a.size, overlap=a.overlap, noise=a.noise, distractor=a.distractor, seed=a.seed)
         truth = render_planar(a.out, spec)

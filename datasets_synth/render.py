@@ -21,6 +21,8 @@ from pathlib import Path
 import cv2
 import numpy as np
 
+from .textures import motion_blur, waves, wind
+
 __all__ = ["RotatingSpec", "PlanarSpec", "CourtyardSpec", "HandheldSpec", "world_texture", "render_rotating",
            "render_planar", "render_courtyard", "render_handheld", "rotation", "true_view", "sphere_spec", "OBJECT_RGB", "scene_world", "repeat_content"]
 
@@ -97,7 +99,12 @@ PATTERNS = ("", "floor", "facades")
 def scene_world(scene: dict) -> np.ndarray:
     """The latitude–longitude texture of a rotating set's world from its description (the
     ``world`` entry of ``truth.json``): :func:`world_texture` and, when asked, repeated content."""
-    world = world_texture(scene["width"], scene["height"], scene["seed"], tile=scene["tile"])
+    if scene.get("texture"):
+        from .textures import texture
+
+        world = texture(scene["texture"], scene["width"], scene["height"], scene["seed"])
+    else:
+        world = world_texture(scene["width"], scene["height"], scene["seed"], tile=scene["tile"])
     if scene.get("repeat") or scene.get("pattern"):
         world = repeat_content(world, scene["ppr"], scene["lat0"], scene.get("repeat", 0), scene.get("pattern", ""),
                                scene["seed"])
@@ -205,13 +212,19 @@ class RotatingSpec:
     views of a row are 360° / views apart), ``rows`` rows ``row_pitch_deg`` apart in pitch,
     ``focal`` in pixels (each view's focal multiplied by a random factor within ±``zoom``),
     ``jitter_deg`` random pitch and roll per view (none on the reference), ``tilt_deg`` a pitch
-    common to all views (positive: looking down), ``k1``, ``k2`` the radial distortion of
+    common to all views (positive: looking down), ``pitch_ramp_deg`` a pitch that grows from 0 to
+    that many degrees over the last third of a row's views (a pan that tilts at its end), ``k1``, ``k2`` the radial distortion of
     focal-normalised points.  ``moving_object`` pastes an object into one view only (something that
     moved between shots), where that view overlaps the next.  Repeated content (see
     :func:`repeat_content`): ``repeat`` shows each of a few large pictures that many times around
     the turn (some mirrored), as a room with the same poster on several walls; ``pattern``
     ``"floor"`` tiles the ground below the horizon with one small tile, ``"facades"`` lines the
-    horizon with one façade repeated every 45°.
+    horizon with one façade repeated every 45°.  What real photos hold that the photo mosaic does
+    not (:mod:`datasets_synth.textures`): ``texture`` ``"foliage"`` (leaves that all look alike),
+    ``"water"`` (sky above, a shore band, water below whose waves change from view to view) or
+    ``"lowtex"`` (smooth walls with few marks); ``wind_px`` moves the scene non-rigidly between
+    views by about that many pixels (leaves in the wind); ``blur_px`` blurs every view by about that
+    much horizontal motion (each between half and one and a half times as much).
     """
 
     views: int = 4
@@ -234,6 +247,10 @@ class RotatingSpec:
     moving_object: bool = False
     repeat: int = 0
     pattern: str = ""
+    texture: str = ""
+    wind_px: float = 0.0
+    blur_px: float = 0.0
+    pitch_ramp_deg: float = 0.0
 
 
 def _directions(K: np.ndarray, R: np.ndarray, size, k1: float, k2: float) -> np.ndarray:
@@ -267,8 +284,10 @@ def render_rotating(out: str | Path, spec: RotatingSpec = RotatingSpec()) -> dic
                 yaw -= ref_col * 360.0 / n_views
             is_ref = (r, c) == (ref_row, ref_col)
             jit = (0.0, 0.0) if is_ref else tuple(rng.uniform(-spec.jitter_deg, spec.jitter_deg, 2))
+            start = n_views - max(1, n_views // 3) - 1  # the last third of the row tilts
+            ramp = spec.pitch_ramp_deg * max(0, c - start) / max(1, n_views - 1 - start)
             zoom = 1.0 if is_ref else float(rng.uniform(1 - spec.zoom, 1 + spec.zoom))
-            poses.append((float(yaw), pitch + jit[0], jit[1], spec.focal * zoom))
+            poses.append((float(yaw), pitch + ramp + jit[0], jit[1], spec.focal * zoom))
     ref = ref_row * n_views + ref_col
     Ks = [np.array([[f, 0, (w - 1) / 2], [0, f, (h - 1) / 2], [0, 0, 1.0]]) for *_, f in poses]
     Rs = [rotation(yaw, pitch, roll) for yaw, pitch, roll, _ in poses]
@@ -283,8 +302,9 @@ def render_rotating(out: str | Path, spec: RotatingSpec = RotatingSpec()) -> dic
         raise ValueError("the views need too large a texture; use a smaller focal length or fewer rows")
     tile = max(64, int(ppr * 0.3))
     scene = {"width": tw, "height": th, "seed": spec.seed, "tile": tile, "ppr": ppr, "lat0": lat0,
-             "repeat": int(spec.repeat), "pattern": spec.pattern}
+             "repeat": int(spec.repeat), "pattern": spec.pattern, "texture": spec.texture}
     world = scene_world(scene)
+    water_lat = lat0 + 0.5 * th / ppr + 1.0 / 16 * th / ppr  # below the shore band of the water texture
     names = _names(rng, len(poses), "view")
     truth = {"kind": "rotating", "reference": names[ref], "size": [w, h], "full_turn": spec.full_turn,
              "rows": n_rows, "k1": spec.k1, "k2": spec.k2, "images": {},
@@ -298,6 +318,11 @@ def render_rotating(out: str | Path, spec: RotatingSpec = RotatingSpec()) -> dic
         my = ((a - lat0) * ppr).astype(np.float32)
         img = cv2.remap(world, mx, my, cv2.INTER_LINEAR, borderMode=cv2.BORDER_WRAP)
         gain = float(rng.uniform(*spec.gain_range))
+        if spec.texture == "water":
+            img = waves(img, a > water_lat, rng)
+        img = wind(img, rng, spec.wind_px)
+        if spec.blur_px:  # each shot blurred by its own speed of the turn
+            img = motion_blur(img, spec.blur_px * float(rng.uniform(0.5, 1.5)))
         if k == moving:
             img = _paste_object(img, ref < k, truth, names[k])
         img = _finish_view(img, rng, spec.noise, gain, spec.vignetting)
@@ -441,7 +466,8 @@ class CourtyardSpec:
     on the spot holds the camera at arm's length), with ``wobble`` metres of random shift and
     ``jitter_deg`` of pitch and roll per view.  The courtyard: walls ``radius`` metres away and 8 m
     high, a paved floor 1.5 m below the camera, and ``pillars`` columns 0.3 m thick between 2.5 and
-    5 m away, so near and far things shift against each other from view to view.
+    5 m away, so near and far things shift against each other from view to view.  With ``depth``
+    each view's depth map is written beside it, as :func:`render_handheld` does.
     """
 
     views: int = 24
@@ -457,6 +483,7 @@ class CourtyardSpec:
     noise: float = 2.0
     gain_range: tuple[float, float] = (0.9, 1.1)
     seed: int = 0
+    depth: bool = False
 
 
 def _courtyard_scene(spec: CourtyardSpec, rng, pillar_angles: np.ndarray | None = None):
@@ -499,13 +526,17 @@ def render_courtyard(out: str | Path, spec: CourtyardSpec = CourtyardSpec()) -> 
         fwd = R[2] * np.array([1.0, 0.0, 1.0])
         fwd /= np.linalg.norm(fwd)
         C = spec.offset * fwd + (rng.normal(0, spec.wobble, 3) if k != ref else 0.0)
-        img, _ = _cast(K, R, C, (w, h), spec, *scene)
+        img, depth = _cast(K, R, C, (w, h), spec, *scene)
         gain = float(rng.uniform(*spec.gain_range))
         img = _finish_view(img, rng, spec.noise, gain, 0.0)
         cv2.imwrite(str(out / names[k]), img[..., ::-1])
         truth["images"][names[k]] = {"K": K.tolist(), "R": R.tolist(), "centre": [float(v) for v in C],
                                      "homography_to_reference": None, "gain": gain, "yaw_deg": yaw,
                                      "pitch_deg": jit[0], "roll_deg": jit[1], "focal": spec.focal}
+        if spec.depth:
+            dname = f"depth_{Path(names[k]).stem}.npy"
+            np.save(out / dname, depth.astype(np.float32))
+            truth["images"][names[k]]["depth"] = dname
     (out / "truth.json").write_text(json.dumps(truth, indent=2))
     return truth
 
