@@ -97,6 +97,16 @@ def build_parser(parser: argparse.ArgumentParser | None = None) -> argparse.Argu
     x.add_argument("sets", nargs="*", help="real set names (default: all)")
     x.add_argument("--no-real", action="store_true", help="only the parallax pairs and the synthetic hand-held walks")
     x.set_defaults(func=_lazy("parallax", "bench_parallax"))
+    y = sub.add_parser("verification", help="pair verification's evidence and rule on a labelled corpus of true and "
+                                            "chance pairs")
+    y.add_argument("sets", nargs="*", help="set names or groups (default: all)")
+    y.add_argument("--real-data", default=None, help="real photo sets folder (default $STITCHER_REAL_DATA)")
+    y.add_argument("--data", help="folder for the rendered sets (kept; default a temporary folder)")
+    y.add_argument("--rows", metavar="FILE", help="keep the corpus's measured pairs in FILE (JSON) and read them from "
+                                                  "there next time")
+    y.add_argument("--refresh", action="store_true", help="measure again even when --rows FILE exists")
+    y.add_argument("--fit", action="store_true", help="fit the rule's weights and the priors' log-odds on the corpus")
+    y.set_defaults(func=_lazy("verification", "bench_verification"))
     return p
 
 

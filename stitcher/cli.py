@@ -46,8 +46,9 @@ def _add_settings(s) -> None:
     g.add_argument("--max-features", type=int, default=d.max_features, help=f"features per image (default {d.max_features})")
     g.add_argument("--min-inliers", type=int, default=d.min_inliers, help=f"inliers a pair needs (default {d.min_inliers})")
     g.add_argument("--min-overlap-support", type=float, default=None,
-                   help="fraction of the features in a pair's implied overlap that must be inliers; rejects pairs "
-                        "that share only a repeated pattern (default: sift 0.2, akaze 0.15, orb 0.1; 0: off)")
+                   help="verify pairs by one ratio instead of their evidence (support, coverage, photometric "
+                        "agreement, priors): the fraction of the features in a pair's implied overlap that must be "
+                        "inliers (e.g. 0.2; 0: off; default: the evidence)")
     g.add_argument("--max-canvas-megapix", type=float, default=d.max_canvas_megapix,
                    help=f"refuse panoramas larger than this (default {d.max_canvas_megapix:g} MP)")
     g.add_argument("--exposure", choices=EXPOSURE_MODES, default=d.exposure,
@@ -246,11 +247,23 @@ def _cmd_stitch(args) -> int:
         from .debug import write_debug
 
         write_debug(args.debug_dir, pano, list(_pixels(pano, files)), list(pano.features))
-    print(_summary(pano, out, len(pano.names)) + _left_out(pano.exclusions, pano.names, len(written.outputs) > 1)
-          + _finer(pano, args.scale) + _videos(pano))
+    print(_summary(pano, out, len(pano.names)) + _frames_of(pano, pano.alignment.members)
+          + _left_out(pano.exclusions, pano.names, len(written.outputs) > 1) + _finer(pano, args.scale) + _videos(pano))
     for extra, other in written.outputs[1:]:
-        print("also " + _summary(other, extra, len(pano.names)))
+        print("also " + _summary(other, extra, len(pano.names)) + _frames_of(pano, other.alignment.members))
     return 0
+
+
+def _frames_of(pano, members) -> str:
+    """Which stretch of each video a panorama holds (a video that cuts gives several): ``frames
+    0-116 of garden.mp4``."""
+    spans: dict[str, list[int]] = {}
+    for k in members:
+        if k < len(pano.frames) and pano.frames[k]:
+            spans.setdefault(Path(pano.paths[k]).name, []).append(pano.frames[k]["frame"])
+    if len(spans) == 0 or not any(len(v) < len([f for f in pano.frames if f]) for v in spans.values()):
+        return ""  # no video, or every keyframe in this panorama
+    return " (" + "; ".join(f"frames {min(v)}-{max(v)} of {name}" for name, v in spans.items()) + ")"
 
 
 def _videos(pano) -> str:
@@ -258,8 +271,14 @@ def _videos(pano) -> str:
     parts = []
     for v in pano.videos:
         why = ", ".join(f"{n} {k.replace('_', ' ')}" for k, n in v.skipped.items())
+        added = [a["frame"] for a in v.added if "frame" in a]
+        cuts = [a["cut"] for a in v.added if "cut" in a]
         parts.append(f"{Path(v.path).name}: {len(v.keyframes)} keyframes of {v.frames} frames"
-                     + (f" (skipped: {why})" if why else "") + (f"; {v.note}" if v.note else ""))
+                     + (f" (skipped: {why})" if why else "")
+                     + (f"; {len(added)} more between keyframes that did not match (frames "
+                        f"{', '.join(map(str, sorted(added)))})" if added else "")
+                     + (f"; it cuts between frames {', '.join(f'{a} and {b}' for a, b in cuts)}" if cuts else "")
+                     + (f"; {v.note}" if v.note else ""))
     return "".join(f"\n  {p}" for p in parts)
 
 

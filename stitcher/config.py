@@ -51,11 +51,12 @@ class StitchConfig:
         A pair needs at least this many verified inliers (besides Brown & Lowe's
         ``inliers > 8 + 0.3 · matches``).
     min_overlap_support : float or None
-        A pair's inliers must be at least this fraction of the features in the area of overlap
-        its homography implies (0 turns the test off).  ``None``: the detector's default,
-        :data:`OVERLAP_SUPPORT` (detectors differ in how many of their features repeat).  On the
-        real test sets correct pairs keep at least 31 % (SIFT), 21 % (AKAZE) and 12 % (ORB); on
-        a synthetic strip with repeated crops, chance pairs keep at most 16 %, 12 % and 9 %.
+        ``None`` (default): pairs are verified by their evidence — support, coverage, photometric
+        agreement, parallax and the priors of how the images were taken, weighed by a rule
+        fitted on a labelled corpus (:mod:`stitcher.registration.evidence`).  A number: by one
+        ratio instead, the fraction of the features in the area of overlap its homography
+        implies that a pair's inliers must reach (0 turns the test off); the detectors' own
+        bars, :data:`OVERLAP_SUPPORT`, scale the evidence rule's support for AKAZE and ORB.
     candidate_pairs : int
         For sets larger than ``2 × candidate_pairs + 1`` images, each image is matched only with
         this many partners chosen by cheap shared-feature votes.

@@ -11,7 +11,7 @@ import os
 import tempfile
 import warnings
 from collections.abc import Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 
 import numpy as np
@@ -51,6 +51,12 @@ class Image:
         by one camera at one focal length.
     frame, time_s, sharpness : int, float, float or None
         For a keyframe of a video (``path`` is the video): its frame index, time and sharpness.
+    track : (x, y) or None
+        For a keyframe of a video: where the video's motion track puts its content, full-resolution
+        pixels from the first frame's (:class:`stitcher.video.FrameRef`).
+    taken : float or None
+        When the photo was taken (EXIF DateTimeOriginal, seconds since 1970, as the camera's clock
+        says); None without it.
     """
 
     index: int
@@ -63,6 +69,8 @@ class Image:
     frame: int | None = None
     time_s: float | None = None
     sharpness: float | None = None
+    track: tuple[float, float] | None = None
+    taken: float | None = None
 
     @property
     def shape(self) -> tuple[int, int]:
@@ -140,8 +148,8 @@ def read_image(path: str | os.PathLike, index: int = 0) -> Image:
     if a.ndim == 4:  # multi-frame (GIF, multi-page TIFF): the first frame
         a = a[0]
     a = _check_pixels(a, f"image {index} ({p.name})")
-    focal, camera = exif_camera(p, a.shape)
-    return Image(index, p.name, a, p, focal=focal, camera=camera)
+    focal, camera, taken = exif_camera(p, a.shape)
+    return Image(index, p.name, a, p, focal=focal, camera=camera, taken=taken)
 
 
 def _read_pillow(p: Path) -> np.ndarray:
@@ -235,9 +243,10 @@ def _exif_orientation(p: Path) -> int:
 _MM_PER_UNIT = {2: 25.4, 3: 10.0, 4: 1.0, 5: 0.001}
 
 
-def exif_camera(p: Path, shape: tuple[int, ...]) -> tuple[float | None, str | None]:
-    """The focal length in pixels of an image file of ``shape`` (h, w, as shown), and a string
-    naming its camera and focal length, from EXIF; ``(None, None)`` without them.
+def exif_camera(p: Path, shape: tuple[int, ...]) -> tuple[float | None, str | None, float | None]:
+    """The focal length in pixels of an image file of ``shape`` (h, w, as shown), a string naming
+    its camera and focal length, and when it was taken (DateTimeOriginal with its sub-seconds, in
+    seconds since 1970 on the camera's clock), from EXIF; None for each it does not give.
 
     The focal length in pixels comes from FocalLength (mm) and FocalPlaneXResolution (pixels per
     FocalPlaneResolutionUnit of the sensor), scaled when the image has fewer pixels than the
@@ -254,7 +263,8 @@ def exif_camera(p: Path, shape: tuple[int, ...]) -> tuple[float | None, str | No
                 exif = im.getexif()
                 sub = exif.get_ifd(0x8769)
     except Exception:
-        return None, None
+        return None, None, None
+    taken = _taken(sub)
     mm = sub.get(0x920A)
     make, model = exif.get(0x010F), exif.get(0x0110)
     if make and model and str(model).startswith(str(make)):
@@ -270,13 +280,29 @@ def exif_camera(p: Path, shape: tuple[int, ...]) -> tuple[float | None, str | No
             recorded = sub.get(0xA002)
             if recorded and float(recorded) > 0:
                 f *= w / float(recorded)
-            return (f if f > 0 else None), camera
+            return (f if f > 0 else None), camera, taken
         f35 = sub.get(0xA405)
         if f35:
-            return float(f35) * float(np.hypot(w, h)) / 43.27, camera
+            return float(f35) * float(np.hypot(w, h)) / 43.27, camera, taken
     except (TypeError, ValueError, ZeroDivisionError):
         pass
-    return None, camera
+    return None, camera, taken
+
+
+def _taken(sub) -> float | None:
+    """DateTimeOriginal (``YYYY:MM:DD HH:MM:SS``) and SubSecTimeOriginal of an EXIF sub-IFD, as
+    seconds since 1970 (the clock's own time zone); None when missing or malformed."""
+    import datetime
+
+    text = sub.get(0x9003)
+    if not text:
+        return None
+    try:
+        t = datetime.datetime.strptime(str(text).strip("\x00 ")[:19], "%Y:%m:%d %H:%M:%S")
+        frac = str(sub.get(0x9291, "") or "").strip("\x00 ")
+        return t.replace(tzinfo=datetime.timezone.utc).timestamp() + (float("0." + frac) if frac.isdigit() else 0.0)
+    except (ValueError, OverflowError):
+        return None
 
 
 def _oriented(a: np.ndarray, orientation: int) -> np.ndarray:
@@ -290,13 +316,12 @@ def _oriented(a: np.ndarray, orientation: int) -> np.ndarray:
 def as_image(item: object, index: int) -> Image:
     """A path or an ndarray → :class:`Image`."""
     if isinstance(item, Image):
-        return Image(index, item.name, item.pixels, item.path, focal=item.focal, camera=item.camera,
-                     frame=item.frame, time_s=item.time_s, sharpness=item.sharpness)
+        return replace(item, index=index, input_index=None)
     from .video import FrameRef, is_video, read_frame
 
     if isinstance(item, FrameRef):
         return Image(index, item.name, _check_pixels(read_frame(item), f"image {index} ({item.name})"), Path(item.path),
-                     frame=item.frame, time_s=item.time_s, sharpness=item.sharpness)
+                     frame=item.frame, time_s=item.time_s, sharpness=item.sharpness, track=item.track)
     if is_video(item):
         raise InputError(f"image {index} ({Path(item).name}): a video stands for its keyframes; give it to "
                          "stitch() (or the stitcher command), which chooses them")

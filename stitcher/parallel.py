@@ -181,16 +181,20 @@ def read_all(images, masks, cfg: StitchConfig, pool: ThreadPoolExecutor, report_
 
 
 def detect_and_match(detecting: list[Future], imgs: list[Image], early: list[tuple[int, int]], cfg: StitchConfig,
-                      pool: ThreadPoolExecutor, report_progress: Progress):
+                      pool: ThreadPoolExecutor, report_progress: Progress, priors: dict | None = None):
     """Collect the detections (futures, in processing order) and, meanwhile, match and verify the
     pairs ``early`` as soon as both their images' features are ready.
 
     Putative matching runs on the pool (behind the detections still queued); verification runs
     in this thread, as each pair's matches arrive (see :func:`match_pairs`).
 
+    ``priors`` maps pairs to what is known of them before matching
+    (:func:`stitcher.registration.priors.pair_priors`).
+
     Returns ``(features, pairs, features_end)``: features in processing order, the verified
     geometry of ``early`` in its order, and when the last detection ended.
     """
+    priors = priors or {}
     n = len(detecting)
     feats: list[Features | None] = [None] * n
     image_of = {f: k for k, f in enumerate(detecting)}
@@ -219,7 +223,8 @@ def detect_and_match(detecting: list[Future], imgs: list[Image], early: list[tup
                         features_end = time.perf_counter()
                 else:
                     i, j = matching.pop(fut)
-                    found[i, j] = pair_geometry(feats[i], feats[j], fut.result(), imgs[i].shape, cfg, imgs[j].shape)
+                    found[i, j] = pair_geometry(feats[i], feats[j], fut.result(), imgs[i].shape, cfg, imgs[j].shape,
+                                                priors.get((i, j)))
                     if features_end is not None:
                         report_progress("matching", len(found), len(early))
     finally:
@@ -229,7 +234,7 @@ def detect_and_match(detecting: list[Future], imgs: list[Image], early: list[tup
 
 
 def match_pairs(feats, imgs, cands: list[tuple[int, int]], cfg: StitchConfig, pool: ThreadPoolExecutor,
-                 report_progress: Progress) -> list[PairGeometry]:
+                 report_progress: Progress, priors: dict | None = None) -> list[PairGeometry]:
     """Putative matches and verified pair geometry of the candidate pairs.
 
     Putative matching (BLAS, long reductions: the GIL released) runs on the pool while this
@@ -237,10 +242,12 @@ def match_pairs(feats, imgs, cands: list[tuple[int, int]], cfg: StitchConfig, po
     NumPy calls that hold the GIL: two threads ran it slower than one (0.30-0.42 s vs 0.24 s on
     halfdome), so it stays in one thread, in pair order.
     """
+    priors = priors or {}
     futures = [pool.submit(putative, feats[i], feats[j], ratio=cfg.ratio) for i, j in cands]
     pairs: list[PairGeometry] = []
     for (i, j), fut in zip(cands, futures):
-        pairs.append(pair_geometry(feats[i], feats[j], fut.result(), imgs[i].shape, cfg, imgs[j].shape))
+        pairs.append(pair_geometry(feats[i], feats[j], fut.result(), imgs[i].shape, cfg, imgs[j].shape,
+                                   priors.get((i, j))))
         report_progress("matching", len(pairs), len(cands))
     return pairs
 

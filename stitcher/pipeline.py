@@ -39,8 +39,10 @@ from .parallel import (
 )
 from .registration.align import CameraPriors, register
 from .registration.exclusions import exclusions, no_pair_message
+from .registration.features import detect
 from .registration.graph import components
 from .registration.matching import all_pairs, candidate_pairs
+from .registration.priors import pair_priors
 from .registration.warps import local_warps
 from .report import report
 from .types import Alignment, Exclusion, Panorama, Reason
@@ -128,18 +130,22 @@ def stitch(
             imgs = [replace(given[p], index=k, input_index=p) for k, p in enumerate(order)]
             copies = duplicates(imgs, [digests[p] for p in order])
             matched = distinct(imgs, copies)  # neither copies nor slivers are matched
+            priors = pair_priors(imgs)  # how the images were taken: video keyframes, photo sequences
             # a small set matches all its pairs, each as soon as both images' features are ready
             early = all_pairs(matched, cfg.candidate_pairs)
             feats, pairs, features_end = detect_and_match([detecting[p] for p in order], imgs, early or [], cfg,
-                                                          pool, progress)
+                                                          pool, progress, priors)
         return_freed_memory()  # the detections' scale spaces, before matching and compositing
         timings["read"] = round(read_end - clock, 4)  # until the last image was read
         timings["features"] = round(features_end - read_end, 4)  # until the last detection ended
         clock = features_end
         if early is None:  # a larger set chooses its pairs from all the features
-            cands = _candidates(feats, matched, cfg, imgs)  # one big product: all BLAS threads
+            cands = _candidates(feats, matched, cfg, priors)  # one big product: all BLAS threads
             with pool_threads_only(cfg.workers):
-                pairs = match_pairs(feats, imgs, cands, cfg, pool, progress)
+                pairs = match_pairs(feats, imgs, cands, cfg, pool, progress, priors)
+        if videos:  # a video is a sequence: where neighbouring keyframes do not match, frames between them
+            imgs, feats, pairs, videos = _bridge_video_gaps(imgs, feats, pairs, videos, cfg, pool, cache, progress)
+            order = order + list(range(len(order), len(imgs)))  # added frames keep their processing positions
         lap("matching")  # the pairs matched while features were detected count as "features"
 
         shapes = {k: im.shape for k, im in enumerate(imgs)}
@@ -240,22 +246,67 @@ def _camera_priors(imgs: list[Image], cfg: StitchConfig) -> CameraPriors:
     return CameraPriors(focals, shared, cfg.lens, cfg.estimate_distortion)
 
 
-def _candidates(feats, matched: list[int], cfg: StitchConfig, imgs: list[Image]) -> list[tuple[int, int]]:
+#: Rounds of frames taken between keyframes that do not match (each round halves the gaps left).
+BRIDGING_ROUNDS = 3
+
+
+def _bridge_video_gaps(imgs: list[Image], feats: list, pairs: list, videos: tuple, cfg: StitchConfig,
+                       pool: ThreadPoolExecutor, cache: SourceCache, progress: Progress):
+    """Where two keyframes next to each other in a video do not belong to one set of verified
+    pairs, the frame midway between them (:func:`~stitcher.video.between`) is decoded, detected and
+    matched with the keyframes around it, up to ``BRIDGING_ROUNDS`` times; frames next to each
+    other that still do not match are a cut (the video gives several panoramas).  Returns the
+    images, features and pairs with the added frames after the others, and the videos' summaries
+    with what was added and why (``VideoSummary.added``)."""
+    from .video import between
+
+    added: dict[str, list[dict]] = {v.path: list(v.added) for v in videos}
+    by_path = {v.path: v for v in videos}
+    for _ in range(BRIDGING_ROUNDS):
+        group = {m: g for g, members in enumerate(components(len(imgs), pairs)) for m in members}
+        verdict = {(p.i, p.j): p for p in pairs}
+        wanted: list[tuple[FrameRef, dict]] = []
+        for path, summary in by_path.items():
+            keys = sorted((im.frame, k) for k, im in enumerate(imgs) if im.frame is not None and str(im.path) == path)
+            for (fa, a), (fb, b) in zip(keys, keys[1:]):
+                if group[a] == group[b]:
+                    continue
+                p = verdict.get((min(a, b), max(a, b)))
+                why = (p.reason or "not matched") if p is not None else "not matched"
+                ref = between(summary, fa, fb)
+                if ref is None:
+                    if not any(e.get("cut") == [fa, fb] for e in added[path]):
+                        added[path].append({"cut": [fa, fb], "why": f"frames {fa} and {fb} do not match ({why}): "
+                                                                     "the video cuts there"})
+                    continue
+                wanted.append((ref, {"frame": ref.frame, "between": [fa, fb],
+                                     "why": f"keyframes {fa} and {fb} do not match ({why})"}))
+        if not wanted:
+            break
+        refs = with_pixels([ref for ref, _ in wanted], range(len(wanted)))
+        first = len(imgs)
+        new = [cache.keep(as_image(ref, first + n)) for n, ref in enumerate(refs)]
+        found = ordered(pool, [(lambda im=im: detect(im.pixels, im.index, detector=cfg.detector,
+                                                      work_megapix=cfg.work_megapix, max_features=cfg.max_features))
+                               for im in new], "features", progress)
+        imgs, feats = imgs + new, feats + found
+        priors = pair_priors(imgs)
+        cands = sorted(q for q in priors if q[1] >= first)  # each added frame with the keyframes around it
+        with pool_threads_only(cfg.workers):
+            pairs = pairs + match_pairs(feats, imgs, cands, cfg, pool, progress, priors)
+        for ref, entry in wanted:
+            added[str(ref.path)].append(entry)
+    return imgs, feats, pairs, tuple(replace(v, added=tuple(added[v.path])) for v in videos)
+
+
+def _candidates(feats, matched: list[int], cfg: StitchConfig, priors: dict) -> list[tuple[int, int]]:
     """Candidate pairs among the images worth matching (copies and slivers are left out): those
-    the features choose, and a video's keyframes with their next two in time."""
+    the features choose, and every pair with a prior (a video's overlapping keyframes, photos
+    taken one after the other)."""
     pairs = [(matched[a], matched[b]) for a, b in candidate_pairs([feats[k] for k in matched], cfg.candidate_pairs,
                                                                   cfg.seed)]
-    by_video: dict[str, list[tuple[int, int]]] = {}
-    for k in matched:
-        if imgs[k].frame is not None:
-            by_video.setdefault(str(imgs[k].path), []).append((imgs[k].frame, k))
-    if not by_video:
-        return pairs
-    known = set(pairs)
-    for keys in by_video.values():
-        ks = [k for _, k in sorted(keys)]
-        known.update((min(a, b), max(a, b)) for n, a in enumerate(ks) for b in ks[n + 1:n + 3])
-    return sorted(known)
+    keep = set(matched)
+    return sorted(set(pairs) | {q for q in priors if q[0] in keep and q[1] in keep})
 
 
 @dataclass(frozen=True)
@@ -274,6 +325,7 @@ class _View:
     shape: tuple = ()
     preview: np.ndarray | None = None
     output: str | None = None
+    crop_note: str = ""
 
 
 def _panorama(view: _View, cfg: StitchConfig, names: tuple, paths: tuple, **parts) -> Panorama:
@@ -284,7 +336,7 @@ def _panorama(view: _View, cfg: StitchConfig, names: tuple, paths: tuple, **part
         offset=np.array(view.canvas.offset), scale=view.canvas.scale, native_scales=view.native_scales,
         projection=view.projection, wrap=view.canvas.wrap, crop=view.crop, gains=view.gains or {},
         vignetting=view.vignetting, shape=view.shape, preview=view.preview, output=view.output, config=cfg,
-        **parts)
+        crop_note=view.crop_note, **parts)
 
 
 def _compose(imgs, alignment: Alignment, cfg: StitchConfig, excluded: dict[int, Exclusion],
@@ -315,7 +367,7 @@ def _compose(imgs, alignment: Alignment, cfg: StitchConfig, excluded: dict[int, 
     gains = None if c.gains is None else {k: [float(v) for v in g] for k, g in c.gains.channel.items()}
     return _View(c.image, c.mask, rendered, projection, canvas, native, c.crop, gains,
                  None if c.gains is None else c.gains.vignetting, c.shape, c.preview,
-                 None if output is None else str(output))
+                 None if output is None else str(output), c.crop_note)
 
 
 # --------------------------------------------------------------------------------------------

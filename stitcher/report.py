@@ -87,14 +87,16 @@ class ImageEntry:
 
 #: Fields a report may lack (written before they were added): their defaults apply.
 OPTIONAL_FIELDS = frozenset({"frame", "time_s", "sharpness", "videos", "local_inliers", "note", "heldout_global_px",
-                             "heldout_local_px", "warp", "warp_note", "heldout_px", "warps"})
+                             "heldout_local_px", "warp", "warp_note", "heldout_px", "warps", "crop_note", "evidence"})
 
 
 @dataclass(frozen=True)
 class PairEntry:
     """One examined pair: its matches, inliers (per round), verdict and own homography (i → j);
-    its correspondences under a local model (parallax), how it passed when that says more, and
-    its held-out error in panorama pixels under the global model and with local warps."""
+    its correspondences under a local model (parallax), how it passed when that says more, its
+    held-out error in panorama pixels under the global model and with local warps, and what
+    pair verification measured (``evidence``: support, coverage, photometric agreement, prior,
+    motion, the rule's score and its terms; see :mod:`stitcher.registration.evidence`)."""
 
     i: int
     j: int
@@ -109,6 +111,7 @@ class PairEntry:
     note: str | None = None
     heldout_global_px: float | None = None
     heldout_local_px: float | None = None
+    evidence: dict | None = None
 
 
 @dataclass(frozen=True)
@@ -185,6 +188,7 @@ class Report:
     vignetting: list | None
     timings: dict
     videos: list = field(default_factory=list)
+    crop_note: str | None = None
     schema_version: int = SCHEMA_VERSION
 
     def to_json(self) -> dict:
@@ -286,7 +290,8 @@ def report(pano: Panorama, output: str | None = None, paths: Sequence[object] | 
     pairs = [PairEntry(p.i, p.j, p.matches, p.inliers, list(p.rounds), p.verified, p.reason or None,
                        None if p.code is None else p.code.value, _mat(p.H) if p.verified else None,
                        None if p.local_pairs is None else len(p.local_pairs), p.note or None,
-                       *(_px(v) for v in heldout.get((p.i, p.j), (None, None))))
+                       *(_px(v) for v in heldout.get((p.i, p.j), (None, None))),
+                       None if p.evidence is None else p.evidence.to_json())
              for p in pano.pairs]
     panoramas = []
     for n, a in enumerate(pano.panoramas):
@@ -309,7 +314,7 @@ def report(pano: Panorama, output: str | None = None, paths: Sequence[object] | 
         crop=None if pano.crop is None else [int(v) for v in pano.crop],
         settings=None if pano.config is None else settings_to_json(pano.config),
         vignetting=None if pano.vignetting is None else [float(v) for v in pano.vignetting],
-        timings=dict(pano.timings), videos=[v.to_json() for v in pano.videos])
+        timings=dict(pano.timings), videos=[v.to_json() for v in pano.videos], crop_note=pano.crop_note or None)
     return rep.to_json()
 
 

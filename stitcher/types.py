@@ -81,6 +81,9 @@ class Features:
     sizes : (N,) float64 ndarray or None
         Keypoint diameters in full-resolution pixels (the detector's scale; a keypoint's
         location error grows with it).  None when unknown.
+    thumbnail : (h, w) uint8 ndarray or None
+        The image in grey at about :data:`~stitcher.registration.features.THUMBNAIL_PIXELS`
+        (area-averaged), for photometric checks of a pair's overlap; None when not made.
     """
 
     index: int
@@ -89,9 +92,10 @@ class Features:
     work_scale: float = 1.0
     binary: bool = False
     sizes: np.ndarray | None = None
+    thumbnail: np.ndarray | None = None
 
     def __post_init__(self) -> None:
-        freeze(self, "keypoints", "descriptors", "sizes")
+        freeze(self, "keypoints", "descriptors", "sizes", "thumbnail")
 
     def __len__(self) -> int:
         return len(self.keypoints)
@@ -154,7 +158,11 @@ class PairGeometry:
         grown by guided matching): the parallax a scene with depth adds to ``H``'s inliers; None
         when not sought (``warp="global"``, or a pair rejected before).
     note : str
-        How a verified pair passed when it says more than the inliers (verified under parallax).
+        How a verified pair passed when it says more than the inliers (verified under parallax,
+        or on the evidence of the whole overlap).
+    evidence : PairEvidence or None
+        What verification measured of a pair that passed Brown & Lowe's test and the plausibility
+        checks, and the rule's log-odds (:mod:`stitcher.registration.evidence`); None before.
     """
 
     i: int
@@ -168,6 +176,7 @@ class PairGeometry:
     code: Reason | None = None
     local_pairs: np.ndarray | None = None
     note: str = ""
+    evidence: object | None = None
 
     def __post_init__(self) -> None:
         freeze(self, "H", "pairs", "local_pairs")
@@ -313,6 +322,9 @@ class Panorama:
     crop : (x, y, w, h) or None
         The rectangle of the canvas that :attr:`image` shows: its pixel (c, r) is canvas pixel
         (c + x, r + y), the canvas whose pixel grid :attr:`offset` and :attr:`scale` define.
+    crop_note : str
+        What the crop kept of the covered area (of a sweep: the share of its span and of its
+        extent across), empty without a crop.
     gains : mapping int → list of float
         Each rendered image's exposure gains, per colour channel.
     vignetting : (a, b) or None
@@ -357,6 +369,7 @@ class Panorama:
     paths: tuple = ()
     frames: tuple = ()
     videos: tuple = ()
+    crop_note: str = ""
 
     def __post_init__(self) -> None:
         if not self.shape and self.image is not None:

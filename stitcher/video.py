@@ -13,7 +13,7 @@ frame's index and time, its sharpness, and its pixels.
 from __future__ import annotations
 
 import os
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 
 import cv2
@@ -21,7 +21,7 @@ import numpy as np
 
 from .errors import InputError
 
-__all__ = ["VIDEO_SUFFIXES", "is_video", "FrameRef", "VideoSummary", "select_keyframes", "read_frame",
+__all__ = ["VIDEO_SUFFIXES", "is_video", "FrameRef", "VideoSummary", "select_keyframes", "between", "read_frame",
            "frame_entry", "frame_refs", "with_pixels", "expand_videos"]
 
 VIDEO_SUFFIXES = (".mp4", ".mov", ".mkv", ".webm", ".avi", ".m4v")
@@ -47,14 +47,18 @@ def is_video(item: object) -> bool:
 class FrameRef:
     """One frame of a video, as an input image: ``path``, ``frame`` (its index in decoding order),
     ``time_s`` (its presentation time), ``sharpness`` (variance of the Laplacian of its motion
-    frame; None when not measured) and, when already decoded, ``pixels`` (H, W, 3) uint8 RGB with
-    the video's rotation applied.  Without pixels, :func:`read_frame` decodes it again."""
+    frame; None when not measured), ``track`` (where the video's motion track puts this frame's
+    content relative to the first frame's, (x, y) full-resolution pixels: a point of the scene
+    shown at ``x`` in the first frame is shown near ``x + track`` here; None when not measured) and,
+    when already decoded, ``pixels`` (H, W, 3) uint8 RGB with the video's rotation applied.
+    Without pixels, :func:`read_frame` decodes it again."""
 
     path: Path
     frame: int
     time_s: float
     sharpness: float | None = None
     pixels: np.ndarray | None = field(default=None, repr=False, compare=False)
+    track: tuple[float, float] | None = None
 
     @property
     def name(self) -> str:
@@ -67,7 +71,11 @@ class VideoSummary:
     indices), frames skipped by reason (``still``: hardly moved since the previous frame;
     ``between``: well inside the last keyframe's view; ``less_sharp``: a sharper frame near the same
     point was chosen; ``thinned``: dropped to keep ``max_frames``; ``stepped``: between the frames
-    ``frame_step`` takes), the frame rate, the rotation applied, and a note (a damaged tail)."""
+    ``frame_step`` takes), the frame rate, the rotation applied, and a note (a damaged tail).
+    ``track`` (frames, 2), ``sharpness`` and ``times`` (frames,) are every frame's motion-track
+    position (full-resolution pixels, see :class:`FrameRef`), sharpness and time, for choosing
+    frames between keyframes later (:func:`between`); ``added`` lists the frames taken between keyframes that did
+    not match, with why (see :func:`stitcher.pipeline.stitch`)."""
 
     path: str
     frames: int
@@ -76,10 +84,15 @@ class VideoSummary:
     fps: float | None
     rotation: int
     note: str | None = None
+    track: np.ndarray | None = field(default=None, repr=False, compare=False)
+    sharpness: np.ndarray | None = field(default=None, repr=False, compare=False)
+    times: np.ndarray | None = field(default=None, repr=False, compare=False)
+    added: tuple = ()
 
     def to_json(self) -> dict:
         return {"path": self.path, "frames": self.frames, "keyframes": list(self.keyframes),
-                "skipped": dict(self.skipped), "fps": self.fps, "rotation": self.rotation, "note": self.note}
+                "skipped": dict(self.skipped), "fps": self.fps, "rotation": self.rotation, "note": self.note,
+                "added": [dict(a) for a in self.added]}
 
 
 def _open(path: Path):
@@ -175,6 +188,9 @@ def select_keyframes(path: str | os.PathLike, overlap: float = 0.6, step: int = 
     skipped = {"still": 0, "between": 0, "less_sharp": 0, "thinned": 0, "stepped": 0}
     turns = 0
     n = 0
+    track: list[np.ndarray] = []
+    sharp: list[float] = []
+    times: list[float] = []
     try:
         pos = np.zeros(2)  # the current frame's content offset from frame 0 (motion-frame pixels)
         prev = window = None
@@ -187,13 +203,6 @@ def select_keyframes(path: str | os.PathLike, overlap: float = 0.6, step: int = 
             if index == 0:
                 turns = _quarter_turns(frame, p.name)
             t = float(frame.time) if frame.time is not None else (index / fps if fps else float(index))
-            if step > 0:
-                if index % step == 0:
-                    g = _motion_frame(frame, turns)
-                    keys.append(FrameRef(p, index, t, _sharpness(g), _rgb(frame, turns)))
-                else:
-                    skipped["stepped"] += 1
-                continue
             g = _motion_frame(frame, turns)
             still = False
             if prev is not None:
@@ -204,10 +213,19 @@ def select_keyframes(path: str | os.PathLike, overlap: float = 0.6, step: int = 
                 pos = pos + (dx, dy)
                 still = abs(dx) + abs(dy) < STILL_PX
             prev = g
+            s = _sharpness(g)
+            track.append(pos.copy())
+            sharp.append(s)
+            times.append(t)
+            if step > 0:
+                if index % step == 0:
+                    keys.append(FrameRef(p, index, t, s, _rgb(frame, turns)))
+                else:
+                    skipped["stepped"] += 1
+                continue
             while True:
                 ov = _overlap(pos - kf_pos, g.shape)
                 if ov >= lo and ov <= hi:  # a candidate for the next keyframe
-                    s = _sharpness(g)
                     passed = "still" if still else "less_sharp"  # why, if it is not the one taken
                     if best is None or s > best[0]:
                         if best is not None:
@@ -220,7 +238,6 @@ def select_keyframes(path: str | os.PathLike, overlap: float = 0.6, step: int = 
                     reason = "still" if still else "between"
                     skipped[reason] += 1
                     if ov < TAIL_OVERLAP:
-                        s = _sharpness(g)
                         if tail is None or s > tail[0]:
                             tail = (s, FrameRef(p, index, t, s, _rgb(frame, turns)), reason)
                     break
@@ -228,7 +245,6 @@ def select_keyframes(path: str | os.PathLike, overlap: float = 0.6, step: int = 
                 # the whole window, this frame), and this frame is judged again against it
                 jumped = best is None
                 if jumped:
-                    s = _sharpness(g)
                     best = (s, FrameRef(p, index, t, s, _rgb(frame, turns)), pos.copy(), "")
                 keys.append(best[1])
                 kf_pos, best, tail = best[2], None, None
@@ -240,6 +256,7 @@ def select_keyframes(path: str | os.PathLike, overlap: float = 0.6, step: int = 
         elif tail is not None:  # it ended short of one: its sharpest frame that shows new ground
             keys.append(tail[1])
             skipped[tail[2]] -= 1
+        motion_width = g.shape[1] if n else 1
     finally:
         container.close()
     if n == 0:
@@ -251,9 +268,37 @@ def select_keyframes(path: str | os.PathLike, overlap: float = 0.6, step: int = 
     if len(keys) < 2:
         raise InputError(f"video {p.name}: never pans — its {n} frames all show about the same view; "
                          "film a slow turn that sweeps across the scene (or lower --frame-overlap)")
+    # the track in full-resolution pixels (the motion frames are the frames, shrunk)
+    full = np.asarray(track) * (keys[0].pixels.shape[1] / motion_width)
+    keys = [replace(k, track=(float(full[k.frame][0]), float(full[k.frame][1]))) for k in keys]
     summary = VideoSummary(str(p), n, tuple(k.frame for k in keys), {k: v for k, v in skipped.items() if v},
-                           fps, turns * 90, "; ".join(notes) or None)
+                           fps, turns * 90, "; ".join(notes) or None, full, np.asarray(sharp), np.asarray(times))
     return keys, summary
+
+
+#: Frames between two keyframes are taken from this share of their interval around its middle.
+BETWEEN_WINDOW = 0.3
+
+
+def between(summary: VideoSummary, a: int, b: int) -> FrameRef | None:
+    """A frame to take between frames ``a`` and ``b`` of a video (``a < b``), without its pixels:
+    of the frames whose track position lies in the middle ``BETWEEN_WINDOW`` of the way from
+    ``a``'s to ``b``'s, the sharpest; None when no frame lies between them (``b = a + 1``: the
+    video cuts there, or its frames do not match)."""
+    if b - a < 2 or summary.track is None:
+        return None
+    inner = np.arange(a + 1, b)
+    way = summary.track[b] - summary.track[a]
+    length = float(np.hypot(*way))
+    # how far along the way from a to b each frame's view is (0 at a, 1 at b)
+    t = ((summary.track[inner] - summary.track[a]) @ way) / (length * length) if length > 1e-9 else \
+        (inner - a) / float(b - a)
+    near = inner[np.abs(t - 0.5) <= BETWEEN_WINDOW / 2]
+    if not len(near):  # the track jumps over the middle: the frame nearest it
+        near = inner[[int(np.argmin(np.abs(t - 0.5)))]]
+    k = int(near[np.argmax(summary.sharpness[near])])
+    return FrameRef(Path(summary.path), k, float(summary.times[k]), float(summary.sharpness[k]),
+                    track=(float(summary.track[k][0]), float(summary.track[k][1])))
 
 
 def read_frame(ref: FrameRef) -> np.ndarray:
@@ -296,7 +341,7 @@ def with_pixels(items: list, wanted) -> list:
                 if index in frames:
                     pixels = _rgb(frame, turns)
                     for k in frames[index]:
-                        out[k] = FrameRef(path, index, out[k].time_s, out[k].sharpness, pixels)
+                        out[k] = replace(out[k], frame=index, pixels=pixels)
                 if index >= last:
                     break
         finally:

@@ -380,3 +380,73 @@ def test_a_coarse_scale_is_low_pass_filtered(moving_set):
         return np.abs(p.image.astype(float) - ref)[inner].mean()
 
     assert err(coarse) < 0.7 * err(aliased), (err(coarse), err(aliased))
+
+
+def _tilting_strip(width=1200, height=400, band=100, flat=800, drop=150):
+    """A sweep's covered area: a band ``band`` px tall, level for ``flat`` px, then sloping down by
+    ``drop`` px to the end (a pan that tilts at its end)."""
+    m = np.zeros((height, width), bool)
+    x = np.arange(width)
+    top = 100 + np.where(x < flat, 0.0, drop * (x - flat) / (width - flat))
+    ys = np.arange(height)[:, None]
+    m[(ys >= top[None, :]) & (ys < top[None, :] + band)] = True
+    return m
+
+
+def test_the_crop_of_a_sweep_keeps_its_span():
+    """The largest rectangle of a strip that bends down at its end is its level part; the crop
+    keeps 90 % of the longest covered span instead (and says so), and is still the largest such
+    rectangle inside the covered area."""
+    from stitcher.compositing.crop import SWEEP_SHARE, _runs, sweep
+
+    m = _tilting_strip()
+    direction, span = sweep(m)
+    assert direction == "horizontal" and span == _runs(m)[2] and span > 1000
+    free = largest_rectangle(m, keep_sweep=False)
+    assert free[2] < SWEEP_SHARE * span  # the unconstrained crop drops a sixth of the sweep or more
+    x, y, w, h = largest_rectangle(m)
+    assert m[y:y + h, x:x + w].all() and w >= SWEEP_SHARE * span - 4  # the search runs on a mask shrunk 2x
+    # no rectangle of that width or more is larger (brute force over the rows it could take)
+    def longest_run(row):
+        d = np.diff(np.r_[0, row.astype(np.int8), 0])
+        return int((np.flatnonzero(d == -1) - np.flatnonzero(d == 1)).max(initial=0))
+
+    best = 0
+    for y0 in range(m.shape[0]):
+        cols = np.ones(m.shape[1], bool)
+        for y1 in range(y0 + 1, min(m.shape[0], y0 + 120) + 1):
+            cols &= m[y1 - 1]
+            longest = longest_run(cols)
+            if longest < int(SWEEP_SHARE * span):
+                break  # taller only gets narrower
+            best = max(best, longest * (y1 - y0))
+    assert w * h >= 0.97 * best
+    # the same upright: a vertical sweep keeps its height
+    xt, yt, wt, ht = largest_rectangle(m.T)
+    assert m.T[yt:yt + ht, xt:xt + wt].all() and ht >= SWEEP_SHARE * span - 4
+
+
+def test_a_rendered_pan_that_tilts_at_its_end_keeps_its_sweep(tmp_path):
+    """Eight views 20° apart whose last three tilt down by up to 24°: the panorama's crop keeps at
+    least 90 % of the sweep's covered span, and the report says what it kept."""
+    from stitcher.report import report
+
+    render_rotating(tmp_path, RotatingSpec(views=8, step_deg=20.0, size=(480, 320), focal=420.0, jitter_deg=0.5,
+                                           pitch_ramp_deg=24.0, seed=6))
+    files = sorted(tmp_path.glob("*.png"))
+    pano = stitch(files, StitchConfig(projection="cylindrical", warp="global"))
+    assert len(pano.alignment.members) == 8
+    full = stitch(files, StitchConfig(projection="cylindrical", warp="global", crop=False))
+    covered = np.asarray(full.mask) > 0
+
+    def longest_run(row):
+        d = np.diff(np.r_[0, row.astype(np.int8), 0])
+        return int((np.flatnonzero(d == -1) - np.flatnonzero(d == 1)).max(initial=0))
+
+    span = max(longest_run(row) for row in covered)
+    assert largest_rectangle(covered, keep_sweep=False)[2] < 0.8 * span  # the largest rectangle drops the tilted end
+    x, y, w, h = pano.crop
+    assert w >= 0.9 * span - 4, (pano.crop, span, covered.shape)
+    assert covered[y:y + h, x:x + w].mean() > 0.999
+    note = report(pano, None, files)["crop_note"]
+    assert note.startswith("a horizontal sweep: the crop keeps") and "of its longest covered span" in note, note

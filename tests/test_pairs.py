@@ -75,7 +75,8 @@ def test_a_pair_sharing_only_a_repeated_pattern_is_not_verified():
     fi, fj, m, shape = _repeated_pattern_pair(share_scene=False)
     pg = pair_geometry(fi, fj, m, shape, StitchConfig(), shape)
     assert not pg.verified
-    assert "inliers are only" in pg.reason and "repeated pattern" in pg.reason, pg.reason
+    assert "inliers are 8% of the" in pg.reason and "repeated pattern" in pg.reason, pg.reason
+    assert pg.evidence.support == pytest.approx(0.08, abs=0.01) and pg.evidence.score < 0
     assert np.allclose(pg.H[:2, 2], [200, 0], atol=1.0), "the map itself was found"
     for detector in ("sift", "akaze", "orb"):  # the features are given: only the threshold differs
         assert not pair_geometry(fi, fj, m, shape, StitchConfig(detector=detector), shape).verified

@@ -51,23 +51,30 @@ TURN = dict(views=12, full_turn=True, focal=361.7, jitter_deg=1.0, gain_range=(0
 @pytest.mark.parametrize("content", [dict(repeat=3, seed=1), dict(pattern="facades", seed=2),
                                      dict(pattern="floor", seed=2)], ids=["posters", "facades", "floor"])
 def test_a_full_turn_whose_scene_repeats_itself(tmp_path, content):
-    """Views 90–180° apart share a picture, a façade or the floor's tiles and pass pair
-    verification with hundreds of inliers; every view still lands where it belongs, and the
-    chance pairs are named."""
+    """Views 90–180° apart share a picture, a façade or the floor's tiles and reach a consensus
+    with hundreds of inliers; every view still lands where it belongs, and the chance pairs are
+    named.  Those below a fifth of their overlap's features are rejected on their evidence (their
+    inliers cover a part of the overlap, where the images disagree); those above it (identical
+    façades fill a third of a view) pass pair verification, and the cameras the other pairs agree
+    on take them out."""
     files, names, truth = _render(tmp_path, RotatingSpec(**TURN, **content))
     pano = stitch(files)
     assert sorted(pano.alignment.members) == list(range(12)), pano.excluded
     assert pano.alignment.model == "rotation" and pano.wrap, pano.alignment.note
     errors = _rotation_errors(pano, truth, names)
     assert np.median(errors) <= 0.1 and max(errors) < 0.5, (np.median(errors), max(errors))
-    # the scene really is a trap: pairs of views that cannot overlap passed pair verification
-    # and were taken out by the cameras that the other pairs agree on
-    rejected = [p for p in pano.pairs if p.code is Reason.BREAKS_LOOP and _apart(truth, names, p) > 83]
-    assert rejected, [(p.code, p.inliers, _apart(truth, names, p)) for p in pano.pairs if p.inliers > 30]
-    assert "contradicts the cameras that the other pairs agree on" in rejected[0].reason
     for p in pano.pairs:
         if p.verified:
             assert _apart(truth, names, p) < 83, (names[p.i], names[p.j], p.inliers)
+    # the scene really is a trap: pairs of views that cannot overlap have a consensus
+    chance = [p for p in pano.pairs if p.inliers > 30 and _apart(truth, names, p) > 83]
+    assert chance, [(p.code, p.inliers) for p in pano.pairs]
+    assert all(p.code in (Reason.REPEATED_PATTERN, Reason.BREAKS_LOOP, Reason.INCONSISTENT) for p in chance)
+    assert all(p.evidence.score < 0 for p in chance if p.code is Reason.REPEATED_PATTERN)
+    broken = [p for p in chance if p.code is Reason.BREAKS_LOOP]
+    if content.get("pattern") == "facades":
+        assert broken, [(p.code, p.inliers, p.reason) for p in chance]
+        assert "contradicts the cameras that the other pairs agree on" in broken[0].reason
 
 
 @pytest.mark.slow

@@ -283,7 +283,7 @@ def test_without_the_local_model_a_wider_walk_splits(tmp_path, monkeypatch):
     whole = stitch(files, StitchConfig(warp="global"))
     assert len(whole.alignment.members) == len(files)
     assert any(p.note.startswith("verified under parallax") for p in whole.pairs)
-    monkeypatch.setattr(pair_module, "local_inliers", lambda fi, fj, H, pairs, *a, **k: np.asarray(pairs))
+    monkeypatch.setattr(pair_module, "local_inliers", lambda fi, fj, H, pairs, *a, **k: (np.asarray(pairs), None))
     split = stitch(files, StitchConfig(warp="global"))
     assert len(split.alignment.members) < len(files)
 
@@ -295,7 +295,7 @@ def test_cli_warp_flag_reaches_the_report_and_compose_renders_the_warps(handheld
     rep = tmp_path / "r.json"
     assert main(["stitch", *files, "-o", str(tmp_path / "p.png"), "--warp", "local", "--report", str(rep), "-q"]) == 0
     said = capsys.readouterr().out
-    assert "local warps: held-out error" in said and re.search(r"\(\d+x\d+, plane, local warps", said), said
+    assert "local warps: held-out error" in said and re.search(r"\(\d+x\d+, \w+, local warps", said), said
     r = json.loads(rep.read_text())
     assert r["settings"]["warp"] == "local" and r["panoramas"][0]["warp"] == "local"
     assert r["panoramas"][0]["warps"]

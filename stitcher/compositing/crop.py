@@ -1,28 +1,39 @@
-"""The crop: the largest axis-aligned rectangle inside the panorama's covered area.
+"""The crop: the largest axis-aligned rectangle inside the panorama's covered area that keeps the
+sweep.
 
-Found on a shrunken mask (at most ``SEARCH_PIXELS``; a shrunken pixel counts as covered only when
-every pixel it stands for is, so the rectangle found there lies inside the full mask), then each
-side is pushed outwards at full resolution while its row or column stays covered.  Never raises:
-an empty mask has no crop; holes and several pieces are fine.
+A panorama that is a sweep — a strip much wider than tall (or taller than wide) — keeps at least
+``SWEEP_SHARE`` of its longest covered span along the sweep: a pan that tilts at its end would
+otherwise trade most of the sweep for height (the largest rectangle of a strip that bends is a
+tall piece of its middle).  Found on a shrunken mask (at most ``SEARCH_PIXELS``; a shrunken pixel
+counts as covered only when every pixel it stands for is, so the rectangle found there lies inside
+the full mask), then each side is pushed outwards at full resolution while its row or column stays
+covered.  Never raises: an empty mask has no crop; holes and several pieces are fine.
 """
 
 from __future__ import annotations
 
 import numpy as np
 
-__all__ = ["largest_rectangle", "SEARCH_PIXELS"]
+__all__ = ["largest_rectangle", "sweep", "SEARCH_PIXELS", "SWEEP_SHARE", "SWEEP_ASPECT"]
 
 #: Pixels of the mask the exhaustive search runs on.
 SEARCH_PIXELS = 250_000
+#: A covered area this many times wider than tall (or taller than wide) is a sweep.
+SWEEP_ASPECT = 1.5
+#: The crop of a sweep keeps at least this share of its longest covered span along the sweep.
+SWEEP_SHARE = 0.9
 
 
-def _largest_in_histograms(mask: np.ndarray) -> tuple[int, int, int, int] | None:
-    """The largest all-True rectangle (x, y, w, h) of a small boolean mask (exact).
+def _largest_in_histograms(mask: np.ndarray, min_width: int = 0) -> tuple[int, int, int, int] | None:
+    """The largest all-True rectangle (x, y, w, h) of a small boolean mask (exact), at least
+    ``min_width`` wide.
 
     Row by row, each column keeps the height of its True run ending on this row and the widest
     span [left, right) around it that run's height allows (the maximal-rectangle recurrence);
     every step is a NumPy operation over a row, so the cost is a few calls per row rather than
-    Python work per cell.
+    Python work per cell.  The best rectangle at least ``min_width`` wide is one of those maximal
+    rectangles (widening or heightening a rectangle never shrinks it), so the constraint only
+    leaves the narrower ones out.
     """
     H, W = mask.shape
     idx = np.arange(W)
@@ -37,7 +48,7 @@ def _largest_in_histograms(mask: np.ndarray) -> tuple[int, int, int, int] | None
         run_right = np.minimum.accumulate(np.where(row, W, idx)[::-1])[::-1]  # its exclusive end
         left = np.where(row, np.maximum(left, run_left), 0)
         right = np.where(row, np.minimum(right, run_right), W)
-        area = (right - left) * height
+        area = np.where(right - left >= min_width, (right - left) * height, 0)
         k = int(np.argmax(area))
         if area[k] > best_area:
             best_area = int(area[k])
@@ -64,10 +75,25 @@ def _longest_run(mask: np.ndarray) -> tuple[int, int, int, int]:
     return (c, r, n, 1) if n >= m else (cc, rr, 1, m)
 
 
-def largest_rectangle(mask: np.ndarray) -> tuple[int, int, int, int] | None:
+def sweep(mask: np.ndarray) -> tuple[str, int]:
+    """Whether the covered area of ``mask`` (H, W) is a sweep, and its longest covered span along
+    it: ``("horizontal" | "vertical" | "", pixels)`` (``""``: no sweep, span 0)."""
+    ys, xs = np.nonzero(mask)
+    if not len(xs):
+        return "", 0
+    w, h = int(xs.max() - xs.min() + 1), int(ys.max() - ys.min() + 1)
+    if w >= SWEEP_ASPECT * h:
+        return "horizontal", _runs(mask)[2]
+    if h >= SWEEP_ASPECT * w:
+        return "vertical", _runs(mask.T)[2]
+    return "", 0
+
+
+def largest_rectangle(mask: np.ndarray, keep_sweep: bool = True) -> tuple[int, int, int, int] | None:
     """The largest axis-aligned rectangle (x, y, w, h) of covered pixels of ``mask`` (H, W),
     approximately (exact up to the shrink's quantisation, then grown at full resolution); None
-    when nothing is covered."""
+    when nothing is covered.  With ``keep_sweep``, a sweep's rectangle spans at least
+    ``SWEEP_SHARE`` of its longest covered span along the sweep (see :func:`sweep`)."""
     mask = np.asarray(mask, bool)
     H, W = mask.shape
     if not mask.any():
@@ -78,7 +104,13 @@ def largest_rectangle(mask: np.ndarray) -> tuple[int, int, int, int] | None:
         small = mask[: h * f, : w * f].reshape(h, f, w, f).all(axis=(1, 3))
     else:
         small = mask
-    rect = _largest_in_histograms(small)
+    direction, span = sweep(small) if keep_sweep and small.any() else ("", 0)
+    need = int(np.floor(SWEEP_SHARE * span))
+    if direction == "vertical":
+        r = _largest_in_histograms(small.T, need)
+        rect = None if r is None else (r[1], r[0], r[3], r[2])
+    else:
+        rect = _largest_in_histograms(small, need)
     if rect is None:  # the covered area is thinner than a shrunken pixel everywhere
         x, y, w, h = _longest_run(mask)
     else:

@@ -23,7 +23,7 @@ import numpy as np
 from ..geometry.projections import Projection
 from ..geometry.transforms import Transform
 from .blending import BLENDERS, MultiBandBlender
-from .crop import largest_rectangle
+from .crop import largest_rectangle, sweep
 from .exposure import COMPENSATORS, Gains, NoCompensator
 from .output import ArraySink
 from .overview import build_overview, overview_factor
@@ -85,8 +85,9 @@ class Settings:
 class Composite:
     """A rendered panorama: ``image`` (None when a sink other than the array took it), ``mask``
     (None likewise), ``crop`` (x, y, w, h) in pixels of the uncropped canvas or None, ``region``
-    the canvas box rendered, the images' ``gains``, ``shape`` of the image, and ``preview``
-    (the image shrunk to at most :data:`PREVIEW_SIDE` pixels on its longest side)."""
+    the canvas box rendered, the images' ``gains``, ``shape`` of the image, ``preview`` (the
+    image shrunk to at most :data:`PREVIEW_SIDE` pixels on its longest side) and ``crop_note``
+    (what the crop kept of the covered area, see :func:`_crop`)."""
 
     image: np.ndarray | None
     mask: np.ndarray | None
@@ -97,6 +98,7 @@ class Composite:
     dtype: np.dtype = field(default=np.dtype(np.uint8))
     shape: tuple = ()
     preview: np.ndarray | None = None
+    crop_note: str = ""
 
 
 @dataclass(frozen=True)
@@ -200,7 +202,7 @@ def compose_panorama(
     # the low-resolution pass: gains, seams, crop
     gains = seams = None
     region = (0, 0, canvas.width, canvas.height)
-    crop = None
+    crop, crop_note = None, ""
     if not isinstance(compensator, NoCompensator) or not isinstance(seam_finder, NoSeams) or settings.crop:
         factor = overview_factor(canvas, shapes, native or {})
         whites = {s.index: _WHITE.get(np.asarray(images[s.index]).dtype, 1.0) for s in sources}
@@ -208,7 +210,7 @@ def compose_panorama(
         gains = compensator.solve(ov, shapes)
         seams = seam_finder.find(ov, gains, settings.seam_pixels)
         if settings.crop:
-            crop = _crop(ov, canvas, lambda box: _covered(sources, projection, canvas, box))
+            crop, crop_note = _crop(ov, canvas, lambda box: _covered(sources, projection, canvas, box))
             if crop is not None:
                 x, y, w, h = crop
                 region = (x, y, x + w, y + h)
@@ -296,7 +298,8 @@ def compose_panorama(
         if image is not None:
             image = image[..., 0]
     shape = (height, width) if channels == 1 and not settings.alpha else (height, width, out_channels)
-    return Composite(image, getattr(sink, "mask", None), crop, region, gains, channels, dtype, shape, preview)
+    return Composite(image, getattr(sink, "mask", None), crop, region, gains, channels, dtype, shape, preview,
+                     crop_note)
 
 
 def _shares(parts, seams, blender):
@@ -355,14 +358,16 @@ def _covered(sources: Sequence[_Source], projection: Projection, canvas: Canvas,
     return not need.any()
 
 
-def _crop(ov, canvas: Canvas, covered: Callable) -> tuple[int, int, int, int] | None:
-    """The largest covered rectangle (x, y, w, h) in canvas pixels: found on the overview, one
-    overview pixel inside its coverage, then each side moved at full resolution to the last row
-    or column that is wholly covered (``covered(box)``), so the crop does not depend on the
-    overview's resolution."""
-    rect = largest_rectangle(ov.coverage())
+def _crop(ov, canvas: Canvas, covered: Callable) -> tuple[tuple[int, int, int, int] | None, str]:
+    """The largest covered rectangle (x, y, w, h) in canvas pixels that keeps a sweep's span
+    (:func:`~stitcher.compositing.crop.largest_rectangle`), and a note of what it kept: found on
+    the overview, one overview pixel inside its coverage, then each side moved at full resolution
+    to the last row or column that is wholly covered (``covered(box)``), so the crop does not
+    depend on the overview's resolution."""
+    coverage = ov.coverage()
+    rect = largest_rectangle(coverage)
     if rect is None:
-        return None
+        return None, ""
     x, y, w, h = rect
     fx = ov.canvas.width / canvas.width
     fy = ov.canvas.height / canvas.height
@@ -378,8 +383,25 @@ def _crop(ov, canvas: Canvas, covered: Callable) -> tuple[int, int, int, int] | 
             r[side] = _move_side(r, side, reach, limits[side], covered)
     x0, y0, x1, y1 = r
     if x1 <= x0 or y1 <= y0:
-        return None
-    return x0, y0, x1 - x0, y1 - y0
+        return None, ""
+    return (x0, y0, x1 - x0, y1 - y0), _crop_note(coverage, (x0 * fx, y0 * fy, (x1 - x0) * fx, (y1 - y0) * fy))
+
+
+def _crop_note(coverage: np.ndarray, rect) -> str:
+    """What a crop ``rect`` (x, y, w, h, in pixels of ``coverage``) keeps of the covered area: of a
+    sweep, its share of the longest covered span along the sweep and of the covered extent across
+    it; of anything else, its share of the covered area."""
+    direction, span = sweep(coverage)
+    x, y, w, h = rect
+    ys, xs = np.nonzero(coverage)
+    if not len(xs):
+        return ""
+    if direction:
+        along, across = (w, h) if direction == "horizontal" else (h, w)
+        extent = (ys.max() - ys.min() + 1) if direction == "horizontal" else (xs.max() - xs.min() + 1)
+        return (f"a {direction} sweep: the crop keeps {100 * min(1.0, along / max(span, 1)):.0f}% of its longest covered "
+                f"span and {100 * min(1.0, across / max(extent, 1)):.0f}% of the covered extent across it")
+    return f"the crop keeps {100 * min(1.0, w * h / len(xs)):.0f}% of the covered area"
 
 
 def _move_side(r: list, side: int, reach: int, limit: int, covered: Callable) -> int:

@@ -10,7 +10,12 @@ import numpy as np
 from ..errors import InputError
 from ..types import Features
 
-__all__ = ["DETECTOR_FACTORIES", "detect", "to_gray8", "work_scale_for"]
+__all__ = ["DETECTOR_FACTORIES", "detect", "to_gray8", "work_scale_for", "thumbnail", "THUMBNAIL_PIXELS"]
+
+#: Pixels of the grey thumbnail each image's features carry (pair verification compares the two
+#: images of a pair over their whole overlap at this resolution, where a few pixels of parallax
+#: or blur are under one pixel).
+THUMBNAIL_PIXELS = 12_000
 
 #: SIFT's default contrast threshold, and the lower ones tried, in turn, on an image where it finds
 #: few features (low-contrast sea and sky: diamondhead-04 has 17 at the default, 868 at 0.01).
@@ -146,12 +151,25 @@ def detect(
             more = _sift(max_features, contrast).detectAndCompute(work, work_mask)
             if len(more[0]) > len(kps):
                 kps, desc = more
+    thumb = None if tiny else thumbnail(work)
     if desc is None or len(kps) == 0:
         d = 61 if detector == "akaze" else (32 if binary else 128)
         return Features(index, np.zeros((0, 2)), np.zeros((0, d), np.uint8 if binary else np.float32), scale, binary,
-                        np.zeros(0))
+                        np.zeros(0), thumb)
     pts = np.array([kp.pt for kp in kps], dtype=np.float64)
     # work pixel centre u maps to full-res ((u + 0.5) / s − 0.5) when centres sit at integers
     pts = (pts + 0.5) / scale - 0.5
     sizes = np.array([kp.size for kp in kps], dtype=np.float64) / scale
-    return Features(index, pts, desc, scale, binary, sizes)
+    return Features(index, pts, desc, scale, binary, sizes, thumb)
+
+
+def thumbnail(gray: np.ndarray, pixels: int = THUMBNAIL_PIXELS) -> np.ndarray:
+    """``gray`` (H, W) uint8 area-averaged to about ``pixels`` pixels (at least 8 a side; never
+    enlarged).  Its scale to the full image is each side's ratio of lengths (see
+    :func:`stitcher.registration.evidence.photometric`)."""
+    h, w = gray.shape[:2]
+    s = min(1.0, math.sqrt(pixels / max(h * w, 1)))
+    size = (max(8, round(w * s)), max(8, round(h * s)))
+    if size == (w, h):
+        return np.ascontiguousarray(gray)
+    return cv2.resize(gray, size, interpolation=cv2.INTER_AREA)

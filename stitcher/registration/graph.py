@@ -285,9 +285,9 @@ def tree_contradictions(
     pushed 50 px off, and three views beyond the reference plane's horizon).  So each verified
     pair outside the maximum-weight spanning tree is checked against the tree's chained maps; when
     they contradict it (see ``_TREE_CONTRADICTION``), the loop it closes with the tree's path
-    holds a wrong pair, and the one with the weakest overlap support (see :func:`pair_geometry`)
-    is taken out: usually the pair itself, but it can be a tree pair that a chance match
-    outweighed.  Then the tree is built again and the check repeated.  Returns ``(pair, reason)``
+    holds a wrong pair, and the one with the weakest evidence (pair verification's log-odds, see
+    :mod:`stitcher.registration.evidence`; the overlap support for pairs given without it) is
+    taken out: usually the pair itself, but it can be a tree pair that a chance match outweighed.  Then the tree is built again and the check repeated.  Returns ``(pair, reason)``
     in the order they were taken out.
 
     ``model`` chains the maps (``model.chain(members, edges, shapes)`` → reference, transforms,
@@ -317,11 +317,17 @@ def tree_contradictions(
         for x in loop:
             if (x.i, x.j) not in support:
                 support[(x.i, x.j)] = overlap_support(x, features, shapes)
-        bad = min(loop, key=lambda x: (support[(x.i, x.j)], x.inliers, x.i, x.j))
+        # the pair the least evidence speaks for (pair verification's log-odds), or, for pairs
+        # given without it, the one with the least overlap support
+        scored = all(x.evidence is not None for x in loop)
+        strength = (lambda x: x.evidence.score) if scored else (lambda x: support[(x.i, x.j)])
+        bad = min(loop, key=lambda x: (strength(x), x.inliers, x.i, x.j))
+        weakest = (f"the loop's weakest evidence ({bad.evidence.score:+.1f}; {100 * support[(bad.i, bad.j)]:.0f}% "
+                   f"support for {bad.inliers} inliers)" if scored else
+                   f"the loop's weakest overlap support ({100 * support[(bad.i, bad.j)]:.0f}% for {bad.inliers} inliers)")
         out.append((bad, (
             f"breaks a loop of {len(loop)} pairs (chained around the loop, the maps put the closing pair's "
-            f"inliers {med:.0f} px from their partners), and it has the loop's weakest overlap support "
-            f"({100 * support[(bad.i, bad.j)]:.0f}% for {bad.inliers} inliers): a chance match, e.g. on a "
+            f"inliers {med:.0f} px from their partners), and it has {weakest}: a chance match, e.g. on a "
             "repeated pattern")))
         edges = [x for x in edges if x is not bad]
     return out
