@@ -246,8 +246,9 @@ def _camera_priors(imgs: list[Image], cfg: StitchConfig) -> CameraPriors:
     return CameraPriors(focals, shared, cfg.lens, cfg.estimate_distortion)
 
 
-#: Rounds of frames taken between keyframes that do not match (each round halves the gaps left).
-BRIDGING_ROUNDS = 3
+#: Rounds of frames taken between keyframes that do not match (each round halves the gaps left,
+#: so a cut in a gap of up to 64 frames is found to the frame).
+BRIDGING_ROUNDS = 6
 
 
 def _bridge_video_gaps(imgs: list[Image], feats: list, pairs: list, videos: tuple, cfg: StitchConfig,
@@ -255,7 +256,8 @@ def _bridge_video_gaps(imgs: list[Image], feats: list, pairs: list, videos: tupl
     """Where two keyframes next to each other in a video do not belong to one set of verified
     pairs, the frame midway between them (:func:`~stitcher.video.between`) is decoded, detected and
     matched with the keyframes around it, up to ``BRIDGING_ROUNDS`` times; frames next to each
-    other that still do not match are a cut (the video gives several panoramas).  Returns the
+    other that still do not match are a cut (the video gives several panoramas).  Each round
+    decodes the video again up to the last frame it wants.  Returns the
     images, features and pairs with the added frames after the others, and the videos' summaries
     with what was added and why (``VideoSummary.added``)."""
     from .video import between

@@ -193,3 +193,40 @@ def test_a_real_video_stitches_whole(real_data, tmp_path, name):
     assert w > 2.5 * h and r["projection"] in ("cylindrical", "spherical"), (w, h, r["projection"])
     verified = [p for p in r["pairs"] if p["verified"]]
     assert all(p["evidence"] is not None and p["evidence"]["score"] >= 0 for p in verified)
+
+
+def test_a_video_that_cuts_gives_a_panorama_per_scene_named_by_its_frames(tmp_path, capsys):
+    """Two pans of different scenes joined in one file (a cut): the frames each side of the cut
+    do not match, so the video gives two panoramas; the report records the cut and the summary
+    names each panorama's frames."""
+    import av
+
+    parts = []
+    for seed in (1, 2):
+        part = tmp_path / f"part{seed}.mp4"
+        render_video(part, VideoSpec(seconds=2.0, size=(320, 180), focal=250.0, sweep_deg=70.0, pause=(0.0, 0.0),
+                                     shaky=(0.0, 0.0), jerks=(0.0, 0.0), jerk_share=0.0, seed=seed))
+        parts.append(part)
+    joined = tmp_path / "cut.mp4"
+    with av.open(str(joined), "w") as out:
+        stream = out.add_stream("libx264", rate=30)
+        stream.width, stream.height, stream.pix_fmt = 320, 180, "yuv420p"
+        for part in parts:
+            with av.open(str(part)) as src:
+                for frame in src.decode(video=0):
+                    for packet in stream.encode(av.VideoFrame.from_ndarray(frame.to_ndarray(format="rgb24"),
+                                                                           format="rgb24")):
+                        out.mux(packet)
+        for packet in stream.encode():
+            out.mux(packet)
+    rep = tmp_path / "pano.json"
+    assert main(["stitch", str(joined), "-o", str(tmp_path / "pano.jpg"), "--report", str(rep)]) == 0
+    said = capsys.readouterr().out
+    r = json.loads(rep.read_text())
+    cuts = [a["cut"] for a in r["videos"][0]["added"] if "cut" in a]
+    assert cuts and all(b == a + 1 for a, b in cuts), r["videos"][0]["added"]
+    assert any(a < 60 <= b for a, b in cuts), cuts  # at the join: frames 59 and 60
+    big = [p for p in r["panoramas"] if len(p["members"]) > 1]
+    assert len(big) == 2, r["panoramas"]
+    assert "also stitched" in said and "(frames " in said and "of cut.mp4)" in said, said
+    assert "it cuts between frames" in said

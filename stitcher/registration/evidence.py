@@ -42,8 +42,8 @@ import numpy as np
 from ..geometry.homography import apply_homography
 from ..types import Features
 
-__all__ = ["PairPrior", "PairEvidence", "coverage", "photometric", "motion_disagreement", "score", "WEIGHTS",
-           "PRIOR_LOG_ODDS", "CELLS"]
+__all__ = ["PairPrior", "PairEvidence", "coverage", "photometric", "motion_disagreement", "features_of", "score",
+           "WEIGHTS", "MISSING", "STRONG_SUPPORT", "PRIOR_LOG_ODDS", "MOTION_TOLERANCE", "CELLS"]
 
 #: The grid of cells over image i that coverage is counted on.
 CELLS = 8
@@ -101,6 +101,10 @@ class PairEvidence:
     agreement : float
         The same cell by cell, each cell at its best small shift (parallax), averaged over the
         overlap's textured cells (nan likewise); see :func:`photometric`.
+    parallax : float
+        How far the local model for parallax moves the homography's own inliers (RMS, in inlier
+        thresholds): a scene with depth leaves a smooth field of residuals, a copy of a flat
+        picture none (0 when the residuals were flat or no local model was sought).
     prior : str
         :attr:`PairPrior.kind`.
     motion : float or None
@@ -110,10 +114,6 @@ class PairEvidence:
         The rule's log-odds that the pair is true (:func:`score`); verified when at least 0.
     terms : dict
         Each term of ``score``.
-    parallax : float
-        How far the local model for parallax moves the homography's own inliers (RMS, in inlier
-        thresholds): a scene with depth leaves a smooth field of residuals, a copy of a flat
-        picture none (0 when the residuals were flat or no local model was sought).
     """
 
     inliers: int
@@ -123,19 +123,19 @@ class PairEvidence:
     coverage: float
     photometric: float
     agreement: float = float("nan")
+    parallax: float = 0.0
     prior: str = ""
     motion: float | None = None
     score: float = 0.0
     terms: dict = field(default_factory=dict)
-    parallax: float = 0.0
 
     def to_json(self) -> dict:
         def num(v):
             return None if v is None or not math.isfinite(v) else round(float(v), 4)
 
         return {"support": num(self.support), "coverage": num(self.coverage), "photometric": num(self.photometric),
-                "agreement": num(self.agreement), "parallax": num(self.parallax), "prior": self.prior or None, "motion": num(self.motion), "score": num(self.score),
-                "terms": {k: num(v) for k, v in self.terms.items()}}
+                "agreement": num(self.agreement), "parallax": num(self.parallax), "prior": self.prior or None,
+                "motion": num(self.motion), "score": num(self.score), "terms": {k: num(v) for k, v in self.terms.items()}}
 
     def summary(self) -> str:
         """One line for messages: every measure and the verdict's log-odds."""
@@ -143,8 +143,8 @@ class PairEvidence:
         if math.isfinite(self.coverage):
             parts.append(f"covering {100 * self.coverage:.0f}% of it")
         if math.isfinite(self.photometric):
-            parts.append(f"the images agreeing there at {self.photometric:.2f} (gradient correlation; "
-                         f"{self.agreement:.2f} allowing for parallax)")
+            parts.append(f"the images agreeing there at {self.photometric:.2f} (gradient correlation"
+                         + (f"; {self.agreement:.2f} allowing for parallax)" if math.isfinite(self.agreement) else ")"))
         if self.prior:
             parts.append({"video": "keyframes next to each other", "sequence": "photos taken one after the other"}
                          [self.prior] + ("" if self.motion is None else f", the map {self.motion:.2f} frame widths from "

@@ -312,7 +312,7 @@ def _evidence(H, sign, fi: Features, fj: Features, pairs, corr, field: Mesh | No
               if prior is not None and prior.kind == "video" and prior.shift is not None else None)
     total, terms = score(support * OVERLAP_SUPPORT["sift"] / OVERLAP_SUPPORT[detector], photo, agree, cov, parallax,
                          kind, motion)
-    return PairEvidence(len(pairs), len(corr), n_ov, support, cov, photo, agree, kind, motion, total, terms, parallax)
+    return PairEvidence(len(pairs), len(corr), n_ov, support, cov, photo, agree, parallax, kind, motion, total, terms)
 
 
 def local_inliers(fi: Features, fj: Features, H: np.ndarray, pairs: np.ndarray, threshold: float,
