@@ -305,6 +305,7 @@ def case_rows(case: Case, cfg) -> tuple[list[dict], dict]:
     and the set's registration (``{"admitted": chance pairs still verified after the match graph,
     "lost": true pairs not verified after it}``)."""
     from stitcher.io import as_image
+    from stitcher.io.video import expand_videos
     from stitcher.pipeline import _camera_priors
     from stitcher.registration.align import register
     from stitcher.registration.features import detect
@@ -312,7 +313,6 @@ def case_rows(case: Case, cfg) -> tuple[list[dict], dict]:
     from stitcher.registration.matching import putative
     from stitcher.registration.pairs import pair_geometry
     from stitcher.registration.priors import pair_priors
-    from stitcher.video import expand_videos
 
     items, videos = expand_videos(list(case.inputs), cfg.frame_overlap)
     images = [as_image(it, k) for k, it in enumerate(items)]

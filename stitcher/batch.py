@@ -35,8 +35,8 @@ from pathlib import Path
 from ._version import __version__
 from .config import StitchConfig
 from .errors import CANNOT_WRITE_MORE, InputError, OutputError, StitchError
-from .io import IMAGE_SUFFIXES, TEMP_MARK, write_error, write_json
-from .video import VIDEO_SUFFIXES
+from .io import IMAGE_SUFFIXES, OUTPUT_SUFFIXES, TEMP_MARK, write_error, write_json
+from .io.readers import VIDEO_SUFFIXES
 
 __all__ = ["Job", "JobResult", "BatchSummary", "discover", "stitch_batch", "run_job", "BatchLockedError"]
 
@@ -435,8 +435,8 @@ def stitch_batch(
     if not root.is_dir():
         raise InputError(f"{root}: not a folder")
     ext = ext if ext.startswith(".") else f".{ext}"
-    if ext.lower() not in IMAGE_SUFFIXES:
-        raise InputError(f"output format {ext!r}: use one of {', '.join(IMAGE_SUFFIXES)}")
+    if ext.lower() not in OUTPUT_SUFFIXES:
+        raise InputError(f"output format {ext!r}: use one of {', '.join(OUTPUT_SUFFIXES)}")
     cfg = config or StitchConfig()
     try:
         out_dir.mkdir(parents=True, exist_ok=True)

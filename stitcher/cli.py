@@ -24,7 +24,17 @@ _UNITS = {"matching": "pair", "blending": "strip"}
 
 def _add_settings(s) -> None:
     """The stitching settings (StitchConfig), shared by ``stitch`` and ``batch``."""
-    from .config import BLENDS, DETECTORS, EXPOSURE_MODES, MODELS, PROJECTION_NAMES, SEAM_METHODS, WARPS, StitchConfig
+    from .config import (
+        BLENDS,
+        DETECTORS,
+        EXPOSURE_MODES,
+        MODELS,
+        PROJECTION_NAMES,
+        RAW_MODES,
+        SEAM_METHODS,
+        WARPS,
+        StitchConfig,
+    )
 
     d = StitchConfig()
     g = s.add_argument_group("stitching settings")
@@ -76,6 +86,10 @@ def _add_settings(s) -> None:
     v.add_argument("--frame-step", type=int, default=d.frame_step,
                    help="take every N-th frame instead of choosing by motion and sharpness (default: choose)")
     v.add_argument("--max-frames", type=int, default=d.max_frames, help="at most this many keyframes (default: no limit)")
+    r = s.add_argument_group("camera raw input (DNG, CR2, CR3, NEF, ARW, RAF, ORF, RW2, PEF, ...)")
+    r.add_argument("--raw", choices=RAW_MODES, default=d.raw,
+                   help="decode raws to 16-bit sRGB (as a photo shows them) or linear (sRGB primaries, no tone "
+                        "curve); the panorama keeps 16 bits in TIFF and PNG (default srgb)")
 
 
 def _config(args):
@@ -87,13 +101,15 @@ def _config(args):
                         projection=args.projection, lens=args.lens, estimate_distortion=args.estimate_distortion,
                         exposure=args.exposure, seams=args.seams, blend=args.blend, warp=args.warp, crop=args.crop,
                         alpha=args.alpha, memory_limit=args.memory_limit, seed=args.seed,
-                        frame_overlap=args.frame_overlap, frame_step=args.frame_step, max_frames=args.max_frames)
+                        frame_overlap=args.frame_overlap, frame_step=args.frame_step, max_frames=args.max_frames,
+                        raw=args.raw)
 
 
 def _add_stitch(sub) -> None:
     s = sub.add_parser("stitch", help="stitch overlapping photos into one panorama",
                        description="Stitch overlapping photos (any order) into one panorama.")
-    s.add_argument("files", nargs="+", help="input images (JPEG, PNG, TIFF; 8/16-bit; gray/RGB/RGBA) or a folder of them")
+    s.add_argument("files", nargs="+", help="input images (JPEG, PNG, TIFF, WebP, HEIC/HEIF/AVIF, camera raws; 8/16-bit; "
+                                            "gray/RGB/RGBA), videos, or a folder of them")
     s.add_argument("-o", "--output", required=True, help="output image (.jpg, .png, .tif)")
     s.add_argument("--report", help="write a JSON report of the geometry to this file")
     s.add_argument("--debug-dir", help="write pictures of matches, match graph and outlines here")
@@ -224,7 +240,7 @@ def _cmd_stitch(args) -> int:
     files = []
     for f in map(Path, args.files):  # a folder stands for the images in it
         files.extend(list_images(f) if f.is_dir() else [f])
-    from .video import is_video
+    from .io.video import is_video
 
     if len(files) < 2 and not any(map(is_video, files)):  # say why: a pattern that matched nothing, an empty folder
         for f in map(Path, args.files):
@@ -232,7 +248,8 @@ def _cmd_stitch(args) -> int:
                 hint = " (no file matches this pattern)" if any(c in f.name for c in "*?[") else ""
                 raise InputError(f"{f}: no such file{hint}")
             if f.is_dir():
-                raise InputError(f"folder {f} holds {len(list_images(f))} image(s) ({', '.join(IMAGE_SUFFIXES)}); "
+                raise InputError(f"folder {f} holds {len(list_images(f))} image(s) ({', '.join(IMAGE_SUFFIXES)}, or "
+                                 "a video); "
                                  "need at least 2 to stitch")
     out = Path(args.output)
     check_output(out, files + [Path(m) for m in (args.masks or [])], args.alpha)  # before any work
@@ -248,7 +265,8 @@ def _cmd_stitch(args) -> int:
 
         write_debug(args.debug_dir, pano, list(_pixels(pano, files)), list(pano.features))
     print(_summary(pano, out, len(pano.names)) + _frames_of(pano, pano.alignment.members)
-          + _left_out(pano.exclusions, pano.names, len(written.outputs) > 1) + _finer(pano, args.scale) + _videos(pano))
+          + _left_out(pano.exclusions, pano.names, len(written.outputs) > 1) + _finer(pano, args.scale) + _videos(pano)
+          + _notes(pano))
     for extra, other in written.outputs[1:]:
         print("also " + _summary(other, extra, len(pano.names)) + _frames_of(pano, other.alignment.members))
     return 0
@@ -280,6 +298,11 @@ def _videos(pano) -> str:
                      + (f"; it cuts between frames {', '.join(f'{a} and {b}' for a, b in cuts)}" if cuts else "")
                      + (f"; {v.note}" if v.note else ""))
     return "".join(f"\n  {p}" for p in parts)
+
+
+def _notes(pano) -> str:
+    """What the readers said of the files (a HEIF file holding several images), one per line."""
+    return "".join(f"\n  note: {n}" for n in dict.fromkeys(n for n in pano.notes if n))
 
 
 def _progress_bar(quiet: bool):
@@ -411,14 +434,15 @@ def _left_out(exclusions, names, others_written: bool = False) -> str:
 def _pixels(pano, files):
     """The images' pixels in the panorama's order (a video's keyframes decoded again)."""
     from .io import as_image, read_image
-    from .video import frame_refs, with_pixels
+    from .io.video import frame_refs, with_pixels
 
     if pano.frames:
         refs = frame_refs(pano.paths, pano.frames)
         yield from (as_image(r, k).pixels for k, r in enumerate(with_pixels(refs, range(len(refs)))))
         return
+    options = pano.config.read_options if pano.config is not None else None
     for k, f in enumerate(files):
-        yield read_image(f, k).pixels
+        yield (read_image(f, k, options) if options is not None else read_image(f, k)).pixels
 
 
 def build_parser() -> argparse.ArgumentParser:

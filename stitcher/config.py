@@ -10,7 +10,7 @@ import numpy as np
 from .errors import InputError
 
 __all__ = ["StitchConfig", "OVERLAP_SUPPORT", "DETECTORS", "MODELS", "PROJECTION_NAMES", "EXPOSURE_MODES",
-           "SEAM_METHODS", "BLENDS", "WARPS"]
+           "SEAM_METHODS", "BLENDS", "WARPS", "RAW_MODES"]
 
 #: Default overlap-support threshold per detector (see ``StitchConfig.min_overlap_support``),
 #: between the chance pairs' highest and the correct pairs' lowest share measured for each.
@@ -25,6 +25,7 @@ EXPOSURE_MODES = ("gain", "vignetting", "blocks", "none")
 SEAM_METHODS = ("dp", "graphcut", "none")
 BLENDS = ("multiband", "feather", "none")
 WARPS = ("auto", "global", "local")
+RAW_MODES = ("srgb", "linear")
 
 
 @dataclass(frozen=True)
@@ -122,11 +123,14 @@ class StitchConfig:
         Results do not depend on it.
     frame_overlap : float
         For a video input: the overlap (fraction of the frame) at which the next keyframe is taken
-        (:mod:`stitcher.video`).
+        (:mod:`stitcher.io.video`).
     frame_step : int
         For a video input: every ``frame_step``-th frame instead (0: chosen by motion and sharpness).
     max_frames : int
         For a video input: at most this many keyframes (0: no limit).
+    raw : {"srgb", "linear"}
+        How camera raws are decoded: 16-bit sRGB-encoded (what a photo shows) or linear (sRGB
+        primaries without the tone curve) (:mod:`stitcher.io.raw`).
     """
 
     detector: str = "sift"
@@ -157,6 +161,7 @@ class StitchConfig:
     frame_overlap: float = 0.6
     frame_step: int = 0
     max_frames: int = 0
+    raw: str = "srgb"
 
     def __post_init__(self) -> None:
         if not isinstance(self.detector, str) or self.detector not in DETECTORS:
@@ -195,7 +200,7 @@ class StitchConfig:
         if self.crop is not None and not isinstance(self.crop, (bool, np.bool_)):
             raise InputError(f"invalid setting crop={self.crop!r}: must be True, False or None (not for a full turn)")
         for name, allowed in (("model", MODELS), ("projection", PROJECTION_NAMES), ("exposure", EXPOSURE_MODES),
-                              ("seams", SEAM_METHODS), ("blend", BLENDS), ("warp", WARPS)):
+                              ("seams", SEAM_METHODS), ("blend", BLENDS), ("warp", WARPS), ("raw", RAW_MODES)):
             if not isinstance(getattr(self, name), str) or getattr(self, name) not in allowed:
                 raise InputError(f"invalid setting {name}={getattr(self, name)!r}: must be one of {', '.join(allowed)}")
         if self.model == "homography" and self.projection not in ("auto", "plane"):
@@ -216,6 +221,13 @@ class StitchConfig:
         if self.model == "auto" and self.projection not in ("auto", "plane"):
             return "rotation"
         return self.model
+
+    @property
+    def read_options(self):
+        """How input files are decoded (:class:`stitcher.io.ReadOptions`)."""
+        from .io.readers import ReadOptions
+
+        return ReadOptions(raw=self.raw)
 
     @property
     def workers(self) -> int:

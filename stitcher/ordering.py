@@ -87,5 +87,6 @@ def to_caller_order(pano: Panorama, order: list[int]) -> Panorama:
         names=tuple(pano.names[k] for k in inverse),
         paths=tuple(pano.paths[k] for k in inverse) if pano.paths else (),
         frames=tuple(pano.frames[k] for k in inverse) if pano.frames else (),
+        notes=tuple(pano.notes[k] for k in inverse) if pano.notes else (),
         features=tuple(replace(pano.features[k], index=order[k]) for k in inverse),
     )

@@ -143,7 +143,7 @@ def read_all(images, masks, cfg: StitchConfig, pool: ThreadPoolExecutor, report_
         raise InputError(f"got {len(mask_items)} masks for {len(items)} images; give one mask (or None) per image")
 
     def read(k: int) -> tuple[Image, np.ndarray | None, bytes, float]:
-        img = as_image(items[k], k)
+        img = as_image(items[k], k, cfg.read_options)
         mask = load_mask(mask_items[k], img)
         return (img if cache is None else cache.keep(img)), mask, digest(img), time.perf_counter()
 

@@ -25,6 +25,7 @@ from .compositing.render import Settings, compose_panorama
 from .config import StitchConfig
 from .errors import InputError, RegistrationError
 from .io import Image, SourceCache, as_image, check_output, checked_output, write_image, write_json
+from .io.video import FrameRef, expand_videos, frame_entry, frame_refs, with_pixels
 from .ordering import canonical_order, distinct, duplicates, to_caller_order
 from .parallel import (
     Progress,
@@ -46,7 +47,6 @@ from .registration.priors import pair_priors
 from .registration.warps import local_warps
 from .report import report
 from .types import Alignment, Exclusion, Panorama, Reason
-from .video import FrameRef, expand_videos, frame_entry, frame_refs, with_pixels
 
 __all__ = ["stitch", "compose", "stitch_to_files", "Written"]
 
@@ -169,7 +169,8 @@ def stitch(
     pano = _panorama(view, cfg, tuple(im.name for im in imgs), tuple(None if im.path is None else str(im.path)
                                                                       for im in imgs),
                      panoramas=tuple(alignments), exclusions=excluded, pairs=tuple(pairs), features=tuple(feats),
-                     timings=timings, videos=videos, frames=tuple(map(frame_entry, imgs)) if videos else ())
+                     timings=timings, videos=videos, frames=tuple(map(frame_entry, imgs)) if videos else (),
+                     notes=_notes(imgs))
     return to_caller_order(pano, order)
 
 
@@ -225,19 +226,26 @@ def compose(
     items = with_pixels(items, alignment.members)  # a video's keyframes, decoded in one pass
     excluded: dict[int, Exclusion] = {}
     with SourceCache(cfg.memory_bytes // 2) as cache:
-        imgs = {k: cache.keep(as_image(items[k], k)) for k in alignment.members}
+        imgs = {k: cache.keep(as_image(items[k], k, cfg.read_options)) for k in alignment.members}
         with ThreadPoolExecutor(max_workers=cfg.workers) as pool, pool_threads_only(cfg.workers):
             view = _compose(imgs, alignment, cfg, excluded, pool, progress or noop, output, protect, tuning)
     names = tuple(imgs[k].name if k in imgs else f"image {k}" for k in range(len(items)))
     paths = tuple(str(p) if isinstance(p, (str, os.PathLike)) else None for p in items)
     return _panorama(view, cfg, names, paths, panoramas=(alignment,), exclusions=excluded, pairs=(),
                      timings={"blending": round(time.perf_counter() - t0, 4)},
-                     frames=tuple(map(frame_entry, items)) if any(isinstance(it, FrameRef) for it in items) else ())
+                     frames=tuple(map(frame_entry, items)) if any(isinstance(it, FrameRef) for it in items) else (),
+                     notes=_notes([imgs.get(k) for k in range(len(items))]))
 
 
 # --------------------------------------------------------------------------------------------
 # Helpers of stitch() and compose()
 # --------------------------------------------------------------------------------------------
+def _notes(imgs) -> tuple:
+    """What the readers said of each image (None for none; empty when none said anything)."""
+    notes = tuple(None if im is None else im.note for im in imgs)
+    return notes if any(notes) else ()
+
+
 def _camera_priors(imgs: list[Image], cfg: StitchConfig) -> CameraPriors:
     """What EXIF and the settings say of the cameras: focal lengths, one camera for all, the lens."""
     focals = {k: im.focal for k, im in enumerate(imgs) if im.focal}
@@ -254,13 +262,13 @@ BRIDGING_ROUNDS = 6
 def _bridge_video_gaps(imgs: list[Image], feats: list, pairs: list, videos: tuple, cfg: StitchConfig,
                        pool: ThreadPoolExecutor, cache: SourceCache, progress: Progress):
     """Where two keyframes next to each other in a video do not belong to one set of verified
-    pairs, the frame midway between them (:func:`~stitcher.video.between`) is decoded, detected and
+    pairs, the frame midway between them (:func:`~stitcher.io.video.between`) is decoded, detected and
     matched with the keyframes around it, up to ``BRIDGING_ROUNDS`` times; frames next to each
     other that still do not match are a cut (the video gives several panoramas).  Each round
     decodes the video again up to the last frame it wants.  Returns the
     images, features and pairs with the added frames after the others, and the videos' summaries
     with what was added and why (``VideoSummary.added``)."""
-    from .video import between
+    from .io.video import between
 
     added: dict[str, list[dict]] = {v.path: list(v.added) for v in videos}
     by_path = {v.path: v for v in videos}

@@ -69,7 +69,8 @@ def _camera_json(t: Camera) -> dict:
 @dataclass(frozen=True)
 class ImageEntry:
     """One input image: where it was read from, whether the main panorama includes it (and which
-    panorama does), why not, and its geometry and gains in the main panorama."""
+    panorama does), why not, its geometry and gains in the main panorama, and what its reader
+    said of the file (``note``: a HEIF file holding several images)."""
 
     path: str
     included: bool
@@ -83,6 +84,7 @@ class ImageEntry:
     frame: int | None = None
     time_s: float | None = None
     sharpness: float | None = None
+    note: str | None = None
 
 
 #: Fields a report may lack (written before they were added): their defaults apply.
@@ -240,8 +242,8 @@ class Report:
     def image_paths(self, base: str | os.PathLike | None = None) -> list:
         """The images' paths: as the report gives them, or, when they are not there, beside the
         report (``base``) under the same relative path or the same name; a video's keyframe is a
-        :class:`~stitcher.video.FrameRef` to that frame of the video."""
-        from .video import FrameRef
+        :class:`~stitcher.io.video.FrameRef` to that frame of the video."""
+        from .io.video import FrameRef
 
         out = []
         for item in self.images:
@@ -285,7 +287,8 @@ def report(pano: Panorama, output: str | None = None, paths: Sequence[object] | 
             homography_to_reference=_mat(homographies.get(k)) if k in main.members else None,
             camera=_camera_json(unwarped(t)) if isinstance(unwarped(t), Camera) else None,
             native_scale=pano.native_scales.get(k), gains=pano.gains.get(k),
-            **(frames[k] if k < len(frames) and frames[k] else {})))
+            **(frames[k] if k < len(frames) and frames[k] else {}),
+            note=pano.notes[k] if k < len(pano.notes) else None))
     heldout = {key: v for a in pano.panoramas for key, v in a.pair_heldout.items()}
     pairs = [PairEntry(p.i, p.j, p.matches, p.inliers, list(p.rounds), p.verified, p.reason or None,
                        None if p.code is None else p.code.value, _mat(p.H) if p.verified else None,

@@ -343,6 +343,9 @@ class Panorama:
         (empty when no video was given).
     videos : tuple of VideoSummary
         What was done with each video given: frames decoded, keyframes chosen, frames skipped and why.
+    notes : tuple of str or None
+        Per image: what its reader said of the file (a HEIF file holding several images, of
+        which the primary one is stitched), else None (empty when no reader said anything).
     """
 
     image: np.ndarray
@@ -370,6 +373,7 @@ class Panorama:
     frames: tuple = ()
     videos: tuple = ()
     crop_note: str = ""
+    notes: tuple = ()
 
     def __post_init__(self) -> None:
         if not self.shape and self.image is not None:

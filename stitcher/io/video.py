@@ -19,12 +19,12 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from .errors import InputError
+from ..errors import InputError
+from .readers import VIDEO_SUFFIXES
 
 __all__ = ["VIDEO_SUFFIXES", "is_video", "FrameRef", "VideoSummary", "select_keyframes", "between", "read_frame",
            "frame_entry", "frame_refs", "with_pixels", "expand_videos"]
 
-VIDEO_SUFFIXES = (".mp4", ".mov", ".mkv", ".webm", ".avi", ".m4v")
 
 #: Width of the grey frames motion and sharpness are measured on.
 MOTION_WIDTH = 320
