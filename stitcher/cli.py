@@ -112,6 +112,7 @@ def _add_stitch(sub) -> None:
                                             "gray/RGB/RGBA), videos, or a folder of them")
     s.add_argument("-o", "--output", required=True, help="output image (.jpg, .png, .tif)")
     s.add_argument("--report", help="write a JSON report of the geometry to this file")
+    s.add_argument("--pto", metavar="PROJECT", help="also write the alignment as a Hugin project (.pto) to this file")
     s.add_argument("--debug-dir", help="write pictures of matches, match graph and outlines here")
     s.add_argument("--masks", nargs="+", help="feature masks, one per input image in the same order (white = use)")
     s.add_argument("--largest-only", action="store_true",
@@ -253,20 +254,25 @@ def _cmd_stitch(args) -> int:
                                  "need at least 2 to stitch")
     out = Path(args.output)
     check_output(out, files + [Path(m) for m in (args.masks or [])], args.alpha)  # before any work
+    pto = Path(args.pto) if args.pto else None
+    if pto is not None:
+        _check_pto_path(pto, files + [out])
     progress, done = _progress_bar(args.quiet)
     try:
         written = stitch_to_files(files, out, cfg, report_path=Path(args.report) if args.report else None,
-                                  masks=args.masks, largest_only=args.largest_only, progress=progress)
+                                  masks=args.masks, largest_only=args.largest_only, progress=progress,
+                                  keep_report=pto is not None)
     finally:
         done()
     pano = written.panorama
+    exported = _write_pto(written.report, pto, files + [out], None) if pto is not None else ""
     if args.debug_dir:
         from .debug import write_debug
 
         write_debug(args.debug_dir, pano, list(_pixels(pano, files)), list(pano.features))
     print(_summary(pano, out, len(pano.names)) + _frames_of(pano, pano.alignment.members)
           + _left_out(pano.exclusions, pano.names, len(written.outputs) > 1) + _finer(pano, args.scale) + _videos(pano)
-          + _notes(pano))
+          + _notes(pano) + exported)
     for extra, other in written.outputs[1:]:
         print("also " + _summary(other, extra, len(pano.names)) + _frames_of(pano, other.alignment.members))
     return 0
@@ -298,6 +304,50 @@ def _videos(pano) -> str:
                      + (f"; it cuts between frames {', '.join(f'{a} and {b}' for a, b in cuts)}" if cuts else "")
                      + (f"; {v.note}" if v.note else ""))
     return "".join(f"\n  {p}" for p in parts)
+
+
+def _check_pto_path(pto: Path, protect) -> None:
+    """Refuse, before any work, a project path that is not a .pto or would overwrite an input."""
+    if pto.suffix.lower() != ".pto":
+        raise InputError(f"{pto}: a Hugin project file ends in .pto")
+    if not pto.parent.exists():
+        raise InputError(f"{pto}: folder {pto.parent} does not exist")
+    if any(Path(p).resolve() == pto.resolve() for p in protect):
+        raise InputError(f"refusing to write {pto} over an input file; choose another path")
+
+
+def _write_pto(rep: dict, pto: Path, protect, report_dir, panorama: int = 0) -> str:
+    """Write a report's panorama as a Hugin project; what to say of it."""
+    from .io.hugin import project_from_report, write_pto
+
+    project, notes = project_from_report(rep, panorama, base=pto.parent, report_dir=report_dir)
+    write_pto(pto, project, protect=tuple(protect))
+    said = (f"\n  Hugin project: {pto} ({len(project.images)} images, {len(project.control_points)} control points)")
+    return said + "".join(f"\n  note: {n}" for n in notes)
+
+
+def _add_export(sub) -> None:
+    e = sub.add_parser("export", help="write a report's alignment as a Hugin project (.pto)",
+                       description="Write the geometry of a report written by stitcher stitch --report as a Hugin "
+                                   "project (.pto): lenses, yaw/pitch/roll, exposure, control points, and the canvas "
+                                   "and crop of stitcher's panorama. Hugin opens it with the alignment intact.")
+    e.add_argument("--from-report", required=True, metavar="REPORT", help="the JSON report of a stitch")
+    e.add_argument("-o", "--output", required=True, metavar="PROJECT", help="the Hugin project to write (.pto)")
+    e.set_defaults(func=_cmd_export)
+
+
+def _cmd_export(args) -> int:
+    import json
+
+    src = Path(args.from_report)
+    try:
+        rep = json.loads(src.read_text(encoding="utf-8"))
+    except (OSError, ValueError) as exc:
+        raise InputError(f"{src}: not a readable JSON report ({exc})") from None
+    pto = Path(args.output)
+    _check_pto_path(pto, [src])
+    print(_write_pto(rep, pto, [src], src.parent).strip().replace("\n  ", "\n"))
+    return 0
 
 
 def _notes(pano) -> str:
@@ -339,11 +389,17 @@ _COMPOSE_SETTINGS = ("projection", "scale", "exposure", "seams", "blend", "crop"
 def _add_compose(sub) -> None:
     from .config import BLENDS, EXPOSURE_MODES, PROJECTION_NAMES, SEAM_METHODS
 
-    c = sub.add_parser("compose", help="render a panorama again from a report's geometry (no registration)",
+    c = sub.add_parser("compose", help="render a panorama from a report's geometry or a Hugin project (no registration)",
                        description="Render a panorama again from the geometry in a report written by stitcher stitch "
                                    "--report: another projection, size, crop, blend or exposure in seconds, with no "
-                                   "features or matching. Settings not given are the report's.")
-    c.add_argument("--from-report", required=True, metavar="REPORT", help="the JSON report of a stitch")
+                                   "features or matching (settings not given are the report's); or render a Hugin/"
+                                   "PTGui project (.pto) with stitcher's exposure compensation, seams, multi-band "
+                                   "blending and tiled output (its canvas and crop as the project gives them).")
+    src = c.add_mutually_exclusive_group(required=True)
+    src.add_argument("--from-report", metavar="REPORT", help="the JSON report of a stitch")
+    src.add_argument("--from-pto", metavar="PROJECT",
+                     help="a Hugin or PTGui project (.pto): its lenses, rotations, canvas, crop and exposure, rendered "
+                          "with stitcher's exposure compensation, seams and blending")
     c.add_argument("-o", "--output", required=True, help="output image (.jpg, .png, .tif: a TIFF is written tile by tile)")
     c.add_argument("--panorama", type=int, default=1, metavar="N",
                    help="which panorama of the report (1: the main one, 2: the one written to OUT_2, ...)")
@@ -370,6 +426,8 @@ def _cmd_compose(args) -> int:
     from .pipeline import compose
     from .report import from_report, report
 
+    if args.from_pto:
+        return _compose_pto(args)
     src = Path(args.from_report)
     try:
         rep = json.loads(src.read_text(encoding="utf-8"))
@@ -391,6 +449,42 @@ def _cmd_compose(args) -> int:
     print(f"composed {len(pano.alignment.members)} images into {out} ({pano.size[0]}x{pano.size[1]}, "
           f"{pano.projection.name}{', a full turn' if pano.wrap else ''}"
           f"{', local warps' if pano.alignment.warp == 'local' else ''}) in {pano.timings['blending']:.1f} s")
+    return 0
+
+
+def _compose_pto(args) -> int:
+    """``stitcher compose --from-pto PROJECT``: render a Hugin project."""
+    import dataclasses
+
+    from .config import StitchConfig
+    from .io import check_output, write_json
+    from .io.hugin import layout_from_project, read_pto
+    from .pipeline import compose
+    from .report import report
+
+    src = Path(args.from_pto)
+    layout = layout_from_project(read_pto(src), src.parent)
+    # the project's canvas is the panorama: cropped already (S), so no crop unless asked
+    changes = {n: getattr(args, n) for n in _COMPOSE_SETTINGS if getattr(args, n) is not None and n != "projection"}
+    if args.projection is not None:
+        raise InputError("--projection cannot change a Hugin project's projection; change it in Hugin (the p line)")
+    if args.scale is not None:
+        raise InputError("--scale cannot change a Hugin project's canvas; set its size in Hugin (the p line)")
+    cfg = dataclasses.replace(StitchConfig(crop=False), **changes)
+    out = Path(args.output)
+    files = [im.path for im in layout.images]
+    check_output(out, files + [src], cfg.alpha)
+    progress, done = _progress_bar(args.quiet)
+    try:
+        pano = compose(list(layout.images), layout.alignment, cfg, progress=progress, output=out,
+                       protect=[src, *files], layout=(layout.projection, layout.canvas))
+    finally:
+        done()
+    if args.report:
+        write_json(args.report, report(pano, str(out), files), protect=tuple(files) + (src, out))
+    print(f"composed {len(pano.alignment.members)} images of {src.name} into {out} ({pano.size[0]}x{pano.size[1]}, "
+          f"{pano.projection.name}{', a full turn' if pano.wrap else ''}) in {pano.timings['blending']:.1f} s"
+          + "".join(f"\n  note: {n}" for n in layout.notes))
     return 0
 
 
@@ -451,6 +545,7 @@ def build_parser() -> argparse.ArgumentParser:
     sub = p.add_subparsers(dest="command", required=True)
     _add_stitch(sub)
     _add_compose(sub)
+    _add_export(sub)
     _add_batch(sub)
     b = sub.add_parser("bench", help="benchmarks against OpenCV, from a source checkout (python -m benchmarks)",
                        add_help=False)

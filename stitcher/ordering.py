@@ -88,5 +88,6 @@ def to_caller_order(pano: Panorama, order: list[int]) -> Panorama:
         paths=tuple(pano.paths[k] for k in inverse) if pano.paths else (),
         frames=tuple(pano.frames[k] for k in inverse) if pano.frames else (),
         notes=tuple(pano.notes[k] for k in inverse) if pano.notes else (),
+        sizes=tuple(pano.sizes[k] for k in inverse) if pano.sizes else (),
         features=tuple(replace(pano.features[k], index=order[k]) for k in inverse),
     )

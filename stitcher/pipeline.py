@@ -170,7 +170,7 @@ def stitch(
                                                                       for im in imgs),
                      panoramas=tuple(alignments), exclusions=excluded, pairs=tuple(pairs), features=tuple(feats),
                      timings=timings, videos=videos, frames=tuple(map(frame_entry, imgs)) if videos else (),
-                     notes=_notes(imgs))
+                     notes=_notes(imgs), sizes=tuple((im.shape[1], im.shape[0]) for im in imgs))
     return to_caller_order(pano, order)
 
 
@@ -183,6 +183,7 @@ def compose(
     output: str | os.PathLike | None = None,
     protect: Sequence[object] = (),
     tuning: Mapping[str, object] | None = None,
+    layout: tuple | None = None,
 ) -> Panorama:
     """Render a panorama from geometry found before, without features or matching.
 
@@ -206,6 +207,9 @@ def compose(
         The compositor's own sizes, for experiments and tests: fields of
         :class:`~stitcher.compositing.render.Settings` (``tile``, ``strip_pixels``,
         ``seam_pixels``, ``prefilter``, ``bands``) to use instead of their defaults.
+    layout : (Projection, Canvas), optional
+        The projection and canvas to render on, instead of those planned from the alignment and
+        ``config`` (a Hugin project's panorama: :func:`stitcher.io.hugin.layout_from_project`).
 
     Returns
     -------
@@ -214,12 +218,13 @@ def compose(
     """
     cfg = config or StitchConfig()
     items = list(images)
-    output, protect = checked_output(output, tuple(protect) + tuple(p for p in items if isinstance(p, (str, os.PathLike))),
+    sources = tuple(getattr(p, "path", p) for p in items)  # a video's frame, a project's image: its file
+    output, protect = checked_output(output, tuple(protect) + tuple(p for p in sources if isinstance(p, (str, os.PathLike))),
                                      cfg.alpha)
     bad = [k for k in alignment.members if not 0 <= k < len(items)]
     if bad:
         raise InputError(f"the alignment refers to image {bad[0]}, but {len(items)} images were given")
-    if cfg.projection not in ("auto", "plane") and alignment.model != "rotation":
+    if layout is None and cfg.projection not in ("auto", "plane") and alignment.model != "rotation":
         raise InputError(f"a {cfg.projection} panorama needs cameras, but this one was aligned by homographies; "
                          "stitch it again with the rotation model (--model rotation)")
     t0 = time.perf_counter()
@@ -228,13 +233,15 @@ def compose(
     with SourceCache(cfg.memory_bytes // 2) as cache:
         imgs = {k: cache.keep(as_image(items[k], k, cfg.read_options)) for k in alignment.members}
         with ThreadPoolExecutor(max_workers=cfg.workers) as pool, pool_threads_only(cfg.workers):
-            view = _compose(imgs, alignment, cfg, excluded, pool, progress or noop, output, protect, tuning)
+            view = _compose(imgs, alignment, cfg, excluded, pool, progress or noop, output, protect, tuning, layout)
     names = tuple(imgs[k].name if k in imgs else f"image {k}" for k in range(len(items)))
-    paths = tuple(str(p) if isinstance(p, (str, os.PathLike)) else None for p in items)
+    paths = tuple(str(getattr(p, "path", p)) if isinstance(getattr(p, "path", p), (str, os.PathLike)) else None
+                  for p in items)
     return _panorama(view, cfg, names, paths, panoramas=(alignment,), exclusions=excluded, pairs=(),
                      timings={"blending": round(time.perf_counter() - t0, 4)},
                      frames=tuple(map(frame_entry, items)) if any(isinstance(it, FrameRef) for it in items) else (),
-                     notes=_notes([imgs.get(k) for k in range(len(items))]))
+                     notes=_notes([imgs.get(k) for k in range(len(items))]),
+                     sizes=tuple((imgs[k].shape[1], imgs[k].shape[0]) if k in imgs else None for k in range(len(items))))
 
 
 # --------------------------------------------------------------------------------------------
@@ -351,12 +358,13 @@ def _panorama(view: _View, cfg: StitchConfig, names: tuple, paths: tuple, **part
 
 def _compose(imgs, alignment: Alignment, cfg: StitchConfig, excluded: dict[int, Exclusion],
              pool: ThreadPoolExecutor, progress: Progress, output: Path | None = None,
-             protect: Sequence[Path] = (), tuning: Mapping[str, object] | None = None) -> _View:
-    """Choose the projection, leave out what it cannot hold, plan the canvas, render (into
-    memory, or into ``output`` as it is rendered when that is a TIFF)."""
+             protect: Sequence[Path] = (), tuning: Mapping[str, object] | None = None,
+             layout: tuple | None = None) -> _View:
+    """Choose the projection, leave out what it cannot hold, plan the canvas (or take
+    ``layout``'s), render (into memory, or into ``output`` as it is rendered when that is a TIFF)."""
     shapes = {k: imgs[k].shape for k in alignment.members}
     labels = {k: imgs[k].label for k in alignment.members}
-    rendered, projection, canvas, native = plan(alignment, shapes, labels, cfg, excluded)
+    rendered, projection, canvas, native = plan(alignment, shapes, labels, cfg, excluded, layout)
     pixels = {k: imgs[k].pixels for k in rendered.members}
     tile, sink_factory = budget(pixels, canvas, cfg, output, protect)
 
@@ -402,9 +410,11 @@ def stitch_to_files(
     masks: Sequence[object | None] | None = None,
     largest_only: bool = False,
     progress: Progress | None = None,
+    keep_report: bool = False,
 ) -> Written:
     """Stitch ``files`` and write every panorama found: the largest to ``out``, the others to
-    ``out_2``, ``out_3``, … (unless ``largest_only``), and the report to ``report_path``.
+    ``out_2``, ``out_3``, … (unless ``largest_only``), and the report to ``report_path``
+    (``keep_report``: the report is made, and returned, without a path too).
 
     Every file is written atomically; inputs (and masks) are never written over.
     """
@@ -426,7 +436,8 @@ def stitch_to_files(
         outputs.append(str(extra))
         written.append((extra, other))
     rep = None
-    if report_path is not None:
+    if report_path is not None or keep_report:
         rep = report(pano, str(out), files, outputs)
+    if report_path is not None:
         write_json(report_path, rep, protect=protect + tuple(p for p, _ in written))
     return Written(pano, tuple(written), rep)

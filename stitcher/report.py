@@ -25,6 +25,7 @@ from .config import StitchConfig
 from .errors import InputError
 from .geometry.cameras import Camera
 from .geometry.deformation import Mesh, Warped, unwarped
+from .geometry.lenses import LensCamera
 from .geometry.transforms import Homography
 from .types import Alignment, Panorama
 
@@ -59,18 +60,36 @@ def _mat(H) -> list | None:
     return None if H is None else [[float(v) for v in row] for row in np.asarray(H)]
 
 
-def _camera_json(t: Camera) -> dict:
+def _camera_json(t) -> dict:
+    """A camera as JSON: K, R and distortion; a PanoTools lens (a Hugin project's image) also
+    with its own model (``lens``: type, focal, a, b, c, shift, size), which is what renders."""
+    from .geometry.lenses import LensCamera
+
+    if isinstance(t, LensCamera):
+        return {"K": _mat(t.K), "R": _mat(t.R),
+                "lens": {"type": t.lens, "focal": t.focal, "abc": list(t.abc), "shift": list(t.shift),
+                         "size": list(t.size)}}
     out = {"K": _mat(t.K), "R": _mat(t.R)}
     if t.distortion:
         out["distortion"] = [float(v) for v in t.distortion]
     return out
 
 
+def _camera_of(c: Mapping):
+    """The camera of :func:`_camera_json`'s dict."""
+    if "lens" in c:
+        lens = c["lens"]
+        return LensCamera(np.array(c["R"]), tuple(lens["size"]), int(lens["type"]), float(lens["focal"]),
+                          tuple(lens["abc"]), tuple(lens["shift"]))
+    return Camera(np.array(c["K"]), np.array(c["R"]), c.get("distortion"))
+
+
 @dataclass(frozen=True)
 class ImageEntry:
     """One input image: where it was read from, whether the main panorama includes it (and which
     panorama does), why not, its geometry and gains in the main panorama, and what its reader
-    said of the file (``note``: a HEIF file holding several images)."""
+    said of the file (``note``: a HEIF file holding several images); ``size`` its [width,
+    height] in pixels."""
 
     path: str
     included: bool
@@ -85,11 +104,13 @@ class ImageEntry:
     time_s: float | None = None
     sharpness: float | None = None
     note: str | None = None
+    size: list | None = None
 
 
 #: Fields a report may lack (written before they were added): their defaults apply.
 OPTIONAL_FIELDS = frozenset({"frame", "time_s", "sharpness", "videos", "local_inliers", "note", "heldout_global_px",
-                             "heldout_local_px", "warp", "warp_note", "heldout_px", "warps", "crop_note", "evidence"})
+                             "heldout_local_px", "warp", "warp_note", "heldout_px", "warps", "crop_note", "evidence",
+                             "size", "control_points"})
 
 
 @dataclass(frozen=True)
@@ -98,7 +119,10 @@ class PairEntry:
     its correspondences under a local model (parallax), how it passed when that says more, its
     held-out error in panorama pixels under the global model and with local warps, and what
     pair verification measured (``evidence``: support, coverage, photometric agreement, prior,
-    motion, the rule's score and its terms; see :mod:`stitcher.registration.evidence`)."""
+    motion, the rule's score and its terms; see :mod:`stitcher.registration.evidence`); of a
+    verified pair, ``control_points``: a well-spread subset of its inlier correspondences
+    ``[x_i, y_i, x_j, y_j]`` (full-resolution pixels; what a Hugin project export writes as
+    control points)."""
 
     i: int
     j: int
@@ -114,6 +138,7 @@ class PairEntry:
     heldout_global_px: float | None = None
     heldout_local_px: float | None = None
     evidence: dict | None = None
+    control_points: list | None = None
 
 
 @dataclass(frozen=True)
@@ -145,8 +170,11 @@ class PanoramaEntry:
             missing = [k for k in m if str(k) not in cams]
             if missing:
                 raise InputError(f"the report's panorama of {self.reference} has no camera for image {missing[0]}")
-            transforms = {k: Camera(np.array(cams[str(k)]["K"]), np.array(cams[str(k)]["R"]),
-                                    cams[str(k)].get("distortion")) for k in m}
+            try:
+                transforms = {k: _camera_of(cams[str(k)]) for k in m}
+            except (KeyError, TypeError, ValueError) as exc:
+                raise InputError(f"the report's cameras are not valid ({exc}); use a report written by stitcher "
+                                 "stitch --report") from None
         elif self.model == "homography":
             hs = self.homographies_to_reference or {}
             missing = [k for k in m if str(k) not in hs]
@@ -258,6 +286,29 @@ class Report:
         return out
 
 
+#: A verified pair's control points in the report: the best inlier of each cell of this grid
+#: over image i's inliers (Hugin's cpfind keeps the same 5 × 5 per pair).
+CONTROL_GRID = 5
+
+
+def _control_points(p, features) -> list | None:
+    """A well-spread subset of a verified pair's inlier correspondences (at most one per cell of a
+    :data:`CONTROL_GRID` square grid over image i's inliers, the one its homography fits best),
+    as ``[x_i, y_i, x_j, y_j]`` rounded to 1/1000 px; None without features."""
+    if p.H is None or len(p.pairs) == 0 or not features or max(p.i, p.j) >= len(features):
+        return None
+    pi = np.asarray(features[p.i].keypoints)[p.pairs[:, 0]]
+    pj = np.asarray(features[p.j].keypoints)[p.pairs[:, 1]]
+    q = np.c_[pi, np.ones(len(pi))] @ np.asarray(p.H).T
+    err = np.hypot(*(q[:, :2] / q[:, 2:] - pj).T)
+    lo, hi = pi.min(0), pi.max(0)
+    cell = np.minimum((CONTROL_GRID * (pi - lo) / np.maximum(hi - lo, 1e-9)).astype(int), CONTROL_GRID - 1)
+    key = cell[:, 1] * CONTROL_GRID + cell[:, 0]
+    order = np.lexsort((err, key))  # by cell, best first within each
+    first = order[np.r_[True, key[order][1:] != key[order][:-1]]]
+    return [[round(float(v), 3) for v in (*pi[k], *pj[k])] for k in sorted(first)]
+
+
 def report(pano: Panorama, output: str | None = None, paths: Sequence[object] | None = None,
            outputs: Sequence[str | None] | None = None) -> dict:
     """The JSON report of a panorama (a plain dict, :class:`Report`'s ``to_json``): see README,
@@ -285,16 +336,18 @@ def report(pano: Panorama, output: str | None = None, paths: Sequence[object] | 
             path=name, included=k in main.members, panorama=where.get(k),
             reason=None if ex is None else ex.message, code=None if ex is None else ex.code.value,
             homography_to_reference=_mat(homographies.get(k)) if k in main.members else None,
-            camera=_camera_json(unwarped(t)) if isinstance(unwarped(t), Camera) else None,
+            camera=_camera_json(unwarped(t)) if isinstance(unwarped(t), (Camera, LensCamera)) else None,
             native_scale=pano.native_scales.get(k), gains=pano.gains.get(k),
             **(frames[k] if k < len(frames) and frames[k] else {}),
-            note=pano.notes[k] if k < len(pano.notes) else None))
+            note=pano.notes[k] if k < len(pano.notes) else None,
+            size=list(pano.sizes[k]) if k < len(pano.sizes) and pano.sizes[k] else None))
     heldout = {key: v for a in pano.panoramas for key, v in a.pair_heldout.items()}
     pairs = [PairEntry(p.i, p.j, p.matches, p.inliers, list(p.rounds), p.verified, p.reason or None,
                        None if p.code is None else p.code.value, _mat(p.H) if p.verified else None,
                        None if p.local_pairs is None else len(p.local_pairs), p.note or None,
                        *(_px(v) for v in heldout.get((p.i, p.j), (None, None))),
-                       None if p.evidence is None else p.evidence.to_json())
+                       None if p.evidence is None else p.evidence.to_json(),
+                       _control_points(p, pano.features) if p.verified else None)
              for p in pano.pairs]
     panoramas = []
     for n, a in enumerate(pano.panoramas):

@@ -343,6 +343,8 @@ class Panorama:
         (empty when no video was given).
     videos : tuple of VideoSummary
         What was done with each video given: frames decoded, keyframes chosen, frames skipped and why.
+    sizes : tuple of (w, h) or None
+        Per image: its size in pixels as read (None for an image not read; empty when unknown).
     notes : tuple of str or None
         Per image: what its reader said of the file (a HEIF file holding several images, of
         which the primary one is stitched), else None (empty when no reader said anything).
@@ -374,6 +376,7 @@ class Panorama:
     videos: tuple = ()
     crop_note: str = ""
     notes: tuple = ()
+    sizes: tuple = ()
 
     def __post_init__(self) -> None:
         if not self.shape and self.image is not None:

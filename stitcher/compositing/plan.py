@@ -17,10 +17,24 @@ from .warping import plan_canvas
 __all__ = ["plan", "fit_projection"]
 
 def plan(alignment: Alignment, shapes: Mapping[int, tuple], labels: Mapping[int, str], cfg: StitchConfig,
-         excluded: dict[int, Exclusion] | None = None):
+         excluded: dict[int, Exclusion] | None = None, layout: tuple | None = None):
     """The projection for ``alignment`` (``cfg.projection`` or the automatic choice), the part of
     the alignment it can hold (the rest goes into ``excluded``), its canvas and each image's
-    native scale: ``(rendered alignment, projection, canvas, native scales)``."""
+    native scale: ``(rendered alignment, projection, canvas, native scales)``.
+
+    ``layout`` — a (projection, canvas) given (a Hugin project's panorama) — is used as it is:
+    every image is rendered where it falls on that canvas, and a canvas over
+    ``cfg.max_canvas_megapix`` is refused.
+    """
+    if layout is not None:
+        projection, canvas = layout
+        if canvas.megapixels > cfg.max_canvas_megapix:
+            raise CanvasTooLargeError(
+                f"the panorama would be {canvas.width}x{canvas.height} pixels ({canvas.megapixels:.0f} MP), more than "
+                f"the limit of {cfg.max_canvas_megapix:g} MP; raise --max-canvas-megapix if you have the disk space "
+                "(a TIFF output is written tile by tile), or make the canvas smaller in the project")
+        rendered = replace(alignment, projection=projection.name)
+        return rendered, projection, canvas, native_scales(rendered, projection, shapes)
     projection, why = choose_projection(alignment, shapes, cfg)
     rendered = fit_projection(alignment, shapes, labels, projection, {} if excluded is None else excluded)
     rendered = replace(rendered, projection=projection.name,

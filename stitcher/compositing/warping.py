@@ -184,6 +184,8 @@ def image_box(transform: Transform, shape: tuple[int, int], projection: Projecti
     else:
         uv = projection.image_points(transform, outline(shape, PER_EDGE))
         pts = (uv - np.asarray(canvas.offset)) * canvas.scale
+    if not np.isfinite(pts).all():  # part of the image beyond the projection's horizon (a fisheye on a
+        return 0, 0, canvas.width, canvas.height  # given canvas): the tables mark what it does not show
     c0, r0 = np.floor(pts.min(0)).astype(int)
     c1, r1 = np.ceil(pts.max(0)).astype(int) + 1
     c0, r0 = max(c0, 0), max(r0, 0)

@@ -181,10 +181,14 @@ def read_image(path: str | os.PathLike, index: int = 0, options: ReadOptions = R
 
 
 def as_image(item: object, index: int, options: ReadOptions = ReadOptions()) -> Image:
-    """A path, an ndarray, a video's frame (:class:`~stitcher.io.video.FrameRef`) or an Image →
+    """A path, an ndarray, a video's frame (:class:`~stitcher.io.video.FrameRef`), an Image, or a
+    source that reads itself (an object with ``read(index, options) -> Image``, such as a Hugin
+    project's image with its exposure: :class:`~stitcher.io.hugin.ProjectImage`) →
     :class:`Image` at position ``index``."""
     if isinstance(item, Image):
         return replace(item, index=index, input_index=None)
+    if callable(getattr(item, "read", None)) and not isinstance(item, (str, os.PathLike, np.ndarray)):
+        return item.read(index, options)
     from .video import FrameRef, is_video, read_frame
 
     if isinstance(item, FrameRef):
