@@ -107,6 +107,18 @@ def build_parser(parser: argparse.ArgumentParser | None = None) -> argparse.Argu
     y.add_argument("--refresh", action="store_true", help="measure again even when --rows FILE exists")
     y.add_argument("--fit", action="store_true", help="fit the rule's weights and the priors' log-odds on the corpus")
     y.set_defaults(func=_lazy("verification", "bench_verification"))
+    hg = sub.add_parser("hugin", help="Hugin's scripted pipeline and nona+enblend vs stitcher; HEIC/raw read times")
+    hg.add_argument("sets", nargs="*", help="sets of the pipeline part (default: goldengate, boat, budapest, "
+                                            "halfdome and the synthetic 24-view courtyard)")
+    hg.add_argument("--part", action="append", choices=["pipeline", "render", "read"],
+                    help="run only this part (repeatable; default all three)")
+    hg.add_argument("--real-data", default=None, help="real photo sets folder (default $STITCHER_REAL_DATA)")
+    hg.add_argument("--render-set", default="boat", help="the set whose Hugin project is rendered large (default boat)")
+    hg.add_argument("--megapix", type=float, default=300.0, help="the rendered canvas's size (default 300 MP)")
+    hg.add_argument("--repeats", type=int, default=5, help="reads per format (default 5)")
+    hg.add_argument("--limit", type=float, default=1800.0, help="seconds before a step is stopped (default 1800)")
+    hg.add_argument("--data", help="folder for the rendered courtyard (kept; default a temporary folder)")
+    hg.set_defaults(func=_lazy("hugin", "bench_hugin"))
     return p
 
 

@@ -57,6 +57,25 @@ def test_heic_is_read_upright_with_its_focal_length_and_time(rendered, tmp_path)
         assert im.camera.startswith("Apple iPhone 15") and im.taken is not None and im.note is None
 
 
+def test_avif_is_read_upright_with_its_focal_length(rendered, tmp_path):
+    """AVIF (Pillow's decoder): the picture a viewer shows and the EXIF focal length, as a JPEG's."""
+    from PIL import Image as PILImage
+    from PIL import features
+
+    if not features.check("avif"):
+        pytest.skip("this Pillow reads no AVIF (Pillow 11.2 and later do)")
+    _, files, truth = rendered(**FOUR_VIEWS)
+    rgb = _view(files)
+    h, w = rgb.shape[:2]
+    f = truth["images"][files[0].name]["focal"]
+    p = tmp_path / "IMG_6.avif"
+    PILImage.fromarray(rgb).save(p, quality=95, exif=exif_block(f, w, h, orientation=6))
+    im = read_image(p)
+    shown = np.rot90(rgb, -1)
+    assert im.pixels.shape == shown.shape and _close(im.pixels, shown) < 6.0
+    assert im.focal == pytest.approx(f, rel=0.02)
+
+
 def test_10_bit_heif_keeps_its_depth(tmp_path):
     """A 10-bit HEIF (cameras' HIF, HDR phone photos) is read as 16-bit, values in the top bits."""
     rng = np.random.default_rng(1)

@@ -1,4 +1,4 @@
-"""HEIC, HEIF and AVIF photos (the iPhone's default, and some Android phones') through pillow-heif.
+"""HEIC and HEIF photos (the iPhone's default, and some Android phones') through pillow-heif.
 
 The primary image of the file is read, upright (libheif applies the file's rotation and mirror;
 pillow-heif then reports EXIF orientation 1, so nothing is turned twice), 8-bit, or 16-bit for a 10-
@@ -17,7 +17,7 @@ from .image import Image, check_pixels
 
 __all__ = ["SUFFIXES", "read"]
 
-SUFFIXES = (".heic", ".heif", ".hif", ".avif")
+SUFFIXES = (".heic", ".heif", ".hif")
 
 
 def _library():
@@ -26,7 +26,7 @@ def _library():
     except ImportError:  # pragma: no cover - a dependency; an environment without it says so
         from ..errors import InputError
 
-        raise InputError("reading HEIC/HEIF/AVIF needs the pillow-heif package (pip install pillow-heif)") from None
+        raise InputError("reading HEIC/HEIF needs the pillow-heif package (pip install pillow-heif)") from None
     return pillow_heif
 
 

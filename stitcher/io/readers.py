@@ -2,7 +2,7 @@
 same :class:`~stitcher.io.image.Image` record (pixels as the file shows them, EXIF orientation
 applied, and what its metadata says: focal length, camera, when it was taken).
 
-Photos (JPEG, PNG, TIFF, WebP, BMP) are read here; HEIC/HEIF/AVIF (:mod:`.heif`) and camera raws
+Photos (JPEG, PNG, TIFF, WebP, BMP, AVIF) are read here; HEIC/HEIF (:mod:`.heif`) and camera raws
 (:mod:`.raw`) by their own modules, each importing its library only when a file of its kind is read;
 videos stand for their keyframes (:mod:`.video`).  Every failure is an
 :class:`~stitcher.errors.InputError` naming the file.
@@ -139,10 +139,21 @@ def _photo(p: Path, index: int, options: ReadOptions) -> Image:
     return Image(index, p.name, a, p, focal=focal, camera=camera, taken=taken)
 
 
+def _avif(p: Path, index: int, options: ReadOptions) -> Image:
+    """AVIF through Pillow's own decoder (Pillow 11.2 and later bundle libavif), as other photos."""
+    from PIL import __version__, features
+
+    if not features.check("avif"):
+        raise InputError(f"image {index} ({p.name}): reading AVIF needs Pillow 11.2 or later, built with AVIF "
+                         f"(this is Pillow {__version__}): pip install -U pillow")
+    return _photo(p, index, options)
+
+
 #: The readers by (lower-case) file suffix.
 READERS: dict[str, Reader] = {
     **{s: _photo for s in (".jpg", ".jpeg", ".png", ".tif", ".tiff", ".bmp", ".webp")},
     **{s: heif.read for s in heif.SUFFIXES},
+    ".avif": _avif,
     **{s: raw.read for s in raw.SUFFIXES},
 }
 #: Image files stitcher reads.
