@@ -182,7 +182,8 @@ def bench_render_part(project: Path, megapix: float, work: Path, time_limit: flo
     for f in work.glob("big_layer*.tif"):
         f.unlink()
     out = work / "big_stitcher.tif"
-    run = run_process(_stitcher_command() + ["compose", "--from-pto", str(big), "-o", str(out), "--quiet"],
+    run = run_process(_stitcher_command() + ["compose", "--from-pto", str(big), "-o", str(out), "--quiet",
+                                               "--max-canvas-megapix", f"{megapix * 1.5:g}"],
                       _cli_env(), time_limit)
     ok = run.code == 0 and out.is_file()
     print(f"{'renderer':26s} {'s':>7s} {'peak MB':>8s}  steps")
