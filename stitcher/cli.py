@@ -318,10 +318,9 @@ def _check_pto_path(pto: Path, protect) -> None:
 
 def _write_pto(rep: dict, pto: Path, protect, report_dir, panorama: int = 0) -> str:
     """Write a report's panorama as a Hugin project; what to say of it."""
-    from .io.hugin import project_from_report, write_pto
+    from .io.hugin import export_project
 
-    project, notes = project_from_report(rep, panorama, base=pto.parent, report_dir=report_dir)
-    write_pto(pto, project, protect=tuple(protect))
+    project, notes = export_project(rep, pto, panorama, report_dir=report_dir, protect=tuple(protect))
     said = (f"\n  Hugin project: {pto} ({len(project.images)} images, {len(project.control_points)} control points)")
     return said + "".join(f"\n  note: {n}" for n in notes)
 

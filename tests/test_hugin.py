@@ -270,6 +270,44 @@ def test_nona_renders_the_exported_project_on_stitchers_panorama(exported, proje
     assert diff.max() < 4.0, diff
 
 
+def test_images_hugin_cannot_read_are_exported_as_tiff_copies(rendered, tmp_path):
+    """A stitch of HEICs, a DNG and a JPEG turned by its EXIF orientation: the project names TIFF
+    copies of what stitcher read (Hugin reads no HEIC or raw, and turns no pixels by EXIF), and
+    nona renders it onto stitcher's panorama."""
+    from datasets_synth.formats import exif_block, write_dng, write_heic
+
+    _, files, truth = rendered(**FOUR_VIEWS)
+    views = [cv2.imread(str(f))[..., ::-1].copy() for f in files]
+    h, w = views[0].shape[:2]
+    f = truth["images"][files[0].name]["focal"]
+    inputs = [write_heic(tmp_path / "IMG_0001.HEIC", views[0], exif=exif_block(f, w, h)),
+              write_heic(tmp_path / "IMG_0002.HEIC", views[1], exif=exif_block(f, w, h)),
+              write_dng(tmp_path / "IMG_0001.DNG", views[2], focal_px=f)]
+    turned = tmp_path / "turned.jpg"  # stored a quarter turn anticlockwise; its tag turns it back
+    from PIL import Image as PILImage
+
+    PILImage.fromarray(np.ascontiguousarray(np.rot90(views[3], 1))).save(
+        turned, quality=95, exif=exif_block(f, w, h, orientation=6))
+    inputs.append(turned)
+    pano, pto = tmp_path / "pano.png", tmp_path / "out" / "set.pto"
+    pto.parent.mkdir()
+    assert main(["stitch", *map(str, inputs), "-o", str(pano), "--pto", str(pto), "--no-crop", "-q"]) == 0
+    project = read_pto(pto)
+    names = sorted(Path(im.path).name for im in project.images)
+    assert names == ["IMG_0001.tif", "IMG_0001_2.tif", "IMG_0002.tif", "turned.tif"], names
+    for im in project.images:
+        copy = read_image(pto.parent / im.path).pixels
+        assert copy.shape[:2] == (im.height, im.width) == (h, w)
+    _run(_tool("nona"), "-m", "TIFF", "-o", tmp_path / "nona", pto, cwd=pto.parent)
+    theirs = read_image(tmp_path / "nona.tif").pixels
+    ours = read_image(pano).pixels
+    ours8 = (ours // 257).astype(np.uint8) if ours.dtype == np.uint16 else ours
+    theirs8 = (theirs // 257).astype(np.uint8) if theirs.dtype == np.uint16 else theirs
+    valid = (theirs[..., 3] > 0) & (ours8.max(axis=2) > 0)
+    s = np.hypot(*_patch_shifts(ours8, theirs8, valid).T)
+    assert len(s) > 30 and np.median(s) < 0.1 and s.max() < 1.0, (len(s), np.median(s), s.max())
+
+
 @pytest.mark.slow
 def test_autooptimiser_keeps_the_exported_alignment(exported, tmp_path):
     """Hugin's optimiser, given the exported control points and variables, finds the alignment

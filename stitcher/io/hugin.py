@@ -35,7 +35,7 @@ from ..errors import InputError
 
 __all__ = ["Project", "PtoImage", "PtoPanorama", "ControlPoint", "read_pto", "parse_pto", "format_pto",
            "write_pto", "project_from_report", "layout_from_project", "Layout", "ProjectImage",
-           "PANORAMA_PROJECTIONS", "TO_HUGIN"]
+           "PANORAMA_PROJECTIONS", "TO_HUGIN", "HUGIN_READS", "export_project"]
 
 #: Hugin's panorama projections (p line ``f``) that stitcher renders, by code: our projection name.
 PANORAMA_PROJECTIONS = {0: "plane", 1: "cylindrical", 2: "spherical", 4: "stereographic"}
@@ -569,6 +569,82 @@ def project_from_report(rep: Mapping, panorama: int = 0, base: str | os.PathLike
     project = Project(pline, tuple(images), tuple(cps), tuple(opt), (), index[ref],
                       (("blender", "enblend"), ("remapper", "nona"), ("optimizerMasterSwitch", "1"),
                        ("optimizerPhotoMasterSwitch", "0")))
+    return project, notes
+
+
+#: The image files Hugin's tools read as stitcher reads them (vigra's codecs; Hugin applies no EXIF
+#: orientation to the pixels): other inputs go into an exported project as TIFF copies.
+HUGIN_READS = (".jpg", ".jpeg", ".png", ".tif", ".tiff")
+
+
+def _needs_copy(path) -> bool:
+    """Whether Hugin would not see the pixels stitcher read from ``path``: a format it lacks
+    (HEIC, AVIF, WebP, camera raws, a video's frame) or a photo turned by its EXIF orientation."""
+    from .exif import exif_orientation
+
+    if getattr(path, "frame", None) is not None or not isinstance(path, (str, os.PathLike)):
+        return True
+    p = Path(path)
+    if p.suffix.lower() not in HUGIN_READS:
+        return True
+    try:
+        return exif_orientation(p) != 1
+    except Exception:  # no readable EXIF: the file as it is
+        return False
+
+
+def export_project(rep: Mapping, pto: str | os.PathLike, panorama: int = 0,
+                   report_dir: str | os.PathLike | None = None, protect: tuple = ()) -> tuple[Project, list[str]]:
+    """Write a report's panorama as a Hugin project at ``pto`` (:func:`project_from_report`).
+
+    Images Hugin cannot read as stitcher read them (:func:`_needs_copy`: HEIC, AVIF, camera raws
+    as developed with the report's ``--raw`` mode, a video's keyframes, photos turned by EXIF) are
+    written as TIFF copies in the folder ``<project name>_images`` beside it, and the project
+    names the copies; with a 16-bit copy among them, 8-bit images are copied at 16 bits too
+    (Hugin renders one pixel type per project).  Returns the project and the notes on what it cannot hold.
+    """
+    import dataclasses
+
+    from ..report import Report
+    from .files import write_image
+    from .readers import as_image
+
+    pto = Path(pto)
+    project, notes = project_from_report(rep, panorama, base=pto.parent, report_dir=report_dir)
+    r = Report.from_json(rep)
+    members = list(r.panoramas[panorama].members)
+    paths = r.image_paths(report_dir)
+    folder = pto.parent / f"{pto.stem}_images"
+    images, copied, used = list(project.images), 0, set()
+    need = [n for n, k in enumerate(members) if _needs_copy(paths[k])]
+    if need:
+        # Hugin's tools take one pixel type for a whole project: an 8-bit photo beside a 16-bit raw
+        # is copied too, at 16 bits (×257, the same picture)
+        read = {n: as_image(paths[k], k, r.config().read_options).pixels for n, k in enumerate(members)}
+        deep = any(a.dtype == np.uint16 for a in read.values())
+        need = [n for n in range(len(members)) if n in need or (deep and read[n].dtype == np.uint8)]
+    for n in need:
+        k = members[n]
+        pixels = read[n]
+        if deep and pixels.dtype == np.uint8:
+            pixels = pixels.astype(np.uint16) * 257
+        name = Path(r.images[k].path).stem
+        if r.images[k].frame is not None:
+            name += f"_frame{int(r.images[k].frame)}"
+        if name.lower() in used:  # IMG_0001.HEIC beside IMG_0001.DNG
+            name += f"_{k}"
+        used.add(name.lower())
+        dest = folder / f"{name}.tif"
+        folder.mkdir(parents=True, exist_ok=True)
+        write_image(dest, pixels, protect=protect)
+        images[n] = dataclasses.replace(images[n], path=os.path.relpath(dest, pto.parent))
+        copied += 1
+    if copied:
+        notes = [n for n in notes if "extract the frames first" not in n]
+        notes.append(f"Hugin reads none of HEIC, AVIF, WebP, camera raws or video frames, nor turns photos by their "
+                     f"EXIF orientation: {copied} image(s) were written as TIFF copies to {folder} for the project")
+        project = dataclasses.replace(project, images=tuple(images))
+    write_pto(pto, project, protect=protect)
     return project, notes
 
 
