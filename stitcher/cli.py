@@ -421,9 +421,8 @@ def _cmd_compose(args) -> int:
     import dataclasses
     import json
 
-    from .io import check_output, write_json
-    from .pipeline import compose
-    from .report import from_report, report
+    from .io import check_output
+    from .report import from_report
 
     if args.from_pto:
         return _compose_pto(args)
@@ -438,17 +437,30 @@ def _cmd_compose(args) -> int:
     out = Path(args.output)
     files = [Path(getattr(p, "path", p)) for p in paths]  # a video's keyframe: the video
     check_output(out, files, cfg.alpha)
-    progress, done = _progress_bar(args.quiet)
-    try:
-        pano = compose(paths, alignment, cfg, progress=progress, output=out, protect=[src, *files])
-    finally:
-        done()
-    if args.report:
-        write_json(args.report, report(pano, str(out), files), protect=tuple(files) + (src, out))
+    pano = _compose_files(args, paths, alignment, cfg, src, files)
     print(f"composed {len(pano.alignment.members)} images into {out} ({pano.size[0]}x{pano.size[1]}, "
           f"{pano.projection.name}{', a full turn' if pano.wrap else ''}"
           f"{', local warps' if pano.alignment.warp == 'local' else ''}) in {pano.timings['blending']:.1f} s")
     return 0
+
+
+def _compose_files(args, sources, alignment, cfg, src: Path, files: list, layout=None):
+    """Compose into ``args.output`` with a progress bar, and write ``args.report`` if asked; the
+    inputs (``src`` and the image ``files``) are never written over."""
+    from .io import write_json
+    from .pipeline import compose
+    from .report import report
+
+    out = Path(args.output)
+    progress, done = _progress_bar(args.quiet)
+    try:
+        pano = compose(list(sources), alignment, cfg, progress=progress, output=out, protect=[src, *files],
+                       layout=layout)
+    finally:
+        done()
+    if args.report:
+        write_json(args.report, report(pano, str(out), files), protect=tuple(files) + (src, out))
+    return pano
 
 
 def _compose_pto(args) -> int:
@@ -456,10 +468,8 @@ def _compose_pto(args) -> int:
     import dataclasses
 
     from .config import StitchConfig
-    from .io import check_output, write_json
+    from .io import check_output
     from .io.hugin import layout_from_project, read_pto
-    from .pipeline import compose
-    from .report import report
 
     src = Path(args.from_pto)
     layout = layout_from_project(read_pto(src), src.parent)
@@ -473,14 +483,7 @@ def _compose_pto(args) -> int:
     out = Path(args.output)
     files = [im.path for im in layout.images]
     check_output(out, files + [src], cfg.alpha)
-    progress, done = _progress_bar(args.quiet)
-    try:
-        pano = compose(list(layout.images), layout.alignment, cfg, progress=progress, output=out,
-                       protect=[src, *files], layout=(layout.projection, layout.canvas))
-    finally:
-        done()
-    if args.report:
-        write_json(args.report, report(pano, str(out), files), protect=tuple(files) + (src, out))
+    pano = _compose_files(args, layout.images, layout.alignment, cfg, src, files, (layout.projection, layout.canvas))
     print(f"composed {len(pano.alignment.members)} images of {src.name} into {out} ({pano.size[0]}x{pano.size[1]}, "
           f"{pano.projection.name}{', a full turn' if pano.wrap else ''}) in {pano.timings['blending']:.1f} s"
           + "".join(f"\n  note: {n}" for n in layout.notes))

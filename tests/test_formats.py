@@ -118,19 +118,22 @@ def test_a_damaged_heic_is_a_clear_error(tmp_path):
         read_image(p)
 
 
+def _as_files(rendered, folder: Path, write) -> tuple[Path, dict, dict]:
+    """The four rendered views written by ``write(folder, k, rgb, focal, taken) -> path``: the
+    folder, the new files' names → the views' names, and the truth."""
+    _, files, truth = rendered(**FOUR_VIEWS)
+    names = {}
+    for k, f in enumerate(files):
+        p = write(folder, k, _view(files, k), truth["images"][f.name]["focal"], TAKEN.format(k))
+        names[p.name] = f.name
+    return folder, names, truth
+
+
 @pytest.fixture(scope="module")
 def heic_set(rendered, tmp_path_factory):
     """The four rendered views as an iPhone's HEIC files (IMG_*.HEIC, EXIF focal and times)."""
-    _, files, truth = rendered(**FOUR_VIEWS)
-    d = tmp_path_factory.mktemp("heic")
-    names = {}
-    for k, f in enumerate(files):
-        rgb = _view(files, k)
-        p = write_heic(d / f"IMG_{k:04d}.HEIC", rgb, quality=92,
-                       exif=exif_block(truth["images"][f.name]["focal"], rgb.shape[1], rgb.shape[0],
-                                       taken=TAKEN.format(k)))
-        names[p.name] = f.name
-    return d, names, truth
+    return _as_files(rendered, tmp_path_factory.mktemp("heic"), lambda d, k, rgb, f, taken: write_heic(
+        d / f"IMG_{k:04d}.HEIC", rgb, quality=92, exif=exif_block(f, rgb.shape[1], rgb.shape[0], taken=taken)))
 
 
 def _check_truth(rep: dict, names: dict, truth: dict, tol: float) -> None:
@@ -213,14 +216,9 @@ def test_a_real_camera_raw(tmp_path):
 
 @pytest.fixture(scope="module")
 def raw_set(rendered, tmp_path_factory):
-    _, files, truth = rendered(**FOUR_VIEWS)
-    d = tmp_path_factory.mktemp("raw")
-    names = {}
-    for k, f in enumerate(files):
-        p = write_dng(d / f"DSC_{k:04d}.DNG", _view(files, k), focal_px=truth["images"][f.name]["focal"],
-                      taken=TAKEN.format(k))
-        names[p.name] = f.name
-    return d, names, truth
+    """The four rendered views as a camera's DNG raws (DSC_*.DNG, focal and times in the tags)."""
+    return _as_files(rendered, tmp_path_factory.mktemp("raw"), lambda d, k, rgb, f, taken: write_dng(
+        d / f"DSC_{k:04d}.DNG", rgb, focal_px=f, taken=taken))
 
 
 def test_a_folder_of_raws_stitches_into_a_16_bit_panorama(raw_set, tmp_path):
