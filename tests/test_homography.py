@@ -139,7 +139,7 @@ def test_refine_lm_exact_data_stays_exact():
 
 
 def test_symmetric_jacobian_matches_finite_differences():
-    from stitcher.geometry.homography import _sym_residuals_and_jacobian
+    from stitcher.geometry.homography.refinement import _sym_residuals_and_jacobian
 
     rng = np.random.default_rng(7)
     src = rng.normal(size=(15, 2))
