@@ -337,11 +337,14 @@ class LocalOptimisation:
     def improve(self, model: np.ndarray, err2: np.ndarray, n_inliers: int) -> tuple[np.ndarray, np.ndarray, int]:
         """The model, its squared errors and support after local optimisation."""
         est, thr2, s = self.estimator, self.support.thr2, self.estimator.sample_size
-        e = err2
+        e, last = err2, None
         for mult2 in self.schedule:
             idx = np.flatnonzero(e < thr2 * mult2)
             if len(idx) <= s:  # exactly a sample's points: the fit would reproduce the sample
                 break
+            if last is not None and len(idx) == len(last) and np.array_equal(idx, last):
+                break  # the refit's own inliers again (an easy pair): the same fit again
+            last = idx
             if len(idx) > self.cap:
                 idx = self.rng.choice(idx, self.cap, replace=False)
             try:
