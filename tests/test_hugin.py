@@ -155,6 +155,26 @@ k i1 t0 p"1 2 3 4 5 6"
 """
 
 
+@pytest.mark.parametrize("dtype", [np.uint8, np.uint16, np.float32])
+@pytest.mark.parametrize("gamma", [1.0, 2.2])
+def test_a_projects_exposure_and_vignetting_are_applied_in_linear_light(dtype, gamma):
+    """The correction of a project image equals decoding with the response, multiplying by the
+    gains, dividing by the vignetting and encoding again (within a unit of rounding)."""
+    from stitcher.io.hugin import _corrected
+
+    white = {np.uint8: 255.0, np.uint16: 65535.0, np.float32: 1.0}[dtype]
+    rng = np.random.default_rng(1)
+    a = (rng.random((60, 80, 3)) * white).astype(dtype)
+    gains, vig = (1.1, 0.9, 1.3), (-0.2, 0.05, -0.01, 3.0, -2.0)
+    ys, xs = np.mgrid[0:60, 0:80].astype(np.float64)
+    r2 = ((xs - (39.5 + 3.0)) ** 2 + (ys - (29.5 - 2.0)) ** 2) / (40.0 ** 2 + 30.0 ** 2)
+    v = 1 + r2 * (-0.2 + r2 * (0.05 + r2 * -0.01))
+    want = np.clip((a / white) ** gamma * np.array(gains) / v[..., None], 0, 1) ** (1 / gamma) * white
+    got = _corrected(a, gains, gamma, vig)
+    assert got.dtype == a.dtype and got.shape == a.shape
+    assert np.abs(got - want).max() <= (0.51 if dtype != np.float32 else 1e-4)
+
+
 def test_a_project_is_read_with_its_links_and_written_again():
     p = parse_pto(HUGIN_TEXT)
     assert (p.panorama.projection, p.panorama.width, p.panorama.height, p.panorama.hfov) == (1, 3000, 900, 200.0)

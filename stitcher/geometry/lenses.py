@@ -201,6 +201,8 @@ class LensCamera:
 
     def _project(self, x, y, z, dtype=np.float64):
         """Camera-frame directions (arrays) → pixels (two arrays); NaN where not shown."""
+        if self.lens == 0:
+            return self._project_rectilinear(x, y, z, dtype)
         name, g, _, top = LENSES[self.lens]
         rxy = np.hypot(x, y)
         with np.errstate(divide="ignore", invalid="ignore"):
@@ -213,6 +215,20 @@ class LensCamera:
         hidden = ~(theta < top) | ~np.isfinite(src)
         px = np.where(hidden, np.nan, px).astype(dtype, copy=False)
         py = np.where(hidden, np.nan, py).astype(dtype, copy=False)
+        return px, py
+
+    def _project_rectilinear(self, x, y, z, dtype):
+        """:meth:`_project` for a rectilinear lens, without trigonometry: the ideal radius is
+        f·r/z, so a direction's pixel is its (x, y) times f/z and the distortion polynomial."""
+        with np.errstate(divide="ignore", invalid="ignore"):
+            s = np.where(z > 0, self.focal / z, np.nan)  # behind the camera: not shown
+            a, b, c = self.abc
+            if a or b or c:
+                t = np.hypot(x, y) * s / self._r0
+                poly = ((a * t + b) * t + c) * t + (1.0 - a - b - c)
+                s = np.where(t < self._tmax, s * poly, np.nan)
+            px = (x * s + self.centre[0]).astype(dtype, copy=False)
+            py = (y * s + self.centre[1]).astype(dtype, copy=False)
         return px, py
 
     def from_world(self, X: np.ndarray) -> np.ndarray:

@@ -728,27 +728,38 @@ class ProjectImage:
 
 def _corrected(pixels: np.ndarray, gains, gamma: float, vignetting) -> np.ndarray:
     """Pixels through the project's exposure (per-channel gains) and vignetting (divided out),
-    both in linear light: decoded with the response, corrected, encoded again."""
-    white = {np.dtype(np.uint8): 255.0, np.dtype(np.uint16): 65535.0}.get(pixels.dtype, 1.0)
+    both in linear light.  With the response a power γ, decoding, multiplying by g / v and
+    encoding again is multiplying the encoded pixel by (g / v)^(1/γ), then clipping at white: no
+    power of the pixels themselves, only of the per-pixel vignetting factor (one pass per channel
+    through OpenCV, which rounds and saturates)."""
+    import cv2
+
     has_alpha = pixels.ndim == 3 and pixels.shape[2] in (2, 4)
     colour = pixels[..., :-1] if has_alpha else pixels
-    lin = (colour.astype(np.float32) / np.float32(white)) ** np.float32(gamma)
-    if gains is not None:
-        g = np.asarray(gains, np.float32)
-        lin *= g if lin.ndim == 3 and len(g) == lin.shape[2] else np.float32(g[len(g) // 2])
+    planes = [colour] if colour.ndim == 2 else [np.ascontiguousarray(colour[..., c]) for c in range(colour.shape[2])]
+    inv = 1.0 / gamma
+    g = [1.0] * len(planes) if gains is None else [float(x) ** inv for x in gains]
+    if len(g) != len(planes):
+        g = [g[len(g) // 2]] * len(planes)
+    h, w = pixels.shape[:2]
     if vignetting is not None:
         vb, vc, vd, vx, vy = vignetting
-        h, w = pixels.shape[:2]
-        ys, xs = np.mgrid[0:h, 0:w].astype(np.float32)
-        r2 = ((xs - ((w - 1) / 2 + vx)) ** 2 + (ys - ((h - 1) / 2 + vy)) ** 2) / np.float32((w / 2) ** 2 + (h / 2) ** 2)
-        v = 1.0 + r2 * (vb + r2 * (vc + r2 * vd))
-        lin /= np.maximum(v, 1e-3)[..., None] if lin.ndim == 3 else np.maximum(v, 1e-3)
-    out = np.clip(lin, 0.0, 1.0) ** np.float32(1.0 / gamma) * np.float32(white)
-    if pixels.dtype != np.float32:
-        out = np.rint(out).astype(pixels.dtype)
+        norm = np.float32((w / 2) ** 2 + (h / 2) ** 2)
+        dx = (np.arange(w, dtype=np.float32) - np.float32((w - 1) / 2 + vx)) ** 2 / norm
+        dy = (np.arange(h, dtype=np.float32) - np.float32((h - 1) / 2 + vy)) ** 2 / norm
+        r2 = dy[:, None] + dx[None, :]
+        v = np.maximum(1.0 + r2 * (np.float32(vb) + r2 * (np.float32(vc) + r2 * np.float32(vd))), np.float32(1e-3))
+        factor = cv2.pow(v, -inv)
+    else:
+        factor = np.ones((h, w), np.float32)
+    depth = {np.dtype(np.uint8): cv2.CV_8U, np.dtype(np.uint16): cv2.CV_16U}.get(pixels.dtype)
+    if depth is None:  # float pixels in [0, 1]
+        out = [np.clip(p.astype(np.float32) * factor * np.float32(gc), 0.0, 1.0) for p, gc in zip(planes, g)]
+    else:
+        out = [cv2.multiply(p, factor, scale=gc, dtype=depth) for p, gc in zip(planes, g)]
     if has_alpha:
-        out = np.concatenate([out, pixels[..., -1:]], axis=2)
-    return out
+        out.append(pixels[..., -1])
+    return out[0] if len(out) == 1 else np.dstack(out).astype(pixels.dtype, copy=False)
 
 
 def _with_crop(pixels: np.ndarray, crop, ellipse: bool) -> np.ndarray:
