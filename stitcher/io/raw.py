@@ -15,6 +15,7 @@ EXIF, or else from LibRaw.
 
 from __future__ import annotations
 
+import threading
 from pathlib import Path
 
 from .image import Image, check_pixels
@@ -35,11 +36,17 @@ def _library():
     return rawpy
 
 
+#: LibRaw holds about three times its output while it develops a raw (the sensor data, a
+#: four-channel working image, the output): one raw at a time, so that a set of 45 MP raws read
+#: on every thread does not add several of those at once to the frames already kept.
+_DEVELOPING = threading.Lock()
+
+
 def decode(p: Path, mode: str = "srgb"):
     """``(pixels, timestamp)``: the raw demosaiced to (H, W, 3) uint16 (see the module's docstring)
     and when LibRaw says it was taken (POSIX seconds, or None)."""
     rawpy = _library()
-    with rawpy.imread(str(p)) as r:
+    with _DEVELOPING, rawpy.imread(str(p)) as r:
         gamma = (1.0, 1.0) if mode == "linear" else (2.4, 12.92)  # the sRGB curve: power 1/2.4, slope 12.92
         rgb = r.postprocess(use_camera_wb=True, output_bps=16, gamma=gamma, no_auto_bright=True,
                             output_color=rawpy.ColorSpace.sRGB)
