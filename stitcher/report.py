@@ -267,6 +267,12 @@ class Report:
         except InputError as exc:
             raise InputError(f"the report's settings are not valid: {exc}") from None
 
+    def panorama(self, index: int):
+        """The ``index``-th panorama (0: the main one); an InputError saying how many there are."""
+        if not 0 <= index < len(self.panoramas):
+            raise InputError(f"the report has {len(self.panoramas)} panorama(s); there is no panorama {index + 1}")
+        return self.panoramas[index]
+
     def image_paths(self, base: str | os.PathLike | None = None) -> list:
         """The images' paths: as the report gives them, or, when they are not there, beside the
         report (``base``) under the same relative path or the same name; a video's keyframe is a
@@ -387,9 +393,7 @@ def from_report(rep: Mapping, panorama: int = 0, base: str | os.PathLike | None 
         not have, or whose images cannot be found.
     """
     r = Report.from_json(rep)
-    if not 0 <= panorama < len(r.panoramas):
-        raise InputError(f"the report has {len(r.panoramas)} panorama(s); there is no panorama {panorama + 1}")
-    entry = r.panoramas[panorama]
+    entry = r.panorama(panorama)
     alignment = entry.alignment(r.projection)
     paths = r.image_paths(base)
     bad = [k for k in entry.members if not 0 <= k < len(paths)]

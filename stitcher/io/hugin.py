@@ -389,12 +389,6 @@ def _vignetting_poly(vignetting) -> tuple[float, float, float] | None:
     return tuple(float(v) for v in coef)
 
 
-def _ypr_of(M: np.ndarray) -> tuple[float, float, float]:
-    from ..geometry.lenses import matrix_to_ypr
-
-    return matrix_to_ypr(M)
-
-
 def _canvas(rep, ref_camera) -> tuple[PtoPanorama, np.ndarray, float]:
     """The ``p`` line of a report's panorama, the rotation from stitcher's world to the project's
     (3, 3), and the shift (pixels, at most a quarter) Hugin's canvas leaves against stitcher's.
@@ -461,7 +455,8 @@ def _centred(start: float, length: int) -> tuple[int, int, float]:
 
 
 def project_from_report(rep: Mapping, panorama: int = 0, base: str | os.PathLike | None = None,
-                        report_dir: str | os.PathLike | None = None) -> tuple[Project, list[str]]:
+                        report_dir: str | os.PathLike | None = None,
+                        image_paths: Mapping[int, str] | None = None) -> tuple[Project, list[str]]:
     """A stitch's report (:func:`stitcher.report.report`) as a Hugin :class:`Project`, and notes
     on what the project cannot hold.
 
@@ -476,6 +471,9 @@ def project_from_report(rep: Mapping, panorama: int = 0, base: str | os.PathLike
         when on another drive).
     report_dir : path, optional
         The report's folder, where its images are looked for when they are not where it says.
+    image_paths : mapping int → str, optional
+        The file to name for these images (report index → path as written in the project) in
+        place of the report's: copies Hugin can read (:func:`export_project`).
 
     Raises
     ------
@@ -484,12 +482,11 @@ def project_from_report(rep: Mapping, panorama: int = 0, base: str | os.PathLike
         its mosaic mode models a camera moving over a plane, which the homographies do not give),
         a projection Hugin lacks.
     """
+    from ..geometry.lenses import matrix_to_ypr
     from ..report import Report
 
     r = Report.from_json(rep)
-    if not 0 <= panorama < len(r.panoramas):
-        raise InputError(f"the report has {len(r.panoramas)} panorama(s); there is no panorama {panorama + 1}")
-    entry = r.panoramas[panorama]
+    entry = r.panorama(panorama)
     if entry.model != "rotation":
         raise InputError(
             "this panorama was aligned by homographies (a flat scene, a scan, or --model homography): a Hugin project "
@@ -520,7 +517,8 @@ def project_from_report(rep: Mapping, panorama: int = 0, base: str | os.PathLike
     if entry.warp == "local":
         notes.append("the panorama's local warps (parallax) are left out: Hugin has no such model, so the project "
                      "holds the global cameras")
-    if any(r.images[k].frame is not None for k in members):
+    image_paths = image_paths or {}
+    if any(r.images[k].frame is not None and k not in image_paths for k in members):
         notes.append("a video's keyframes are written as the video's file name with the frame number; Hugin reads "
                      "image files, so extract the frames first")
     gains = {k: r.images[k].gains for k in members}
@@ -535,7 +533,7 @@ def project_from_report(rep: Mapping, panorama: int = 0, base: str | os.PathLike
         w, h = sizes[k]
         fpt, abc = _pt_lens(float(K[0, 0]), cam.get("distortion"), (w, h))
         d, e = float(K[0, 2] - (w - 1) / 2.0), float(K[1, 2] - (h - 1) / 2.0)
-        yaw, pitch, roll = _ypr_of(R @ world.T)
+        yaw, pitch, roll = matrix_to_ypr(R @ world.T)
         values = {"f": 0, "v": math.degrees(2 * math.atan((w / 2.0) / fpt)), "a": abc[0], "b": abc[1], "c": abc[2],
                   "d": d, "e": e, "g": 0.0, "t": 0.0, "y": yaw, "p": pitch, "r": roll, "Rt": 1,
                   "Ra": 0.0, "Rb": 0.0, "Rc": 0.0, "Rd": 0.0, "Re": 0.0,
@@ -553,7 +551,8 @@ def project_from_report(rep: Mapping, panorama: int = 0, base: str | os.PathLike
                 links.update({x: lenses[key] for x in ("Vb", "Vc", "Vd", "Vx", "Vy")})
         else:
             lenses[key] = n
-        images.append(PtoImage(_relative(paths[k], base, r.images[k].frame), w, h, values, links))
+        path = image_paths.get(k) or _relative(paths[k], base, r.images[k].frame)
+        images.append(PtoImage(path, w, h, values, links))
     cps = []
     for p in r.pairs:
         if p.verified and p.i in index and p.j in index and p.control_points:
@@ -603,47 +602,42 @@ def export_project(rep: Mapping, pto: str | os.PathLike, panorama: int = 0,
     names the copies; with a 16-bit copy among them, 8-bit images are copied at 16 bits too
     (Hugin renders one pixel type per project).  Returns the project and the notes on what it cannot hold.
     """
-    import dataclasses
-
     from ..report import Report
     from .files import write_image
     from .readers import as_image
 
     pto = Path(pto)
-    project, notes = project_from_report(rep, panorama, base=pto.parent, report_dir=report_dir)
     r = Report.from_json(rep)
-    members = list(r.panoramas[panorama].members)
+    members = list(r.panorama(panorama).members)
     paths = r.image_paths(report_dir)
-    folder = pto.parent / f"{pto.stem}_images"
-    images, copied, used = list(project.images), 0, set()
-    need = [n for n, k in enumerate(members) if _needs_copy(paths[k])]
+    need = [k for k in members if _needs_copy(paths[k])]
+    pixels = {}
     if need:
         # Hugin's tools take one pixel type for a whole project: an 8-bit photo beside a 16-bit raw
         # is copied too, at 16 bits (×257, the same picture)
-        read = {n: as_image(paths[k], k, r.config().read_options).pixels for n, k in enumerate(members)}
-        deep = any(a.dtype == np.uint16 for a in read.values())
-        need = [n for n in range(len(members)) if n in need or (deep and read[n].dtype == np.uint8)]
-    for n in need:
-        k = members[n]
-        pixels = read[n]
-        if deep and pixels.dtype == np.uint8:
-            pixels = pixels.astype(np.uint16) * 257
+        pixels = {k: as_image(paths[k], k, r.config().read_options).pixels for k in members}
+        if any(a.dtype == np.uint16 for a in pixels.values()):
+            need = [k for k in members if k in need or pixels[k].dtype == np.uint8]
+            pixels = {k: a.astype(np.uint16) * 257 if a.dtype == np.uint8 else a for k, a in pixels.items()}
+    folder = pto.parent / f"{pto.stem}_images"
+    copies, used = {}, set()
+    for k in need:
         name = Path(r.images[k].path).stem
         if r.images[k].frame is not None:
             name += f"_frame{int(r.images[k].frame)}"
         if name.lower() in used:  # IMG_0001.HEIC beside IMG_0001.DNG
             name += f"_{k}"
         used.add(name.lower())
-        dest = folder / f"{name}.tif"
+        copies[k] = folder / f"{name}.tif"
+    # the project first: a report it cannot hold is refused before any copy is written
+    project, notes = project_from_report(rep, panorama, base=pto.parent, report_dir=report_dir,
+                                         image_paths={k: os.path.relpath(d, pto.parent) for k, d in copies.items()})
+    for k, dest in copies.items():
         folder.mkdir(parents=True, exist_ok=True)
-        write_image(dest, pixels, protect=protect)
-        images[n] = dataclasses.replace(images[n], path=os.path.relpath(dest, pto.parent))
-        copied += 1
-    if copied:
-        notes = [n for n in notes if "extract the frames first" not in n]
+        write_image(dest, pixels[k], protect=protect)
+    if copies:
         notes.append(f"Hugin reads none of HEIC, AVIF, WebP, camera raws or video frames, nor turns photos by their "
-                     f"EXIF orientation: {copied} image(s) were written as TIFF copies to {folder} for the project")
-        project = dataclasses.replace(project, images=tuple(images))
+                     f"EXIF orientation: {len(copies)} image(s) were written as TIFF copies to {folder} for the project")
     write_pto(pto, project, protect=protect)
     return project, notes
 
