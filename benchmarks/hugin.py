@@ -73,22 +73,14 @@ def _run_steps(steps, time_limit: float) -> dict:
 
 def _connected(project_path: Path) -> int:
     """The number of images in the largest group the project's control points connect."""
+    from types import SimpleNamespace
+
     from stitcher.io.hugin import read_pto
+    from stitcher.registration.graph import components
 
     proj = read_pto(project_path)
-    n = len(proj.images)
-    parent = list(range(n))
-
-    def find(a):
-        while parent[a] != a:
-            parent[a] = parent[parent[a]]
-            a = parent[a]
-        return a
-
-    for cp in proj.control_points:
-        parent[find(cp.i)] = find(cp.j)
-    roots = [find(a) for a in range(n)]
-    return max(roots.count(r) for r in set(roots)) if n else 0
+    links = [SimpleNamespace(i=cp.i, j=cp.j, verified=True) for cp in proj.control_points]
+    return len(components(len(proj.images), links)[0]) if proj.images else 0
 
 
 def _stitcher_run(files: list[Path], work: Path, time_limit: float) -> dict:

@@ -316,11 +316,11 @@ def _check_pto_path(pto: Path, protect) -> None:
         raise InputError(f"refusing to write {pto} over an input file; choose another path")
 
 
-def _write_pto(rep: dict, pto: Path, protect, report_dir, panorama: int = 0) -> str:
-    """Write a report's panorama as a Hugin project; what to say of it."""
+def _write_pto(rep: dict, pto: Path, protect, report_dir) -> str:
+    """Write a report's main panorama as a Hugin project; what to say of it."""
     from .io.hugin import export_project
 
-    project, notes = export_project(rep, pto, panorama, report_dir=report_dir, protect=tuple(protect))
+    project, notes = export_project(rep, pto, report_dir=report_dir, protect=tuple(protect))
     said = (f"\n  Hugin project: {pto} ({len(project.images)} images, {len(project.control_points)} control points)")
     return said + "".join(f"\n  note: {n}" for n in notes)
 
@@ -335,14 +335,19 @@ def _add_export(sub) -> None:
     e.set_defaults(func=_cmd_export)
 
 
-def _cmd_export(args) -> int:
+def _read_report(src: Path) -> dict:
+    """A report written by ``stitcher stitch --report``, as its JSON; an InputError naming it."""
     import json
 
-    src = Path(args.from_report)
     try:
-        rep = json.loads(src.read_text(encoding="utf-8"))
+        return json.loads(src.read_text(encoding="utf-8"))
     except (OSError, ValueError) as exc:
         raise InputError(f"{src}: not a readable JSON report ({exc})") from None
+
+
+def _cmd_export(args) -> int:
+    src = Path(args.from_report)
+    rep = _read_report(src)
     pto = Path(args.output)
     _check_pto_path(pto, [src])
     print(_write_pto(rep, pto, [src], src.parent).strip().replace("\n  ", "\n"))
@@ -419,7 +424,6 @@ def _add_compose(sub) -> None:
 
 def _cmd_compose(args) -> int:
     import dataclasses
-    import json
 
     from .io import check_output
     from .report import from_report
@@ -427,10 +431,7 @@ def _cmd_compose(args) -> int:
     if args.from_pto:
         return _compose_pto(args)
     src = Path(args.from_report)
-    try:
-        rep = json.loads(src.read_text(encoding="utf-8"))
-    except (OSError, ValueError) as exc:
-        raise InputError(f"{src}: not a readable JSON report ({exc})") from None
+    rep = _read_report(src)
     alignment, paths, cfg = from_report(rep, args.panorama - 1, base=src.parent)
     changes = {n: getattr(args, n) for n in _COMPOSE_SETTINGS if getattr(args, n) is not None}
     cfg = dataclasses.replace(cfg, **changes)
@@ -473,12 +474,12 @@ def _compose_pto(args) -> int:
 
     src = Path(args.from_pto)
     layout = layout_from_project(read_pto(src), src.parent)
-    # the project's canvas is the panorama: cropped already (S), so no crop unless asked
-    changes = {n: getattr(args, n) for n in _COMPOSE_SETTINGS if getattr(args, n) is not None and n != "projection"}
     if args.projection is not None:
         raise InputError("--projection cannot change a Hugin project's projection; change it in Hugin (the p line)")
     if args.scale is not None:
         raise InputError("--scale cannot change a Hugin project's canvas; set its size in Hugin (the p line)")
+    # the project's canvas is the panorama: cropped already (S), so no crop unless asked
+    changes = {n: getattr(args, n) for n in _COMPOSE_SETTINGS if getattr(args, n) is not None}
     cfg = dataclasses.replace(StitchConfig(crop=False), **changes)
     out = Path(args.output)
     files = [im.path for im in layout.images]

@@ -235,8 +235,7 @@ def compose(
         with ThreadPoolExecutor(max_workers=cfg.workers) as pool, pool_threads_only(cfg.workers):
             view = _compose(imgs, alignment, cfg, excluded, pool, progress or noop, output, protect, tuning, layout)
     names = tuple(imgs[k].name if k in imgs else f"image {k}" for k in range(len(items)))
-    paths = tuple(str(getattr(p, "path", p)) if isinstance(getattr(p, "path", p), (str, os.PathLike)) else None
-                  for p in items)
+    paths = tuple(str(p) if isinstance(p, (str, os.PathLike)) else None for p in sources)
     return _panorama(view, cfg, names, paths, panoramas=(alignment,), exclusions=excluded, pairs=(),
                      timings={"blending": round(time.perf_counter() - t0, 4)},
                      frames=tuple(map(frame_entry, items)) if any(isinstance(it, FrameRef) for it in items) else (),

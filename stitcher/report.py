@@ -25,6 +25,7 @@ from .config import StitchConfig
 from .errors import InputError
 from .geometry.cameras import Camera
 from .geometry.deformation import Mesh, Warped, unwarped
+from .geometry.homography import apply_homography
 from .geometry.lenses import LensCamera
 from .geometry.transforms import Homography
 from .types import Alignment, Panorama
@@ -63,8 +64,6 @@ def _mat(H) -> list | None:
 def _camera_json(t) -> dict:
     """A camera as JSON: K, R and distortion; a PanoTools lens (a Hugin project's image) also
     with its own model (``lens``: type, focal, a, b, c, shift, size), which is what renders."""
-    from .geometry.lenses import LensCamera
-
     if isinstance(t, LensCamera):
         return {"K": _mat(t.K), "R": _mat(t.R),
                 "lens": {"type": t.lens, "focal": t.focal, "abc": list(t.abc), "shift": list(t.shift),
@@ -305,8 +304,7 @@ def _control_points(p, features) -> list | None:
         return None
     pi = np.asarray(features[p.i].keypoints)[p.pairs[:, 0]]
     pj = np.asarray(features[p.j].keypoints)[p.pairs[:, 1]]
-    q = np.c_[pi, np.ones(len(pi))] @ np.asarray(p.H).T
-    err = np.hypot(*(q[:, :2] / q[:, 2:] - pj).T)
+    err = np.hypot(*(apply_homography(np.asarray(p.H), pi) - pj).T)
     lo, hi = pi.min(0), pi.max(0)
     cell = np.minimum((CONTROL_GRID * (pi - lo) / np.maximum(hi - lo, 1e-9)).astype(int), CONTROL_GRID - 1)
     key = cell[:, 1] * CONTROL_GRID + cell[:, 0]

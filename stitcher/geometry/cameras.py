@@ -23,7 +23,7 @@ import numpy as np
 from ..errors import DegenerateError
 from ..frozen import readonly
 from .ransac import Ransac, RansacOptions, in_input_order, prepared_points
-from .transforms import divide, linear_grid, sum_grid
+from .transforms import divide, linear_grid, matrix_grid, sum_grid
 
 __all__ = ["Camera", "intrinsics", "distort", "undistort", "rotvec_to_matrix", "matrix_to_rotvec",
            "left_jacobian", "focals_from_homography", "relative_rotation", "rotation_from_rays", "rays",
@@ -157,9 +157,7 @@ class Camera:
         direction is behind the camera."""
         if not self.distortion:
             return linear_grid(self.K @ self.R, X, Y, Z)
-        r = self.R.astype(np.float32)
-        z = r[2, 0] * X + r[2, 1] * Y + r[2, 2] * Z
-        return self._distorted(r[0, 0] * X + r[0, 1] * Y + r[0, 2] * Z, r[1, 0] * X + r[1, 1] * Y + r[1, 2] * Z, z)
+        return self._distorted(*matrix_grid(self.R.astype(np.float32), X, Y, Z))
 
     def from_world_sum(self, cols: np.ndarray, rows: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """As :meth:`from_world_grid` for the directions ``cols[:, c] + rows[:, r]`` ((3, C),

@@ -25,7 +25,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from ..frozen import readonly
-from .transforms import sum_grid
+from .transforms import matrix_grid, sum_grid
 
 __all__ = ["LENSES", "LensCamera", "ypr_to_matrix", "matrix_to_ypr", "lens_focal"]
 
@@ -246,9 +246,7 @@ class LensCamera:
 
     def from_world_grid(self, X, Y, Z) -> tuple[np.ndarray, np.ndarray]:
         """Pixels (two float32 arrays) of world directions given as grids; −1 where not shown."""
-        r = self.R
-        return self._grid_pixels(r[0, 0] * X + r[0, 1] * Y + r[0, 2] * Z, r[1, 0] * X + r[1, 1] * Y + r[1, 2] * Z,
-                                 r[2, 0] * X + r[2, 1] * Y + r[2, 2] * Z)
+        return self._grid_pixels(*matrix_grid(self.R, X, Y, Z))
 
     def from_world_sum(self, cols: np.ndarray, rows: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """As :meth:`from_world_grid` for the directions ``cols[:, c] + rows[:, r]``."""

@@ -18,7 +18,7 @@ import numpy as np
 from ..frozen import freeze
 from .homography import apply_homography
 
-__all__ = ["Transform", "Homography", "transfer", "sum_grid", "divide", "linear_grid", "reference_to_raster"]
+__all__ = ["Transform", "Homography", "transfer", "sum_grid", "matrix_grid", "divide", "linear_grid", "reference_to_raster"]
 
 
 # --------------------------------------------------------------------------------------------
@@ -95,19 +95,16 @@ def divide(x: np.ndarray, y: np.ndarray, w: np.ndarray) -> tuple[np.ndarray, np.
     return x, y
 
 
+def matrix_grid(M: np.ndarray, X, Y, Z) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """``M @ (X, Y, Z)`` for directions given as three grids: three arrays of their shape (in the
+    precision of ``M`` and the grids)."""
+    return tuple(M[i, 0] * X + M[i, 1] * Y + M[i, 2] * Z for i in range(3))
+
+
 def linear_grid(M: np.ndarray, X, Y, Z) -> tuple[np.ndarray, np.ndarray]:
     """Pixels (two float32 arrays) of world directions given as grids X, Y, Z, through the
     world → pixel matrix ``M`` (3, 3); −1 where a direction is behind (or at infinity)."""
-    m = M.astype(np.float32)
-    w = m[2, 0] * X + m[2, 1] * Y + m[2, 2] * Z
-    behind = ~(w > 0)
-    with np.errstate(divide="ignore", invalid="ignore"):
-        inv = np.float32(1.0) / w
-        x = (m[0, 0] * X + m[0, 1] * Y + m[0, 2] * Z) * inv
-        y = (m[1, 0] * X + m[1, 1] * Y + m[1, 2] * Z) * inv
-    x[behind] = -1.0
-    y[behind] = -1.0
-    return x, y
+    return divide(*matrix_grid(M.astype(np.float32), X, Y, Z))
 
 
 def transfer(transforms: Mapping[int, Transform], i: int, j: int, points: np.ndarray) -> np.ndarray:
