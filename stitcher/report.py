@@ -270,7 +270,11 @@ class Report:
         """The ``index``-th panorama (0: the main one); an InputError saying how many there are."""
         if not 0 <= index < len(self.panoramas):
             raise InputError(f"the report has {len(self.panoramas)} panorama(s); there is no panorama {index + 1}")
-        return self.panoramas[index]
+        entry = self.panoramas[index]
+        bad = [k for k in entry.members if not 0 <= k < len(self.images)]
+        if bad:
+            raise InputError(f"the report's panorama refers to image {bad[0]}, but it lists {len(self.images)} images")
+        return entry
 
     def image_paths(self, base: str | os.PathLike | None = None) -> list:
         """The images' paths: as the report gives them, or, when they are not there, beside the
@@ -394,9 +398,6 @@ def from_report(rep: Mapping, panorama: int = 0, base: str | os.PathLike | None 
     entry = r.panorama(panorama)
     alignment = entry.alignment(r.projection)
     paths = r.image_paths(base)
-    bad = [k for k in entry.members if not 0 <= k < len(paths)]
-    if bad:
-        raise InputError(f"the report's panorama refers to image {bad[0]}, but it lists {len(paths)} images")
     missing = [str(getattr(paths[k], "path", paths[k])) for k in entry.members
                if not Path(getattr(paths[k], "path", paths[k])).exists()]
     if missing:

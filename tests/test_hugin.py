@@ -198,6 +198,7 @@ def test_a_project_is_read_with_its_links_and_written_again():
     ("p f2 w100 h50 v360\ni h10 n\"a.jpg\"\n", "gives no size w"),
     ("p f2 w100 h50 vabc\ni w10 h10 n\"a.jpg\"\n", "line 1: 'abc' is not a number"),
     ("p f2 w100 h50 v360\nq what\n", "line 2: a line of kind 'q'"),
+    ("p f2 w100 h50 v360\ni w10 h10 y1e400 n\"a.jpg\"\n", "line 2: '1e400' is not a finite number"),
 ])
 def test_a_damaged_project_is_a_clear_error(text, match):
     with pytest.raises(InputError, match=match):
@@ -207,6 +208,8 @@ def test_a_damaged_project_is_a_clear_error(text, match):
 @pytest.mark.parametrize("old, new, match", [
     ("p f2", "p f5", "Mercator"), ("f0 v", "f4 v", "equirectangular image"), ("TrX0", "TrX0.2", "TrX"),
     ("j0 a0", "j=1 a0", "stacks"), ("g0 t0", "g0.5 t0", "shear"), ("R0", "R1", "HDR"),
+    ("w800 h400", "w0 h0", "canvas is 0x0"), ("v360 E0", "v-5 E0", "-5° across"), ("p f2", "p f4", "under 360°"),
+    ("j0 a0", "j0 Er0 a0", "white balance"),
 ])
 def test_what_stitcher_does_not_render_is_refused_by_name(tmp_path, old, new, match):
     cv2.imwrite(str(tmp_path / "a.jpg"), np.zeros((40, 60, 3), np.uint8))
@@ -359,6 +362,12 @@ def test_export_from_a_report_is_the_stitchs_project(exported, tmp_path, capsys)
     with pytest.raises(SystemExit):
         main(["export", "--from-report", str(tmp_path / "r.json")])
     assert main(["export", "--from-report", str(tmp_path / "r.json"), "-o", str(tmp_path / "x.txt")]) == 1
+    cut = dict(rep, images=rep["images"][:2])  # a damaged report: its panorama names images it does not list
+    (tmp_path / "cut.json").write_text(json.dumps(cut))
+    capsys.readouterr()
+    assert main(["export", "--from-report", str(tmp_path / "cut.json"), "-o", str(tmp_path / "cut.pto")]) == 1
+    assert "refers to image 2, but it lists 2 images" in capsys.readouterr().err
+    assert not (tmp_path / "cut.pto").exists()
 
 
 def test_a_project_renders_as_the_stitch_it_came_from(exported, tmp_path):

@@ -148,6 +148,8 @@ def image_boxes(transform: Transform, shape: tuple[int, int], projection: Projec
     or two for an image across the seam of a canvas that wraps; none when it misses the canvas."""
     if getattr(projection, "periodic", False):
         u_lo, u_hi, v_lo, v_hi, full = periodic_extent(projection, transform, shape)
+        if not np.isfinite([u_lo, u_hi, v_lo, v_hi]).all():  # as in image_box: the tables mark what it shows
+            return [(0, 0, canvas.width, canvas.height)]
         s = canvas.scale
         r0 = max(int(np.floor((v_lo - canvas.offset[1]) * s)), 0)
         r1 = min(int(np.ceil((v_hi - canvas.offset[1]) * s)) + 1, canvas.height)

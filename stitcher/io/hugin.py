@@ -155,6 +155,8 @@ def _number(text: str, what: str):
         v = float(text)
     except ValueError:
         raise InputError(f"{what}: {text!r} is not a number") from None
+    if not math.isfinite(v):
+        raise InputError(f"{what}: {text!r} is not a finite number")
     return int(v) if v.is_integer() and re.fullmatch(r"[-+]?\d+", text) else v
 
 
@@ -244,7 +246,8 @@ def parse_pto(text: str, name: str = "the project") -> Project:
         elif kind in ("m", "*"):
             continue
         else:
-            raise InputError(f"{where}: a line of kind {kind!r}, which a project file does not have")
+            raise InputError(f"{where}: a line of kind {kind[:20]!r}, which a project file does not have "
+                             "(is it a Hugin .pto file?)")
     if pano is None:
         raise InputError(f"{name} has no p line (the panorama's projection and size): not a Hugin project")
     if not raw_images:
@@ -878,6 +881,8 @@ def _photometric(im: PtoImage, path: Path, p: PtoPanorama, lens: int, notes: lis
     gamma = 1.0 if linear else EMOR_GAMMA
     ev = float(im["Eev"]) - p.exposure
     er, eb = float(im["Er"]), float(im["Eb"])
+    if not (er > 0 and eb > 0):
+        raise InputError(f"{label}: a white balance of Er{er:g} Eb{eb:g} (both must be more than 0)")
     gains = None
     if abs(ev) > 1e-9 or abs(er - 1) > 1e-9 or abs(eb - 1) > 1e-9:
         g = 2.0 ** ev
@@ -907,12 +912,17 @@ def _layout_canvas(p: PtoPanorama, Plane, Cylinder, Sphere, Stereo, Canvas):
     direction at its projection's coordinates ``((c, r) − centre) / scale``, the centre at
     ``((W − 1) / 2, (H − 1) / 2)``; the canvas here is the crop of it."""
     W, H = p.width, p.height
+    if W < 1 or H < 1:
+        raise InputError(f"the project's canvas is {W}x{H} pixels (p line w, h): give it a size in Hugin")
+    if not (math.isfinite(p.hfov) and p.hfov > 0):
+        raise InputError(f"the project's panorama is {p.hfov:g}° across (p line v): it must be more than 0°")
     v = math.radians(p.hfov)
     left, right, top, bottom = p.crop or (0, W, 0, H)
     left, top = max(0, left), max(0, top)
     right, bottom = min(W, right), min(H, bottom)
     if right <= left or bottom <= top:
-        raise InputError(f"the project's crop S{','.join(map(str, p.crop))} leaves nothing of its {W}x{H} canvas")
+        raise InputError(f"the project's crop S{','.join(map(str, p.crop or (0, W, 0, H)))} leaves nothing of its "
+                         f"{W}x{H} canvas")
     name = PANORAMA_PROJECTIONS[p.projection]
     if name == "plane":
         if not 0 < p.hfov < 180:
@@ -921,6 +931,8 @@ def _layout_canvas(p: PtoPanorama, Plane, Cylinder, Sphere, Stereo, Canvas):
         projection = Plane(to_plane=np.diag([F, F, 1.0]))
         scale = 1.0
     elif name == "stereographic":
+        if not p.hfov < 360:
+            raise InputError(f"a stereographic panorama of {p.hfov:g}° across (it must be under 360°)")
         scale = (W / 2.0) / (2.0 * math.tan(v / 4.0))
         projection = Stereo()
     else:
