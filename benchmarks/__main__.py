@@ -106,6 +106,8 @@ def build_parser(parser: argparse.ArgumentParser | None = None) -> argparse.Argu
                                                   "there next time")
     y.add_argument("--refresh", action="store_true", help="measure again even when --rows FILE exists")
     y.add_argument("--fit", action="store_true", help="fit the rule's weights and the priors' log-odds on the corpus")
+    y.add_argument("--work-megapix", type=float, default=None,
+                   help="detection resolution to measure the corpus at (default stitcher's own)")
     y.set_defaults(func=_lazy("verification", "bench_verification"))
     hg = sub.add_parser("hugin", help="Hugin's scripted pipeline and nona+enblend vs stitcher; HEIC/raw read times")
     hg.add_argument("sets", nargs="*", help="sets of the pipeline part (default: goldengate, boat, budapest, "

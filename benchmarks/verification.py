@@ -517,7 +517,7 @@ def bench_verification(args) -> int:
     from stitcher.config import StitchConfig
 
     real = real_data_dir(args.real_data)
-    cfg = StitchConfig()
+    cfg = StitchConfig() if args.work_megapix is None else StitchConfig(work_megapix=args.work_megapix)
     if args.rows and Path(args.rows).is_file() and not args.refresh:
         rows = json.loads(Path(args.rows).read_text())
     else:

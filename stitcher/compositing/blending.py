@@ -197,15 +197,20 @@ def _finish(acc: np.ndarray, covered: np.ndarray, dtype: np.dtype, white: float,
     return out, mask
 
 
-def _scaled(pixels: np.ndarray, gain, channels: int) -> np.ndarray:
+def _scaled(pixels: np.ndarray, gain, channels: int, out: np.ndarray | None = None) -> np.ndarray:
     """``pixels`` × ``gain`` (a number or one per channel) as float32 with ``channels`` channels
-    (a grey image repeated into colour), in one pass of OpenCV's arithmetic."""
+    (a grey image repeated into colour), in one pass of OpenCV's arithmetic; into ``out`` (a
+    float32 view of the pixels' shape, e.g. the inside of a padded buffer) when given."""
     g = np.broadcast_to(np.asarray(gain, np.float64).reshape(-1), (channels,))
     if pixels.ndim == 2 and channels == 3:
         pixels = cv2.merge([pixels] * 3)
+    scale = float(g[0]) if pixels.ndim == 2 else tuple(g) + (0.0,) * (4 - channels)
+    if out is None:
+        return cv2.multiply(pixels, scale, dtype=cv2.CV_32F)
     if pixels.ndim == 2:
-        return cv2.multiply(pixels, float(g[0]), dtype=cv2.CV_32F)
-    return cv2.multiply(pixels, tuple(g) + (0.0,) * (4 - channels), dtype=cv2.CV_32F)
+        out = out[..., 0] if out.ndim == 3 else out
+    cv2.multiply(pixels, scale, dst=out, dtype=cv2.CV_32F)
+    return out
 
 
 def _times_plane(a: np.ndarray, plane: np.ndarray) -> np.ndarray:
@@ -319,7 +324,8 @@ class MultiBandBlender:
         level normalised by the support's pyramid and, where no support reaches, taken from the
         coarser level up-sampled (push-pull): inside the support the levels are the image's own."""
         own = (support > 0).astype(np.uint8)
-        num = self._pyramid(cv2.copyTo(img, own, np.zeros_like(img)))  # img × support (0 or 1)
+        np.multiply(img, support[..., None], out=img)  # img × support (0 or 1), in place: img is the caller's own copy
+        num = self._pyramid(img)
         den = self._pyramid(support)
         levels: list[np.ndarray] = [None] * (self.bands + 1)
         for level in range(self.bands, -1, -1):
@@ -349,9 +355,9 @@ class MultiBandBlender:
         sx0, sy0 = max(0, (x - m_) // a * a), max(0, (y - m_) // a * a)
         sx1, sy1 = min(W, x + w + m_), min(H, y + h + m_)
         pad = (y - sy0, sy1 - y - h, x - sx0, sx1 - x - w)  # zeros around the pixels: top, bottom, left, right
-        img = cv2.copyMakeBorder(_scaled(pixels, gain, self.channels), *pad, cv2.BORDER_CONSTANT, value=0)
-        if img.ndim == 2:
-            img = img[..., None]
+        # the scaled pixels are written straight into the zero-padded buffer: one float32 copy, not two
+        img = np.zeros((h + pad[0] + pad[1], w + pad[2] + pad[3], self.channels), np.float32)
+        _scaled(pixels, gain, self.channels, out=img[pad[0]:pad[0] + h, pad[2]:pad[2] + w])
         m = cv2.copyMakeBorder(np.ascontiguousarray(weight, np.float32), *pad, cv2.BORDER_CONSTANT, value=0)
         self.covered[y:y + h, x:x + w] |= weight > 0
         gm = self._pyramid(m)
