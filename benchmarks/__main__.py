@@ -109,6 +109,14 @@ def build_parser(parser: argparse.ArgumentParser | None = None) -> argparse.Argu
     y.add_argument("--work-megapix", type=float, default=None,
                    help="detection resolution to measure the corpus at (default stitcher's own)")
     y.set_defaults(func=_lazy("verification", "bench_verification"))
+    fd = sub.add_parser("fidelity", help="how faithfully each stitcher's panorama shows every photo (SSIM after "
+                                          "finding the photo in it): stitcher, cv2.Stitcher, Hugin")
+    fd.add_argument("sets", nargs="*", help="set names (default: every real and parallax set)")
+    fd.add_argument("--real-data", default=None, help="real photo sets folder (default $STITCHER_REAL_DATA)")
+    fd.add_argument("--methods", nargs="+", choices=["stitcher", "cv2_stitcher", "hugin"],
+                    help="methods to score (default all three)")
+    fd.add_argument("-v", "--verbose", action="store_true", help="one line per photo as well")
+    fd.set_defaults(func=_lazy("fidelity", "bench_fidelity"))
     hg = sub.add_parser("hugin", help="Hugin's scripted pipeline and nona+enblend vs stitcher; HEIC/raw read times")
     hg.add_argument("sets", nargs="*", help="sets of the pipeline part (default: goldengate, boat, budapest, "
                                             "halfdome and the synthetic 24-view courtyard)")
