@@ -94,8 +94,8 @@ def _line(name: str, n: int, res: dict) -> str:
             cells.append(f"{(r or {}).get('error', '-')[:24]:>26s}")
             continue
         s = r["summary"]
-        cells.append(f"{len(r['included']):>3d}/{n:<3d} {s['mean_ssim']:5.3f} {s['mean_covered']:4.2f} "
-                     f"miss {len(s['missing']):<2d}")
+        cells.append(f"{len(r['included']):>3d}/{n:<3d} {s['mean_ssim']:5.3f} {s['mean_structure']:5.3f} "
+                     f"{s['mean_covered']:4.2f} miss {len(s['missing'])}")
     return f"{name:22s} " + " | ".join(cells)
 
 
@@ -115,11 +115,13 @@ def bench_fidelity(args) -> int:
     methods = tuple(m for m in METHODS if m in (args.methods or METHODS))
     print("# python -m benchmarks fidelity: each photo found in each method's panorama by its own SIFT features "
           "and a RANSAC homography (+ a cubic correction), the panorama warped back, SSIM (grey, ~0.5 MP) where "
-          "it covers the photo; per method: photos included, mean SSIM over those found, mean covered share, "
-          "included photos not found in the panorama")
+          "it covers the photo; per method: photos included, mean SSIM over those found, the same with each "
+          "photo's exposure matched to the panorama's (structure), mean covered share, included photos not "
+          "found in the panorama")
     print(f"{'set':22s} " + " | ".join(f"{m:>26s}" for m in METHODS))
     means = {m: [] for m in methods}
-    wins = 0
+    structure = {m: [] for m in methods}
+    wins = swins = 0
     both = 0
     for root, name in sets:
         files = set_files(root, name)
@@ -130,15 +132,19 @@ def bench_fidelity(args) -> int:
         for m in methods:
             if "summary" in res.get(m, {}) and math.isfinite(res[m]["summary"]["mean_ssim"]):
                 means[m].append(res[m]["summary"]["mean_ssim"])
+                structure[m].append(res[m]["summary"]["mean_structure"])
         a, b = res.get("stitcher", {}), res.get("cv2_stitcher", {})
         if "summary" in a and "summary" in b:
             both += 1
             wins += a["summary"]["mean_ssim"] >= b["summary"]["mean_ssim"]
+            swins += a["summary"]["mean_structure"] >= b["summary"]["mean_structure"]
         if args.verbose:
             for m in methods:
                 for k, sc in sorted(res.get(m, {}).get("scores", {}).items()):
                     print(f"    {m:13s} {files[k].name:28s} found {sc.found!s:5s} ssim {sc.ssim:6.3f} "
+                          f"structure {sc.structure:6.3f} "
                           f"covered {sc.covered:4.2f} inliers {sc.inliers:5d} {sc.note}")
-    print("mean over sets: " + ", ".join(f"{m} {np.mean(v):.3f} ({len(v)} sets)" for m, v in means.items() if v))
-    print(f"stitcher's mean fidelity at least cv2.Stitcher's on {wins} of the {both} sets both stitched")
+    print("mean over sets, ssim: " + ", ".join(f"{m} {np.mean(v):.3f} ({len(v)} sets)" for m, v in means.items() if v))
+    print("mean over sets, structure: " + ", ".join(f"{m} {np.mean(v):.3f}" for m, v in structure.items() if v))
+    print(f"stitcher at least cv2.Stitcher's on {wins} (ssim) and {swins} (structure) of the {both} sets both stitched")
     return 0

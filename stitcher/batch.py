@@ -23,6 +23,7 @@ import fcntl
 import fnmatch
 import hashlib
 import json
+import math
 import os
 import time
 from collections import deque
@@ -180,6 +181,16 @@ def discover(root: Path, out_dir: Path | None = None, *, pattern: str | None = N
 # --------------------------------------------------------------------------------------------
 # One job (runs in a worker process)
 # --------------------------------------------------------------------------------------------
+def _fidelity_card(pano, names) -> dict | None:
+    """The panorama's mean fidelity and its worst photo by name (see :mod:`stitcher.fidelity`)."""
+    measured = {k: f for k, f in pano.fidelity.items() if f.found and math.isfinite(f.ssim)}
+    if not measured:
+        return None
+    worst = min(measured, key=lambda k: measured[k].ssim)
+    return {"mean_ssim": round(sum(f.ssim for f in measured.values()) / len(measured), 3),
+            "worst": names[worst], "worst_ssim": round(float(measured[worst].ssim), 3)}
+
+
 def _thumbnail(path: Path, image) -> Path:
     import cv2
     import numpy as np
@@ -286,6 +297,7 @@ def run_job(job: Job, out_root: str, config: StitchConfig, ext: str = ".jpg") ->
                 "included": [names[k] for k in pano.alignment.members],
                 "left_out": [{"image": names[k], "reason": ex.message, "code": ex.code.value}
                              for k, ex in sorted(pano.exclusions.items())],
+                "fidelity": _fidelity_card(pano, names),
             })
         return JobResult(job.rel, "done", "", time.perf_counter() - t0, tuple(panoramas), job.fingerprint)
     except StitchError as exc:

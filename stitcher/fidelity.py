@@ -14,7 +14,9 @@ local and which the photo's features on each side disagree on.
 
 Reported per photo: ``found`` (at least :data:`MIN_INLIERS` inliers that fill a tenth of the
 photo's frame), ``ssim`` (mean SSIM over the covered pixels, grey, at the photo's size brought to
-:data:`WORK_PIXELS`), ``covered`` (the share of the photo the panorama shows: a crop lowers it,
+:data:`WORK_PIXELS`), ``structure`` (the same once the photo's exposure is matched to the
+panorama's by a gain and an offset: a stitcher that evens out a set's exposures changes every
+photo's brightness, which plain SSIM counts as a loss), ``covered`` (the share of the photo the panorama shows: a crop lowers it,
 not the SSIM) and the inliers.  All coordinates are pixels (x, y).
 """
 
@@ -29,10 +31,15 @@ import numpy as np
 
 from .geometry.homography import apply_homography, find_homography
 
-__all__ = ["PhotoFidelity", "photo_fidelity", "fidelity", "summary", "WORK_PIXELS", "MIN_INLIERS"]
+__all__ = ["PhotoFidelity", "PanoramaIndex", "photo_fidelity", "placed_fidelity", "fidelity", "summary", "WORK_PIXELS",
+           "REPORT_PIXELS", "MIN_INLIERS"]
 
 #: Photos are compared at about this many pixels (SSIM depends on the scale it is taken at).
 WORK_PIXELS = 500_000
+#: The report's per-photo fidelity (the photo's place known) is measured at this size: cheaper.
+REPORT_PIXELS = 200_000
+#: The photo-to-panorama map is evaluated on a grid of this step (work pixels) and interpolated.
+GRID_STEP = 8
 #: The panorama's features are found at most at this size (it is matched once for all photos).
 PANORAMA_PIXELS = 12_000_000
 #: A photo is found when its homography keeps this many inliers ...
@@ -55,6 +62,10 @@ class PhotoFidelity:
     inliers : int
     note : str
         Why a photo was not found, else empty.
+    structure : float
+        The same SSIM once the photo's exposure is matched to the panorama's (a gain and an
+        offset fitted over the covered pixels): what is left when the stitcher's evening out of
+        exposures is not counted (nan when not found).
     """
 
     found: bool
@@ -62,13 +73,14 @@ class PhotoFidelity:
     covered: float
     inliers: int
     note: str = ""
+    structure: float = math.nan
 
     def to_json(self) -> dict:
         def num(v):
             return None if not math.isfinite(v) else round(float(v), 4)
 
-        return {"found": self.found, "ssim": num(self.ssim), "covered": num(self.covered), "inliers": self.inliers,
-                "note": self.note}
+        return {"found": self.found, "ssim": num(self.ssim), "structure": num(self.structure),
+                "covered": num(self.covered), "inliers": self.inliers, "note": self.note}
 
 
 def _gray(image: np.ndarray) -> np.ndarray:
@@ -152,7 +164,8 @@ def _ssim_map(a: np.ndarray, b: np.ndarray) -> np.ndarray:
 
 
 class PanoramaIndex:
-    """A panorama prepared for finding photos in it: its grey pixels, coverage and features.
+    """A panorama prepared for finding photos in it: its grey pixels, coverage and (on first use)
+    its features.
 
     Parameters
     ----------
@@ -171,15 +184,86 @@ class PanoramaIndex:
                 mask = (pano.reshape(pano.shape[0], pano.shape[1], -1) > 0).any(axis=2)
         self.gray = _gray(pano)
         self.mask = (np.asarray(mask) > 0).astype(np.uint8) * 255
-        small, self.scale = _resized(self.gray, PANORAMA_PIXELS)
-        small_mask = cv2.resize(self.mask, (small.shape[1], small.shape[0]), interpolation=cv2.INTER_NEAREST)
-        n = int(min(60_000, max(4000, 8000 * small.size / 1e6)))
-        f = _features(small, n, small_mask)
-        self.features = _Found(f.points / self.scale, f.descriptors)
+        self._features: _Found | None = None
+        self._shrunk: dict[int, tuple] = {}
+
+    def shrunk(self, step: float) -> tuple[np.ndarray, np.ndarray, float]:
+        """The grey pixels and coverage area-averaged for photos that sample the panorama every
+        ``step`` pixels (unchanged below 1.5), and the factor applied; photos of one set share
+        one copy (the factor is rounded to 10 % steps)."""
+        if not step > 1.5:
+            return self.gray, self.mask, 1.0
+        key = round(math.log(step) / math.log(1.1))
+        if key not in self._shrunk:
+            k = 1.1 ** -key
+            size = (max(8, round(self.gray.shape[1] * k)), max(8, round(self.gray.shape[0] * k)))
+            self._shrunk[key] = (cv2.resize(self.gray, size, interpolation=cv2.INTER_AREA),
+                                 cv2.resize(self.mask, size, interpolation=cv2.INTER_AREA), size[0] / self.gray.shape[1])
+        return self._shrunk[key]
+
+    @property
+    def features(self) -> _Found:
+        if self._features is None:
+            small, scale = _resized(self.gray, PANORAMA_PIXELS)
+            small_mask = cv2.resize(self.mask, (small.shape[1], small.shape[0]), interpolation=cv2.INTER_NEAREST)
+            f = _features(small, int(min(60_000, max(4000, 8000 * small.size / 1e6))), small_mask)
+            self._features = _Found(f.points / scale, f.descriptors)
+        return self._features
+
+
+def _compare(gray: np.ndarray, work_pixels: int, to_pano, index: PanoramaIndex, inliers: int,
+             wrap_width: int | None = None) -> PhotoFidelity:
+    """SSIM of the photo (grey, full resolution (h, w)) and the panorama sampled where ``to_pano``
+    maps the photo's pixels (points (N, 2) → panorama pixels (N, 2)), over the covered pixels.
+
+    The panorama is sampled at every pixel of the photo, then both are area-averaged to about
+    ``work_pixels`` by the same filter: sampling a shrunk panorama instead aliases fine texture
+    differently at every shrink factor (budapest: SSIM moving by ±0.04 between factors 1 % apart).
+    """
+    h, w = gray.shape
+    g = GRID_STEP * max(1, round(math.sqrt(h * w / work_pixels)))  # the map is smooth: a grid, interpolated
+    nx, ny = -(-(w - 1) // g) + 1, -(-(h - 1) // g) + 1
+    gx, gy = np.meshgrid(np.arange(nx, dtype=np.float64) * g, np.arange(ny, dtype=np.float64) * g)
+    with np.errstate(all="ignore"):
+        coarse = to_pano(np.stack([gx.ravel(), gy.ravel()], 1))
+        centre = to_pano(np.array([[w / 2, h / 2], [w / 2 + 1, h / 2]]))
+    coarse = np.where(np.isfinite(coarse), coarse, -1e6).reshape(ny, nx, 2)
+    if wrap_width:  # unwrapped across the seam, so that interpolation does not jump a turn
+        coarse[..., 0] = np.unwrap(coarse[..., 0], period=wrap_width, axis=1)
+    step = float(np.linalg.norm(centre[1] - centre[0])) if np.isfinite(centre).all() else 1.0
+    pano, pmask, k = index.shrunk(step)
+    fx, fy = np.meshgrid(np.arange(w, dtype=np.float32) / g, np.arange(h, dtype=np.float32) / g)
+    mx, my = (cv2.remap(np.ascontiguousarray(coarse[..., c] * k, np.float32), fx, fy, cv2.INTER_LINEAR,
+                        borderMode=cv2.BORDER_REPLICATE) for c in (0, 1))
+    if wrap_width:
+        mx = np.mod(mx, np.float32(wrap_width * k))
+    back = cv2.remap(pano, mx, my, cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT, borderValue=0)
+    cov = cv2.remap(pmask, mx, my, cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT, borderValue=0)
+    work, _ = _resized(gray, work_pixels)
+    size = (work.shape[1], work.shape[0])
+    if size != (w, h):
+        back = cv2.resize(back, size, interpolation=cv2.INTER_AREA)
+        cov = cv2.resize(cov, size, interpolation=cv2.INTER_AREA)
+    cov = cov >= 250
+    covered = float(cov.mean())
+    inner = cv2.erode(cov.astype(np.uint8), np.ones((11, 11), np.uint8)) > 0  # SSIM's window inside the coverage
+    if not inner.any():
+        return PhotoFidelity(True, math.nan, covered, inliers, "the panorama covers too little of the photo to compare")
+    a, b = work.astype(np.float32), back.astype(np.float32)
+    ssim = float(_ssim_map(a, b)[inner].mean())
+    # the photo's exposure brought to the panorama's (a gain and an offset over the covered
+    # pixels): evening out exposures is not a loss of fidelity, a step or a doubled edge is
+    x, y = a[inner].astype(np.float64), b[inner].astype(np.float64)
+    var = x.var()
+    gain = float(((x - x.mean()) * (y - y.mean())).mean() / var) if var > 1e-6 else 1.0
+    matched = np.clip(gain * (a - np.float32(x.mean())) + np.float32(y.mean()), 0, 255).astype(np.float32)
+    structure = float(_ssim_map(matched, b)[inner].mean())
+    return PhotoFidelity(True, ssim, covered, inliers, structure=structure)
 
 
 def photo_fidelity(photo: np.ndarray, index: PanoramaIndex, seed: int = 0) -> PhotoFidelity:
-    """How faithfully the panorama of ``index`` shows ``photo`` (see the module's text)."""
+    """How faithfully the panorama of ``index`` shows ``photo``, the photo found in it by its own
+    features (see the module's text)."""
     gray = _gray(photo)
     work, s = _resized(gray, WORK_PIXELS)
     h, w = work.shape
@@ -196,27 +280,17 @@ def photo_fidelity(photo: np.ndarray, index: PanoramaIndex, seed: int = 0) -> Ph
     if span[0] * span[1] < MIN_SPREAD * w * h:
         return PhotoFidelity(False, math.nan, 0.0, n, f"{n} inliers, all in a small part of the photo")
     to_pano = _fit_map(src[inl], dst[inl], fit.H, w, h)
-    # the panorama sampled at every photo pixel (area-averaged first where it is much finer)
-    gx, gy = np.meshgrid(np.arange(w, dtype=np.float64), np.arange(h, dtype=np.float64))
-    p = to_pano(np.stack([gx.ravel(), gy.ravel()], 1))
-    step = np.median(np.linalg.norm(to_pano(np.array([[w / 2 + 1, h / 2]])) - to_pano(np.array([[w / 2, h / 2]])),
-                                    axis=1))
-    pano, pmask, k = index.gray, index.mask, 1.0
-    if step > 1.5:
-        k = 1.0 / step
-        size = (max(8, round(pano.shape[1] * k)), max(8, round(pano.shape[0] * k)))
-        pano = cv2.resize(pano, size, interpolation=cv2.INTER_AREA)
-        pmask = cv2.resize(pmask, size, interpolation=cv2.INTER_AREA)
-    mx = (p[:, 0] * k).reshape(h, w).astype(np.float32)
-    my = (p[:, 1] * k).reshape(h, w).astype(np.float32)
-    back = cv2.remap(pano, mx, my, cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT, borderValue=0)
-    cov = cv2.remap(pmask, mx, my, cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT, borderValue=0) >= 250
-    covered = float(cov.mean())
-    inner = cv2.erode(cov.astype(np.uint8), np.ones((11, 11), np.uint8)) > 0  # SSIM's window inside the coverage
-    if not inner.any():
-        return PhotoFidelity(True, math.nan, covered, n, "the panorama covers too little of the photo to compare")
-    ssim = _ssim_map(work.astype(np.float32), back.astype(np.float32))
-    return PhotoFidelity(True, float(ssim[inner].mean()), covered, n)
+    return _compare(gray, WORK_PIXELS, lambda p: to_pano((p + 0.5) * s - 0.5), index, n)  # full → work pixels
+
+
+def placed_fidelity(photo: np.ndarray, to_panorama, index: PanoramaIndex, wrap_width: int | None = None,
+                    work_pixels: int = REPORT_PIXELS) -> PhotoFidelity:
+    """The same comparison where the photo's place in the panorama is known: ``to_panorama`` maps
+    the photo's pixels (N, 2) to panorama pixels (N, 2) (NaN where it cannot show them), e.g.
+    the stitcher's own geometry; ``wrap_width`` the columns of a full turn.  Cheaper (no
+    features) and blind to nothing the panorama shows: a seam through a misaligned building or a
+    step in the sky lowers it as it does :func:`photo_fidelity`."""
+    return _compare(_gray(photo), work_pixels, to_panorama, index, 0, wrap_width)
 
 
 def fidelity(photos: Sequence[np.ndarray], panorama: np.ndarray, mask: np.ndarray | None = None,
@@ -230,6 +304,7 @@ def summary(scores: Sequence[PhotoFidelity]) -> dict:
     """Mean SSIM over the photos found, their mean covered share, and the photos not found."""
     found = [s for s in scores if s.found and math.isfinite(s.ssim)]
     return {"mean_ssim": float(np.mean([s.ssim for s in found])) if found else math.nan,
+            "mean_structure": float(np.mean([s.structure for s in found])) if found else math.nan,
             "mean_covered": float(np.mean([s.covered for s in found])) if found else 0.0,
             "missing": [k for k, s in enumerate(scores) if not s.found],
             "worst": min(range(len(scores)), key=lambda k: scores[k].ssim if scores[k].found else -2.0)

@@ -83,6 +83,7 @@ def to_caller_order(pano: Panorama, order: list[int]) -> Panorama:
         exclusions={order[k]: why for k, why in pano.exclusions.items()},
         native_scales={order[k]: s for k, s in pano.native_scales.items()},
         gains={order[k]: g for k, g in pano.gains.items()},
+        fidelity={order[k]: f for k, f in pano.fidelity.items()},
         pairs=tuple(sorted(pairs, key=lambda p: (p.i, p.j))),
         names=tuple(pano.names[k] for k in inverse),
         paths=tuple(pano.paths[k] for k in inverse) if pano.paths else (),

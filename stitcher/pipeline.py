@@ -24,6 +24,7 @@ from .compositing.plan import plan
 from .compositing.render import Settings, compose_panorama
 from .config import StitchConfig
 from .errors import InputError, RegistrationError
+from .fidelity import PanoramaIndex, placed_fidelity
 from .io import Image, SourceCache, as_image, check_output, checked_output, write_image, write_json
 from .io.video import FrameRef, expand_videos, frame_entry, frame_refs, with_pixels
 from .ordering import canonical_order, distinct, duplicates, to_caller_order
@@ -165,6 +166,9 @@ def stitch(
         with pool_threads_only(cfg.workers):
             view = _compose(imgs, alignments[0], cfg, excluded, pool, progress, output, protect)
         lap("blending")
+        if view.fidelity:  # measured after the blend (stitcher.fidelity): its own line
+            timings["fidelity"] = round(view.fidelity_seconds, 4)
+            timings["blending"] = round(timings["blending"] - view.fidelity_seconds, 4)
 
     pano = _panorama(view, cfg, tuple(im.name for im in imgs), tuple(None if im.path is None else str(im.path)
                                                                       for im in imgs),
@@ -342,6 +346,8 @@ class _View:
     preview: np.ndarray | None = None
     output: str | None = None
     crop_note: str = ""
+    fidelity: dict | None = None
+    fidelity_seconds: float = 0.0
 
 
 def _panorama(view: _View, cfg: StitchConfig, names: tuple, paths: tuple, **parts) -> Panorama:
@@ -352,7 +358,7 @@ def _panorama(view: _View, cfg: StitchConfig, names: tuple, paths: tuple, **part
         offset=np.array(view.canvas.offset), scale=view.canvas.scale, native_scales=view.native_scales,
         projection=view.projection, wrap=view.canvas.wrap, crop=view.crop, gains=view.gains or {},
         vignetting=view.vignetting, shape=view.shape, preview=view.preview, output=view.output, config=cfg,
-        crop_note=view.crop_note, **parts)
+        crop_note=view.crop_note, fidelity=view.fidelity or {}, **parts)
 
 
 def _compose(imgs, alignment: Alignment, cfg: StitchConfig, excluded: dict[int, Exclusion],
@@ -382,9 +388,29 @@ def _compose(imgs, alignment: Alignment, cfg: StitchConfig, excluded: dict[int, 
     if output is not None and c.image is not None:
         write_image(output, c.image, protect=tuple(protect))
     gains = None if c.gains is None else {k: [float(v) for v in g] for k, g in c.gains.channel.items()}
+    t0 = time.perf_counter()
+    shown = None if c.image is None else _fidelity(pixels, rendered, projection, canvas, c, pool)
     return _View(c.image, c.mask, rendered, projection, canvas, native, c.crop, gains,
                  None if c.gains is None else c.gains.vignetting, c.shape, c.preview,
-                 None if output is None else str(output), c.crop_note)
+                 None if output is None else str(output), c.crop_note, shown, time.perf_counter() - t0)
+
+
+def _fidelity(pixels: Mapping[int, np.ndarray], rendered: Alignment, projection, canvas, c,
+              pool: ThreadPoolExecutor) -> dict:
+    """Each rendered image's fidelity in the composite (:func:`stitcher.fidelity.placed_fidelity`),
+    the image's place in it given by the transforms it was rendered with; the images on the
+    pool's threads (OpenCV's remaps and blurs release the GIL)."""
+    index = PanoramaIndex(c.image, c.mask)
+    origin = np.array(c.region[:2], np.float64)
+    offset = np.asarray(canvas.offset, np.float64)
+
+    def placed(t):
+        return lambda p: (projection.image_points(t, p) - offset) * canvas.scale - origin
+
+    wrap = canvas.width if canvas.wrap and c.crop is None else None
+    members = sorted(rendered.members)
+    scores = pool.map(lambda k: placed_fidelity(pixels[k], placed(rendered.transforms[k]), index, wrap), members)
+    return dict(zip(members, scores))
 
 
 # --------------------------------------------------------------------------------------------

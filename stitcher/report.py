@@ -104,12 +104,13 @@ class ImageEntry:
     sharpness: float | None = None
     note: str | None = None
     size: list | None = None
+    fidelity: dict | None = None
 
 
 #: Fields a report may lack (written before they were added): their defaults apply.
 OPTIONAL_FIELDS = frozenset({"frame", "time_s", "sharpness", "videos", "local_inliers", "note", "heldout_global_px",
                              "heldout_local_px", "warp", "warp_note", "heldout_px", "warps", "crop_note", "evidence",
-                             "size", "control_points"})
+                             "size", "control_points", "fidelity"})
 
 
 @dataclass(frozen=True)
@@ -218,6 +219,7 @@ class Report:
     timings: dict
     videos: list = field(default_factory=list)
     crop_note: str | None = None
+    fidelity: dict | None = None
     schema_version: int = SCHEMA_VERSION
 
     def to_json(self) -> dict:
@@ -348,7 +350,8 @@ def report(pano: Panorama, output: str | None = None, paths: Sequence[object] | 
             native_scale=pano.native_scales.get(k), gains=pano.gains.get(k),
             **(frames[k] if k < len(frames) and frames[k] else {}),
             note=pano.notes[k] if k < len(pano.notes) else None,
-            size=list(pano.sizes[k]) if k < len(pano.sizes) and pano.sizes[k] else None))
+            size=list(pano.sizes[k]) if k < len(pano.sizes) and pano.sizes[k] else None,
+            fidelity=_fidelity_entry(pano.fidelity.get(k))))
     heldout = {key: v for a in pano.panoramas for key, v in a.pair_heldout.items()}
     pairs = [PairEntry(p.i, p.j, p.matches, p.inliers, list(p.rounds), p.verified, p.reason or None,
                        None if p.code is None else p.code.value, _mat(p.H) if p.verified else None,
@@ -378,8 +381,30 @@ def report(pano: Panorama, output: str | None = None, paths: Sequence[object] | 
         crop=None if pano.crop is None else [int(v) for v in pano.crop],
         settings=None if pano.config is None else settings_to_json(pano.config),
         vignetting=None if pano.vignetting is None else [float(v) for v in pano.vignetting],
-        timings=dict(pano.timings), videos=[v.to_json() for v in pano.videos], crop_note=pano.crop_note or None)
+        timings=dict(pano.timings), videos=[v.to_json() for v in pano.videos], crop_note=pano.crop_note or None,
+        fidelity=_fidelity_summary(pano.fidelity))
     return rep.to_json()
+
+
+def _fidelity_entry(f) -> dict | None:
+    """An image's fidelity in the report: SSIM and covered share (see :mod:`stitcher.fidelity`)."""
+    if f is None:
+        return None
+    j = f.to_json()
+    return {"ssim": j["ssim"], "structure": j["structure"], "covered": j["covered"],
+            **({"note": j["note"]} if j["note"] else {})}
+
+
+def _fidelity_summary(scores: Mapping) -> dict | None:
+    """The images' mean fidelity and the one that came out worst (None when none was measured)."""
+    measured = {k: f for k, f in scores.items() if f.found and np.isfinite(f.ssim)}
+    if not measured:
+        return None
+    worst = min(measured, key=lambda k: measured[k].ssim)
+    return {"mean_ssim": round(float(np.mean([f.ssim for f in measured.values()])), 4),
+            "mean_structure": round(float(np.mean([f.structure for f in measured.values()])), 4),
+            "mean_covered": round(float(np.mean([f.covered for f in measured.values()])), 4),
+            "worst": int(worst), "worst_ssim": round(float(measured[worst].ssim), 4)}
 
 
 def from_report(rep: Mapping, panorama: int = 0, base: str | os.PathLike | None = None

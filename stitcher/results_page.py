@@ -68,6 +68,10 @@ def render_index(summary) -> str:
         parts.append(f'<div class="meta">{int(w)} × {int(h)} px, {_e(kind)} · {_e(took)} · '
                      f'{len(p.get("included", []))} images included, {len(left)} left out · '
                      f'<a href="{_href(p["image"])}">panorama</a> · <a href="{_href(p["report"])}">report</a></div>')
+        fid = p.get("fidelity")
+        if fid:
+            parts.append(f'<div class="meta">fidelity {fid["mean_ssim"]:.2f} (SSIM of each photo against the '
+                         f'panorama); worst: {_e(fid["worst"])} {fid["worst_ssim"]:.2f}</div>')
         parts.append("<details><summary>images</summary><ul>"
                      + "".join(f"<li>{_e(n)}</li>" for n in p.get("included", [])) + "</ul></details>")
         if left:

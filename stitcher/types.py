@@ -345,6 +345,10 @@ class Panorama:
         What was done with each video given: frames decoded, keyframes chosen, frames skipped and why.
     sizes : tuple of (w, h) or None
         Per image: its size in pixels as read (None for an image not read; empty when unknown).
+    fidelity : mapping int → PhotoFidelity
+        Per rendered image: how faithfully the panorama shows it (:mod:`stitcher.fidelity`: the
+        panorama sampled back where the image lies in it, SSIM where it covers the image, and the
+        share it covers); empty when the panorama went straight to a file.
     notes : tuple of str or None
         Per image: what its reader said of the file (a HEIF file holding several images, of
         which the primary one is stitched), else None (empty when no reader said anything).
@@ -377,12 +381,13 @@ class Panorama:
     crop_note: str = ""
     notes: tuple = ()
     sizes: tuple = ()
+    fidelity: Mapping = field(default_factory=dict)
 
     def __post_init__(self) -> None:
         if not self.shape and self.image is not None:
             object.__setattr__(self, "shape", tuple(self.image.shape))
         freeze(self, "image", "mask", "offset", "preview")
-        for n in ("exclusions", "timings", "native_scales", "gains"):
+        for n in ("exclusions", "timings", "native_scales", "gains", "fidelity"):
             object.__setattr__(self, n, FrozenMap(getattr(self, n)))
         if self.projection is None:
             object.__setattr__(self, "projection", PlaneProjection())

@@ -69,6 +69,9 @@ def test_every_folder_is_a_job_and_one_bad_folder_stops_nothing(tree, reference_
             assert (out / rel / name).is_file()
         rep = json.loads((out / rel / "panorama.json").read_text())
         assert rep["output"].endswith("panorama.jpg") and all(i["included"] for i in rep["images"])
+        card = by[rel].panoramas[0]["fidelity"]  # the page names the photo that came out worst
+        assert card["worst"] in by[rel].panoramas[0]["included"] and card["worst_ssim"] <= card["mean_ssim"]
+        assert card["worst_ssim"] == pytest.approx(rep["fidelity"]["worst_ssim"], abs=1e-3)
     s = json.loads((out / "summary.json").read_text())
     assert s["counts"]["failed"] == 1 and s["failures"][0]["folder"] == "corrupt"
     m = json.loads((out / "manifest.json").read_text())["jobs"]
@@ -244,6 +247,7 @@ def test_the_results_page_escapes_everything_and_links_relatively(reference_run)
     links = re.findall(r'(?:href|src)="([^"]+)"', page)
     assert links and all(not l.startswith(("/", "http", "file:")) for l in links), links
     assert "<script" not in page.lower()
+    assert page.count("worst: ") == 3, "every panorama's card names its worst photo"
 
 
 def _browser():

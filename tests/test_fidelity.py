@@ -33,6 +33,15 @@ def test_faithful_panorama_scores_high_and_covers_every_photo(scene):
     assert summary(scores)["missing"] == []
 
 
+def test_an_evened_out_exposure_costs_ssim_but_not_structure(scene):
+    pano, photos = scene
+    darker = (pano.astype(np.float32) * 0.6).astype(np.uint8)  # the set's exposure evened out downwards
+    s = fidelity(photos, darker)
+    assert all(x.found for x in s)
+    assert max(x.ssim for x in s) < 0.97  # plain SSIM counts the change of brightness and contrast
+    assert min(x.structure for x in s) > 0.98  # the photo's exposure matched, its structure is all there
+
+
 def test_a_crop_lowers_coverage_not_ssim(scene):
     pano, photos = scene
     cropped = pano[:, 100:1300]
@@ -48,6 +57,7 @@ def test_a_doubled_band_lowers_that_photos_ssim_only(scene):
     good, hurt = fidelity(photos, pano), fidelity(photos, bad)
     assert hurt[0].ssim == pytest.approx(good[0].ssim, abs=0.01)
     assert hurt[1].found and hurt[1].ssim < good[1].ssim - 0.1
+    assert hurt[1].structure < good[1].structure - 0.1  # a doubled band is no exposure change
 
 
 def test_a_panorama_at_another_scale_is_compared_at_the_photos_scale(scene):
@@ -64,3 +74,27 @@ def test_a_photo_not_in_the_panorama_is_not_found(scene):
     s = photo_fidelity(other, PanoramaIndex(pano))
     assert not s.found and np.isnan(s.ssim) and s.covered == 0.0
     assert s.note
+
+
+def test_the_report_gives_every_rendered_photos_fidelity_and_the_worst(stitched):
+    """The stitch's own fidelity (its geometry places each photo): high on a clean render,
+    the worst photo named, and a photo damaged after the stitch scores lower there."""
+    from conftest import FOUR_VIEWS
+
+    from stitcher import report
+    from stitcher.io import read_image
+
+    files, _, pano = stitched(**FOUR_VIEWS)
+    rep = report(pano)
+    entries = [im["fidelity"] for im in rep["images"]]
+    assert all(e is not None and e["ssim"] > 0.9 and e["covered"] > 0.8 for e in entries), entries
+    worst = rep["fidelity"]["worst"]
+    assert entries[worst]["ssim"] == rep["fidelity"]["worst_ssim"] == min(e["ssim"] for e in entries)
+    # the same measure on a photo whose content the panorama does not show: scored far lower
+    from stitcher.fidelity import PanoramaIndex, placed_fidelity
+
+    k = sorted(pano.alignment.members)[1]
+    photo = np.asarray(read_image(files[k]).pixels).copy()
+    photo[:, : photo.shape[1] // 2] = photo[:, : photo.shape[1] // 2][::-1]  # half the photo upside down
+    hurt = placed_fidelity(photo, lambda p: pano.project(k, p), PanoramaIndex(pano.image, pano.mask))
+    assert hurt.ssim < entries[k]["ssim"] - 0.2
