@@ -152,3 +152,22 @@ def test_wide_sets_under_the_homography_model_stitch_the_flat_part_and_name_the_
         assert files[k].name in why
     for k in members:
         assert plane_stretch(pano.alignment.homographies[k], read_image(files[k]).shape) <= cfg.max_stretch
+
+
+# Each set's mean fidelity (python -m benchmarks fidelity: every photo found in the panorama by
+# its own features, SSIM where the panorama covers it) as measured on 2026-12-18, less 0.02 for
+# the machine's and the libraries' rounding: a floor the picture may not fall through.
+FIDELITY_FLOORS = {"adobe_goldengate": 0.92, "budapest": 0.83, "weir": 0.70}
+
+
+@pytest.mark.parametrize("set_name", sorted(FIDELITY_FLOORS))
+def test_real_sets_fidelity_stays_above_its_floor(real_data, set_name):
+    from stitcher.fidelity import fidelity, summary
+
+    files = _files(real_data, set_name)
+    pano = stitch(files)
+    members = sorted(pano.alignment.members)
+    scores = fidelity([np.asarray(read_image(files[k]).pixels) for k in members], pano.image, pano.mask)
+    s = summary(scores)
+    assert s["missing"] == [], [scores[k].note for k in s["missing"]]  # every included photo is found
+    assert s["mean_ssim"] >= FIDELITY_FLOORS[set_name], s
