@@ -86,6 +86,58 @@ def score_set(files: list[Path], methods=METHODS, work: Path | None = None) -> d
     return out
 
 
+def sky_unevenness(image: np.ndarray, mask: np.ndarray | None = None) -> float:
+    """How far a panorama's sky is from smooth (grey levels): over the rows below the first row
+    covered from edge to edge (250 of them), each column's mean colour, smoothed over 12 columns,
+    against a straight line fitted along the columns (the true sky of :func:`render_clipped_sky`
+    is linear in x); the largest deviation over the channels and the columns."""
+    if mask is None:
+        mask = (image > 0).any(axis=2)
+    full = np.flatnonzero(mask.all(axis=1))
+    if not len(full):
+        return float("nan")
+    rows = image[full[0] + 10:full[0] + 260].astype(np.float64)
+    prof = rows.mean(axis=0)  # (W, 3)
+    k = np.ones(12) / 12
+    smooth = np.stack([np.convolve(prof[:, c], k, mode="valid") for c in range(prof.shape[1])], 1)
+    x = np.arange(len(smooth))
+    fit = np.stack([np.polyval(np.polyfit(x, smooth[:, c], 1), x) for c in range(smooth.shape[1])], 1)
+    return float(np.abs(smooth - fit).max())
+
+
+def bench_clipped_sky() -> None:
+    """The clipped-sky render: each method's fidelity and how uneven its sky is."""
+    import cv2
+
+    from datasets_synth.render import render_clipped_sky
+    from stitcher import StitchConfig, stitch
+    from stitcher.fidelity import fidelity, summary
+
+    with tempfile.TemporaryDirectory(prefix="bench_sky_") as tmp:
+        render_clipped_sky(tmp)
+        files = sorted(Path(tmp).glob("v*.png"))
+        photos = [cv2.cvtColor(cv2.imread(str(f)), cv2.COLOR_BGR2RGB) for f in files]
+        print("# clipped sky: four views, the second and fourth exposed 1.35x (their sky clips to white); the "
+              "true sky is smooth, so its unevenness is how far the panorama's sky is from a straight line "
+              "along the columns (grey levels)")
+        runs = [(f"stitcher --exposure {m}", dict(model="homography", exposure=m, crop=False))
+                for m in ("gain", "blocks", "none")]
+        for name, cfg in runs:
+            p = stitch(files, StitchConfig(**cfg))
+            sm = summary(fidelity(photos, p.image, p.mask))
+            print(f"  {name:28s} ssim {sm['mean_ssim']:.3f} structure {sm['mean_structure']:.3f} "
+                  f"sky unevenness {sky_unevenness(p.image, p.mask):5.1f}")
+        st = cv2.Stitcher_create(cv2.Stitcher_SCANS)
+        status, pano = st.stitch([cv2.imread(str(f)) for f in files])
+        if status == 0:
+            rgb = cv2.cvtColor(pano, cv2.COLOR_BGR2RGB)
+            sm = summary(fidelity(photos, rgb))
+            print(f"  {'cv2.Stitcher (SCANS)':28s} ssim {sm['mean_ssim']:.3f} structure {sm['mean_structure']:.3f} "
+                  f"sky unevenness {sky_unevenness(rgb):5.1f}")
+        else:
+            print(f"  cv2.Stitcher (SCANS): status {status}")
+
+
 def _line(name: str, n: int, res: dict) -> str:
     cells = []
     for m in METHODS:
@@ -147,4 +199,5 @@ def bench_fidelity(args) -> int:
     print("mean over sets, ssim: " + ", ".join(f"{m} {np.mean(v):.3f} ({len(v)} sets)" for m, v in means.items() if v))
     print("mean over sets, structure: " + ", ".join(f"{m} {np.mean(v):.3f}" for m, v in structure.items() if v))
     print(f"stitcher at least cv2.Stitcher's on {wins} (ssim) and {swins} (structure) of the {both} sets both stitched")
+    bench_clipped_sky()
     return 0

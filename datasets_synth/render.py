@@ -24,6 +24,7 @@ import numpy as np
 from .textures import motion_blur, waves, wind
 
 __all__ = ["RotatingSpec", "PlanarSpec", "CourtyardSpec", "HandheldSpec", "world_texture", "render_rotating",
+           "render_clipped_sky",
            "render_planar", "render_courtyard", "render_handheld", "rotation", "true_view", "sphere_spec", "OBJECT_RGB", "scene_world", "repeat_content"]
 
 
@@ -665,3 +666,30 @@ def _cast(K, R, C, size, spec: CourtyardSpec, wall, floor_tex, pillar_tex, pilla
     sky = which == 0
     img[sky] = np.array([150.0, 190.0, 230.0]) * (0.8 + 0.2 * np.clip(-d[sky, 1:2], 0, 1))
     return img.reshape(h, w, 3), best.reshape(h, w)
+
+
+def render_clipped_sky(out: str | Path, gains=(1.0, 1.35, 1.0, 1.35), seed: int = 0) -> dict:
+    """Four views slid along a wall under a smooth pink-grey sky (a flat scene: the homography
+    model holds exactly), each exposed with its gain: a gain past ~1.2 clips the whole sky to
+    white, so clipped and unclipped views alternate, as a brighter and a darker shot of one sky.
+    Writes ``v0.png``..``v3.png``; returns the truth: each view's ``x0`` on the 2400 × 700 world,
+    its ``gain``, the ``sky_rows`` (0-300) and the sky's true colour ``sky`` (rows, 2400, 3)."""
+    import cv2
+
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    H, W = 700, 2400
+    rng = np.random.default_rng(seed)
+    x = np.linspace(0, 1, W)[None, :]
+    y = np.linspace(0, 1, 300)[:, None]
+    world = np.zeros((H, W, 3), np.float32)
+    world[:300, :, 0] = 200 + 12 * x + 10 * y
+    world[:300, :, 1] = 186 + 6 * x + 10 * y
+    world[:300, :, 2] = 192 + 10 * y
+    world[300:] = world_texture(W, H - 300, seed=seed + 3).astype(np.float32)[..., :3]
+    views = []
+    for k, (x0, g) in enumerate(zip([0, 520, 1040, 1560], gains)):
+        v = np.clip(world[:, x0:x0 + 800] * g + rng.normal(0, 1.0, (H, 800, 3)), 0, 255).astype(np.uint8)
+        cv2.imwrite(str(out / f"v{k}.png"), cv2.cvtColor(v, cv2.COLOR_RGB2BGR))
+        views.append({"x0": x0, "gain": float(g)})
+    return {"views": views, "sky_rows": (0, 300), "sky": world[:300]}

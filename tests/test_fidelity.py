@@ -98,3 +98,20 @@ def test_the_report_gives_every_rendered_photos_fidelity_and_the_worst(stitched)
     photo[:, : photo.shape[1] // 2] = photo[:, : photo.shape[1] // 2][::-1]  # half the photo upside down
     hurt = placed_fidelity(photo, lambda p: pano.project(k, p), PanoramaIndex(pano.image, pano.mask))
     assert hurt.ssim < entries[k]["ssim"] - 0.2
+
+
+def test_a_sky_that_clips_in_every_other_view_stays_within_todays_unevenness(tmp_path):
+    """Views alternately exposed 1.0× and 1.35× (the brighter ones' sky clips to white) under a
+    smooth sky. The gains keep the panorama's sky within 15 grey levels of smooth (without them:
+    44); the target is the noise, ~2 levels, which needs the clipped views' colour recovered from
+    their neighbours — until then this holds the line."""
+    from benchmarks.fidelity import sky_unevenness
+    from datasets_synth.render import render_clipped_sky
+    from stitcher import StitchConfig, stitch
+
+    render_clipped_sky(tmp_path)
+    files = sorted(tmp_path.glob("v*.png"))
+    even = stitch(files, StitchConfig(model="homography", crop=False))
+    raw = stitch(files, StitchConfig(model="homography", crop=False, exposure="none"))
+    assert sky_unevenness(even.image, even.mask) <= 16.0
+    assert sky_unevenness(raw.image, raw.mask) > 30.0  # the measure sees the step the gains remove
