@@ -100,11 +100,11 @@ def test_the_report_gives_every_rendered_photos_fidelity_and_the_worst(stitched)
     assert hurt.ssim < entries[k]["ssim"] - 0.2
 
 
-def test_a_sky_that_clips_in_every_other_view_stays_within_todays_unevenness(tmp_path):
+def test_a_sky_that_clips_in_every_other_view_stays_smooth(tmp_path):
     """Views alternately exposed 1.0× and 1.35× (the brighter ones' sky clips to white) under a
-    smooth sky. The gains keep the panorama's sky within 15 grey levels of smooth (without them:
-    44); the target is the noise, ~2 levels, which needs the clipped views' colour recovered from
-    their neighbours — until then this holds the line."""
+    smooth pink-grey sky: the gains and the clipped views' colour recovered from their neighbours
+    keep the panorama's sky within 4 grey levels of smooth (2.2 measured; gains alone left a
+    neutral grey band 15 levels off, no compensation 44)."""
     from benchmarks.fidelity import sky_unevenness
     from datasets_synth.render import render_clipped_sky
     from stitcher import StitchConfig, stitch
@@ -113,5 +113,33 @@ def test_a_sky_that_clips_in_every_other_view_stays_within_todays_unevenness(tmp
     files = sorted(tmp_path.glob("v*.png"))
     even = stitch(files, StitchConfig(model="homography", crop=False))
     raw = stitch(files, StitchConfig(model="homography", crop=False, exposure="none"))
-    assert sky_unevenness(even.image, even.mask) <= 16.0
+    assert sky_unevenness(even.image, even.mask) <= 4.0
     assert sky_unevenness(raw.image, raw.mask) > 30.0  # the measure sees the step the gains remove
+
+
+def _view(pixels, c0, w):
+    from stitcher.compositing.overview import View
+
+    h = pixels.shape[0]
+    mx, my = np.meshgrid(np.arange(w, dtype=np.float32), np.arange(h, dtype=np.float32))
+    return View(pixels.astype(np.float32), np.full((h, w), 2.0, np.float32), mx, my, (c0, 0, c0 + w, h))
+
+
+def test_a_clipped_highlight_takes_its_neighbours_colour_only_where_that_is_brighter():
+    """Image 1 clips its left half white; image 0 shows that part pink (brighter than the clip
+    level in image 1's gained units): image 1's correction lifts red there. Where the neighbour
+    shows the clipped part darker (a reflection, an edge, parallax), nothing is corrected."""
+    from stitcher.compositing.exposure import _highlights
+    from stitcher.compositing.overview import Overview
+    from stitcher.compositing.warping import Canvas
+
+    h, w = 40, 60
+    pink = np.broadcast_to(np.array([0.95, 0.80, 0.85], np.float32), (h, w, 3))
+    white = np.ones((h, w, 3), np.float32)
+    ov = Overview(Canvas((0.0, 0.0), w, h), 1.0, {0: [_view(pink, 0, w)], 1: [_view(white, 0, w)]}, 3)
+    grid = _highlights(ov, {0: np.ones(3), 1: np.full(3, 0.85)}, {0: (h, w), 1: (h, w)})[1]
+    assert grid[..., 0].mean() == pytest.approx(0.95 / 0.85, abs=0.01)  # red lifted to the pink shown
+    assert np.allclose(grid[..., 1], 1.0)  # green: the neighbour shows it darker, no evidence
+    dark = np.broadcast_to(np.array([0.5, 0.5, 0.5], np.float32), (h, w, 3))
+    ov = Overview(Canvas((0.0, 0.0), w, h), 1.0, {0: [_view(dark, 0, w)], 1: [_view(white, 0, w)]}, 3)
+    assert 1 not in _highlights(ov, {0: np.ones(3), 1: np.ones(3)}, {0: (h, w), 1: (h, w)})

@@ -16,18 +16,23 @@ each image, on the luminance left after the channel gains, with neighbouring cel
 solved in logarithms (log g_i,a − log g_j,b = log of the means' ratio): the linear form rewards
 shrinking every gain towards 0 when its many small cells disagree by noise, which only a strong
 prior would hold back.
+
+Clipped highlights: where an image clips a channel white and a neighbour shows the same place
+brighter than that clip level (once gained), the clipped pixels take the neighbour's colour
+(:func:`_highlights`), so a sky one exposure burns out does not come out a neutral grey band
+beside the other's colour.
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import cv2
 import numpy as np
 
 from .overview import Overview
 
-__all__ = ["Gains", "GainCompensator", "NoCompensator", "COMPENSATORS", "solve_gains", "BLOCKS"]
+__all__ = ["Gains", "GainCompensator", "NoCompensator", "COMPENSATORS", "solve_gains", "BLOCKS", "highlight_weight"]
 
 #: Overlap pixels per pair used to fit the vignetting model (a random subset beyond this).
 VIGNETTING_SAMPLES = 4000
@@ -58,6 +63,7 @@ class Gains:
     channel: dict
     blocks: dict
     vignetting: tuple[float, float] | None = None
+    highlights: dict = field(default_factory=dict)
 
     def field(self, k: int, mx: np.ndarray, my: np.ndarray, shape: tuple[int, int]) -> np.ndarray | None:
         """Image k's gain over its frame (vignetting × block gains) at source positions (mx, my)
@@ -77,6 +83,19 @@ class Gains:
             g = cv2.remap(grid.astype(np.float32), gx, gy, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
             out = g if out is None else out * g
         return out
+
+    def highlight(self, k: int, mx: np.ndarray, my: np.ndarray, shape: tuple[int, int]) -> np.ndarray | None:
+        """Image k's colour correction for its clipped pixels at source positions (mx, my): (h, w, C)
+        float32 factors, or None when it has none (see :func:`_highlights`)."""
+        grid = self.highlights.get(k)
+        if grid is None:
+            return None
+        h, w = shape[:2]
+        gh, gw = grid.shape[:2]
+        gx = (mx * (gw / w) - 0.5).astype(np.float32)
+        gy = (my * (gh / h) - 0.5).astype(np.float32)
+        out = cv2.remap(grid, gx, gy, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
+        return out if out.ndim == 3 else out[..., None]
 
 
 #: A pixel of an overlap whose two images disagree by more than this (relative, after the
@@ -334,7 +353,92 @@ class GainCompensator:
         overlaps = _corrected(overlaps, vignetting, shapes)
         channel = _channel_gains(keys, overlaps, ov.channels)
         blocks = _block_gains(overlaps, keys, channel, shapes) if self.blocks else {}
-        return Gains(channel, blocks, vignetting)
+        return Gains(channel, blocks, vignetting, _highlights(ov, channel, shapes))
+
+
+#: Cells of an image's highlight grid along its longer side.
+HIGHLIGHT_CELLS = 24
+#: The highlight grid is spread from its samples by a Gaussian of this many cells: far enough to
+#: reach across the part of a photo no neighbour shows (a sky clipped beyond the overlap).
+HIGHLIGHT_SPREAD = 6.0
+#: A channel's correction is kept only when this many overview pixels gave it a sample.
+HIGHLIGHT_MIN_SAMPLES = 50
+#: Samples whose factor falls outside this range (noise allowed below 1) are left out.
+HIGHLIGHT_RATIO = (0.97, 1.5)
+
+
+def _highlights(ov: Overview, channel: dict, shapes) -> dict:
+    """Per image that clips white where a neighbour does not: a grid over its frame of per-channel
+    factors for its clipped pixels, so that they take the colour the neighbour shows there.
+
+    One gain per channel cannot give back what the sensor clipped: a brighter shot's sky is
+    white where the darker one's is pink-grey, and after the gains it stays a neutral grey beside
+    the other's colour (the clipped-sky render: 15 grey levels from smooth).  Where image k clips
+    an overview pixel and image j shows it unclipped, the factor per channel is
+    ``g_j p_j / (g_k p_k)``; the samples are spread over k's frame by normalised Gaussian
+    smoothing (so the part of a clipped sky no neighbour shows gets the colour of the nearest
+    overlap), and factors of 1 stand where no sample reaches.  The renderer applies them only to
+    pixels near white (:func:`highlight_weight`)."""
+    out = {}
+    keys = sorted(ov.views)
+    for k in keys:
+        h, w = shapes[k][:2]
+        gw = HIGHLIGHT_CELLS if w >= h else max(2, round(HIGHLIGHT_CELLS * w / h))
+        gh = HIGHLIGHT_CELLS if h > w else max(2, round(HIGHLIGHT_CELLS * h / w))
+        num = np.zeros((gh * gw, ov.channels))
+        den = np.zeros((gh * gw, ov.channels))
+        gk = np.asarray(channel[k], np.float64)
+        for vk in ov.views[k]:
+            white_k = (vk.pixels >= CLIPPED[1]).any(axis=2) & (vk.weight > 0)
+            if not white_k.any():
+                continue
+            for j in keys:
+                if j == k:
+                    continue
+                gj = np.asarray(channel[j], np.float64)
+                for vj in ov.views[j]:
+                    c0, r0 = max(vk.box[0], vj.box[0]), max(vk.box[1], vj.box[1])
+                    c1, r1 = min(vk.box[2], vj.box[2]), min(vk.box[3], vj.box[3])
+                    if c0 >= c1 or r0 >= r1:
+                        continue
+                    sk = (slice(r0 - vk.box[1], r1 - vk.box[1]), slice(c0 - vk.box[0], c1 - vk.box[0]))
+                    sj = (slice(r0 - vj.box[1], r1 - vj.box[1]), slice(c0 - vj.box[0], c1 - vj.box[0]))
+                    both = white_k[sk] & _unclipped(vj.pixels[sj]) & (vj.weight[sj] > 1.0)
+                    if both.sum() < 4:
+                        continue
+                    pk, pj = vk.pixels[sk][both].astype(np.float64), vj.pixels[sj][both].astype(np.float64)
+                    ratio = (pj * gj) / np.maximum(pk * gk, 1e-3)
+                    cx = np.clip(vk.mx[sk][both] * gw / w, 0, gw - 1).astype(int)
+                    cy = np.clip(vk.my[sk][both] * gh / h, 0, gh - 1).astype(int)
+                    cell = cy * gw + cx
+                    for c in range(ov.channels):
+                        # a clipped channel's truth is at least its clipped value: a neighbour showing
+                        # it darker contradicts the gains or the registration (an edge, parallax, a
+                        # reflection), and is no evidence of the colour the sensor lost
+                        use = (pk[:, c] >= CLIPPED[1]) & (ratio[:, c] >= HIGHLIGHT_RATIO[0]) \
+                            & (ratio[:, c] <= HIGHLIGHT_RATIO[1])
+                        den[:, c] += np.bincount(cell[use], minlength=gh * gw)
+                        num[:, c] += np.bincount(cell[use], weights=np.maximum(ratio[use, c], 1.0), minlength=gh * gw)
+        grid = np.ones((gh, gw, ov.channels), np.float32)
+        for c in range(ov.channels):
+            if den[:, c].sum() < HIGHLIGHT_MIN_SAMPLES:
+                continue
+            d = cv2.GaussianBlur(den[:, c].reshape(gh, gw).astype(np.float32), (0, 0), HIGHLIGHT_SPREAD,
+                                 borderType=cv2.BORDER_REPLICATE)
+            n = cv2.GaussianBlur(num[:, c].reshape(gh, gw).astype(np.float32), (0, 0), HIGHLIGHT_SPREAD,
+                                 borderType=cv2.BORDER_REPLICATE)
+            grid[..., c] = np.where(d > 1e-3 * d.max(), n / np.maximum(d, 1e-12), 1.0)
+        if (grid != 1.0).any():
+            out[k] = grid
+    return out
+
+
+def highlight_weight(pixels: np.ndarray, white: float) -> np.ndarray:
+    """(h, w) float32: how much of the highlight correction a warped pixel takes — 0 below 90 % of
+    white in every channel, 1 from 98 % in any, smoothly between (a clipped cloud's edge then
+    has no seam of its own)."""
+    top = pixels.max(axis=2) if pixels.ndim == 3 else pixels
+    return np.clip((top.astype(np.float32) / np.float32(white) - 0.9) / 0.08, 0, 1)
 
 
 @dataclass(frozen=True)

@@ -24,7 +24,7 @@ from ..geometry.projections import Projection
 from ..geometry.transforms import Transform
 from .blending import BLENDERS, MultiBandBlender
 from .crop import largest_rectangle, sweep
-from .exposure import COMPENSATORS, Gains, NoCompensator
+from .exposure import COMPENSATORS, Gains, NoCompensator, highlight_weight
 from .output import ArraySink
 from .overview import build_overview, overview_factor
 from .seams import SEAM_FINDERS, SEAM_PIXELS, NoSeams
@@ -254,8 +254,16 @@ def compose_panorama(
                 if not (cov > 0).any():
                     continue
                 field_ = gains.field(src.index, mx, my, src.shape) if gains is not None else None
+                lift = gains.highlight(src.index, mx, my, src.shape) if gains is not None else None
+                if lift is not None:  # clipped highlights take the colour a neighbour shows there
+                    t = highlight_weight(warped, _WHITE.get(src.pixels.dtype, white))[..., None]
+                    lift = 1.0 + t * (lift - 1.0)
+                    field_ = lift if field_ is None else lift * field_[..., None]
+                    if warped.ndim == 2:
+                        field_ = field_[..., 0]
                 if field_ is not None:
-                    warped = warped.astype(np.float32) * (field_[..., None] if warped.ndim == 3 else field_)
+                    warped = warped.astype(np.float32) * (field_[..., None] if warped.ndim == 3 and field_.ndim == 2
+                                                          else field_)
                 g = src.scale * (gains.channel[src.index].astype(np.float32) if gains is not None else np.float32(1))
                 if channels == 1:
                     g = g.reshape(-1)[0]
