@@ -498,7 +498,13 @@ def _summary(pano, out: Path, n_files: int) -> str:
         held = pano.alignment.heldout
         kind += (f", local warps: held-out error {held['global']:.1f} -> {held['local']:.1f} px" if held.get("local")
                  else ", local warps")
-    return f"stitched {len(pano.alignment.members)} of {n_files} images into {out} ({w}x{h}, {kind})"
+    line = f"stitched {len(pano.alignment.members)} of {n_files} images into {out} ({w}x{h}, {kind})"
+    measured = {k: f for k, f in pano.fidelity.items() if f.found and f.ssim == f.ssim}
+    if len(measured) > 1:  # the photo the panorama shows least faithfully: the one to look at first
+        worst = min(measured, key=lambda k: measured[k].ssim)
+        mean = sum(f.ssim for f in measured.values()) / len(measured)
+        line += f"; fidelity {mean:.2f}, least faithful {pano.names[worst]} ({measured[worst].ssim:.2f})"
+    return line
 
 
 def _finer(pano, scale: float) -> str:

@@ -30,7 +30,11 @@ def test_stitch_writes_panorama_report_and_debug(views, tmp_path, capsys):
     dbg = tmp_path / "debug"
     rc = main(["stitch", *files, "-o", str(out), "--report", str(rep), "--debug-dir", str(dbg), "-q"])
     assert rc == 0
-    assert "stitched 3 of 3 images" in capsys.readouterr().out
+    said = capsys.readouterr().out
+    assert "stitched 3 of 3 images" in said
+    # the least faithful photo is named with its score, the one the report calls worst
+    worst = json.loads(rep.read_text())["fidelity"]
+    assert f"least faithful {Path(files[worst['worst']]).name} ({worst['worst_ssim']:.2f})" in said, said
     img = iio.imread(out)
     assert img.ndim == 3 and img.shape[2] == 3 and img.dtype == np.uint8
     r = json.loads(rep.read_text())
