@@ -23,7 +23,6 @@ import fcntl
 import fnmatch
 import hashlib
 import json
-import math
 import os
 import time
 from collections import deque
@@ -183,12 +182,12 @@ def discover(root: Path, out_dir: Path | None = None, *, pattern: str | None = N
 # --------------------------------------------------------------------------------------------
 def _fidelity_card(pano, names) -> dict | None:
     """The panorama's mean fidelity and its worst photo by name (see :mod:`stitcher.fidelity`)."""
-    measured = {k: f for k, f in pano.fidelity.items() if f.found and math.isfinite(f.ssim)}
-    if not measured:
+    from .fidelity import overall
+
+    o = overall(pano.fidelity)
+    if o is None:
         return None
-    worst = min(measured, key=lambda k: measured[k].ssim)
-    return {"mean_ssim": round(sum(f.ssim for f in measured.values()) / len(measured), 3),
-            "worst": names[worst], "worst_ssim": round(float(measured[worst].ssim), 3)}
+    return {"mean_ssim": round(o.mean_ssim, 3), "worst": names[o.worst], "worst_ssim": round(o.worst_ssim, 3)}
 
 
 def _thumbnail(path: Path, image) -> Path:

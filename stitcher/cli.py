@@ -499,11 +499,11 @@ def _summary(pano, out: Path, n_files: int) -> str:
         kind += (f", local warps: held-out error {held['global']:.1f} -> {held['local']:.1f} px" if held.get("local")
                  else ", local warps")
     line = f"stitched {len(pano.alignment.members)} of {n_files} images into {out} ({w}x{h}, {kind})"
-    measured = {k: f for k, f in pano.fidelity.items() if f.found and f.ssim == f.ssim}
-    if len(measured) > 1:  # the photo the panorama shows least faithfully: the one to look at first
-        worst = min(measured, key=lambda k: measured[k].ssim)
-        mean = sum(f.ssim for f in measured.values()) / len(measured)
-        line += f"; fidelity {mean:.2f}, least faithful {pano.names[worst]} ({measured[worst].ssim:.2f})"
+    from .fidelity import overall
+
+    o = overall(pano.fidelity)
+    if o is not None and len(pano.fidelity) > 1:  # the photo shown least faithfully: the one to look at first
+        line += f"; fidelity {o.mean_ssim:.2f}, least faithful {pano.names[o.worst]} ({o.worst_ssim:.2f})"
     return line
 
 

@@ -31,7 +31,8 @@ import numpy as np
 
 from .geometry.homography import apply_homography, find_homography
 
-__all__ = ["PhotoFidelity", "PanoramaIndex", "photo_fidelity", "placed_fidelity", "fidelity", "summary", "WORK_PIXELS",
+__all__ = ["PhotoFidelity", "PanoramaIndex", "photo_fidelity", "placed_fidelity", "fidelity", "summary", "overall",
+           "WORK_PIXELS",
            "REPORT_PIXELS", "MIN_INLIERS"]
 
 #: Photos are compared at about this many pixels (SSIM depends on the scale it is taken at).
@@ -309,3 +310,25 @@ def summary(scores: Sequence[PhotoFidelity]) -> dict:
             "missing": [k for k, s in enumerate(scores) if not s.found],
             "worst": min(range(len(scores)), key=lambda k: scores[k].ssim if scores[k].found else -2.0)
             if scores else None}
+
+
+@dataclass(frozen=True)
+class Overall:
+    """The means over the photos measured and the one shown least faithfully (its key)."""
+
+    mean_ssim: float
+    mean_structure: float
+    mean_covered: float
+    worst: object
+    worst_ssim: float
+
+
+def overall(scores) -> Overall | None:
+    """:class:`Overall` of a mapping key → :class:`PhotoFidelity` (None when no photo was measured)."""
+    measured = {k: f for k, f in scores.items() if f.found and math.isfinite(f.ssim)}
+    if not measured:
+        return None
+    worst = min(measured, key=lambda k: measured[k].ssim)
+    return Overall(float(np.mean([f.ssim for f in measured.values()])),
+                   float(np.mean([f.structure for f in measured.values()])),
+                   float(np.mean([f.covered for f in measured.values()])), worst, float(measured[worst].ssim))

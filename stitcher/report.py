@@ -397,14 +397,13 @@ def _fidelity_entry(f) -> dict | None:
 
 def _fidelity_summary(scores: Mapping) -> dict | None:
     """The images' mean fidelity and the one that came out worst (None when none was measured)."""
-    measured = {k: f for k, f in scores.items() if f.found and np.isfinite(f.ssim)}
-    if not measured:
+    from .fidelity import overall
+
+    o = overall(scores)
+    if o is None:
         return None
-    worst = min(measured, key=lambda k: measured[k].ssim)
-    return {"mean_ssim": round(float(np.mean([f.ssim for f in measured.values()])), 4),
-            "mean_structure": round(float(np.mean([f.structure for f in measured.values()])), 4),
-            "mean_covered": round(float(np.mean([f.covered for f in measured.values()])), 4),
-            "worst": int(worst), "worst_ssim": round(float(measured[worst].ssim), 4)}
+    return {"mean_ssim": round(o.mean_ssim, 4), "mean_structure": round(o.mean_structure, 4),
+            "mean_covered": round(o.mean_covered, 4), "worst": int(o.worst), "worst_ssim": round(o.worst_ssim, 4)}
 
 
 def from_report(rep: Mapping, panorama: int = 0, base: str | os.PathLike | None = None
