@@ -30,6 +30,7 @@ import cv2
 import numpy as np
 
 from .geometry.homography import apply_homography, find_homography
+from .registration.features import to_gray8
 
 __all__ = ["PhotoFidelity", "PanoramaIndex", "photo_fidelity", "placed_fidelity", "fidelity", "summary", "overall",
            "WORK_PIXELS",
@@ -85,15 +86,9 @@ class PhotoFidelity:
 
 
 def _gray(image: np.ndarray) -> np.ndarray:
+    """(H, W) uint8 luma of an image (grey with alpha: its grey channel), as the detectors take it."""
     a = np.asarray(image)
-    if a.ndim == 3 and a.shape[2] == 4:
-        a = a[..., :3]
-    if a.ndim == 3:
-        a = cv2.cvtColor(np.ascontiguousarray(a), cv2.COLOR_RGB2GRAY) if a.shape[2] == 3 else a[..., 0]
-    if a.dtype != np.uint8:
-        top = 65535.0 if a.dtype == np.uint16 else (255.0 if a.max(initial=0) > 1.5 else 1.0)
-        a = np.clip(a.astype(np.float32) * (255.0 / top), 0, 255).astype(np.uint8)
-    return np.ascontiguousarray(a)
+    return to_gray8(a[..., :1] if a.ndim == 3 and a.shape[2] == 2 else a)
 
 
 def _resized(a: np.ndarray, pixels: int) -> tuple[np.ndarray, float]:
@@ -302,11 +297,11 @@ def fidelity(photos: Sequence[np.ndarray], panorama: np.ndarray, mask: np.ndarra
 
 
 def summary(scores: Sequence[PhotoFidelity]) -> dict:
-    """Mean SSIM over the photos found, their mean covered share, and the photos not found."""
-    found = [s for s in scores if s.found and math.isfinite(s.ssim)]
-    return {"mean_ssim": float(np.mean([s.ssim for s in found])) if found else math.nan,
-            "mean_structure": float(np.mean([s.structure for s in found])) if found else math.nan,
-            "mean_covered": float(np.mean([s.covered for s in found])) if found else 0.0,
+    """Mean SSIM, structure and covered share over the photos found (:func:`overall`), the photos
+    not found, and the worst photo (one not found counts as worst)."""
+    o = overall(dict(enumerate(scores)))
+    return {"mean_ssim": o.mean_ssim if o else math.nan, "mean_structure": o.mean_structure if o else math.nan,
+            "mean_covered": o.mean_covered if o else 0.0,
             "missing": [k for k, s in enumerate(scores) if not s.found],
             "worst": min(range(len(scores)), key=lambda k: scores[k].ssim if scores[k].found else -2.0)
             if scores else None}

@@ -148,13 +148,10 @@ def _overlaps(ov: Overview, positions: bool = True) -> list[_Overlap]:
             parts = []
             for vi in ov.views[i]:
                 for vj in ov.views[j]:
-                    c0, r0 = max(vi.box[0], vj.box[0]), max(vi.box[1], vj.box[1])
-                    c1, r1 = min(vi.box[2], vj.box[2]), min(vi.box[3], vj.box[3])
-                    if c0 >= c1 or r0 >= r1:
+                    shared = _shared(vi, vj, SAMPLE_PIXELS)
+                    if shared is None:
                         continue
-                    t = max(1, int(np.sqrt((c1 - c0) * (r1 - r0) / SAMPLE_PIXELS)))  # every t-th row and column
-                    si = (slice(r0 - vi.box[1], r1 - vi.box[1], t), slice(c0 - vi.box[0], c1 - vi.box[0], t))
-                    sj = (slice(r0 - vj.box[1], r1 - vj.box[1], t), slice(c0 - vj.box[0], c1 - vj.box[0], t))
+                    si, sj = shared
                     both = usable[id(vi)][si] & usable[id(vj)][sj]
                     if not both.any():
                         continue
@@ -176,6 +173,19 @@ def _overlaps(ov: Overview, positions: bool = True) -> list[_Overlap]:
                 mi, mj = pi[keep].mean(axis=0, keepdims=True), pj[keep].mean(axis=0, keepdims=True)
                 out.append(_Overlap(i, j, mi, mj, _EMPTY, _EMPTY, _EMPTY, _EMPTY, n))
     return out
+
+
+def _shared(vi, vj, sample: int | None = None) -> tuple[tuple, tuple] | None:
+    """Slices of two views' arrays over the intersection of their boxes (None when they do not
+    meet); with ``sample``, every t-th row and column so that about that many pixels remain."""
+    c0, r0 = max(vi.box[0], vj.box[0]), max(vi.box[1], vj.box[1])
+    c1, r1 = min(vi.box[2], vj.box[2]), min(vi.box[3], vj.box[3])
+    if c0 >= c1 or r0 >= r1:
+        return None
+    t = max(1, int(np.sqrt((c1 - c0) * (r1 - r0) / sample))) if sample else 1
+    si = (slice(r0 - vi.box[1], r1 - vi.box[1], t), slice(c0 - vi.box[0], c1 - vi.box[0], t))
+    sj = (slice(r0 - vj.box[1], r1 - vj.box[1], t), slice(c0 - vj.box[0], c1 - vj.box[0], t))
+    return si, sj
 
 
 def _unclipped(p: np.ndarray) -> np.ndarray:
@@ -397,12 +407,10 @@ def _highlights(ov: Overview, channel: dict, shapes) -> dict:
                     continue
                 gj = np.asarray(channel[j], np.float64)
                 for vj in ov.views[j]:
-                    c0, r0 = max(vk.box[0], vj.box[0]), max(vk.box[1], vj.box[1])
-                    c1, r1 = min(vk.box[2], vj.box[2]), min(vk.box[3], vj.box[3])
-                    if c0 >= c1 or r0 >= r1:
+                    shared = _shared(vk, vj)
+                    if shared is None:
                         continue
-                    sk = (slice(r0 - vk.box[1], r1 - vk.box[1]), slice(c0 - vk.box[0], c1 - vk.box[0]))
-                    sj = (slice(r0 - vj.box[1], r1 - vj.box[1]), slice(c0 - vj.box[0], c1 - vj.box[0]))
+                    sk, sj = shared
                     both = white_k[sk] & _unclipped(vj.pixels[sj]) & (vj.weight[sj] > 1.0)
                     if both.sum() < 4:
                         continue

@@ -16,12 +16,13 @@ lengths (Szeliski & Shum), :func:`relative_rotation` for the rotation.
 from __future__ import annotations
 
 from collections.abc import Iterable, Mapping
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 import numpy as np
 
 from ..errors import DegenerateError
 from ..frozen import readonly
+from .homography.estimation import HomographyFit
 from .ransac import Ransac, RansacOptions, in_input_order, prepared_points
 from .transforms import divide, linear_grid, matrix_grid, sum_grid
 
@@ -389,36 +390,13 @@ def mean_focal(cameras: Iterable[Camera]) -> float:
 # The rotation between two cameras of known intrinsics, robustly
 # --------------------------------------------------------------------------------------------
 @dataclass(frozen=True)
-class RotationFit:
-    """Result of :func:`find_rotation`.
+class RotationFit(HomographyFit):
+    """Result of :func:`find_rotation`: a :class:`~stitcher.geometry.homography.HomographyFit`
+    whose ``H`` is the pixel map ``K_dst R K_src⁻¹`` (``H[2, 2] == 1``) of ``R``, the rotation from
+    the source camera's frame to the target's (``R_dst R_srcᵀ``); both None on failure.
+    ``inlier_rms`` is in pixels of the target image."""
 
-    Attributes
-    ----------
-    R : (3, 3) ndarray or None
-        Rotation from the source camera's frame to the target's (``R_dst R_srcᵀ``).
-    H : (3, 3) ndarray or None
-        The pixel map it implies, ``K_dst R K_src⁻¹`` (``H[2, 2] == 1``).
-    inliers : (N,) bool ndarray
-    success : bool
-    reason : str
-    iterations : int
-    inlier_rms : float
-        RMS transfer error of the inliers, pixels of the target image.
-    threshold : float
-    """
-
-    R: np.ndarray | None
-    H: np.ndarray | None
-    inliers: np.ndarray
-    success: bool
-    reason: str
-    iterations: int
-    inlier_rms: float
-    threshold: float = field(default=np.nan)
-
-    @property
-    def num_inliers(self) -> int:
-        return int(np.count_nonzero(self.inliers))
+    R: np.ndarray | None = None
 
 
 class RotationEstimator:
@@ -518,7 +496,7 @@ def find_rotation(
     found = Ransac(est, thr * thr, opts, rng, prosac=order is not None).run()
 
     def failure(reason: str) -> RotationFit:
-        return RotationFit(None, None, np.zeros(n, bool), False, reason, found.iterations, np.nan, thr)
+        return RotationFit(None, np.zeros(n, bool), False, reason, found.iterations, np.nan, thr, R=None)
 
     if found.model is None:
         return failure(f"no consensus: no rotation had at least 2 inliers within {thr:.3g} px")
@@ -530,4 +508,4 @@ def find_rotation(
         return failure("refitting left fewer than 2 inliers")
     H = K_dst @ R @ np.linalg.inv(K_src)
     rms = float(np.sqrt(err2[final].mean()))
-    return RotationFit(R, H / H[2, 2], in_input_order(final, order), True, "ok", found.iterations, rms, thr)
+    return RotationFit(H / H[2, 2], in_input_order(final, order), True, "ok", found.iterations, rms, thr, R=R)
