@@ -30,7 +30,7 @@ from dataclasses import dataclass, field
 import cv2
 import numpy as np
 
-from .overview import Overview
+from .overview import Overview, meeting
 
 __all__ = ["Gains", "GainCompensator", "NoCompensator", "COMPENSATORS", "solve_gains", "BLOCKS", "highlight_weight"]
 
@@ -142,36 +142,34 @@ def _overlaps(ov: Overview, positions: bool = True) -> list[_Overlap]:
     # each view's usable pixels once, not once per pair it is in
     usable = {id(v): (v.weight > 1.0) & _unclipped(v.pixels) for k in keys for v in ov.views[k]}
     out = []
-    for a in range(len(keys)):
-        for b in range(a + 1, len(keys)):
-            i, j = keys[a], keys[b]
-            parts = []
-            for vi in ov.views[i]:
-                for vj in ov.views[j]:
-                    shared = _shared(vi, vj, SAMPLE_PIXELS)
-                    if shared is None:
-                        continue
-                    si, sj = shared
-                    both = usable[id(vi)][si] & usable[id(vj)][sj]
-                    if not both.any():
-                        continue
-                    if positions:
-                        parts.append((vi.pixels[si][both], vj.pixels[sj][both], vi.mx[si][both], vi.my[si][both],
-                                      vj.mx[sj][both], vj.my[sj][both]))
-                    else:
-                        parts.append((vi.pixels[si][both], vj.pixels[sj][both]) + (_EMPTY,) * 4)
-            if not parts:
-                continue
-            pi, pj, xi, yi, xj, yj = (np.concatenate(c) for c in zip(*parts))
-            li, lj = _luma(pi), _luma(pj)
-            ratio = np.median(li / lj)
-            keep = np.abs(li - ratio * lj) <= OUTLIER * np.maximum(li, ratio * lj)
-            n = int(keep.sum())
-            if n >= 16 and positions:
-                out.append(_Overlap(i, j, pi[keep], pj[keep], xi[keep], yi[keep], xj[keep], yj[keep]))
-            elif n >= 16:  # the means are all the plain gains need (a large set's pixels took 0.3 GB)
-                mi, mj = pi[keep].mean(axis=0, keepdims=True), pj[keep].mean(axis=0, keepdims=True)
-                out.append(_Overlap(i, j, mi, mj, _EMPTY, _EMPTY, _EMPTY, _EMPTY, n))
+    for i, j in meeting(ov.views):
+        parts = []
+        for vi in ov.views[i]:
+            for vj in ov.views[j]:
+                shared = _shared(vi, vj, SAMPLE_PIXELS)
+                if shared is None:
+                    continue
+                si, sj = shared
+                both = usable[id(vi)][si] & usable[id(vj)][sj]
+                if not both.any():
+                    continue
+                if positions:
+                    parts.append((vi.pixels[si][both], vj.pixels[sj][both], vi.mx[si][both], vi.my[si][both],
+                                  vj.mx[sj][both], vj.my[sj][both]))
+                else:
+                    parts.append((vi.pixels[si][both], vj.pixels[sj][both]) + (_EMPTY,) * 4)
+        if not parts:
+            continue
+        pi, pj, xi, yi, xj, yj = (np.concatenate(c) for c in zip(*parts))
+        li, lj = _luma(pi), _luma(pj)
+        ratio = np.median(li / lj)
+        keep = np.abs(li - ratio * lj) <= OUTLIER * np.maximum(li, ratio * lj)
+        n = int(keep.sum())
+        if n >= 16 and positions:
+            out.append(_Overlap(i, j, pi[keep], pj[keep], xi[keep], yi[keep], xj[keep], yj[keep]))
+        elif n >= 16:  # the means are all the plain gains need (a large set's pixels took 0.3 GB)
+            mi, mj = pi[keep].mean(axis=0, keepdims=True), pj[keep].mean(axis=0, keepdims=True)
+            out.append(_Overlap(i, j, mi, mj, _EMPTY, _EMPTY, _EMPTY, _EMPTY, n))
     return out
 
 
@@ -199,24 +197,36 @@ def _unclipped(p: np.ndarray) -> np.ndarray:
 
 
 def _channel_gains(keys, overlaps: list[_Overlap], channels: int) -> dict:
+    """Brown & Lowe's gains per channel: least squares over every overlap's means (weighted by
+    its pixels) with a prior of 1 per pair and image, solved through the normal equations, which
+    are assembled pair by pair in one vectorised sum (a dense least-squares problem over a
+    thousand images' pairs took 5 s)."""
     lut = {k: n for n, k in enumerate(keys)}
-    out = np.ones((len(keys), channels))
-    stats = {(o.i, o.j): (o.count, o.pi.mean(axis=0), o.pj.mean(axis=0)) for o in overlaps}
+    n_img = len(keys)
+    out = np.ones((n_img, channels))
+    if not overlaps:
+        return {k: out[lut[k]] for k in keys}
+    i = np.array([lut[o.i] for o in overlaps])
+    j = np.array([lut[o.j] for o in overlaps])
+    n = np.array([o.count for o in overlaps], np.float64)
+    mi = np.array([o.pi.mean(axis=0) for o in overlaps], np.float64)  # (P, C)
+    mj = np.array([o.pj.mean(axis=0) for o in overlaps], np.float64)
+    wd, wp = n / SIGMA_N ** 2, n / SIGMA_G ** 2
+    seen = np.zeros(n_img, bool)
+    seen[i] = seen[j] = True
     for c in range(channels):
-        rows, rhs = [], []
-        for (i, j), (n, mi, mj) in stats.items():
-            r = np.zeros(len(keys))
-            r[lut[i]], r[lut[j]] = mi[c], -mj[c]
-            rows.append(np.sqrt(n) * r / SIGMA_N)
-            rhs.append(0.0)
-            for k in (i, j):  # the prior, once per pair and image (as Brown & Lowe weigh it)
-                p = np.zeros(len(keys))
-                p[lut[k]] = 1.0
-                rows.append(np.sqrt(n) * p / SIGMA_G)
-                rhs.append(np.sqrt(n) / SIGMA_G)
-        if rows:
-            g, *_ = np.linalg.lstsq(np.array(rows), np.array(rhs), rcond=None)
-            out[:, c] = g
+        a, b = mi[:, c], -mj[:, c]
+        normal = np.zeros((n_img, n_img))
+        np.add.at(normal, (i, i), wd * a * a + wp)
+        np.add.at(normal, (j, j), wd * b * b + wp)
+        np.add.at(normal, (i, j), wd * a * b)
+        np.add.at(normal, (j, i), wd * a * b)
+        rhs = np.zeros(n_img)
+        np.add.at(rhs, i, wp)
+        np.add.at(rhs, j, wp)
+        normal[~seen, ~seen] = 1.0  # an image in no overlap keeps the gain of 1
+        rhs[~seen] = 1.0
+        out[:, c] = np.linalg.solve(normal, rhs)
     return {k: out[lut[k]] for k in keys}
 
 
@@ -391,6 +401,10 @@ def _highlights(ov: Overview, channel: dict, shapes) -> dict:
     factor only where that channel is near white (:func:`highlight_weight`)."""
     out = {}
     keys = sorted(ov.views)
+    near: dict[int, list[int]] = {k: [] for k in keys}
+    for i, j in meeting(ov.views):
+        near[i].append(j)
+        near[j].append(i)
     for k in keys:
         h, w = shapes[k][:2]
         gw = HIGHLIGHT_CELLS if w >= h else max(2, round(HIGHLIGHT_CELLS * w / h))
@@ -402,9 +416,7 @@ def _highlights(ov: Overview, channel: dict, shapes) -> dict:
             white_k = (vk.pixels >= CLIPPED[1]).any(axis=2) & (vk.weight > 0)
             if not white_k.any():
                 continue
-            for j in keys:
-                if j == k:
-                    continue
+            for j in sorted(near[k]):
                 gj = np.asarray(channel[j], np.float64)
                 for vj in ov.views[j]:
                     shared = _shared(vk, vj)

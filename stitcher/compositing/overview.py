@@ -19,11 +19,15 @@ from ..geometry.projections import Projection
 from ..geometry.transforms import Transform
 from .warping import Canvas, image_boxes, premultiply, remap_tables
 
-__all__ = ["View", "Overview", "build_overview", "OVERVIEW_MEGAPIX"]
+__all__ = ["View", "Overview", "build_overview", "OVERVIEW_MEGAPIX", "OVERVIEW_TOTAL_MEGAPIX", "meeting"]
 
 #: Pixels of the overview per image (like OpenCV's seam resolution of 0.1 MP an image): enough
 #: for gains and seams, small for any number of images.
 OVERVIEW_MEGAPIX = 0.1
+#: All images' views together hold at most about this many pixels: past 200 images each gets
+#: less (a 1000-frame grid 0.02 MP a frame), so the overview, 24 bytes a pixel, stays near
+#: 0.5 GB however many images there are; the seams work on 4 MP of it whatever its size.
+OVERVIEW_TOTAL_MEGAPIX = 20.0
 
 
 @dataclass(frozen=True)
@@ -60,9 +64,11 @@ class Overview:
 
 
 def overview_factor(canvas: Canvas, shapes: Mapping[int, tuple[int, int]], native: Mapping[int, float],
-                    megapix: float = OVERVIEW_MEGAPIX) -> float:
-    """Overview pixels per canvas pixel: the images at about ``megapix`` each (their median),
-    never more than the canvas itself."""
+                    megapix: float = OVERVIEW_MEGAPIX, total: float = OVERVIEW_TOTAL_MEGAPIX) -> float:
+    """Overview pixels per canvas pixel: the images at about ``megapix`` each (their median), or
+    less where that would make more than ``total`` megapixels of views, never more than the
+    canvas itself."""
+    megapix = min(megapix, total / max(1, len(shapes)))
     ratios = []
     for k, shape in shapes.items():
         h, w = shape[:2]
@@ -133,3 +139,19 @@ def build_overview(images: Mapping[int, np.ndarray], transforms: Mapping[int, Tr
             vs.append(View(warped.astype(np.float32), weight, mx, my, box))
         views[k] = vs
     return Overview(small, fx, views, channels)
+
+
+def meeting(views: Mapping[int, list]) -> list[tuple[int, int]]:
+    """The pairs of images (i < j) whose views' boxes meet, from one vectorised test over every
+    pair of boxes (a thousand images' million pairs in a fraction of a second, where testing them
+    one by one in Python took most of the gains' 40 s)."""
+    keys = np.array([k for k in sorted(views) for _ in views[k]], np.int64)
+    if len(keys) < 2:
+        return []
+    b = np.array([v.box for k in sorted(views) for v in views[k]], np.int64).reshape(-1, 4)
+    meet = ((np.maximum(b[:, None, 0], b[None, :, 0]) < np.minimum(b[:, None, 2], b[None, :, 2]))
+            & (np.maximum(b[:, None, 1], b[None, :, 1]) < np.minimum(b[:, None, 3], b[None, :, 3])))
+    a, c = np.nonzero(meet)
+    i, j = keys[a], keys[c]
+    keep = i < j
+    return sorted({(int(x), int(y)) for x, y in zip(i[keep], j[keep])})

@@ -23,6 +23,25 @@ __all__ = ["SEAM_FINDERS", "Seams", "OpenCVSeamFinder", "NoSeams", "find_seams"]
 SEAM_PIXELS = 4_000_000
 
 
+def _label_boxes(labels: np.ndarray, keys) -> dict:
+    """Each label's bounding box (row slice, column slice) on the label map, for the labels
+    present.  Many labels: SciPy's one pass over the map (comparing the whole map with each of a
+    thousand labels took seconds); a few: one comparison each (no SciPy import for a small set)."""
+    keys = list(keys)
+    if len(keys) > 64:
+        from scipy import ndimage
+
+        found = ndimage.find_objects(labels + 1)
+        return {k: found[k] for k in keys if 0 <= k < len(found) and found[k] is not None}
+    out = {}
+    for k in keys:
+        ind = labels == k
+        rows, cols = np.flatnonzero(ind.any(axis=1)), np.flatnonzero(ind.any(axis=0))
+        if len(rows):
+            out[k] = (slice(int(rows[0]), int(rows[-1]) + 1), slice(int(cols[0]), int(cols[-1]) + 1))
+    return out
+
+
 class Seams:
     """The label map (overview pixels: image index, −1 where none) and how to read it at full
     resolution."""
@@ -37,15 +56,21 @@ class Seams:
         reach = int(np.ceil(4 * soften)) + 2
         H, W = labels.shape
         self.soft: dict[int, tuple[int, int, np.ndarray]] = {}
-        for k in keys:
-            ind = labels == k
-            rows, cols = np.flatnonzero(ind.any(axis=1)), np.flatnonzero(ind.any(axis=0))
-            if not len(rows):
-                continue
-            y0, y1 = max(0, rows[0] - reach), min(H, rows[-1] + 1 + reach)
-            x0, x1 = max(0, cols[0] - reach), min(W, cols[-1] + 1 + reach)
-            part = ind[y0:y1, x0:x1].astype(np.float32)
+        for k, (ys, xs) in _label_boxes(labels, keys).items():
+            y0, y1 = max(0, ys.start - reach), min(H, ys.stop + reach)
+            x0, x1 = max(0, xs.start - reach), min(W, xs.stop + reach)
+            part = (labels[y0:y1, x0:x1] == k).astype(np.float32)
             self.soft[k] = (int(x0), int(y0), cv2.GaussianBlur(part, (0, 0), soften, borderType=cv2.BORDER_REPLICATE))
+
+    def __getstate__(self) -> dict:
+        # sent to a cluster's workers: the float copy of the labels is remade there, not sent
+        state = dict(self.__dict__)
+        del state["_labels_f"]
+        return state
+
+    def __setstate__(self, state: dict) -> None:
+        self.__dict__.update(state)
+        self._labels_f = self.labels.astype(np.float32)
 
     def _coords(self, box):
         c0, r0, c1, r1 = box
