@@ -132,6 +132,9 @@ def build_parser(parser: argparse.ArgumentParser | None = None) -> argparse.Argu
     gp.add_argument("--data", default=None, help="folder for the rendered grids (kept; default a temporary folder)")
     gp.add_argument("--limit", type=float, default=3600.0, help="seconds before a run is stopped (default 3600)")
     gp.add_argument("--no-cv2", action="store_true", help="leave cv2.Stitcher out")
+    gp.add_argument("--compose", action="store_true",
+                    help="also composite the largest grid again in one process and on LocalClusters of 1 and 2 workers")
+    gp.add_argument("--scale", type=float, default=1.0, help="the --scale of that compositing (default 1)")
     gp.set_defaults(func=_lazy("gigapan", "bench_gigapan"))
     hg = sub.add_parser("hugin", help="Hugin's scripted pipeline and nona+enblend vs stitcher; HEIC/raw read times")
     hg.add_argument("sets", nargs="*", help="sets of the pipeline part (default: goldengate, boat, budapest, "

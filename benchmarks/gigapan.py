@@ -52,6 +52,18 @@ print(json.dumps({"status": int(status), "wall": time.perf_counter() - t,
 """
 
 
+_THREADS = r"""
+import dataclasses, json, sys
+from pathlib import Path
+import stitcher
+rep, out, scale, threads = sys.argv[1], sys.argv[2], float(sys.argv[3]), int(sys.argv[4])
+alignment, paths, cfg = stitcher.from_report(json.loads(Path(rep).read_text()), base=Path(rep).parent)
+cfg = dataclasses.replace(cfg, scale=scale, threads=threads)
+pano = stitcher.compose(paths, alignment, cfg, output=out)
+print(json.dumps(dict(pano.timings)))
+"""
+
+
 def bench_gigapan(args) -> int:
     sizes = [int(n) for n in (args.frames or [100, 300])]
     data = Path(args.data) if args.data else Path(tempfile.mkdtemp(prefix="stitcher-gigapan-"))
@@ -98,4 +110,61 @@ def bench_gigapan(args) -> int:
     if len(per_frame) >= 2:
         lo, hi = min(per_frame), max(per_frame)
         print(f"registration per frame at {hi} frames / at {lo}: {per_frame[hi] / per_frame[lo]:.2f}")
+    if args.compose and per_frame:
+        _bench_compose(data, max(per_frame), args)
     return 0
+
+
+def _bench_compose(data: Path, n: int, args) -> None:
+    """The largest grid's stitch composited again (``compose --from-report``, a TIFF) in one
+    process and on LocalClusters of 1 and 2 single-threaded workers: wall time (a fresh process,
+    the cluster's start included), the overview's share (on the driver in every case), peak RSS
+    of the driver, and whether the three give the same pixels."""
+    import tifffile
+
+    rep = data / f"report{n}.json"
+    print(f"# compose --from-report of the {n}-frame stitch at --scale {args.scale:g}: one process (2 threads) and "
+          "--scheduler local:1 / local:2 (single-threaded worker processes); wall of a fresh process; overview = "
+          "gains, seams, crop on the driver")
+    print(f"{'how':>12s} | {'wall s':>7s} {'overview s':>10s} {'strips s':>8s} {'driver MB':>9s} | size")
+    walls, images = {}, {}
+    # the machine's own ceiling: the same compose in one process on 1 thread and on 2
+    for threads in (1, 2):
+        out = data / f"compose{n}_threads{threads}.tif"
+        run = run_process([sys.executable, "-c", _THREADS, str(rep), str(out), str(args.scale), str(threads)],
+                          time_limit=args.limit)
+        try:
+            t = json.loads(run.stdout.strip().splitlines()[-1])
+        except (ValueError, IndexError):
+            print(f"{f'{threads} thread(s)':>12s} | failed (exit {run.code})")
+            continue
+        walls[f"threads{threads}"] = run.wall
+        print(f"{f'1 process, {threads} thr':>12s} | {run.wall:7.1f} {t['overview']:10.1f} {t['blending']:8.1f} "
+              f"{run.peak_mb:9.0f} |", flush=True)
+        out.unlink(missing_ok=True)
+    for how in ("one process", "local:1", "local:2"):
+        out, rep_out = data / f"compose{n}_{how.replace(' ', '_').replace(':', '')}.tif", data / "compose_report.json"
+        cmd = [sys.executable, "-m", "stitcher", "compose", "--from-report", str(rep), "-o", str(out), "--scale",
+               str(args.scale), "--report", str(rep_out), "-q"]
+        if how != "one process":
+            cmd += ["--scheduler", how]
+        run = run_process(cmd, time_limit=args.limit)
+        if run.code != 0:
+            print(f"{how:>12s} | failed (exit {run.code}{', timed out' if run.expired else ''})")
+            continue
+        written = json.loads(rep_out.read_text())
+        t, (w, h) = written["timings"], written["size"]
+        walls[how] = run.wall
+        print(f"{how:>12s} | {run.wall:7.1f} {t.get('overview', 0):10.1f} {t.get('blending', 0):8.1f} "
+              f"{run.peak_mb:9.0f} | {w}x{h} ({w * h / 1e6:.0f} MP)", flush=True)
+        images[how] = tifffile.imread(out)
+        out.unlink()
+    if "threads1" in walls and "threads2" in walls:
+        print(f"one process, 2 threads against 1: {walls['threads1'] / walls['threads2']:.2f}x faster (this machine's "
+              "ceiling for two renders side by side)")
+    if "local:1" in walls and "local:2" in walls:
+        print(f"2 workers against 1: {walls['local:1'] / walls['local:2']:.2f}x faster")
+    ref = images.get("one process")
+    if ref is not None:
+        same = {how: bool(np.array_equal(ref, im)) for how, im in images.items() if how != "one process"}
+        print("the same pixels as one process: " + ", ".join(f"{h} {'yes' if v else 'NO'}" for h, v in same.items()))

@@ -27,13 +27,20 @@ _PUBLIC = {
     "StitchConfig": "config",
     "Panorama": "types", "Alignment": "types", "PairGeometry": "types", "Reason": "types", "Exclusion": "types",
     "StitchError": "errors", "InputError": "errors", "RegistrationError": "errors",
-    "CanvasTooLargeError": "errors", "MemoryLimitError": "errors",
+    "CanvasTooLargeError": "errors", "MemoryLimitError": "errors", "ClusterError": "errors",
 }
 
 if TYPE_CHECKING:
     from .batch import BatchSummary, stitch_batch
     from .config import StitchConfig
-    from .errors import CanvasTooLargeError, InputError, MemoryLimitError, RegistrationError, StitchError
+    from .errors import (
+        CanvasTooLargeError,
+        ClusterError,
+        InputError,
+        MemoryLimitError,
+        RegistrationError,
+        StitchError,
+    )
     from .geometry.cameras import Camera
     from .geometry.deformation import Mesh, Warped
     from .geometry.homography import HomographyFit, find_homography
@@ -78,5 +85,6 @@ __all__ = [
     "RegistrationError",
     "CanvasTooLargeError",
     "MemoryLimitError",
+    "ClusterError",
     "__version__",
 ]

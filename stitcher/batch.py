@@ -234,54 +234,13 @@ def _one_thread():
         cv2.setNumThreads(before)
 
 
-#: glibc's mallopt parameters, and what a job sets them to (see :func:`_arrays_from_the_heap`).
-_M_TRIM_THRESHOLD, _M_MMAP_THRESHOLD = -1, -3
-_JOB_TRIM_THRESHOLD, _JOB_MMAP_THRESHOLD = 64 << 20, 32 << 20
-
-
-@contextlib.contextmanager
-def _arrays_from_the_heap():
-    """Arrays up to 32 MiB from malloc's heap, kept for reuse, for the job's duration.
-
-    glibc raises its mmap threshold by itself as big blocks are freed, but not once any MALLOC_*
-    tunable is set, and Dask's nanny sets ``MALLOC_TRIM_THRESHOLD_=65536`` on every worker it
-    starts: every array over 128 KiB then costs a fresh mmap and its page faults (a job of six
-    VGA views took 2.8 s in such a process against 1.7 s). With these settings a Dask worker
-    runs jobs as fast as the local pool, whose workers gain a little too (8 folders on 2 workers:
-    8.0-8.5 s -> 7.8 s). After the job the environment's trim threshold (or glibc's default) and
-    the 128 KiB mmap threshold are set again, so a worker returns memory as its owner asked.
-    """
-    env = os.environ
-    mallopt = None
-    if "MALLOC_MMAP_THRESHOLD_" not in env:  # a threshold the user chose is left alone
-        try:
-            import ctypes
-
-            mallopt = ctypes.CDLL(None).mallopt
-        except (OSError, AttributeError):  # not glibc
-            mallopt = None
-    if mallopt is None:
-        yield
-        return
-    try:
-        trim = int(env.get("MALLOC_TRIM_THRESHOLD_", 128 << 10))
-    except ValueError:
-        trim = 128 << 10
-    mallopt(_M_MMAP_THRESHOLD, _JOB_MMAP_THRESHOLD)
-    mallopt(_M_TRIM_THRESHOLD, max(trim, _JOB_TRIM_THRESHOLD))
-    try:
-        yield
-    finally:
-        mallopt(_M_MMAP_THRESHOLD, 128 << 10)
-        mallopt(_M_TRIM_THRESHOLD, trim)
-
-
 def run_job(job: Job, out_root: str, config: StitchConfig, ext: str = ".jpg") -> JobResult:
     """Stitch one folder's images into ``out_root/<job.rel>/`` and say what became of it.
 
     Never raises for a failure of the job itself (a :class:`StitchError` or any other exception
     becomes a ``"failed"`` result with the message), so one bad folder cannot stop the others.
     """
+    from .parallel import arrays_from_the_heap
     from .pipeline import stitch_to_files
 
     t0 = time.perf_counter()
@@ -289,7 +248,7 @@ def run_job(job: Job, out_root: str, config: StitchConfig, ext: str = ".jpg") ->
     try:
         out_dir.mkdir(parents=True, exist_ok=True)
         out = out_dir / f"panorama{ext}"
-        with _one_thread(), _arrays_from_the_heap():
+        with _one_thread(), arrays_from_the_heap():
             written = stitch_to_files([Path(f) for f in job.files], out, config, report_path=out_dir / "panorama.json")
         panoramas = []
         for path, pano in written.outputs:

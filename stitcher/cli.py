@@ -8,6 +8,7 @@ images and what to try), 2 bad usage.
 from __future__ import annotations
 
 import argparse
+import contextlib
 import logging
 import sys
 from pathlib import Path
@@ -112,6 +113,23 @@ def _config(args):
                         raw=args.raw)
 
 
+_SCHEDULER_HELP = ("composite on a Dask cluster: a scheduler's address (tcp://host:port; its workers must see the "
+                   "images' paths) or local:N (N worker processes on this machine); needs pip install "
+                   "\"stitcher[distributed]\"")
+
+
+@contextlib.contextmanager
+def _client(args):
+    """The Dask client ``--scheduler`` asks for, or None."""
+    if not getattr(args, "scheduler", None):
+        yield None
+        return
+    from .cluster import connect
+
+    with connect(args.scheduler) as client:
+        yield client
+
+
 def _add_stitch(sub) -> None:
     s = sub.add_parser("stitch", help="stitch overlapping photos into one panorama",
                        description="Stitch overlapping photos (any order) into one panorama.")
@@ -126,6 +144,7 @@ def _add_stitch(sub) -> None:
                    help="write only the largest panorama (by default every set of overlapping images found is written: "
                         "OUT, OUT_2, OUT_3, ...)")
     s.add_argument("-q", "--quiet", action="store_true", help="no progress bar")
+    s.add_argument("--scheduler", metavar="ADDRESS", help=_SCHEDULER_HELP)
     _add_settings(s)
     s.set_defaults(func=_cmd_stitch)
 
@@ -141,8 +160,8 @@ def _add_batch(sub) -> None:
     b.add_argument("--workers", type=int, default=None,
                    help="jobs at once (default: the number of cores; each job single-threaded)")
     b.add_argument("--scheduler", metavar="ADDRESS",
-                   help="run the jobs on an existing Dask cluster (tcp://host:port); workers must see the same paths; "
-                        "needs pip install \"stitcher[distributed]\"")
+                   help="run the jobs on a Dask cluster: a scheduler's address (tcp://host:port; workers must see the "
+                        "same paths) or local:N (N worker processes here); needs pip install \"stitcher[distributed]\"")
     b.add_argument("--pattern", metavar="GLOB", help="which files are images, e.g. '*.jpg' (default: every image type)")
     b.add_argument("--format", default="jpg", help="output format of the panoramas (default jpg)")
     b.add_argument("--force", action="store_true", help="redo folders already done")
@@ -158,17 +177,10 @@ def _cmd_batch(args) -> int:
     from .batch import stitch_batch
 
     cfg = _config(args)
-    executor = client = None
+    stack = contextlib.ExitStack()
+    executor = None
     if args.scheduler:
-        try:
-            from distributed import Client
-        except ImportError:
-            raise InputError('--scheduler needs the distributed package: pip install "stitcher[distributed]"') from None
-        try:
-            client = Client(args.scheduler, timeout=10)
-        except OSError as exc:
-            raise InputError(f"--scheduler {args.scheduler}: cannot reach the Dask scheduler ({exc})") from None
-        executor = client.get_executor()
+        executor = stack.enter_context(_client(args)).get_executor()
     bar = None
     if not args.quiet and not args.json:
         from tqdm import tqdm
@@ -192,8 +204,7 @@ def _cmd_batch(args) -> int:
     finally:
         if bar is not None:
             bar.close()
-        if client is not None:
-            client.close()
+        stack.close()
     c = summary.counts
     if not args.json:
         print(f"batch: {c.get('done', 0)} done, {c.get('skipped', 0)} skipped (unchanged), {c.get('failed', 0)} failed "
@@ -266,9 +277,10 @@ def _cmd_stitch(args) -> int:
         _check_pto_path(pto, files + [out])
     progress, done = _progress_bar(args.quiet)
     try:
-        written = stitch_to_files(files, out, cfg, report_path=Path(args.report) if args.report else None,
-                                  masks=args.masks, largest_only=args.largest_only, progress=progress,
-                                  keep_report=pto is not None)
+        with _client(args) as client:
+            written = stitch_to_files(files, out, cfg, report_path=Path(args.report) if args.report else None,
+                                      masks=args.masks, largest_only=args.largest_only, progress=progress,
+                                      keep_report=pto is not None, client=client)
     finally:
         done()
     pano = written.panorama
@@ -429,6 +441,7 @@ def _add_compose(sub) -> None:
     c.add_argument("--memory-limit", type=_memory, default=None, metavar="SIZE", help="e.g. 2G or 500M")
     c.add_argument("--max-canvas-megapix", type=float, default=None)
     c.add_argument("-q", "--quiet", action="store_true", help="no progress bar")
+    c.add_argument("--scheduler", metavar="ADDRESS", help=_SCHEDULER_HELP)
     c.set_defaults(func=_cmd_compose)
 
 
@@ -451,7 +464,7 @@ def _cmd_compose(args) -> int:
     pano = _compose_files(args, paths, alignment, cfg, src, files)
     print(f"composed {len(pano.alignment.members)} images into {out} ({pano.size[0]}x{pano.size[1]}, "
           f"{pano.projection.name}{', a full turn' if pano.wrap else ''}"
-          f"{', local warps' if pano.alignment.warp == 'local' else ''}) in {pano.timings['blending']:.1f} s")
+          f"{', local warps' if pano.alignment.warp == 'local' else ''}) in {pano.timings['blending'] + pano.timings.get('overview', 0):.1f} s")
     return 0
 
 
@@ -465,8 +478,9 @@ def _compose_files(args, sources, alignment, cfg, src: Path, files: list, layout
     out = Path(args.output)
     progress, done = _progress_bar(args.quiet)
     try:
-        pano = compose(list(sources), alignment, cfg, progress=progress, output=out, protect=[src, *files],
-                       layout=layout)
+        with _client(args) as client:
+            pano = compose(list(sources), alignment, cfg, progress=progress, output=out, protect=[src, *files],
+                           layout=layout, client=client)
     finally:
         done()
     if args.report:
@@ -496,7 +510,7 @@ def _compose_pto(args) -> int:
     check_output(out, files + [src], cfg.alpha)
     pano = _compose_files(args, layout.images, layout.alignment, cfg, src, files, (layout.projection, layout.canvas))
     print(f"composed {len(pano.alignment.members)} images of {src.name} into {out} ({pano.size[0]}x{pano.size[1]}, "
-          f"{pano.projection.name}{', a full turn' if pano.wrap else ''}) in {pano.timings['blending']:.1f} s"
+          f"{pano.projection.name}{', a full turn' if pano.wrap else ''}) in {pano.timings['blending'] + pano.timings.get('overview', 0):.1f} s"
           + "".join(f"\n  note: {n}" for n in layout.notes))
     return 0
 
@@ -536,12 +550,27 @@ def _left_out(exclusions, names, others_written: bool = False) -> str:
     from .types import Reason
 
     wide = sorted(k for k, ex in exclusions.items() if ex.code is Reason.TOO_WIDE)
-    parts = [ex.message for k, ex in sorted(exclusions.items())
-             if k not in wide and not (others_written and ex.code is Reason.SEPARATE)]
+    rest = [(k, ex) for k, ex in sorted(exclusions.items())
+            if k not in wide and not (others_written and ex.code is Reason.SEPARATE)]
+    if len(rest) > SUMMARY_REASONS:  # a large set: counts by reason, the first few named
+        counts: dict[str, int] = {}
+        for _, ex in rest:
+            counts[ex.code.value] = counts.get(ex.code.value, 0) + 1
+        parts = [f"{len(rest)} images ({', '.join(f'{n} {code}' for code, n in sorted(counts.items()))}; "
+                 f"{', '.join(names[k] for k, _ in rest[:3])}, ...: every reason is in the report)"]
+    else:
+        parts = [ex.message for _, ex in rest]
     if wide:
+        which = ", ".join(names[k] for k in wide[:SUMMARY_NAMES]) + (", ..." if len(wide) > SUMMARY_NAMES else "")
         parts.append(f"{len(wide)} too far from the reference for a flat panorama "
-                     f"({', '.join(names[k] for k in wide)}); a rotating-camera projection is needed to include them")
+                     f"({which}); a rotating-camera projection is needed to include them")
     return "; left out: " + "; ".join(parts) if parts else ""
+
+
+#: Past this many images left out, the summary line counts them by reason instead of giving each
+#: reason (a 1000-frame grid's line stays one line); names listed in one group at most.
+SUMMARY_REASONS = 5
+SUMMARY_NAMES = 10
 
 
 def _pixels(pano, files):

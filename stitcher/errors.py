@@ -19,6 +19,7 @@ __all__ = [
     "RegistrationError",
     "CanvasTooLargeError",
     "MemoryLimitError",
+    "ClusterError",
 ]
 
 
@@ -93,3 +94,10 @@ class MemoryLimitError(StitchError):
     """The work would not fit in the memory allowed (``memory_limit``)."""
 
     code = "memory_limit"
+
+
+class ClusterError(StitchError):
+    """The Dask cluster failed a task for reasons of its own (workers lost past Dask's retries,
+    a connection dropped): the message says which and what to try."""
+
+    code = "cluster_failed"

@@ -123,10 +123,12 @@ def ordered(pool: ThreadPoolExecutor, tasks: list, stage: str, report_progress: 
 
 
 def read_all(images, masks, cfg: StitchConfig, pool: ThreadPoolExecutor, report_progress: Progress,
-              cache: SourceCache | None = None, detector: ThreadPoolExecutor | None = None):
+              cache: SourceCache | None = None, detector: ThreadPoolExecutor | None = None,
+              detect_on: Callable | None = None):
     """Read every image (and mask) on the pool, one task per image, and queue each image's
     feature detection as soon as it is read, on ``detector`` (:func:`detection_pool`; default the
-    pool); ``cache`` memory-maps the images beyond its budget.
+    pool), or by ``detect_on(image, mask) → Future`` (a cluster's workers:
+    :func:`stitcher.cluster.cluster_detector`); ``cache`` memory-maps the images beyond its budget.
 
     Returns ``(images, digests, detecting, read_end)`` in the caller's order: ``detecting``
     holds the detection futures (:class:`Features` indexed by caller position), ``read_end`` is
@@ -165,7 +167,8 @@ def read_all(images, masks, cfg: StitchConfig, pool: ThreadPoolExecutor, report_
                 break  # the run stops: no point reading or detecting the rest
             k = position[fut]
             img, mask, _, _ = fut.result()
-            detecting[k] = (detector or pool).submit(detection, img, mask)
+            detecting[k] = detect_on(img, mask) if detect_on is not None else \
+                (detector or pool).submit(detection, img, mask)
     finally:
         failed = len(detecting) < len(reads)  # a read failed, or an interrupt
         if failed:
@@ -267,3 +270,46 @@ def load_mask(item: object | None, img: Image) -> np.ndarray | None:
             f"{img.shape[1]}x{img.shape[0]}; a mask must have its image's size"
         )
     return to_gray8(mi) > 0
+
+
+#: glibc's mallopt parameters, and what a job sets them to (see :func:`arrays_from_the_heap`).
+_M_TRIM_THRESHOLD, _M_MMAP_THRESHOLD = -1, -3
+_JOB_TRIM_THRESHOLD, _JOB_MMAP_THRESHOLD = 64 << 20, 32 << 20
+
+
+@contextlib.contextmanager
+def arrays_from_the_heap():
+    """Arrays up to 32 MiB from malloc's heap, kept for reuse, for the job's duration (a batch
+    job, a strip of one panorama on a cluster's worker: :mod:`stitcher.cluster`).
+
+    glibc raises its mmap threshold by itself as big blocks are freed, but not once any MALLOC_*
+    tunable is set, and Dask's nanny sets ``MALLOC_TRIM_THRESHOLD_=65536`` on every worker it
+    starts: every array over 128 KiB then costs a fresh mmap and its page faults (a job of six
+    VGA views took 2.8 s in such a process against 1.7 s). With these settings a Dask worker
+    runs jobs as fast as the local pool, whose workers gain a little too (8 folders on 2 workers:
+    8.0-8.5 s -> 7.8 s). After the job the environment's trim threshold (or glibc's default) and
+    the 128 KiB mmap threshold are set again, so a worker returns memory as its owner asked.
+    """
+    env = os.environ
+    mallopt = None
+    if "MALLOC_MMAP_THRESHOLD_" not in env:  # a threshold the user chose is left alone
+        try:
+            import ctypes
+
+            mallopt = ctypes.CDLL(None).mallopt
+        except (OSError, AttributeError):  # not glibc
+            mallopt = None
+    if mallopt is None:
+        yield
+        return
+    try:
+        trim = int(env.get("MALLOC_TRIM_THRESHOLD_", 128 << 10))
+    except ValueError:
+        trim = 128 << 10
+    mallopt(_M_MMAP_THRESHOLD, _JOB_MMAP_THRESHOLD)
+    mallopt(_M_TRIM_THRESHOLD, max(trim, _JOB_TRIM_THRESHOLD))
+    try:
+        yield
+    finally:
+        mallopt(_M_MMAP_THRESHOLD, 128 << 10)
+        mallopt(_M_TRIM_THRESHOLD, trim)

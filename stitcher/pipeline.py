@@ -60,6 +60,7 @@ def stitch(
     progress: Progress | None = None,
     output: str | os.PathLike | None = None,
     protect: Sequence[object] = (),
+    client: object | None = None,
 ) -> Panorama:
     """Stitch overlapping photos into a panorama: cameras or homographies found from the images,
     then composited on the plane, a cylinder, the sphere or a stereographic plane.
@@ -82,6 +83,11 @@ def stitch(
         before compositing.
     protect : paths, optional
         Files that ``output`` must not be (the inputs are always protected).
+    client : distributed.Client, optional
+        A Dask cluster to detect features and composite on (:mod:`stitcher.cluster`): every
+        image's features and the panorama's strips are made by its workers, which read the
+        images from their paths (so those must be on storage every worker sees; images given as
+        arrays are sent to it).  The same features and pixels as without it.
 
     Returns
     -------
@@ -125,7 +131,13 @@ def stitch(
     with ThreadPoolExecutor(max_workers=cfg.workers) as pool, SourceCache(cfg.memory_bytes // 2) as cache:
         with pool_threads_only(cfg.workers), detection_pool() as detector:
             # each image is read, hashed and its detection queued as soon as it is read
-            given, digests, detecting, read_end = read_all(images, masks, cfg, pool, progress, cache, detector)
+            detect_on = None
+            if client is not None:  # features detected on the cluster's workers
+                from .cluster import cluster_detector
+
+                detect_on = cluster_detector(client, cfg, lambda im: _worker_source(im, im))
+            given, digests, detecting, read_end = read_all(images, masks, cfg, pool, progress, cache, detector,
+                                                           detect_on)
             # processing in an order fixed by the pixels: any input order gives the same panorama
             order = canonical_order(given, digests)
             imgs = [replace(given[p], index=k, input_index=p) for k, p in enumerate(order)]
@@ -164,8 +176,11 @@ def stitch(
         lap("warps")
 
         with pool_threads_only(cfg.workers):
-            view = _compose(imgs, alignments[0], cfg, excluded, pool, progress, output, protect)
+            view = _compose(imgs, alignments[0], cfg, excluded, pool, progress, output, protect,
+                            client=client, sources=_worker_sources(imgs, range(len(imgs))))
         lap("blending")
+        timings["overview"] = round(view.overview_seconds, 4)  # gains, seams and crop: its own line
+        timings["blending"] = round(timings["blending"] - view.overview_seconds, 4)
         if view.fidelity:  # measured after the blend (stitcher.fidelity): its own line
             timings["fidelity"] = round(view.fidelity_seconds, 4)
             timings["blending"] = round(timings["blending"] - view.fidelity_seconds, 4)
@@ -188,6 +203,7 @@ def compose(
     protect: Sequence[object] = (),
     tuning: Mapping[str, object] | None = None,
     layout: tuple | None = None,
+    client: object | None = None,
 ) -> Panorama:
     """Render a panorama from geometry found before, without features or matching.
 
@@ -214,6 +230,8 @@ def compose(
     layout : (Projection, Canvas), optional
         The projection and canvas to render on, instead of those planned from the alignment and
         ``config`` (a Hugin project's panorama: :func:`stitcher.io.hugin.layout_from_project`).
+    client : distributed.Client, optional
+        A Dask cluster to composite on (see :func:`stitch`).
 
     Returns
     -------
@@ -237,11 +255,13 @@ def compose(
     with SourceCache(cfg.memory_bytes // 2) as cache:
         imgs = {k: cache.keep(as_image(items[k], k, cfg.read_options)) for k in alignment.members}
         with ThreadPoolExecutor(max_workers=cfg.workers) as pool, pool_threads_only(cfg.workers):
-            view = _compose(imgs, alignment, cfg, excluded, pool, progress or noop, output, protect, tuning, layout)
+            view = _compose(imgs, alignment, cfg, excluded, pool, progress or noop, output, protect, tuning, layout,
+                            client=client, sources={k: _worker_source(items[k], imgs[k]) for k in imgs})
     names = tuple(imgs[k].name if k in imgs else f"image {k}" for k in range(len(items)))
     paths = tuple(str(p) if isinstance(p, (str, os.PathLike)) else None for p in sources)
     return _panorama(view, cfg, names, paths, panoramas=(alignment,), exclusions=excluded, pairs=(),
-                     timings={"blending": round(time.perf_counter() - t0, 4)},
+                     timings={"overview": round(view.overview_seconds, 4),
+                              "blending": round(time.perf_counter() - t0 - view.overview_seconds, 4)},
                      frames=tuple(map(frame_entry, items)) if any(isinstance(it, FrameRef) for it in items) else (),
                      notes=_notes([imgs.get(k) for k in range(len(items))]),
                      sizes=tuple((imgs[k].shape[1], imgs[k].shape[0]) if k in imgs else None for k in range(len(items))))
@@ -348,6 +368,7 @@ class _View:
     crop_note: str = ""
     fidelity: dict | None = None
     fidelity_seconds: float = 0.0
+    overview_seconds: float = 0.0
 
 
 def _panorama(view: _View, cfg: StitchConfig, names: tuple, paths: tuple, **parts) -> Panorama:
@@ -361,12 +382,29 @@ def _panorama(view: _View, cfg: StitchConfig, names: tuple, paths: tuple, **part
         crop_note=view.crop_note, fidelity=view.fidelity or {}, **parts)
 
 
+def _worker_source(item, image: Image):
+    """What a cluster's worker reads for an image: its file, or a source that reads itself (a
+    Hugin project's image), or else (an array, a video's frame) its pixels."""
+    if isinstance(item, (str, os.PathLike)) and image.frame is None:
+        return str(item)
+    if callable(getattr(item, "read", None)) and not isinstance(item, np.ndarray):
+        return item
+    if isinstance(item, Image) and item.path is not None and item.frame is None:
+        return str(item.path)
+    return image.pixels
+
+
+def _worker_sources(imgs: Sequence[Image], keys) -> dict:
+    return {k: _worker_source(imgs[k], imgs[k]) for k in keys}
+
+
 def _compose(imgs, alignment: Alignment, cfg: StitchConfig, excluded: dict[int, Exclusion],
              pool: ThreadPoolExecutor, progress: Progress, output: Path | None = None,
              protect: Sequence[Path] = (), tuning: Mapping[str, object] | None = None,
-             layout: tuple | None = None) -> _View:
+             layout: tuple | None = None, *, client=None, sources: Mapping | None = None) -> _View:
     """Choose the projection, leave out what it cannot hold, plan the canvas (or take
-    ``layout``'s), render (into memory, or into ``output`` as it is rendered when that is a TIFF)."""
+    ``layout``'s), render (into memory, or into ``output`` as it is rendered when that is a TIFF;
+    on ``client``'s workers, which read ``sources``, when a cluster is given)."""
     shapes = {k: imgs[k].shape for k in alignment.members}
     labels = {k: imgs[k].label for k in alignment.members}
     rendered, projection, canvas, native = plan(alignment, shapes, labels, cfg, excluded, layout)
@@ -383,8 +421,14 @@ def _compose(imgs, alignment: Alignment, cfg: StitchConfig, excluded: dict[int, 
         raise InputError(f"unknown compositing tuning {', '.join(unknown)}")
     settings = Settings(exposure=cfg.exposure, seams=cfg.seams, blend=cfg.blend, crop=crop, alpha=cfg.alpha,
                         **({"tile": tile} | tuned))
+    farm = None
+    if client is not None:
+        from .cluster import strip_farm
+
+        farm = strip_farm(client, {k: sources[k] for k in rendered.members}, cfg.read_options,
+                          lambda done, total: progress("blending", done, total))
     c = compose_panorama(pixels, rendered.transforms, projection, canvas, settings, native,
-                         sink_factory=sink_factory, run=run)
+                         sink_factory=sink_factory, run=run, farm=farm)
     if output is not None and c.image is not None:
         write_image(output, c.image, protect=tuple(protect), xmp=_sphere_xmp(projection, canvas, c))
     gains = None if c.gains is None else {k: [float(v) for v in g] for k, g in c.gains.channel.items()}
@@ -392,7 +436,8 @@ def _compose(imgs, alignment: Alignment, cfg: StitchConfig, excluded: dict[int, 
     shown = None if c.image is None else _fidelity(pixels, rendered, projection, canvas, c, pool)
     return _View(c.image, c.mask, rendered, projection, canvas, native, c.crop, gains,
                  None if c.gains is None else c.gains.vignetting, c.shape, c.preview,
-                 None if output is None else str(output), c.crop_note, shown, time.perf_counter() - t0)
+                 None if output is None else str(output), c.crop_note, shown, time.perf_counter() - t0,
+                 c.overview_seconds)
 
 
 def _sphere_xmp(projection, canvas, c) -> bytes | None:
@@ -445,18 +490,20 @@ def stitch_to_files(
     largest_only: bool = False,
     progress: Progress | None = None,
     keep_report: bool = False,
+    client: object | None = None,
 ) -> Written:
     """Stitch ``files`` and write every panorama found: the largest to ``out``, the others to
     ``out_2``, ``out_3``, … (unless ``largest_only``), and the report to ``report_path``
     (``keep_report``: the report is made, and returned, without a path too).
 
-    Every file is written atomically; inputs (and masks) are never written over.
+    Every file is written atomically; inputs (and masks) are never written over.  ``client``:
+    a Dask cluster to composite on (see :func:`stitch`).
     """
     cfg = config or StitchConfig()
     out = Path(out)
     protect = tuple(Path(f) for f in files) + tuple(Path(m) for m in (masks or []) if isinstance(m, (str, Path)))
     check_output(out, protect, cfg.alpha)
-    pano = stitch(files, cfg, masks=masks, progress=progress, output=out, protect=protect)
+    pano = stitch(files, cfg, masks=masks, progress=progress, output=out, protect=protect, client=client)
     if pano.frames:  # the images a video stood for, as compose needs them
         files = frame_refs(pano.paths, pano.frames)
     written = [(out, pano)]
@@ -466,7 +513,7 @@ def stitch_to_files(
             outputs.append(None)
             continue
         extra = out.with_name(f"{out.stem}_{n}{out.suffix}")
-        other = compose(files, alignment, cfg, output=extra, protect=protect)
+        other = compose(files, alignment, cfg, output=extra, protect=protect, client=client)
         outputs.append(str(extra))
         written.append((extra, other))
     rep = None

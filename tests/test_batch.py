@@ -191,7 +191,7 @@ def test_a_job_takes_its_arrays_from_the_heap_where_dask_froze_the_mmap_threshol
     Counted as page faults (not time), in a child process with that environment."""
     code = """
 import resource, numpy as np
-from stitcher.batch import _arrays_from_the_heap
+from stitcher.parallel import arrays_from_the_heap
 def faults():
     before = resource.getrusage(resource.RUSAGE_SELF).ru_minflt
     for _ in range(100):
@@ -199,7 +199,7 @@ def faults():
         del a
     return resource.getrusage(resource.RUSAGE_SELF).ru_minflt - before
 outside = faults()
-with _arrays_from_the_heap():
+with arrays_from_the_heap():
     faults()  # the heap grows once
     inside = faults()
 after = faults()

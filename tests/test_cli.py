@@ -435,3 +435,20 @@ def test_a_stitch_imports_only_what_it_uses(views, tmp_path):
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout.split("\n")
     assert out[-2] == "0 [] False", out
     assert (tmp_path / "p.jpg").is_file()
+
+
+def test_the_summary_counts_a_large_set_s_left_out_images():
+    from stitcher.cli import SUMMARY_REASONS, _left_out
+    from stitcher.types import Exclusion, Reason
+
+    names = [f"frame_{k:04d}.jpg" for k in range(1000)]
+    few = {k: Exclusion(Reason.NO_OVERLAP, f"{names[k]} overlaps no other image") for k in range(SUMMARY_REASONS)}
+    line = _left_out(few, names)
+    assert all(ex.message in line for ex in few.values())
+    many = {k: Exclusion(Reason.NO_OVERLAP if k % 3 else Reason.TOO_SMALL, f"{names[k]} long reason") for k in range(40)}
+    many.update({k: Exclusion(Reason.TOO_WIDE, "wide") for k in range(500, 900)})
+    line = _left_out(many, names)
+    assert "40 images (26 no_overlap, 14 too_small; frame_0000.jpg, frame_0001.jpg, frame_0002.jpg, ...: every " \
+           "reason is in the report)" in line
+    assert "400 too far from the reference" in line and line.count("frame_") == 3 + 10
+    assert len(line) < 500, "one line, however many are left out"

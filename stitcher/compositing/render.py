@@ -14,8 +14,9 @@ images in the same order: threads change no pixel.
 
 from __future__ import annotations
 
+import time
 from collections.abc import Callable, Mapping, Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import cv2
 import numpy as np
@@ -30,7 +31,8 @@ from .overview import build_overview, overview_factor
 from .seams import SEAM_FINDERS, SEAM_PIXELS, NoSeams
 from .warping import Canvas, feather_weights, image_boxes, premultiply, remap_tables, warp
 
-__all__ = ["output_format", "render", "Settings", "Composite", "compose_panorama", "PREVIEW_SIDE"]
+__all__ = ["output_format", "render", "Settings", "Composite", "compose_panorama", "PREVIEW_SIDE", "StripPlan",
+           "plan_strips", "render_rows", "render_tile"]
 
 #: Rows of a strip (feathering, no blending) are chosen so a strip holds about this many pixels.
 STRIP_PIXELS = 1_000_000
@@ -86,8 +88,9 @@ class Composite:
     """A rendered panorama: ``image`` (None when a sink other than the array took it), ``mask``
     (None likewise), ``crop`` (x, y, w, h) in pixels of the uncropped canvas or None, ``region``
     the canvas box rendered, the images' ``gains``, ``shape`` of the image, ``preview`` (the
-    image shrunk to at most :data:`PREVIEW_SIDE` pixels on its longest side) and ``crop_note``
-    (what the crop kept of the covered area, see :func:`_crop`)."""
+    image shrunk to at most :data:`PREVIEW_SIDE` pixels on its longest side), ``crop_note``
+    (what the crop kept of the covered area, see :func:`_crop`) and ``overview_seconds`` (the
+    low-resolution pass: gains, seams, crop)."""
 
     image: np.ndarray | None
     mask: np.ndarray | None
@@ -99,6 +102,7 @@ class Composite:
     shape: tuple = ()
     preview: np.ndarray | None = None
     crop_note: str = ""
+    overview_seconds: float = 0.0
 
 
 @dataclass(frozen=True)
@@ -151,6 +155,212 @@ def _intersect(a, b):
     return (c0, r0, c1, r1) if c0 < c1 and r0 < r1 else None
 
 
+@dataclass(frozen=True)
+class StripPlan:
+    """Everything the rendering of a strip of the panorama needs besides the images' pixels,
+    decided once on the overview: so any process holding the plan and the images its strips
+    reach renders the same pixels (:mod:`stitcher.cluster` ships it to a Dask cluster's workers).
+
+    ``members`` the images that reach the canvas, their ``transforms``, ``density`` (the
+    panorama's sampling of each image, which decides prefiltering) and ``boxes`` on the canvas;
+    ``region`` the canvas box rendered (the crop); ``tile`` the side of a blender's tiles and
+    ``rows`` the rows of a strip; ``margin`` and ``align`` the blender's reach and grid."""
+
+    settings: Settings
+    projection: Projection
+    canvas: Canvas
+    members: tuple
+    transforms: dict
+    density: dict
+    boxes: dict
+    channels: int
+    dtype: np.dtype
+    white: float
+    gains: Gains | None
+    seams: object
+    region: tuple
+    tile: int
+    rows: int
+    margin: int
+    align: int
+
+    @property
+    def width(self) -> int:
+        return self.region[2] - self.region[0]
+
+    @property
+    def height(self) -> int:
+        return self.region[3] - self.region[1]
+
+    @property
+    def out_channels(self) -> int:
+        return self.channels + (1 if self.settings.alpha else 0)
+
+    def strips(self) -> list[tuple[int, int]]:
+        """The strips' rows (y0, y1), top to bottom, in the region's pixels."""
+        return [(y0, min(self.height, y0 + self.rows)) for y0 in range(0, self.height, self.rows)]
+
+    def needs(self, y0: int, y1: int, columns: tuple[int, int] | None = None) -> list[int]:
+        """The images whose pixels strip rows ``y0``–``y1`` (of ``columns`` (x0, x1), default
+        all) may use: their boxes meet that part and the blender's margin around it."""
+        reach = self.margin + self.align
+        a, z = columns or (0, self.width)
+        top, bottom = self.region[1] + y0 - reach, self.region[1] + y1 + reach
+        left, right = self.region[0] + a - reach, self.region[0] + z + reach
+        return [k for k in self.members
+                if any(b[1] < bottom and b[3] > top and b[0] < right and b[2] > left for b in self.boxes[k])]
+
+    def source(self, k: int, pixels: np.ndarray) -> _Source:
+        """Image k ready to warp, from its pixels (prefiltered as the plan's density asks)."""
+        return _source(k, pixels, self.transforms[k], self.projection, self.canvas, self.white, self.density[k],
+                       self.settings.prefilter)
+
+
+def _new_blender(settings: Settings, channels: int, dtype, white: float):
+    kind = BLENDERS[settings.blend]
+    if kind is MultiBandBlender:
+        return MultiBandBlender(channels, dtype, white, settings.alpha, settings.bands)
+    return kind(channels, dtype, white, settings.alpha)
+
+
+def _blender(plan: StripPlan):
+    return _new_blender(plan.settings, plan.channels, plan.dtype, plan.white)
+
+
+def plan_strips(
+    images: Mapping[int, np.ndarray],
+    transforms: Mapping[int, Transform],
+    projection: Projection,
+    canvas: Canvas,
+    settings: Settings = Settings(),
+    native: Mapping[int, float] | None = None,
+    row_multiple: int = 1,
+) -> tuple[StripPlan, dict, tuple | None, str]:
+    """The low-resolution pass — gains, seams, crop on the overview — and the strips: the
+    :class:`StripPlan`, the images ready to warp (index → source), the crop (x, y, w, h) or None
+    and its note.
+    ``row_multiple``: strips start on multiples of it (a TIFF's tile rows)."""
+    # the stages, chosen once from the settings
+    for name, choices in (("blend", BLENDERS), ("exposure", COMPENSATORS), ("seams", SEAM_FINDERS)):
+        if getattr(settings, name) not in choices:
+            raise ValueError(f"{name} must be one of {', '.join(choices)}, got {getattr(settings, name)!r}")
+    compensator, seam_finder = COMPENSATORS[settings.exposure], SEAM_FINDERS[settings.seams]
+
+    members = sorted(transforms)
+    channels, dtype, white = output_format([np.asarray(images[k]) for k in members])
+    native = native or {}
+    density = {k: native.get(k, canvas.scale) / canvas.scale for k in members}
+    sources = {k: s for k in members
+               if (s := _source(k, images[k], transforms[k], projection, canvas, white, density[k],
+                                settings.prefilter)) is not None}
+    shapes = {k: s.shape for k, s in sources.items()}
+
+    gains = seams = None
+    region = (0, 0, canvas.width, canvas.height)
+    crop, crop_note = None, ""
+    if not isinstance(compensator, NoCompensator) or not isinstance(seam_finder, NoSeams) or settings.crop:
+        factor = overview_factor(canvas, shapes, native)
+        whites = {k: _WHITE.get(np.asarray(images[k]).dtype, 1.0) for k in sources}
+        ov = build_overview({k: images[k] for k in sources}, transforms, projection, canvas, factor, whites)
+        gains = compensator.solve(ov, shapes)
+        seams = seam_finder.find(ov, gains, settings.seam_pixels)
+        if settings.crop:
+            crop, crop_note = _crop(ov, canvas, lambda box: _covered(list(sources.values()), projection, canvas, box))
+            if crop is not None:
+                x, y, w, h = crop
+                region = (x, y, x + w, y + h)
+        del ov
+
+    probe = _new_blender(settings, channels, dtype, white)
+    width = region[2] - region[0]
+    if probe.tiled:
+        tile = max(1, settings.tile)
+        rows = tile
+    else:
+        tile = width
+        rows = max(8, settings.strip_pixels // max(width, 1))
+    rows = -(-rows // row_multiple) * row_multiple
+    plan = StripPlan(settings, projection, canvas, tuple(sources), {k: transforms[k] for k in sources},
+                     {k: density[k] for k in sources}, {k: s.boxes for k, s in sources.items()}, channels,
+                     np.dtype(dtype), white, gains, seams, region, tile, rows, probe.margin, probe.align)
+    return plan, sources, crop, crop_note
+
+
+def render_tile(plan: StripPlan, sources: Mapping[int, _Source], box: tuple, out: np.ndarray,
+                mask: np.ndarray) -> None:
+    """Blend canvas box ``box`` (c0, r0, c1, r1) into ``out`` and ``mask`` (views of a strip's rows)."""
+    c0, r0, c1, r1 = box
+    canvas, projection, seams, gains = plan.canvas, plan.projection, plan.seams, plan.gains
+    blender = _blender(plan)
+    margin, align = plan.margin, plan.align
+    # the tile plus the blender's margin, its origin on the blender's grid (clipped to the canvas)
+    e0 = max(0, (c0 - margin) // align * align)
+    f0 = max(0, (r0 - margin) // align * align)
+    roi = (e0, f0, min(canvas.width, c1 + margin), min(canvas.height, r1 + margin))
+    blender.prepare(roi)
+    parts = []
+    # how far beyond its seam an image's pixels count: the blender's reach, or the softened seam
+    pad = margin if margin else (int(np.ceil(6 / seams.factor)) if seams else 0)
+    for k in plan.members:  # the same order for every tile, thread and process
+        src = sources.get(k)
+        for bx in plan.boxes[k]:
+            b = _intersect(bx, roi)
+            if b is not None and seams is not None:
+                b = seams.extent(k, b, pad)
+            if b is None:
+                continue
+            if src is None:
+                raise KeyError(f"strip rendering was not given image {k}, which it reaches")
+            warped, cov, mx, my = warp(src.pixels, src.valid, src.transform, projection, canvas, b,
+                                       return_maps=True, shape=src.shape)
+            if not (cov > 0).any():
+                continue
+            field_ = gains.field(k, mx, my, src.shape) if gains is not None else None
+            lift = gains.highlight(k, mx, my, src.shape) if gains is not None else None
+            if lift is not None:  # clipped highlights take the colour a neighbour shows there
+                t = highlight_weight(warped, _WHITE.get(src.pixels.dtype, plan.white))
+                lift = 1.0 + (t if t.ndim == 3 else t[..., None]) * (lift - 1.0)
+                field_ = lift if field_ is None else lift * field_[..., None]
+                if warped.ndim == 2:
+                    field_ = field_[..., 0]
+            if field_ is not None:
+                warped = warped.astype(np.float32) * (field_[..., None] if warped.ndim == 3 and field_.ndim == 2
+                                                      else field_)
+            g = src.scale * (gains.channel[k].astype(np.float32) if gains is not None else np.float32(1))
+            if plan.channels == 1:
+                g = g.reshape(-1)[0]
+            parts.append((k, b, warped, cov, g))
+    for (k, b, warped, weight, g), (*_, cov, _g) in zip(_shares(parts, seams, blender), parts):
+        # the image's own pixels (a blender with a reach fills its bands in beyond them)
+        blender.feed(warped, weight, (b[0], b[1]), g, support=cov >= 1.0)
+    blender.blend(out, mask, inner=(c0, r0, c1, r1))
+
+
+def render_rows(plan: StripPlan, sources: Mapping[int, _Source], y0: int, y1: int,
+                out: np.ndarray | None = None, mask: np.ndarray | None = None,
+                run: Callable | None = None, columns: tuple[int, int] | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """Render rows ``y0``–``y1`` of the plan's region, every tile of them (or of ``columns``
+    (x0, x1), on the tiles' grid), into ``out`` ((y1 − y0, x1 − x0, out channels)) and ``mask``
+    ((y1 − y0, x1 − x0) uint8), allocated when not given; ``run(function, list of args)`` may
+    run the tiles at once (they cover disjoint pixels)."""
+    a, z = columns or (0, plan.width)
+    if out is None:
+        out = np.zeros((y1 - y0, z - a, plan.out_channels), plan.dtype)
+        mask = np.zeros((y1 - y0, z - a), np.uint8)
+    rx0, ry0 = plan.region[0], plan.region[1]
+    tasks = []
+    for x0 in range(a, z, plan.tile):
+        x1 = min(z, x0 + plan.tile)
+        tasks.append((plan, sources, (rx0 + x0, ry0 + y0, rx0 + x1, ry0 + y1), out[:, x0 - a:x1 - a],
+                      mask[:, x0 - a:x1 - a]))
+    if run is None:
+        for t in tasks:
+            render_tile(*t)
+    else:
+        run(render_tile, tasks)
+    return out, mask
+
+
 def compose_panorama(
     images: Mapping[int, np.ndarray],
     transforms: Mapping[int, Transform],
@@ -161,6 +371,7 @@ def compose_panorama(
     *,
     sink_factory: Callable | None = None,
     run: Callable | None = None,
+    farm: Callable | None = None,
 ) -> Composite:
     """Composite the panorama of ``images`` (index → pixels) with their ``transforms``.
 
@@ -175,121 +386,30 @@ def compose_panorama(
     run : callable(function, list of args), optional
         Runs ``function(*args)`` for every tile of a row, e.g. on a thread pool, and returns the
         results in order; default one by one.
+    farm : callable(plan, strips) → iterator of (y0, y1, out, mask), optional
+        Renders the plan's strips elsewhere (:func:`stitcher.cluster.strip_farm`: a Dask
+        cluster's workers) and yields them in order; default here, with ``run``.
 
     Returns
     -------
     Composite
     """
-    # the stages, chosen once from the settings
-    for name, choices in (("blend", BLENDERS), ("exposure", COMPENSATORS), ("seams", SEAM_FINDERS)):
-        if getattr(settings, name) not in choices:
-            raise ValueError(f"{name} must be one of {', '.join(choices)}, got {getattr(settings, name)!r}")
-    compensator, seam_finder = COMPENSATORS[settings.exposure], SEAM_FINDERS[settings.seams]
-    kind = BLENDERS[settings.blend]
-
-    def new_blender():
-        if kind is MultiBandBlender:
-            return MultiBandBlender(channels, dtype, white, settings.alpha, settings.bands)
-        return kind(channels, dtype, white, settings.alpha)
-
-    members = sorted(transforms)
-    channels, dtype, white = output_format([np.asarray(images[k]) for k in members])
-    native = native or {}
-    sources = [s for k in members
-               if (s := _source(k, images[k], transforms[k], projection, canvas, white,
-                                native.get(k, canvas.scale) / canvas.scale, settings.prefilter)) is not None]
-    shapes = {s.index: s.shape for s in sources}
-
-    # the low-resolution pass: gains, seams, crop
-    gains = seams = None
-    region = (0, 0, canvas.width, canvas.height)
-    crop, crop_note = None, ""
-    if not isinstance(compensator, NoCompensator) or not isinstance(seam_finder, NoSeams) or settings.crop:
-        factor = overview_factor(canvas, shapes, native or {})
-        whites = {s.index: _WHITE.get(np.asarray(images[s.index]).dtype, 1.0) for s in sources}
-        ov = build_overview({s.index: images[s.index] for s in sources}, transforms, projection, canvas, factor, whites)
-        gains = compensator.solve(ov, shapes)
-        seams = seam_finder.find(ov, gains, settings.seam_pixels)
-        if settings.crop:
-            crop, crop_note = _crop(ov, canvas, lambda box: _covered(sources, projection, canvas, box))
-            if crop is not None:
-                x, y, w, h = crop
-                region = (x, y, x + w, y + h)
-
-    height, width = region[3] - region[1], region[2] - region[0]
-    out_channels = channels + (1 if settings.alpha else 0)
+    t0 = time.perf_counter()
+    plan, sources, crop, crop_note = plan_strips(images, transforms, projection, canvas, settings, native)
+    overview_seconds = time.perf_counter() - t0
+    height, width = plan.height, plan.width
+    region, out_channels = plan.region, plan.out_channels
     if sink_factory is None:
-        sink = ArraySink(height, width, out_channels, dtype)
+        sink = ArraySink(height, width, out_channels, plan.dtype)
     else:
-        sink = sink_factory(height, width, out_channels, dtype, origin=(region[0], region[1]))
-    probe = new_blender()
-    margin, align = probe.margin, probe.align
-    if probe.tiled:
-        tile = max(1, settings.tile)
-        rows_per_strip = tile
-    else:
-        tile = width
-        rows_per_strip = max(8, settings.strip_pixels // max(width, 1))
+        sink = sink_factory(height, width, out_channels, plan.dtype, origin=(region[0], region[1]))
     m = getattr(sink, "row_multiple", 1)  # strips start where the sink can take them (TIFF tile rows)
-    rows_per_strip = -(-rows_per_strip // m) * m
+    if plan.rows % m:
+        plan = replace(plan, rows=-(-plan.rows // m) * m)
     shrink = min(1.0, PREVIEW_SIDE / max(width, height))
-    preview = np.zeros((max(1, round(height * shrink)), max(1, round(width * shrink)), out_channels), dtype)
+    preview = np.zeros((max(1, round(height * shrink)), max(1, round(width * shrink)), out_channels), plan.dtype)
 
-    def render_tile(c0: int, r0: int, c1: int, r1: int, out: np.ndarray, mask: np.ndarray) -> None:
-        """Blend canvas box (c0, r0, c1, r1) into ``out`` and ``mask`` (views of the sink's rows)."""
-        blender = new_blender()
-        # the tile plus the blender's margin, its origin on the blender's grid (clipped to the canvas)
-        e0 = max(0, (c0 - margin) // align * align)
-        f0 = max(0, (r0 - margin) // align * align)
-        roi = (e0, f0, min(canvas.width, c1 + margin), min(canvas.height, r1 + margin))
-        blender.prepare(roi)
-        parts = []
-        # how far beyond its seam an image's pixels count: the blender's reach, or the softened seam
-        pad = margin if margin else (int(np.ceil(6 / seams.factor)) if seams else 0)
-        for src in sources:  # the same order for every tile and thread
-            for box in src.boxes:
-                b = _intersect(box, roi)
-                if b is not None and seams is not None:
-                    b = seams.extent(src.index, b, pad)
-                if b is None:
-                    continue
-                warped, cov, mx, my = warp(src.pixels, src.valid, src.transform, projection, canvas, b,
-                                           return_maps=True, shape=src.shape)
-                if not (cov > 0).any():
-                    continue
-                field_ = gains.field(src.index, mx, my, src.shape) if gains is not None else None
-                lift = gains.highlight(src.index, mx, my, src.shape) if gains is not None else None
-                if lift is not None:  # clipped highlights take the colour a neighbour shows there
-                    t = highlight_weight(warped, _WHITE.get(src.pixels.dtype, white))
-                    lift = 1.0 + (t if t.ndim == 3 else t[..., None]) * (lift - 1.0)
-                    field_ = lift if field_ is None else lift * field_[..., None]
-                    if warped.ndim == 2:
-                        field_ = field_[..., 0]
-                if field_ is not None:
-                    warped = warped.astype(np.float32) * (field_[..., None] if warped.ndim == 3 and field_.ndim == 2
-                                                          else field_)
-                g = src.scale * (gains.channel[src.index].astype(np.float32) if gains is not None else np.float32(1))
-                if channels == 1:
-                    g = g.reshape(-1)[0]
-                parts.append((src.index, b, warped, cov, g))
-        for (k, b, warped, weight, g), (*_, cov, _g) in zip(_shares(parts, seams, blender), parts):
-            # the image's own pixels (a blender with a reach fills its bands in beyond them)
-            blender.feed(warped, weight, (b[0], b[1]), g, support=cov >= 1.0)
-        blender.blend(out, mask, inner=(c0, r0, c1, r1))
-
-    rx0, ry0 = region[0], region[1]
-
-    def render_strip(y0: int, y1: int) -> None:
-        out, mask = sink.rows(y0, y1)
-        tasks = []
-        for x0 in range(0, width, tile):
-            x1 = min(width, x0 + tile)
-            tasks.append((rx0 + x0, ry0 + y0, rx0 + x1, ry0 + y1, out[:, x0:x1], mask[:, x0:x1]))
-        if run is None:
-            for t in tasks:
-                render_tile(*t)
-        else:  # tiles of a row cover disjoint pixels: threads cannot collide
-            run(render_tile, tasks)
+    def finished(y0: int, y1: int, out: np.ndarray) -> None:
         p0 = round(y0 * shrink)
         p1 = min(max(p0 + 1, round(y1 * shrink)), preview.shape[0])
         if p1 > p0:
@@ -298,20 +418,31 @@ def compose_panorama(
         sink.done(y0, y1)
 
     try:
-        for y0 in range(0, height, rows_per_strip):
-            render_strip(y0, min(height, y0 + rows_per_strip))
+        if farm is None:
+            for y0, y1 in plan.strips():
+                out, mask = sink.rows(y0, y1)
+                render_rows(plan, sources, y0, y1, out, mask, run)
+                finished(y0, y1, out)
+        else:
+            del sources  # the workers read their own
+            for y0, y1, strip, strip_mask in farm(plan, plan.strips()):
+                out, mask = sink.rows(y0, y1)
+                out[...] = strip
+                mask[...] = strip_mask
+                finished(y0, y1, out)
     except BaseException:
         sink.close(False)
         raise
     sink.close(True)
     image = getattr(sink, "image", None)
+    channels = plan.channels
     if channels == 1 and not settings.alpha:
         preview = preview[..., 0]
         if image is not None:
             image = image[..., 0]
     shape = (height, width) if channels == 1 and not settings.alpha else (height, width, out_channels)
-    return Composite(image, getattr(sink, "mask", None), crop, region, gains, channels, dtype, shape, preview,
-                     crop_note)
+    return Composite(image, getattr(sink, "mask", None), crop, region, plan.gains, channels, plan.dtype, shape,
+                     preview, crop_note, overview_seconds)
 
 
 def _shares(parts, seams, blender):

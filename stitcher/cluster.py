@@ -1,0 +1,268 @@
+"""One panorama on a Dask cluster: feature detection and the compositing's strips as tasks on
+the workers.
+
+Each image's features are detected on a worker, which reads the image itself
+(:func:`cluster_detector`); matching and registration stay on the driver.
+
+The driver solves what needs every overlap — exposure, seams, crop, on the low-resolution
+overview — into a :class:`~stitcher.compositing.render.StripPlan`, sends it to every worker
+once, and submits one task per strip (a row of tiles).  A task reads only the images its strip
+reaches (from paths every worker sees; images given as arrays are sent once) into a small
+per-worker cache, renders the strip exactly as one process would (the same tiles, the same
+order of images in each pixel's sums) and returns its pixels; the driver writes the strips in
+order to the sink (a TIFF, a Deep Zoom pyramid, the array).  A worker that dies loses only its
+tasks: Dask runs them again elsewhere, and the output is the same.
+
+``--scheduler`` takes a scheduler's address (``tcp://host:port``) or ``local:N`` (a cluster of
+N single-threaded worker processes started on this machine for the run).
+"""
+
+from __future__ import annotations
+
+import threading
+import uuid
+from collections import OrderedDict, deque
+from collections.abc import Callable, Iterator, Mapping
+from contextlib import contextmanager
+
+import numpy as np
+
+from .errors import ClusterError, InputError, StitchError
+
+__all__ = ["connect", "strip_farm", "cluster_detector", "CACHE_BYTES", "IN_FLIGHT_PER_WORKER", "TASK_PIXELS"]
+
+#: Images ready to warp that a worker keeps between its tasks (strips go top to bottom, so
+#: neighbouring strips share most of their images).
+CACHE_BYTES = 512 * 2**20
+#: Pixels of one task: a strip is cut into parts of whole tiles about this large, so that a
+#: panorama of a few strips still keeps every worker busy.
+TASK_PIXELS = 4_000_000
+#: Strips submitted ahead per worker: enough to keep every worker busy while the driver writes,
+#: few enough that finished strips waiting to be written stay a few tens of megabytes.
+IN_FLIGHT_PER_WORKER = 3
+
+
+@contextmanager
+def connect(scheduler: str):
+    """A ``distributed.Client`` for ``scheduler``: an address, or ``local:N`` for a LocalCluster
+    of N single-threaded worker processes (closed on exit).  Raises InputError when the package
+    is missing or the scheduler cannot be reached."""
+    try:
+        import distributed
+    except ImportError:
+        raise InputError('--scheduler needs the distributed package: pip install "stitcher[distributed]"') from None
+    cluster = None
+    if scheduler.startswith("local:"):
+        try:
+            n = int(scheduler.split(":", 1)[1])
+        except ValueError:
+            n = 0
+        if n < 1:
+            raise InputError(f"--scheduler {scheduler}: give local:N with N ≥ 1 worker processes, e.g. local:2")
+        try:
+            cluster = distributed.LocalCluster(n_workers=n, threads_per_worker=1, processes=True,
+                                               dashboard_address=None, silence_logs=40)
+        except Exception as exc:  # worker processes that cannot start (a script read from stdin, no memory)
+            raise ClusterError(f"--scheduler {scheduler}: could not start {n} local Dask workers ({exc}); run "
+                               "from a script file or the stitcher command, or without --scheduler") from None
+        address = cluster
+    else:
+        address = scheduler
+    try:
+        try:
+            client = distributed.Client(address, timeout=10)
+        except (OSError, TimeoutError) as exc:
+            raise InputError(f"--scheduler {scheduler}: cannot reach the Dask scheduler ({exc})") from None
+        try:
+            yield client
+        finally:
+            client.close()
+    finally:
+        if cluster is not None:
+            cluster.close()
+
+
+# --------------------------------------------------------------------------------------------
+# On a worker
+# --------------------------------------------------------------------------------------------
+_cache_lock = threading.Lock()
+
+
+def _pixels(spec, read_options) -> np.ndarray:
+    """An image's pixels on a worker: read from its source (a path, a Hugin project's image), or
+    the array sent."""
+    if isinstance(spec, np.ndarray):
+        return spec
+    from .io import as_image
+
+    return as_image(spec, 0, read_options).pixels
+
+
+_sources: OrderedDict = OrderedDict()
+
+
+def _source(plan, run: str, k: int, spec, read_options):
+    """Image k ready to warp for this run's plan, made once per worker (its box on the canvas
+    and any prefiltering are the same for every part it reaches)."""
+    key = (run, k)
+    with _cache_lock:
+        if key in _sources:
+            _sources.move_to_end(key)
+            return _sources[key]
+    src = plan.source(k, _pixels(spec, read_options))
+    with _cache_lock:
+        _sources[key] = src
+        while len(_sources) > 1 and sum(s.pixels.nbytes for s in _sources.values() if s is not None) > CACHE_BYTES:
+            _sources.popitem(last=False)
+    return src
+
+
+def _render_part(plan, run: str, y0: int, y1: int, columns: tuple[int, int], specs: Mapping,
+                 read_options) -> tuple[np.ndarray, np.ndarray]:
+    """Rows ``y0``–``y1``, ``columns`` of the plan's region, from the images ``specs`` names."""
+    import cv2
+
+    from .compositing.render import render_rows
+    from .parallel import arrays_from_the_heap
+
+    # a worker runs one task per thread: OpenCV's own threads would only contend with the others;
+    # and Dask's malloc settings would give every blending buffer fresh pages (2x slower)
+    threads = cv2.getNumThreads()
+    cv2.setNumThreads(0)
+    try:
+        with arrays_from_the_heap():
+            sources = {}
+            for k, spec in specs.items():
+                src = _source(plan, run, k, spec, read_options)
+                if src is not None:
+                    sources[k] = src
+            return render_rows(plan, sources, y0, y1, columns=columns)
+    finally:
+        cv2.setNumThreads(threads)
+
+
+# --------------------------------------------------------------------------------------------
+# On the driver
+# --------------------------------------------------------------------------------------------
+def strip_farm(client, images: Mapping[int, object], read_options=None, progress=None):
+    """The ``farm`` of :func:`~stitcher.compositing.render.compose_panorama` that renders strips
+    on ``client``'s workers: ``images`` gives each image as a source the workers can read (a
+    path on storage they all see, a Hugin project's image) or as pixels (sent to the cluster
+    once, when a strip first needs them); ``progress(done, total)`` is called as strips come back."""
+
+    def farm(plan, strips) -> Iterator[tuple[int, int, np.ndarray, np.ndarray]]:
+        [plan_f] = client.scatter([plan], broadcast=True, hash=False)
+        sent: dict[int, object] = {}
+
+        def spec(k):
+            v = images[k]
+            if isinstance(v, np.ndarray):
+                if k not in sent:
+                    [sent[k]] = client.scatter([v], hash=False)
+                return sent[k]
+            return v
+
+        workers = max(1, len(client.scheduler_info().get("workers", {})))
+        window = IN_FLIGHT_PER_WORKER * workers
+        pending: deque = deque()
+        todo = iter(enumerate(strips))
+        done = 0
+        run = uuid.uuid4().hex[:12]
+
+        def submit_next() -> bool:
+            item = next(todo, None)
+            if item is None:
+                return False
+            n, (y0, y1) = item
+            parts = []
+            for x0, x1 in _columns(plan, y1 - y0):
+                specs = {k: spec(k) for k in plan.needs(y0, y1, (x0, x1))}
+                # earlier strips first: the driver writes them in order
+                parts.append(((x0, x1), client.submit(
+                    _render_part, plan_f, run, y0, y1, (x0, x1), specs, read_options, pure=False, priority=-n, retries=2,
+                    key=f"stitcher-strip-{run}-{n}-{x0}")))
+            pending.append((y0, y1, parts))
+            return True
+
+        def gathered(y0, y1, parts):
+            out = np.empty((y1 - y0, plan.width, plan.out_channels), plan.dtype)
+            mask = np.empty((y1 - y0, plan.width), np.uint8)
+            for (x0, x1), fut in parts:
+                out[:, x0:x1], mask[:, x0:x1] = fut.result()
+                fut.release()
+            return out, mask
+
+        try:
+            while len(pending) < window and submit_next():
+                pass
+            while pending:
+                y0, y1, parts = pending.popleft()
+                try:
+                    out, mask = gathered(y0, y1, parts)
+                except StitchError:
+                    raise
+                except Exception as exc:  # the cluster's own failures: lost workers, connections
+                    raise ClusterError(
+                        f"the Dask cluster could not render rows {y0}-{y1} of the panorama ({type(exc).__name__}: "
+                        f"{exc}); check that every worker can read the images and has memory to spare, or compose "
+                        "without --scheduler") from None
+                submit_next()
+                done += 1
+                if progress is not None:
+                    progress(done, len(strips))
+                yield y0, y1, out, mask
+        finally:
+            for *_, parts in pending:
+                for _, fut in parts:
+                    fut.cancel()
+            plan_f.release()
+            for f in sent.values():
+                f.release()
+
+    return farm
+
+
+def _columns(plan, rows: int) -> list[tuple[int, int]]:
+    """A strip's parts (x0, x1): whole tiles, about :data:`TASK_PIXELS` each."""
+    step = max(1, TASK_PIXELS // max(1, rows * plan.tile)) * plan.tile
+    return [(x0, min(plan.width, x0 + step)) for x0 in range(0, plan.width, step)]
+
+
+def _detect(spec, index: int, mask, read_options, detector: str, work_megapix: float, max_features: int):
+    """One image's features on a worker, from its source (read there) or the pixels sent."""
+    from .registration.features import detect
+
+    return detect(_pixels(spec, read_options), index, detector=detector, work_megapix=work_megapix, mask=mask,
+                  max_features=max_features)
+
+
+def cluster_detector(client, cfg, sources: Callable) -> Callable:
+    """A ``detect_on(image, mask)`` for :func:`stitcher.parallel.read_all` that detects each
+    image's features on ``client``'s workers: ``sources(image)`` is what a worker reads for it
+    (a path, or the pixels).  Returns concurrent futures; the cluster's own failures become a
+    :class:`~stitcher.errors.ClusterError`, a stitch error stays itself."""
+    from concurrent.futures import Future
+
+    def detect_on(image, mask) -> Future:
+        out: Future = Future()
+        fut = client.submit(_detect, sources(image), image.index, mask, cfg.read_options, cfg.detector,
+                            cfg.work_megapix, cfg.max_features, pure=False, retries=2,
+                            key=f"stitcher-features-{uuid.uuid4().hex[:12]}-{image.index}")
+
+        def done(f) -> None:
+            try:
+                out.set_result(f.result())
+            except StitchError as exc:
+                out.set_exception(exc)
+            except BaseException as exc:  # noqa: BLE001 - the cluster's failure, said as a stitch error
+                out.set_exception(ClusterError(
+                    f"the Dask cluster could not detect the features of image {image.index} ({image.name}): "
+                    f"{type(exc).__name__}: {exc}; check that every worker can read the images, or stitch without "
+                    "--scheduler"))
+            finally:
+                f.release()
+
+        fut.add_done_callback(done)
+        return out
+
+    return detect_on
