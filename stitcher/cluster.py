@@ -71,8 +71,10 @@ def connect(scheduler: str):
     try:
         try:
             client = distributed.Client(address, timeout=10)
-        except (OSError, TimeoutError) as exc:
-            raise InputError(f"--scheduler {scheduler}: cannot reach the Dask scheduler ({exc})") from None
+        except Exception as exc:  # refused, timed out, or something else answering there (garbage frames)
+            raise InputError(f"--scheduler {scheduler}: cannot reach the Dask scheduler "
+                             f"({type(exc).__name__}: {exc}"[:300] + "); check the address and that the scheduler "
+                             "runs, or stitch without --scheduler") from None
         try:
             yield client
         finally:
@@ -151,6 +153,27 @@ def strip_farm(client, images: Mapping[int, object], read_options=None, progress
     once, when a strip first needs them); ``progress(done, total)`` is called as strips come back."""
 
     def farm(plan, strips) -> Iterator[tuple[int, int, np.ndarray, np.ndarray]]:
+        # every failure of the cluster's own (a scheduler gone mid-run, a connection dropped) is
+        # said as a ClusterError; a stitch error raised on a worker stays itself
+        inner = rendered(plan, strips)
+        try:
+            while True:
+                try:
+                    item = next(inner)
+                except StopIteration:
+                    return
+                except StitchError:
+                    raise
+                except Exception as exc:
+                    raise ClusterError(
+                        f"the Dask cluster failed while compositing ({type(exc).__name__}: {exc}"[:400] + "); check "
+                        "that the scheduler runs, that every worker can read the images and has memory to spare, or "
+                        "compose without --scheduler") from None
+                yield item
+        finally:
+            inner.close()
+
+    def rendered(plan, strips) -> Iterator[tuple[int, int, np.ndarray, np.ndarray]]:
         [plan_f] = client.scatter([plan], broadcast=True, hash=False)
         sent: dict[int, object] = {}
 
@@ -197,15 +220,7 @@ def strip_farm(client, images: Mapping[int, object], read_options=None, progress
                 pass
             while pending:
                 y0, y1, parts = pending.popleft()
-                try:
-                    out, mask = gathered(y0, y1, parts)
-                except StitchError:
-                    raise
-                except Exception as exc:  # the cluster's own failures: lost workers, connections
-                    raise ClusterError(
-                        f"the Dask cluster could not render rows {y0}-{y1} of the panorama ({type(exc).__name__}: "
-                        f"{exc}); check that every worker can read the images and has memory to spare, or compose "
-                        "without --scheduler") from None
+                out, mask = gathered(y0, y1, parts)
                 submit_next()
                 done += 1
                 if progress is not None:
@@ -243,11 +258,20 @@ def cluster_detector(client, cfg, sources: Callable) -> Callable:
     :class:`~stitcher.errors.ClusterError`, a stitch error stays itself."""
     from concurrent.futures import Future
 
+    def failure(image, exc) -> ClusterError:
+        return ClusterError(f"the Dask cluster could not detect the features of image {image.index} ({image.name}): "
+                            f"{type(exc).__name__}: {exc}"[:400] + "; check that the scheduler runs and every worker "
+                            "can read the images, or stitch without --scheduler")
+
     def detect_on(image, mask) -> Future:
         out: Future = Future()
-        fut = client.submit(_detect, sources(image), image.index, mask, cfg.read_options, cfg.detector,
-                            cfg.work_megapix, cfg.max_features, pure=False, retries=2,
-                            key=f"stitcher-features-{uuid.uuid4().hex[:12]}-{image.index}")
+        try:
+            fut = client.submit(_detect, sources(image), image.index, mask, cfg.read_options, cfg.detector,
+                                cfg.work_megapix, cfg.max_features, pure=False, retries=2,
+                                key=f"stitcher-features-{uuid.uuid4().hex[:12]}-{image.index}")
+        except Exception as exc:  # the scheduler gone
+            out.set_exception(failure(image, exc))
+            return out
 
         def done(f) -> None:
             try:
@@ -255,10 +279,7 @@ def cluster_detector(client, cfg, sources: Callable) -> Callable:
             except StitchError as exc:
                 out.set_exception(exc)
             except BaseException as exc:  # noqa: BLE001 - the cluster's failure, said as a stitch error
-                out.set_exception(ClusterError(
-                    f"the Dask cluster could not detect the features of image {image.index} ({image.name}): "
-                    f"{type(exc).__name__}: {exc}; check that every worker can read the images, or stitch without "
-                    "--scheduler"))
+                out.set_exception(failure(image, exc))
             finally:
                 f.release()
 

@@ -155,3 +155,16 @@ def test_the_scheduler_flag(four, tmp_path, capsys):
     assert "cannot reach the Dask scheduler" in capsys.readouterr().err
     assert not (tmp_path / "x.tif").exists()
     assert issubclass(ClusterError, StitchError) and not issubclass(ClusterError, InputError)
+
+
+def test_a_cluster_that_goes_away_mid_compose_is_a_cluster_error(four):
+    files, pano = four
+    with distributed.LocalCluster(n_workers=1, threads_per_worker=1, processes=True, dashboard_address=None,
+                                  silence_logs=50) as c, distributed.Client(c) as client:
+        def progress(stage, done, total):
+            if stage == "blending" and done == 1:
+                c.close()  # the scheduler and its workers gone, strips still to come
+
+        with pytest.raises(ClusterError) as err:
+            compose(files, pano.alignment, tuning=TUNING, client=client, progress=progress)
+    assert "compose without --scheduler" in str(err.value) and err.value.code == "cluster_failed"
