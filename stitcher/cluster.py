@@ -2,7 +2,9 @@
 the workers.
 
 Each image's features are detected on a worker, which reads the image itself
-(:func:`cluster_detector`); matching and registration stay on the driver.
+(:func:`cluster_detector`), and a large set's candidate pairs are verified there in batches
+(:func:`match_pairs_on`); choosing the pairs, the bundle adjustment and the overview stay on the
+driver.
 
 The driver solves what needs every overlap — exposure, seams, crop, on the low-resolution
 overview — into a :class:`~stitcher.compositing.render.StripPlan`, sends it to every worker
@@ -29,7 +31,7 @@ import numpy as np
 
 from .errors import ClusterError, InputError, StitchError
 
-__all__ = ["connect", "strip_farm", "cluster_detector", "CACHE_BYTES", "IN_FLIGHT_PER_WORKER", "TASK_PIXELS"]
+__all__ = ["connect", "strip_farm", "cluster_detector", "match_pairs_on", "PAIRS_PER_TASK", "CACHE_BYTES", "IN_FLIGHT_PER_WORKER", "TASK_PIXELS"]
 
 #: Images ready to warp that a worker keeps between its tasks (strips go top to bottom, so
 #: neighbouring strips share most of their images).
@@ -287,3 +289,56 @@ def cluster_detector(client, cfg, sources: Callable) -> Callable:
         return out
 
     return detect_on
+
+
+#: Candidate pairs verified in one task (a pair takes ~20 ms: one task each would be mostly overhead).
+PAIRS_PER_TASK = 32
+
+
+def _verify(batch, features: Mapping, shapes: Mapping, cfg, priors: Mapping) -> list:
+    """Putative matches and verified geometry of a batch of pairs, on a worker."""
+    import cv2
+
+    from .registration.matching import putative
+    from .registration.pairs import pair_geometry
+
+    threads = cv2.getNumThreads()
+    cv2.setNumThreads(0)
+    try:
+        return [pair_geometry(features[i], features[j], putative(features[i], features[j], ratio=cfg.ratio),
+                              shapes[i], cfg, shapes[j], priors.get((i, j))) for i, j in batch]
+    finally:
+        cv2.setNumThreads(threads)
+
+
+def match_pairs_on(client, feats, imgs, cands: list, cfg, report_progress, priors: Mapping | None = None) -> list:
+    """:func:`stitcher.parallel.match_pairs` on ``client``'s workers: every image's features sent
+    to the cluster once, the pairs verified in batches of :data:`PAIRS_PER_TASK`, the results in
+    the candidates' order (the same geometry as on one machine: each pair's verification depends
+    on its two images' features, its prior and the settings alone)."""
+    priors = priors or {}
+    needed = sorted({k for q in cands for k in q})
+    try:
+        scattered = dict(zip(needed, client.scatter([feats[k] for k in needed], hash=False)))
+        futures = []
+        for b in range(0, len(cands), PAIRS_PER_TASK):
+            batch = cands[b:b + PAIRS_PER_TASK]
+            ks = sorted({k for q in batch for k in q})
+            futures.append((batch, client.submit(
+                _verify, batch, {k: scattered[k] for k in ks}, {k: imgs[k].shape for k in ks}, cfg,
+                {q: priors[q] for q in batch if q in priors}, pure=False, retries=2,
+                key=f"stitcher-pairs-{uuid.uuid4().hex[:12]}-{b}")))
+        pairs: list = []
+        for batch, fut in futures:
+            pairs.extend(fut.result())
+            fut.release()
+            report_progress("matching", len(pairs), len(cands))
+        for f in scattered.values():
+            f.release()
+        return pairs
+    except StitchError:
+        raise
+    except Exception as exc:  # the cluster's own failure
+        raise ClusterError(f"the Dask cluster failed while verifying pairs ({type(exc).__name__}: {exc}"[:400]
+                           + "); check that the scheduler runs and its workers have memory to spare, or stitch "
+                           "without --scheduler") from None

@@ -84,10 +84,11 @@ def stitch(
     protect : paths, optional
         Files that ``output`` must not be (the inputs are always protected).
     client : distributed.Client, optional
-        A Dask cluster to detect features and composite on (:mod:`stitcher.cluster`): every
-        image's features and the panorama's strips are made by its workers, which read the
-        images from their paths (so those must be on storage every worker sees; images given as
-        arrays are sent to it).  The same features and pixels as without it.
+        A Dask cluster to work on (:mod:`stitcher.cluster`): every image's features, the
+        candidate pairs' verification (a set large enough to choose its pairs) and the
+        panorama's strips are made by its workers, which read the images from their paths (so
+        those must be on storage every worker sees; images given as arrays are sent to it).  The
+        same features, geometry and pixels as without it.
 
     Returns
     -------
@@ -154,8 +155,13 @@ def stitch(
         clock = features_end
         if early is None:  # a larger set chooses its pairs from all the features
             cands = _candidates(feats, matched, cfg, priors)  # one big product: all BLAS threads
-            with pool_threads_only(cfg.workers):
-                pairs = match_pairs(feats, imgs, cands, cfg, pool, progress, priors)
+            if client is not None:  # verified on the cluster's workers
+                from .cluster import match_pairs_on
+
+                pairs = match_pairs_on(client, feats, imgs, cands, cfg, progress, priors)
+            else:
+                with pool_threads_only(cfg.workers):
+                    pairs = match_pairs(feats, imgs, cands, cfg, pool, progress, priors)
         if videos:  # a video is a sequence: where neighbouring keyframes do not match, frames between them
             imgs, feats, pairs, videos = _bridge_video_gaps(imgs, feats, pairs, videos, cfg, pool, cache, progress)
             order = order + list(range(len(order), len(imgs)))  # added frames keep their processing positions

@@ -75,6 +75,18 @@ def test_a_stitch_on_the_cluster_finds_the_same_features_geometry_and_pixels(fou
     assert _same(pano.image, spread.image)
 
 
+def test_a_large_set_s_pairs_verified_on_the_cluster_are_the_pairs_of_one_machine(rendered, cluster):
+    _, files, _ = rendered(views=6, step_deg=18.0, seed=5)
+    _, client = cluster
+    cfg = StitchConfig(candidate_pairs=1)  # past 3 images the pairs are chosen: the path of a large set
+    one, spread = stitch(files, cfg), stitch(files, cfg, client=client)
+    assert [(p.i, p.j, p.verified, p.matches, len(p.pairs)) for p in one.pairs] == \
+        [(p.i, p.j, p.verified, p.matches, len(p.pairs)) for p in spread.pairs]
+    assert all((p.H is None and q.H is None) or np.array_equal(p.H, q.H) for p, q in zip(one.pairs, spread.pairs))
+    assert len(one.pairs) >= 4 and sum(p.verified for p in one.pairs) >= 3
+    assert _same(one.image, spread.image)
+
+
 def test_a_pyramid_and_a_tiff_written_from_the_cluster(four, cluster, tmp_path):
     import tifffile
 
