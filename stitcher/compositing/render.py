@@ -9,7 +9,9 @@ rendered in rows of tiles: for each tile every image that reaches it is warped f
 tile plus a margin as deep as its pyramid reaches, so tiles blended apart equal one whole blend.
 Each finished row of tiles goes to a sink — the output array, or a TIFF written tile by tile — so
 memory is a row of tiles and the images' pixels, whatever the output's size.  Every pixel sums its
-images in the same order: threads change no pixel.
+images in the same order: threads change no pixel.  The low-resolution pass's outcome
+(:class:`StripPlan`) is all a strip's rendering needs besides the images it reaches, so strips
+rendered in other processes (:mod:`stitcher.cluster`) give the same pixels too.
 """
 
 from __future__ import annotations
@@ -234,12 +236,10 @@ def plan_strips(
     canvas: Canvas,
     settings: Settings = Settings(),
     native: Mapping[int, float] | None = None,
-    row_multiple: int = 1,
 ) -> tuple[StripPlan, dict, tuple | None, str]:
     """The low-resolution pass — gains, seams, crop on the overview — and the strips: the
     :class:`StripPlan`, the images ready to warp (index → source), the crop (x, y, w, h) or None
-    and its note.
-    ``row_multiple``: strips start on multiples of it (a TIFF's tile rows)."""
+    and its note."""
     # the stages, chosen once from the settings
     for name, choices in (("blend", BLENDERS), ("exposure", COMPENSATORS), ("seams", SEAM_FINDERS)):
         if getattr(settings, name) not in choices:
@@ -279,7 +279,6 @@ def plan_strips(
     else:
         tile = width
         rows = max(8, settings.strip_pixels // max(width, 1))
-    rows = -(-rows // row_multiple) * row_multiple
     plan = StripPlan(settings, projection, canvas, tuple(sources), {k: transforms[k] for k in sources},
                      {k: density[k] for k in sources}, {k: s.boxes for k, s in sources.items()}, channels,
                      np.dtype(dtype), white, gains, seams, region, tile, rows, probe.margin, probe.align)
