@@ -100,3 +100,15 @@ def test_alpha_zero_pixels_contribute_nothing():
     assert mask.all()
     assert (out[:, :28] == 40).all(), "the transparent half of the first image must not show"
     assert (out[:, 35:, 0] > 40).all()
+
+
+def test_gains_of_an_image_without_a_usable_overlap_stay_one():
+    """An image whose overlaps all fell out (clipped, disagreeing) keeps its exposure: the dense
+    least squares' minimum-norm answer had made it black."""
+    from stitcher.compositing import exposure
+
+    pi = np.full((50, 3), 0.5)
+    pair = exposure._Overlap(0, 1, pi, pi * 0.8, exposure._EMPTY, exposure._EMPTY, exposure._EMPTY, exposure._EMPTY)
+    gains = exposure._channel_gains([0, 1, 2], [pair], 3)
+    assert np.allclose(gains[2], 1.0)
+    assert gains[0][0] < 1.0 < gains[1][0] and np.isclose(gains[0][0] * 0.5, gains[1][0] * 0.4, rtol=0.02)
