@@ -113,9 +113,9 @@ def _config(args):
                         raw=args.raw)
 
 
-_SCHEDULER_HELP = ("composite on a Dask cluster: a scheduler's address (tcp://host:port; its workers must see the "
-                   "images' paths) or local:N (N worker processes on this machine); needs pip install "
-                   "\"stitcher[distributed]\"")
+_SCHEDULER_HELP = ("spread the work over a Dask cluster (features, pair verification, the compositing's strips): a "
+                   "scheduler's address (tcp://host:port; its workers must see the images' paths) or local:N (N worker "
+                   "processes on this machine); needs pip install \"stitcher[distributed]\"")
 
 
 @contextlib.contextmanager
@@ -177,10 +177,6 @@ def _cmd_batch(args) -> int:
     from .batch import stitch_batch
 
     cfg = _config(args)
-    stack = contextlib.ExitStack()
-    executor = None
-    if args.scheduler:
-        executor = stack.enter_context(_client(args)).get_executor()
     bar = None
     if not args.quiet and not args.json:
         from tqdm import tqdm
@@ -199,12 +195,13 @@ def _cmd_batch(args) -> int:
             (bar.write(line) if bar is not None and not bar.disable else print(line, flush=True))
 
     try:
-        summary = stitch_batch(args.root, args.output, cfg, executor=executor, progress=progress,
-                               workers=args.workers, pattern=args.pattern, force=args.force, ext=args.format)
+        with _client(args) as client:
+            summary = stitch_batch(args.root, args.output, cfg, executor=None if client is None else client.get_executor(),
+                                   progress=progress, workers=args.workers, pattern=args.pattern, force=args.force,
+                                   ext=args.format)
     finally:
         if bar is not None:
             bar.close()
-        stack.close()
     c = summary.counts
     if not args.json:
         print(f"batch: {c.get('done', 0)} done, {c.get('skipped', 0)} skipped (unchanged), {c.get('failed', 0)} failed "
@@ -464,8 +461,13 @@ def _cmd_compose(args) -> int:
     pano = _compose_files(args, paths, alignment, cfg, src, files)
     print(f"composed {len(pano.alignment.members)} images into {out} ({pano.size[0]}x{pano.size[1]}, "
           f"{pano.projection.name}{', a full turn' if pano.wrap else ''}"
-          f"{', local warps' if pano.alignment.warp == 'local' else ''}) in {pano.timings['blending'] + pano.timings.get('overview', 0):.1f} s")
+          f"{', local warps' if pano.alignment.warp == 'local' else ''}) in {_compose_seconds(pano):.1f} s")
     return 0
+
+
+def _compose_seconds(pano) -> float:
+    """A compose's time: the overview pass and the strips."""
+    return pano.timings["blending"] + pano.timings.get("overview", 0.0)
 
 
 def _compose_files(args, sources, alignment, cfg, src: Path, files: list, layout=None):
@@ -510,7 +512,7 @@ def _compose_pto(args) -> int:
     check_output(out, files + [src], cfg.alpha)
     pano = _compose_files(args, layout.images, layout.alignment, cfg, src, files, (layout.projection, layout.canvas))
     print(f"composed {len(pano.alignment.members)} images of {src.name} into {out} ({pano.size[0]}x{pano.size[1]}, "
-          f"{pano.projection.name}{', a full turn' if pano.wrap else ''}) in {pano.timings['blending'] + pano.timings.get('overview', 0):.1f} s"
+          f"{pano.projection.name}{', a full turn' if pano.wrap else ''}) in {_compose_seconds(pano):.1f} s"
           + "".join(f"\n  note: {n}" for n in layout.notes))
     return 0
 

@@ -8,11 +8,12 @@ driver.
 
 The driver solves what needs every overlap — exposure, seams, crop, on the low-resolution
 overview — into a :class:`~stitcher.compositing.render.StripPlan`, sends it to every worker
-once, and submits one task per strip (a row of tiles).  A task reads only the images its strip
-reaches (from paths every worker sees; images given as arrays are sent once) into a small
-per-worker cache, renders the strip exactly as one process would (the same tiles, the same
-order of images in each pixel's sums) and returns its pixels; the driver writes the strips in
-order to the sink (a TIFF, a Deep Zoom pyramid, the array).  A worker that dies loses only its
+once, and cuts each strip (a row of tiles) into parts of whole tiles, one task each.  A task
+reads only the images its part reaches (from paths every worker sees; images given as arrays
+are sent once), keeps them ready to warp for the parts that follow, renders exactly as one
+process would (the same tiles, the same order of images in each pixel's sums) and returns its
+pixels; the driver writes the strips in order to the sink (a TIFF, a Deep Zoom pyramid, the
+array).  A worker that dies loses only its
 tasks: Dask runs them again elsewhere, and the output is the same.
 
 ``--scheduler`` takes a scheduler's address (``tcp://host:port``) or ``local:N`` (a cluster of
@@ -31,7 +32,8 @@ import numpy as np
 
 from .errors import ClusterError, InputError, StitchError
 
-__all__ = ["connect", "strip_farm", "cluster_detector", "match_pairs_on", "PAIRS_PER_TASK", "CACHE_BYTES", "IN_FLIGHT_PER_WORKER", "TASK_PIXELS"]
+__all__ = ["connect", "strip_farm", "cluster_detector", "match_pairs_on", "CACHE_BYTES", "TASK_PIXELS",
+           "IN_FLIGHT_PER_WORKER", "PAIRS_PER_TASK"]
 
 #: Images ready to warp that a worker keeps between its tasks (strips go top to bottom, so
 #: neighbouring strips share most of their images).
@@ -48,7 +50,7 @@ IN_FLIGHT_PER_WORKER = 3
 def connect(scheduler: str):
     """A ``distributed.Client`` for ``scheduler``: an address, or ``local:N`` for a LocalCluster
     of N single-threaded worker processes (closed on exit).  Raises InputError when the package
-    is missing or the scheduler cannot be reached."""
+    is missing or the scheduler cannot be reached, ClusterError when local workers cannot start."""
     try:
         import distributed
     except ImportError:
@@ -89,7 +91,7 @@ def connect(scheduler: str):
 # --------------------------------------------------------------------------------------------
 # On a worker
 # --------------------------------------------------------------------------------------------
-_cache_lock = threading.Lock()
+_sources_lock = threading.Lock()
 
 
 def _pixels(spec, read_options) -> np.ndarray:
@@ -109,12 +111,12 @@ def _source(plan, run: str, k: int, spec, read_options):
     """Image k ready to warp for this run's plan, made once per worker (its box on the canvas
     and any prefiltering are the same for every part it reaches)."""
     key = (run, k)
-    with _cache_lock:
+    with _sources_lock:
         if key in _sources:
             _sources.move_to_end(key)
             return _sources[key]
     src = plan.source(k, _pixels(spec, read_options))
-    with _cache_lock:
+    with _sources_lock:
         _sources[key] = src
         while len(_sources) > 1 and sum(s.pixels.nbytes for s in _sources.values() if s is not None) > CACHE_BYTES:
             _sources.popitem(last=False)

@@ -182,8 +182,8 @@ def stitch(
         lap("warps")
 
         with pool_threads_only(cfg.workers):
-            view = _compose(imgs, alignments[0], cfg, excluded, pool, progress, output, protect,
-                            client=client, sources=_worker_sources(imgs, range(len(imgs))))
+            view = _compose(imgs, alignments[0], cfg, excluded, pool, progress, output, protect, client=client,
+                            sources=None if client is None else {k: _worker_source(im, im) for k, im in enumerate(imgs)})
         lap("blending")
         timings["overview"] = round(view.overview_seconds, 4)  # gains, seams and crop: its own line
         timings["blending"] = round(timings["blending"] - view.overview_seconds, 4)
@@ -262,7 +262,8 @@ def compose(
         imgs = {k: cache.keep(as_image(items[k], k, cfg.read_options)) for k in alignment.members}
         with ThreadPoolExecutor(max_workers=cfg.workers) as pool, pool_threads_only(cfg.workers):
             view = _compose(imgs, alignment, cfg, excluded, pool, progress or noop, output, protect, tuning, layout,
-                            client=client, sources={k: _worker_source(items[k], imgs[k]) for k in imgs})
+                            client=client,
+                            sources=None if client is None else {k: _worker_source(items[k], imgs[k]) for k in imgs})
     names = tuple(imgs[k].name if k in imgs else f"image {k}" for k in range(len(items)))
     paths = tuple(str(p) if isinstance(p, (str, os.PathLike)) else None for p in sources)
     return _panorama(view, cfg, names, paths, panoramas=(alignment,), exclusions=excluded, pairs=(),
@@ -398,10 +399,6 @@ def _worker_source(item, image: Image):
     if isinstance(item, Image) and item.path is not None and item.frame is None:
         return str(item.path)
     return image.pixels
-
-
-def _worker_sources(imgs: Sequence[Image], keys) -> dict:
-    return {k: _worker_source(imgs[k], imgs[k]) for k in keys}
 
 
 def _compose(imgs, alignment: Alignment, cfg: StitchConfig, excluded: dict[int, Exclusion],
