@@ -17,7 +17,6 @@ static results page, ``index.html``.
 
 from __future__ import annotations
 
-import contextlib
 import dataclasses
 import fcntl
 import fnmatch
@@ -217,30 +216,13 @@ def _thumbnail(path: Path, image) -> Path:
     return write_image(path, np.ascontiguousarray(small))
 
 
-@contextlib.contextmanager
-def _one_thread():
-    """OpenCV and BLAS on one thread for the job's duration (restored after): jobs side by side
-    fill the cores, and their libraries' own thread pools would only contend for them (8 jobs on
-    2 cores: 2 workers were no faster than 1 with each library using both cores)."""
-    import cv2
-    from threadpoolctl import threadpool_limits
-
-    before = cv2.getNumThreads()
-    cv2.setNumThreads(1)
-    try:
-        with threadpool_limits(limits=1):
-            yield
-    finally:
-        cv2.setNumThreads(before)
-
-
 def run_job(job: Job, out_root: str, config: StitchConfig, ext: str = ".jpg") -> JobResult:
     """Stitch one folder's images into ``out_root/<job.rel>/`` and say what became of it.
 
     Never raises for a failure of the job itself (a :class:`StitchError` or any other exception
     becomes a ``"failed"`` result with the message), so one bad folder cannot stop the others.
     """
-    from .parallel import arrays_from_the_heap
+    from .parallel import arrays_from_the_heap, one_thread
     from .pipeline import stitch_to_files
 
     t0 = time.perf_counter()
@@ -248,7 +230,7 @@ def run_job(job: Job, out_root: str, config: StitchConfig, ext: str = ".jpg") ->
     try:
         out_dir.mkdir(parents=True, exist_ok=True)
         out = out_dir / f"panorama{ext}"
-        with _one_thread(), arrays_from_the_heap():
+        with one_thread(), arrays_from_the_heap():
             written = stitch_to_files([Path(f) for f in job.files], out, config, report_path=out_dir / "panorama.json")
         panoramas = []
         for path, pano in written.outputs:

@@ -126,25 +126,18 @@ def _source(plan, run: str, k: int, spec, read_options):
 def _render_part(plan, run: str, y0: int, y1: int, columns: tuple[int, int], specs: Mapping,
                  read_options) -> tuple[np.ndarray, np.ndarray]:
     """Rows ``y0``–``y1``, ``columns`` of the plan's region, from the images ``specs`` names."""
-    import cv2
-
     from .compositing.render import render_rows
-    from .parallel import arrays_from_the_heap
+    from .parallel import arrays_from_the_heap, one_thread
 
-    # a worker runs one task per thread: OpenCV's own threads would only contend with the others;
-    # and Dask's malloc settings would give every blending buffer fresh pages (2x slower)
-    threads = cv2.getNumThreads()
-    cv2.setNumThreads(0)
-    try:
-        with arrays_from_the_heap():
-            sources = {}
-            for k, spec in specs.items():
-                src = _source(plan, run, k, spec, read_options)
-                if src is not None:
-                    sources[k] = src
-            return render_rows(plan, sources, y0, y1, columns=columns)
-    finally:
-        cv2.setNumThreads(threads)
+    # a worker runs one task per thread: the libraries' own threads would only contend with the
+    # others; and Dask's malloc settings would give every blending buffer fresh pages (2x slower)
+    with one_thread(), arrays_from_the_heap():
+        sources = {}
+        for k, spec in specs.items():
+            src = _source(plan, run, k, spec, read_options)
+            if src is not None:
+                sources[k] = src
+        return render_rows(plan, sources, y0, y1, columns=columns)
 
 
 # --------------------------------------------------------------------------------------------
@@ -247,12 +240,13 @@ def _columns(plan, rows: int) -> list[tuple[int, int]]:
     return [(x0, min(plan.width, x0 + step)) for x0 in range(0, plan.width, step)]
 
 
-def _detect(spec, index: int, mask, read_options, detector: str, work_megapix: float, max_features: int):
-    """One image's features on a worker, from its source (read there) or the pixels sent."""
+def _detect(spec, index: int, mask, cfg):
+    """One image's features on a worker (at the stitch's detection settings), from its source
+    (read there) or the pixels sent."""
     from .registration.features import detect
 
-    return detect(_pixels(spec, read_options), index, detector=detector, work_megapix=work_megapix, mask=mask,
-                  max_features=max_features)
+    return detect(_pixels(spec, cfg.read_options), index, detector=cfg.detector, work_megapix=cfg.work_megapix,
+                  mask=mask, max_features=cfg.max_features)
 
 
 def cluster_detector(client, cfg, sources: Callable) -> Callable:
@@ -270,8 +264,7 @@ def cluster_detector(client, cfg, sources: Callable) -> Callable:
     def detect_on(image, mask) -> Future:
         out: Future = Future()
         try:
-            fut = client.submit(_detect, sources(image), image.index, mask, cfg.read_options, cfg.detector,
-                                cfg.work_megapix, cfg.max_features, pure=False, retries=2,
+            fut = client.submit(_detect, sources(image), image.index, mask, cfg, pure=False, retries=2,
                                 key=f"stitcher-features-{uuid.uuid4().hex[:12]}-{image.index}")
         except Exception as exc:  # the scheduler gone
             out.set_exception(failure(image, exc))
@@ -299,18 +292,13 @@ PAIRS_PER_TASK = 32
 
 def _verify(batch, features: Mapping, shapes: Mapping, cfg, priors: Mapping) -> list:
     """Putative matches and verified geometry of a batch of pairs, on a worker."""
-    import cv2
-
+    from .parallel import one_thread
     from .registration.matching import putative
     from .registration.pairs import pair_geometry
 
-    threads = cv2.getNumThreads()
-    cv2.setNumThreads(0)
-    try:
+    with one_thread():
         return [pair_geometry(features[i], features[j], putative(features[i], features[j], ratio=cfg.ratio),
                               shapes[i], cfg, shapes[j], priors.get((i, j))) for i, j in batch]
-    finally:
-        cv2.setNumThreads(threads)
 
 
 def match_pairs_on(client, feats, imgs, cands: list, cfg, report_progress, priors: Mapping | None = None) -> list:

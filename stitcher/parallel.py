@@ -20,7 +20,7 @@ from pathlib import Path
 
 import cv2
 import numpy as np
-from threadpoolctl import ThreadpoolController
+from threadpoolctl import ThreadpoolController, threadpool_limits
 
 from .config import StitchConfig
 from .errors import InputError
@@ -313,3 +313,18 @@ def arrays_from_the_heap():
     finally:
         mallopt(_M_MMAP_THRESHOLD, 128 << 10)
         mallopt(_M_TRIM_THRESHOLD, trim)
+
+
+@contextlib.contextmanager
+def one_thread():
+    """OpenCV and BLAS on one thread for the job's duration (restored after; a batch job, a task
+    on a cluster's worker): jobs side by side fill the cores, and their libraries' own thread
+    pools would only contend for them (8 jobs on 2 cores: 2 workers were no faster than 1 with
+    each library using both cores)."""
+    before = cv2.getNumThreads()
+    cv2.setNumThreads(1)
+    try:
+        with threadpool_limits(limits=1):
+            yield
+    finally:
+        cv2.setNumThreads(before)
