@@ -205,3 +205,46 @@ def test_any_set_ends_in_a_panorama_or_a_stitch_error(tmp_path_factory, spec):
         raise AssertionError(f"{type(exc).__name__}: {exc} on {describe(spec)}") from exc
     assert len(pano.alignment.members) >= 2 and pano.image is not None and pano.image.size, describe(spec)
     assert set(pano.alignment.members).isdisjoint(pano.exclusions), describe(spec)
+
+
+def _with_exif(folder, focal_px: float) -> list:
+    """The PNG views of ``folder`` as JPEGs whose EXIF says a Canon at 24 mm with sensor tags that
+    make ``focal_px`` pixels: a resized photo whose FocalPlaneXResolution was not rewritten."""
+    from PIL import Image as PILImage
+
+    out = []
+    for f in sorted(folder.glob("*.png")):
+        with PILImage.open(f) as im:
+            rgb = im.convert("RGB")
+        exif = PILImage.Exif()
+        exif[0x010F], exif[0x0110] = "Canon", "Canon EOS 5D Mark II"
+        sub = exif.get_ifd(0x8769)
+        sub[0x920A], sub[0xA20E], sub[0xA210] = 24.0, focal_px / 24.0 * 25.4, 2  # mm, px per inch, inches
+        sub[0xA002], sub[0xA003] = rgb.size
+        rgb.save(f.with_suffix(".jpg"), quality=95, exif=exif)
+        out.append(f.with_suffix(".jpg"))
+    return out
+
+
+@pytest.mark.slow
+def test_an_exif_focal_length_the_matches_contradict_does_not_break_the_loop(tmp_path):
+    """A hand-held full turn whose EXIF focal length is five times the true one (the palace set's
+    photos were resized and kept the sensor's tags: 3637 px for 718).  The EXIF focal is a
+    hypothesis the pairs' evidence can refute: cameras started there contradicted four true
+    pairs of up to 478 inliers, which the loop check threw away (the error doubled).  Every true
+    pair stays verified, the cameras are as good as with no EXIF at all, and the note says why
+    EXIF was not taken."""
+    spec = CourtyardSpec(views=16, seed=0, size=(540, 360), focal=360.0)
+    truth = render_courtyard(tmp_path, spec)
+    files = _with_exif(tmp_path, 5 * spec.focal)
+    names = [f.with_suffix(".png").name for f in files]
+    pano = stitch(files)
+    assert len(pano.alignment.members) == 16 and pano.wrap, pano.excluded
+    lost = [(names[p.i], names[p.j], p.inliers) for p in pano.pairs
+            if p.code in (Reason.BREAKS_LOOP, Reason.INCONSISTENT) and _apart(truth, names, p) < 60]
+    assert not lost, lost
+    assert "EXIF focal length (1800 px) is contradicted" in pano.alignment.note, pano.alignment.note
+    focals = [pano.alignment.transforms[k].focal for k in pano.alignment.members]
+    assert abs(np.median(focals) / spec.focal - 1) < 0.05, np.median(focals)
+    errors = _rotation_errors(pano, truth, names)
+    assert np.median(errors) < 0.7, (np.median(errors), max(errors))  # 0.49 without EXIF; 1.05 before

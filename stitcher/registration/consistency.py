@@ -47,6 +47,10 @@ ROTATION_POINTS = 40
 #: differs only by the drift of a chain at a focal length a few percent off.
 TOLERANCE_FOV = 0.1
 MIN_TOLERANCE_DEG = 3.0
+#: The focal lengths EXIF gives are kept unless a hypothesis with EXIF's ratios at another scale
+#: explains the verified pairs better by this much evidence (log-likelihood ratio, nats: odds of
+#: about 10⁴ to 1; one true pair of 30 inliers weighs about 30).
+EXIF_REFUTED = 9.2
 
 
 def evidence_rates(overlap_support: float) -> tuple[float, float]:
@@ -101,6 +105,9 @@ class RotationConsensus:
         The verified pairs whose rotation the hypothesis reproduces.
     rejected : list of (PairGeometry, str)
         The others, with the reason.
+    refuted : str
+        Why the focal lengths ``known`` (EXIF) were not taken (empty when they were, or none were
+        known): the pairs' evidence puts the cameras at a focal length the EXIF's is far from.
     """
 
     root: int
@@ -108,6 +115,7 @@ class RotationConsensus:
     rotations: dict
     consistent: list
     rejected: list
+    refuted: str = ""
 
 
 class _PairPoints:
@@ -324,19 +332,33 @@ def rotation_consensus(
     width = float(np.median([shapes[m][1] for m in members]))
     # keypoint noise in full-resolution pixels (about a pixel where the features were found)
     noise = 1.0 / min(features[m].work_scale for m in members)
-    candidates = list(focals) if any(m not in known for m in members) else [None]
-    if not candidates:
-        candidates = [float(np.median([max(shapes[m][:2]) for m in members]))]
+    focals = list(focals) or [float(np.median([max(shapes[m][:2]) for m in members]))]
+    # A hypothesis is a focal length f for the images EXIF says nothing of: ("exif", f) keeps
+    # the known ones as EXIF gives them; ("scaled", f) takes EXIF's ratios between images but
+    # not its scale (a resized photo whose sensor tags were not rewritten is off by a common
+    # factor), the known images' median at f.  Without known focals, every hypothesis is f.
+    partly = any(m not in known for m in members)
+    if not known:
+        candidates = [("scaled", f) for f in focals]
+    else:
+        candidates = ([("exif", f) for f in focals] if partly else [("exif", None)]) + [("scaled", f) for f in focals]
+    known_median = float(np.median(list(known.values()))) if known else 1.0
 
     per_focal: dict = {}
     points = _PairPoints(edges, features, shapes)
     centre = {m: intrinsics(1.0, shapes[m])[:2, 2] for m in members}
 
+    def focal_of(hyp) -> dict:
+        kind, f = hyp
+        if kind == "exif":
+            return {m: known.get(m, f) for m in members}
+        return {m: known[m] * f / known_median if m in known else f for m in members}
+
     def at_focal(f):
-        """Everything that depends on the focal length tried: each image's focal, the pairs at
+        """Everything that depends on the hypothesis tried: each image's focal, the pairs at
         it (:class:`_AtFocal`), the tolerance."""
         if f not in per_focal:
-            f_of = {m: known.get(m, f) for m in members}
+            f_of = focal_of(f)
             fov = 2.0 * math.degrees(math.atan(width / 2.0 / float(np.median(list(f_of.values())))))
             at = points.at(f_of, centre)
             per_focal[f] = (f_of, at.R, at.fit, max(MIN_TOLERANCE_DEG, TOLERANCE_FOV * fov), at)
@@ -371,22 +393,40 @@ def rotation_consensus(
         score = float(gain[ok].sum() - (against * share[bad] * pair_feat[bad]).sum())
         return score, (f_of, root, R, ok, off, share)
 
-    best = None
-    for f in candidates:
+    best: dict = {}  # per kind of hypothesis: (key, hypothesis, tree, found)
+    for hyp in candidates:
         for tree in trees:
-            score, found = evaluate(f, tree)
-            key = (round(score, 6), -spread(f, tree))  # equal scores (no loop to tell): the better fit
-            if best is None or key > best[0]:
-                best = (key, f, tree, found)
-    (score, _), f, tree, found = best
-    if f is not None:
+            score, found = evaluate(hyp, tree)
+            key = (round(score, 6), -spread(hyp, tree))  # equal scores (no loop to tell): the better fit
+            if hyp[0] not in best or key > best[hyp[0]][0]:
+                best[hyp[0]] = (key, hyp, tree, found)
+    for kind, ((score, _), hyp, tree, found) in list(best.items()):
+        if hyp[1] is None:
+            continue
         # The candidates are a coarse grid, and a loop closes only within about a percent of the
         # right focal length (a full turn of 18 views at 20°: 3° of tolerance is 0.8 % of 360°):
         # the best tree's focal is refined on the smooth measure.
-        g = _minimise_log(lambda x: spread(x, tree), f / 1.6, f * 1.6)
-        score_g, found_g = evaluate(g, tree)
+        f = hyp[1]
+        g = _minimise_log(lambda x: spread((kind, x), tree), f / 1.6, f * 1.6)
+        score_g, found_g = evaluate((kind, g), tree)
         if round(score_g, 6) >= score:
-            found = found_g
+            best[kind] = ((round(score_g, 6), 0.0), (kind, g), tree, found_g)
+    refuted = ""
+    if "exif" in best:
+        exif_score, scaled_score = best["exif"][0][0], best["scaled"][0][0]
+        # EXIF is a strong prior, not a given: it loses only to a hypothesis that the pairs'
+        # evidence favours by more than EXIF_REFUTED log-likelihood units
+        if scaled_score - exif_score > EXIF_REFUTED:
+            f_exif = float(np.median([focal_of(best["exif"][1])[m] for m in known]))
+            f_data = float(np.median([focal_of(best["scaled"][1])[m] for m in known]))
+            n_lost = int((~best["exif"][3][3]).sum()) - int((~best["scaled"][3][3]).sum())
+            refuted = (f"the EXIF focal length ({f_exif:.0f} px) is contradicted by the matches, which put the "
+                       f"cameras at {f_data:.0f} px (EXIF's would break {max(n_lost, 0)} more verified pairs; "
+                       "a resized photo whose sensor tags were not rewritten?)")
+            del best["exif"]
+        else:
+            del best["scaled"]
+    _, _, tree, found = next(iter(best.values()))
     f_of, root, R, ok, off, share = found
     consistent = [e for e, good in zip(edges, ok) if good]
     rejected = []
@@ -400,4 +440,4 @@ def rotation_consensus(
             f"({where}), its map turns one onto the other {off[k]:.0f}° differently; its {e.inliers} inliers are "
             f"{100 * e.inliers / max(in_ov[k], 1):.0f}% of the features in the overlap it implies: a chance match, "
             "e.g. on a repeated pattern")))
-    return RotationConsensus(root, f_of, R, consistent, rejected)
+    return RotationConsensus(root, f_of, R, consistent, rejected, refuted)

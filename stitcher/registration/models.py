@@ -132,6 +132,7 @@ class RotationModel:
         self.overlap_support = overlap_support
         self._focal: dict[tuple, dict[int, float]] = {}
         self._rejected: dict[tuple, list[tuple[PairGeometry, str]]] = {}
+        self._refuted: dict[tuple, str] = {}  # why a component's EXIF focal lengths were not taken
 
     def _start(self, members, edges, shapes) -> tuple:
         """Find (once per component) the starting focal lengths and the pairs they contradict.
@@ -152,6 +153,9 @@ class RotationModel:
         cons = rotation_consensus(key, edges, self.features, shapes, focal_candidates(edges, shapes), known,
                                   overlap_support=self.overlap_support)
         focals, rejected = cons.focals, cons.rejected
+        if cons.refuted:  # the consensus's focal lengths stand in for EXIF's as the priors
+            known = {m: focals[m] for m in known}
+        self._refuted[key] = cons.refuted
         if len(key) > 2 and cons.consistent:
             cams = {m: Camera(intrinsics(focals[m], shapes[m]), cons.rotations[m], self.priors.distortion)
                     for m in key}
@@ -212,7 +216,8 @@ class RotationModel:
         # EXIF focal lengths are priors; so, without them, are the starting ones: where the data
         # hardly tell the focal (two narrow views) it otherwise wanders along a flat valley, and
         # where they do, a weak prior does not pull (parrington's loop moved 828 px to 706)
-        known = self.priors.focals or {}
+        key = tuple(sorted(transforms))
+        known = {} if self._refuted.get(key) else (self.priors.focals or {})
         fit = adjust_cameras(reference, dict(transforms), edges, features, shared_focal=self.priors.shared_focal,
                              focal_priors={m: known.get(m, t.focal) for m, t in transforms.items()},
                              estimate_k1=self.priors.estimate_k1,
@@ -221,4 +226,5 @@ class RotationModel:
                                          "spanning tree are kept")
         W, kind = straighten({m: c.R for m, c in fit.cameras.items()}, reference)
         cams = {m: replace(c, R=np.asarray(c.R) @ W.T) for m, c in fit.cameras.items()}
-        return cams, fit.rms, note + ("" if not note else "; ") + f"straightened as a {kind} panorama"
+        notes = [x for x in (self._refuted.get(key, ""), note, f"straightened as a {kind} panorama") if x]
+        return cams, fit.rms, "; ".join(notes)
