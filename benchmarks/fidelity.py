@@ -66,6 +66,7 @@ RUNNERS = {"stitcher": _stitcher, "cv2_stitcher": _cv2, "hugin": _hugin}
 
 def score_set(files: list[Path], methods=METHODS, work: Path | None = None) -> dict:
     """Per method: the photos it included, each photo's fidelity, and the summary."""
+    from stitcher.colour import colour_consistency
     from stitcher.fidelity import fidelity, summary
     from stitcher.io import read_image
 
@@ -89,7 +90,10 @@ def score_set(files: list[Path], methods=METHODS, work: Path | None = None) -> d
             scores = fidelity([photos[k] for k in included], image, mask)
             s = summary(scores)
             s["missing"] = [included[k] for k in s["missing"]]
-            out[m] = {"included": included, "scores": {included[k]: v for k, v in enumerate(scores)}, "summary": s}
+            # colours no photo shows there, and colour steps at seams, against every photo of the set
+            colour = colour_consistency(photos, image, mask)
+            out[m] = {"included": included, "scores": {included[k]: v for k, v in enumerate(scores)}, "summary": s,
+                      "colour": colour}
     return out
 
 
@@ -246,6 +250,7 @@ def warp_corpus(real_roots=()) -> list[dict]:
     ``real_roots`` the same with the photos' own fidelity (a real set has no true panorama: the
     photos are the nearest thing to it)."""
     from stitcher import StitchConfig, stitch
+    from stitcher.colour import colour_consistency
     from stitcher.fidelity import fidelity, summary
     from stitcher.io import read_image
 
@@ -322,11 +327,12 @@ def _line(name: str, n: int, res: dict) -> str:
     for m in METHODS:
         r = res.get(m)
         if r is None or "error" in r:
-            cells.append(f"{(r or {}).get('error', '-')[:24]:>26s}")
+            cells.append(f"{(r or {}).get('error', '-')[:24]:>44s}")
             continue
-        s = r["summary"]
+        s, c = r["summary"], r["colour"]
         cells.append(f"{len(r['included']):>3d}/{n:<3d} {s['mean_ssim']:5.3f} {s['mean_structure']:5.3f} "
-                     f"{s['mean_covered']:4.2f} miss {len(s['missing'])}")
+                     f"{s['mean_covered']:4.2f} miss {len(s['missing'])} inv {100 * c.invented:4.1f}% "
+                     f"step {100 * c.steps:4.2f}%")
     return f"{name:22s} " + " | ".join(cells)
 
 
@@ -351,9 +357,14 @@ def bench_fidelity(args) -> int:
           "it covers the photo; per method: photos included, mean SSIM over those found, the same with each "
           "photo's exposure matched to the panorama's (structure), mean covered share, included photos not "
           "found in the panorama")
-    print(f"{'set':22s} " + " | ".join(f"{m:>26s}" for m in METHODS))
+    print("  colour (stitcher.colour, every photo of the set found in the panorama, at ~0.25 MP, in smooth "
+          "areas): inv = share whose chroma is more than 10 ΔE from every photo showing the place and from "
+          "every blend of two; step = share with a chroma step of 8 ΔE per 2 px that no photo there shows")
+    print(f"{'set':22s} " + " | ".join(f"{m:>44s}" for m in METHODS))
     means = {m: [] for m in methods}
     structure = {m: [] for m in methods}
+    invented = {m: [] for m in methods}
+    steps = {m: [] for m in methods}
     wins = swins = 0
     both = 0
     for root, name in sets:
@@ -366,6 +377,9 @@ def bench_fidelity(args) -> int:
             if "summary" in res.get(m, {}) and math.isfinite(res[m]["summary"]["mean_ssim"]):
                 means[m].append(res[m]["summary"]["mean_ssim"])
                 structure[m].append(res[m]["summary"]["mean_structure"])
+                if math.isfinite(res[m]["colour"].invented):
+                    invented[m].append(res[m]["colour"].invented)
+                    steps[m].append(res[m]["colour"].steps)
         a, b = res.get("stitcher", {}), res.get("cv2_stitcher", {})
         if "summary" in a and "summary" in b:
             both += 1
@@ -380,6 +394,8 @@ def bench_fidelity(args) -> int:
     if sets:
         print("mean over sets, ssim: " + ", ".join(f"{m} {np.mean(v):.3f} ({len(v)} sets)" for m, v in means.items() if v))
         print("mean over sets, structure: " + ", ".join(f"{m} {np.mean(v):.3f}" for m, v in structure.items() if v))
+        print("mean over sets, colour: " + ", ".join(f"{m} invented {100 * np.mean(invented[m]):.2f}%, steps "
+                                                    f"{100 * np.mean(steps[m]):.3f}%" for m in methods if invented[m]))
         print(f"stitcher at least cv2.Stitcher's on {wins} (ssim) and {swins} (structure) of the {both} sets both stitched")
     if not args.sets:
         bench_true_panorama()

@@ -690,12 +690,13 @@ def _cast(K, R, C, size, spec: CourtyardSpec, wall, floor_tex, pillar_tex, pilla
     return img.reshape(h, w, 3), best.reshape(h, w)
 
 
-def render_clipped_sky(out: str | Path, gains=(1.0, 1.35, 1.0, 1.35), seed: int = 0, white_balance=None) -> dict:
+def render_clipped_sky(out: str | Path, gains=(1.0, 1.35, 1.0, 1.35), seed: int = 0, white_balance=None,
+                       sky_colour=(200.0, 186.0, 192.0)) -> dict:
     """Four views slid along a wall under a smooth pink-grey sky (a flat scene: the homography
     model holds exactly), each exposed with its gain: a gain past ~1.2 clips the whole sky to
     white, so clipped and unclipped views alternate, as a brighter and a darker shot of one sky.
     ``white_balance``: per view an RGB multiplier (4 × 3) as a camera's white balance that
-    differs between shots (default neutral).
+    differs between shots (default neutral); ``sky_colour`` the sky's RGB at its top left.
     Writes ``v0.png``..``v3.png``; returns the truth: each view's ``x0`` on the 2400 × 700 world,
     its ``gain``, the ``sky_rows`` (0-300) and the sky's true colour ``sky`` (rows, 2400, 3)."""
     import cv2
@@ -707,9 +708,10 @@ def render_clipped_sky(out: str | Path, gains=(1.0, 1.35, 1.0, 1.35), seed: int 
     x = np.linspace(0, 1, W)[None, :]
     y = np.linspace(0, 1, 300)[:, None]
     world = np.zeros((H, W, 3), np.float32)
-    world[:300, :, 0] = 200 + 12 * x + 10 * y
-    world[:300, :, 1] = 186 + 6 * x + 10 * y
-    world[:300, :, 2] = 192 + 10 * y
+    r, g, b = sky_colour
+    world[:300, :, 0] = r + 12 * x + 10 * y
+    world[:300, :, 1] = g + 6 * x + 10 * y
+    world[:300, :, 2] = b + 10 * y
     world[300:] = world_texture(W, H - 300, seed=seed + 3).astype(np.float32)[..., :3]
     views = []
     wb = np.ones((4, 3)) if white_balance is None else np.asarray(white_balance, np.float64).reshape(4, 3)

@@ -65,8 +65,10 @@ def _add_settings(s) -> None:
     g.add_argument("--max-canvas-megapix", type=float, default=d.max_canvas_megapix,
                    help=f"refuse panoramas larger than this (default {d.max_canvas_megapix:g} MP)")
     g.add_argument("--exposure", choices=EXPOSURE_MODES, default=d.exposure,
-                   help="exposure compensation: a gain per image and channel; and the lens's vignetting (radial "
-                        "fall-off); and a grid of gains over each image (uneven light); or none (default gain)")
+                   help="exposure compensation: a gain per image (gain); a gain per image and colour channel, "
+                        "which also evens out white balance (channels); a gain and the lens's vignetting (radial "
+                        "fall-off); and a grid of gains over each image (blocks: uneven light); or none "
+                        "(default gain)")
     g.add_argument("--seams", choices=SEAM_METHODS, default=d.seams,
                    help="where images meet: the path of least difference in each overlap (dynamic programming, or "
                         "a slower graph cut), or none (default dp)")

@@ -21,7 +21,7 @@ OVERLAP_SUPPORT = {"sift": 0.2, "akaze": 0.15, "orb": 0.1}
 DETECTORS = ("sift", "orb", "akaze")
 MODELS = ("auto", "rotation", "homography")
 PROJECTION_NAMES = ("auto", "plane", "cylindrical", "spherical", "stereographic")
-EXPOSURE_MODES = ("gain", "vignetting", "blocks", "none")
+EXPOSURE_MODES = ("gain", "channels", "vignetting", "blocks", "none")
 SEAM_METHODS = ("dp", "graphcut", "none")
 BLENDS = ("multiband", "feather", "none")
 WARPS = ("auto", "global", "local")
@@ -91,10 +91,12 @@ class StitchConfig:
         ``x_d = x (1 + k1 r² + k2 r⁴ + k3 r⁶)``: applied when registering and rendering.
     estimate_distortion : bool
         Estimate k1 in the bundle adjustment (rotation model).
-    exposure : {"gain", "vignetting", "blocks", "none"}
-        Exposure compensation: a gain per image and channel (Brown & Lowe); those and the lens's
-        radial fall-off (one model for all images); those and a coarse grid of gains over each
-        image (uneven light); or none.
+    exposure : {"gain", "channels", "vignetting", "blocks", "none"}
+        Exposure compensation: a gain per image (Brown & Lowe; it changes no photo's colours);
+        a gain per image and colour channel (evens out white balance too, showing colours no
+        photo shows where one photo alone shows a place); a gain and the lens's radial fall-off
+        (one model for all images); those and a coarse grid of gains over each image (uneven
+        light); or none.
     seams : {"dp", "graphcut", "none"}
         Where images meet: along the path of least colour and gradient difference in each overlap
         (dynamic programming, or a graph cut: better on odd overlaps, many times slower), or nowhere

@@ -38,7 +38,7 @@ import numpy as np
 from .geometry.homography import apply_homography, find_homography
 from .registration.features import to_gray8
 
-__all__ = ["PhotoFidelity", "PanoramaIndex", "photo_fidelity", "placed_fidelity", "fidelity", "summary", "overall",
+__all__ = ["PhotoFidelity", "PanoramaIndex", "photo_fidelity", "find_photo", "placed_fidelity", "fidelity", "summary", "overall",
            "WORK_PIXELS",
            "REPORT_PIXELS", "MIN_INLIERS"]
 
@@ -282,14 +282,21 @@ def _compare(gray: np.ndarray, work_pixels: int, to_pano, index: PanoramaIndex, 
 def photo_fidelity(photo: np.ndarray, index: PanoramaIndex, seed: int = 0, tries: int = TRIES) -> PhotoFidelity:
     """How faithfully the panorama of ``index`` shows ``photo``, the photo found in it by its own
     features (see the module's text); the best of ``tries`` seeded RANSAC maps."""
+    return find_photo(photo, index, seed, tries)[0]
+
+
+def find_photo(photo: np.ndarray, index: PanoramaIndex, seed: int = 0, tries: int = TRIES):
+    """:func:`photo_fidelity` and the map it chose: ``(PhotoFidelity, to_pano)``, ``to_pano``
+    taking the photo's full-resolution pixels (N, 2) to panorama pixels (N, 2), None when the
+    photo was not found."""
     gray = _gray(photo)
     work, s = _resized(gray, WORK_PIXELS)
     h, w = work.shape
     f = _features(work, 3000)
     src, dst, ratio = _matches(f, index.features)
     if len(src) < MIN_INLIERS:
-        return PhotoFidelity(False, math.nan, 0.0, 0, f"{len(src)} matches to the panorama")
-    best, seen, why = None, set(), ""
+        return PhotoFidelity(False, math.nan, 0.0, 0, f"{len(src)} matches to the panorama"), None
+    best, best_map, seen, why = None, None, set(), ""
     rest = np.ones(len(src), bool)  # every other try searches the matches no map has taken yet
     for t in range(max(1, tries)):
         pool = rest if t % 2 == 1 and rest.sum() >= MIN_INLIERS else np.ones(len(src), bool)
@@ -311,10 +318,11 @@ def photo_fidelity(photo: np.ndarray, index: PanoramaIndex, seed: int = 0, tries
             continue
         seen.add(key)
         to_pano = _fit_map(src[inl], dst[inl], fit.H, w, h)
-        r = _compare(gray, WORK_PIXELS, lambda p, m=to_pano: m((p + 0.5) * s - 0.5), index, n)  # full → work pixels
+        full = (lambda p, m=to_pano: m((p + 0.5) * s - 0.5))  # full → work pixels
+        r = _compare(gray, WORK_PIXELS, full, index, n)
         if best is None or (math.isfinite(r.ssim) and not r.ssim <= best.ssim):
-            best = r
-    return best if best is not None else PhotoFidelity(False, math.nan, 0.0, 0, why)
+            best, best_map = r, full
+    return (best, best_map) if best is not None else (PhotoFidelity(False, math.nan, 0.0, 0, why), None)
 
 
 def placed_fidelity(photo: np.ndarray, to_panorama, index: PanoramaIndex, wrap_width: int | None = None,

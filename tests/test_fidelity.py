@@ -100,42 +100,83 @@ def test_the_report_gives_every_rendered_photos_fidelity_and_the_worst(stitched)
     assert hurt.ssim < entries[k]["ssim"] - 0.2
 
 
-def test_a_sky_that_clips_in_every_other_view_stays_smooth(tmp_path):
-    """Views alternately exposed 1.0× and 1.35× (the brighter ones' sky clips to white) under a
-    smooth pink-grey sky: the gains and the clipped views' colour recovered from their neighbours
-    keep the panorama's sky within 4 grey levels of smooth (2.2 measured; gains alone left a
-    neutral grey band 15 levels off, no compensation 44)."""
-    from benchmarks.fidelity import sky_unevenness
+def _sky_at(pano, k, points):
+    """The panorama's mean colour (3,) over 5 × 5 pixels at each of image k's ``points`` (N, 2)."""
+    out = []
+    for c, r in np.round(pano.project(k, np.asarray(points, float))).astype(int):
+        out.append(pano.image[r - 2:r + 3, c - 2:c + 3].reshape(-1, 3).mean(axis=0))
+    return np.array(out)
+
+
+def test_a_sky_that_clips_in_every_other_view_shows_what_the_photos_show(tmp_path):
+    """Views alternately exposed 1.0× and 1.35× under a smooth pink-grey sky (the brighter ones'
+    sky clips to white): where a clipped view alone shows the sky it stays white, its photo's
+    colour (a gain below 1 made it a grey no photo shows; the neighbours' pink spread over it was
+    a colour no photo shows there either), and the panorama shows no colour its photos do not
+    (0.3 % measured)."""
+    import imageio.v3 as iio
+
     from datasets_synth.render import render_clipped_sky
     from stitcher import StitchConfig, stitch
+    from stitcher.colour import colour_consistency
 
     render_clipped_sky(tmp_path)
     files = sorted(tmp_path.glob("v*.png"))
-    even = stitch(files, StitchConfig(model="homography", crop=False))
-    raw = stitch(files, StitchConfig(model="homography", crop=False, exposure="none"))
-    assert sky_unevenness(even.image, even.mask) <= 4.0
-    assert sky_unevenness(raw.image, raw.mask) > 30.0  # the measure sees the step the gains remove
+    pano = stitch(files, StitchConfig(model="homography", crop=False))
+    # view 1's middle and view 3's right end: sky only that (clipped) view shows
+    for k, x in ((1, 400), (3, 700)):
+        assert _sky_at(pano, k, [[x, 60], [x, 200]]).min() >= 250, k
+    c = colour_consistency([iio.imread(f) for f in files], pano.image, pano.mask)
+    assert c.found == 4 and c.invented <= 0.02
 
 
-def test_a_sky_stays_smooth_when_white_balance_differs_between_shots(tmp_path):
-    """The same sky shot with a warmer and a cooler white balance on the brighter views (red and
-    green clip, blue does not): each channel keeps its own gain where it is not clipped, so the
-    sky stays within 4 grey levels of smooth (1.7 measured; a correction of every channel where
-    any one clipped lifted the unclipped blue into an 11-level band)."""
+def test_a_white_balance_that_differs_between_shots_is_kept_unless_asked(tmp_path):
+    """The same sky shot with a warmer and a cooler white balance on every other view: the
+    default gain (one per image) keeps each photo's colours, so the panorama invents none (1.2 %
+    measured, at the blends); ``exposure="channels"`` evens the white balance out (its sky 0.4
+    grey levels from smooth, against 30 for no compensation) at the price of colours no photo
+    shows where one photo alone shows the place (33 %)."""
+    import imageio.v3 as iio
+
     from benchmarks.fidelity import sky_unevenness
     from datasets_synth.render import render_clipped_sky
     from stitcher import StitchConfig, stitch
+    from stitcher.colour import colour_consistency
 
     wb = ((1, 1, 1), (1.12, 1.0, 0.85), (1, 1, 1), (0.88, 1.0, 1.12))
-    for gains in ((1.0, 1.0, 1.0, 1.0), (1.0, 1.35, 1.0, 1.35)):
-        folder = tmp_path / str(gains[1])
-        render_clipped_sky(folder, gains=gains, white_balance=wb)
-        p = stitch(sorted(folder.glob("v*.png")), StitchConfig(model="homography", crop=False))
-        assert sky_unevenness(p.image, p.mask) <= 4.0, gains
+    render_clipped_sky(tmp_path, gains=(1.0, 1.0, 1.0, 1.0), white_balance=wb)
+    files = sorted(tmp_path.glob("v*.png"))
+    photos = [iio.imread(f) for f in files]
+    kept = stitch(files, StitchConfig(model="homography", crop=False))
+    assert colour_consistency(photos, kept.image, kept.mask).invented <= 0.04
+    even = stitch(files, StitchConfig(model="homography", crop=False, exposure="channels"))
+    assert sky_unevenness(even.image, even.mask) <= 4.0
+    assert colour_consistency(photos, even.image, even.mask).invented > 0.15  # the measure sees what it costs
+
+
+def test_a_blue_sky_gained_up_keeps_its_hue(tmp_path):
+    """A blue sky shot at exposures 1.8× apart (the brighter views clip it): the darker views'
+    gains above 1 push green and blue past white first; clipped channel by channel the sky came
+    out a cyan no photo shows (46 % of the smooth area), scaled as a whole it keeps its hue (4 %,
+    at the blends)."""
+    import imageio.v3 as iio
+
+    from datasets_synth.render import render_clipped_sky
+    from stitcher import StitchConfig, stitch
+    from stitcher.colour import colour_consistency
+
+    render_clipped_sky(tmp_path, gains=(1.0, 1.8, 1.0, 1.8), sky_colour=(140, 185, 232))
+    files = sorted(tmp_path.glob("v*.png"))
+    pano = stitch(files, StitchConfig(model="homography", crop=False))
+    c = colour_consistency([iio.imread(f) for f in files], pano.image, pano.mask)
+    assert c.found == 4 and c.invented <= 0.08
+    # view 0 alone shows its left end: the sky's blue there, brighter, not cyan
+    sky = _sky_at(pano, 0, [[100, 60]])[0]
+    assert sky[2] >= 250 and sky[0] / sky[2] == pytest.approx(152 / 242, abs=0.04)
 
 
 def test_the_highlight_weight_is_per_channel():
-    """A pixel whose red is clipped and whose blue is not takes the red correction only."""
+    """How near white each channel of a pixel is: red clipped, green nearly, blue not at all."""
     from stitcher.compositing.exposure import highlight_weight
 
     t = highlight_weight(np.array([[[255, 250, 200]]], np.uint8), 255.0)
@@ -151,23 +192,41 @@ def _view(pixels, c0, w):
 
 
 def test_a_clipped_highlight_takes_its_neighbours_colour_only_where_that_is_brighter():
-    """Image 1 clips its left half white; image 0 shows that part pink (brighter than the clip
-    level in image 1's gained units): image 1's correction lifts red there. Where the neighbour
-    shows the clipped part darker (a reflection, an edge, parallax), nothing is corrected."""
+    """Image 1 clips white; image 0 shows the place pale pink, brighter than the clip level in
+    image 1's gained units in every channel: image 1's correction there is image 0's colour. Where
+    the neighbour shows a clipped channel darker (a reflection, an edge, parallax), the pixel is
+    no evidence: no colour is taken, and the photo's white stands (the last plane: no evidence)."""
     from stitcher.compositing.exposure import _highlights
     from stitcher.compositing.overview import Overview
     from stitcher.compositing.warping import Canvas
 
     h, w = 40, 60
-    pink = np.broadcast_to(np.array([0.95, 0.80, 0.85], np.float32), (h, w, 3))
+    pink = np.broadcast_to(np.array([0.95, 0.88, 0.90], np.float32), (h, w, 3))
     white = np.ones((h, w, 3), np.float32)
     ov = Overview(Canvas((0.0, 0.0), w, h), 1.0, {0: [_view(pink, 0, w)], 1: [_view(white, 0, w)]}, 3)
     grid = _highlights(ov, {0: np.ones(3), 1: np.full(3, 0.85)}, {0: (h, w), 1: (h, w)})[1]
-    assert grid[..., 0].mean() == pytest.approx(0.95 / 0.85, abs=0.01)  # red lifted to the pink shown
-    assert np.allclose(grid[..., 1], 1.0)  # green: the neighbour shows it darker, no evidence
-    dark = np.broadcast_to(np.array([0.5, 0.5, 0.5], np.float32), (h, w, 3))
-    ov = Overview(Canvas((0.0, 0.0), w, h), 1.0, {0: [_view(dark, 0, w)], 1: [_view(white, 0, w)]}, 3)
-    assert 1 not in _highlights(ov, {0: np.ones(3), 1: np.ones(3)}, {0: (h, w), 1: (h, w)})
+    assert grid[..., :3].mean(axis=(0, 1)) == pytest.approx(np.array([0.95, 0.88, 0.90]) / 0.85, abs=0.01)
+    assert np.allclose(grid[..., 3], 0.0)  # evidence everywhere
+    darker = np.broadcast_to(np.array([0.95, 0.80, 0.85], np.float32), (h, w, 3))  # green below the clip
+    ov = Overview(Canvas((0.0, 0.0), w, h), 1.0, {0: [_view(darker, 0, w)], 1: [_view(white, 0, w)]}, 3)
+    grid = _highlights(ov, {0: np.ones(3), 1: np.full(3, 0.85)}, {0: (h, w), 1: (h, w)})[1]
+    assert np.allclose(grid[..., :3], 1.0) and np.allclose(grid[..., 3], 1.0)
+
+
+def test_a_clipped_white_without_evidence_stays_white_and_a_gain_above_one_keeps_its_hue():
+    """Gains.lift: a pixel white in every channel, gained by 0.8, with no neighbour's evidence, is
+    brought back to white; within_white scales a pixel that a gain pushes past white as a whole."""
+    from stitcher.compositing.exposure import Gains, within_white
+
+    grid = np.ones((4, 4, 4), np.float32)  # no colour from a neighbour, no evidence anywhere
+    gains = Gains({0: np.full(3, 0.8)}, {}, None, {0: grid})
+    px = np.array([[[255, 255, 255], [200, 210, 220]]], np.uint8)
+    mx, my = np.array([[1.0, 2.0]], np.float32), np.array([[1.0, 1.0]], np.float32)
+    f = gains.lift(0, px, mx, my, (4, 4), 255.0)
+    assert f[0, 0] == pytest.approx(np.full(3, 1 / 0.8), abs=1e-4) and f[0, 1] == pytest.approx(np.ones(3))
+    field = within_white(np.array([[[140, 190, 240]]], np.uint8), None, np.full(3, 1.34), 255.0)
+    out = np.array([140, 190, 240]) * 1.34 * field[0, 0]
+    assert out.max() == pytest.approx(255.0) and out[0] / out[2] == pytest.approx(140 / 240)
 
 
 # --------------------------------------------------------------------------------------------
@@ -217,3 +276,26 @@ def test_a_hand_held_turn_shows_the_true_panorama_as_well_as_the_global_model(tm
     assert t_default["mean_structure"] >= t_global["mean_structure"] - 1e-9
     p_default = summary(fidelity(photos, default.image, default.mask))
     assert t_default["mean_structure"] < p_default["mean_structure"] - 0.02
+
+
+def test_colour_consistency_sees_a_tint_no_photo_shows_and_not_a_gain(tmp_path):
+    """The measure itself: a panorama that is one photo darkened by a gain invents no colour;
+    the same with a teal tint over half of its smooth quarter is found there and not beside it,
+    and the tint's edge is a step."""
+    import cv2
+
+    from stitcher.colour import colour_consistency
+    from datasets_synth.render import world_texture
+
+    rng = np.random.default_rng(0)
+    photo = world_texture(480, 360, seed=4)[..., :3].astype(np.float32)
+    photo[:180, 240:] = cv2.GaussianBlur(rng.uniform(120, 200, (180, 240, 3)).astype(np.float32), (0, 0), 40)
+    photo = np.clip(photo, 0, 255).astype(np.uint8)
+    bright = (photo.astype(np.float32) * 0.8).astype(np.uint8)  # a gain (below 1: nothing clips)
+    c = colour_consistency([photo], bright)
+    assert c.found == 1 and c.invented <= 0.01 and c.steps <= 0.01
+    tinted = bright.copy()
+    tinted[:180, 360:] = (tinted[:180, 360:] * np.array([0.7, 1.0, 1.0], np.float32)).astype(np.uint8)
+    t = colour_consistency([photo], tinted, maps=True)
+    assert t.invented >= 0.1 and t.invented_map[:170, 370:].mean() > 0.9 and t.invented_map[:170, 250:350].mean() < 0.05
+    assert t.steps_map[20:160, 357:363].mean() > 0.5 and t.steps < 0.05  # the tint's edge, and only there

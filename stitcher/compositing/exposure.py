@@ -1,5 +1,8 @@
-"""Exposure compensation: a gain per image and colour channel (Brown & Lowe), and optionally a
-coarse grid of gains over each image (for vignetting and uneven light), from the overview.
+"""Exposure compensation: a gain per image, or per image and colour channel (Brown & Lowe), and
+optionally a coarse grid of gains over each image (for vignetting and uneven light), from the
+overview.  One gain per image (the default) changes no photo's colours: a gain per channel also
+evens out white balance, and so shows a colour no photo shows wherever one photo alone shows a
+place (a warm shot made neutral).
 
 Gains: for every pair of images, the mean intensities ``I_ij`` of image i and ``I_ji`` of image j
 over their overlap (``N_ij`` pixels) should agree once gained, and every gain should stay near 1:
@@ -32,7 +35,8 @@ import numpy as np
 
 from .overview import Overview, meeting
 
-__all__ = ["Gains", "GainCompensator", "NoCompensator", "COMPENSATORS", "solve_gains", "BLOCKS", "highlight_weight"]
+__all__ = ["Gains", "GainCompensator", "NoCompensator", "COMPENSATORS", "solve_gains", "BLOCKS", "highlight_weight",
+           "within_white"]
 
 #: Overlap pixels per pair used to fit the vignetting model (a random subset beyond this).
 VIGNETTING_SAMPLES = 4000
@@ -84,9 +88,15 @@ class Gains:
             out = g if out is None else out * g
         return out
 
-    def highlight(self, k: int, mx: np.ndarray, my: np.ndarray, shape: tuple[int, int]) -> np.ndarray | None:
-        """Image k's colour correction for its clipped pixels at source positions (mx, my): (h, w, C)
-        float32 factors, or None when it has none (see :func:`_highlights`)."""
+    def lift(self, k: int, pixels: np.ndarray, mx: np.ndarray, my: np.ndarray, shape: tuple[int, int],
+             white: float) -> np.ndarray | None:
+        """Image k's correction of its clipped pixels: ``pixels`` (h, w[, C]) warped from source
+        positions (mx, my) (h, w each); (h, w, C) float32 factors, or None when it has none.
+
+        Each channel near white takes the colour a neighbour shows there where one gives
+        evidence (:func:`_highlights`, channel by channel: :func:`highlight_weight`); a pixel
+        white in every channel where none does keeps the photo's white (each channel's factor
+        ``1 / g``, at least 1): a gain below 1 would show it grey, a colour no photo shows."""
         grid = self.highlights.get(k)
         if grid is None:
             return None
@@ -94,8 +104,16 @@ class Gains:
         gh, gw = grid.shape[:2]
         gx = (mx * (gw / w) - 0.5).astype(np.float32)
         gy = (my * (gh / h) - 0.5).astype(np.float32)
-        out = cv2.remap(grid, gx, gy, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
-        return out if out.ndim == 3 else out[..., None]
+        at = cv2.remap(grid, gx, gy, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
+        factors, free = at[..., :-1], at[..., -1]
+        t = highlight_weight(pixels, white)
+        t = t if t.ndim == 3 else t[..., None]
+        out = 1.0 + t.max(axis=2, keepdims=True) * (factors - 1.0)  # the whole pixel: its hue with it
+        restore = np.maximum(1.0, 1.0 / np.maximum(np.asarray(self.channel[k], np.float32), 1e-6))
+        if (restore > 1.0).any():
+            whole = (t.min(axis=2) * free)[..., None]  # white in every channel, no neighbour's evidence
+            out *= 1.0 + whole * (restore - 1.0)
+        return out
 
 
 #: A pixel of an overlap whose two images disagree by more than this (relative, after the
@@ -196,11 +214,12 @@ def _unclipped(p: np.ndarray) -> np.ndarray:
     return (lo > CLIPPED[0]) & (hi < CLIPPED[1])
 
 
-def _channel_gains(keys, overlaps: list[_Overlap], channels: int) -> dict:
+def _channel_gains(keys, overlaps: list[_Overlap], channels: int, per_channel: bool = True) -> dict:
     """Brown & Lowe's gains per channel: least squares over every overlap's means (weighted by
     its pixels) with a prior of 1 per pair and image, solved through the normal equations, which
     are assembled pair by pair in one vectorised sum (a dense least-squares problem over a
-    thousand images' pairs took 5 s)."""
+    thousand images' pairs took 5 s).  Without ``per_channel``, one gain per image from the
+    means' luminance, the same for every channel (C values each)."""
     lut = {k: n for n, k in enumerate(keys)}
     n_img = len(keys)
     out = np.ones((n_img, channels))
@@ -211,6 +230,17 @@ def _channel_gains(keys, overlaps: list[_Overlap], channels: int) -> dict:
     n = np.array([o.count for o in overlaps], np.float64)
     mi = np.array([o.pi.mean(axis=0) for o in overlaps], np.float64)  # (P, C)
     mj = np.array([o.pj.mean(axis=0) for o in overlaps], np.float64)
+    if not per_channel and channels > 1:
+        mi, mj = _luma(mi)[:, None], _luma(mj)[:, None]
+        one = _channel_gains_of(n_img, i, j, n, mi, mj, 1)
+        return {k: np.repeat(one[lut[k]], channels) for k in keys}
+    out = _channel_gains_of(n_img, i, j, n, mi, mj, channels)
+    return {k: out[lut[k]] for k in keys}
+
+
+def _channel_gains_of(n_img: int, i, j, n, mi, mj, channels: int) -> np.ndarray:
+    """The normal equations of :func:`_channel_gains` solved per channel: (images, channels)."""
+    out = np.ones((n_img, channels))
     wd, wp = n / SIGMA_N ** 2, n / SIGMA_G ** 2
     seen = np.zeros(n_img, bool)
     seen[i] = seen[j] = True
@@ -227,7 +257,7 @@ def _channel_gains(keys, overlaps: list[_Overlap], channels: int) -> dict:
         normal[~seen, ~seen] = 1.0  # an image in no overlap keeps the gain of 1
         rhs[~seen] = 1.0
         out[:, c] = np.linalg.solve(normal, rhs)
-    return {k: out[lut[k]] for k in keys}
+    return out
 
 
 def _luma(p: np.ndarray) -> np.ndarray:
@@ -355,13 +385,14 @@ def _corrected(overlaps: list[_Overlap], vignetting, shapes) -> list[_Overlap]:
 
 @dataclass(frozen=True)
 class GainCompensator:
-    """Exposure compensation from the overlaps of an overview: a gain per image and colour channel
-    (Brown & Lowe), fitted after the lens's shared radial fall-off when ``vignetting``, and
+    """Exposure compensation from the overlaps of an overview: a gain per image, or per image and
+    colour channel when ``per_channel`` (Brown & Lowe), fitted after the lens's shared radial fall-off when ``vignetting``, and
     refined by a smooth grid of luminance gains over each image when ``blocks``."""
 
     name: str = "gain"
     vignetting: bool = False
     blocks: bool = False
+    per_channel: bool = False
 
     def solve(self, ov: Overview, shapes) -> Gains:
         """Gains for every image of the overview (all 1 when it holds fewer than two)."""
@@ -371,20 +402,24 @@ class GainCompensator:
         overlaps = _overlaps(ov, positions=self.vignetting or self.blocks)
         vignetting = _vignetting(overlaps, keys, shapes) if self.vignetting else None
         overlaps = _corrected(overlaps, vignetting, shapes)
-        channel = _channel_gains(keys, overlaps, ov.channels)
+        channel = _channel_gains(keys, overlaps, ov.channels, self.per_channel)
         blocks = _block_gains(overlaps, keys, channel, shapes) if self.blocks else {}
         return Gains(channel, blocks, vignetting, _highlights(ov, channel, shapes))
 
 
 #: Cells of an image's highlight grid along its longer side.
 HIGHLIGHT_CELLS = 24
-#: The highlight grid is spread from its samples by a Gaussian of this many cells: far enough to
-#: reach across the part of a photo no neighbour shows (a sky clipped beyond the overlap).
-HIGHLIGHT_SPREAD = 6.0
+#: The highlight grid is spread from its samples by a Gaussian of this many cells: it smooths
+#: the samples of one overlap, and does not carry a neighbour's colour over the part of a photo
+#: that no neighbour shows (the palace's sky: a blue spread over a white sky six cells away
+#: came out teal and green where no photo shows either).
+HIGHLIGHT_SPREAD = 1.5
 #: A channel's correction is kept only when this many overview pixels gave it a sample.
 HIGHLIGHT_MIN_SAMPLES = 50
-#: Samples whose factor falls outside this range (noise allowed below 1) are left out.
-HIGHLIGHT_RATIO = (0.97, 1.5)
+#: Samples whose factor falls outside this range (noise allowed below 1) are left out: a
+#: neighbour can show a clipped sky brighter than the clip level by as much as the two shots'
+#: exposures differ (the palace's backlit shots: 1.7).
+HIGHLIGHT_RATIO = (0.97, 4.0)
 
 
 def _highlights(ov: Overview, channel: dict, shapes) -> dict:
@@ -395,10 +430,15 @@ def _highlights(ov: Overview, channel: dict, shapes) -> dict:
     white where the darker one's is pink-grey, and after the gains it stays a neutral grey beside
     the other's colour (the clipped-sky render: 15 grey levels from smooth).  Where image k clips
     an overview pixel and image j shows it unclipped, the factor per channel is
-    ``g_j p_j / (g_k p_k)``; the samples are spread over k's frame by normalised Gaussian
-    smoothing (so the part of a clipped sky no neighbour shows gets the colour of the nearest
-    overlap), and factors of 1 stand where no sample reaches.  The renderer applies each channel's
-    factor only where that channel is near white (:func:`highlight_weight`)."""
+    ``g_j p_j / (g_k p_k)``, smoothed over a cell or two.  The renderer applies each channel's
+    factor only where that channel is near white (:func:`highlight_weight`).
+
+    A pixel is evidence only where the neighbour shows it unclipped, at least as bright as the
+    clip in every clipped channel and alike in the others (within :data:`OUTLIER`), and only the
+    cells with such evidence take the neighbour's colour: carried across a sky no neighbour
+    shows, or lifted in a clipped channel where the unclipped ones disagree (the gains do not hold
+    there), a blue came out teal, green and violet (the palace).  Elsewhere the photo's own colour
+    stands: its white stays white (:meth:`Gains.lift`), its other colours take its gain."""
     out = {}
     keys = sorted(ov.views)
     near: dict[int, list[int]] = {k: [] for k in keys}
@@ -431,15 +471,22 @@ def _highlights(ov: Overview, channel: dict, shapes) -> dict:
                     cx = np.clip(vk.mx[sk][both] * gw / w, 0, gw - 1).astype(int)
                     cy = np.clip(vk.my[sk][both] * gh / h, 0, gh - 1).astype(int)
                     cell = cy * gw + cx
+                    # a clipped channel's truth is at least its clipped value: a neighbour showing any
+                    # of them darker contradicts the gains or the registration (an edge, parallax, a
+                    # reflection), and its pixel is no evidence of the colour the sensor lost; the
+                    # channels k did not clip must agree (else the gains do not hold here: a sky's
+                    # tone curve), or lifting only the clipped ones shifts the hue (the palace's teal)
+                    clip = pk >= CLIPPED[1]
+                    bad = (clip & (ratio < HIGHLIGHT_RATIO[0])) | (ratio > HIGHLIGHT_RATIO[1])
+                    use = ~bad.any(axis=1)
                     for c in range(ov.channels):
-                        # a clipped channel's truth is at least its clipped value: a neighbour showing
-                        # it darker contradicts the gains or the registration (an edge, parallax, a
-                        # reflection), and is no evidence of the colour the sensor lost
-                        use = (pk[:, c] >= CLIPPED[1]) & (ratio[:, c] >= HIGHLIGHT_RATIO[0]) \
-                            & (ratio[:, c] <= HIGHLIGHT_RATIO[1])
                         den[:, c] += np.bincount(cell[use], minlength=gh * gw)
-                        num[:, c] += np.bincount(cell[use], weights=np.maximum(ratio[use, c], 1.0), minlength=gh * gw)
-        grid = np.ones((gh, gw, ov.channels), np.float32)
+                        num[:, c] += np.bincount(cell[use], weights=ratio[use, c], minlength=gh * gw)
+        # where a neighbour shows the place unclipped and brighter, the neighbour's colour; the
+        # last plane: the share of the cell with no such evidence (there the photo keeps its own
+        # white, see Gains.lift)
+        grid = np.ones((gh, gw, ov.channels + 1), np.float32)
+        evidence = np.zeros((gh, gw), np.float32)
         for c in range(ov.channels):
             if den[:, c].sum() < HIGHLIGHT_MIN_SAMPLES:
                 continue
@@ -447,18 +494,48 @@ def _highlights(ov: Overview, channel: dict, shapes) -> dict:
                                  borderType=cv2.BORDER_REPLICATE)
             n = cv2.GaussianBlur(num[:, c].reshape(gh, gw).astype(np.float32), (0, 0), HIGHLIGHT_SPREAD,
                                  borderType=cv2.BORDER_REPLICATE)
-            grid[..., c] = np.where(d > 1e-3 * d.max(), n / np.maximum(d, 1e-12), 1.0)
-        if (grid != 1.0).any():
+            sampled = den[:, c].reshape(gh, gw) > 0
+            grid[..., c] = np.where(sampled, n / np.maximum(d, 1e-12), 1.0)
+            evidence = np.maximum(evidence, sampled)
+        grid[..., -1] = 1.0 - evidence
+        clipped = any((vk.pixels >= CLIPPED[1]).all(axis=2).any() for vk in ov.views[k])
+        if (grid[..., :-1] != 1.0).any() or (clipped and (gk < 1.0).any()):
             out[k] = grid
     return out
 
 
 def highlight_weight(pixels: np.ndarray, white: float) -> np.ndarray:
-    """How much of the highlight correction each channel of a warped pixel takes (the pixels'
-    shape, float32): 0 below 90 % of white, 1 from 98 %, smoothly between (a clipped cloud's edge
-    then has no seam of its own).  Channel by channel: a sky that clips red and green but not
-    blue keeps the blue its channel gain gives (a camera's white balance differs between shots)."""
+    """How near white each channel of a warped pixel is (the pixels' shape, float32): 0 below 90 %
+    of white, 1 from 98 %, smoothly between (a clipped cloud's edge then has no seam of its own).
+    :meth:`Gains.lift` corrects a pixel as a whole by its brightest channel's weight: corrected
+    channel by channel, a sky that clips green and blue and not red changed its hue."""
     return np.clip((pixels.astype(np.float32) / np.float32(white) - 0.9) / 0.08, 0, 1)
+
+
+def within_white(pixels: np.ndarray, field: np.ndarray | None, gain, white: float) -> np.ndarray | None:
+    """``field`` (h, w) or (h, w, C) (None: 1) scaled down wherever ``pixels`` (h, w[, C]) times
+    ``gain`` (per channel) times ``field`` would pass ``white`` in any channel, so that such a
+    pixel reaches white in its brightest channel and keeps its photo's hue.
+
+    A gain above 1 on a darker shot of a bright blue sky passes white in green and blue first:
+    clipped channel by channel, (140, 190, 240) × 1.34 is a cyan (188, 255, 255) no photo shows
+    (the palace's teal sky); scaled as a whole it is the photo's blue, brighter."""
+    g = np.asarray(gain, np.float32).reshape(-1)
+    bound = float(g.max()) * (1.0 if field is None else float(field.max())) * float(pixels.max())
+    if bound <= white:
+        return field
+    p = pixels.astype(np.float32)
+    v = p * g if p.ndim == 3 else p[..., None] * g
+    if field is not None:
+        v *= field if field.ndim == 3 else field[..., None]
+    m = v.max(axis=2)
+    over = m > white
+    if not over.any():
+        return field
+    cut = np.where(over, np.float32(white) / np.maximum(m, 1e-12), np.float32(1)).astype(np.float32)
+    if field is None:
+        return cut
+    return field * (cut if field.ndim == 2 else cut[..., None])
 
 
 @dataclass(frozen=True)
@@ -472,7 +549,8 @@ class NoCompensator:
 
 
 #: The exposure compensators by their ``exposure`` setting.
-COMPENSATORS = {"gain": GainCompensator(), "vignetting": GainCompensator("vignetting", vignetting=True),
+COMPENSATORS = {"gain": GainCompensator(), "channels": GainCompensator("channels", per_channel=True),
+                "vignetting": GainCompensator("vignetting", vignetting=True),
                 "blocks": GainCompensator("blocks", vignetting=True, blocks=True), "none": NoCompensator()}
 
 

@@ -28,7 +28,7 @@ from ..geometry.transforms import Transform
 from ..io.sinks import ArraySink
 from .blending import BLENDERS, MultiBandBlender
 from .crop import largest_rectangle, sweep
-from .exposure import COMPENSATORS, Gains, NoCompensator, highlight_weight
+from .exposure import COMPENSATORS, Gains, NoCompensator, within_white
 from .overview import build_overview, overview_factor
 from .seams import SEAM_FINDERS, SEAM_PIXELS, NoSeams
 from .warping import Canvas, feather_weights, image_boxes, premultiply, remap_tables, warp
@@ -315,13 +315,14 @@ def render_tile(plan: StripPlan, sources: Mapping[int, _Source], box: tuple, out
             if not (cov > 0).any():
                 continue
             field_ = gains.field(k, mx, my, src.shape) if gains is not None else None
-            lift = gains.highlight(k, mx, my, src.shape) if gains is not None else None
-            if lift is not None:  # clipped highlights take the colour a neighbour shows there
-                t = highlight_weight(warped, _WHITE.get(src.pixels.dtype, plan.white))
-                lift = 1.0 + (t if t.ndim == 3 else t[..., None]) * (lift - 1.0)
+            lift = gains.lift(k, warped, mx, my, src.shape, _WHITE.get(src.pixels.dtype, plan.white)) \
+                if gains is not None else None
+            if lift is not None:  # clipped highlights: a neighbour's colour, or the photo's white
                 field_ = lift if field_ is None else lift * field_[..., None]
                 if warped.ndim == 2:
                     field_ = field_[..., 0]
+            if gains is not None and warped.dtype != np.float32:  # a gained pixel keeps its hue at white
+                field_ = within_white(warped, field_, gains.channel[k], _WHITE.get(warped.dtype, plan.white))
             if field_ is not None:
                 warped = warped.astype(np.float32) * (field_[..., None] if warped.ndim == 3 and field_.ndim == 2
                                                       else field_)
