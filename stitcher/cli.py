@@ -532,6 +532,8 @@ def _summary(pano, out: Path, n_files: int) -> str:
     o = overall(pano.fidelity)
     if o is not None and len(pano.fidelity) > 1:  # the photo shown least faithfully: the one to look at first
         line += f"; fidelity {o.mean_ssim:.2f}, least faithful {pano.names[o.worst]} ({o.worst_ssim:.2f})"
+    if pano.crop is None and pano.crop_note.startswith("no crop"):  # a crop was asked for and refused
+        line += f"; {pano.crop_note}"
     return line
 
 

@@ -393,20 +393,9 @@ def _tilting_strip(width=1200, height=400, band=100, flat=800, drop=150):
     return m
 
 
-def test_the_crop_of_a_sweep_keeps_its_span():
-    """The largest rectangle of a strip that bends down at its end is its level part; the crop
-    keeps 90 % of the longest covered span instead (and says so), and is still the largest such
-    rectangle inside the covered area."""
-    from stitcher.compositing.crop import SWEEP_SHARE, _runs, sweep
-
-    m = _tilting_strip()
-    direction, span = sweep(m)
-    assert direction == "horizontal" and span == _runs(m)[2] and span > 1000
-    free = largest_rectangle(m, keep_sweep=False)
-    assert free[2] < SWEEP_SHARE * span  # the unconstrained crop drops a sixth of the sweep or more
-    x, y, w, h = largest_rectangle(m)
-    assert m[y:y + h, x:x + w].all() and w >= SWEEP_SHARE * span - 4  # the search runs on a mask shrunk 2x
-    # no rectangle of that width or more is larger (brute force over the rows it could take)
+def _tallest(m, min_width):
+    """Brute force: the height of the tallest all-covered rectangle of ``m`` at least
+    ``min_width`` wide."""
     def longest_run(row):
         d = np.diff(np.r_[0, row.astype(np.int8), 0])
         return int((np.flatnonzero(d == -1) - np.flatnonzero(d == 1)).max(initial=0))
@@ -414,39 +403,65 @@ def test_the_crop_of_a_sweep_keeps_its_span():
     best = 0
     for y0 in range(m.shape[0]):
         cols = np.ones(m.shape[1], bool)
-        for y1 in range(y0 + 1, min(m.shape[0], y0 + 120) + 1):
+        for y1 in range(y0 + 1, m.shape[0] + 1):
             cols &= m[y1 - 1]
-            longest = longest_run(cols)
-            if longest < int(SWEEP_SHARE * span):
+            if longest_run(cols) < min_width:
                 break  # taller only gets narrower
-            best = max(best, longest * (y1 - y0))
-    assert w * h >= 0.97 * best
-    # the same upright: a vertical sweep keeps its height
-    xt, yt, wt, ht = largest_rectangle(m.T)
-    assert m.T[yt:yt + ht, xt:xt + wt].all() and ht >= SWEEP_SHARE * span - 4
+            best = max(best, y1 - y0)
+    return best
 
 
-def test_a_rendered_pan_that_tilts_at_its_end_keeps_its_sweep(tmp_path):
-    """Eight views 20° apart whose last three tilt down by up to 24°: the panorama's crop keeps at
-    least 90 % of the sweep's covered span, and the report says what it kept."""
+def test_the_crop_of_a_sweep_keeps_its_span_and_its_height():
+    """A strip that bends gently at its end keeps 90 % of its span; one that bends further would
+    keep a sliver at 90 % (the tallest such rectangle is under 60 % of the strip's thickness), so
+    it gives up span for height: at least 60 % of the thickness and half the span; a band that
+    runs diagonally keeps no picture at all, and is not cropped, with the reason.  Upright, the
+    same."""
+    from stitcher.compositing.crop import PICTURE_SHARE, SWEEP_SHARE, crop_rectangle, sweep, thickness
+
+    gentle = _tilting_strip(drop=20)
+    direction, span = sweep(gentle)
+    assert direction == "horizontal" and thickness(gentle, direction) == 100
+    x, y, w, h = largest_rectangle(gentle)
+    assert gentle[y:y + h, x:x + w].all() and w >= SWEEP_SHARE * span - 4 and h >= 80
+    m = _tilting_strip()  # 150 px down over the last 400 of 1200
+    direction, span = sweep(m)
+    thick = thickness(m, direction)
+    assert _tallest(m, int(SWEEP_SHARE * span)) < PICTURE_SHARE * thick  # what the 90 % rule kept
+    x, y, w, h = largest_rectangle(m)
+    assert m[y:y + h, x:x + w].all() and h >= PICTURE_SHARE * thick - 2 and w >= 0.5 * span
+    assert largest_rectangle(m, keep_sweep=False)[2] < w  # and still more of the sweep than the plain largest
+    xt, yt, wt, ht = largest_rectangle(m.T)  # upright: a vertical sweep
+    assert m.T[yt:yt + ht, xt:xt + wt].all() and wt >= PICTURE_SHARE * thick - 2 and ht >= 0.5 * span
+    diagonal = np.zeros((700, 1200), bool)
+    for x in range(1200):
+        diagonal[x // 2: x // 2 + 100, x] = True
+    rect, why = crop_rectangle(diagonal)
+    assert rect is None and why.startswith("no crop: the horizontal sweep bends too far"), why
+
+
+def test_a_rendered_pan_that_tilts_far_at_its_end_keeps_a_picture(tmp_path):
+    """Twelve 320 × 240 views 14° apart whose last four tilt down by up to 40° (a canyon pan):
+    keeping 90 % of the sweep's span would keep under 60 % of the strip's thickness (a sliver),
+    so the crop keeps 60 % of the thickness and as much of the span as that allows (79 %), and
+    the report says what it kept."""
+    from stitcher.compositing.crop import PICTURE_SHARE, SWEEP_SHARE, sweep, thickness
     from stitcher.report import report
 
-    render_rotating(tmp_path, RotatingSpec(views=8, step_deg=20.0, size=(480, 320), focal=420.0, jitter_deg=0.5,
-                                           pitch_ramp_deg=24.0, seed=6))
+    render_rotating(tmp_path, RotatingSpec(views=12, step_deg=14.0, size=(320, 240), focal=300.0, jitter_deg=0.5,
+                                           pitch_ramp_deg=40.0, seed=6))
     files = sorted(tmp_path.glob("*.png"))
     pano = stitch(files, StitchConfig(projection="cylindrical", warp="global"))
-    assert len(pano.alignment.members) == 8
-    full = stitch(files, StitchConfig(projection="cylindrical", warp="global", crop=False))
+    assert len(pano.alignment.members) == 12
+    full = compose(files, pano.alignment, StitchConfig(projection="cylindrical", crop=False))
     covered = np.asarray(full.mask) > 0
-
-    def longest_run(row):
-        d = np.diff(np.r_[0, row.astype(np.int8), 0])
-        return int((np.flatnonzero(d == -1) - np.flatnonzero(d == 1)).max(initial=0))
-
-    span = max(longest_run(row) for row in covered)
-    assert largest_rectangle(covered, keep_sweep=False)[2] < 0.8 * span  # the largest rectangle drops the tilted end
+    direction, span = sweep(covered)
+    thick = thickness(covered, direction)
+    assert direction == "horizontal"
+    assert 2 * _tallest(covered[::2, ::2], int(SWEEP_SHARE * span / 2)) < PICTURE_SHARE * thick  # the 90 % rule's sliver
     x, y, w, h = pano.crop
-    assert w >= 0.9 * span - 4, (pano.crop, span, covered.shape)
     assert covered[y:y + h, x:x + w].mean() > 0.999
+    assert h >= PICTURE_SHARE * thick - 4 and w >= 0.5 * span, (pano.crop, span, thick)
     note = report(pano, None, files)["crop_note"]
-    assert note.startswith("a horizontal sweep: the crop keeps") and "of its longest covered span" in note, note
+    assert note.startswith("a horizontal sweep: the crop keeps") and "of the strip's thickness" in note, note
+

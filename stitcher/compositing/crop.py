@@ -1,10 +1,14 @@
 """The crop: the largest axis-aligned rectangle inside the panorama's covered area that keeps the
-sweep.
+sweep and keeps a picture.
 
 A panorama that is a sweep — a strip much wider than tall (or taller than wide) — keeps at least
 ``SWEEP_SHARE`` of its longest covered span along the sweep: a pan that tilts at its end would
 otherwise trade most of the sweep for height (the largest rectangle of a strip that bends is a
-tall piece of its middle).  Found on a shrunken mask (at most ``SEARCH_PIXELS``; a shrunken pixel
+tall piece of its middle).  But not at any price across it: where that leaves less than
+``PICTURE_SHARE`` of the strip's thickness (the median covered extent across the sweep), span is
+given up in steps until the thickness is kept (a canyon pan that tilted far down had kept 91 of
+its strip's ~230 rows for 90 % of its span); where even ``MIN_SWEEP_SHARE`` of the span cannot
+keep it, there is no crop, and :func:`crop_rectangle` says why.  Found on a shrunken mask (at most ``SEARCH_PIXELS``; a shrunken pixel
 counts as covered only when every pixel it stands for is, so the rectangle found there lies inside
 the full mask), then each side is pushed outwards at full resolution while its row or column stays
 covered.  Never raises: an empty mask has no crop; holes and several pieces are fine.
@@ -14,14 +18,21 @@ from __future__ import annotations
 
 import numpy as np
 
-__all__ = ["largest_rectangle", "sweep", "SEARCH_PIXELS", "SWEEP_SHARE", "SWEEP_ASPECT"]
+__all__ = ["largest_rectangle", "crop_rectangle", "sweep", "thickness", "SEARCH_PIXELS", "SWEEP_ASPECT",
+           "SWEEP_SHARE", "PICTURE_SHARE", "MIN_SWEEP_SHARE"]
 
 #: Pixels of the mask the exhaustive search runs on.
 SEARCH_PIXELS = 250_000
 #: A covered area this many times wider than tall (or taller than wide) is a sweep.
 SWEEP_ASPECT = 1.5
-#: The crop of a sweep keeps at least this share of its longest covered span along the sweep.
+#: The crop of a sweep keeps at least this share of its longest covered span along the sweep ...
 SWEEP_SHARE = 0.9
+#: ... unless that leaves less than this share of the strip's thickness across it: then span is
+#: given up, in steps of SWEEP_STEP ...
+PICTURE_SHARE = 0.6
+SWEEP_STEP = 0.05
+#: ... down to this share of the span; below it there is no crop (a sliver is not a picture).
+MIN_SWEEP_SHARE = 0.5
 
 
 def _largest_in_histograms(mask: np.ndarray, min_width: int = 0) -> tuple[int, int, int, int] | None:
@@ -89,15 +100,41 @@ def sweep(mask: np.ndarray) -> tuple[str, int]:
     return "", 0
 
 
+def thickness(mask: np.ndarray, direction: str) -> int:
+    """The median, over the columns (a horizontal sweep) or rows (vertical) that hold any covered
+    pixel, of the longest covered run across the sweep: how thick the strip is."""
+    m = mask if direction == "horizontal" else mask.T
+    m = m[:, m.any(axis=0)]
+    if not m.size:
+        return 0
+    padded = np.zeros((m.shape[0] + 2, m.shape[1]), np.int8)
+    padded[1:-1] = m
+    d = np.diff(padded, axis=0).T  # (columns, rows + 1): +1 where a run starts, -1 past its end
+    col, start = np.nonzero(d == 1)  # column by column, in order: starts and ends pair up
+    _, end = np.nonzero(d == -1)
+    runs = np.zeros(m.shape[1], np.int64)
+    np.maximum.at(runs, col, end - start)
+    return int(np.median(runs))
+
+
+def crop_rectangle(mask: np.ndarray) -> tuple[tuple[int, int, int, int] | None, str]:
+    """The crop of ``mask`` (H, W): the rectangle (x, y, w, h) of :func:`largest_rectangle`, or
+    None with the reason when no rectangle keeps a picture of a sweep (see the module's text)."""
+    return _rectangle(np.asarray(mask, bool), True)
+
+
 def largest_rectangle(mask: np.ndarray, keep_sweep: bool = True) -> tuple[int, int, int, int] | None:
     """The largest axis-aligned rectangle (x, y, w, h) of covered pixels of ``mask`` (H, W),
     approximately (exact up to the shrink's quantisation, then grown at full resolution); None
-    when nothing is covered.  With ``keep_sweep``, a sweep's rectangle spans at least
-    ``SWEEP_SHARE`` of its longest covered span along the sweep (see :func:`sweep`)."""
-    mask = np.asarray(mask, bool)
+    when nothing is covered.  With ``keep_sweep``, a sweep's rectangle keeps its span and the
+    strip's thickness (see the module's text; None when no rectangle keeps a picture)."""
+    return _rectangle(np.asarray(mask, bool), keep_sweep)[0]
+
+
+def _rectangle(mask: np.ndarray, keep_sweep: bool) -> tuple[tuple[int, int, int, int] | None, str]:
     H, W = mask.shape
     if not mask.any():
-        return None
+        return None, ""
     f = max(1, int(np.ceil(np.sqrt(H * W / SEARCH_PIXELS))))
     if f > 1:
         h, w = H // f, W // f
@@ -105,12 +142,29 @@ def largest_rectangle(mask: np.ndarray, keep_sweep: bool = True) -> tuple[int, i
     else:
         small = mask
     direction, span = sweep(small) if keep_sweep and small.any() else ("", 0)
-    need = int(np.floor(SWEEP_SHARE * span))
-    if direction == "vertical":
-        r = _largest_in_histograms(small.T, need)
-        rect = None if r is None else (r[1], r[0], r[3], r[2])
+    oriented = small.T if direction == "vertical" else small
+    rect = None
+    if direction:
+        # the sweep's span first, then the strip's thickness: span is given up in steps while the
+        # largest rectangle spanning that much keeps less than PICTURE_SHARE of the thickness
+        thick = max(1, thickness(small, direction))
+        kept = 0.0
+        for share in np.arange(SWEEP_SHARE, MIN_SWEEP_SHARE - 1e-9, -SWEEP_STEP):
+            r = _largest_in_histograms(oriented, int(np.floor(share * span)))
+            if r is not None and share == SWEEP_SHARE:
+                kept = r[3] / thick
+            if r is not None and r[3] >= PICTURE_SHARE * thick:
+                rect = r
+                break
+        if rect is None:
+            return None, (f"no crop: the {direction} sweep bends too far for a rectangle to keep "
+                          f"{100 * MIN_SWEEP_SHARE:.0f}% of its span and {100 * PICTURE_SHARE:.0f}% of the "
+                          f"strip's thickness (at {100 * SWEEP_SHARE:.0f}% of the span, {100 * kept:.0f}% of "
+                          f"it); the panorama is left uncropped")
+        if direction == "vertical":
+            rect = (rect[1], rect[0], rect[3], rect[2])
     else:
-        rect = _largest_in_histograms(small, need)
+        rect = _largest_in_histograms(small, 0)
     if rect is None:  # the covered area is thinner than a shrunken pixel everywhere
         x, y, w, h = _longest_run(mask)
     else:
@@ -132,4 +186,4 @@ def largest_rectangle(mask: np.ndarray, keep_sweep: bool = True) -> tuple[int, i
         if y1 < H and mask[y1, x0:x1].all():
             y1 += 1
             grew = True
-    return int(x0), int(y0), int(x1 - x0), int(y1 - y0)
+    return (int(x0), int(y0), int(x1 - x0), int(y1 - y0)), ""

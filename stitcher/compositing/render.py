@@ -27,7 +27,7 @@ from ..geometry.projections import Projection
 from ..geometry.transforms import Transform
 from ..io.sinks import ArraySink
 from .blending import BLENDERS, MultiBandBlender
-from .crop import largest_rectangle, sweep
+from .crop import crop_rectangle, sweep, thickness
 from .exposure import COMPENSATORS, Gains, NoCompensator, within_white
 from .overview import build_overview, overview_factor
 from .seams import SEAM_FINDERS, SEAM_PIXELS, NoSeams
@@ -503,14 +503,15 @@ def _covered(sources: Sequence[_Source], projection: Projection, canvas: Canvas,
 
 def _crop(ov, canvas: Canvas, covered: Callable) -> tuple[tuple[int, int, int, int] | None, str]:
     """The largest covered rectangle (x, y, w, h) in canvas pixels that keeps a sweep's span
-    (:func:`~stitcher.compositing.crop.largest_rectangle`), and a note of what it kept: found on
+    and keeps a picture (:func:`~stitcher.compositing.crop.crop_rectangle`), and a note of what it
+    kept (or why there is none): found on
     the overview, one overview pixel inside its coverage, then each side moved at full resolution
     to the last row or column that is wholly covered (``covered(box)``), so the crop does not
     depend on the overview's resolution."""
     coverage = ov.coverage()
-    rect = largest_rectangle(coverage)
+    rect, why = crop_rectangle(coverage)
     if rect is None:
-        return None, ""
+        return None, why
     x, y, w, h = rect
     fx = ov.canvas.width / canvas.width
     fy = ov.canvas.height / canvas.height
@@ -532,8 +533,8 @@ def _crop(ov, canvas: Canvas, covered: Callable) -> tuple[tuple[int, int, int, i
 
 def _crop_note(coverage: np.ndarray, rect) -> str:
     """What a crop ``rect`` (x, y, w, h, in pixels of ``coverage``) keeps of the covered area: of a
-    sweep, its share of the longest covered span along the sweep and of the covered extent across
-    it; of anything else, its share of the covered area."""
+    sweep, its share of the longest covered span along the sweep and of the strip's thickness
+    across it; of anything else, its share of the covered area."""
     direction, span = sweep(coverage)
     x, y, w, h = rect
     ys, xs = np.nonzero(coverage)
@@ -541,9 +542,9 @@ def _crop_note(coverage: np.ndarray, rect) -> str:
         return ""
     if direction:
         along, across = (w, h) if direction == "horizontal" else (h, w)
-        extent = (ys.max() - ys.min() + 1) if direction == "horizontal" else (xs.max() - xs.min() + 1)
+        thick = thickness(coverage, direction)
         return (f"a {direction} sweep: the crop keeps {100 * min(1.0, along / max(span, 1)):.0f}% of its longest covered "
-                f"span and {100 * min(1.0, across / max(extent, 1)):.0f}% of the covered extent across it")
+                f"span and {100 * min(1.0, across / max(thick, 1)):.0f}% of the strip's thickness across it")
     return f"the crop keeps {100 * min(1.0, w * h / len(xs)):.0f}% of the covered area"
 
 
