@@ -248,3 +248,45 @@ def test_an_exif_focal_length_the_matches_contradict_does_not_break_the_loop(tmp
     assert abs(np.median(focals) / spec.focal - 1) < 0.05, np.median(focals)
     errors = _rotation_errors(pano, truth, names)
     assert np.median(errors) < 0.7, (np.median(errors), max(errors))  # 0.49 without EXIF; 1.05 before
+
+
+def test_focal_lengths_split_into_groups_are_a_wrong_start_not_a_zoom(tmp_path, monkeypatch):
+    """Two rows of a narrow lens (f = 2200 px) whose quick bundle adjustment comes out with the
+    second row's focal lengths at 0.38 × the first's, as the held-out waterfront's did (1,134-1,213
+    against 2,976-3,792 px for one camera with no zoom): cameras that other evidence contradicts.
+    Trusted, they made the loop check throw away the true pairs between the rows.  A split with
+    no zoom in EXIF is tried against one shared focal; the cameras that explain more verified
+    inliers win, every true pair stays, and the note says why."""
+    from stitcher.registration import models
+
+    spec = RotatingSpec(views=6, rows=2, step_deg=6.0, row_pitch_deg=7.0, size=(480, 360), focal=2200.0,
+                        jitter_deg=0.3, seed=1)
+    files, names, truth = _render(tmp_path, spec)
+    # one row (the sign of its optical axes' y: either row will do)
+    second = {k for k, n in enumerate(names) if (np.array(truth["images"][n]["R"]).T @ [0, 0, 1])[1] > 0}
+    assert len(second) == spec.views
+    real = models.adjust_cameras
+
+    def split_start(root, cams, edges, features, *, shared_focal=False, focal_priors=None, max_rows_per_pair=None,
+                    **kw):
+        fit = real(root, cams, edges, features, shared_focal=shared_focal, focal_priors=focal_priors,
+                   max_rows_per_pair=max_rows_per_pair, **kw)
+        if shared_focal or max_rows_per_pair != 50:  # only the free-focal quick adjustment goes wrong
+            return fit
+        from dataclasses import replace as swap
+
+        from stitcher.geometry.cameras import intrinsics
+        bad = {m: (swap(c, K=intrinsics(0.38 * c.focal, spec.size[::-1])) if m in second else c)
+               for m, c in fit.cameras.items()}
+        return swap(fit, cameras=bad)
+
+    monkeypatch.setattr(models, "adjust_cameras", split_start)
+    pano = stitch(files)
+    assert len(pano.alignment.members) == 12, pano.excluded
+    lost = [(names[p.i], names[p.j], p.inliers) for p in pano.pairs
+            if p.code in (Reason.BREAKS_LOOP, Reason.INCONSISTENT) and _apart(truth, names, p) < 8]
+    assert not lost, lost
+    assert "one focal length for all" in pano.alignment.note, pano.alignment.note
+    focals = [pano.alignment.transforms[k].focal for k in pano.alignment.members]
+    assert max(focals) / min(focals) < 1.02 and abs(np.median(focals) / spec.focal - 1) < 0.03, focals
+    assert np.median(_rotation_errors(pano, truth, names)) < 0.1

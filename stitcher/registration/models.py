@@ -23,7 +23,8 @@ from ..geometry.transforms import Homography, Transform
 from ..types import Features, PairGeometry
 from .bundle import adjust_cameras, refine_homographies
 from .consistency import focal_candidates, rotation_consensus
-from .graph import agreeing, chain_on_reference, choose_reference, spanning_tree, tree_contradictions, verified_among
+from .graph import (agreeing, chain_on_reference, choose_reference, spanning_tree,
+                    tree_contradictions, verified_among)
 
 __all__ = ["RegistrationModel", "HomographyModel", "RotationModel", "CameraPriors"]
 
@@ -106,6 +107,29 @@ class CameraPriors:
     estimate_k1: bool = False
 
 
+#: Per-image focal lengths whose largest is this many times the smallest, ...
+FOCAL_SPLIT = 1.5
+#: ... where EXIF's known focal lengths differ by less than this ratio (no zoom), are suspect.
+EXIF_ZOOM = 1.2
+
+
+def focal_split(focals: Mapping[int, float], known: Mapping[int, float]) -> bool:
+    """Whether ``focals`` (per image, pixels) span more than FOCAL_SPLIT with no zoom in EXIF's
+    ``known`` ones (none known, or those within EXIF_ZOOM of each other)."""
+    f = np.array(list(focals.values()), float)
+    if len(f) < 3 or f.min() <= 0 or f.max() < FOCAL_SPLIT * f.min():
+        return False
+    k = np.array(list(known.values()), float)
+    return len(k) < 2 or k.max() < EXIF_ZOOM * k.min()
+
+
+def explained(edges, fitted, cameras, features) -> float:
+    """The inliers of the verified ``edges`` that ``cameras`` (fitted to the pairs ``fitted``)
+    explain, each pair within the limit :func:`~stitcher.registration.graph.agreeing` applies."""
+    ok = agreeing(list(edges), list(fitted), cameras, features)
+    return float(sum(e.inliers for e, good in zip(edges, ok) if good))
+
+
 def _inlier_points(e: PairGeometry, features: Mapping[int, Features]) -> tuple[np.ndarray, np.ndarray]:
     return features[e.i].keypoints[e.pairs[:, 0]], features[e.j].keypoints[e.pairs[:, 1]]
 
@@ -133,6 +157,7 @@ class RotationModel:
         self._focal: dict[tuple, dict[int, float]] = {}
         self._rejected: dict[tuple, list[tuple[PairGeometry, str]]] = {}
         self._refuted: dict[tuple, str] = {}  # why a component's EXIF focal lengths were not taken
+        self._split: dict[tuple, str] = {}  # why a component's cameras share one focal length
 
     def _start(self, members, edges, shapes) -> tuple:
         """Find (once per component) the starting focal lengths and the pairs they contradict.
@@ -161,6 +186,22 @@ class RotationModel:
                     for m in key}
             fit = adjust_cameras(cons.root, cams, cons.consistent, self.features,
                                  shared_focal=self.priors.shared_focal, focal_priors=known, max_rows_per_pair=50)
+            if fit.converged and np.isfinite(fit.rms) and not self.priors.shared_focal \
+                    and focal_split({m: c.focal for m, c in fit.cameras.items()}, known):
+                # focal lengths in groups far apart with no zoom in EXIF: a wrong start as likely as
+                # a zoom; one shared focal is tried, and the cameras explaining more of the
+                # verified pairs' inliers win (the two rows of a waterfront came out at 1,134-1,213
+                # and 2,976-3,792 px, and their 17 true links were then taken for loop breakers)
+                one = adjust_cameras(cons.root, cams, cons.consistent, self.features, shared_focal=True,
+                                     focal_priors=known, max_rows_per_pair=50)
+                if one.converged and np.isfinite(one.rms) and \
+                        explained(edges, cons.consistent, one.cameras, self.features) >= \
+                        explained(edges, cons.consistent, fit.cameras, self.features):
+                    lo, hi = min(c.focal for c in fit.cameras.values()), max(c.focal for c in fit.cameras.values())
+                    self._split[key] = (f"one focal length for all ({one.cameras[cons.root].focal:.0f} px): the "
+                                        f"per-image ones split into groups {lo:.0f}-{hi:.0f} px apart with no zoom in "
+                                        "EXIF, and explained fewer of the verified pairs")
+                    fit = one
             if fit.converged and np.isfinite(fit.rms):
                 focals = {m: c.focal for m, c in fit.cameras.items()}
                 keep = agreeing([e for e, _ in rejected], cons.consistent, fit.cameras, self.features)
@@ -218,7 +259,8 @@ class RotationModel:
         # where they do, a weak prior does not pull (parrington's loop moved 828 px to 706)
         key = tuple(sorted(transforms))
         known = {} if self._refuted.get(key) else (self.priors.focals or {})
-        fit = adjust_cameras(reference, dict(transforms), edges, features, shared_focal=self.priors.shared_focal,
+        fit = adjust_cameras(reference, dict(transforms), edges, features,
+                             shared_focal=self.priors.shared_focal or bool(self._split.get(key)),
                              focal_priors={m: known.get(m, t.focal) for m, t in transforms.items()},
                              estimate_k1=self.priors.estimate_k1,
                              max_rows_per_pair=None if len(transforms) <= 30 else 300)
@@ -226,5 +268,6 @@ class RotationModel:
                                          "spanning tree are kept")
         W, kind = straighten({m: c.R for m, c in fit.cameras.items()}, reference)
         cams = {m: replace(c, R=np.asarray(c.R) @ W.T) for m, c in fit.cameras.items()}
-        notes = [x for x in (self._refuted.get(key, ""), note, f"straightened as a {kind} panorama") if x]
+        notes = [x for x in (self._refuted.get(key, ""), self._split.get(key, ""), note,
+                             f"straightened as a {kind} panorama") if x]
         return cams, fit.rms, "; ".join(notes)
