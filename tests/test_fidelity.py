@@ -195,7 +195,9 @@ def test_a_clipped_highlight_takes_its_neighbours_colour_only_where_that_is_brig
     """Image 1 clips white; image 0 shows the place pale pink, brighter than the clip level in
     image 1's gained units in every channel: image 1's correction there is image 0's colour. Where
     the neighbour shows a clipped channel darker (a reflection, an edge, parallax), the pixel is
-    no evidence: no colour is taken, and the photo's white stands (the last plane: no evidence)."""
+    no evidence: no colour is taken, and the photo's white stands (the last plane: no evidence),
+    fading in over a cell or two where evidence ends (a step at a cell's edge made the palace's
+    sunlit pavement a white block)."""
     from stitcher.compositing.exposure import _highlights
     from stitcher.compositing.overview import Overview
     from stitcher.compositing.warping import Canvas
@@ -211,6 +213,13 @@ def test_a_clipped_highlight_takes_its_neighbours_colour_only_where_that_is_brig
     ov = Overview(Canvas((0.0, 0.0), w, h), 1.0, {0: [_view(darker, 0, w)], 1: [_view(white, 0, w)]}, 3)
     grid = _highlights(ov, {0: np.ones(3), 1: np.full(3, 0.85)}, {0: (h, w), 1: (h, w)})[1]
     assert np.allclose(grid[..., :3], 1.0) and np.allclose(grid[..., 3], 1.0)
+    # the neighbour shows only the left half of image 1 (which is twice as wide)
+    white = np.ones((h, 2 * w, 3), np.float32)
+    ov = Overview(Canvas((0.0, 0.0), 2 * w, h), 1.0, {0: [_view(pink, 0, w)], 1: [_view(white, 0, 2 * w)]}, 3)
+    grid = _highlights(ov, {0: np.ones(3), 1: np.full(3, 0.85)}, {0: (h, w), 1: (h, 2 * w)})[1]
+    gw = grid.shape[1]
+    assert grid[:, : gw // 2 - 3, 3].max() < 0.05 and grid[:, gw // 2 + 3:, 3].min() > 0.95, grid[0, :, 3]
+    assert 0.2 < grid[0, gw // 2, 3] < 0.8  # a fade, not a step
 
 
 def test_a_clipped_white_without_evidence_stays_white_and_a_gain_above_one_keeps_its_hue():

@@ -95,8 +95,9 @@ class Gains:
 
         Each channel near white takes the colour a neighbour shows there where one gives
         evidence (:func:`_highlights`, channel by channel: :func:`highlight_weight`); a pixel
-        white in every channel where none does keeps the photo's white (each channel's factor
-        ``1 / g``, at least 1): a gain below 1 would show it grey, a colour no photo shows."""
+        white in every channel where no neighbour gives evidence keeps the photo's
+        white (each channel's factor ``1 / g``, at least 1): a gain below 1 would show it grey,
+        a colour no photo shows there.  The white fades in over a cell or two of the grid."""
         grid = self.highlights.get(k)
         if grid is None:
             return None
@@ -497,7 +498,11 @@ def _highlights(ov: Overview, channel: dict, shapes) -> dict:
             sampled = den[:, c].reshape(gh, gw) > 0
             grid[..., c] = np.where(sampled, n / np.maximum(d, 1e-12), 1.0)
             evidence = np.maximum(evidence, sampled)
-        grid[..., -1] = 1.0 - evidence
+        # smoothed as the factors are, so that the photo's own white fades in over a cell or two:
+        # stepping at a cell's edge, a sunlit pavement next to the neighbours' came out a white
+        # block (the palace)
+        free = (1.0 - evidence).astype(np.float32)
+        grid[..., -1] = cv2.GaussianBlur(free, (0, 0), HIGHLIGHT_SPREAD, borderType=cv2.BORDER_REPLICATE)
         clipped = any((vk.pixels >= CLIPPED[1]).all(axis=2).any() for vk in ov.views[k])
         if (grid[..., :-1] != 1.0).any() or (clipped and (gk < 1.0).any()):
             out[k] = grid
