@@ -51,7 +51,7 @@ def pipeline_worker(method: str, folder: str) -> dict:
     import cv2
 
     from stitcher.errors import StitchError
-    from stitcher.pipeline import stitch
+    from stitcher.run.pipeline import stitch
 
     files = set_files(Path(folder).parent, Path(folder).name)
     if method == "stitcher":

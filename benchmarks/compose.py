@@ -17,7 +17,7 @@ def _compose_worker(report_path: str, out: str, scale: float) -> dict:
     import dataclasses
     import json
 
-    from stitcher.pipeline import compose
+    from stitcher.run.pipeline import compose
     from stitcher.report import from_report
 
     rep = json.loads(Path(report_path).read_text())
@@ -61,7 +61,7 @@ def bench_compose(args) -> int:
     import tempfile
 
     from stitcher.compositing.crop import largest_rectangle
-    from stitcher.pipeline import stitch
+    from stitcher.run.pipeline import stitch
     from stitcher.report import report
 
     root = need_real_data(args.real_data, args.set)
@@ -112,7 +112,7 @@ def bench_compose(args) -> int:
         print(line, flush=True)
     # the crop's search on a 10 MP mask: this panorama's coverage (uncropped), scaled up
     from stitcher.config import StitchConfig
-    from stitcher.pipeline import compose
+    from stitcher.run.pipeline import compose
 
     whole = compose(files, pano.alignment, StitchConfig(crop=False, scale=0.5, exposure="none", seams="none"))
     cov = cv2_resize_mask(whole.mask, 10e6)

@@ -19,7 +19,7 @@ def bench_fuzz(args) -> int:
 
     from datasets_synth.fuzz import describe, random_spec, render_case
     from stitcher.errors import StitchError
-    from stitcher.pipeline import stitch
+    from stitcher.run.pipeline import stitch
 
     rng = np.random.default_rng(args.seed)
     counts: Counter = Counter()

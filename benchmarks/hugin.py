@@ -16,7 +16,7 @@ Three parts, each printed as a table:
    vignetting applied through it), for several γ: projects of goldengate fitted by Hugin's pipeline
    (their own exposures, and exposures spread ±0.5 EV), and the EMoR mean curve (Ra–Re 0) with
    exposures spread ±0.5 and ±1 EV.  The largest difference of an image's mean brightness from
-   nona's (8-bit levels), as ``stitcher.io.hugin.EMOR_GAMMA`` was chosen by.
+   nona's (8-bit levels), as ``stitcher.io.projects.hugin_import.EMOR_GAMMA`` was chosen by.
 """
 
 from __future__ import annotations
@@ -81,7 +81,7 @@ def _connected(project_path: Path) -> int:
     """The number of images in the largest group the project's control points connect."""
     from types import SimpleNamespace
 
-    from stitcher.io.hugin import read_pto
+    from stitcher.io.projects.hugin import read_pto
     from stitcher.registration.graph import components
 
     proj = read_pto(project_path)
@@ -156,7 +156,7 @@ def _enlarged(project_path: Path, megapix: float, out: Path) -> tuple[Path, tupl
     """The project with its canvas (and crop) scaled so that the crop holds ``megapix`` megapixels."""
     import dataclasses
 
-    from stitcher.io.hugin import read_pto, write_pto
+    from stitcher.io.projects.hugin import read_pto, write_pto
 
     proj = read_pto(project_path)
     pan = proj.panorama
@@ -321,8 +321,9 @@ def _brightness_off(project: Path, work: Path, gamma: float) -> float:
     from dataclasses import replace
 
     from stitcher import StitchConfig, compose
-    from stitcher.io import hugin as H
     from stitcher.io import read_image
+    from stitcher.io.projects import hugin_import as H
+    from stitcher.io.projects.hugin import read_pto
 
     layers = project.parent / "layers.pto"
     layers.write_text(re.sub(r'^(p .*)n"[^"]*"', r'\1n"TIFF_m"', project.read_text(), flags=re.M))
@@ -330,7 +331,7 @@ def _brightness_off(project: Path, work: Path, gamma: float) -> float:
                    cwd=project.parent)
     old, H.EMOR_GAMMA = H.EMOR_GAMMA, gamma
     try:
-        layout = H.layout_from_project(H.read_pto(project), project.parent)
+        layout = H.layout_from_project(read_pto(project), project.parent)
     finally:
         H.EMOR_GAMMA = old
     cfg = StitchConfig(exposure="none", seams="none", blend="none", crop=False)

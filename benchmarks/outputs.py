@@ -3,7 +3,7 @@
 Each run is its own process (peak memory is the process's): a synthetic panorama of the size
 asked for (a smooth world with fine texture, so JPEG has work to do) is written as a tiled TIFF
 once, then (a) stitcher's pyramid step — the TIFF read strip by strip into
-:class:`stitcher.io.pyramid.DeepZoomSink`, as the compositor feeds it — and (b) ``vips dzsave``
+:class:`stitcher.io.sinks.pyramid.DeepZoomSink`, as the compositor feeds it — and (b) ``vips dzsave``
 (pyvips, when installed: ``pip install pyvips pyvips-binary``) turn it into a 254/1 JPEG
 pyramid.  Wall seconds and peak RSS each, and their ratio.
 
@@ -44,8 +44,8 @@ tifffile.imwrite(out, data=tiles(), shape=(h, w, 3), dtype=np.uint8, tile=(256, 
 
 _OURS = r"""
 import sys, time, resource, json, numpy as np, tifffile
-from stitcher.io.pyramid import DeepZoomSink
-from stitcher.io.xmp import PhotoSphere
+from stitcher.io.sinks.pyramid import DeepZoomSink
+from stitcher.io.read.xmp import PhotoSphere
 src, out = sys.argv[1], sys.argv[2]
 as_sphere = len(sys.argv) > 3 and sys.argv[3] == "sphere"
 t = time.perf_counter()
@@ -129,7 +129,7 @@ def _page_times(page: Path, sphere: bool) -> str:
         return "no browser (pip install selenium; apt-get install chromium chromium-driver)"
     server = None
     url = page.as_uri()
-    from stitcher.io.pyramid import cube_folder
+    from stitcher.io.sinks.pyramid import cube_folder
 
     if cube_folder(page.with_suffix(".dzi")).is_dir():  # cube faces load over HTTP only
         import functools

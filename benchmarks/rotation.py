@@ -21,7 +21,7 @@ def bench_rotation(args) -> int:
     from stitcher.config import StitchConfig
     from stitcher.geometry.cameras import find_rotation, intrinsics
     from stitcher.io import read_image
-    from stitcher.pipeline import stitch
+    from stitcher.run.pipeline import stitch
     from stitcher.registration.matching import putative
 
     cv2.setNumThreads(1)

@@ -19,7 +19,7 @@ def geometry_snapshot(root: Path, name: str) -> dict:
     verdict and inliers, each panorama's maps to its reference, and a digest of the pixels."""
     import hashlib
 
-    from stitcher.pipeline import stitch
+    from stitcher.run.pipeline import stitch
 
     files = set_files(root, name)
     pano = stitch(files)

@@ -305,8 +305,8 @@ def case_rows(case: Case, cfg) -> tuple[list[dict], dict]:
     and the set's registration (``{"admitted": chance pairs still verified after the match graph,
     "lost": true pairs not verified after it}``)."""
     from stitcher.io import as_image
-    from stitcher.io.video import expand_videos
-    from stitcher.pipeline import _camera_priors
+    from stitcher.io.read.video import expand_videos
+    from stitcher.run.pipeline import _camera_priors
     from stitcher.registration.align import register
     from stitcher.registration.features import detect
     from stitcher.registration.graph import components

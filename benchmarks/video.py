@@ -16,7 +16,7 @@ from .pipeline import _cli_env, _stitcher_command
 
 
 def _select_worker(video: str) -> dict:
-    from stitcher.io.video import select_keyframes
+    from stitcher.io.read.video import select_keyframes
 
     t0 = time.perf_counter()
     keys, summary = select_keyframes(video)

@@ -7,7 +7,7 @@ camera's colours sRGB's, the white balance as shot, black and white levels).  De
 camera's white balance into sRGB, it gives back the view it was made from, up to demosaicing.
 
 The EXIF tags sit in the main IFD (tifffile writes no EXIF sub-IFD), where several DNG writers put
-them too; :func:`stitcher.io.exif.camera_from_tags` looks in both.
+them too; :func:`stitcher.io.read.exif.camera_from_tags` looks in both.
 """
 
 from __future__ import annotations

@@ -19,7 +19,7 @@ from .report import from_report, report
 # Every other public name is imported on first use (PEP 562), so `stitcher stitch` loads the
 # stitching path only, not the batch job.
 _PUBLIC = {
-    "stitch": "pipeline", "compose": "pipeline",
+    "stitch": "run.pipeline", "compose": "run.pipeline",
     "stitch_batch": "batch", "BatchSummary": "batch",
     "Camera": "geometry.cameras",
     "Warped": "geometry.deformation", "Mesh": "geometry.deformation",
@@ -44,7 +44,7 @@ if TYPE_CHECKING:
     from .geometry.cameras import Camera
     from .geometry.deformation import Mesh, Warped
     from .geometry.homography import HomographyFit, find_homography
-    from .pipeline import compose, stitch
+    from .run.pipeline import compose, stitch
     from .types import Alignment, Exclusion, PairGeometry, Panorama, Reason
 
 

@@ -1,7 +1,7 @@
 """Batch stitching: every image folder under a root, as independent jobs on an executor.
 
 Every folder under ROOT that holds at least two images is a job.  Each job runs the same
-:func:`stitcher.pipeline.stitch_to_files` as the ``stitch`` command and writes, under OUTDIR at the
+:func:`stitcher.run.pipeline.stitch_to_files` as the ``stitch`` command and writes, under OUTDIR at the
 folder's relative path, ``panorama.<ext>`` (and ``panorama_2.<ext>``, … for further panoramas),
 ``panorama.json`` (the report) and small ``*.thumb.jpg`` previews, every file atomically.
 
@@ -35,7 +35,7 @@ from ._version import __version__
 from .config import StitchConfig
 from .errors import CANNOT_WRITE_MORE, InputError, OutputError, StitchError
 from .io import IMAGE_SUFFIXES, OUTPUT_SUFFIXES, TEMP_MARK, write_error, write_json
-from .io.readers import VIDEO_SUFFIXES
+from .io.read.readers import VIDEO_SUFFIXES
 
 __all__ = ["Job", "JobResult", "BatchSummary", "discover", "stitch_batch", "run_job", "BatchLockedError"]
 
@@ -191,7 +191,7 @@ def _fidelity_card(pano, names) -> dict | None:
 
 def _viewer_card(path: Path, out_root) -> dict:
     """A Deep Zoom output's viewer page (written beside the pyramid), relative to the results."""
-    from .io.pyramid import viewer_page
+    from .io.sinks.tiling import viewer_page
 
     page = viewer_page(path)
     if path.suffix.lower() != ".dzi" or not page.is_file():
@@ -222,8 +222,8 @@ def run_job(job: Job, out_root: str, config: StitchConfig, ext: str = ".jpg") ->
     Never raises for a failure of the job itself (a :class:`StitchError` or any other exception
     becomes a ``"failed"`` result with the message), so one bad folder cannot stop the others.
     """
-    from .parallel import arrays_from_the_heap, one_thread
-    from .pipeline import stitch_to_files
+    from .run.parallel import arrays_from_the_heap, one_thread
+    from .run.pipeline import stitch_to_files
 
     t0 = time.perf_counter()
     out_dir = Path(out_root) / job.rel
@@ -494,7 +494,7 @@ def _worker_context():
     if "forkserver" not in mp.get_all_start_methods():
         return mp.get_context("spawn")
     ctx = mp.get_context("forkserver")
-    ctx.set_forkserver_preload(["stitcher.batch", "stitcher.pipeline"])
+    ctx.set_forkserver_preload(["stitcher.batch", "stitcher.run.pipeline"])
     return ctx
 
 

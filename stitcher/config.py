@@ -8,6 +8,7 @@ from dataclasses import dataclass, fields
 import numpy as np
 
 from .errors import InputError
+from .options import RAW_MODES, TILE_FORMATS, TILE_SIZES, ReadOptions
 
 __all__ = ["StitchConfig", "OVERLAP_SUPPORT", "DETECTORS", "MODELS", "PROJECTION_NAMES", "EXPOSURE_MODES",
            "SEAM_METHODS", "BLENDS", "WARPS", "RAW_MODES"]
@@ -25,10 +26,6 @@ EXPOSURE_MODES = ("gain", "channels", "vignetting", "blocks", "none")
 SEAM_METHODS = ("dp", "graphcut", "none")
 BLENDS = ("multiband", "feather", "none")
 WARPS = ("auto", "global", "local")
-RAW_MODES = ("srgb", "linear")
-#: Tile formats and sizes of a Deep Zoom (``.dzi``) output (tiles of 254 or 510 pixels, 1 of overlap).
-TILE_FORMATS = ("jpg", "png")
-TILE_SIZES = (254, 510)
 
 
 @dataclass(frozen=True)
@@ -133,14 +130,14 @@ class StitchConfig:
         Results do not depend on it.
     frame_overlap : float
         For a video input: the overlap (fraction of the frame) at which the next keyframe is taken
-        (:mod:`stitcher.io.video`).
+        (:mod:`stitcher.io.read.video`).
     frame_step : int
         For a video input: every ``frame_step``-th frame instead (0: chosen by motion and sharpness).
     max_frames : int
         For a video input: at most this many keyframes (0: no limit).
     raw : {"srgb", "linear"}
         How camera raws are decoded: 16-bit sRGB-encoded (what a photo shows) or linear (sRGB
-        primaries without the tone curve) (:mod:`stitcher.io.raw`).
+        primaries without the tone curve) (:mod:`stitcher.io.read.raw`).
     """
 
     detector: str = "sift"
@@ -242,8 +239,6 @@ class StitchConfig:
     @property
     def read_options(self):
         """How input files are decoded (:class:`stitcher.io.ReadOptions`)."""
-        from .io.readers import ReadOptions
-
         return ReadOptions(raw=self.raw)
 
     @property

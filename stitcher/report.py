@@ -3,7 +3,7 @@
 :class:`Report` holds every field README's "Report" section describes; :meth:`Report.to_json`
 writes it and :meth:`Report.from_json` reads it back, refusing (with an :class:`InputError` that
 says what to do) a report of another schema version or one with fields missing — nothing is
-silently defaulted.  A report holds everything :func:`~stitcher.pipeline.compose` needs to render
+silently defaulted.  A report holds everything :func:`~stitcher.run.pipeline.compose` needs to render
 a panorama again: each panorama's transforms under its own model (cameras, or homographies to
 its reference), the settings, and the paths the images were read from (absolute, so a report
 recomposes from anywhere; images moved beside the report are found there too).
@@ -282,8 +282,8 @@ class Report:
     def image_paths(self, base: str | os.PathLike | None = None) -> list:
         """The images' paths: as the report gives them, or, when they are not there, beside the
         report (``base``) under the same relative path or the same name; a video's keyframe is a
-        :class:`~stitcher.io.video.FrameRef` to that frame of the video."""
-        from .io.video import FrameRef
+        :class:`~stitcher.io.read.video.FrameRef` to that frame of the video."""
+        from .io.read.video import FrameRef
 
         out = []
         for item in self.images:
@@ -394,7 +394,7 @@ def _pyramid(output: str | None, pano: Panorama) -> dict | None:
     another output)."""
     if output is None or Path(output).suffix.lower() != ".dzi":
         return None
-    from .io.pyramid import OVERLAP, cube_folder, dzi_levels, flat_page, tiles_folder, viewer_page
+    from .io.sinks.tiling import OVERLAP, cube_folder, dzi_levels, flat_page, tiles_folder, viewer_page
 
     out = Path(output)
     page, flat = viewer_page(out), flat_page(out)
@@ -430,7 +430,7 @@ def _fidelity_summary(scores: Mapping) -> dict | None:
 
 def from_report(rep: Mapping, panorama: int = 0, base: str | os.PathLike | None = None
                 ) -> tuple[Alignment, list, StitchConfig]:
-    """What :func:`~stitcher.pipeline.compose` needs to render a panorama of a report again: its
+    """What :func:`~stitcher.run.pipeline.compose` needs to render a panorama of a report again: its
     alignment (the ``panorama``-th of the report's ``panoramas``, 0 the main one), the image
     paths (see :meth:`Report.image_paths`; ``base`` is the report's folder) and the settings.
 

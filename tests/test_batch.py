@@ -191,7 +191,7 @@ def test_a_job_takes_its_arrays_from_the_heap_where_dask_froze_the_mmap_threshol
     Counted as page faults (not time), in a child process with that environment."""
     code = """
 import resource, numpy as np
-from stitcher.parallel import arrays_from_the_heap
+from stitcher.run.parallel import arrays_from_the_heap
 def faults():
     before = resource.getrusage(resource.RUSAGE_SELF).ru_minflt
     for _ in range(100):

@@ -294,7 +294,7 @@ def test_compose_from_report_renders_the_same_panorama_again(tmp_path, capsys, r
 
     from conftest import FOUR_VIEWS
 
-    import stitcher.pipeline as pipeline
+    import stitcher.run.pipeline as pipeline
 
     _, files, _ = rendered(**FOUR_VIEWS)
     out, rep = tmp_path / "pano.png", tmp_path / "pano.json"
@@ -380,7 +380,7 @@ def test_compose_refuses_a_curved_projection_for_homographies(tmp_path, capsys):
 def test_a_defect_is_one_line_and_exit_3_not_a_traceback(views, tmp_path, capsys, monkeypatch):
     """Were stitcher itself to fail (anything but a StitchError), the command says so in one line
     naming where, and exits 3, rather than print a traceback at the user."""
-    from stitcher import pipeline
+    from stitcher.run import pipeline
 
     def broken(*a, **k):
         raise TypeError("unsupported operand type(s) for *: 'NoneType' and 'NoneType'")
@@ -438,7 +438,7 @@ def test_a_stitch_imports_only_what_it_uses(views, tmp_path):
 
 
 def test_the_summary_counts_a_large_set_s_left_out_images():
-    from stitcher.cli import SUMMARY_REASONS, _left_out
+    from stitcher.cli.summary import SUMMARY_REASONS, _left_out
     from stitcher.types import Exclusion, Reason
 
     names = [f"frame_{k:04d}.jpg" for k in range(1000)]

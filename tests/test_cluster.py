@@ -1,4 +1,4 @@
-"""One panorama composited on a Dask cluster (stitcher.cluster): the same pixels as one process,
+"""One panorama composited on a Dask cluster (stitcher.run.cluster): the same pixels as one process,
 whichever worker renders which strip, and still the same when a worker dies mid-compose."""
 
 from __future__ import annotations
@@ -22,9 +22,9 @@ TUNING = {"tile": 128}
 
 @pytest.fixture(autouse=True)
 def one_tile_a_task(monkeypatch):
-    import stitcher.cluster
+    import stitcher.run.cluster
 
-    monkeypatch.setattr(stitcher.cluster, "TASK_PIXELS", TUNING["tile"] ** 2)
+    monkeypatch.setattr(stitcher.run.cluster, "TASK_PIXELS", TUNING["tile"] ** 2)
 
 
 @pytest.fixture(scope="module")
@@ -55,7 +55,7 @@ def test_two_workers_give_the_pixels_of_one_process(four, cluster, tmp_path):
     assert one.image.shape[0] > 3 * TUNING["tile"] and one.image.shape[1] > 6 * TUNING["tile"], \
         "several strips, several parts each"
     # both workers rendered strips: each one's cache holds images
-    held = client.run(lambda: len(__import__("stitcher.cluster", fromlist=["_sources"])._sources))
+    held = client.run(lambda: len(__import__("stitcher.run.cluster", fromlist=["_sources"])._sources))
     assert len(held) == 2 and all(n > 0 for n in held.values()), held
     # arrays instead of files: sent to the cluster, the same pixels
     arrays = [np.asarray(__import__("imageio.v3", fromlist=["imread"]).imread(f)) for f in files]
@@ -133,7 +133,7 @@ def test_a_cluster_failure_is_a_stitch_error(four, tmp_path, monkeypatch):
                                   silence_logs=50) as c, distributed.Client(c) as client:
         # the image is gone from where the workers read it (a path only the driver saw)
         items = [gone, *files[1:]]
-        import stitcher.pipeline as pipeline
+        import stitcher.run.pipeline as pipeline
 
         real = pipeline._worker_source
 

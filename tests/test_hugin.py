@@ -25,7 +25,9 @@ from stitcher.errors import InputError
 from stitcher.geometry.cameras import Camera, intrinsics
 from stitcher.geometry.lenses import LENSES, LensCamera, lens_focal, matrix_to_ypr, ypr_to_matrix
 from stitcher.io import read_image
-from stitcher.io.hugin import _pt_lens, format_pto, layout_from_project, parse_pto, project_from_report, read_pto
+from stitcher.io.projects.hugin import format_pto, parse_pto, read_pto
+from stitcher.io.projects.hugin_export import _pt_lens, project_from_report
+from stitcher.io.projects.hugin_import import layout_from_project
 from stitcher.report import report
 
 
@@ -160,7 +162,7 @@ k i1 t0 p"1 2 3 4 5 6"
 def test_a_projects_exposure_and_vignetting_are_applied_in_linear_light(dtype, gamma):
     """The correction of a project image equals decoding with the response, multiplying by the
     gains, dividing by the vignetting and encoding again (within a unit of rounding)."""
-    from stitcher.io.hugin import _corrected
+    from stitcher.io.projects.hugin_import import _corrected
 
     white = {np.uint8: 255.0, np.uint16: 65535.0, np.float32: 1.0}[dtype]
     rng = np.random.default_rng(1)
@@ -455,7 +457,7 @@ def _brightness_as_nona(project: Path, tmp_path: Path, exposures) -> tuple[float
     """The largest difference of an image's mean brightness from nona's (8-bit levels) with the
     project's photometry as Hugin fitted it but a linear response, where stitcher's correction is
     exact, and with the EMoR mean curve and the given exposures, which stitcher approximates by a
-    power (:data:`stitcher.io.hugin.EMOR_GAMMA`).  Hugin's own fit of the response moves from run to
+    power (:data:`stitcher.io.projects.hugin_import.EMOR_GAMMA`).  Hugin's own fit of the response moves from run to
     run and machine to machine (cpfind's threads give other control points), so it is pinned here."""
     found = []
     for name, linear, ev in (("linear", True, None), ("emor", False, exposures)):

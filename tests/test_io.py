@@ -129,7 +129,7 @@ def test_16bit_colour_png_exif_orientation():
     from PIL import Image as PILImage
     from PIL import ImageOps
 
-    from stitcher.io.exif import oriented as _oriented
+    from stitcher.io.read.exif import oriented as _oriented
 
     a = np.random.default_rng(0).integers(0, 256, (20, 30, 3)).astype(np.uint8)
     for o in range(1, 9):
@@ -226,7 +226,7 @@ def test_jpeg_and_png_read_as_imageio_reads_them(tmp_path):
     must be those imageio's Pillow reader gives, with EXIF orientation, for every layout."""
     import imageio.v3 as iio
 
-    from stitcher.io.readers import _pillow_mode
+    from stitcher.io.read.readers import _pillow_mode
 
     for p in _layouts(tmp_path):
         ours = read_image(p).pixels

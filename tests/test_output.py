@@ -13,8 +13,8 @@ from conftest import FOUR_VIEWS
 
 from stitcher import StitchConfig, compose, stitch
 from stitcher.errors import InputError, MemoryLimitError
-from stitcher.io import sinks as output_mod
-from stitcher.io.sinks import TIFF_TILE, check_size
+from stitcher.io.sinks import strips as output_mod
+from stitcher.io.sinks.strips import TIFF_TILE, check_size
 
 
 @pytest.fixture(scope="module")
@@ -46,7 +46,7 @@ def test_a_small_memory_limit_tiles_finer_and_changes_no_pixel(views, tmp_path, 
     """With a limit that only fits 256-row strips the multi-band tiles shrink to 256 pixels; the
     pixels equal the default run's, to rounding (tiles blend like one region)."""
     files, pano = views
-    import stitcher.pipeline as pipeline
+    import stitcher.run.pipeline as pipeline
 
     seen = []
     real = pipeline.compose_panorama
@@ -143,7 +143,7 @@ def test_cli_writes_tiff_with_alpha_and_sixteen_bits(views, tmp_path):
 def test_images_beyond_half_the_memory_limit_are_memory_mapped(views, tmp_path, monkeypatch):
     """stitch() keeps decoded images within half the memory limit; past that budget they go to a
     memory-mapped cache (removed afterwards) and the panorama is the same."""
-    import stitcher.pipeline as pipeline
+    import stitcher.run.pipeline as pipeline
     from stitcher import io as io_mod
 
     files, pano = views

@@ -87,7 +87,7 @@ def test_shuffled_order_gives_same_panorama(rotating_set):
 def test_accuracy_does_not_depend_on_the_processing_order(rotating_set, monkeypatch, perm_seed):
     """The canonical order makes results reproducible; it must not be what makes them right.
     Any processing order (pair directions, sampling, ties) has to give a correct panorama."""
-    from stitcher import pipeline
+    from stitcher.run import pipeline
 
     def permuted(imgs, digests):
         order = list(range(len(imgs)))
@@ -275,7 +275,7 @@ def test_several_bad_inputs_report_the_first_in_the_callers_list(rotating_set, t
     """Images are read and detected concurrently, one task each; whichever task fails first in
     time, the error names the first bad input of the caller's list, and images queued after a
     failure are not processed."""
-    from stitcher import parallel
+    from stitcher.run import parallel
 
     d, _ = rotating_set
     good = sorted(d.glob("*.png"))

@@ -18,9 +18,9 @@ from conftest import FOUR_VIEWS
 from stitcher import StitchConfig, compose
 from stitcher.errors import InputError
 from stitcher.io import TEMP_MARK
-from stitcher.io.pyramid import DeepZoomSink, dzi_levels, write_pyramid
-from stitcher.io.viewer_page import SPHERE_WIDTH, sphere_view
-from stitcher.io.xmp import PhotoSphere, photo_sphere
+from stitcher.io.sinks.pyramid import DeepZoomSink, dzi_levels, write_pyramid
+from stitcher.io.sinks.viewer_page import SPHERE_WIDTH, sphere_view
+from stitcher.io.read.xmp import PhotoSphere, photo_sphere
 
 
 def _read(path: Path) -> np.ndarray:
@@ -131,7 +131,7 @@ def test_a_write_error_is_an_output_error_and_leaves_nothing(tmp_path, monkeypat
     """A full disk while tiles are written: an OutputError naming the output (errno kept), no
     half-written pyramid or temporary folder, and no hang."""
     from stitcher.errors import OutputError
-    from stitcher.io import pyramid
+    from stitcher.io.sinks import pyramid
 
     def full(*args):
         raise OSError(28, "No space left on device")
@@ -383,8 +383,8 @@ def test_a_sphere_too_wide_for_a_texture_gets_cube_faces_pannellum_shows_as_the_
 
     from test_batch import _browser
 
-    import stitcher.io.viewer_page as page_mod
-    from stitcher.io.cube import cube_levels
+    import stitcher.io.sinks.viewer_page as page_mod
+    from stitcher.io.sinks.cube import cube_levels
 
     monkeypatch.setattr(page_mod, "SPHERE_WIDTH", 1024)  # a small sphere stands in for a wide one
     monkeypatch.setattr(page_mod, "SPHERE_HEIGHT", 512)

@@ -13,7 +13,7 @@ from datasets_synth.video import VideoSpec, render_video
 from stitcher import StitchConfig, stitch
 from stitcher.cli import main
 from stitcher.errors import InputError
-from stitcher.io.video import select_keyframes
+from stitcher.io.read.video import select_keyframes
 
 SPEC = VideoSpec()
 
@@ -142,7 +142,7 @@ def test_a_rotation_tag_turns_the_frames_and_a_damaged_tail_keeps_the_frames_bef
     a = np.zeros((90, 160, 3), np.uint8)
     a[:10] = 255  # a white band along the stored top
     _write(tmp_path / "portrait.mp4", [a] * 5, rotation=-90)  # a phone's "rotate 90": shown turned clockwise
-    from stitcher.io.video import FrameRef, read_frame
+    from stitcher.io.read.video import FrameRef, read_frame
 
     shown = read_frame(FrameRef(tmp_path / "portrait.mp4", 0, 0.0))
     assert shown.shape[:2] == (160, 90)

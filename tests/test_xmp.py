@@ -12,7 +12,7 @@ import pytest
 
 from datasets_synth.render import RotatingSpec, render_rotating
 from stitcher import StitchConfig, stitch
-from stitcher.io.xmp import gpano_xmp, photo_sphere
+from stitcher.io.read.xmp import gpano_xmp, photo_sphere
 
 needs_exiftool = pytest.mark.skipif(shutil.which("exiftool") is None, reason="exiftool (Debian libimage-exiftool-perl) not installed")
 

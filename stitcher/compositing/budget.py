@@ -39,7 +39,7 @@ def budget(pixels: Mapping[int, np.ndarray], canvas, cfg: StitchConfig, output: 
     (``projection``) panorama carries its photo sphere: GPano XMP in a TIFF, a 360° viewer page
     beside a pyramid.
     """
-    from ..io.sinks import ArraySink, TiffSink, check_size, streams
+    from ..io.sinks.strips import ArraySink, TiffSink, check_size, streams
 
     limit = cfg.memory_bytes
     channels, dtype, _ = output_format(list(pixels.values()))
@@ -68,12 +68,12 @@ def budget(pixels: Mapping[int, np.ndarray], canvas, cfg: StitchConfig, output: 
                 f"{limit / 1e9:g} GB; raise --memory-limit, or lower --scale")
 
         def sphere(width, height, origin):
-            from ..io.xmp import canvas_sphere
+            from ..io.read.xmp import canvas_sphere
 
             return canvas_sphere(projection, canvas, origin, (width, height))
 
         if Path(output).suffix.lower() == ".dzi":
-            from ..io.pyramid import DeepZoomSink
+            from ..io.sinks.pyramid import DeepZoomSink
 
             def pyramid(height, width, c, dt, origin=(0, 0)):
                 return DeepZoomSink(output, height, width, c, dt, protect, tile_size=cfg.tile_size,
@@ -82,7 +82,7 @@ def budget(pixels: Mapping[int, np.ndarray], canvas, cfg: StitchConfig, output: 
             return tile, pyramid
 
         def tiff(height, width, c, dt, origin=(0, 0)):
-            from ..io.xmp import gpano_xmp
+            from ..io.read.xmp import gpano_xmp
 
             check_size(output, width, height)
             s = sphere(width, height, origin)

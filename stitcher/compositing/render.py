@@ -11,7 +11,7 @@ Each finished row of tiles goes to a sink — the output array, or a TIFF writte
 memory is a row of tiles and the images' pixels, whatever the output's size.  Every pixel sums its
 images in the same order: threads change no pixel.  The low-resolution pass's outcome
 (:class:`StripPlan`) is all a strip's rendering needs besides the images it reaches, so strips
-rendered in other processes (:mod:`stitcher.cluster`) give the same pixels too.
+rendered in other processes (:mod:`stitcher.run.cluster`) give the same pixels too.
 """
 
 from __future__ import annotations
@@ -25,7 +25,7 @@ import numpy as np
 
 from ..geometry.projections import Projection
 from ..geometry.transforms import Transform
-from ..io.sinks import ArraySink
+from ..io.sinks.strips import ArraySink
 from .blending import BLENDERS, MultiBandBlender
 from .crop import crop_rectangle, sweep, thickness
 from .exposure import COMPENSATORS, Gains, NoCompensator, within_white
@@ -161,7 +161,7 @@ def _intersect(a, b):
 class StripPlan:
     """Everything the rendering of a strip of the panorama needs besides the images' pixels,
     decided once on the overview: so any process holding the plan and the images its strips
-    reach renders the same pixels (:mod:`stitcher.cluster` ships it to a Dask cluster's workers).
+    reach renders the same pixels (:mod:`stitcher.run.cluster` ships it to a Dask cluster's workers).
 
     ``members`` the images that reach the canvas, their ``transforms``, ``density`` (the
     panorama's sampling of each image, which decides prefiltering) and ``boxes`` on the canvas;
@@ -387,7 +387,7 @@ def compose_panorama(
         Runs ``function(*args)`` for every tile of a row, e.g. on a thread pool, and returns the
         results in order; default one by one.
     farm : callable(plan, strips) → iterator of (y0, y1, out, mask), optional
-        Renders the plan's strips elsewhere (:func:`stitcher.cluster.strip_farm`: a Dask
+        Renders the plan's strips elsewhere (:func:`stitcher.run.cluster.strip_farm`: a Dask
         cluster's workers) and yields them in order; default here, with ``run``.
 
     Returns

@@ -1,7 +1,7 @@
 """The PanoTools lens model, as Hugin and PTGui describe an image: a lens projection (rectilinear
 or one of the fisheyes), a field of view, the ``a, b, c`` radial polynomial, the ``d, e`` shift of
 the optical centre, and a rotation — so that a Hugin project renders here exactly as it does in
-Hugin (:mod:`stitcher.io.hugin`).
+Hugin (:mod:`stitcher.io.projects.hugin`).
 
 For an image ``w`` × ``h`` the ideal (undistorted) image point of a direction at angle θ from the
 optical axis lies ``ρ = f g(θ)`` pixels from the centre, ``g`` the lens's projection (tan θ for a

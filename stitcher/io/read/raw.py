@@ -30,7 +30,7 @@ def _library():
     try:
         import rawpy
     except ImportError:  # pragma: no cover - a dependency; an environment without it says so
-        from ..errors import InputError
+        from ...errors import InputError
 
         raise InputError("reading camera raws needs the rawpy package (pip install rawpy)") from None
     return rawpy

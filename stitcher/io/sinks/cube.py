@@ -26,7 +26,8 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from .xmp import PhotoSphere
+from .tiling import TileLevel
+from ..read.xmp import PhotoSphere
 
 __all__ = ["CUBE_TILE", "FACES", "cube_levels", "face_frame", "write_cube"]
 
@@ -201,8 +202,6 @@ def _write_face(face: str, yaw: float, src: _Source, sphere: PhotoSphere, side: 
                 write_tile, pool: ThreadPoolExecutor) -> None:
     """One face: its finest level a band of tiles at a time, each coarser level from the finer
     one's rows, halved (the sizes halve exactly), as in the pyramid."""
-    from .pyramid import _Level
-
     T = CUBE_TILE
     frame = face_frame(face, yaw)
 
@@ -213,7 +212,7 @@ def _write_face(face: str, yaw: float, src: _Source, sphere: PhotoSphere, side: 
     chain = None
     for L in range(levels):
         n = side >> (levels - 1 - L)
-        chain = _Level(L, n, n, put, chain, T, 0)
+        chain = TileLevel(L, n, n, put, chain, T, 0)
     cols = -(-side // T)
     for row in range(-(-side // T)):
         y0, n_rows = row * T, min(T, side - row * T)

@@ -7,7 +7,7 @@ from pathlib import Path
 
 import numpy as np
 
-from ..errors import InputError
+from ...errors import InputError
 
 __all__ = ["Image", "check_pixels"]
 
@@ -27,9 +27,9 @@ class Image:
     path : Path or None
     input_index : int or None
         Position in the caller's list when ``index`` is a processing position (see
-        :func:`stitcher.pipeline.stitch`); messages always name the caller's position.
+        :func:`stitcher.run.pipeline.stitch`); messages always name the caller's position.
     focal : float or None
-        Focal length in pixels of this image, from its EXIF data (:func:`~stitcher.io.exif.exif_camera`).
+        Focal length in pixels of this image, from its EXIF data (:func:`~stitcher.io.read.exif.exif_camera`).
     camera : str or None
         Camera make, model and focal length from EXIF: images with the same string were taken
         by one camera at one focal length.
@@ -37,7 +37,7 @@ class Image:
         For a keyframe of a video (``path`` is the video): its frame index, time and sharpness.
     track : (x, y) or None
         For a keyframe of a video: where the video's motion track puts its content, full-resolution
-        pixels from the first frame's (:class:`stitcher.io.video.FrameRef`).
+        pixels from the first frame's (:class:`stitcher.io.read.video.FrameRef`).
     taken : float or None
         When the photo was taken (EXIF DateTimeOriginal, seconds since 1970, as the camera's clock
         says); None without it.

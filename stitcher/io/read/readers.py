@@ -1,5 +1,5 @@
 """Reading images: one interface for every format — a reader per file suffix, each returning the
-same :class:`~stitcher.io.image.Image` record (pixels as the file shows them, EXIF orientation
+same :class:`~stitcher.io.read.image.Image` record (pixels as the file shows them, EXIF orientation
 applied, and what its metadata says: focal length, camera, when it was taken).
 
 Photos (JPEG, PNG, TIFF, WebP, BMP, AVIF) are read here; HEIC/HEIF (:mod:`.heif`) and camera raws
@@ -12,34 +12,20 @@ from __future__ import annotations
 
 import os
 from collections.abc import Callable
-from dataclasses import dataclass, replace
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
 
-from ..config import RAW_MODES
-from ..errors import InputError
+from ...errors import InputError
+from ...options import RAW_MODES, ReadOptions
 from . import heif, raw
 from .exif import exif_camera, exif_orientation, orientation_of, oriented
 from .image import Image, check_pixels
+from .suffixes import VIDEO_SUFFIXES
 
-__all__ = ["ReadOptions", "Reader", "READERS", "IMAGE_SUFFIXES", "INPUT_SUFFIXES", "read_image", "as_image",
+__all__ = ["ReadOptions", "Reader", "READERS", "IMAGE_SUFFIXES", "INPUT_SUFFIXES", "read_image", "as_image", "list_images",
            "RAW_MODES", "VIDEO_SUFFIXES"]
-
-
-
-@dataclass(frozen=True)
-class ReadOptions:
-    """How files are decoded.
-
-    Attributes
-    ----------
-    raw : {"srgb", "linear"}
-        Camera raws: 16-bit sRGB-encoded or linear (see :data:`RAW_MODES`).
-    """
-
-    raw: str = "srgb"
-
 
 #: A reader: ``(path, index, options) -> Image``.  It may raise anything for a file it cannot
 #: decode; :func:`read_image` turns that into an InputError naming the file.
@@ -160,10 +146,17 @@ READERS: dict[str, Reader] = {
 IMAGE_SUFFIXES = tuple(READERS)
 
 
-#: Videos, which stand for their keyframes (:mod:`.video`).
-VIDEO_SUFFIXES = (".mp4", ".mov", ".mkv", ".webm", ".avi", ".m4v")
 #: Every input file stitcher reads: images and videos.
 INPUT_SUFFIXES = IMAGE_SUFFIXES + VIDEO_SUFFIXES
+
+
+def list_images(folder: str | os.PathLike) -> list[Path]:
+    """The files directly inside ``folder`` that stitcher reads (images of every format a reader
+    is registered for, and videos), sorted by name."""
+    d = Path(folder)
+    if not d.is_dir():
+        raise InputError(f"{d}: not a folder")
+    return sorted(p for p in d.iterdir() if p.is_file() and p.suffix.lower() in INPUT_SUFFIXES)
 
 
 def read_image(path: str | os.PathLike, index: int = 0, options: ReadOptions = ReadOptions()) -> Image:
@@ -192,9 +185,9 @@ def read_image(path: str | os.PathLike, index: int = 0, options: ReadOptions = R
 
 
 def as_image(item: object, index: int, options: ReadOptions = ReadOptions()) -> Image:
-    """A path, an ndarray, a video's frame (:class:`~stitcher.io.video.FrameRef`), an Image, or a
+    """A path, an ndarray, a video's frame (:class:`~stitcher.io.read.video.FrameRef`), an Image, or a
     source that reads itself (an object with ``read(index, options) -> Image``, such as a Hugin
-    project's image with its exposure: :class:`~stitcher.io.hugin.ProjectImage`) →
+    project's image with its exposure: :class:`~stitcher.io.projects.hugin_import.ProjectImage`) →
     :class:`Image` at position ``index``."""
     if isinstance(item, Image):
         return replace(item, index=index, input_index=None)

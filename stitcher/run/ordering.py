@@ -9,10 +9,10 @@ from dataclasses import replace
 
 import numpy as np
 
-from .errors import InputError
-from .io import Image
-from .registration.features import MIN_SIDE, too_small
-from .types import Alignment, Panorama
+from ..errors import InputError
+from ..io import Image
+from ..registration.features import MIN_SIDE, too_small
+from ..types import Alignment, Panorama
 
 __all__ = ["digest", "canonical_order", "duplicates", "distinct", "to_caller_order"]
 

@@ -19,8 +19,8 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from ..errors import InputError
-from .readers import VIDEO_SUFFIXES
+from ...errors import InputError
+from .suffixes import VIDEO_SUFFIXES
 
 __all__ = ["VIDEO_SUFFIXES", "is_video", "FrameRef", "VideoSummary", "select_keyframes", "between", "read_frame",
            "frame_entry", "frame_refs", "with_pixels", "expand_videos"]
@@ -75,7 +75,7 @@ class VideoSummary:
     ``track`` (frames, 2), ``sharpness`` and ``times`` (frames,) are every frame's motion-track
     position (full-resolution pixels, see :class:`FrameRef`), sharpness and time, for choosing
     frames between keyframes later (:func:`between`); ``added`` lists the frames taken between keyframes that did
-    not match, with why (see :func:`stitcher.pipeline.stitch`)."""
+    not match, with why (see :func:`stitcher.run.pipeline.stitch`)."""
 
     path: str
     frames: int

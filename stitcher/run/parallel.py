@@ -22,14 +22,14 @@ import cv2
 import numpy as np
 from threadpoolctl import ThreadpoolController, threadpool_limits
 
-from .config import StitchConfig
-from .errors import InputError
-from .io import Image, SourceCache, as_image
+from ..config import StitchConfig
+from ..errors import InputError
+from ..io import Image, SourceCache, as_image
 from .ordering import digest
-from .registration.features import detect, to_gray8
-from .registration.matching import putative
-from .registration.pairs import pair_geometry
-from .types import Features, PairGeometry
+from ..registration.features import detect, to_gray8
+from ..registration.matching import putative
+from ..registration.pairs import pair_geometry
+from ..types import Features, PairGeometry
 
 __all__ = ["Progress", "noop", "pool_threads_only", "detection_pool", "return_freed_memory", "ordered", "read_all",
            "detect_and_match", "match_pairs", "load_mask"]
@@ -128,7 +128,7 @@ def read_all(images, masks, cfg: StitchConfig, pool: ThreadPoolExecutor, report_
     """Read every image (and mask) on the pool, one task per image, and queue each image's
     feature detection as soon as it is read, on ``detector`` (:func:`detection_pool`; default the
     pool), or by ``detect_on(image, mask) → Future`` (a cluster's workers:
-    :func:`stitcher.cluster.cluster_detector`); ``cache`` memory-maps the images beyond its budget.
+    :func:`stitcher.run.cluster.cluster_detector`); ``cache`` memory-maps the images beyond its budget.
 
     Returns ``(images, digests, detecting, read_end)`` in the caller's order: ``detecting``
     holds the detection futures (:class:`Features` indexed by caller position), ``read_end`` is
@@ -280,7 +280,7 @@ _JOB_TRIM_THRESHOLD, _JOB_MMAP_THRESHOLD = 64 << 20, 32 << 20
 @contextlib.contextmanager
 def arrays_from_the_heap():
     """Arrays up to 32 MiB from malloc's heap, kept for reuse, for the job's duration (a batch
-    job, a strip of one panorama on a cluster's worker: :mod:`stitcher.cluster`).
+    job, a strip of one panorama on a cluster's worker: :mod:`stitcher.run.cluster`).
 
     glibc raises its mmap threshold by itself as big blocks are freed, but not once any MALLOC_*
     tunable is set, and Dask's nanny sets ``MALLOC_TRIM_THRESHOLD_=65536`` on every worker it

@@ -24,7 +24,7 @@ def _library():
     try:
         import pillow_heif
     except ImportError:  # pragma: no cover - a dependency; an environment without it says so
-        from ..errors import InputError
+        from ...errors import InputError
 
         raise InputError("reading HEIC/HEIF needs the pillow-heif package (pip install pillow-heif)") from None
     return pillow_heif

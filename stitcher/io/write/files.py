@@ -11,9 +11,9 @@ from pathlib import Path
 
 import numpy as np
 
-from ..errors import InputError, OutputError
+from ...errors import InputError, OutputError
 
-__all__ = ["TEMP_MARK", "OUTPUT_SUFFIXES", "list_images", "publish", "write_image", "write_error", "temporary_beside",
+__all__ = ["TEMP_MARK", "OUTPUT_SUFFIXES", "publish", "writable", "write_flat", "write_error", "temporary_beside",
            "write_text", "write_json", "checked_output", "check_output"]
 
 #: Temporary files are named ``.<final name>.part-<random><suffix>`` in the destination folder:
@@ -22,17 +22,6 @@ TEMP_MARK = ".part-"
 
 #: The image formats a panorama can be written in.
 OUTPUT_SUFFIXES = (".jpg", ".jpeg", ".png", ".tif", ".tiff", ".bmp", ".webp", ".dzi")
-
-
-def list_images(folder: str | os.PathLike) -> list[Path]:
-    """The files directly inside ``folder`` that stitcher reads (images of every format a reader
-    is registered for, and videos), sorted by name."""
-    from .readers import INPUT_SUFFIXES
-
-    d = Path(folder)
-    if not d.is_dir():
-        raise InputError(f"{d}: not a folder")
-    return sorted(p for p in d.iterdir() if p.is_file() and p.suffix.lower() in INPUT_SUFFIXES)
 
 
 def publish(tmp: str | os.PathLike, out: str | os.PathLike) -> None:
@@ -59,31 +48,38 @@ def to_8bit(pixels: np.ndarray) -> np.ndarray:
     return np.clip(pixels, 0, 255).astype(np.uint8)
 
 
-def write_image(path: str | os.PathLike, pixels: np.ndarray, *, protect: tuple[Path, ...] = (),
-                xmp: bytes | None = None) -> Path:
-    """Write ``pixels`` to ``path`` atomically (temporary file in the same folder + rename).
+def writable(path: str | os.PathLike, protect: tuple[Path, ...] = ()) -> Path:
+    """``path`` as a Path, checked before anything is written: not one of the inputs ``protect``
+    lists, a suffix of :data:`OUTPUT_SUFFIXES`, in a folder that exists."""
+    out = Path(path)
+    target = out.resolve()
+    for q in protect:
+        if q is not None and Path(q).resolve() == target:
+            raise InputError(f"refusing to write the output over input file {q}; choose another output path")
+    if out.suffix.lower() not in OUTPUT_SUFFIXES:
+        raise InputError(f"output {out}: unknown image format {out.suffix!r}; use one of {', '.join(OUTPUT_SUFFIXES)}")
+    if not out.parent.exists():
+        raise InputError(f"output {out}: folder {out.parent} does not exist")
+    return out
+
+
+def write_flat(path: str | os.PathLike, pixels: np.ndarray, *, protect: tuple[Path, ...] = (),
+               xmp: bytes | None = None) -> Path:
+    """Write ``pixels`` to ``path``, an image file of one of the flat formats, atomically
+    (temporary file in the same folder + rename); a Deep Zoom pyramid is written by
+    :func:`stitcher.io.sinks.output.write_image`.
 
     ``protect`` lists input files; writing over one of them is refused.  The format follows the
     suffix; PNG and TIFF keep 16 bits (TIFF also float32), JPEG, WebP and BMP output of 16-bit data
     is reduced to 8 bits, float data (white 1.0) elsewhere becomes 8-bit (:func:`to_8bit`), and
     alpha is dropped for JPEG.
     ``xmp``: an XMP packet to embed (JPEG and PNG; e.g. a photo sphere's,
-    :func:`stitcher.io.xmp.gpano_xmp`).
+    :func:`stitcher.io.read.xmp.gpano_xmp`).
     """
-    out = Path(path)
-    target = out.resolve()
-    for q in protect:
-        if q is not None and Path(q).resolve() == target:
-            raise InputError(f"refusing to write the output over input file {q}; choose another output path")
+    out = writable(path, protect)
     suffix = out.suffix.lower()
-    if suffix not in OUTPUT_SUFFIXES:
-        raise InputError(f"output {out}: unknown image format {out.suffix!r}; use one of {', '.join(OUTPUT_SUFFIXES)}")
-    if not out.parent.exists():
-        raise InputError(f"output {out}: folder {out.parent} does not exist")
-    if suffix == ".dzi":  # a Deep Zoom pyramid, written as the compositor would stream it
-        from .pyramid import write_pyramid
-
-        return write_pyramid(out, pixels, protect)
+    if suffix == ".dzi":
+        raise InputError(f"output {out}: a Deep Zoom pyramid is written by stitcher.io.write_image")
     data = pixels
     if suffix in (".jpg", ".jpeg", ".webp", ".bmp") and data.dtype == np.uint16:
         data = (data >> 8).astype(np.uint8)  # 8-bit formats
@@ -109,7 +105,7 @@ def write_image(path: str | os.PathLike, pixels: np.ndarray, *, protect: tuple[P
 
             iio.imwrite(tmp, data, extension=out.suffix)
         if xmp is not None:
-            from .xmp import XMP_SUFFIXES, embed_xmp
+            from ..read.xmp import XMP_SUFFIXES, embed_xmp
 
             if suffix in XMP_SUFFIXES:
                 embed_xmp(tmp, suffix, xmp)

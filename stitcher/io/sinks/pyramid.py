@@ -7,22 +7,21 @@ is cut into tiles of ``tile_size`` pixels, each tile extended by ``overlap`` pix
 that has a neighbour (the viewer blends across them).
 
 :class:`DeepZoomSink` takes the compositor's strips top to bottom (the sink interface of
-:mod:`stitcher.io.sinks`): each level keeps only the rows its next row of tiles needs,
+:mod:`stitcher.io.sinks.strips`): each level keeps only the rows its next row of tiles needs,
 writes those tiles, and hands pairs of its rows, averaged 2 × 2 (an area filter; an odd last row or
 column is averaged with itself), to the next coarser level — so a gigapixel pyramid is written in
 one pass, in memory of a few rows of tiles per level.  Tiles are 8-bit (16-bit panoramas keep
-their top byte, float ones are scaled from white 1.0: :func:`stitcher.io.files.to_8bit`).
+their top byte, float ones are scaled from white 1.0: :func:`stitcher.io.write.files.to_8bit`).
 Everything is written under temporary names beside the output and renamed into place by
 ``close(True)``: a half-written pyramid never sits under the final name.  A viewer page,
-``NAME.html``, is written beside it (:mod:`stitcher.io.viewer_page`); for a photo sphere that is a
+``NAME.html``, is written beside it (:mod:`stitcher.io.sinks.viewer_page`); for a photo sphere that is a
 360° page, showing the finest level that fits a browser's textures (kept whole as it streams past)
 and, for a sphere wider than that, cube faces made from the finest level once it is written
-(``NAME_files/cube``, :mod:`stitcher.io.cube`); the flat page is then ``NAME_flat.html``.
+(``NAME_files/cube``, :mod:`stitcher.io.sinks.cube`); the flat page is then ``NAME_flat.html``.
 """
 
 from __future__ import annotations
 
-import math
 import queue
 import shutil
 import tempfile
@@ -34,133 +33,21 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from ..config import TILE_FORMATS
-from ..errors import InputError
-from .files import TEMP_MARK, publish, temporary_beside, to_8bit, write_error
-from .sinks import StripSink
+from ...options import TILE_FORMATS
+from ...errors import InputError
+from ..write.files import TEMP_MARK, publish, temporary_beside, to_8bit, write_error
+from .strips import StripSink
+from .tiling import (CUBE_DIR, OVERLAP, TILE_SIZE, TileLevel, cube_folder, dzi_levels, dzi_xml, flat_page,
+                     tiles_folder, viewer_page)
 
 __all__ = ["DeepZoomSink", "dzi_levels", "dzi_xml", "tiles_folder", "viewer_page", "flat_page", "cube_folder",
            "CUBE_DIR", "TILE_SIZE", "OVERLAP", "TILE_FORMATS"]
 
-#: Deep Zoom's usual tile: 254 pixels and 1 of overlap make 256-pixel tiles inside the image.
-TILE_SIZE = 254
-OVERLAP = 1
 #: JPEG quality of the tiles.
 JPEG_QUALITY = 90
 #: Threads encoding tiles (OpenCV's encoders release the GIL), and the tiles in flight at most.
 ENCODERS = 2
 IN_FLIGHT = 64
-
-
-def tiles_folder(dzi: str | Path) -> Path:
-    """The folder of a pyramid's tiles: ``NAME_files`` beside ``NAME.dzi``."""
-    dzi = Path(dzi)
-    return dzi.with_name(f"{dzi.stem}_files")
-
-
-def viewer_page(dzi: str | Path) -> Path:
-    """The viewer page of a pyramid: ``NAME.html`` beside ``NAME.dzi``."""
-    return Path(dzi).with_suffix(".html")
-
-
-#: The folder of a photo sphere's cube faces inside its tiles' folder.
-CUBE_DIR = "cube"
-
-
-def cube_folder(dzi: str | Path) -> Path:
-    """The cube faces of a photo sphere's pyramid (when it has them): ``NAME_files/cube``."""
-    return tiles_folder(dzi) / CUBE_DIR
-
-
-def flat_page(dzi: str | Path) -> Path:
-    """The flat (zoomable) viewer page of a photo sphere's pyramid: ``NAME_flat.html``; a flat
-    panorama's is ``NAME.html`` itself (:func:`viewer_page`)."""
-    dzi = Path(dzi)
-    return dzi.with_name(f"{dzi.stem}_flat.html")
-
-
-def dzi_levels(width: int, height: int) -> list[tuple[int, int]]:
-    """(width, height) of every level, level 0 (1 × 1) first."""
-    top = max(0, math.ceil(math.log2(max(width, height, 1))))
-    return [(-(-width // 2 ** (top - L)), -(-height // 2 ** (top - L))) for L in range(top + 1)]
-
-
-def dzi_xml(width: int, height: int, tile_size: int = TILE_SIZE, overlap: int = OVERLAP, fmt: str = "jpg") -> str:
-    """The ``.dzi`` description of a pyramid."""
-    return ('<?xml version="1.0" encoding="UTF-8"?>\n'
-            f'<Image xmlns="http://schemas.microsoft.com/deepzoom/2008" Format="{fmt}" Overlap="{overlap}" '
-            f'TileSize="{tile_size}">\n  <Size Width="{width}" Height="{height}"/>\n</Image>\n')
-
-
-def _halve(rows: np.ndarray) -> np.ndarray:
-    """2 × 2 area average of ``rows`` (2k or 1 rows, W, C) uint8 → (k or 1, ceil(W/2), C), rounded;
-    an odd last column (or a single row) is averaged with itself."""
-    a = rows.astype(np.uint16)
-    if a.shape[1] % 2:
-        a = np.concatenate([a, a[:, -1:]], axis=1)
-    if a.shape[0] == 1:
-        a = np.concatenate([a, a], axis=0)
-    s = a[0::2, 0::2] + a[1::2, 0::2] + a[0::2, 1::2] + a[1::2, 1::2]
-    return ((s + 2) // 4).astype(np.uint8)
-
-
-class _Level:
-    """One level's rows in flight: it writes each row of tiles once its rows are in, and passes
-    its rows on, halved, to the next coarser level."""
-
-    def __init__(self, index: int, width: int, height: int, write_tile, coarser: _Level | None,
-                 tile: int, overlap: int) -> None:
-        self.index, self.width, self.height = index, width, height
-        self.write_tile, self.coarser = write_tile, coarser
-        self.tile, self.overlap = tile, overlap
-        self.buf: np.ndarray | None = None  # rows buf_y0 .. buf_y0 + len(buf) of this level
-        self.buf_y0 = 0
-        self.next_row = 0  # the next row of tiles to write
-        self.carry: np.ndarray | None = None  # an odd row waiting for its partner
-        self.keep = False  # a level that is also shown whole keeps every row, in ``kept``
-        self.kept: np.ndarray | None = None
-        self._kept_rows = 0
-
-    def add(self, rows: np.ndarray) -> None:
-        if self.keep:
-            if self.kept is None:
-                self.kept = np.empty((self.height, self.width) + rows.shape[2:], rows.dtype)
-            self.kept[self._kept_rows:self._kept_rows + len(rows)] = rows
-            self._kept_rows += len(rows)
-        self.buf = rows if self.buf is None else np.concatenate([self.buf, rows])
-        self._write_ready(final=False)
-        if self.coarser is not None:
-            pending = rows if self.carry is None else np.concatenate([self.carry, rows])
-            even = len(pending) - len(pending) % 2
-            self.carry = pending[even:] if even < len(pending) else None
-            if even:
-                self.coarser.add(_halve(pending[:even]))
-
-    def finish(self) -> None:
-        self._write_ready(final=True)
-        if self.coarser is not None:
-            if self.carry is not None:
-                self.coarser.add(_halve(self.carry))
-                self.carry = None
-            self.coarser.finish()
-
-    def _write_ready(self, final: bool) -> None:
-        T, O = self.tile, self.overlap
-        while self.next_row * T < self.height:
-            r = self.next_row
-            y0, y1 = max(0, r * T - O), min(self.height, (r + 1) * T + O)
-            have = self.buf_y0 + (0 if self.buf is None else len(self.buf))
-            if have < y1:
-                return
-            band = self.buf[y0 - self.buf_y0:y1 - self.buf_y0]
-            for c in range(-(-self.width // T)):
-                x0, x1 = max(0, c * T - O), min(self.width, (c + 1) * T + O)
-                self.write_tile(self.index, c, r, band[:, x0:x1])
-            self.next_row += 1
-            keep = max(0, (r + 1) * T - O)  # the next row of tiles starts there
-            if keep > self.buf_y0:
-                self.buf = self.buf[keep - self.buf_y0:]
-                self.buf_y0 = keep
 
 
 class DeepZoomSink(StripSink):
@@ -207,11 +94,11 @@ class DeepZoomSink(StripSink):
         coarser = None
         for L, (w, h) in enumerate(self.levels):  # level 0 first: each level's coarser one exists
             (self._dir / str(L)).mkdir()
-            coarser = _Level(L, w, h, self._write_tile, coarser, tile_size, overlap)
+            coarser = TileLevel(L, w, h, self._write_tile, coarser, tile_size, overlap)
         self._top = coarser
         self.sphere = sphere
         self.multires: dict | None = None  # the cube faces' numbers, once made
-        self._shown: _Level | None = None  # the level the 360° page shows
+        self._shown: TileLevel | None = None  # the level the 360° page shows
         if sphere is not None:
             from .viewer_page import SPHERE_HEIGHT, SPHERE_WIDTH
 
@@ -257,7 +144,7 @@ class DeepZoomSink(StripSink):
                 ended = self._queue.get() is None
 
     def _cube(self) -> dict | None:
-        """A sphere wider than the 360° page's image: its cube faces (:mod:`stitcher.io.cube`) in
+        """A sphere wider than the 360° page's image: its cube faces (:mod:`stitcher.io.sinks.cube`) in
         ``NAME_files/cube``, made from the finest level's tiles; Pannellum's ``multiRes`` numbers."""
         from .cube import write_cube
         from .viewer_page import SPHERE_HEIGHT, SPHERE_WIDTH

@@ -5,7 +5,7 @@ guided matching) → match graph, consensus and global alignment (registration) 
 parallax asks for them → projection,
 canvas, exposure, seams, multi-band blending, tile by tile (compositing).  The CLI and the batch
 job call :func:`stitch` (through :func:`stitch_to_files`); nothing else knows the stage order.
-Where the stages run — which thread, how early — is :mod:`stitcher.parallel`'s business.
+Where the stages run — which thread, how early — is :mod:`stitcher.run.parallel`'s business.
 """
 
 from __future__ import annotations
@@ -19,14 +19,14 @@ from pathlib import Path
 
 import numpy as np
 
-from .compositing.budget import budget
-from .compositing.plan import plan
-from .compositing.render import Settings, compose_panorama
-from .config import StitchConfig
-from .errors import InputError, RegistrationError
-from .fidelity import PanoramaIndex, placed_fidelity
-from .io import Image, SourceCache, as_image, check_output, checked_output, write_image, write_json
-from .io.video import FrameRef, expand_videos, frame_entry, frame_refs, with_pixels
+from ..compositing.budget import budget
+from ..compositing.plan import plan
+from ..compositing.render import Settings, compose_panorama
+from ..config import StitchConfig
+from ..errors import InputError, RegistrationError
+from ..fidelity import PanoramaIndex, placed_fidelity
+from ..io import Image, SourceCache, as_image, check_output, checked_output, write_image, write_json
+from ..io.read.video import FrameRef, expand_videos, frame_entry, frame_refs, with_pixels
 from .ordering import canonical_order, distinct, duplicates, to_caller_order
 from .parallel import (
     Progress,
@@ -39,15 +39,15 @@ from .parallel import (
     read_all,
     return_freed_memory,
 )
-from .registration.align import CameraPriors, register
-from .registration.exclusions import exclusions, no_pair_message
-from .registration.features import detect
-from .registration.graph import components
-from .registration.matching import all_pairs, candidate_pairs
-from .registration.priors import pair_priors
-from .registration.warps import local_warps
-from .report import report
-from .types import Alignment, Exclusion, Panorama, Reason
+from ..registration.align import CameraPriors, register
+from ..registration.exclusions import exclusions, no_pair_message
+from ..registration.features import detect
+from ..registration.graph import components
+from ..registration.matching import all_pairs, candidate_pairs
+from ..registration.priors import pair_priors
+from ..registration.warps import local_warps
+from ..report import report
+from ..types import Alignment, Exclusion, Panorama, Reason
 
 __all__ = ["stitch", "compose", "stitch_to_files", "Written"]
 
@@ -84,7 +84,7 @@ def stitch(
     protect : paths, optional
         Files that ``output`` must not be (the inputs are always protected).
     client : distributed.Client, optional
-        A Dask cluster to work on (:mod:`stitcher.cluster`): every image's features, the
+        A Dask cluster to work on (:mod:`stitcher.run.cluster`): every image's features, the
         candidate pairs' verification (a set large enough to choose its pairs) and the
         panorama's strips are made by its workers, which read the images from their paths (so
         those must be on storage every worker sees; images given as arrays are sent to it).  The
@@ -235,7 +235,7 @@ def compose(
         ``seam_pixels``, ``prefilter``, ``bands``) to use instead of their defaults.
     layout : (Projection, Canvas), optional
         The projection and canvas to render on, instead of those planned from the alignment and
-        ``config`` (a Hugin project's panorama: :func:`stitcher.io.hugin.layout_from_project`).
+        ``config`` (a Hugin project's panorama: :func:`stitcher.io.projects.hugin_import.layout_from_project`).
     client : distributed.Client, optional
         A Dask cluster to composite on (see :func:`stitch`).
 
@@ -299,13 +299,13 @@ BRIDGING_ROUNDS = 6
 def _bridge_video_gaps(imgs: list[Image], feats: list, pairs: list, videos: tuple, cfg: StitchConfig,
                        pool: ThreadPoolExecutor, cache: SourceCache, progress: Progress):
     """Where two keyframes next to each other in a video do not belong to one set of verified
-    pairs, the frame midway between them (:func:`~stitcher.io.video.between`) is decoded, detected and
+    pairs, the frame midway between them (:func:`~stitcher.io.read.video.between`) is decoded, detected and
     matched with the keyframes around it, up to ``BRIDGING_ROUNDS`` times; frames next to each
     other that still do not match are a cut (the video gives several panoramas).  Each round
     decodes the video again up to the last frame it wants.  Returns the
     images, features and pairs with the added frames after the others, and the videos' summaries
     with what was added and why (``VideoSummary.added``)."""
-    from .io.video import between
+    from ..io.read.video import between
 
     added: dict[str, list[dict]] = {v.path: list(v.added) for v in videos}
     by_path = {v.path: v for v in videos}
@@ -445,7 +445,7 @@ def _compose(imgs, alignment: Alignment, cfg: StitchConfig, excluded: dict[int, 
 
 def _sphere_xmp(projection, canvas, c) -> bytes | None:
     """The photo-sphere XMP of a spherical panorama (where its image sits in the full sphere), or None."""
-    from .io.xmp import canvas_sphere, gpano_xmp
+    from ..io.read.xmp import canvas_sphere, gpano_xmp
 
     origin = (c.crop[0], c.crop[1]) if c.crop is not None else (0, 0)
     sphere = canvas_sphere(projection.name, canvas, origin, (c.image.shape[1], c.image.shape[0]))

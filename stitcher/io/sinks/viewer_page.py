@@ -11,7 +11,7 @@ release, MIT: ``assets/LICENSE-pannellum.txt``): the pyramid's finest level that
 textures (:data:`SPHERE_WIDTH` × :data:`SPHERE_HEIGHT`) inlined as a JPEG — a browser will not
 texture WebGL with an image read from disk — and the sphere's horizontal and vertical extent and
 vertical offset from its GPano numbers, so a partial sphere sits where it was taken.  A sphere
-wider than that has cube faces too (:mod:`stitcher.io.cube`), which the page shows at full
+wider than that has cube faces too (:mod:`stitcher.io.sinks.cube`), which the page shows at full
 resolution when it is served over HTTP (from disk, the inlined image).  The flat, zoomable view of
 every level is ``NAME_flat.html`` beside it, linked from the 360° page.
 """
@@ -29,9 +29,9 @@ from urllib.parse import quote
 import cv2
 import numpy as np
 
-from .files import write_text
-from .pyramid import CUBE_DIR, flat_page, tiles_folder, viewer_page
-from .xmp import PhotoSphere
+from ..write.files import write_text
+from .tiling import CUBE_DIR, flat_page, tiles_folder, viewer_page
+from ..read.xmp import PhotoSphere
 
 __all__ = ["deep_zoom_page", "write_deep_zoom_page", "sphere_page", "sphere_view", "write_sphere_page",
            "OPENSEADRAGON_VERSION", "PANNELLUM_VERSION", "SPHERE_WIDTH", "SPHERE_HEIGHT"]

@@ -9,7 +9,7 @@ error on that thread is raised in the rendering thread, as the
 :class:`~stitcher.errors.OutputError` of the output, by the next ``rows``, ``done`` or ``close``.
 :class:`TiffSink` encodes each strip as compressed TIFF tiles (tifffile), BigTIFF past 4 GB, into
 a temporary file renamed into place when the last strip is written; the Deep Zoom pyramid is
-:class:`stitcher.io.pyramid.DeepZoomSink`.  Formats that hold the whole image to encode it (JPEG,
+:class:`stitcher.io.sinks.pyramid.DeepZoomSink`.  Formats that hold the whole image to encode it (JPEG,
 PNG, WebP) are written from memory, and have size limits of their own (:func:`check_size`),
 checked before any work.
 """
@@ -23,8 +23,8 @@ from pathlib import Path
 
 import numpy as np
 
-from ..errors import InputError
-from .files import publish, temporary_beside, write_error
+from ...errors import InputError
+from ..write.files import publish, temporary_beside, write_error
 
 __all__ = ["StripSink", "ArraySink", "TiffSink", "check_size", "streams", "FORMAT_LIMITS", "TIFF_TILE"]
 

@@ -30,7 +30,7 @@ from contextlib import contextmanager
 
 import numpy as np
 
-from .errors import ClusterError, InputError, StitchError
+from ..errors import ClusterError, InputError, StitchError
 
 __all__ = ["connect", "strip_farm", "cluster_detector", "match_pairs_on", "CACHE_BYTES", "TASK_PIXELS",
            "IN_FLIGHT_PER_WORKER", "PAIRS_PER_TASK"]
@@ -99,7 +99,7 @@ def _pixels(spec, read_options) -> np.ndarray:
     the array sent."""
     if isinstance(spec, np.ndarray):
         return spec
-    from .io import as_image
+    from ..io import as_image
 
     return as_image(spec, 0, read_options).pixels
 
@@ -126,7 +126,7 @@ def _source(plan, run: str, k: int, spec, read_options):
 def _render_part(plan, run: str, y0: int, y1: int, columns: tuple[int, int], specs: Mapping,
                  read_options) -> tuple[np.ndarray, np.ndarray]:
     """Rows ``y0``–``y1``, ``columns`` of the plan's region, from the images ``specs`` names."""
-    from .compositing.render import render_rows
+    from ..compositing.render import render_rows
     from .parallel import arrays_from_the_heap, one_thread
 
     # a worker runs one task per thread: the libraries' own threads would only contend with the
@@ -243,14 +243,14 @@ def _columns(plan, rows: int) -> list[tuple[int, int]]:
 def _detect(spec, index: int, mask, cfg):
     """One image's features on a worker (at the stitch's detection settings), from its source
     (read there) or the pixels sent."""
-    from .registration.features import detect
+    from ..registration.features import detect
 
     return detect(_pixels(spec, cfg.read_options), index, detector=cfg.detector, work_megapix=cfg.work_megapix,
                   mask=mask, max_features=cfg.max_features)
 
 
 def cluster_detector(client, cfg, sources: Callable) -> Callable:
-    """A ``detect_on(image, mask)`` for :func:`stitcher.parallel.read_all` that detects each
+    """A ``detect_on(image, mask)`` for :func:`stitcher.run.parallel.read_all` that detects each
     image's features on ``client``'s workers: ``sources(image)`` is what a worker reads for it
     (a path, or the pixels).  Returns concurrent futures; the cluster's own failures become a
     :class:`~stitcher.errors.ClusterError`, a stitch error stays itself."""
@@ -293,8 +293,8 @@ PAIRS_PER_TASK = 32
 def _verify(batch, features: Mapping, shapes: Mapping, cfg, priors: Mapping) -> list:
     """Putative matches and verified geometry of a batch of pairs, on a worker."""
     from .parallel import one_thread
-    from .registration.matching import putative
-    from .registration.pairs import pair_geometry
+    from ..registration.matching import putative
+    from ..registration.pairs import pair_geometry
 
     with one_thread():
         return [pair_geometry(features[i], features[j], putative(features[i], features[j], ratio=cfg.ratio),
@@ -302,7 +302,7 @@ def _verify(batch, features: Mapping, shapes: Mapping, cfg, priors: Mapping) -> 
 
 
 def match_pairs_on(client, feats, imgs, cands: list, cfg, report_progress, priors: Mapping | None = None) -> list:
-    """:func:`stitcher.parallel.match_pairs` on ``client``'s workers: every image's features sent
+    """:func:`stitcher.run.parallel.match_pairs` on ``client``'s workers: every image's features sent
     to the cluster once, the pairs verified in batches of :data:`PAIRS_PER_TASK`, the results in
     the candidates' order (the same geometry as on one machine: each pair's verification depends
     on its two images' features, its prior and the settings alone)."""
