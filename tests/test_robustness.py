@@ -290,3 +290,26 @@ def test_focal_lengths_split_into_groups_are_a_wrong_start_not_a_zoom(tmp_path, 
     focals = [pano.alignment.transforms[k].focal for k in pano.alignment.members]
     assert max(focals) / min(focals) < 1.02 and abs(np.median(focals) / spec.focal - 1) < 0.03, focals
     assert np.median(_rotation_errors(pano, truth, names)) < 0.1
+
+
+def test_the_no_overlap_error_names_each_image_once(tmp_path):
+    """Blank tiles (a microscope's background) and two textured tiles that do not overlap: the
+    error names every image exactly once, the blank ones as having no features."""
+    import cv2
+
+    rng = np.random.default_rng(3)
+    files = []
+    for k in range(3):
+        f = tmp_path / f"blank_{k}.png"
+        cv2.imwrite(str(f), np.full((200, 240, 3), 90 + k, np.uint8))
+        files.append(f)
+    for k in range(2):  # textured, and unrelated to each other
+        f = tmp_path / f"texture_{k}.png"
+        cv2.imwrite(str(f), cv2.GaussianBlur(rng.integers(0, 255, (200, 240, 3), dtype=np.uint8), (0, 0), 2))
+        files.append(f)
+    with pytest.raises(StitchError) as err:
+        stitch(files)
+    msg = str(err.value)
+    for f in files:
+        assert msg.count(f.name) == 1, (f.name, msg)
+    assert "(almost) no features" in msg

@@ -7,7 +7,8 @@ from ..io import Image
 from ..types import Alignment, Exclusion, Features, PairGeometry, Reason
 from .features import MIN_SIDE, too_small
 
-__all__ = ["exclusions", "no_pair_message", "featureless", "FEW_FEATURES"]
+__all__ = ["exclusions", "no_pair_message", "featureless", "FEW_FEATURES", "listed"]
+
 
 def best_pair_of(k: int, pairs: list[PairGeometry]) -> PairGeometry | None:
     mine = [p for p in pairs if k in (p.i, p.j)]
@@ -22,15 +23,34 @@ def featureless(f: Features) -> bool:
     return len(f.keypoints) < FEW_FEATURES
 
 
+#: Names a message lists at most before it says how many more.
+LISTED = 10
+
+
+def listed(labels: list[str], most: int = LISTED) -> str:
+    """``labels`` joined by commas, the first ``most`` of them and then how many more."""
+    if len(labels) <= most:
+        return ", ".join(labels)
+    return ", ".join(labels[:most]) + f" and {len(labels) - most} more"
+
+
 def no_pair_message(imgs: list[Image], feats, pairs: list[PairGeometry], cfg: StitchConfig) -> str:
+    """Why no panorama came out, naming every image once: the best pair and why it was
+    rejected, the other images with features, those with (almost) none."""
     best = max(pairs, key=lambda p: (p.inliers, p.matches), default=None)
-    names = ", ".join(im.label for im in imgs)
-    blank = [im.label for im, f in zip(imgs, feats) if featureless(f)]
-    detail = f"; {', '.join(blank)} {'has' if len(blank) == 1 else 'have'} (almost) no features" if blank else ""
+    named = set() if best is None else {best.i, best.j}
+    parts = []
     if best is not None:
-        detail += (f"; the best pair, {imgs[best.i].label} and {imgs[best.j].label}, had "
-                  f"{best.matches} putative matches and was rejected: {best.reason}")
-    return (f"no two images share a verified overlap ({names}){detail}. Check that the photos overlap "
+        parts.append(f"the best pair, {imgs[best.i].label} and {imgs[best.j].label}, had {best.matches} putative "
+                     f"matches and was rejected: {best.reason}")
+    order = sorted((k for k in range(len(imgs)) if k not in named), key=lambda k: imgs[k].index)
+    others = [imgs[k].label for k in order if not featureless(feats[k])]
+    blank = [imgs[k].label for k in order if featureless(feats[k])]
+    if others:
+        parts.append(f"{listed(others)} matched no better" if best is not None else listed(others))
+    if blank:
+        parts.append(f"{listed(blank)} {'has' if len(blank) == 1 else 'have'} (almost) no features")
+    return (f"no two images share a verified overlap: {'; '.join(parts)}. Check that the photos overlap "
             f"by at least ~20%, try --detector akaze or a higher --work-megapix (now {cfg.work_megapix:g})")
 
 
