@@ -113,9 +113,14 @@ FOCAL_SPLIT = 1.5
 EXIF_ZOOM = 1.2
 
 
-def focal_split(focals: Mapping[int, float], known: Mapping[int, float]) -> bool:
+def focal_split(focals: Mapping[int, float], known: Mapping[int, float],
+                shapes: Mapping[int, tuple[int, ...]] | None = None) -> bool:
     """Whether ``focals`` (per image, pixels) span more than FOCAL_SPLIT with no zoom in EXIF's
-    ``known`` ones (none known, or those within EXIF_ZOOM of each other)."""
+    ``known`` ones (none known, or those within EXIF_ZOOM of each other).  With ``shapes``
+    (h, w, ...) each focal is taken per pixel of its image's diagonal: a photo of twice the
+    resolution has twice the focal length in pixels and the same field of view."""
+    if shapes is not None:
+        focals = {m: f / float(np.hypot(*shapes[m][:2])) for m, f in focals.items()}
     f = np.array(list(focals.values()), float)
     if len(f) < 3 or f.min() <= 0 or f.max() < FOCAL_SPLIT * f.min():
         return False
@@ -187,7 +192,7 @@ class RotationModel:
             fit = adjust_cameras(cons.root, cams, cons.consistent, self.features,
                                  shared_focal=self.priors.shared_focal, focal_priors=known, max_rows_per_pair=50)
             if fit.converged and np.isfinite(fit.rms) and not self.priors.shared_focal \
-                    and focal_split({m: c.focal for m, c in fit.cameras.items()}, known):
+                    and focal_split({m: c.focal for m, c in fit.cameras.items()}, known, shapes):
                 # focal lengths in groups far apart with no zoom in EXIF: a wrong start as likely as
                 # a zoom; one shared focal is tried, and the cameras explaining more of the
                 # verified pairs' inliers win (the two rows of a waterfront came out at 1,134-1,213
