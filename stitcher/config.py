@@ -20,7 +20,9 @@ OVERLAP_SUPPORT = {"sift": 0.2, "akaze": 0.15, "orb": 0.1}
 #: The names each choice of a stage accepts.  The settings own this vocabulary; each stage keeps
 #: a registry of its implementations under these names (tests check that the two agree).
 DETECTORS = ("sift", "orb", "akaze")
-MODELS = ("auto", "rotation", "homography")
+MODELS = ("auto", "rotation", "homography", "translation", "similarity", "affine")
+#: The models of flat work (scans, stage grids, documents): maps onto the reference tile's plane.
+PLANAR = ("homography", "translation", "similarity", "affine")
 PROJECTION_NAMES = ("auto", "plane", "cylindrical", "spherical", "stereographic")
 EXPOSURE_MODES = ("gain", "channels", "vignetting", "blocks", "none")
 SEAM_METHODS = ("dp", "graphcut", "none")
@@ -72,12 +74,14 @@ class StitchConfig:
     max_stretch : float
         Leave out (and name) images that the flat panorama would magnify more than this in area;
         30 is about 72° away from the reference view for a rotating camera.
-    model : {"auto", "rotation", "homography"}
+    model : {"auto", "rotation", "homography", "translation", "similarity", "affine"}
         How the images relate.  ``rotation``: a camera turning about its centre (per image a
         focal length and a rotation, by bundle adjustment); ``homography``: each image's
         homography to the reference image's plane (documents, maps, murals shot from different
-        places).  ``auto`` chooses per panorama from the evidence (see
-        :func:`stitcher.registration.choose_model`).
+        places); ``translation`` (a microscope stage, a scanner's tiles), ``similarity`` (scans
+        laid by hand: a shift, a small turn and scale) and ``affine``: flat work, every tile's map
+        solved over all verified pairs at once (:mod:`stitcher.registration.planar`).  ``auto``
+        chooses per panorama from the evidence (see :func:`stitcher.registration.choose_model`).
     projection : {"auto", "plane", "cylindrical", "spherical", "stereographic"}
         The panorama's projection.  ``auto``: the plane when the view is narrow (under about
         100° both ways), cylindrical for a wide strip, spherical for a tall or 360° set; always
@@ -217,8 +221,8 @@ class StitchConfig:
             raise InputError(f"invalid setting tile_size={self.tile_size!r}: must be one of "
                              f"{', '.join(map(str, TILE_SIZES))} (Deep Zoom tiles, 1 pixel of overlap)")
         object.__setattr__(self, "tile_size", int(self.tile_size))
-        if self.model == "homography" and self.projection not in ("auto", "plane"):
-            raise InputError(f"invalid settings model='homography' with projection={self.projection!r}: a "
+        if self.model in PLANAR and self.projection not in ("auto", "plane"):
+            raise InputError(f"invalid settings model={self.model!r} with projection={self.projection!r}: a "
                              f"{self.projection} panorama needs the rotating-camera model (model='rotation' or 'auto')")
         if self.lens is not None:
             k = self.lens

@@ -21,7 +21,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .config import StitchConfig
+from .config import PLANAR, StitchConfig
 from .errors import InputError
 from .geometry.cameras import Camera
 from .geometry.deformation import Mesh, Warped, unwarped
@@ -105,12 +105,13 @@ class ImageEntry:
     note: str | None = None
     size: list | None = None
     fidelity: dict | None = None
+    parameters: dict | None = None
 
 
 #: Fields a report may lack (written before they were added): their defaults apply.
 OPTIONAL_FIELDS = frozenset({"frame", "time_s", "sharpness", "videos", "local_inliers", "note", "heldout_global_px",
                              "heldout_local_px", "warp", "warp_note", "heldout_px", "warps", "crop_note", "evidence",
-                             "size", "control_points", "fidelity"})
+                             "size", "control_points", "fidelity", "parameters"})
 
 
 @dataclass(frozen=True)
@@ -175,14 +176,14 @@ class PanoramaEntry:
             except (KeyError, TypeError, ValueError) as exc:
                 raise InputError(f"the report's cameras are not valid ({exc}); use a report written by stitcher "
                                  "stitch --report") from None
-        elif self.model == "homography":
+        elif self.model in PLANAR:
             hs = self.homographies_to_reference or {}
             missing = [k for k in m if str(k) not in hs]
             if missing:
                 raise InputError(f"the report's panorama of {self.reference} has no map for image {missing[0]}")
             transforms = {k: Homography(np.array(hs[str(k)], dtype=np.float64)) for k in m}
         else:
-            raise InputError(f"the report's panorama has model {self.model!r}; expected 'rotation' or 'homography'")
+            raise InputError(f"the report's panorama has model {self.model!r}; expected 'rotation' or one of {', '.join(PLANAR)}")
         for k, mesh in (self.warps or {}).items():
             if int(k) in transforms:
                 try:
@@ -339,6 +340,11 @@ def report(pano: Panorama, output: str | None = None, paths: Sequence[object] | 
     where = {m: n for n, a in enumerate(pano.panoramas) for m in a.members if len(a.members) > 1}
     files = list(outputs) if outputs is not None else [output] + [None] * (len(pano.panoramas) - 1)
     homographies = main.homographies
+    own = None  # a planar model's maps in its own terms (translation, similarity, affine)
+    if main.model in PLANAR and main.model != "homography":
+        from .registration.planar import parameters_of
+
+        own = {k: parameters_of(main.model, H) for k, H in homographies.items()}
     images = []
     for k, name in enumerate(names):
         ex = pano.exclusions.get(k)
@@ -352,7 +358,8 @@ def report(pano: Panorama, output: str | None = None, paths: Sequence[object] | 
             **(frames[k] if k < len(frames) and frames[k] else {}),
             note=pano.notes[k] if k < len(pano.notes) else None,
             size=list(pano.sizes[k]) if k < len(pano.sizes) and pano.sizes[k] else None,
-            fidelity=_fidelity_entry(pano.fidelity.get(k))))
+            fidelity=_fidelity_entry(pano.fidelity.get(k)),
+            parameters=own.get(k) if own is not None and k in main.members else None))
     heldout = {key: v for a in pano.panoramas for key, v in a.pair_heldout.items()}
     pairs = [PairEntry(p.i, p.j, p.matches, p.inliers, list(p.rounds), p.verified, p.reason or None,
                        None if p.code is None else p.code.value, _mat(p.H) if p.verified else None,

@@ -35,8 +35,10 @@ def _add_settings(s) -> None:
     d = StitchConfig()
     g = s.add_argument_group("stitching settings")
     g.add_argument("--model", choices=MODELS, default=d.model,
-                   help="how the photos relate: a camera turning about its centre (rotation), or flat scenes shot from "
-                        "different places (homography); default: chosen per panorama from the evidence")
+                   help="how the photos relate: a camera turning about its centre (rotation), flat scenes shot from "
+                        "different places (homography), or flat work whose tiles only shift (translation: a microscope "
+                        "stage, a scanner), shift, turn and scale a little (similarity: scans laid by hand) or shear "
+                        "(affine), each solved over all pairs at once; default: chosen per panorama from the evidence")
     g.add_argument("--projection", choices=PROJECTION_NAMES, default=d.projection,
                    help="the panorama's projection (default: from the field of view)")
     g.add_argument("--lens", type=_lens, default=None, metavar="K1,K2[,K3]",

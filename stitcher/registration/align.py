@@ -24,6 +24,7 @@ from ..geometry.transforms import Homography
 from ..types import Alignment, Features, PairGeometry, Reason
 from .graph import inconsistent_pair, median_transfer_error, verified_among
 from .models import CameraPriors, HomographyModel, RegistrationModel, RotationModel
+from .planar import PLANAR_MODELS, PlanarModel
 
 __all__ = ["HomographyModel", "RotationModel", "CameraPriors", "RegistrationModel", "align_component", "align",
            "choose_model", "register"]
@@ -194,6 +195,8 @@ def register(groups: list[tuple[int, ...]], pairs: list[PairGeometry], features:
     mode = config.registration_model
     if mode == "homography":
         return align(groups, pairs, features, shapes, homography)
+    if mode in PLANAR_MODELS:
+        return align(groups, pairs, features, shapes, PlanarModel(mode, PlaneProjection(config.max_stretch)))
     if mode == "rotation":
         return align(groups, pairs, features, shapes, rotation)
 

@@ -43,12 +43,20 @@ def _akaze():
     return cv2.AKAZE_create()
 
 
-def to_gray8(image: np.ndarray) -> np.ndarray:
+#: Percentiles of a 16-bit or float image's luma that its detection copy is stretched between.
+STRETCH_PERCENTILES = (0.1, 99.9)
+
+
+def to_gray8(image: np.ndarray, stretch: bool = False) -> np.ndarray:
     """(H, W[, C]) image of any supported dtype → (H, W) uint8 for the detectors.
 
     Colour is reduced to luma (0.299 R + 0.587 G + 0.114 B) in the image's own dtype and only
     then scaled to 8 bits: uint16 by its top byte, float by ×255 when its values lie in [0, 1]
-    (else taken as 0–255).  An alpha channel is ignored.
+    (else taken as 0–255).  An alpha channel is ignored.  With ``stretch``, a 16-bit or float
+    image is instead scaled from its own range (:data:`STRETCH_PERCENTILES` of its luma) to
+    0–255: a 12-bit camera's or a microscope's tiles fill a low part of the container (data
+    peaking at 3000 of 65535 kept 11 grey levels of its top byte, and no features), and what a
+    detector needs is the contrast the data have.  8-bit images are taken as they are.
     """
     img = np.asarray(image)
     if img.ndim == 3:
@@ -62,6 +70,12 @@ def to_gray8(image: np.ndarray) -> np.ndarray:
         img = cv2.cvtColor(np.ascontiguousarray(img), cv2.COLOR_RGB2GRAY)
     if img.dtype == np.uint8:
         return img
+    if stretch and img.size:
+        step = max(1, int(np.sqrt(img.size / 250_000)))  # the percentiles of ~0.25 MP
+        lo, hi = np.percentile(img[::step, ::step], STRETCH_PERCENTILES)
+        if hi > lo:
+            out = (img.astype(np.float32) - np.float32(lo)) * np.float32(255.0 / (hi - lo)) + np.float32(0.5)
+            return np.clip(out, 0, 255).astype(np.uint8)
     if img.dtype == np.uint16:
         return (img >> 8).astype(np.uint8)
     if img.max(initial=0) <= 1.0:
@@ -121,7 +135,7 @@ def detect(
     """
     if detector not in DETECTOR_FACTORIES:
         raise InputError(f"unknown detector {detector!r}; choose one of {sorted(DETECTOR_FACTORIES)}")
-    gray = to_gray8(image)
+    gray = to_gray8(image, stretch=True)
     scale = work_scale_for(gray.shape, work_megapix)
     if scale < 1.0:
         size = (max(1, round(gray.shape[1] * scale)), max(1, round(gray.shape[0] * scale)))

@@ -1,0 +1,175 @@
+"""Planar models for flat work: translation, similarity, affine — each solved once over every
+verified pair.
+
+A stage moving a microscope slide, a flatbed scanner under a poster moved by hand, a document
+shot from straight above: the true motion between tiles has two to six parameters, not a
+homography's eight, and chaining pair maps along a spanning tree lets every link's error add up
+across the grid (a poster of 4 × 5 scans chained by homographies came out 15 % small in one
+corner).  Here each image k has a map ``M_k(x) = A_k x + t_k`` onto the reference image's pixels
+(``A_k`` the identity for translation, ``[[a, −b], [b, a]]`` for similarity, free for affine) and
+the maps are found together: the inliers ``(x, y)`` of every verified pair (i, j) must land on
+the same point, ``M_i(x) = M_j(y)``, which is linear in the parameters, so one sparse
+least-squares solve with the reference fixed places every tile at once; a few reweighted solves
+(Huber's loss, its scale from the residuals' median) keep a stray correspondence from pulling.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping, Sequence
+
+import numpy as np
+import scipy.sparse as sp
+from scipy.sparse.linalg import spsolve
+
+from ..geometry.optimize import huber_weights
+from ..geometry.projections import PlaneProjection
+from ..geometry.transforms import Homography
+from ..types import Features, PairGeometry
+from .graph import verified_among
+from .models import HomographyModel
+
+__all__ = ["PLANAR_MODELS", "PARAMETERS", "PlanarModel", "solve_planar", "parameters_of"]
+
+#: The planar models by name, fewest parameters first.
+PLANAR_MODELS = ("translation", "similarity", "affine")
+#: Parameters per image of each model.
+PARAMETERS = {"translation": 2, "similarity": 4, "affine": 6}
+#: Correspondences each pair contributes at most (evenly spread over its inliers).
+MAX_PER_PAIR = 200
+#: Reweighted solves after the first.
+PASSES = 4
+#: Huber's threshold, in units of the residuals' robust σ (1.4826 × median).
+HUBER_K = 2.0
+
+
+def _design(kind: str, x: np.ndarray) -> np.ndarray:
+    """(M, 2, P): the rows of ``M(x)`` in the model's parameters, for points ``x`` (M, 2).
+
+    translation: (tx, ty), ``M(x) = x + t`` (the ``x`` is added apart); similarity: (a, b, tx, ty) with ``A = [[a, −b], [b, a]]``; affine:
+    (a11, a12, a21, a22, tx, ty)."""
+    m = len(x)
+    px, py = x[:, 0], x[:, 1]
+    one, zero = np.ones(m), np.zeros(m)
+    if kind == "translation":
+        return np.stack([np.stack([one, zero], 1), np.stack([zero, one], 1)], 1)
+    if kind == "similarity":
+        return np.stack([np.stack([px, -py, one, zero], 1), np.stack([py, px, zero, one], 1)], 1)
+    return np.stack([np.stack([px, py, zero, zero, one, zero], 1), np.stack([zero, zero, px, py, zero, one], 1)], 1)
+
+
+def _identity(kind: str) -> np.ndarray:
+    return {"translation": np.zeros(2), "similarity": np.array([1.0, 0.0, 0.0, 0.0]),
+            "affine": np.array([1.0, 0.0, 0.0, 1.0, 0.0, 0.0])}[kind]
+
+
+def matrix_of(kind: str, theta: np.ndarray) -> np.ndarray:
+    """The (3, 3) map of parameters ``theta`` under ``kind``."""
+    if kind == "translation":
+        return np.array([[1.0, 0.0, theta[0]], [0.0, 1.0, theta[1]], [0.0, 0.0, 1.0]])
+    if kind == "similarity":
+        a, b, tx, ty = theta
+        return np.array([[a, -b, tx], [b, a, ty], [0.0, 0.0, 1.0]])
+    a11, a12, a21, a22, tx, ty = theta
+    return np.array([[a11, a12, tx], [a21, a22, ty], [0.0, 0.0, 1.0]])
+
+
+def parameters_of(kind: str, H: np.ndarray) -> dict:
+    """A map's parameters in ``kind``'s own terms (what the report gives): translation (x, y);
+    similarity also its scale and rotation (degrees); affine its 2 × 2 matrix."""
+    H = np.asarray(H, np.float64) / H[2, 2]
+    out = {"x": float(H[0, 2]), "y": float(H[1, 2])}
+    if kind == "similarity":
+        out |= {"scale": float(np.hypot(H[0, 0], H[1, 0])), "rotation_deg": float(np.degrees(np.arctan2(H[1, 0], H[0, 0])))}
+    elif kind == "affine":
+        out["matrix"] = H[:2, :2].tolist()
+    return out
+
+
+def _sample(n: int, most: int) -> np.ndarray:
+    return np.arange(n) if n <= most else np.linspace(0, n - 1, most).round().astype(int)
+
+
+def solve_planar(kind: str, reference: int, members: Sequence[int], edges: Sequence[PairGeometry],
+                 features: Mapping[int, Features], max_per_pair: int = MAX_PER_PAIR
+                 ) -> tuple[dict[int, np.ndarray], float]:
+    """Every member's map onto the reference image's pixels under ``kind``, from all ``edges``
+    (verified pairs among ``members``) at once.
+
+    Returns ``(maps, rms)``: (3, 3) arrays by image (the reference's the identity) and the RMS
+    residual in reference pixels, NaN with no usable correspondence.  A member no edge reaches
+    keeps the identity (the caller's graph is connected)."""
+    if kind not in PARAMETERS:
+        raise ValueError(f"unknown planar model {kind!r}; use one of {', '.join(PLANAR_MODELS)}")
+    members = sorted(members)
+    free = [k for k in members if k != reference]
+    col = {k: n for n, k in enumerate(free)}
+    P = PARAMETERS[kind]
+    blocks = []  # (image i, image j, x in i, y in j)
+    for e in edges:
+        if e.i not in col and e.i != reference or e.j not in col and e.j != reference or not len(e.pairs):
+            continue
+        s = _sample(len(e.pairs), max_per_pair)
+        blocks.append((e.i, e.j, features[e.i].keypoints[e.pairs[s, 0]].astype(np.float64),
+                       features[e.j].keypoints[e.pairs[s, 1]].astype(np.float64)))
+    maps = {k: np.eye(3) for k in members}
+    if not blocks or not free:
+        return maps, float("nan")
+    rows, cols, vals, rhs = [], [], [], []
+    r0 = 0
+    for i, j, x, y in blocks:
+        m = len(x)
+        b = np.zeros((m, 2))
+        for k, pts, sign in ((i, x, 1.0), (j, y, -1.0)):
+            D = _design(kind, pts)  # (m, 2, P)
+            if kind == "translation":  # M(x) = x + t: the point itself is no parameter's
+                b -= sign * pts
+            if k == reference:
+                b -= sign * (D @ _identity(kind))
+                continue
+            rr = r0 + np.arange(2 * m).reshape(m, 2)
+            rows.append(np.repeat(rr[..., None], P, axis=2).ravel())
+            cols.append(np.broadcast_to(col[k] * P + np.arange(P), (m, 2, P)).ravel())
+            vals.append(sign * D.ravel())
+        rhs.append(b.ravel())
+        r0 += 2 * m
+    A = sp.csr_matrix((np.concatenate(vals), (np.concatenate(rows), np.concatenate(cols))), shape=(r0, P * len(free)))
+    rhs = np.concatenate(rhs)
+    w = np.ones(r0)
+    theta = None
+    for _ in range(PASSES + 1):
+        Aw = sp.diags(w) @ A
+        N = (Aw.T @ Aw).tocsc() + sp.identity(A.shape[1], format="csc") * 1e-9
+        theta = spsolve(N, Aw.T @ (w * rhs))
+        res = (A @ theta - rhs).reshape(-1, 2)
+        e = np.hypot(res[:, 0], res[:, 1])
+        sigma = max(1.4826 * float(np.median(e)), 1e-3)
+        w = np.repeat(huber_weights(e / sigma, HUBER_K), 2)
+    res = (A @ theta - rhs).reshape(-1, 2)
+    rms = float(np.sqrt(np.mean(np.sum(res * res, axis=1))))
+    for k in free:
+        maps[k] = matrix_of(kind, theta[col[k] * P:(col[k] + 1) * P])
+    return maps, rms
+
+
+class PlanarModel(HomographyModel):
+    """Translation, similarity or affine maps onto the reference image's plane (see the module's
+    text): chained and checked as the homography model is, then solved over every verified pair
+    of the component at once, not only along the tree."""
+
+    def __init__(self, kind: str, projection: PlaneProjection) -> None:
+        if kind not in PLANAR_MODELS:
+            raise ValueError(f"unknown planar model {kind!r}; use one of {', '.join(PLANAR_MODELS)}")
+        super().__init__(projection)
+        self.name = kind
+
+    def held(self, transforms, shapes) -> dict:
+        return dict(transforms)  # a flat mosaic holds every tile
+
+    def refine(self, reference, transforms, near, edges, features, shapes):
+        members = sorted(transforms)
+        maps, rms = solve_planar(self.name, reference, members, verified_among(edges, members), features)
+        if not np.isfinite(rms):
+            return dict(transforms), rms, "the global solve had no correspondences; the chained maps are kept"
+        n = sum(1 for e in verified_among(edges, members))
+        return ({k: Homography(H) for k, H in maps.items()}, rms,
+                f"{self.name} maps solved over all {n} verified pairs at once")
