@@ -46,6 +46,7 @@ class GridSpec:
     vignetting: float = 0.0
     noise: float = 1.0  # read noise, in levels of ``peak``'s scale over 255
     blur: float = 0.0  # Gaussian σ of the optics (pixels)
+    blank: tuple = ()  # (row, col) cells that show only the background (no texture, no features)
     seed: int = 0
 
 
@@ -110,6 +111,8 @@ def render_grid(out: str | Path, spec: GridSpec = GridSpec()) -> dict:
             M[:2, :2], M[:2, 2] = A, t
             img = cv2.warpAffine(world, M[:2], (w, h), flags=cv2.INTER_LINEAR | cv2.WARP_INVERSE_MAP,
                                  borderMode=cv2.BORDER_REFLECT)
+            if (r, c) in spec.blank:
+                img = np.full_like(img, float(np.percentile(world, 5)))
             signal = img * shade * spec.peak
             noisy = signal + rng.normal(0, 1, signal.shape) * np.sqrt(np.maximum(signal, 0) * spec.peak / 255 * 0.05
                                                                        + (spec.noise * spec.peak / 255) ** 2)

@@ -23,6 +23,8 @@ DETECTORS = ("sift", "orb", "akaze")
 MODELS = ("auto", "rotation", "homography", "translation", "similarity", "affine")
 #: The models of flat work (scans, stage grids, documents): maps onto the reference tile's plane.
 PLANAR = ("homography", "translation", "similarity", "affine")
+#: How a grid of tiles was acquired (:mod:`stitcher.registration.stage`).
+GRID_ORDERS = ("row", "column", "snake")
 PROJECTION_NAMES = ("auto", "plane", "cylindrical", "spherical", "stereographic")
 EXPOSURE_MODES = ("gain", "channels", "vignetting", "blocks", "none")
 SEAM_METHODS = ("dp", "graphcut", "none")
@@ -142,6 +144,17 @@ class StitchConfig:
     raw : {"srgb", "linear"}
         How camera raws are decoded: 16-bit sRGB-encoded (what a photo shows) or linear (sRGB
         primaries without the tone curve) (:mod:`stitcher.io.read.raw`).
+    grid : (rows, cols) or None
+        The images are a stage's tiles on a regular grid, in acquisition order
+        (:mod:`stitcher.registration.stage`): only neighbours are registered (by features, or by
+        phase correlation where features do not verify them), and a tile that matches nothing is
+        placed at its grid position.  ``model="auto"`` then means ``translation``.
+    grid_overlap : float
+        The grid's nominal overlap between neighbours (share of a tile's side).
+    grid_order : {"row", "column", "snake"}
+        How the grid was acquired: row by row, column by column, or snake (every other row reversed).
+    stage_error : float or None
+        How far (pixels) a tile may lie from its grid position; None: half the overlap strip.
     """
 
     detector: str = "sift"
@@ -175,6 +188,10 @@ class StitchConfig:
     frame_step: int = 0
     max_frames: int = 0
     raw: str = "srgb"
+    grid: tuple | None = None
+    grid_overlap: float = 0.1
+    grid_order: str = "row"
+    stage_error: float | None = None
 
     def __post_init__(self) -> None:
         if not isinstance(self.detector, str) or self.detector not in DETECTORS:
@@ -198,6 +215,8 @@ class StitchConfig:
             ("seed", "int", False, lambda v: v >= 0, "0 or more"),
             ("threads", "int", True, lambda v: v >= 0, "0 or None (one per core), or more"),
             ("frame_overlap", "number", False, lambda v: 0.3 <= v <= 0.9, "from 0.3 to 0.9"),
+            ("grid_overlap", "number", False, lambda v: 0 < v < 0.9, "above 0 and below 0.9"),
+            ("stage_error", "number", True, lambda v: v > 0, "above 0 (pixels), or None for half the overlap"),
             ("frame_step", "int", False, lambda v: v >= 0, "0 (chosen by motion) or more"),
             ("max_frames", "int", False, lambda v: v == 0 or v >= 2, "0 (no limit) or at least 2"),
         ]
@@ -214,13 +233,24 @@ class StitchConfig:
             raise InputError(f"invalid setting crop={self.crop!r}: must be True, False or None (not for a full turn)")
         for name, allowed in (("model", MODELS), ("projection", PROJECTION_NAMES), ("exposure", EXPOSURE_MODES),
                               ("seams", SEAM_METHODS), ("blend", BLENDS), ("warp", WARPS), ("raw", RAW_MODES),
-                              ("tile_format", TILE_FORMATS)):
+                              ("tile_format", TILE_FORMATS), ("grid_order", GRID_ORDERS)):
             if not isinstance(getattr(self, name), str) or getattr(self, name) not in allowed:
                 raise InputError(f"invalid setting {name}={getattr(self, name)!r}: must be one of {', '.join(allowed)}")
         if isinstance(self.tile_size, (bool, np.bool_)) or self.tile_size not in TILE_SIZES:
             raise InputError(f"invalid setting tile_size={self.tile_size!r}: must be one of "
                              f"{', '.join(map(str, TILE_SIZES))} (Deep Zoom tiles, 1 pixel of overlap)")
         object.__setattr__(self, "tile_size", int(self.tile_size))
+        if self.grid is not None:
+            g = self.grid
+            if isinstance(g, (str, bytes)) or not hasattr(g, "__len__") or len(g) != 2 or not all(
+                    isinstance(v, (int, np.integer)) and not isinstance(v, (bool, np.bool_)) and v >= 1 for v in g) \
+                    or g[0] * g[1] < 2:
+                raise InputError(f"invalid setting grid={self.grid!r}: must be (rows, cols), whole numbers of at "
+                                 "least 1 and 2 tiles in all, or None")
+            object.__setattr__(self, "grid", (int(g[0]), int(g[1])))
+            if self.model == "rotation" or self.projection not in ("auto", "plane"):
+                raise InputError("invalid settings: a grid of tiles is flat work; use model='translation', "
+                                 "'similarity', 'affine', 'homography' or 'auto' with the plane")
         if self.model in PLANAR and self.projection not in ("auto", "plane"):
             raise InputError(f"invalid settings model={self.model!r} with projection={self.projection!r}: a "
                              f"{self.projection} panorama needs the rotating-camera model (model='rotation' or 'auto')")
@@ -238,6 +268,8 @@ class StitchConfig:
         """The model asked for, with a projection other than the plane asking for ``rotation``."""
         if self.model == "auto" and self.projection not in ("auto", "plane"):
             return "rotation"
+        if self.model == "auto" and self.grid is not None:
+            return "translation"
         return self.model
 
     @property

@@ -96,3 +96,65 @@ def test_the_global_solve_recovers_exact_maps():
         assert set(parameters_of(kind, maps[1])) >= {"x", "y"}
     with pytest.raises(ValueError):
         solve_planar("perspective", 0, [0, 1], [], {})
+
+
+def _grid_errors(tmp_path, spec: GridSpec, **settings):
+    truth = render_grid(tmp_path, spec)
+    files = sorted(tmp_path.glob("*.png"))  # tile_rRR_cCC: row by row, the acquisition order
+    pano = stitch(files, StitchConfig(grid=(spec.rows, spec.cols), grid_overlap=spec.overlap, **settings))
+    rep = report(pano, None, files)
+    maps = {Path(i["path"]).name: i["homography_to_reference"] for i in rep["images"] if i["included"]}
+    return pano, tile_errors(truth, list(maps), maps), files
+
+
+def test_a_shift_is_found_by_phase_correlation_to_a_hundredth_of_a_pixel():
+    """Two tiles of one blurred noise field, j's origin at (218.5, 2.25) in i; the expectation
+    off by (−2.5, −2.25): the shift comes back within 0.05 px, its overlap correlating above 0.95."""
+    import cv2
+
+    from stitcher.registration.stage import correlate
+
+    rng = np.random.default_rng(0)
+    field = cv2.GaussianBlur(rng.random((400, 600)).astype(np.float32), (0, 0), 2)
+    gi = field[:256, :256]
+    gj = cv2.warpAffine(field, np.float32([[1, 0, 218.5], [0, 1, 2.25]]), (256, 256),
+                        flags=cv2.INTER_LINEAR | cv2.WARP_INVERSE_MAP)
+    c = correlate(gi, gj, (216, 0), 8)
+    assert abs(c.shift[0] - 218.5) < 0.05 and abs(c.shift[1] - 2.25) < 0.05 and c.ncc > 0.95, c
+
+
+def test_a_16_bit_tissue_grid_registers_by_phase_correlation(tmp_path):
+    """4 × 8 tiles of a nuclear stain (peak 4000 of 65535, 20 % vignetting, 12 % overlap): too
+    few features to verify most neighbours (3 of 52 here), so phase correlation registers the
+    rest; every tile in one mosaic (before: 5 in the main mosaic, 3 pieces)."""
+    spec = GridSpec(rows=4, cols=8, content="tissue", bits=16, peak=4000, vignetting=0.2, overlap=0.12, seed=4)
+    pano, err, files = _grid_errors(tmp_path, spec)
+    e = np.array(list(err.values()))
+    assert len(e) == 32 and np.median(e) <= 0.5 and e.max() <= 2.0, e
+    assert pano.alignment.model == "translation"
+    assert sum(1 for p in pano.pairs if p.verified and "phase correlation" in p.note) >= 30
+
+
+def test_sparse_points_and_a_blank_tile_are_placed(tmp_path):
+    """6 × 6 tiles of sparse point sources on a dark background, one tile blank (nothing to
+    match): the others register by phase correlation, the blank one is placed at its stage
+    position (the stage is up to 4 px off, so that is where its error comes from) and the note
+    says so.  A few points per overlap strip hold a shift to about half a pixel (ASHLAR 1.20 on
+    an 8 × 8 set of this kind: 0.67 px median, 0.95 px worst)."""
+    spec = GridSpec(rows=6, cols=6, content="points", bits=16, peak=4000, overlap=0.12, blank=((2, 3),), seed=5)
+    pano, err, files = _grid_errors(tmp_path, spec)
+    blank = "tile_r02_c03.png"
+    placed = {k: v for k, v in err.items() if k != blank}
+    e = np.array(list(placed.values()))
+    assert len(err) == 36 and np.median(e) <= 0.7 and e.max() <= 2.0, e
+    assert err[blank] <= 12.0, err[blank]
+    assert "placed at their stage position" in pano.alignment.note and blank in pano.alignment.note
+
+
+def test_ashlars_own_recipe(tmp_path):
+    """ASHLAR's test recipe: 5 × 5 tiles of 100 px, 10 px overlap, blurred. Every tile placed;
+    ASHLAR 1.20 places them to 0.64 px median, 1.79 px worst."""
+    spec = GridSpec(rows=5, cols=5, tile=(100, 100), overlap=0.1, blur=1.5, jitter=2.0, seed=6)
+    _, err, _ = _grid_errors(tmp_path, spec)
+    e = np.array(list(err.values()))
+    assert len(e) == 25 and np.median(e) <= 1.0 and e.max() <= 2.0, e

@@ -22,6 +22,7 @@ def _add_settings(s) -> None:
         BLENDS,
         DETECTORS,
         EXPOSURE_MODES,
+        GRID_ORDERS,
         MODELS,
         PROJECTION_NAMES,
         RAW_MODES,
@@ -94,6 +95,29 @@ def _add_settings(s) -> None:
     r.add_argument("--raw", choices=RAW_MODES, default=d.raw,
                    help="decode raws to 16-bit sRGB (as a photo shows them) or linear (sRGB primaries, no tone "
                         "curve); the panorama keeps 16 bits in TIFF and PNG (default srgb)")
+    t = s.add_argument_group("tiles from a stage (microscope, scanner): flat work on a grid")
+    t.add_argument("--grid", type=_grid, default=None, metavar="ROWSxCOLS",
+                   help="the images are a grid's tiles in acquisition order (the files as given, folders' "
+                        "contents by name): only neighbours are registered, by features or phase correlation, "
+                        "and a tile that matches nothing is placed at its grid position; --model auto then "
+                        "means translation")
+    t.add_argument("--overlap", type=float, default=d.grid_overlap, metavar="F",
+                   help=f"the grid's nominal overlap between neighbours, a share of a tile's side (default "
+                        f"{d.grid_overlap})")
+    t.add_argument("--order", choices=GRID_ORDERS, default=d.grid_order,
+                   help="how the grid was acquired: row by row, column by column, or snake (every other row "
+                        "reversed) (default row)")
+    t.add_argument("--stage-error", type=float, default=None, metavar="PX",
+                   help="how far a tile may lie from its grid position, in pixels (default: half the overlap strip)")
+
+
+def _grid(text: str) -> tuple[int, int]:
+    """``--grid``: ROWSxCOLS, e.g. 4x8."""
+    try:
+        rows, cols = (int(v) for v in text.lower().split("x"))
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"--grid {text!r}: give rows and columns as ROWSxCOLS, e.g. 4x8") from None
+    return rows, cols
 
 
 def _config(args):
@@ -107,7 +131,8 @@ def _config(args):
                         alpha=args.alpha, tile_format=args.tile_format, tile_size=args.tile_size,
                         memory_limit=args.memory_limit, seed=args.seed,
                         frame_overlap=args.frame_overlap, frame_step=args.frame_step, max_frames=args.max_frames,
-                        raw=args.raw)
+                        raw=args.raw, grid=args.grid, grid_overlap=args.overlap, grid_order=args.order,
+                        stage_error=args.stage_error)
 
 
 _SCHEDULER_HELP = ("spread the work over a Dask cluster (features, pair verification, the compositing's strips): a "

@@ -45,11 +45,44 @@ from ..registration.features import detect
 from ..registration.graph import components
 from ..registration.matching import all_pairs, candidate_pairs
 from ..registration.priors import pair_priors
+from ..registration.stage import correlate_neighbours, grid_positions, neighbours, place_unmatched
 from ..registration.warps import local_warps
 from ..report import report
 from ..types import Alignment, Exclusion, Panorama, Reason
 
 __all__ = ["stitch", "compose", "stitch_to_files", "Written"]
+
+
+def _stage_positions(imgs: list[Image], cfg: StitchConfig) -> dict | None:
+    """The grid's nominal tile corners by processing index (``cfg.grid``, in the caller's
+    acquisition order), or None without a grid."""
+    if cfg.grid is None:
+        return None
+    by_input = {im.input_index if im.input_index is not None else k: k for k, im in enumerate(imgs)}
+    first = imgs[by_input[min(by_input)]].shape
+    rows, cols = cfg.grid
+    nominal = grid_positions(len(imgs), rows, cols, cfg.grid_overlap, cfg.grid_order, [first])
+    return {by_input[p]: xy for p, xy in nominal.items() if p in by_input}
+
+
+def _stage_error(imgs: list[Image], cfg: StitchConfig) -> float:
+    """How far a tile may lie from its grid position: ``cfg.stage_error``, else half the overlap strip."""
+    if cfg.stage_error is not None:
+        return float(cfg.stage_error)
+    h, w = imgs[0].shape[:2]
+    return max(4.0, 0.5 * cfg.grid_overlap * min(h, w))
+
+
+def _place_on_stage(alignments: list[Alignment], stage: dict, imgs: list[Image]) -> list[Alignment]:
+    """The main mosaic with every grid tile it lacks placed at its stage position (said in its
+    note); the pieces those tiles formed are no panoramas of their own."""
+    main, placed = place_unmatched(alignments[0], stage, len(imgs))
+    if not placed:
+        return alignments
+    names = ", ".join(imgs[k].label for k in placed[:10]) + (f" and {len(placed) - 10} more" if len(placed) > 10 else "")
+    main = replace(main, note="; ".join(x for x in (main.note, f"{len(placed)} tile(s) placed at their stage position "
+                                                                f"(no verified pair reached them): {names}") if x))
+    return [main] + [a for a in alignments[1:] if not set(a.members) & set(placed)]
 
 
 def stitch(
@@ -145,8 +178,14 @@ def stitch(
             copies = duplicates(imgs, [digests[p] for p in order])
             matched = distinct(imgs, copies)  # neither copies nor slivers are matched
             priors = pair_priors(imgs)  # how the images were taken: video keyframes, photo sequences
-            # a small set matches all its pairs, each as soon as both images' features are ready
+            # a small set matches all its pairs, each as soon as both images' features are ready;
+            # a grid of tiles its neighbours
+            stage = _stage_positions(imgs, cfg)
             early = all_pairs(matched, cfg.candidate_pairs)
+            if stage is not None:
+                keep = set(matched)
+                early = [(i, j) for i, j in neighbours(stage, {k: im.shape for k, im in enumerate(imgs)}, 0.0)
+                         if i in keep and j in keep]
             feats, pairs, features_end = detect_and_match([detecting[p] for p in order], imgs, early or [], cfg,
                                                           pool, progress, priors)
         return_freed_memory()  # the detections' scale spaces, before matching and compositing
@@ -165,6 +204,8 @@ def stitch(
         if videos:  # a video is a sequence: where neighbouring keyframes do not match, frames between them
             imgs, feats, pairs, videos = _bridge_video_gaps(imgs, feats, pairs, videos, cfg, pool, cache, progress)
             order = order + list(range(len(order), len(imgs)))  # added frames keep their processing positions
+        if stage is not None:  # neighbours that features left unverified: phase correlation
+            feats, pairs, _ = correlate_neighbours(imgs, feats, pairs, stage, _stage_error(imgs, cfg))
         lap("matching")  # the pairs matched while features were detected count as "features"
 
         shapes = {k: im.shape for k, im in enumerate(imgs)}
@@ -173,6 +214,8 @@ def stitch(
             raise RegistrationError(no_pair_message(imgs, feats, pairs, cfg))
         by_index = dict(enumerate(feats))
         alignments, pairs = register(groups, pairs, by_index, shapes, cfg, _camera_priors(imgs, cfg))
+        if stage is not None:  # a tile no pair reaches: at its stage position
+            alignments = _place_on_stage(alignments, stage, imgs)
         excluded = exclusions(imgs, feats, pairs, alignments[0], alignments, cfg)
         for k, first in copies.items():
             excluded[k] = Exclusion(Reason.COPY, f"{imgs[k].label} is a copy of {imgs[first].label} (the same pixels)")

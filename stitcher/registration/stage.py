@@ -1,0 +1,268 @@
+"""Tiles from a stage: nominal positions, neighbours registered by phase correlation, and tiles
+that match nothing placed where the stage put them.
+
+A microscope stage (or a scanner) moves by a grid whose step is known to a few percent: the
+tiles of ``--grid ROWSxCOLS --overlap F`` lie at ``(c, r) · (1 − F) · tile size`` in acquisition
+order (row by row, column by column, or snake: every other row reversed).  That bounds the
+pairs worth registering to the grid's neighbours and tells where their overlap is, which is
+what a tile with little texture needs: its features may be too few to verify a pair, but the
+overlap's pixels still line up under one shift.
+
+Phase correlation (windowed FFT of the two overlap strips, widened by the stage's error; the
+normalised cross-power spectrum's peaks) proposes shifts; each of the strongest peaks, in each
+of its wrap-around readings, is checked by the normalised correlation of the pixels the shift
+makes overlap, and the best within the stage's error is refined to a fraction of a pixel (a
+parabola through that correlation at the shift and its neighbours).  A shift whose overlap correlates at least
+:data:`MIN_NCC` becomes a verified pair whose correspondences are a grid of points across the
+overlap, as if matched, so the global solve (:mod:`.planar`) weighs it with the feature pairs.
+A tile no pair reaches is placed at its stage position, moved by the median offset between the
+solved and the nominal positions of the placed tiles.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass, replace
+
+import cv2
+import numpy as np
+
+from ..config import GRID_ORDERS
+from ..types import Features, PairGeometry
+from .features import to_gray8
+
+__all__ = ["GRID_ORDERS", "grid_positions", "neighbours", "correlate", "correlate_neighbours", "place_unmatched",
+           "MIN_NCC"]
+
+#: An overlap correlating at least this under the found shift is a verified pair.
+MIN_NCC = 0.5
+#: Peaks of the cross-power spectrum examined per pair.
+PEAKS = 5
+#: Points per side of the grid of correspondences a correlated pair contributes.
+POINTS = 5
+#: Overlap strips narrower than this (pixels) are not correlated.
+MIN_STRIP = 8
+
+
+def grid_positions(n: int, rows: int, cols: int, overlap: float, order: str,
+                   shapes: Sequence[tuple[int, ...]]) -> dict[int, tuple[float, float]]:
+    """Nominal top-left corners (x, y) of tiles 0 … n − 1 (acquisition order) on a ``rows × cols``
+    grid with ``overlap`` (share of a tile's side), stepping by the first tile's size."""
+    if order not in GRID_ORDERS:
+        raise ValueError(f"unknown grid order {order!r}; use one of {', '.join(GRID_ORDERS)}")
+    h, w = shapes[0][:2]
+    out = {}
+    for k in range(min(n, rows * cols)):
+        if order == "column":
+            c, r = divmod(k, rows)
+        else:
+            r, c = divmod(k, cols)
+            if order == "snake" and r % 2:
+                c = cols - 1 - c
+        out[k] = (c * w * (1 - overlap), r * h * (1 - overlap))
+    return out
+
+
+def neighbours(positions: Mapping[int, tuple[float, float]], shapes, slack: float) -> list[tuple[int, int]]:
+    """Pairs (i < j) whose nominal frames overlap by more than ``slack`` pixels each way."""
+    keys = sorted(positions)
+    out = []
+    for a, i in enumerate(keys):
+        xi, yi = positions[i]
+        hi, wi = shapes[i][:2]
+        for j in keys[a + 1:]:
+            xj, yj = positions[j]
+            hj, wj = shapes[j][:2]
+            ox = min(xi + wi, xj + wj) - max(xi, xj)
+            oy = min(yi + hi, yj + hj) - max(yi, yj)
+            if ox > slack and oy > slack:
+                out.append((i, j))
+    return out
+
+
+def _side_by_side(positions, shapes, i: int, j: int) -> bool:
+    """Whether tiles i and j share an edge on the grid (their nominal overlap runs along at
+    least half a side), not only a corner: a corner's small overlap correlates less surely."""
+    (xi, yi), (xj, yj) = positions[i], positions[j]
+    (hi, wi), (hj, wj) = shapes[i][:2], shapes[j][:2]
+    ox = min(xi + wi, xj + wj) - max(xi, xj)
+    oy = min(yi + hi, yj + hj) - max(yi, yj)
+    return ox >= 0.5 * min(wi, wj) or oy >= 0.5 * min(hi, hj)
+
+
+@dataclass(frozen=True)
+class Correlation:
+    """A pair's shift found by phase correlation: ``shift`` (dx, dy) = where image j's origin lies
+    in image i's pixels, ``ncc`` the overlap's normalised correlation under it."""
+
+    shift: tuple[float, float]
+    ncc: float
+
+
+def _ncc(a: np.ndarray, b: np.ndarray) -> float:
+    a = a - a.mean()
+    b = b - b.mean()
+    d = float(np.sqrt((a * a).sum() * (b * b).sum()))
+    return float((a * b).sum() / d) if d > 0 else 0.0
+
+
+def _overlap(gi: np.ndarray, gj: np.ndarray, dx: int, dy: int):
+    """The pixels of i and j that an integer shift (j's origin at (dx, dy) in i) lays over each other."""
+    hi, wi = gi.shape
+    hj, wj = gj.shape
+    x0, y0, x1, y1 = max(0, dx), max(0, dy), min(wi, dx + wj), min(hi, dy + hj)
+    if x1 - x0 < MIN_STRIP or y1 - y0 < MIN_STRIP:
+        return None
+    return gi[y0:y1, x0:x1], gj[y0 - dy:y1 - dy, x0 - dx:x1 - dx]
+
+
+def correlate(gi: np.ndarray, gj: np.ndarray, expected: tuple[float, float], error: float) -> Correlation | None:
+    """The shift of j against i near ``expected`` (within ``error`` pixels each way), from
+    float32 grey tiles ``gi`` (hi, wi) and ``gj`` (hj, wj); None when no shift is found."""
+    ex, ey = int(round(expected[0])), int(round(expected[1]))
+    e = int(np.ceil(error))
+    hi, wi = gi.shape
+    hj, wj = gj.shape
+    # the strips: the expected overlap, widened by the error (clipped to both tiles)
+    x0, y0 = max(0, ex - e), max(0, ey - e)
+    x1, y1 = min(wi, ex + wj + e), min(hi, ey + hj + e)
+    if x1 - x0 < MIN_STRIP or y1 - y0 < MIN_STRIP:
+        return None
+    a = gi[y0:y1, x0:x1]
+    bx0, by0 = x0 - ex, y0 - ey  # the same window in j's pixels, at the expected shift
+    bj = np.zeros_like(a)
+    sx0, sy0 = max(0, bx0), max(0, by0)
+    sx1, sy1 = min(wj, bx0 + a.shape[1]), min(hj, by0 + a.shape[0])
+    if sx1 <= sx0 or sy1 <= sy0:
+        return None
+    bj[sy0 - by0:sy1 - by0, sx0 - bx0:sx1 - bx0] = gj[sy0:sy1, sx0:sx1]
+    win = cv2.createHanningWindow((a.shape[1], a.shape[0]), cv2.CV_32F)
+    fa = np.fft.rfft2((a - a.mean()) * win)
+    fb = np.fft.rfft2((bj - bj[bj != 0].mean() if (bj != 0).any() else bj) * win)
+    cross = fa * np.conj(fb)
+    cross /= np.maximum(np.abs(cross), 1e-12)
+    surface = np.fft.irfft2(cross, s=a.shape)
+    H, W = surface.shape
+    flat = np.argsort(surface.ravel())[::-1][:PEAKS]
+    best = None
+    for idx in flat:
+        py, px = divmod(int(idx), W)
+        for cy in (py, py - H):
+            for cx in (px, px - W):
+                if abs(cx) > e or abs(cy) > e:
+                    continue
+                dx, dy = ex + cx, ey + cy
+                ov = _overlap(gi, gj, dx, dy)
+                if ov is None:
+                    continue
+                score = _ncc(*ov)
+                if best is None or score > best[0]:
+                    best = (score, dx, dy, py, px)
+    if best is None:
+        return None
+    score, dx, dy, py, px = best
+    # a fraction of a pixel: a parabola through the overlap's correlation at the best integer
+    # shift and its neighbours, each way (the phase surface's own peak is biased by the window)
+
+    def at(x, y):
+        ov = _overlap(gi, gj, x, y)
+        return score if (x, y) == (dx, dy) else (_ncc(*ov) if ov is not None else -1.0)
+
+    def vertex(m, c, p):
+        if min(m, c, p) > 0:  # a Gaussian's peak (a parabola in the logarithm): sharp peaks too
+            m, c, p = np.log(m), np.log(c), np.log(p)
+        den = m - 2 * c + p
+        return 0.0 if den >= -1e-12 else float(np.clip(0.5 * (m - p) / den, -0.5, 0.5))
+
+    fx = vertex(at(dx - 1, dy), score, at(dx + 1, dy))
+    fy = vertex(at(dx, dy - 1), score, at(dx, dy + 1))
+    return Correlation((dx + fx, dy + fy), score)
+
+
+def correlate_neighbours(imgs, feats: list[Features], pairs: list[PairGeometry],
+                         positions: Mapping[int, tuple[float, float]], error: float
+                         ) -> tuple[list[Features], list[PairGeometry], dict]:
+    """Phase correlation of every pair of grid neighbours that features left unverified.
+
+    ``imgs`` (with ``.pixels`` and ``.shape``) and ``feats`` by processing index, ``positions``
+    the nominal corners by processing index.  Returns the features (a correlated pair's
+    correspondences appended as keypoints), the pairs (the correlated ones now verified) and,
+    per pair found, its normalised correlation."""
+    shapes = {k: imgs[k].shape for k in positions}
+    verified = {(p.i, p.j) for p in pairs if p.verified}
+    todo = [(i, j) for i, j in neighbours(positions, shapes, MIN_STRIP)
+            if (i, j) not in verified and _side_by_side(positions, shapes, i, j)]
+    if not todo:
+        return feats, pairs, {}
+    gray = {}
+
+    def g(k):
+        if k not in gray:
+            gray[k] = to_gray8(imgs[k].pixels, stretch=True).astype(np.float32)
+        return gray[k]
+
+    extra: dict[int, list[np.ndarray]] = {}
+    count = {k: len(f.keypoints) for k, f in enumerate(feats)}
+    found, scores = {}, {}
+    for i, j in todo:
+        expected = (positions[j][0] - positions[i][0], positions[j][1] - positions[i][1])
+        c = correlate(g(i), g(j), expected, error)
+        if c is None or c.ncc < MIN_NCC:
+            continue
+        dx, dy = c.shift
+        hi, wi = shapes[i][:2]
+        hj, wj = shapes[j][:2]
+        x0, y0, x1, y1 = max(0, dx), max(0, dy), min(wi, dx + wj), min(hi, dy + hj)
+        gx, gy = np.meshgrid(np.linspace(x0 + 0.1 * (x1 - x0), x1 - 0.1 * (x1 - x0), POINTS),
+                             np.linspace(y0 + 0.1 * (y1 - y0), y1 - 0.1 * (y1 - y0), POINTS))
+        pi = np.c_[gx.ravel(), gy.ravel()]
+        pj = pi - [dx, dy]
+        a0 = count[i] + sum(len(v) for v in extra.get(i, []))
+        b0 = count[j] + sum(len(v) for v in extra.get(j, []))
+        extra.setdefault(i, []).append(pi)
+        extra.setdefault(j, []).append(pj)
+        n = len(pi)
+        H = np.array([[1.0, 0.0, -dx], [0.0, 1.0, -dy], [0.0, 0.0, 1.0]])  # i's pixels → j's
+        found[(i, j)] = PairGeometry(i, j, H, np.c_[a0 + np.arange(n), b0 + np.arange(n)], n, (n,), True,
+                                     note=f"phase correlation: overlap NCC {c.ncc:.2f}")
+        scores[(i, j)] = c.ncc
+    if not found:
+        return feats, pairs, {}
+    out_feats = list(feats)
+    for k, pts in extra.items():
+        f = feats[k]
+        add = np.concatenate(pts)
+        desc = np.zeros((len(add), f.descriptors.shape[1] if f.descriptors.ndim == 2 else 128), f.descriptors.dtype)
+        sizes = None if f.sizes is None else np.r_[f.sizes, np.full(len(add), 8.0)]
+        out_feats[k] = replace(f, keypoints=np.r_[f.keypoints, add] if len(f.keypoints) else add,
+                               descriptors=np.r_[f.descriptors, desc] if len(f.descriptors) else desc, sizes=sizes)
+    out_pairs = [found.pop((p.i, p.j), p) for p in pairs]
+    out_pairs += list(found.values())
+    return out_feats, out_pairs, scores
+
+
+def place_unmatched(alignment, positions: Mapping[int, tuple[float, float]], n_images: int):
+    """``alignment`` (planar maps onto its reference's pixels) with every tile of ``positions``
+    it lacks placed at its nominal position, moved by the median offset between the placed tiles'
+    solved and nominal positions; and the indices so placed."""
+    from ..geometry.transforms import Homography
+
+    ref = alignment.reference
+    if ref not in positions:
+        return alignment, []
+    rx, ry = positions[ref]
+    offsets = []
+    for m in alignment.members:
+        if m in positions:
+            H = alignment.transforms[m].linear
+            offsets.append((H[0, 2] - (positions[m][0] - rx), H[1, 2] - (positions[m][1] - ry)))
+    ox, oy = np.median(np.array(offsets), axis=0) if offsets else (0.0, 0.0)
+    missing = [k for k in sorted(positions) if k not in alignment.members and k < n_images]
+    if not missing:
+        return alignment, []
+    transforms = dict(alignment.transforms)
+    for k in missing:
+        transforms[k] = Homography(np.array([[1.0, 0.0, positions[k][0] - rx + ox],
+                                             [0.0, 1.0, positions[k][1] - ry + oy], [0.0, 0.0, 1.0]]))
+    members = tuple(sorted(set(alignment.members) | set(missing)))
+    return replace(alignment, members=members, transforms=transforms), missing
