@@ -149,6 +149,11 @@ def build_parser(parser: argparse.ArgumentParser | None = None) -> argparse.Argu
     hg.add_argument("--limit", type=float, default=1800.0, help="seconds before a step is stopped (default 1800)")
     hg.add_argument("--data", help="folder for the rendered courtyard (kept; default a temporary folder)")
     hg.set_defaults(func=_lazy("hugin", "bench_hugin"))
+    gr = sub.add_parser("grids", help="flat work: stage grids and hand-laid scans against their truth (ASHLAR, "
+                                      "m2stitch, multiview-stitcher beside it where installed)")
+    gr.add_argument("--peer-python", default=os.environ.get("STITCHER_GRID_PEER_PYTHON"),
+                    help="a Python with m2stitch installed, to add it as a peer (default $STITCHER_GRID_PEER_PYTHON)")
+    gr.set_defaults(func=_lazy("grids", "bench_grids"))
     return p
 
 

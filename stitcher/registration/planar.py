@@ -18,8 +18,6 @@ from __future__ import annotations
 from collections.abc import Mapping, Sequence
 
 import numpy as np
-import scipy.sparse as sp
-from scipy.sparse.linalg import spsolve
 
 from ..geometry.optimize import huber_weights
 from ..geometry.projections import PlaneProjection
@@ -100,6 +98,9 @@ def solve_planar(kind: str, reference: int, members: Sequence[int], edges: Seque
     keeps the identity (the caller's graph is connected)."""
     if kind not in PARAMETERS:
         raise ValueError(f"unknown planar model {kind!r}; use one of {', '.join(PLANAR_MODELS)}")
+    import scipy.sparse as sp  # only flat work pays for SciPy's import (a stitch of photos does not)
+    from scipy.sparse.linalg import spsolve
+
     members = sorted(members)
     free = [k for k in members if k != reference]
     col = {k: n for n, k in enumerate(free)}
