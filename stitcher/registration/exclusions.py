@@ -37,7 +37,9 @@ def listed(labels: list[str], most: int = LISTED) -> str:
 def no_pair_message(imgs: list[Image], feats, pairs: list[PairGeometry], cfg: StitchConfig) -> str:
     """Why no panorama came out, naming every image once: the best pair and why it was
     rejected, the other images with features, those with (almost) none."""
-    best = max(pairs, key=lambda p: (p.inliers, p.matches), default=None)
+    # the best pair among images with features (a pair with a blank image says nothing more)
+    best = max((p for p in pairs if not featureless(feats[p.i]) and not featureless(feats[p.j])),
+               key=lambda p: (p.inliers, p.matches), default=None)
     named = set() if best is None else {best.i, best.j}
     parts = []
     if best is not None:
