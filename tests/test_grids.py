@@ -158,3 +158,58 @@ def test_ashlars_own_recipe(tmp_path):
     _, err, _ = _grid_errors(tmp_path, spec)
     e = np.array(list(err.values()))
     assert len(e) == 25 and np.median(e) <= 1.0 and e.max() <= 2.0, e
+
+
+def test_positions_files_are_read_fiji_and_csv(tmp_path):
+    from stitcher.errors import InputError
+    from stitcher.io.projects.positions import format_tile_configuration, read_positions
+
+    fiji = tmp_path / "TileConfiguration.txt"
+    fiji.write_text("# Define the number of dimensions we are working on\ndim = 2\n\n"
+                    "# Define the image coordinates\nraw/a.tif; ; (0.0, 0.0)\nb.tif; ; (921.6, -3.5)\n")
+    assert read_positions(fiji) == {"a.tif": (0.0, 0.0), "b.tif": (921.6, -3.5)}
+    table = tmp_path / "stage.csv"
+    table.write_text("file,x,y\na.tif,0,0\nb.tif,921.6,-3.5\n")
+    assert read_positions(table) == read_positions(fiji)
+    again = tmp_path / "again.txt"
+    again.write_text(format_tile_configuration(read_positions(fiji)))
+    assert read_positions(again) == read_positions(fiji)
+    bad = tmp_path / "bad.txt"
+    bad.write_text("dim = 2\na.tif; ; 0, 0\n")
+    with pytest.raises(InputError, match="expected 'name; ; \\(x, y\\)'"):
+        read_positions(bad)
+
+
+def test_stage_positions_from_fiji_place_a_grid_and_are_written_back(tmp_path):
+    """A stage's own positions (the nominal grid, as its log gives them) in a TileConfiguration
+    for a 3 × 5 tissue grid with a blank tile: `stitcher stitch --positions` places every tile,
+    and --positions-out writes where they were registered, in Fiji's format, within half a pixel
+    of the truth."""
+    from stitcher.cli import main
+    from stitcher.io.projects.positions import format_tile_configuration, read_positions
+
+    spec = GridSpec(rows=3, cols=5, content="tissue", bits=16, peak=4000, overlap=0.12, blank=((1, 2),), seed=7)
+    tiles = tmp_path / "tiles"
+    truth = render_grid(tiles, spec)
+    w, h = spec.tile
+    stage = {n: (c * w * (1 - spec.overlap), r * h * (1 - spec.overlap))
+             for n, (r, c) in ((n, v["cell"]) for n, v in truth["images"].items())}
+    (tmp_path / "TileConfiguration.txt").write_text(format_tile_configuration(stage))
+    out = tmp_path / "registered.txt"
+    assert main(["stitch", str(tiles), "-o", str(tmp_path / "m.tif"), "--positions",
+                 str(tmp_path / "TileConfiguration.txt"), "--positions-out", str(out), "-q"]) == 0
+    got = read_positions(out)
+    assert len(got) == 15
+    maps = {n: [[1, 0, x], [0, 1, y], [0, 0, 1]] for n, (x, y) in got.items()}
+    err = tile_errors(truth, list(maps), maps)
+    placed = [v for n, v in err.items() if n != "tile_r01_c02.png"]
+    assert max(placed) <= 0.5 and err["tile_r01_c02.png"] <= 12.0, err
+
+
+def test_positions_must_name_every_tile(tmp_path):
+    from stitcher.errors import InputError
+
+    render_grid(tmp_path, GridSpec(rows=1, cols=3, seed=8))
+    files = sorted(tmp_path.glob("*.png"))
+    with pytest.raises(InputError, match="no entry for .*tile_r00_c02.png"):
+        stitch(files, positions={files[0].name: (0, 0), files[1].name: (218, 0)})

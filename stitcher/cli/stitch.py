@@ -25,6 +25,12 @@ def _add_stitch(sub) -> None:
                         "OUT, OUT_2, OUT_3, ...)")
     s.add_argument("-q", "--quiet", action="store_true", help="no progress bar")
     s.add_argument("--scheduler", metavar="ADDRESS", help=_SCHEDULER_HELP)
+    s.add_argument("--positions", metavar="FILE",
+                   help="stage positions of the tiles: Fiji's TileConfiguration.txt (name; ; (x, y)) or a CSV "
+                        "(file,x,y), matched to the tiles by file name; only neighbours are registered, a tile "
+                        "that matches nothing keeps its position, and --model auto means translation")
+    s.add_argument("--positions-out", metavar="FILE",
+                   help="write the registered tile positions in Fiji's format (TileConfiguration.registered.txt)")
     _add_settings(s)
     s.set_defaults(func=_cmd_stitch)
 
@@ -53,15 +59,22 @@ def _cmd_stitch(args) -> int:
     pto = Path(args.pto) if args.pto else None
     if pto is not None:
         _check_pto_path(pto, files + [out])
+    positions = None
+    if args.positions:
+        from ..io.projects.positions import read_positions
+
+        positions = read_positions(args.positions)
     progress, done = _progress_bar(args.quiet)
     try:
         with _client(args) as client:
             written = stitch_to_files(files, out, cfg, report_path=Path(args.report) if args.report else None,
                                       masks=args.masks, largest_only=args.largest_only, progress=progress,
-                                      keep_report=pto is not None, client=client)
+                                      keep_report=pto is not None, client=client, positions=positions)
     finally:
         done()
     pano = written.panorama
+    if args.positions_out:
+        _write_positions(pano, Path(args.positions_out), files + [out])
     exported = _write_pto(written.report, pto, files + [out], None) if pto is not None else ""
     if args.debug_dir:
         from ..debug import write_debug
@@ -73,3 +86,14 @@ def _cmd_stitch(args) -> int:
     for extra, other in written.outputs[1:]:
         print("also " + _summary(other, extra, len(pano.names)) + _frames_of(pano, other.alignment.members))
     return 0
+
+
+def _write_positions(pano, path: Path, protect) -> None:
+    """The main mosaic's tiles' registered top-left corners (the translation of each map onto
+    the reference tile's pixels) in Fiji's TileConfiguration format."""
+    from ..io.projects.positions import write_tile_configuration
+
+    hs = pano.alignment.homographies
+    names = {k: Path(p).name if p is not None else n for k, (p, n) in enumerate(zip(pano.paths, pano.names))}
+    write_tile_configuration(path, {names[k]: (float(H[0, 2] / H[2, 2]), float(H[1, 2] / H[2, 2]))
+                                    for k, H in sorted(hs.items())}, protect=tuple(protect))

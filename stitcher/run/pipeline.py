@@ -53,9 +53,19 @@ from ..types import Alignment, Exclusion, Panorama, Reason
 __all__ = ["stitch", "compose", "stitch_to_files", "Written"]
 
 
-def _stage_positions(imgs: list[Image], cfg: StitchConfig) -> dict | None:
-    """The grid's nominal tile corners by processing index (``cfg.grid``, in the caller's
-    acquisition order), or None without a grid."""
+def _stage_positions(imgs: list[Image], cfg: StitchConfig, positions: Mapping | None = None) -> dict | None:
+    """The tiles' nominal corners by processing index: ``positions`` by file name, else the
+    grid's (``cfg.grid``, in the caller's acquisition order); None with neither."""
+    if positions is not None:
+        def name(im):
+            return Path(im.path).name if im.path is not None else im.name
+
+        missing = [im.label for im in imgs if name(im) not in positions]
+        if missing:
+            raise InputError(f"the stage positions have no entry for {', '.join(missing[:10])}"
+                             + (f" and {len(missing) - 10} more" if len(missing) > 10 else "")
+                             + "; give a position for every tile (matched by file name)")
+        return {k: tuple(map(float, positions[name(im)])) for k, im in enumerate(imgs)}
     if cfg.grid is None:
         return None
     by_input = {im.input_index if im.input_index is not None else k: k for k, im in enumerate(imgs)}
@@ -65,12 +75,18 @@ def _stage_positions(imgs: list[Image], cfg: StitchConfig) -> dict | None:
     return {by_input[p]: xy for p, xy in nominal.items() if p in by_input}
 
 
-def _stage_error(imgs: list[Image], cfg: StitchConfig) -> float:
-    """How far a tile may lie from its grid position: ``cfg.stage_error``, else half the overlap strip."""
+def _stage_error(imgs: list[Image], cfg: StitchConfig, stage: dict) -> float:
+    """How far a tile may lie from its stage position: ``cfg.stage_error``, else half the
+    neighbours' typical (median) overlap strip."""
     if cfg.stage_error is not None:
         return float(cfg.stage_error)
-    h, w = imgs[0].shape[:2]
-    return max(4.0, 0.5 * cfg.grid_overlap * min(h, w))
+    shapes = {k: im.shape for k, im in enumerate(imgs)}
+    strips = []
+    for i, j in neighbours(stage, shapes, 0.0):
+        (xi, yi), (xj, yj) = stage[i], stage[j]
+        (hi, wi), (hj, wj) = shapes[i][:2], shapes[j][:2]
+        strips.append(min(min(xi + wi, xj + wj) - max(xi, xj), min(yi + hi, yj + hj) - max(yi, yj)))
+    return max(4.0, 0.5 * float(np.median(strips))) if strips else 4.0
 
 
 def _place_on_stage(alignments: list[Alignment], stage: dict, imgs: list[Image]) -> list[Alignment]:
@@ -94,6 +110,7 @@ def stitch(
     output: str | os.PathLike | None = None,
     protect: Sequence[object] = (),
     client: object | None = None,
+    positions: Mapping[str, tuple[float, float]] | None = None,
 ) -> Panorama:
     """Stitch overlapping photos into a panorama: cameras or homographies found from the images,
     then composited on the plane, a cylinder, the sphere or a stereographic plane.
@@ -116,6 +133,12 @@ def stitch(
         before compositing.
     protect : paths, optional
         Files that ``output`` must not be (the inputs are always protected).
+    positions : mapping of file name to (x, y), optional
+        Stage positions of tiles (top-left corners in pixels; e.g.
+        :func:`stitcher.io.projects.positions.read_positions` of a Fiji TileConfiguration or a
+        CSV), matched to the images by file name: only neighbours are registered (features, or
+        phase correlation), a tile that matches nothing keeps its position, and
+        ``model="auto"`` means ``translation`` (:mod:`stitcher.registration.stage`).
     client : distributed.Client, optional
         A Dask cluster to work on (:mod:`stitcher.run.cluster`): every image's features, the
         candidate pairs' verification (a set large enough to choose its pairs) and the
@@ -142,6 +165,8 @@ def stitch(
         The panorama would exceed ``config.max_canvas_megapix`` or cross the plane's horizon.
     """
     cfg = config or StitchConfig()
+    if positions is not None and cfg.model == "auto":
+        cfg = replace(cfg, model="translation")
     progress = progress or noop
     output, protect = checked_output(output, tuple(protect) + tuple(p for p in images if isinstance(p, (str, os.PathLike))),
                                      cfg.alpha)
@@ -180,7 +205,7 @@ def stitch(
             priors = pair_priors(imgs)  # how the images were taken: video keyframes, photo sequences
             # a small set matches all its pairs, each as soon as both images' features are ready;
             # a grid of tiles its neighbours
-            stage = _stage_positions(imgs, cfg)
+            stage = _stage_positions(imgs, cfg, positions)
             early = all_pairs(matched, cfg.candidate_pairs)
             if stage is not None:
                 keep = set(matched)
@@ -205,7 +230,7 @@ def stitch(
             imgs, feats, pairs, videos = _bridge_video_gaps(imgs, feats, pairs, videos, cfg, pool, cache, progress)
             order = order + list(range(len(order), len(imgs)))  # added frames keep their processing positions
         if stage is not None:  # neighbours that features left unverified: phase correlation
-            feats, pairs, _ = correlate_neighbours(imgs, feats, pairs, stage, _stage_error(imgs, cfg))
+            feats, pairs, _ = correlate_neighbours(imgs, feats, pairs, stage, _stage_error(imgs, cfg, stage))
         lap("matching")  # the pairs matched while features were detected count as "features"
 
         shapes = {k: im.shape for k, im in enumerate(imgs)}
@@ -537,6 +562,7 @@ def stitch_to_files(
     progress: Progress | None = None,
     keep_report: bool = False,
     client: object | None = None,
+    positions: Mapping[str, tuple[float, float]] | None = None,
 ) -> Written:
     """Stitch ``files`` and write every panorama found: the largest to ``out``, the others to
     ``out_2``, ``out_3``, … (unless ``largest_only``), and the report to ``report_path``
@@ -549,7 +575,8 @@ def stitch_to_files(
     out = Path(out)
     protect = tuple(Path(f) for f in files) + tuple(Path(m) for m in (masks or []) if isinstance(m, (str, Path)))
     check_output(out, protect, cfg.alpha)
-    pano = stitch(files, cfg, masks=masks, progress=progress, output=out, protect=protect, client=client)
+    pano = stitch(files, cfg, masks=masks, progress=progress, output=out, protect=protect, client=client,
+                  positions=positions)
     if pano.frames:  # the images a video stood for, as compose needs them
         files = frame_refs(pano.paths, pano.frames)
     written = [(out, pano)]
