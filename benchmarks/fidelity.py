@@ -250,7 +250,6 @@ def warp_corpus(real_roots=()) -> list[dict]:
     ``real_roots`` the same with the photos' own fidelity (a real set has no true panorama: the
     photos are the nearest thing to it)."""
     from stitcher import StitchConfig, stitch
-    from stitcher.colour import colour_consistency
     from stitcher.fidelity import fidelity, summary
     from stitcher.io import read_image
 

@@ -155,6 +155,11 @@ class StitchConfig:
         How the grid was acquired: row by row, column by column, or snake (every other row reversed).
     stage_error : float or None
         How far (pixels) a tile may lie from its grid position; None: half the overlap strip.
+    flatfield : {"auto", "none"}, a path, or None
+        The illumination profile the tiles share, divided out before compositing
+        (:mod:`stitcher.compositing.flatfield`): estimated from the tiles (``auto``), not at all
+        (``none``), or an image file of the profile; None: ``auto`` for a stage's tiles (a grid or
+        positions), ``none`` otherwise.
     """
 
     detector: str = "sift"
@@ -192,6 +197,7 @@ class StitchConfig:
     grid_overlap: float = 0.1
     grid_order: str = "row"
     stage_error: float | None = None
+    flatfield: str | None = None
 
     def __post_init__(self) -> None:
         if not isinstance(self.detector, str) or self.detector not in DETECTORS:
@@ -240,6 +246,10 @@ class StitchConfig:
             raise InputError(f"invalid setting tile_size={self.tile_size!r}: must be one of "
                              f"{', '.join(map(str, TILE_SIZES))} (Deep Zoom tiles, 1 pixel of overlap)")
         object.__setattr__(self, "tile_size", int(self.tile_size))
+        if self.flatfield is not None and (not isinstance(self.flatfield, str) or (
+                self.flatfield not in ("auto", "none") and not os.path.isfile(self.flatfield))):
+            raise InputError(f"invalid setting flatfield={self.flatfield!r}: must be 'auto', 'none', an image "
+                             "file of the profile (that exists), or None")
         if self.grid is not None:
             g = self.grid
             if isinstance(g, (str, bytes)) or not hasattr(g, "__len__") or len(g) != 2 or not all(

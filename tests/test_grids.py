@@ -213,3 +213,48 @@ def test_positions_must_name_every_tile(tmp_path):
     files = sorted(tmp_path.glob("*.png"))
     with pytest.raises(InputError, match="no entry for .*tile_r00_c02.png"):
         stitch(files, positions={files[0].name: (0, 0), files[1].name: (218, 0)})
+
+
+def test_the_flat_field_is_estimated_from_the_tiles(tmp_path):
+    """32 tissue tiles darkened by 30 % towards their corners: the median over the tiles, fitted
+    by a smooth surface, gives the profile within 8 % everywhere (relative; the background's own
+    ±50 % swells, in 32 tiles, leave a few percent in the median), and the tiles divided by it
+    lose their dark corners."""
+    import cv2
+
+    from stitcher.compositing.flatfield import apply_flatfield, estimate_flatfield
+
+    spec = GridSpec(rows=4, cols=8, content="tissue", bits=16, peak=4000, vignetting=0.3, overlap=0.12, seed=9)
+    render_grid(tmp_path, spec)
+    tiles = [cv2.imread(str(f), cv2.IMREAD_UNCHANGED) for f in sorted(tmp_path.glob("*.png"))]
+    profile = estimate_flatfield(tiles)
+    w, h = spec.tile
+    ys, xs = np.mgrid[0:h, 0:w].astype(np.float32)
+    r2 = ((xs - (w - 1) / 2) ** 2 + (ys - (h - 1) / 2) ** 2) / (((w - 1) / 2) ** 2 + ((h - 1) / 2) ** 2)
+    true = 1 - spec.vignetting * r2
+    true /= true.mean()
+    assert np.abs(profile / true - 1).max() < 0.08, np.abs(profile / true - 1).max()
+    flat = np.stack([apply_flatfield(t, profile).astype(np.float64) for t in tiles]).mean(axis=0)
+    corner, centre = flat[:32, :32].mean(), flat[h // 2 - 16:h // 2 + 16, w // 2 - 16:w // 2 + 16].mean()
+    assert abs(corner / centre - 1) < 0.05, corner / centre
+    assert estimate_flatfield(tiles[:5]) is None  # too few tiles for a median to see past the content
+
+
+def test_a_stage_grid_takes_the_flat_field_out_and_says_so(tmp_path):
+    spec = GridSpec(rows=3, cols=4, content="tissue", bits=16, peak=4000, vignetting=0.3, overlap=0.12, seed=10)
+    pano, err, _ = _grid_errors(tmp_path, spec)
+    assert "flat field estimated from 12 tiles divided out (its corners at" in pano.alignment.note
+    assert max(err.values()) <= 2.0
+    pano, _, _ = _grid_errors(tmp_path, spec, flatfield="none")
+    assert "flat field" not in pano.alignment.note
+    import cv2  # a profile given as an image file (e.g. one recorded on a blank slide)
+
+    w, h = spec.tile
+    ys, xs = np.mgrid[0:h, 0:w].astype(np.float32)
+    shade = 1 - spec.vignetting * ((xs - (w - 1) / 2) ** 2 + (ys - (h - 1) / 2) ** 2) / (((w - 1) / 2) ** 2 + ((h - 1) / 2) ** 2)
+    (tmp_path / "flat").mkdir()
+    profile = tmp_path / "flat" / "profile.png"
+    cv2.imwrite(str(profile), np.rint(shade * 60000).astype(np.uint16))
+    pano, err, _ = _grid_errors(tmp_path, spec, flatfield=str(profile))
+    assert "flat field from profile.png divided out (its corners at 70 % of its centre)" in pano.alignment.note
+    assert max(err.values()) <= 2.0

@@ -109,6 +109,9 @@ def _add_settings(s) -> None:
                         "reversed) (default row)")
     t.add_argument("--stage-error", type=float, default=None, metavar="PX",
                    help="how far a tile may lie from its grid position, in pixels (default: half the overlap strip)")
+    t.add_argument("--flatfield", default=None, metavar="auto|none|FILE",
+                   help="divide out the illumination profile the tiles share: estimated from the tiles (auto), not "
+                        "at all (none), or an image of it (FILE); default auto for a grid or --positions, else none")
 
 
 def _grid(text: str) -> tuple[int, int]:
@@ -132,7 +135,7 @@ def _config(args):
                         memory_limit=args.memory_limit, seed=args.seed,
                         frame_overlap=args.frame_overlap, frame_step=args.frame_step, max_frames=args.max_frames,
                         raw=args.raw, grid=args.grid, grid_overlap=args.overlap, grid_order=args.order,
-                        stage_error=args.stage_error)
+                        stage_error=args.stage_error, flatfield=args.flatfield)
 
 
 _SCHEDULER_HELP = ("spread the work over a Dask cluster (features, pair verification, the compositing's strips): a "

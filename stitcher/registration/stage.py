@@ -22,17 +22,19 @@ solved and the nominal positions of the placed tiles.
 from __future__ import annotations
 
 from collections.abc import Mapping, Sequence
+from pathlib import Path
 from dataclasses import dataclass, replace
 
 import cv2
 import numpy as np
 
 from ..config import GRID_ORDERS
+from ..errors import InputError
 from ..types import Features, PairGeometry
 from .features import to_gray8
 
 __all__ = ["GRID_ORDERS", "grid_positions", "neighbours", "correlate", "correlate_neighbours", "place_unmatched",
-           "MIN_NCC"]
+           "MIN_NCC", "stage_positions", "stage_error", "place_on_stage"]
 
 #: An overlap correlating at least this under the found shift is a verified pair.
 MIN_NCC = 0.5
@@ -266,3 +268,50 @@ def place_unmatched(alignment, positions: Mapping[int, tuple[float, float]], n_i
                                              [0.0, 1.0, positions[k][1] - ry + oy], [0.0, 0.0, 1.0]]))
     members = tuple(sorted(set(alignment.members) | set(missing)))
     return replace(alignment, members=members, transforms=transforms), missing
+
+def stage_positions(imgs, cfg, positions: Mapping | None = None) -> dict | None:
+    """The tiles' nominal corners by processing index: ``positions`` by file name, else the
+    grid's (``cfg.grid``, in the caller's acquisition order); None with neither."""
+    if positions is not None:
+        def name(im):
+            return Path(im.path).name if im.path is not None else im.name
+
+        missing = [im.label for im in imgs if name(im) not in positions]
+        if missing:
+            raise InputError(f"the stage positions have no entry for {', '.join(missing[:10])}"
+                             + (f" and {len(missing) - 10} more" if len(missing) > 10 else "")
+                             + "; give a position for every tile (matched by file name)")
+        return {k: tuple(map(float, positions[name(im)])) for k, im in enumerate(imgs)}
+    if cfg.grid is None:
+        return None
+    by_input = {im.input_index if im.input_index is not None else k: k for k, im in enumerate(imgs)}
+    first = imgs[by_input[min(by_input)]].shape
+    rows, cols = cfg.grid
+    nominal = grid_positions(len(imgs), rows, cols, cfg.grid_overlap, cfg.grid_order, [first])
+    return {by_input[p]: xy for p, xy in nominal.items() if p in by_input}
+
+
+def stage_error(imgs, cfg, stage: dict) -> float:
+    """How far a tile may lie from its stage position: ``cfg.stage_error``, else half the
+    neighbours' typical (median) overlap strip."""
+    if cfg.stage_error is not None:
+        return float(cfg.stage_error)
+    shapes = {k: im.shape for k, im in enumerate(imgs)}
+    strips = []
+    for i, j in neighbours(stage, shapes, 0.0):
+        (xi, yi), (xj, yj) = stage[i], stage[j]
+        (hi, wi), (hj, wj) = shapes[i][:2], shapes[j][:2]
+        strips.append(min(min(xi + wi, xj + wj) - max(xi, xj), min(yi + hi, yj + hj) - max(yi, yj)))
+    return max(4.0, 0.5 * float(np.median(strips))) if strips else 4.0
+
+
+def place_on_stage(alignments: list, stage: dict, imgs) -> list:
+    """The main mosaic with every grid tile it lacks placed at its stage position (said in its
+    note); the pieces those tiles formed are no panoramas of their own."""
+    main, placed = place_unmatched(alignments[0], stage, len(imgs))
+    if not placed:
+        return alignments
+    names = ", ".join(imgs[k].label for k in placed[:10]) + (f" and {len(placed) - 10} more" if len(placed) > 10 else "")
+    main = replace(main, note="; ".join(x for x in (main.note, f"{len(placed)} tile(s) placed at their stage position "
+                                                                f"(no verified pair reached them): {names}") if x))
+    return [main] + [a for a in alignments[1:] if not set(a.members) & set(placed)]

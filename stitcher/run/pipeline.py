@@ -20,6 +20,7 @@ from pathlib import Path
 import numpy as np
 
 from ..compositing.budget import budget
+from ..compositing.flatfield import flatten
 from ..compositing.plan import plan
 from ..compositing.render import Settings, compose_panorama
 from ..config import StitchConfig
@@ -45,60 +46,12 @@ from ..registration.features import detect
 from ..registration.graph import components
 from ..registration.matching import all_pairs, candidate_pairs
 from ..registration.priors import pair_priors
-from ..registration.stage import correlate_neighbours, grid_positions, neighbours, place_unmatched
+from ..registration.stage import correlate_neighbours, neighbours, place_on_stage, stage_error, stage_positions
 from ..registration.warps import local_warps
 from ..report import report
 from ..types import Alignment, Exclusion, Panorama, Reason
 
 __all__ = ["stitch", "compose", "stitch_to_files", "Written"]
-
-
-def _stage_positions(imgs: list[Image], cfg: StitchConfig, positions: Mapping | None = None) -> dict | None:
-    """The tiles' nominal corners by processing index: ``positions`` by file name, else the
-    grid's (``cfg.grid``, in the caller's acquisition order); None with neither."""
-    if positions is not None:
-        def name(im):
-            return Path(im.path).name if im.path is not None else im.name
-
-        missing = [im.label for im in imgs if name(im) not in positions]
-        if missing:
-            raise InputError(f"the stage positions have no entry for {', '.join(missing[:10])}"
-                             + (f" and {len(missing) - 10} more" if len(missing) > 10 else "")
-                             + "; give a position for every tile (matched by file name)")
-        return {k: tuple(map(float, positions[name(im)])) for k, im in enumerate(imgs)}
-    if cfg.grid is None:
-        return None
-    by_input = {im.input_index if im.input_index is not None else k: k for k, im in enumerate(imgs)}
-    first = imgs[by_input[min(by_input)]].shape
-    rows, cols = cfg.grid
-    nominal = grid_positions(len(imgs), rows, cols, cfg.grid_overlap, cfg.grid_order, [first])
-    return {by_input[p]: xy for p, xy in nominal.items() if p in by_input}
-
-
-def _stage_error(imgs: list[Image], cfg: StitchConfig, stage: dict) -> float:
-    """How far a tile may lie from its stage position: ``cfg.stage_error``, else half the
-    neighbours' typical (median) overlap strip."""
-    if cfg.stage_error is not None:
-        return float(cfg.stage_error)
-    shapes = {k: im.shape for k, im in enumerate(imgs)}
-    strips = []
-    for i, j in neighbours(stage, shapes, 0.0):
-        (xi, yi), (xj, yj) = stage[i], stage[j]
-        (hi, wi), (hj, wj) = shapes[i][:2], shapes[j][:2]
-        strips.append(min(min(xi + wi, xj + wj) - max(xi, xj), min(yi + hi, yj + hj) - max(yi, yj)))
-    return max(4.0, 0.5 * float(np.median(strips))) if strips else 4.0
-
-
-def _place_on_stage(alignments: list[Alignment], stage: dict, imgs: list[Image]) -> list[Alignment]:
-    """The main mosaic with every grid tile it lacks placed at its stage position (said in its
-    note); the pieces those tiles formed are no panoramas of their own."""
-    main, placed = place_unmatched(alignments[0], stage, len(imgs))
-    if not placed:
-        return alignments
-    names = ", ".join(imgs[k].label for k in placed[:10]) + (f" and {len(placed) - 10} more" if len(placed) > 10 else "")
-    main = replace(main, note="; ".join(x for x in (main.note, f"{len(placed)} tile(s) placed at their stage position "
-                                                                f"(no verified pair reached them): {names}") if x))
-    return [main] + [a for a in alignments[1:] if not set(a.members) & set(placed)]
 
 
 def stitch(
@@ -205,7 +158,7 @@ def stitch(
             priors = pair_priors(imgs)  # how the images were taken: video keyframes, photo sequences
             # a small set matches all its pairs, each as soon as both images' features are ready;
             # a grid of tiles its neighbours
-            stage = _stage_positions(imgs, cfg, positions)
+            stage = stage_positions(imgs, cfg, positions)
             early = all_pairs(matched, cfg.candidate_pairs)
             if stage is not None:
                 keep = set(matched)
@@ -229,8 +182,11 @@ def stitch(
         if videos:  # a video is a sequence: where neighbouring keyframes do not match, frames between them
             imgs, feats, pairs, videos = _bridge_video_gaps(imgs, feats, pairs, videos, cfg, pool, cache, progress)
             order = order + list(range(len(order), len(imgs)))  # added frames keep their processing positions
+        flat_note = ""
+        if (cfg.flatfield or ("auto" if stage is not None else "none")) != "none":
+            imgs, flat_note = flatten(imgs, cfg.flatfield or "auto")
         if stage is not None:  # neighbours that features left unverified: phase correlation
-            feats, pairs, _ = correlate_neighbours(imgs, feats, pairs, stage, _stage_error(imgs, cfg, stage))
+            feats, pairs, _ = correlate_neighbours(imgs, feats, pairs, stage, stage_error(imgs, cfg, stage))
         lap("matching")  # the pairs matched while features were detected count as "features"
 
         shapes = {k: im.shape for k, im in enumerate(imgs)}
@@ -240,7 +196,9 @@ def stitch(
         by_index = dict(enumerate(feats))
         alignments, pairs = register(groups, pairs, by_index, shapes, cfg, _camera_priors(imgs, cfg))
         if stage is not None:  # a tile no pair reaches: at its stage position
-            alignments = _place_on_stage(alignments, stage, imgs)
+            alignments = place_on_stage(alignments, stage, imgs)
+        if flat_note:
+            alignments[0] = replace(alignments[0], note="; ".join(x for x in (alignments[0].note, flat_note) if x))
         excluded = exclusions(imgs, feats, pairs, alignments[0], alignments, cfg)
         for k, first in copies.items():
             excluded[k] = Exclusion(Reason.COPY, f"{imgs[k].label} is a copy of {imgs[first].label} (the same pixels)")
