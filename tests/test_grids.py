@@ -258,3 +258,30 @@ def test_a_stage_grid_takes_the_flat_field_out_and_says_so(tmp_path):
     pano, err, _ = _grid_errors(tmp_path, spec, flatfield=str(profile))
     assert "flat field from profile.png divided out (its corners at 70 % of its centre)" in pano.alignment.note
     assert max(err.values()) <= 2.0
+
+
+def test_a_mosaic_is_written_as_a_pyramidal_ome_tiff(tmp_path):
+    """-o mosaic.ome.tif: an OME-TIFF (OME-XML naming the axes and channel) whose full resolution
+    holds the same 16-bit pixels as a plain TIFF of the same stitch, and reduced levels as
+    SubIFDs, each half the one before, down to 1024 pixels; an array written by write_image too."""
+    import tifffile
+
+    from stitcher.cli import main
+    from stitcher.io import write_image
+
+    spec = GridSpec(rows=4, cols=8, content="tissue", bits=16, peak=4000, overlap=0.12, seed=11)
+    tiles = tmp_path / "tiles"
+    render_grid(tiles, spec)
+    for name in ("m.tif", "m.ome.tif"):
+        assert main(["stitch", str(tiles), "-o", str(tmp_path / name), "--grid", "4x8", "--overlap", "0.12", "-q"]) == 0
+    plain = tifffile.imread(tmp_path / "m.tif")
+    with tifffile.TiffFile(tmp_path / "m.ome.tif") as t:
+        assert t.is_ome and 'Name="gray"' in t.ome_metadata and 'DimensionOrder="XYCZT"' in t.ome_metadata
+        levels = t.series[0].levels
+        assert np.array_equal(levels[0].asarray(), plain) and levels[0].dtype == np.uint16
+        assert [lv.shape for lv in levels[1:]] == [(-(-plain.shape[0] // 2), -(-plain.shape[1] // 2))]
+    rgb = np.random.default_rng(0).integers(0, 255, (2100, 1500, 3), dtype=np.uint8)
+    write_image(tmp_path / "a.ome.tif", rgb)
+    with tifffile.TiffFile(tmp_path / "a.ome.tif") as t:
+        assert t.is_ome and [lv.shape for lv in t.series[0].levels] == [(2100, 1500, 3), (1050, 750, 3), (525, 375, 3)]
+        assert np.array_equal(t.series[0].levels[0].asarray(), rgb)

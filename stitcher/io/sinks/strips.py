@@ -26,7 +26,7 @@ import numpy as np
 from ...errors import InputError
 from ..write.files import publish, temporary_beside, write_error
 
-__all__ = ["StripSink", "ArraySink", "TiffSink", "check_size", "streams", "FORMAT_LIMITS", "TIFF_TILE"]
+__all__ = ["StripSink", "ArraySink", "TiffSink", "check_size", "streams", "is_ome", "FORMAT_LIMITS", "TIFF_TILE"]
 
 
 
@@ -41,6 +41,22 @@ TIFF_TILE = 256
 BUFFER_BYTES = 32 * 2**20
 #: Past this many bytes a TIFF is written as BigTIFF (classic TIFF offsets are 32-bit).
 BIGTIFF_BYTES = 2**32 - 2**25
+#: An OME-TIFF's reduced levels halve until the longer side is at most this.
+OME_SMALLEST = 1024
+
+
+def is_ome(path: str | os.PathLike) -> bool:
+    """Whether ``path`` names an OME-TIFF (``NAME.ome.tif`` or ``.ome.tiff``)."""
+    name = Path(path).name.lower()
+    return name.endswith(".ome.tif") or name.endswith(".ome.tiff")
+
+
+def _ome_levels(height: int, width: int) -> int:
+    """Reduced levels of an OME-TIFF pyramid of that size (each half the one before)."""
+    n = 0
+    while max(height, width) > OME_SMALLEST:
+        height, width, n = -(-height // 2), -(-width // 2), n + 1
+    return n
 
 
 def streams(path: str | os.PathLike | None) -> bool:
@@ -130,6 +146,12 @@ class TiffSink(StripSink):
         Past this many bytes of pixels the file is a BigTIFF (a classic TIFF ends at 4 GB).
     xmp : bytes, optional
         An XMP packet (a photo sphere's GPano) for the file's XMP tag (700).
+
+    A ``NAME.ome.tif`` is a pyramidal OME-TIFF, as napari, QuPath and OMERO open it: the full
+    resolution tiled as above with OME-XML (axes, channels), and reduced levels, each half the
+    one before down to :data:`OME_SMALLEST` pixels, as its SubIFDs.  The first reduced level is
+    made strip by strip as the strips pass (a quarter of the pixels, in memory), the others
+    from it.
     """
 
     row_multiple = TIFF_TILE
@@ -156,14 +178,32 @@ class TiffSink(StripSink):
         if xmp:
             extra["extratags"] = [(700, 1, len(xmp), xmp, True)]  # XMP: BYTE, as TIFF readers expect it
 
+        self._ome = is_ome(self.path)
+        levels = _ome_levels(height, width) if self._ome else 0
+        self._half = None  # an OME-TIFF's first reduced level, filled as the strips pass
+        if levels:
+            self._half = np.zeros((-(-height // 2), -(-width // 2)) + shape[2:], self.dtype)
+
         def write() -> None:
             try:
                 # tifffile compresses tiles in passes of ``buffersize`` bytes (by default 512 MB,
                 # which would keep every strip of a 300 MP panorama alive): small passes, two threads
-                tifffile.imwrite(self._tmp, data=self._tiles(), shape=shape, dtype=self.dtype,
-                                 tile=(TIFF_TILE, TIFF_TILE), compression="zlib", compressionargs={"level": 1},
-                                 photometric=photometric, bigtiff=nbytes > bigtiff_bytes, maxworkers=2,
-                                 buffersize=BUFFER_BYTES, **extra)
+                options = dict(tile=(TIFF_TILE, TIFF_TILE), compression="zlib", compressionargs={"level": 1},
+                               photometric=photometric, maxworkers=2, buffersize=BUFFER_BYTES)
+                if not self._ome:
+                    tifffile.imwrite(self._tmp, data=self._tiles(), shape=shape, dtype=self.dtype,
+                                     bigtiff=nbytes > bigtiff_bytes, **options, **extra)
+                    return
+                axes = "YX" if channels == 1 else "YXS"
+                names = ["gray"] if channels == 1 else (["red", "green", "blue", "alpha"][:channels])
+                with tifffile.TiffWriter(self._tmp, bigtiff=nbytes > bigtiff_bytes, ome=True) as tw:
+                    tw.write(data=self._tiles(), shape=shape, dtype=self.dtype, subifds=levels,
+                             metadata={"axes": axes, "Channel": {"Name": names}}, **options, **extra)
+                    level = self._half
+                    for n in range(levels):
+                        if n:
+                            level = _halve(level)
+                        tw.write(level, subfiletype=1, **options)
             except BaseException as exc:  # reported by done()/close() in the rendering thread
                 self._error = exc
                 while True:  # unblock the renderer: drain until it stops sending
@@ -187,6 +227,9 @@ class TiffSink(StripSink):
             if item is None:
                 return
             y0, strip = item
+            if self._half is not None:  # the first reduced level (strips start on even rows)
+                half = _halve(strip) if self.channels > 1 else _halve(strip)[..., 0]
+                self._half[y0 // 2:y0 // 2 + len(half)] = half[:len(self._half) - y0 // 2]
             for r in range(0, strip.shape[0], T):
                 band = strip[r:r + T]
                 for c in range(0, self.width, T):
@@ -211,3 +254,22 @@ class TiffSink(StripSink):
                     raise write_error(self.path, exc) from None
         finally:
             Path(self._tmp).unlink(missing_ok=True)
+
+
+def _halve(a: np.ndarray) -> np.ndarray:
+    """``a`` (h, w[, C]) averaged over 2 × 2 blocks (an odd last row or column with itself), in
+    its own dtype."""
+    import cv2
+
+    h, w = a.shape[:2]
+    f = a.astype(np.float32)
+    if h % 2:
+        f = np.concatenate([f, f[-1:]], axis=0)
+    if w % 2:
+        f = np.concatenate([f, f[:, -1:]], axis=1)
+    out = cv2.resize(f, (f.shape[1] // 2, f.shape[0] // 2), interpolation=cv2.INTER_AREA)
+    if out.ndim < a.ndim:
+        out = out[..., None]
+    if a.dtype.kind in "ui":
+        return np.clip(np.rint(out), 0, np.iinfo(a.dtype).max).astype(a.dtype)
+    return out.astype(a.dtype)
