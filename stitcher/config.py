@@ -158,8 +158,9 @@ class StitchConfig:
     flatfield : {"auto", "none"}, a path, or None
         The illumination profile the tiles share, divided out before compositing
         (:mod:`stitcher.compositing.flatfield`): estimated from the tiles (``auto``), not at all
-        (``none``), or an image file of the profile; None: ``auto`` for a stage's tiles (a grid or
-        positions), ``none`` otherwise.
+        (``none``), or an image file of the profile; None: ``none``.  The estimate suits sparse
+        content (fluorescence: point sources, nuclei); a photograph's content fills every tile and
+        does not average out.
     """
 
     detector: str = "sift"

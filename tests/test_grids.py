@@ -242,10 +242,10 @@ def test_the_flat_field_is_estimated_from_the_tiles(tmp_path):
 
 def test_a_stage_grid_takes_the_flat_field_out_and_says_so(tmp_path):
     spec = GridSpec(rows=3, cols=4, content="tissue", bits=16, peak=4000, vignetting=0.3, overlap=0.12, seed=10)
-    pano, err, _ = _grid_errors(tmp_path, spec)
+    pano, err, _ = _grid_errors(tmp_path, spec, flatfield="auto")
     assert "flat field estimated from 12 tiles divided out (its corners at" in pano.alignment.note
     assert max(err.values()) <= 2.0
-    pano, _, _ = _grid_errors(tmp_path, spec, flatfield="none")
+    pano, _, _ = _grid_errors(tmp_path, spec)  # none unless asked for
     assert "flat field" not in pano.alignment.note
     import cv2  # a profile given as an image file (e.g. one recorded on a blank slide)
 

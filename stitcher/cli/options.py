@@ -111,7 +111,8 @@ def _add_settings(s) -> None:
                    help="how far a tile may lie from its grid position, in pixels (default: half the overlap strip)")
     t.add_argument("--flatfield", default=None, metavar="auto|none|FILE",
                    help="divide out the illumination profile the tiles share: estimated from the tiles (auto), not "
-                        "at all (none), or an image of it (FILE); default auto for a grid or --positions, else none")
+                        "at all (none, the default), or an image of it (FILE); auto suits sparse content (fluorescence: "
+                        "point sources, nuclei), not photographs")
 
 
 def _grid(text: str) -> tuple[int, int]:

@@ -6,8 +6,11 @@ every tile (15–30 % is common).  Gains per tile cannot remove it, and the blen
 the overlaps: a mosaic of such tiles shows a grid of dark corners.  As BaSiC and ASHLAR's
 profile estimation do, the profile is estimated from the tiles themselves: at each pixel the
 median over the tiles of that pixel (the specimen changes from tile to tile, the illumination
-does not), fitted by a smooth surface (a polynomial of degree 4 in x and y: a profile has no
-detail of its own), normalised to a mean of 1, and every tile divided by it.  It needs enough tiles for the median to see past the content:
+does not), fitted by a smooth surface (a polynomial of degree 2 in x and y: a profile has no
+detail of its own), normalised to a mean of 1, and every tile divided by it.  Where the content
+is sparse (point sources, nuclei on a dark background) the median sees the illumination (within
+1 % and 6–9 % on the renders); where it fills every tile (a photograph) it does not (19 % off),
+so the estimate is asked for, not made by default.  It needs enough tiles for the median to see past the content:
 :data:`MIN_TILES`; a profile can also be given as an image file.
 """
 
@@ -29,8 +32,9 @@ MIN_TILES = 8
 #: Tiles sampled for the estimate at most (evenly over the set).
 MAX_TILES = 200
 #: The profile is a polynomial of this degree in x and y, fitted to the median (a Gaussian blur
-#: of it flattened the corners: a 30 % fall-off came out as 13 %).
-DEGREE = 4
+#: of it flattened the corners: a 30 % fall-off came out as 13 %; degree 4 follows what the
+#: content leaves in the median into the corners: 29 % off on one tissue render, 9 % at degree 2).
+DEGREE = 2
 #: The estimate is made at most this many pixels a side (then enlarged).
 SIDE = 256
 

@@ -183,8 +183,8 @@ def stitch(
             imgs, feats, pairs, videos = _bridge_video_gaps(imgs, feats, pairs, videos, cfg, pool, cache, progress)
             order = order + list(range(len(order), len(imgs)))  # added frames keep their processing positions
         flat_note = ""
-        if (cfg.flatfield or ("auto" if stage is not None else "none")) != "none":
-            imgs, flat_note = flatten(imgs, cfg.flatfield or "auto")
+        if (cfg.flatfield or "none") != "none":
+            imgs, flat_note = flatten(imgs, cfg.flatfield)
         if stage is not None:  # neighbours that features left unverified: phase correlation
             feats, pairs, _ = correlate_neighbours(imgs, feats, pairs, stage, stage_error(imgs, cfg, stage))
         lap("matching")  # the pairs matched while features were detected count as "features"
