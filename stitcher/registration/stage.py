@@ -31,6 +31,7 @@ import numpy as np
 from ..config import GRID_ORDERS
 from ..errors import InputError
 from ..types import Features, PairGeometry
+from .exclusions import listed
 from .features import to_gray8
 
 __all__ = ["GRID_ORDERS", "grid_positions", "neighbours", "correlate", "correlate_neighbours", "place_unmatched",
@@ -65,31 +66,33 @@ def grid_positions(n: int, rows: int, cols: int, overlap: float, order: str,
     return out
 
 
+def _overlaps(positions: Mapping[int, tuple[float, float]], shapes):
+    """The tiles' keys (sorted) and how far every two nominal frames overlap across and down:
+    ``(keys, ox, oy)``, each (n, n) in pixels (negative where they are apart)."""
+    keys = sorted(positions)
+    x, y = (np.array([positions[k][d] for k in keys], np.float64) for d in (0, 1))
+    h, w = (np.array([shapes[k][d] for k in keys], np.float64) for d in (0, 1))
+    ox = np.minimum.outer(x + w, x + w) - np.maximum.outer(x, x)
+    oy = np.minimum.outer(y + h, y + h) - np.maximum.outer(y, y)
+    return keys, ox, oy
+
+
 def neighbours(positions: Mapping[int, tuple[float, float]], shapes, slack: float) -> list[tuple[int, int]]:
     """Pairs (i < j) whose nominal frames overlap by more than ``slack`` pixels each way."""
-    keys = sorted(positions)
-    out = []
-    for a, i in enumerate(keys):
-        xi, yi = positions[i]
-        hi, wi = shapes[i][:2]
-        for j in keys[a + 1:]:
-            xj, yj = positions[j]
-            hj, wj = shapes[j][:2]
-            ox = min(xi + wi, xj + wj) - max(xi, xj)
-            oy = min(yi + hi, yj + hj) - max(yi, yj)
-            if ox > slack and oy > slack:
-                out.append((i, j))
-    return out
+    keys, ox, oy = _overlaps(positions, shapes)
+    a, b = np.nonzero(np.triu((ox > slack) & (oy > slack), 1))
+    return [(keys[p], keys[q]) for p, q in zip(a, b)]
 
 
-def _side_by_side(positions, shapes, i: int, j: int) -> bool:
-    """Whether tiles i and j share an edge on the grid (their nominal overlap runs along at
-    least half a side), not only a corner: a corner's small overlap correlates less surely."""
-    (xi, yi), (xj, yj) = positions[i], positions[j]
-    (hi, wi), (hj, wj) = shapes[i][:2], shapes[j][:2]
-    ox = min(xi + wi, xj + wj) - max(xi, xj)
-    oy = min(yi + hi, yj + hj) - max(yi, yj)
-    return ox >= 0.5 * min(wi, wj) or oy >= 0.5 * min(hi, hj)
+def _side_by_side(positions, shapes) -> list[tuple[int, int]]:
+    """The neighbours (i < j, overlapping by more than :data:`MIN_STRIP` each way) that share an
+    edge on the grid (their nominal overlap runs along at least half a side), not only a corner:
+    a corner's small overlap correlates less surely."""
+    keys, ox, oy = _overlaps(positions, shapes)
+    h, w = (np.array([shapes[k][d] for k in keys], np.float64) for d in (0, 1))
+    edge = (ox >= 0.5 * np.minimum.outer(w, w)) | (oy >= 0.5 * np.minimum.outer(h, h))
+    a, b = np.nonzero(np.triu((ox > MIN_STRIP) & (oy > MIN_STRIP) & edge, 1))
+    return [(keys[p], keys[q]) for p, q in zip(a, b)]
 
 
 @dataclass(frozen=True)
@@ -192,8 +195,7 @@ def correlate_neighbours(imgs, feats: list[Features], pairs: list[PairGeometry],
     per pair found, its normalised correlation."""
     shapes = {k: imgs[k].shape for k in positions}
     verified = {(p.i, p.j) for p in pairs if p.verified}
-    todo = [(i, j) for i, j in neighbours(positions, shapes, MIN_STRIP)
-            if (i, j) not in verified and _side_by_side(positions, shapes, i, j)]
+    todo = [(i, j) for i, j in _side_by_side(positions, shapes) if (i, j) not in verified]
     if not todo:
         return feats, pairs, {}
     gray = {}
@@ -269,6 +271,7 @@ def place_unmatched(alignment, positions: Mapping[int, tuple[float, float]], n_i
     members = tuple(sorted(set(alignment.members) | set(missing)))
     return replace(alignment, members=members, transforms=transforms), missing
 
+
 def stage_positions(imgs, cfg, positions: Mapping | None = None) -> dict | None:
     """The tiles' nominal corners by processing index: ``positions`` by file name, else the
     grid's (``cfg.grid``, in the caller's acquisition order); None with neither."""
@@ -278,9 +281,8 @@ def stage_positions(imgs, cfg, positions: Mapping | None = None) -> dict | None:
 
         missing = [im.label for im in imgs if name(im) not in positions]
         if missing:
-            raise InputError(f"the stage positions have no entry for {', '.join(missing[:10])}"
-                             + (f" and {len(missing) - 10} more" if len(missing) > 10 else "")
-                             + "; give a position for every tile (matched by file name)")
+            raise InputError(f"the stage positions have no entry for {listed(missing)}; give a position for "
+                             "every tile (matched by file name)")
         return {k: tuple(map(float, positions[name(im)])) for k, im in enumerate(imgs)}
     if cfg.grid is None:
         return None
@@ -296,13 +298,10 @@ def stage_error(imgs, cfg, stage: dict) -> float:
     neighbours' typical (median) overlap strip."""
     if cfg.stage_error is not None:
         return float(cfg.stage_error)
-    shapes = {k: im.shape for k, im in enumerate(imgs)}
-    strips = []
-    for i, j in neighbours(stage, shapes, 0.0):
-        (xi, yi), (xj, yj) = stage[i], stage[j]
-        (hi, wi), (hj, wj) = shapes[i][:2], shapes[j][:2]
-        strips.append(min(min(xi + wi, xj + wj) - max(xi, xj), min(yi + hi, yj + hj) - max(yi, yj)))
-    return max(4.0, 0.5 * float(np.median(strips))) if strips else 4.0
+    _, ox, oy = _overlaps(stage, {k: im.shape for k, im in enumerate(imgs)})
+    near = np.triu((ox > 0) & (oy > 0), 1)
+    strips = np.minimum(ox, oy)[near]
+    return max(4.0, 0.5 * float(np.median(strips))) if strips.size else 4.0
 
 
 def place_on_stage(alignments: list, stage: dict, imgs) -> list:
@@ -311,7 +310,7 @@ def place_on_stage(alignments: list, stage: dict, imgs) -> list:
     main, placed = place_unmatched(alignments[0], stage, len(imgs))
     if not placed:
         return alignments
-    names = ", ".join(imgs[k].label for k in placed[:10]) + (f" and {len(placed) - 10} more" if len(placed) > 10 else "")
+    names = listed([imgs[k].label for k in placed])
     main = replace(main, note="; ".join(x for x in (main.note, f"{len(placed)} tile(s) placed at their stage position "
                                                                 f"(no verified pair reached them): {names}") if x))
     return [main] + [a for a in alignments[1:] if not set(a.members) & set(placed)]
