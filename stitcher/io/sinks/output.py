@@ -10,7 +10,7 @@ from pathlib import Path
 import numpy as np
 
 from ..write.files import writable, write_flat
-from .strips import TIFF_TILE, TiffSink, is_ome
+from .strips import TiffSink, is_ome, stream_array
 
 __all__ = ["write_image"]
 
@@ -27,16 +27,6 @@ def write_image(path: str | os.PathLike, pixels: np.ndarray, *, protect: tuple[P
         return write_pyramid(out, pixels, protect)
     if is_ome(out):  # a pyramidal OME-TIFF: through the sink that writes it as it is rendered
         a = pixels if pixels.ndim == 3 else pixels[..., None]
-        sink = TiffSink(out, a.shape[0], a.shape[1], a.shape[2], a.dtype, protect, xmp=xmp)
-        ok = False
-        try:
-            for y0 in range(0, a.shape[0], TIFF_TILE * 4):
-                y1 = min(a.shape[0], y0 + TIFF_TILE * 4)
-                rows, _ = sink.rows(y0, y1)
-                rows[...] = a[y0:y1]
-                sink.done(y0, y1)
-            ok = True
-        finally:
-            sink.close(ok)
+        stream_array(TiffSink(out, a.shape[0], a.shape[1], a.shape[2], a.dtype, protect, xmp=xmp), a)
         return out
     return write_flat(out, pixels, protect=protect, xmp=xmp)

@@ -33,10 +33,10 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from ...options import TILE_FORMATS
 from ...errors import InputError
+from ...options import TILE_FORMATS
 from ..write.files import TEMP_MARK, publish, temporary_beside, to_8bit, write_error
-from .strips import StripSink
+from .strips import StripSink, stream_array
 from .tiling import (CUBE_DIR, OVERLAP, TILE_SIZE, TileLevel, cube_folder, dzi_levels, dzi_xml, flat_page,
                      tiles_folder, viewer_page)
 
@@ -227,15 +227,5 @@ def _encode_tile(path: Path, pixels: np.ndarray, fmt: str) -> None:
 def write_pyramid(path, pixels: np.ndarray, protect=(), **options) -> Path:
     """Write an image in memory ((H, W[, C]) array) as a DZI pyramid at ``path``."""
     a = pixels if pixels.ndim == 3 else pixels[..., None]
-    sink = DeepZoomSink(path, a.shape[0], a.shape[1], a.shape[2], a.dtype, protect, **options)
-    ok = False
-    try:
-        step = 1024
-        for y in range(0, a.shape[0], step):
-            rows, _ = sink.rows(y, min(a.shape[0], y + step))
-            rows[...] = a[y:y + step]
-            sink.done(y, min(a.shape[0], y + step))
-        ok = True
-    finally:
-        sink.close(ok)
+    stream_array(DeepZoomSink(path, a.shape[0], a.shape[1], a.shape[2], a.dtype, protect, **options), a)
     return Path(path)

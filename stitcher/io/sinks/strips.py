@@ -25,8 +25,9 @@ import numpy as np
 
 from ...errors import InputError
 from ..write.files import publish, temporary_beside, write_error
+from .tiling import halve
 
-__all__ = ["StripSink", "ArraySink", "TiffSink", "check_size", "streams", "is_ome", "FORMAT_LIMITS", "TIFF_TILE"]
+__all__ = ["StripSink", "ArraySink", "TiffSink", "check_size", "streams", "is_ome", "stream_array", "FORMAT_LIMITS", "TIFF_TILE"]
 
 
 
@@ -202,7 +203,7 @@ class TiffSink(StripSink):
                     level = self._half
                     for n in range(levels):
                         if n:
-                            level = _halve(level)
+                            level = halve(level)
                         tw.write(level, subfiletype=1, **options)
             except BaseException as exc:  # reported by done()/close() in the rendering thread
                 self._error = exc
@@ -228,7 +229,7 @@ class TiffSink(StripSink):
                 return
             y0, strip = item
             if self._half is not None:  # the first reduced level (strips start on even rows)
-                half = _halve(strip) if self.channels > 1 else _halve(strip)[..., 0]
+                half = halve(strip) if self.channels > 1 else halve(strip)[..., 0]
                 self._half[y0 // 2:y0 // 2 + len(half)] = half[:len(self._half) - y0 // 2]
             for r in range(0, strip.shape[0], T):
                 band = strip[r:r + T]
@@ -256,20 +257,22 @@ class TiffSink(StripSink):
             Path(self._tmp).unlink(missing_ok=True)
 
 
-def _halve(a: np.ndarray) -> np.ndarray:
-    """``a`` (h, w[, C]) averaged over 2 × 2 blocks (an odd last row or column with itself), in
-    its own dtype."""
-    import cv2
+#: Rows of an array in memory fed to a sink at a time (:func:`stream_array`; a multiple of
+#: :data:`TIFF_TILE`).
+STREAM_ROWS = 1024
 
-    h, w = a.shape[:2]
-    f = a.astype(np.float32)
-    if h % 2:
-        f = np.concatenate([f, f[-1:]], axis=0)
-    if w % 2:
-        f = np.concatenate([f, f[:, -1:]], axis=1)
-    out = cv2.resize(f, (f.shape[1] // 2, f.shape[0] // 2), interpolation=cv2.INTER_AREA)
-    if out.ndim < a.ndim:
-        out = out[..., None]
-    if a.dtype.kind in "ui":
-        return np.clip(np.rint(out), 0, np.iinfo(a.dtype).max).astype(a.dtype)
-    return out.astype(a.dtype)
+
+def stream_array(sink: StripSink, pixels: np.ndarray) -> None:
+    """Feed an image in memory ((H, W[, C]) array; the sink made for (H, W, C)) through ``sink``
+    strip by strip, as the compositor would, and close it (abandoning the file on an error)."""
+    a = pixels if pixels.ndim == 3 else pixels[..., None]
+    ok = False
+    try:
+        for y0 in range(0, a.shape[0], STREAM_ROWS):
+            y1 = min(a.shape[0], y0 + STREAM_ROWS)
+            rows, _ = sink.rows(y0, y1)
+            rows[...] = a[y0:y1]
+            sink.done(y0, y1)
+        ok = True
+    finally:
+        sink.close(ok)

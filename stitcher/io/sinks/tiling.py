@@ -57,15 +57,16 @@ def dzi_xml(width: int, height: int, tile_size: int = TILE_SIZE, overlap: int = 
 
 
 def halve(rows: np.ndarray) -> np.ndarray:
-    """2 × 2 area average of ``rows`` (2k or 1 rows, W, C) uint8 → (k or 1, ceil(W/2), C), rounded;
-    an odd last column (or a single row) is averaged with itself."""
-    a = rows.astype(np.uint16)
+    """2 × 2 area average of ``rows`` (H, W[, C]) → (ceil(H/2), ceil(W/2)[, C]) in their own dtype,
+    integers rounded; an odd last row or column is averaged with itself."""
+    wide = {np.dtype(np.uint8): np.uint16, np.dtype(np.uint16): np.uint32}.get(rows.dtype, np.float64)
+    a = rows.astype(wide)
     if a.shape[1] % 2:
         a = np.concatenate([a, a[:, -1:]], axis=1)
-    if a.shape[0] == 1:
-        a = np.concatenate([a, a], axis=0)
+    if a.shape[0] % 2:
+        a = np.concatenate([a, a[-1:]], axis=0)
     s = a[0::2, 0::2] + a[1::2, 0::2] + a[0::2, 1::2] + a[1::2, 1::2]
-    return ((s + 2) // 4).astype(np.uint8)
+    return ((s + 2) // 4 if wide is not np.float64 else s / 4).astype(rows.dtype)
 
 
 class TileLevel:
