@@ -231,21 +231,13 @@ def _channel_gains(keys, overlaps: list[_Overlap], channels: int, per_channel: b
     n = np.array([o.count for o in overlaps], np.float64)
     mi = np.array([o.pi.mean(axis=0) for o in overlaps], np.float64)  # (P, C)
     mj = np.array([o.pj.mean(axis=0) for o in overlaps], np.float64)
-    if not per_channel and channels > 1:
+    if not per_channel and channels > 1:  # one gain from the luminance, repeated per channel below
         mi, mj = _luma(mi)[:, None], _luma(mj)[:, None]
-        one = _channel_gains_of(n_img, i, j, n, mi, mj, 1)
-        return {k: np.repeat(one[lut[k]], channels) for k in keys}
-    out = _channel_gains_of(n_img, i, j, n, mi, mj, channels)
-    return {k: out[lut[k]] for k in keys}
-
-
-def _channel_gains_of(n_img: int, i, j, n, mi, mj, channels: int) -> np.ndarray:
-    """The normal equations of :func:`_channel_gains` solved per channel: (images, channels)."""
-    out = np.ones((n_img, channels))
+    out = np.ones((n_img, mi.shape[1]))
     wd, wp = n / SIGMA_N ** 2, n / SIGMA_G ** 2
     seen = np.zeros(n_img, bool)
     seen[i] = seen[j] = True
-    for c in range(channels):
+    for c in range(mi.shape[1]):
         a, b = mi[:, c], -mj[:, c]
         normal = np.zeros((n_img, n_img))
         np.add.at(normal, (i, i), wd * a * a + wp)
@@ -258,7 +250,9 @@ def _channel_gains_of(n_img: int, i, j, n, mi, mj, channels: int) -> np.ndarray:
         normal[~seen, ~seen] = 1.0  # an image in no overlap keeps the gain of 1
         rhs[~seen] = 1.0
         out[:, c] = np.linalg.solve(normal, rhs)
-    return out
+    if out.shape[1] != channels:
+        out = np.repeat(out, channels, axis=1)
+    return {k: out[lut[k]] for k in keys}
 
 
 def _luma(p: np.ndarray) -> np.ndarray:

@@ -168,9 +168,9 @@ class PlanarModel(HomographyModel):
 
     def refine(self, reference, transforms, near, edges, features, shapes):
         members = sorted(transforms)
-        maps, rms = solve_planar(self.name, reference, members, verified_among(edges, members), features)
+        among = verified_among(edges, members)
+        maps, rms = solve_planar(self.name, reference, members, among, features)
         if not np.isfinite(rms):
             return dict(transforms), rms, "the global solve had no correspondences; the chained maps are kept"
-        n = sum(1 for e in verified_among(edges, members))
         return ({k: Homography(H) for k, H in maps.items()}, rms,
-                f"{self.name} maps solved over all {n} verified pairs at once")
+                f"{self.name} maps solved over all {len(among)} verified pairs at once")

@@ -28,6 +28,16 @@ from ..errors import InputError, RegistrationError
 from ..fidelity import PanoramaIndex, placed_fidelity
 from ..io import Image, SourceCache, as_image, check_output, checked_output, write_image, write_json
 from ..io.read.video import FrameRef, expand_videos, frame_entry, frame_refs, with_pixels
+from ..registration.align import CameraPriors, register
+from ..registration.exclusions import exclusions, no_pair_message
+from ..registration.features import detect
+from ..registration.graph import components
+from ..registration.matching import all_pairs, candidate_pairs
+from ..registration.priors import pair_priors
+from ..registration.stage import correlate_neighbours, neighbours, place_on_stage, stage_error, stage_positions
+from ..registration.warps import local_warps
+from ..report import report
+from ..types import Alignment, Exclusion, Panorama, Reason
 from .ordering import canonical_order, distinct, duplicates, to_caller_order
 from .parallel import (
     Progress,
@@ -40,16 +50,6 @@ from .parallel import (
     read_all,
     return_freed_memory,
 )
-from ..registration.align import CameraPriors, register
-from ..registration.exclusions import exclusions, no_pair_message
-from ..registration.features import detect
-from ..registration.graph import components
-from ..registration.matching import all_pairs, candidate_pairs
-from ..registration.priors import pair_priors
-from ..registration.stage import correlate_neighbours, neighbours, place_on_stage, stage_error, stage_positions
-from ..registration.warps import local_warps
-from ..report import report
-from ..types import Alignment, Exclusion, Panorama, Reason
 
 __all__ = ["stitch", "compose", "stitch_to_files", "Written"]
 
