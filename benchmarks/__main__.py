@@ -154,6 +154,10 @@ def build_parser(parser: argparse.ArgumentParser | None = None) -> argparse.Argu
     gr.add_argument("--peer-python", default=os.environ.get("STITCHER_GRID_PEER_PYTHON"),
                     help="a Python with m2stitch installed, to add it as a peer (default $STITCHER_GRID_PEER_PYTHON)")
     gr.set_defaults(func=_lazy("grids", "bench_grids"))
+    mo = sub.add_parser("models", help="model=auto's choice (planar or not, which map) on a labelled corpus, with "
+                                       "the error rates of the rule and its neighbours")
+    mo.add_argument("--real-data", default=None, help="the real sets folder (default $STITCHER_REAL_DATA)")
+    mo.set_defaults(func=_lazy("models", "bench_models"))
     return p
 
 

@@ -22,7 +22,7 @@ SETS = (
     ("16-bit sparse points 8x8", dict(rows=8, cols=8, content="points", bits=16, peak=4000, overlap=0.12, seed=5),
      "grid"),
     ("scans laid by hand 4x5", dict(rows=4, cols=5, tile=(320, 240), overlap=0.2, rotation_deg=1.0, scale=0.01,
-                                    seed=3), "similarity"),
+                                    seed=3), "auto"),
 )
 PEERS = ("ashlar", "m2stitch", "multiview_stitcher")
 

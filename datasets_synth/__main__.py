@@ -5,17 +5,9 @@ from __future__ import annotations
 import argparse
 import sys
 
+from .documents import PlanarSpec, render_planar
 from .gigapan import GigapanSpec, render_gigapan
-from .render import (
-    CourtyardSpec,
-    HandheldSpec,
-    PlanarSpec,
-    RotatingSpec,
-    render_courtyard,
-    render_handheld,
-    render_planar,
-    render_rotating,
-)
+from .render import CourtyardSpec, HandheldSpec, RotatingSpec, render_courtyard, render_handheld, render_rotating
 from .video import VideoSpec, render_video
 
 
@@ -59,7 +51,8 @@ def main(argv: list[str] | None = None) -> int:
     r.add_argument("--blur", type=float, default=0.0, metavar="PX", help="horizontal motion blur of every view")
     r.add_argument("--pitch-ramp", type=float, default=0.0, metavar="DEG",
                    help="tilt the last third of the views down by up to this many degrees")
-    q = sub.add_parser("planar", help="views of a flat document under general homographies")
+    q = sub.add_parser("planar", help="views of a flat document: at a slant (homographies), or from straight "
+                                      "above (--slant 0: translations; with --turn or --zoom, similarities)")
     q.add_argument("--out", required=True)
     q.add_argument("--views", type=int, default=PlanarSpec.views)
     q.add_argument("--seed", type=int, default=0)
@@ -67,6 +60,11 @@ def main(argv: list[str] | None = None) -> int:
     q.add_argument("--overlap", type=float, default=PlanarSpec.overlap)
     q.add_argument("--noise", type=float, default=PlanarSpec.noise)
     q.add_argument("--distractor", action="store_true")
+    q.add_argument("--rows", type=int, default=PlanarSpec.rows)
+    q.add_argument("--slant", type=float, default=PlanarSpec.slant,
+                   help="corners moved by up to this share of the view's size (0: the camera straight above)")
+    q.add_argument("--turn", type=float, default=PlanarSpec.turn_deg, metavar="DEG")
+    q.add_argument("--zoom", type=float, default=PlanarSpec.zoom, help="each view scaled by 1 ± up to this")
     c = sub.add_parser("courtyard", help="a hand-held turn in a courtyard: the camera off the turning axis (parallax)")
     c.add_argument("--out", required=True)
     c.add_argument("--views", type=int, default=CourtyardSpec.views, help="views around a full turn")
@@ -136,7 +134,8 @@ def main(argv: list[str] | None = None) -> int:
                                                       wobble=a.wobble, radius=a.radius, seed=a.seed, depth=a.depth,
                                                       true_views=a.true_views))
     else:
-        spec = PlanarSpec(views=a.views, size=a.size, overlap=a.overlap, noise=a.noise, distractor=a.distractor, seed=a.seed)
+        spec = PlanarSpec(views=a.views, size=a.size, overlap=a.overlap, noise=a.noise, distractor=a.distractor,
+                          seed=a.seed, rows=a.rows, slant=a.slant, turn_deg=a.turn, zoom=a.zoom)
         truth = render_planar(a.out, spec)
     n = len(truth["images"]) + (1 if "distractor" in truth else 0)
     print(f"wrote {n} images and truth.json to {a.out}")

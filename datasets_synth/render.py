@@ -23,9 +23,9 @@ import numpy as np
 
 from .textures import motion_blur, waves, wind
 
-__all__ = ["RotatingSpec", "PlanarSpec", "CourtyardSpec", "HandheldSpec", "world_texture", "render_rotating",
+__all__ = ["RotatingSpec", "CourtyardSpec", "HandheldSpec", "world_texture", "render_rotating",
            "render_clipped_sky",
-           "render_planar", "render_courtyard", "render_handheld", "rotation", "true_view", "sphere_spec", "OBJECT_RGB", "scene_world", "repeat_content"]
+           "render_courtyard", "render_handheld", "rotation", "true_view", "sphere_spec", "OBJECT_RGB", "scene_world", "repeat_content"]
 
 
 def rotation(yaw_deg: float, pitch_deg: float = 0.0, roll_deg: float = 0.0) -> np.ndarray:
@@ -410,52 +410,6 @@ def sphere_spec(rows: int, views: int = 30) -> RotatingSpec:
     between rows)."""
     return RotatingSpec(views=views, rows=rows, row_pitch_deg=25.0, full_turn=True, size=(480, 360), focal=550.0,
                         seed=9)
-
-
-@dataclass(frozen=True)
-class PlanarSpec:
-    """Parameters of :func:`render_planar`."""
-
-    views: int = 3
-    size: tuple[int, int] = (640, 480)
-    overlap: float = 0.5
-    noise: float = 2.0
-    distractor: bool = False
-    seed: int = 0
-
-
-def render_planar(out: str | Path, spec: PlanarSpec = PlanarSpec()) -> dict:
-    """Views of a flat textured document under general (mild) homographies, in a row."""
-    from .correspondences import _homography_from_corners
-
-    out = Path(out)
-    out.mkdir(parents=True, exist_ok=True)
-    rng = np.random.default_rng(spec.seed)
-    w, h = spec.size
-    step = w * (1 - spec.overlap)
-    W = int(w + step * (spec.views - 1) + 2 * w)
-    world = world_texture(W, 2 * h, spec.seed)
-    ref = spec.views // 2
-    names = _names(rng, spec.views, "scan")
-    truth = {"kind": "planar", "reference": names[ref], "size": [w, h], "images": {}}
-    corners = np.array([[0, 0], [w - 1, 0], [w - 1, h - 1], [0, h - 1]], float)
-    to_doc = []
-    for k in range(spec.views):
-        # where view k's corners land on the document (document pixels)
-        base = corners + [w + k * step, h / 2]
-        jit = rng.uniform(-0.06, 0.06, (4, 2)) * [w, h] if k != ref else np.zeros((4, 2))
-        to_doc.append(_homography_from_corners(corners, base + jit))
-    for k in range(spec.views):
-        img = cv2.warpPerspective(world, to_doc[k], (w, h), flags=cv2.INTER_LINEAR | cv2.WARP_INVERSE_MAP,
-                                  borderMode=cv2.BORDER_REFLECT)
-        img = _finish_view(img, rng, spec.noise, float(rng.uniform(0.9, 1.1)), 0.0)
-        cv2.imwrite(str(out / names[k]), img[..., ::-1])
-        H = np.linalg.inv(to_doc[ref]) @ to_doc[k]
-        truth["images"][names[k]] = {"homography_to_reference": (H / H[2, 2]).tolist()}
-    if spec.distractor:
-        _write_distractor(out, rng, (w, h), truth)
-    (out / "truth.json").write_text(json.dumps(truth, indent=2))
-    return truth
 
 
 @dataclass(frozen=True)

@@ -162,6 +162,7 @@ class PanoramaEntry:
     warp_note: str | None = None
     heldout_px: dict | None = None
     warps: dict | None = None
+    model_fits_px: dict | None = None
 
     def alignment(self, projection: str) -> Alignment:
         """The :class:`Alignment` this entry describes."""
@@ -380,7 +381,7 @@ def report(pano: Panorama, output: str | None = None, paths: Sequence[object] | 
             cameras={str(k): _camera_json(t) for k, t in base.items()} if rotation else None,
             warp=a.warp, warp_note=a.warp_note or None,
             heldout_px={k: _px(v) for k, v in a.heldout.items()} if a.heldout else None,
-            warps=meshes or None))
+            warps=meshes or None, model_fits_px={k: _px(v) for k, v in a.fits.items()} or None))
     rep = Report(
         output=output, reference=main.reference, model=main.model, projection=pano.projection.name,
         full_turn=bool(pano.wrap), size=list(pano.size), offset=[float(pano.offset[0]), float(pano.offset[1])],

@@ -225,6 +225,10 @@ class Alignment:
         "local": …}`` (``local`` None when no local warp was fitted); empty when not measured.
     pair_heldout : mapping (i, j) → (global, local)
         The same per verified pair (local None when no local warp was fitted).
+    fits : mapping str → float
+        With ``model="auto"``, how well each model explained the verified matches when the model
+        was chosen (median transfer error, pixels of the feature resolution; see
+        :func:`stitcher.registration.planar.planar_fits`); empty otherwise.
     """
 
     reference: int
@@ -238,11 +242,13 @@ class Alignment:
     warp_note: str = ""
     heldout: Mapping = field(default_factory=dict)
     pair_heldout: Mapping = field(default_factory=dict)
+    fits: Mapping = field(default_factory=dict)
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "transforms", FrozenMap({k: _as_transform(t) for k, t in self.transforms.items()}))
         object.__setattr__(self, "heldout", FrozenMap(self.heldout))
         object.__setattr__(self, "pair_heldout", FrozenMap(self.pair_heldout))
+        object.__setattr__(self, "fits", FrozenMap(self.fits))
 
     @property
     def global_transforms(self) -> FrozenMap:

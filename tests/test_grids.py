@@ -25,12 +25,15 @@ def _errors(tmp_path, spec: GridSpec, model: str):
 
 
 def test_a_translation_grid_is_placed_to_a_fraction_of_a_pixel(tmp_path):
-    """3 × 4 tiles, 15 % overlap, the stage up to 4 px off its grid: every tile in one mosaic,
-    solved over all 17 neighbour pairs at once."""
-    pano, rep, files, e, _ = _errors(tmp_path, GridSpec(rows=3, cols=4, seed=1), "translation")
+    """3 × 4 tiles, 15 % overlap, the stage up to 4 px off its grid, no grid given: model="auto"
+    finds a flat mosaic that translations explain (the pairs' homographies imply no one focal
+    length), and solves it over all 17 neighbour pairs at once."""
+    pano, rep, files, e, _ = _errors(tmp_path, GridSpec(rows=3, cols=4, seed=1), "auto")
     assert len(e) == len(files) == 12
     assert np.median(e) <= 0.5 and e.max() <= 2.0, e
     assert pano.alignment.model == "translation" and "solved over all" in pano.alignment.note
+    fits = rep["panoramas"][0]["model_fits_px"]  # the evidence the choice was made on, in the report
+    assert fits["translation"] <= 1.25 * fits["homography"] + 0.1, fits
     # the report gives each tile's map in the model's own terms as well
     tile = next(i for i in rep["images"] if i["included"] and i["panorama"] == 0)
     assert set(tile["parameters"]) == {"x", "y"}
@@ -47,16 +50,50 @@ def test_low_range_16_bit_tiles_with_vignetting_register(tmp_path):
 
 
 def test_scans_laid_by_hand_do_not_drift_under_the_similarity_model(tmp_path):
-    """4 × 5 scans, each turned up to 1° and scaled up to 1 %: similarity maps solved together
-    place every scan within the bounds; homographies chained and refined across the grid drift
-    (here several pixels, on a real poster 15 % in one corner)."""
+    """4 × 5 scans, each turned up to 1° and scaled up to 1 %: model="auto" finds that
+    translations do not explain them (1.5 px against 0.16) and similarities do; similarity maps
+    solved together place every scan within the bounds, where homographies chained and refined
+    across the grid drift (here several pixels, on a real poster 15 % in one corner)."""
     spec = GridSpec(rows=4, cols=5, tile=(320, 240), overlap=0.2, rotation_deg=1.0, scale=0.01, seed=3)
-    pano, rep, files, e, _ = _errors(tmp_path, spec, "similarity")
+    pano, rep, files, e, _ = _errors(tmp_path, spec, "auto")
     assert len(e) == 20 and np.median(e) <= 0.5 and e.max() <= 2.0, e
     alignment, paths, config = from_report(rep)
-    assert alignment.model == "similarity" and config.model == "similarity"
+    assert alignment.model == "similarity" and config.model == "auto"
     again = compose(paths, alignment, config)
     assert again.image.shape == pano.image.shape
+
+
+def test_documents_from_above_are_translations_and_at_a_slant_homographies(tmp_path):
+    """A 3 × 3 document from a copy stand moved parallel to the page: translations, each view
+    within a fraction of a pixel of its truth; the same page photographed at a slant: no planar
+    model explains it (affine maps miss the matches by pixels), so homographies."""
+    from datasets_synth.documents import PlanarSpec, render_planar
+    from datasets_synth.metrics import grid_distance
+
+    for sub, spec, model in (("above", PlanarSpec(rows=3, views=3, slant=0.0, overlap=0.3, seed=12), "translation"),
+                             ("slant", PlanarSpec(rows=3, views=3, overlap=0.35, seed=16), "homography")):
+        truth = render_planar(tmp_path / sub, spec)
+        assert truth["model"] == model
+        files = sorted((tmp_path / sub).glob("*.png"))
+        pano = stitch(files)
+        a = pano.alignment
+        assert a.model == model and len(a.members) == 9, a.note
+        to_ref = np.linalg.inv(np.array(truth["images"][files[a.reference].name]["homography_to_reference"]))
+        errs = [grid_distance(np.asarray(H), to_ref @ np.array(truth["images"][files[k].name]["homography_to_reference"]),
+                              tuple(truth["size"])) for k, H in a.homographies.items()]
+        assert np.median(errs) <= 0.5 and max(errs) <= 1.5, (model, errs)
+        if model == "homography":
+            assert a.fits["affine"] > 1.25 * a.fits["homography"] + 0.1, a.fits
+
+
+def test_the_planar_rule_takes_the_fewest_parameters_that_explain_the_matches():
+    from stitcher.registration.planar import planar_choice
+
+    assert planar_choice({"homography": 0.2, "translation": 0.22, "similarity": 0.2, "affine": 0.2})[0] == "translation"
+    assert planar_choice({"homography": 0.2, "translation": 1.5, "similarity": 0.21, "affine": 0.2})[0] == "similarity"
+    assert planar_choice({"homography": 0.2, "translation": 3.0, "similarity": 2.0, "affine": 0.6})[0] is None
+    assert planar_choice({"homography": 0.2})[0] is None  # the pairs' own affine maps missed: no global solve
+    assert planar_choice({})[0] is None
 
 
 def test_the_global_solve_recovers_exact_maps():

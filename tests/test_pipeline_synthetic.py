@@ -11,7 +11,7 @@ import pytest
 from conftest import FOUR_VIEWS
 
 from datasets_synth.metrics import grid_distance
-from datasets_synth.render import PlanarSpec, render_planar
+from datasets_synth.documents import PlanarSpec, render_planar
 from stitcher import StitchConfig, stitch
 from stitcher.errors import InputError, RegistrationError
 from stitcher.report import report

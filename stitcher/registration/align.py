@@ -24,7 +24,7 @@ from ..geometry.transforms import Homography
 from ..types import Alignment, Features, PairGeometry, Reason
 from .graph import inconsistent_pair, median_transfer_error, verified_among
 from .models import CameraPriors, HomographyModel, RegistrationModel, RotationModel
-from .planar import PLANAR_MODELS, PlanarModel
+from .planar import PLANAR_MODELS, PlanarModel, planar_choice, planar_fits
 
 __all__ = ["HomographyModel", "RotationModel", "CameraPriors", "RegistrationModel", "align_component", "align",
            "choose_model", "register"]
@@ -37,14 +37,6 @@ MAX_REJECTIONS = 3
 #: of the feature resolution (real rotating sets: 0.3-1.15 against 0.2-0.5).
 ROTATION_FACTOR = 1.5
 ROTATION_MARGIN_PX = 0.5
-
-
-
-
-
-
-
-
 
 
 def align_component(members: tuple[int, ...], pairs: list[PairGeometry], features: Mapping[int, Features],
@@ -182,11 +174,17 @@ def register(groups: list[tuple[int, ...]], pairs: list[PairGeometry], features:
     alignment fits its verified matches clearly worse than the pairs' own homographies
     (:func:`choose_model`) is aligned again with the lens's radial distortion k1 estimated (when
     no lens was given), since a distorting lens is what most often leaves a turning camera's
-    matches a pixel or two off; if that fits, it is taken.  Otherwise the group is aligned under
-    the homography model, unless the plane that model renders on would leave out images that the
-    rotation model keeps: a model that cannot show the whole set does not win on fit alone (a
-    hand-held turn has parallax that no rotation explains, but a plane cannot hold a turn
-    either).  Each alignment's note says which model it has and why.
+    matches a pixel or two off; if that fits, it is taken.  Otherwise the group is flat work or
+    photos of a flat thing from different places, and is aligned under the homography model;
+    then, where a planar model (translation, similarity, affine) solved over all its verified
+    pairs at once explains them nearly as well as the pairs' own homographies
+    (:func:`~.planar.planar_choice`: a slide under a stage, scans, a document shot from straight
+    above), under the fewest-parameter such model instead, which cannot drift across a grid as
+    chained homographies do.  A plane of homographies does not win when it would leave out
+    images that the rotation model keeps: a model that cannot show the whole set does not win on
+    fit alone (a hand-held turn has parallax that no rotation explains, but a plane cannot hold a
+    turn either).  Each alignment's note says which model it has and why, and its ``fits`` how
+    well each model explained the matches.
     """
     homography = HomographyModel(PlaneProjection(config.max_stretch))
     # the evidence rates describe the detector (how many of its features repeat), whatever
@@ -205,6 +203,7 @@ def register(groups: list[tuple[int, ...]], pairs: list[PairGeometry], features:
 
     out: list[Alignment | None] = [None] * len(groups)
     source: dict[int, list[PairGeometry]] = {}  # the verdicts each group's pairs are taken from
+    fits: dict[int, dict] = {}
     # groups whose pair homographies already rule out one camera go straight to the homography
     # model; the others are aligned as rotations and judged by the result
     flat = {k: why for k, g in enumerate(groups) if (why := focal_disagreement(verified_among(pairs, g), shapes))}
@@ -235,7 +234,23 @@ def register(groups: list[tuple[int, ...]], pairs: list[PairGeometry], features:
     if flat:
         redo = sorted(flat)
         again, h_verdicts = align([groups[k] for k in redo], pairs, features, shapes, homography)
+        # a flat group that a planar map explains as well as its pairs' homographies is a flat
+        # mosaic; judged on the pairs the loop check kept (a chance pair would drag every map)
+        planar: dict[str, list[int]] = {}
         for k, a in zip(redo, again):
+            fits[k] = planar_fits(a.reference, a.members, verified_among(h_verdicts, a.members), features)
+            kind, why = planar_choice(fits[k])
+            if kind:
+                planar.setdefault(kind, []).append(k)
+                flat[k] = f"{kind} model: {why}; {flat[k]}"
+        for kind, ks in planar.items():
+            alignments, p_verdicts = align([groups[k] for k in ks], h_verdicts, features, shapes,
+                                           PlanarModel(kind, PlaneProjection(config.max_stretch)))
+            for k, a in zip(ks, alignments):
+                out[k], source[k] = note(a, flat[k]), p_verdicts
+        for k, a in zip(redo, again):
+            if out[k] is not None:
+                continue
             _, dropped = homography.projection.fit(a.transforms, shapes)
             if dropped and k in rotated:
                 r, r_verdicts = rotated[k]
@@ -245,6 +260,7 @@ def register(groups: list[tuple[int, ...]], pairs: list[PairGeometry], features:
                     "distortion it does not explain remains)")), r_verdicts
             else:
                 out[k], source[k] = note(a, f"homography model: {flat[k]}"), h_verdicts
+    out = [a if a is None or k not in fits else replace(a, fits=fits[k]) for k, a in enumerate(out)]
     group_of = {m: k for k, g in enumerate(groups) for m in g}
     chosen = {k: {(p.i, p.j): p for p in v} for k, v in source.items()}
     verdicts = [chosen[group_of[p.i]][(p.i, p.j)] if group_of.get(p.i) == group_of.get(p.j) and group_of.get(p.i) in chosen

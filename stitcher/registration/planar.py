@@ -26,7 +26,8 @@ from ..types import Features, PairGeometry
 from .graph import verified_among
 from .models import HomographyModel
 
-__all__ = ["PLANAR_MODELS", "PARAMETERS", "PlanarModel", "solve_planar", "parameters_of"]
+__all__ = ["PLANAR_MODELS", "PARAMETERS", "PlanarModel", "solve_planar", "parameters_of", "planar_fits",
+           "planar_choice", "PLANAR_FACTOR", "PLANAR_MARGIN_PX"]
 
 #: The planar models by name, fewest parameters first.
 PLANAR_MODELS = ("translation", "similarity", "affine")
@@ -38,6 +39,17 @@ MAX_PER_PAIR = 200
 PASSES = 4
 #: Huber's threshold, in units of the residuals' robust σ (1.4826 × median).
 HUBER_K = 2.0
+#: With ``model="auto"``, a planar model is chosen when, solved over all the verified pairs at
+#: once, it explains their inliers to at most this factor times (plus the margin below) the
+#: pairs' own homographies' error: median over pairs of each pair's median transfer error, in
+#: pixels of the feature resolution.  Chosen on the labelled corpus of ``python -m benchmarks
+#: models`` (grids, scans, documents from above and at a slant, rotating renders, the real sets),
+#: whose error rates it prints for this rule and its neighbours.
+PLANAR_FACTOR = 1.25
+PLANAR_MARGIN_PX = 0.1
+#: No rule the corpus weighed is looser than this: a group whose pairs, each fitted by its own
+#: affine map, already miss it skips the global solves (what a panorama of photos pays).
+_LOOSEST = (2.0, 1.0)
 
 
 def _design(kind: str, x: np.ndarray) -> np.ndarray:
@@ -150,6 +162,66 @@ def solve_planar(kind: str, reference: int, members: Sequence[int], edges: Seque
     for k in free:
         maps[k] = matrix_of(kind, theta[col[k] * P:(col[k] + 1) * P])
     return maps, rms
+
+
+def _pair_affine_error(x: np.ndarray, y: np.ndarray) -> float:
+    """Median distance of ``y`` (M, 2) from the least-squares affine map of ``x`` (M, 2)."""
+    X = np.column_stack([x, np.ones(len(x))])
+    coef, *_ = np.linalg.lstsq(X, y, rcond=None)
+    return float(np.median(np.hypot(*(X @ coef - y).T)))
+
+
+def planar_fits(reference: int, members: Sequence[int], edges: Sequence[PairGeometry],
+                features: Mapping[int, Features]) -> dict[str, float]:
+    """How well each map explains a group's verified pairs (``edges``): the median over pairs of
+    each pair's median inlier transfer error, in pixels of the feature resolution.
+
+    ``"homography"``: each pair's own homography (what the matches allow); each planar model:
+    its maps solved over all the pairs at once (:func:`solve_planar`), so a model that holds
+    pair by pair but not around the grid (a turn of the camera passed off as a slide) is seen.
+    The planar models are left out (absent) where the pairs' own affine maps already miss the
+    loosest rule weighed (``_LOOSEST``).
+    """
+    from ..geometry.homography import apply_homography
+
+    edges = [e for e in edges if len(e.pairs) >= 3]
+    if not edges:
+        return {}
+    pts = {}
+    for e in edges:
+        pts[(e.i, e.j)] = (features[e.i].keypoints[e.pairs[:, 0]].astype(np.float64),
+                           features[e.j].keypoints[e.pairs[:, 1]].astype(np.float64),
+                           min(features[e.i].work_scale, features[e.j].work_scale))
+
+    def over_pairs(err) -> float:
+        return float(np.median([err(e, *pts[(e.i, e.j)][:2]) * pts[(e.i, e.j)][2] for e in edges]))
+
+    out = {"homography": over_pairs(lambda e, x, y: np.median(np.hypot(*(apply_homography(np.asarray(e.H), x) - y).T)))}
+    if over_pairs(lambda e, x, y: _pair_affine_error(x, y)) > _LOOSEST[0] * out["homography"] + _LOOSEST[1]:
+        return out
+    for kind in PLANAR_MODELS:
+        maps, _ = solve_planar(kind, reference, members, edges, features)
+        out[kind] = over_pairs(lambda e, x, y: np.median(np.hypot(*(
+            apply_homography(np.linalg.inv(maps[e.j]) @ maps[e.i], x) - y).T)))
+    return out
+
+
+def planar_choice(fits: Mapping[str, float], factor: float = PLANAR_FACTOR, margin: float = PLANAR_MARGIN_PX
+                  ) -> tuple[str | None, str]:
+    """The planar model (fewest parameters first) whose fit is within ``factor`` × the pair
+    homographies' + ``margin`` (see :func:`planar_fits`), or None; with the reason."""
+    hom = fits.get("homography")
+    if hom is None:
+        return None, "no verified pairs to judge a planar model by"
+    bound = factor * hom + margin
+    for kind in PLANAR_MODELS:
+        if kind in fits and fits[kind] <= bound:
+            return kind, (f"{kind} maps solved over all the verified pairs explain their matches to {fits[kind]:.2f} px "
+                          f"(median, in pixels of the feature resolution), the pairs' own homographies to {hom:.2f} px")
+    tried = [k for k in PLANAR_MODELS if k in fits]
+    return None, (f"no planar model explains the verified matches within {bound:.2f} px"
+                  + (f" (affine: {fits['affine']:.2f} px)" if "affine" in fits else "")) if tried else \
+        "the pairs' own affine maps already miss them: not a flat mosaic"
 
 
 class PlanarModel(HomographyModel):
