@@ -10,7 +10,9 @@ range (``peak``: a 12-bit camera's 4095, or less), darkened towards their corner
 (``vignetting``: the share lost at the corners) and noisy (shot noise ∝ √signal plus read
 noise).  ``truth.json`` gives, per tile, ``to_world`` (tile pixels → specimen pixels, 3 × 3),
 ``homography_to_reference`` (tile pixels → the reference tile's pixels), its grid cell, and
-the acquisition order; the reference is the first tile.
+the acquisition order; the reference is the first tile.  With ``channels`` > 1 each tile is a
+multi-page TIFF (axes CYX): channel 0 shows ``content``, the others the other contents of the
+same specimen (other stains), free of noise.
 """
 
 from __future__ import annotations
@@ -48,6 +50,7 @@ class GridSpec:
     blur: float = 0.0  # Gaussian σ of the optics (pixels)
     blank: tuple = ()  # (row, col) cells that show only the background (no texture, no features)
     seed: int = 0
+    channels: int = 1  # > 1: multi-page TIFF tiles (axes CYX), channel 0 ``content``, the others other stains
 
 
 def _specimen(content: str, width: int, height: int, rng) -> np.ndarray:
@@ -89,8 +92,12 @@ def render_grid(out: str | Path, spec: GridSpec = GridSpec()) -> dict:
     W = int(sx * (spec.cols - 1) + w + 2 * margin)
     H = int(sy * (spec.rows - 1) + h + 2 * margin)
     world = _specimen(spec.content, W, H, rng)
+    # the other channels: other stains of the same specimen (their own content, drawn apart)
+    others = [_specimen(CONTENTS[(CONTENTS.index(spec.content) + c) % len(CONTENTS)], W, H,
+                        np.random.default_rng(spec.seed + 1000 * c)) for c in range(1, spec.channels)]
     if spec.blur:
         world = cv2.GaussianBlur(world, (0, 0), spec.blur)
+        others = [cv2.GaussianBlur(o, (0, 0), spec.blur) for o in others]
     top = 65535 if spec.bits == 16 else 255
     truth = {"kind": "grid", "rows": spec.rows, "cols": spec.cols, "size": [w, h], "overlap": spec.overlap,
              "content": spec.content, "bits": spec.bits, "peak": spec.peak, "images": {}, "order": []}
@@ -100,7 +107,7 @@ def render_grid(out: str | Path, spec: GridSpec = GridSpec()) -> dict:
     ref_to_world = None
     for r in range(spec.rows):
         for c in range(spec.cols):
-            name = f"tile_r{r:02d}_c{c:02d}.png"
+            name = f"tile_r{r:02d}_c{c:02d}.{'tif' if spec.channels > 1 else 'png'}"
             cx = margin + c * sx + w / 2 + rng.uniform(-spec.jitter, spec.jitter)
             cy = margin + r * sy + h / 2 + rng.uniform(-spec.jitter, spec.jitter)
             th = np.radians(rng.uniform(-spec.rotation_deg, spec.rotation_deg))
@@ -117,7 +124,15 @@ def render_grid(out: str | Path, spec: GridSpec = GridSpec()) -> dict:
             noisy = signal + rng.normal(0, 1, signal.shape) * np.sqrt(np.maximum(signal, 0) * spec.peak / 255 * 0.05
                                                                        + (spec.noise * spec.peak / 255) ** 2)
             pixels = np.clip(np.rint(noisy), 0, top).astype(np.uint16 if spec.bits == 16 else np.uint8)
-            cv2.imwrite(str(out / name), pixels)
+            if spec.channels > 1:
+                import tifffile
+
+                planes = [pixels] + [np.clip(np.rint(cv2.warpAffine(o, M[:2], (w, h), flags=cv2.INTER_LINEAR
+                                                                    | cv2.WARP_INVERSE_MAP, borderMode=cv2.BORDER_REFLECT)
+                                                     * shade * spec.peak), 0, top).astype(pixels.dtype) for o in others]
+                tifffile.imwrite(out / name, np.stack(planes), photometric="minisblack", metadata={"axes": "CYX"})
+            else:
+                cv2.imwrite(str(out / name), pixels)
             if ref_to_world is None:
                 ref_to_world = M
             to_ref = np.linalg.inv(ref_to_world) @ M

@@ -161,6 +161,14 @@ class StitchConfig:
         (``none``), or an image file of the profile; None: ``none``.  The estimate suits sparse
         content (fluorescence: point sources, nuclei); a photograph's content fills every tile and
         does not average out.
+    register_channel : int or None
+        The channel to register on (from 0): of multi-channel tiles (a TIFF's pages, as
+        microscopes write them; :mod:`stitcher.io.read.stacks`), which are then composed on every
+        channel; or of colour photos (0 red, 1 green, 2 blue).  None: channel 0 of multi-channel
+        tiles, the luminance of photos.
+    pixel_size : float or None
+        Micrometres per pixel of the reference tile, written into an OME-TIFF output's OME-XML
+        (divided by ``scale``); None: what the first input's OME-XML says, if anything.
     """
 
     detector: str = "sift"
@@ -199,6 +207,8 @@ class StitchConfig:
     grid_order: str = "row"
     stage_error: float | None = None
     flatfield: str | None = None
+    register_channel: int | None = None
+    pixel_size: float | None = None
 
     def __post_init__(self) -> None:
         if not isinstance(self.detector, str) or self.detector not in DETECTORS:
@@ -226,6 +236,8 @@ class StitchConfig:
             ("stage_error", "number", True, lambda v: v > 0, "above 0 (pixels), or None for half the overlap"),
             ("frame_step", "int", False, lambda v: v >= 0, "0 (chosen by motion) or more"),
             ("max_frames", "int", False, lambda v: v == 0 or v >= 2, "0 (no limit) or at least 2"),
+            ("register_channel", "int", True, lambda v: v >= 0, "0 or more (the first channel is 0), or None"),
+            ("pixel_size", "number", True, lambda v: v > 0, "above 0 (micrometres per pixel), or None"),
         ]
         for name, kind, nullable, ok, rule in rules:
             value = getattr(self, name)

@@ -322,3 +322,94 @@ def test_a_mosaic_is_written_as_a_pyramidal_ome_tiff(tmp_path):
     with tifffile.TiffFile(tmp_path / "a.ome.tif") as t:
         assert t.is_ome and [lv.shape for lv in t.series[0].levels] == [(2100, 1500, 3), (1050, 750, 3), (525, 375, 3)]
         assert np.array_equal(t.series[0].levels[0].asarray(), rgb)
+
+
+def test_multichannel_tiles_register_on_one_channel_and_compose_on_all(tmp_path):
+    """2 × 3 tiles of three stains as multi-page TIFFs (axes CYX): registered on channel 0
+    (nuclei), every channel composed with the same maps, so each channel of the mosaic shows that
+    stain where the truth puts it; -o NAME.ome.tif holds the channels as planes (CYX), with their
+    names and the physical pixel size (µm, divided by --scale) in its OME-XML."""
+    import tifffile
+
+    from stitcher.cli import main
+
+    spec = GridSpec(rows=2, cols=3, content="tissue", bits=16, peak=4000, channels=3, seed=4)
+    truth = render_grid(tmp_path / "tiles", spec)
+    files = sorted((tmp_path / "tiles").glob("*.tif"))
+    pano = stitch(files, StitchConfig(grid=(2, 3), grid_overlap=0.15))
+    assert pano.image.shape[2] == 3 and pano.image.dtype == np.uint16
+    assert "registered on channel 0 (channel 0) of 3, composed on all 3" in pano.alignment.note
+    rep = report(pano, None, files)
+    maps = {Path(i["path"]).name: np.array(i["homography_to_reference"]) for i in rep["images"] if i["included"]}
+    e = np.array(list(tile_errors(truth, list(maps), maps).values()))
+    assert len(e) == 6 and e.max() <= 0.5, e
+    # every channel of the mosaic, where a tile lies, is that tile's channel (up to the blend)
+    cx, cy = pano.crop[:2] if pano.crop is not None else (0, 0)
+    for f in files[:3]:
+        tile = tifffile.imread(f).astype(np.float64)  # (3, h, w)
+        # reference pixels → canvas pixels (offset, scale) → the cropped image's pixels
+        x0, y0 = (int(round(v)) for v in (maps[f.name][:2, 2] - pano.offset) * pano.scale - (cx, cy))
+        h, w = tile.shape[1:]
+        for c in range(3):
+            got = pano.image[y0 + 20:y0 + h - 20, x0 + 20:x0 + w - 20, c].astype(np.float64)
+            want = tile[c, 20:h - 20, 20:w - 20]
+            assert np.corrcoef(got.ravel(), want.ravel())[0, 1] > 0.97, (f.name, c)
+    out = tmp_path / "m.ome.tif"
+    assert main(["stitch", *map(str, files), "-o", str(out), "--grid", "2x3", "--overlap", "0.15",
+                 "--register-channel", "1", "--pixel-size", "0.65", "--scale", "0.5", "-q"]) == 0
+    with tifffile.TiffFile(out) as t:
+        assert t.series[0].axes == "CYX" and t.series[0].shape[0] == 3
+        assert t.ome_metadata.count("<Channel ") == 3 and 'PhysicalSizeX="1.3"' in t.ome_metadata
+        assert len(t.series[0].levels) >= 1
+    # the mosaic's own OME-XML gives the pixel size when it is stitched again (here: as a tile)
+    from stitcher.io.read.stacks import pixel_size_of, stack_info
+
+    assert pixel_size_of(out) == 1.3 and stack_info(out).channels == 3
+
+
+def test_multichannel_inputs_are_refused_with_what_to_do(tmp_path):
+    from stitcher.errors import InputError
+
+    spec = GridSpec(rows=1, cols=2, content="tissue", bits=16, peak=4000, channels=2, seed=5)
+    render_grid(tmp_path, spec)
+    files = sorted(tmp_path.glob("*.tif"))
+    with pytest.raises(InputError, match="the tiles hold 2 channels .channel 0, channel 1.; give 0 to 1"):
+        stitch(files, StitchConfig(register_channel=2))
+    with pytest.raises(InputError, match="2 channels can be written as TIFF"):
+        stitch(files, output=tmp_path / "m.jpg")
+    rgb = np.zeros((200, 300, 3), np.uint8)
+    with pytest.raises(InputError, match="is not a multi-channel image"):
+        stitch([files[0], rgb])
+    with pytest.raises(InputError, match="channel 3 does not exist"):
+        stitch([rgb, rgb], StitchConfig(register_channel=3))
+
+
+def test_a_multichannel_mosaic_is_composed_again_from_its_report(tmp_path):
+    """compose --from-report on multi-channel tiles: every channel again, the same pixels."""
+    from stitcher.cli import main
+
+    render_grid(tmp_path / "tiles", GridSpec(rows=1, cols=3, content="tissue", bits=16, peak=4000, channels=2, seed=6))
+    files = sorted((tmp_path / "tiles").glob("*.tif"))
+    pano = stitch(files, StitchConfig(grid=(1, 3), grid_overlap=0.15))
+    alignment, paths, config = from_report(report(pano, None, files))
+    again = compose(paths, alignment, config)
+    assert again.image.shape == pano.image.shape and np.array_equal(again.image, pano.image)
+    rep = tmp_path / "r.json"
+    assert main(["stitch", *map(str, files), "-o", str(tmp_path / "a.tif"), "--grid", "1x3", "--overlap", "0.15",
+                 "--report", str(rep), "-q"]) == 0
+    assert main(["compose", "--from-report", str(rep), "-o", str(tmp_path / "b.tif"), "-q"]) == 0
+    import tifffile
+
+    assert np.array_equal(tifffile.imread(tmp_path / "a.tif"), tifffile.imread(tmp_path / "b.tif"))
+
+
+def test_photos_register_on_one_colour_channel_and_compose_in_colour(tmp_path):
+    from datasets_synth.render import RotatingSpec, render_rotating
+
+    render_rotating(tmp_path, RotatingSpec(views=3, size=(480, 360), seed=3))
+    files = sorted(p for p in tmp_path.glob("*.png"))
+    pano = stitch(files, StitchConfig(register_channel=1))
+    assert len(pano.alignment.members) == 3 and pano.image.ndim == 3 and pano.image.shape[2] == 3
+    assert "registered on colour channel 1 (green)" in pano.alignment.note
+    plain = stitch(files)  # registered on the luminance: the same geometry to a pixel
+    assert all(abs(a - b) <= 2 for a, b in zip(pano.image.shape, plain.image.shape)), (pano.image.shape, plain.image.shape)

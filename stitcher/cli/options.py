@@ -113,6 +113,13 @@ def _add_settings(s) -> None:
                    help="divide out the illumination profile the tiles share: estimated from the tiles (auto), not "
                         "at all (none, the default), or an image of it (FILE); auto suits sparse content (fluorescence: "
                         "point sources, nuclei), not photographs")
+    t.add_argument("--register-channel", type=int, default=None, metavar="N",
+                   help="register on channel N (from 0) of multi-channel tiles (a TIFF's pages), which are then "
+                        "composed on every channel; of colour photos, 0 red, 1 green, 2 blue (default: channel 0 of "
+                        "multi-channel tiles, the luminance of photos)")
+    t.add_argument("--pixel-size", type=float, default=None, metavar="UM",
+                   help="micrometres per pixel of the tiles, written into an OME-TIFF output (default: what the "
+                        "first tile's OME-XML says, if anything)")
 
 
 def _grid(text: str) -> tuple[int, int]:
@@ -136,7 +143,8 @@ def _config(args):
                         memory_limit=args.memory_limit, seed=args.seed,
                         frame_overlap=args.frame_overlap, frame_step=args.frame_step, max_frames=args.max_frames,
                         raw=args.raw, grid=args.grid, grid_overlap=args.overlap, grid_order=args.order,
-                        stage_error=args.stage_error, flatfield=args.flatfield)
+                        stage_error=args.stage_error, flatfield=args.flatfield,
+                        register_channel=args.register_channel, pixel_size=args.pixel_size)
 
 
 _SCHEDULER_HELP = ("spread the work over a Dask cluster (features, pair verification, the compositing's strips): a "

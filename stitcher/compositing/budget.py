@@ -86,7 +86,8 @@ def budget(pixels: Mapping[int, np.ndarray], canvas, cfg: StitchConfig, output: 
 
             check_size(output, width, height)
             s = sphere(width, height, origin)
-            return TiffSink(output, height, width, c, dt, protect, xmp=None if s is None else gpano_xmp(s))
+            return TiffSink(output, height, width, c, dt, protect, xmp=None if s is None else gpano_xmp(s),
+                            pixel_size=None if cfg.pixel_size is None else cfg.pixel_size / cfg.scale)
 
         return tile, tiff
 

@@ -27,10 +27,10 @@ from ..config import StitchConfig
 from ..errors import InputError, RegistrationError
 from ..fidelity import PanoramaIndex, placed_fidelity
 from ..io import Image, SourceCache, as_image, check_output, checked_output, write_image, write_json
+from ..io.read.stacks import pixel_size_of
 from ..io.read.video import FrameRef, expand_videos, frame_entry, frame_refs, with_pixels
 from ..registration.align import CameraPriors, register
 from ..registration.exclusions import exclusions, no_pair_message
-from ..registration.features import detect
 from ..registration.graph import components
 from ..registration.matching import all_pairs, candidate_pairs
 from ..registration.priors import pair_priors
@@ -38,6 +38,8 @@ from ..registration.stage import correlate_neighbours, neighbours, place_on_stag
 from ..registration.warps import local_warps
 from ..report import report
 from ..types import Alignment, Exclusion, Panorama, Reason
+from ..io.sinks.output import write_stack
+from .channels import ChannelPlan, channel_plan, stack_planes
 from .ordering import canonical_order, distinct, duplicates, to_caller_order
 from .parallel import (
     Progress,
@@ -50,6 +52,7 @@ from .parallel import (
     read_all,
     return_freed_memory,
 )
+from .videos import bridge_video_gaps
 
 __all__ = ["stitch", "compose", "stitch_to_files", "Written"]
 
@@ -123,6 +126,12 @@ def stitch(
     progress = progress or noop
     output, protect = checked_output(output, tuple(protect) + tuple(p for p in images if isinstance(p, (str, os.PathLike))),
                                      cfg.alpha)
+    plan = channel_plan(list(images), cfg.register_channel, cfg.pixel_size, output)
+    if plan is not None:  # registered on one channel, composed on all (a stack's) or in colour (photos')
+        return _stitch_channels(plan, list(images), replace(cfg, pixel_size=plan.pixel_size), masks, progress,
+                                output, protect, client, positions)
+    if cfg.pixel_size is None and images and (size := pixel_size_of(images[0])):
+        cfg = replace(cfg, pixel_size=size)
     timings: dict[str, float] = {}
     clock = time.perf_counter()
     # a video stands for its keyframes, chosen in one streamed pass
@@ -180,7 +189,7 @@ def stitch(
                 with pool_threads_only(cfg.workers):
                     pairs = match_pairs(feats, imgs, cands, cfg, pool, progress, priors)
         if videos:  # a video is a sequence: where neighbouring keyframes do not match, frames between them
-            imgs, feats, pairs, videos = _bridge_video_gaps(imgs, feats, pairs, videos, cfg, pool, cache, progress)
+            imgs, feats, pairs, videos = bridge_video_gaps(imgs, feats, pairs, videos, cfg, pool, cache, progress)
             order = order + list(range(len(order), len(imgs)))  # added frames keep their processing positions
         flat_note = ""
         if (cfg.flatfield or "none") != "none":
@@ -275,6 +284,15 @@ def compose(
     sources = tuple(getattr(p, "path", p) for p in items)  # a video's frame, a project's image: its file
     output, protect = checked_output(output, tuple(protect) + tuple(p for p in sources if isinstance(p, (str, os.PathLike))),
                                      cfg.alpha)
+    plan = channel_plan(items, None, cfg.pixel_size, output)
+    if plan is not None:  # multi-channel tiles: every channel composed with the geometry, stacked
+        views = [compose(channel, alignment, cfg, progress=progress, tuning=tuning, layout=layout, client=client)
+                 for channel in plan.compose]
+        stack = stack_planes([v.image for v in views])
+        if output is not None:
+            write_stack(output, stack, plan.info.names, protect=tuple(protect),
+                        pixel_size=None if plan.pixel_size is None else plan.pixel_size / cfg.scale)
+        return replace(views[0], image=stack, output=None if output is None else str(output))
     bad = [k for k in alignment.members if not 0 <= k < len(items)]
     if bad:
         raise InputError(f"the alignment refers to image {bad[0]}, but {len(items)} images were given")
@@ -286,6 +304,8 @@ def compose(
     excluded: dict[int, Exclusion] = {}
     with SourceCache(cfg.memory_bytes // 2) as cache:
         imgs = {k: cache.keep(as_image(items[k], k, cfg.read_options)) for k in alignment.members}
+        if (cfg.flatfield or "none") != "none":  # as stitch() divided it out
+            imgs = dict(zip(imgs, flatten(list(imgs.values()), cfg.flatfield)[0]))
         with ThreadPoolExecutor(max_workers=cfg.workers) as pool, pool_threads_only(cfg.workers):
             view = _compose(imgs, alignment, cfg, excluded, pool, progress or noop, output, protect, tuning, layout,
                             client=client,
@@ -302,6 +322,31 @@ def compose(
 
 # --------------------------------------------------------------------------------------------
 # Helpers of stitch() and compose()
+
+
+def _stitch_channels(plan: ChannelPlan, images: list, cfg: StitchConfig, masks, progress: Progress, output, protect,
+                     client, positions) -> Panorama:
+    """stitch() of :mod:`.channels`' plan: registration (and its channel's panorama) on
+    ``plan.register``, then every other channel composed with the geometry found, stacked."""
+    one = replace(cfg, register_channel=None)
+    pano = stitch(plan.register, one, masks=masks, progress=progress, protect=protect, client=client,
+                  positions=positions)
+    note = "; ".join(x for x in (pano.alignment.note, plan.note) if x)
+    alignment = replace(pano.alignment, note=note)
+    if plan.info is None:  # photos: the colour panorama of the geometry found on one channel
+        full = compose(images, alignment, one, progress=progress, output=output, protect=protect, client=client)
+        return replace(full, alignment=alignment, panoramas=(alignment,) + tuple(pano.panoramas[1:]), pairs=pano.pairs,
+                       features=pano.features, exclusions={**pano.exclusions, **full.exclusions},
+                       timings=dict(pano.timings) | {f"{k} (colour)": v for k, v in full.timings.items()})
+    planes = [pano.image if c == plan.channel else compose(sources, alignment, one, progress=progress,
+                                                           client=client).image
+              for c, sources in enumerate(plan.compose)]
+    stack = stack_planes(planes)
+    if output is not None:
+        write_stack(output, stack, plan.info.names, protect=tuple(protect),
+                    pixel_size=None if cfg.pixel_size is None else cfg.pixel_size / cfg.scale)
+    return replace(pano, image=stack, alignment=alignment, panoramas=(alignment,) + tuple(pano.panoramas[1:]),
+                   output=None if output is None else str(output))
 # --------------------------------------------------------------------------------------------
 def _notes(imgs) -> tuple:
     """What the readers said of each image (None for none; empty when none said anything)."""
@@ -316,60 +361,6 @@ def _camera_priors(imgs: list[Image], cfg: StitchConfig) -> CameraPriors:
     shared = len(focals) == len(imgs) and len(ids) == 1 and None not in ids
     return CameraPriors(focals, shared, cfg.lens, cfg.estimate_distortion)
 
-
-#: Rounds of frames taken between keyframes that do not match (each round halves the gaps left,
-#: so a cut in a gap of up to 64 frames is found to the frame).
-BRIDGING_ROUNDS = 6
-
-
-def _bridge_video_gaps(imgs: list[Image], feats: list, pairs: list, videos: tuple, cfg: StitchConfig,
-                       pool: ThreadPoolExecutor, cache: SourceCache, progress: Progress):
-    """Where two keyframes next to each other in a video do not belong to one set of verified
-    pairs, the frame midway between them (:func:`~stitcher.io.read.video.between`) is decoded, detected and
-    matched with the keyframes around it, up to ``BRIDGING_ROUNDS`` times; frames next to each
-    other that still do not match are a cut (the video gives several panoramas).  Each round
-    decodes the video again up to the last frame it wants.  Returns the
-    images, features and pairs with the added frames after the others, and the videos' summaries
-    with what was added and why (``VideoSummary.added``)."""
-    from ..io.read.video import between
-
-    added: dict[str, list[dict]] = {v.path: list(v.added) for v in videos}
-    by_path = {v.path: v for v in videos}
-    for _ in range(BRIDGING_ROUNDS):
-        group = {m: g for g, members in enumerate(components(len(imgs), pairs)) for m in members}
-        verdict = {(p.i, p.j): p for p in pairs}
-        wanted: list[tuple[FrameRef, dict]] = []
-        for path, summary in by_path.items():
-            keys = sorted((im.frame, k) for k, im in enumerate(imgs) if im.frame is not None and str(im.path) == path)
-            for (fa, a), (fb, b) in zip(keys, keys[1:]):
-                if group[a] == group[b]:
-                    continue
-                p = verdict.get((min(a, b), max(a, b)))
-                why = (p.reason or "not matched") if p is not None else "not matched"
-                ref = between(summary, fa, fb)
-                if ref is None:
-                    if not any(e.get("cut") == [fa, fb] for e in added[path]):
-                        added[path].append({"cut": [fa, fb], "why": f"frames {fa} and {fb} do not match ({why}): "
-                                                                     "the video cuts there"})
-                    continue
-                wanted.append((ref, {"frame": ref.frame, "between": [fa, fb],
-                                     "why": f"keyframes {fa} and {fb} do not match ({why})"}))
-        if not wanted:
-            break
-        refs = with_pixels([ref for ref, _ in wanted], range(len(wanted)))
-        first = len(imgs)
-        new = [cache.keep(as_image(ref, first + n)) for n, ref in enumerate(refs)]
-        found = ordered(pool, [(lambda im=im: detect(im.pixels, im.index, detector=cfg.detector,
-                                                      work_megapix=cfg.work_megapix, max_features=cfg.max_features))
-                               for im in new], "features", progress)
-        imgs, feats = imgs + new, feats + found
-        priors = pair_priors(imgs)
-        cands = sorted(q for q in priors if q[1] >= first)  # each added frame with the keyframes around it
-        with pool_threads_only(cfg.workers):
-            pairs = pairs + match_pairs(feats, imgs, cands, cfg, pool, progress, priors)
-        for ref, entry in wanted:
-            added[str(ref.path)].append(entry)
-    return imgs, feats, pairs, tuple(replace(v, added=tuple(added[v.path])) for v in videos)
 
 
 def _candidates(feats, matched: list[int], cfg: StitchConfig, priors: dict) -> list[tuple[int, int]]:
@@ -459,7 +450,8 @@ def _compose(imgs, alignment: Alignment, cfg: StitchConfig, excluded: dict[int, 
     c = compose_panorama(pixels, rendered.transforms, projection, canvas, settings, native,
                          sink_factory=sink_factory, run=run, farm=farm)
     if output is not None and c.image is not None:
-        write_image(output, c.image, protect=tuple(protect), xmp=_sphere_xmp(projection, canvas, c))
+        write_image(output, c.image, protect=tuple(protect), xmp=_sphere_xmp(projection, canvas, c),
+                    pixel_size=None if cfg.pixel_size is None else cfg.pixel_size / cfg.scale)
     gains = None if c.gains is None else {k: [float(v) for v in g] for k, g in c.gains.channel.items()}
     t0 = time.perf_counter()
     shown = None if c.image is None else _fidelity(pixels, rendered, projection, canvas, c, pool)

@@ -27,7 +27,7 @@ from ...errors import InputError
 from ..write.files import publish, temporary_beside, write_error
 from .tiling import halve
 
-__all__ = ["StripSink", "ArraySink", "TiffSink", "check_size", "streams", "is_ome", "stream_array", "FORMAT_LIMITS", "TIFF_TILE"]
+__all__ = ["StripSink", "ArraySink", "TiffSink", "check_size", "streams", "is_ome", "ome_pixel_size", "stream_array", "FORMAT_LIMITS", "TIFF_TILE"]
 
 
 
@@ -50,6 +50,14 @@ def is_ome(path: str | os.PathLike) -> bool:
     """Whether ``path`` names an OME-TIFF (``NAME.ome.tif`` or ``.ome.tiff``)."""
     name = Path(path).name.lower()
     return name.endswith(".ome.tif") or name.endswith(".ome.tiff")
+
+
+def ome_pixel_size(pixel_size: float | None) -> dict:
+    """OME-XML's physical pixel size fields for ``pixel_size`` micrometres (none when unknown)."""
+    if not pixel_size:
+        return {}
+    return {"PhysicalSizeX": float(pixel_size), "PhysicalSizeXUnit": "µm",
+            "PhysicalSizeY": float(pixel_size), "PhysicalSizeYUnit": "µm"}
 
 
 def _ome_levels(height: int, width: int) -> int:
@@ -147,6 +155,8 @@ class TiffSink(StripSink):
         Past this many bytes of pixels the file is a BigTIFF (a classic TIFF ends at 4 GB).
     xmp : bytes, optional
         An XMP packet (a photo sphere's GPano) for the file's XMP tag (700).
+    pixel_size : float, optional
+        Micrometres per pixel, for an OME-TIFF's OME-XML.
 
     A ``NAME.ome.tif`` is a pyramidal OME-TIFF, as napari, QuPath and OMERO open it: the full
     resolution tiled as above with OME-XML (axes, channels), and reduced levels, each half the
@@ -158,7 +168,7 @@ class TiffSink(StripSink):
     row_multiple = TIFF_TILE
 
     def __init__(self, path, height: int, width: int, channels: int, dtype, protect=(),
-                 bigtiff_bytes: int = BIGTIFF_BYTES, xmp: bytes | None = None) -> None:
+                 bigtiff_bytes: int = BIGTIFF_BYTES, xmp: bytes | None = None, pixel_size: float | None = None) -> None:
         import tifffile
 
         self.path = Path(path)
@@ -180,6 +190,7 @@ class TiffSink(StripSink):
             extra["extratags"] = [(700, 1, len(xmp), xmp, True)]  # XMP: BYTE, as TIFF readers expect it
 
         self._ome = is_ome(self.path)
+        physical = ome_pixel_size(pixel_size)
         levels = _ome_levels(height, width) if self._ome else 0
         self._half = None  # an OME-TIFF's first reduced level, filled as the strips pass
         if levels:
@@ -199,7 +210,7 @@ class TiffSink(StripSink):
                 names = ["gray"] if channels == 1 else (["red", "green", "blue", "alpha"][:channels])
                 with tifffile.TiffWriter(self._tmp, bigtiff=nbytes > bigtiff_bytes, ome=True) as tw:
                     tw.write(data=self._tiles(), shape=shape, dtype=self.dtype, subifds=levels,
-                             metadata={"axes": axes, "Channel": {"Name": names}}, **options, **extra)
+                             metadata={"axes": axes, "Channel": {"Name": names}} | physical, **options, **extra)
                     level = self._half
                     for n in range(levels):
                         if n:
