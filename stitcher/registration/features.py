@@ -142,6 +142,10 @@ def detect(
         work = cv2.resize(gray, size, interpolation=cv2.INTER_AREA)
     else:
         work = gray
+    # the scale each axis was resized by: whole pixels make it differ from ``scale`` (1024 px at
+    # 0.7565 → 775 px, 0.05 % more: half a pixel across a 1024 px tile's step, if mapped back by
+    # ``scale``)
+    axes = np.array([work.shape[1] / gray.shape[1], work.shape[0] / gray.shape[0]])
     work_mask = None
     if mask is not None:
         m = np.asarray(mask)
@@ -175,8 +179,8 @@ def detect(
         desc = desc.astype(np.uint8)
     pts = np.array([kp.pt for kp in kps], dtype=np.float64)
     # work pixel centre u maps to full-res ((u + 0.5) / s − 0.5) when centres sit at integers
-    pts = (pts + 0.5) / scale - 0.5
-    sizes = np.array([kp.size for kp in kps], dtype=np.float64) / scale
+    pts = (pts + 0.5) / axes - 0.5
+    sizes = np.array([kp.size for kp in kps], dtype=np.float64) / float(np.sqrt(axes.prod()))
     return Features(index, pts, desc, scale, binary, sizes, thumb)
 
 
