@@ -152,13 +152,22 @@ def build_parser(parser: argparse.ArgumentParser | None = None) -> argparse.Argu
     gr = sub.add_parser("grids", help="flat work: stage grids and hand-laid scans against their truth (ASHLAR, "
                                       "m2stitch, multiview-stitcher beside it where installed)")
     gr.add_argument("--peer-python", default=os.environ.get("STITCHER_GRID_PEER_PYTHON"),
-                    help="a Python with m2stitch installed, to add it as a peer (default $STITCHER_GRID_PEER_PYTHON)")
+                    help="a Python with m2stitch and ASHLAR installed, to add them as peers (default $STITCHER_GRID_PEER_PYTHON)")
+    gr.add_argument("--large", type=_grid, default=None, metavar="ROWSxCOLS",
+                    help="instead: one grid of 1024^2 16-bit tiles this large (e.g. 30x30, 0.9 gigapixel), stitched "
+                         "by a fresh process within --memory-limit 2GB: time, peak memory, errors")
+    gr.add_argument("--data", default=None, help="with --large: folder for the rendered tiles (kept and reused)")
     gr.set_defaults(func=_lazy("grids", "bench_grids"))
     mo = sub.add_parser("models", help="model=auto's choice (planar or not, which map) on a labelled corpus, with "
                                        "the error rates of the rule and its neighbours")
     mo.add_argument("--real-data", default=None, help="the real sets folder (default $STITCHER_REAL_DATA)")
     mo.set_defaults(func=_lazy("models", "bench_models"))
     return p
+
+
+def _grid(text: str) -> tuple[int, int]:
+    rows, cols = text.lower().split("x")
+    return int(rows), int(cols)
 
 
 def _size(text: str) -> tuple[int, int]:

@@ -26,7 +26,7 @@ import numpy as np
 
 from .render import world_texture
 
-__all__ = ["GridSpec", "render_grid", "CONTENTS"]
+__all__ = ["GridSpec", "render_grid", "render_large_grid", "tile_errors", "CONTENTS"]
 
 CONTENTS = ("texture", "tissue", "points")
 
@@ -164,3 +164,54 @@ def tile_errors(truth: dict, names: list[str], maps: dict, reference: str | None
         est, tru = est[:2] / est[2], tru[:2] / tru[2]
         out[name] = float(np.max(np.hypot(*(est - tru))))
     return out
+
+
+def render_large_grid(out: str | Path, rows: int = 30, cols: int = 30, tile: int = 1024, overlap: float = 0.1,
+                      jitter: float = 4.0, peak: int = 4000, seed: int = 0) -> dict:
+    """A stage grid too large to hold as one specimen (30 × 30 tiles of 1024² at 16 bits: 0.9
+    gigapixel): a tissue section drawn tile by tile — nuclei (ellipses placed over the whole
+    specimen by one seeded draw, each tile drawing those that reach it) on a smooth background
+    sampled from one coarse field — with stage jitter and shot noise, written as 16-bit PNGs
+    with ``truth.json`` as :func:`render_grid` writes it (translations only)."""
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    rng = np.random.default_rng(seed)
+    step = tile * (1 - overlap)
+    margin = int(2 * jitter + 16)
+    W, H = int(step * (cols - 1) + tile + 2 * margin), int(step * (rows - 1) + tile + 2 * margin)
+    n = W * H // 900
+    cx, cy = rng.uniform(0, W, n), rng.uniform(0, H, n)
+    ax, ay, ang, amp = rng.uniform(3, 9, n), rng.uniform(3, 9, n), rng.uniform(0, 180, n), rng.uniform(0.3, 0.9, n)
+    order = np.argsort(cy)
+    cx, cy, ax, ay, ang, amp = (v[order] for v in (cx, cy, ax, ay, ang, amp))
+    coarse = rng.normal(0, 1, (H // 32 + 2, W // 32 + 2)).astype(np.float32)
+    truth = {"kind": "grid", "rows": rows, "cols": cols, "size": [tile, tile], "overlap": overlap, "content": "tissue",
+             "bits": 16, "peak": peak, "images": {}, "order": []}
+    ys, xs = np.mgrid[0:tile, 0:tile].astype(np.float32)
+    ref = None
+    for r in range(rows):
+        for c in range(cols):
+            name = f"tile_r{r:02d}_c{c:02d}.png"
+            x0 = margin + c * step + rng.uniform(-jitter, jitter)
+            y0 = margin + r * step + rng.uniform(-jitter, jitter)
+            # the background: the coarse field, bicubic, at this tile's specimen pixels
+            bg = cv2.remap(coarse, (xs + np.float32(x0)) / 32, (ys + np.float32(y0)) / 32, cv2.INTER_CUBIC)
+            img = 0.08 + 0.04 * bg
+            lo, hi = np.searchsorted(cy, [y0 - 12, y0 + tile + 12])
+            near = np.arange(lo, hi)[(cx[lo:hi] > x0 - 12) & (cx[lo:hi] < x0 + tile + 12)]
+            for k in near:  # sub-pixel placement: cv2 draws on a grid 2^-4 fine (shift 4)
+                centre = (int(round((cx[k] - x0) * 16)), int(round((cy[k] - y0) * 16)))
+                axes = (int(round(ax[k] * 16)), int(round(ay[k] * 16)))
+                cv2.ellipse(img, centre, axes, float(ang[k]), 0, 360, float(amp[k]), -1, cv2.LINE_AA, 4)
+            img = cv2.GaussianBlur(np.clip(img, 0, 1), (0, 0), 1.2) * peak
+            noisy = img + rng.normal(0, 1, img.shape) * np.sqrt(np.maximum(img, 0) * peak / 255 * 0.05
+                                                               + (peak / 255) ** 2)
+            cv2.imwrite(str(out / name), np.clip(np.rint(noisy), 0, 65535).astype(np.uint16))
+            M = np.array([[1.0, 0.0, x0], [0.0, 1.0, y0], [0.0, 0.0, 1.0]])
+            ref = M if ref is None else ref
+            to_ref = np.linalg.inv(ref) @ M
+            truth["images"][name] = {"to_world": M.tolist(), "homography_to_reference": to_ref.tolist(), "cell": [r, c]}
+            truth["order"].append(name)
+    truth["reference"] = truth["order"][0]
+    (out / "truth.json").write_text(json.dumps(truth, indent=2))
+    return truth

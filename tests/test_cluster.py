@@ -87,6 +87,24 @@ def test_a_large_set_s_pairs_verified_on_the_cluster_are_the_pairs_of_one_machin
     assert _same(one.image, spread.image)
 
 
+def test_a_grid_s_neighbours_verified_on_the_cluster_are_those_of_one_machine(cluster, tmp_path):
+    """A stage grid on a cluster: features detected and the neighbour pairs verified by the
+    workers (phase correlation stays here): the same pairs, maps and pixels as on one machine."""
+    from datasets_synth.grids import GridSpec, render_grid
+
+    render_grid(tmp_path, GridSpec(rows=2, cols=3, tile=(200, 200), seed=3))
+    files = sorted(tmp_path.glob("*.png"))
+    _, client = cluster
+    cfg = StitchConfig(grid=(2, 3), grid_overlap=0.15)
+    one, spread = stitch(files, cfg), stitch(files, cfg, client=client)
+    assert [(p.i, p.j, p.verified, len(p.pairs)) for p in one.pairs] == \
+        [(p.i, p.j, p.verified, len(p.pairs)) for p in spread.pairs]
+    assert sum(p.verified for p in one.pairs) >= 5
+    assert all(np.allclose(np.asarray(one.alignment.transforms[k].linear), np.asarray(spread.alignment.transforms[k].linear),
+                           atol=1e-9) for k in one.alignment.members)
+    assert _same(one.image, spread.image)
+
+
 def test_a_pyramid_and_a_tiff_written_from_the_cluster(four, cluster, tmp_path):
     import tifffile
 

@@ -176,25 +176,28 @@ def test_sparse_points_and_a_blank_tile_are_placed(tmp_path):
     """6 × 6 tiles of sparse point sources on a dark background, one tile blank (nothing to
     match): the others register by phase correlation, the blank one is placed at its stage
     position (the stage is up to 4 px off, so that is where its error comes from) and the note
-    says so.  A few points per overlap strip hold a shift to about half a pixel (ASHLAR 1.20 on
-    an 8 × 8 set of this kind: 0.67 px median, 0.95 px worst)."""
+    says so.  A few points per overlap strip hold a shift to a tenth of a pixel once the overlap's
+    correlation is climbed to its own peak (from the phase surface's, it was half a pixel;
+    ASHLAR 1.20 on an 8 × 8 set of this kind: 0.67 px median, 0.95 px worst)."""
     spec = GridSpec(rows=6, cols=6, content="points", bits=16, peak=4000, overlap=0.12, blank=((2, 3),), seed=5)
     pano, err, files = _grid_errors(tmp_path, spec)
     blank = "tile_r02_c03.png"
     placed = {k: v for k, v in err.items() if k != blank}
     e = np.array(list(placed.values()))
-    assert len(err) == 36 and np.median(e) <= 0.7 and e.max() <= 2.0, e
+    assert len(err) == 36 and np.median(e) <= 0.2 and e.max() <= 0.5, e
     assert err[blank] <= 12.0, err[blank]
     assert "placed at their stage position" in pano.alignment.note and blank in pano.alignment.note
 
 
 def test_ashlars_own_recipe(tmp_path):
     """ASHLAR's test recipe: 5 × 5 tiles of 100 px, 10 px overlap, blurred. Every tile placed;
-    ASHLAR 1.20 places them to 0.64 px median, 1.79 px worst."""
+    ASHLAR 1.20 places them to 0.64 px median, 1.79 px worst.  On strips 10 px thick the phase
+    surface's best peak was a pixel off across the strip on a few pairs (0.88 / 1.65 px); the
+    overlap's correlation, climbed to its own peak, is not."""
     spec = GridSpec(rows=5, cols=5, tile=(100, 100), overlap=0.1, blur=1.5, jitter=2.0, seed=6)
     _, err, _ = _grid_errors(tmp_path, spec)
     e = np.array(list(err.values()))
-    assert len(e) == 25 and np.median(e) <= 1.0 and e.max() <= 2.0, e
+    assert len(e) == 25 and np.median(e) <= 0.5 and e.max() <= 1.2, e
 
 
 def test_positions_files_are_read_fiji_and_csv(tmp_path):
@@ -413,3 +416,20 @@ def test_photos_register_on_one_colour_channel_and_compose_in_colour(tmp_path):
     assert "registered on colour channel 1 (green)" in pano.alignment.note
     plain = stitch(files)  # registered on the luminance: the same geometry to a pixel
     assert all(abs(a - b) <= 2 for a, b in zip(pano.image.shape, plain.image.shape)), (pano.image.shape, plain.image.shape)
+
+
+def test_keypoints_found_at_a_reduced_resolution_map_back_exactly(tmp_path):
+    """1024 px tiles are detected at 0.6 MP (0.7565 of their side, resized to 775 px: 0.05 % more).
+    Keypoints mapped back by the scale asked for, not the one the whole-pixel resize gave, put
+    each tile 0.48 px short per 922 px step (a 30 × 30 grid: 14 px across); mapped back by each
+    axis's own scale, the tiles lie within a tenth of a pixel."""
+    from datasets_synth.grids import render_large_grid
+
+    truth = render_large_grid(tmp_path, rows=2, cols=3, tile=1024, seed=1)
+    files = sorted(tmp_path.glob("*.png"))
+    pano = stitch(files, StitchConfig(grid=(2, 3), grid_overlap=0.1))
+    assert abs(pano.features[0].work_scale - 0.7565) < 1e-3
+    rep = report(pano, None, files)
+    maps = {Path(i["path"]).name: i["homography_to_reference"] for i in rep["images"] if i["included"]}
+    e = np.array(list(tile_errors(truth, list(maps), maps).values()))
+    assert len(e) == 6 and e.max() <= 0.1, e

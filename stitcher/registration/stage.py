@@ -166,12 +166,32 @@ def correlate(gi: np.ndarray, gj: np.ndarray, expected: tuple[float, float], err
     if best is None:
         return None
     score, dx, dy, py, px = best
-    # a fraction of a pixel: a parabola through the overlap's correlation at the best integer
-    # shift and its neighbours, each way (the phase surface's own peak is biased by the window)
+    # the phase surface's peaks are coarse on a strip a few pixels thick (its window leaves
+    # little of it): climb the overlap's own correlation to its peak, a pixel at a time
+    for _ in range(2 * e + 2):
+        moves = [(dx + sx, dy + sy) for sx, sy in ((1, 0), (-1, 0), (0, 1), (0, -1))
+                 if abs(dx + sx - ex) <= e and abs(dy + sy - ey) <= e]
+        scored = [(_ncc(*ov), x, y) for x, y in moves if (ov := _overlap(gi, gj, x, y)) is not None]
+        top = max(scored, default=None)
+        if top is None or top[0] <= score:
+            break
+        score, dx, dy = top
+    # a fraction of a pixel: a parabola through the correlation at the best integer shift and
+    # its neighbours, each way (the phase surface's own peak is biased by the window), over one
+    # fixed part of i — the best shift's overlap less a pixel all round — so every shift compares
+    # the same pixels (a 10-pixel strip's own overlap grows and shrinks by a tenth a pixel, and
+    # its vertex went up to 1.5 px astray across the strip)
+    hi, wi = gi.shape
+    hj, wj = gj.shape
+    ox0, oy0 = max(0, dx) + 1, max(0, dy) + 1
+    ox1, oy1 = min(wi, dx + wj) - 1, min(hi, dy + hj) - 1
+    fixed = gi[oy0:oy1, ox0:ox1] if ox1 - ox0 >= MIN_STRIP and oy1 - oy0 >= MIN_STRIP else None
 
     def at(x, y):
-        ov = _overlap(gi, gj, x, y)
-        return score if (x, y) == (dx, dy) else (_ncc(*ov) if ov is not None else -1.0)
+        if fixed is None:
+            ov = _overlap(gi, gj, x, y)
+            return score if (x, y) == (dx, dy) else (_ncc(*ov) if ov is not None else -1.0)
+        return _ncc(fixed, gj[oy0 - y:oy1 - y, ox0 - x:ox1 - x])
 
     def vertex(m, c, p):
         if min(m, c, p) > 0:  # a Gaussian's peak (a parabola in the logarithm): sharp peaks too
@@ -179,8 +199,9 @@ def correlate(gi: np.ndarray, gj: np.ndarray, expected: tuple[float, float], err
         den = m - 2 * c + p
         return 0.0 if den >= -1e-12 else float(np.clip(0.5 * (m - p) / den, -0.5, 0.5))
 
-    fx = vertex(at(dx - 1, dy), score, at(dx + 1, dy))
-    fy = vertex(at(dx, dy - 1), score, at(dx, dy + 1))
+    centre = at(dx, dy)
+    fx = vertex(at(dx - 1, dy), centre, at(dx + 1, dy))
+    fy = vertex(at(dx, dy - 1), centre, at(dx, dy + 1))
     return Correlation((dx + fx, dy + fy), score)
 
 

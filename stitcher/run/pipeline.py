@@ -173,14 +173,16 @@ def stitch(
                 keep = set(matched)
                 early = [(i, j) for i, j in neighbours(stage, {k: im.shape for k, im in enumerate(imgs)}, 0.0)
                          if i in keep and j in keep]
-            feats, pairs, features_end = detect_and_match([detecting[p] for p in order], imgs, early or [], cfg,
-                                                          pool, progress, priors)
+            # a grid's neighbours on a cluster are verified by its workers, as a large set's pairs are
+            remote = stage is not None and client is not None
+            feats, pairs, features_end = detect_and_match([detecting[p] for p in order], imgs,
+                                                          [] if remote else early or [], cfg, pool, progress, priors)
         return_freed_memory()  # the detections' scale spaces, before matching and compositing
         timings["read"] = round(read_end - clock, 4)  # until the last image was read
         timings["features"] = round(features_end - read_end, 4)  # until the last detection ended
         clock = features_end
-        if early is None:  # a larger set chooses its pairs from all the features
-            cands = _candidates(feats, matched, cfg, priors)  # one big product: all BLAS threads
+        if early is None or remote:  # a larger set chooses its pairs from all the features
+            cands = early if remote else _candidates(feats, matched, cfg, priors)  # one big product: all BLAS threads
             if client is not None:  # verified on the cluster's workers
                 from .cluster import match_pairs_on
 
