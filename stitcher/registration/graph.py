@@ -219,9 +219,11 @@ def chain(members: tuple[int, ...], edges: list[PairGeometry]) -> tuple[int, dic
     return root, Hs, tree
 
 
-def chain_on_reference(members, edges, shapes, projection: Projection):
+def chain_on_reference(members, edges, shapes, projection: Projection | None):
     """The chained maps on the chosen reference's plane: ``(reference, transforms, tree, near)``,
-    where ``near`` holds the images that ``projection`` can hold (its ``fit``)."""
+    where ``near`` holds the images that ``projection`` can hold (its ``fit``); with no
+    ``projection`` (a flat mosaic, which holds every tile) the reference is the graph centre and
+    ``near`` every image."""
     root, Hs, tree = chain(members, edges)
     # the same tree chained from another root is this chain re-expressed on that root's plane
     ref = choose_reference(members, edges, Hs, shapes, projection)
@@ -230,7 +232,7 @@ def chain_on_reference(members, edges, shapes, projection: Projection):
         Hs = {k: (to_ref @ H) / (to_ref @ H)[2, 2] for k, H in Hs.items()}
         Hs[ref] = np.eye(3)
     transforms = {k: Homography(H) for k, H in Hs.items()}
-    near, _ = projection.fit(transforms, shapes)
+    near = transforms if projection is None else projection.fit(transforms, shapes)[0]
     return ref, transforms, tree, near
 
 

@@ -23,7 +23,7 @@ from ..geometry.optimize import huber_weights
 from ..geometry.projections import PlaneProjection
 from ..geometry.transforms import Homography
 from ..types import Features, PairGeometry
-from .graph import verified_among
+from .graph import chain_on_reference, verified_among
 from .models import HomographyModel
 
 __all__ = ["PLANAR_MODELS", "PARAMETERS", "PlanarModel", "solve_planar", "parameters_of", "planar_fits",
@@ -234,6 +234,11 @@ class PlanarModel(HomographyModel):
             raise ValueError(f"unknown planar model {kind!r}; use one of {', '.join(PLANAR_MODELS)}")
         super().__init__(projection)
         self.name = kind
+
+    def chain(self, members, edges, shapes):
+        # a flat mosaic holds every tile: the reference is the graph centre, with no plane's
+        # stretch weighed for every candidate (900 tiles: 810 000 stretches, minutes)
+        return chain_on_reference(members, edges, shapes, None)
 
     def held(self, transforms, shapes) -> dict:
         return dict(transforms)  # a flat mosaic holds every tile
