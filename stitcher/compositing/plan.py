@@ -14,7 +14,11 @@ from ..geometry.projections import canvas_scale, choose_projection, native_scale
 from ..types import Alignment, Exclusion, Reason
 from .warping import plan_canvas
 
-__all__ = ["plan", "fit_projection"]
+__all__ = ["plan", "fit_projection", "FLAT_CANVAS_SLACK"]
+
+#: A flat mosaic (translation, similarity, affine) may take a canvas up to this many times its
+#: tiles' own pixels, whatever ``max_canvas_megapix`` says (a 30 x 30 grid of 1024^2 tiles: 771 MP).
+FLAT_CANVAS_SLACK = 1.25
 
 def plan(alignment: Alignment, shapes: Mapping[int, tuple], labels: Mapping[int, str], cfg: StitchConfig,
          excluded: dict[int, Exclusion] | None = None, layout: tuple | None = None):
@@ -39,8 +43,14 @@ def plan(alignment: Alignment, shapes: Mapping[int, tuple], labels: Mapping[int,
     rendered = fit_projection(alignment, shapes, labels, projection, {} if excluded is None else excluded)
     rendered = replace(rendered, projection=projection.name,
                        note="; ".join(x for x in (rendered.note, why) if x))
-    canvas = plan_canvas(rendered.transforms, shapes, labels, cfg.max_canvas_megapix,
-                         canvas_scale(rendered, projection, cfg), projection, setting=cfg.scale)
+    scale = canvas_scale(rendered, projection, cfg)
+    limit = cfg.max_canvas_megapix
+    if rendered.model in ("translation", "similarity", "affine"):
+        # a flat mosaic's canvas is bounded by its tiles (nothing on it is stretched without
+        # bound): the limit guards against a runaway canvas, not a large grid's own size
+        limit = max(limit, FLAT_CANVAS_SLACK * scale ** 2 * sum(h * w for h, w in
+                                                                (shapes[k][:2] for k in rendered.members)) / 1e6)
+    canvas = plan_canvas(rendered.transforms, shapes, labels, limit, scale, projection, setting=cfg.scale)
     return rendered, projection, canvas, native_scales(rendered, projection, shapes)
 
 

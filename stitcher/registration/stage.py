@@ -219,12 +219,21 @@ def correlate_neighbours(imgs, feats: list[Features], pairs: list[PairGeometry],
     todo = [(i, j) for i, j in _side_by_side(positions, shapes) if (i, j) not in verified]
     if not todo:
         return feats, pairs, {}
-    gray = {}
+    # each tile's grey copy (8-bit, stretched to its own range) is kept only until its last pair
+    # is correlated: a 30 x 30 grid of 1024^2 tiles held them all as float32 (3.7 GB)
+    uses: dict[int, int] = {}
+    for i, j in todo:
+        uses[i], uses[j] = uses.get(i, 0) + 1, uses.get(j, 0) + 1
+    gray: dict[int, np.ndarray] = {}
 
     def g(k):
         if k not in gray:
-            gray[k] = to_gray8(imgs[k].pixels, stretch=True).astype(np.float32)
-        return gray[k]
+            gray[k] = to_gray8(imgs[k].pixels, stretch=True)
+        out = gray[k].astype(np.float32)
+        uses[k] -= 1
+        if not uses[k]:
+            del gray[k]
+        return out
 
     extra: dict[int, list[np.ndarray]] = {}
     count = {k: len(f.keypoints) for k, f in enumerate(feats)}
