@@ -300,7 +300,7 @@ def test_a_stage_grid_takes_the_flat_field_out_and_says_so(tmp_path):
     assert max(err.values()) <= 2.0
 
 
-def test_a_mosaic_is_written_as_a_pyramidal_ome_tiff(tmp_path):
+def test_a_mosaic_is_written_as_a_pyramidal_ome_tiff(tmp_path, monkeypatch):
     """-o mosaic.ome.tif: an OME-TIFF (OME-XML naming the axes and channel) whose full resolution
     holds the same 16-bit pixels as a plain TIFF of the same stitch, and reduced levels as
     SubIFDs, each half the one before, down to 1024 pixels; an array written by write_image too."""
@@ -325,6 +325,16 @@ def test_a_mosaic_is_written_as_a_pyramidal_ome_tiff(tmp_path):
     with tifffile.TiffFile(tmp_path / "a.ome.tif") as t:
         assert t.is_ome and [lv.shape for lv in t.series[0].levels] == [(2100, 1500, 3), (1050, 750, 3), (525, 375, 3)]
         assert np.array_equal(t.series[0].levels[0].asarray(), rgb)
+        small = [lv.asarray() for lv in t.series[0].levels[1:]]
+    # a large mosaic's first reduced level is kept in a file beside the output: the same levels,
+    # and nothing left behind
+    from stitcher.io.sinks import strips
+
+    monkeypatch.setattr(strips, "HALF_IN_MEMORY", 0)
+    write_image(tmp_path / "b.ome.tif", rgb)
+    with tifffile.TiffFile(tmp_path / "b.ome.tif") as t:
+        assert all(np.array_equal(lv.asarray(), s) for lv, s in zip(t.series[0].levels[1:], small))
+    assert sorted(p.name for p in tmp_path.iterdir() if p.name.startswith(".")) == []
 
 
 def test_multichannel_tiles_register_on_one_channel_and_compose_on_all(tmp_path):

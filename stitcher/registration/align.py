@@ -194,7 +194,7 @@ def register(groups: list[tuple[int, ...]], pairs: list[PairGeometry], features:
     if mode == "homography":
         return align(groups, pairs, features, shapes, homography)
     if mode in PLANAR_MODELS:
-        return align(groups, pairs, features, shapes, PlanarModel(mode, PlaneProjection(config.max_stretch)))
+        return align(groups, pairs, features, shapes, PlanarModel(mode, PlaneProjection(config.max_stretch), features))
     if mode == "rotation":
         return align(groups, pairs, features, shapes, rotation)
 
@@ -245,7 +245,7 @@ def register(groups: list[tuple[int, ...]], pairs: list[PairGeometry], features:
                 flat[k] = f"{kind} model: {why}; {flat[k]}"
         for kind, ks in planar.items():
             alignments, p_verdicts = align([groups[k] for k in ks], h_verdicts, features, shapes,
-                                           PlanarModel(kind, PlaneProjection(config.max_stretch)))
+                                           PlanarModel(kind, PlaneProjection(config.max_stretch), features))
             for k, a in zip(ks, alignments):
                 out[k], source[k] = note(a, flat[k]), p_verdicts
         for k, a in zip(redo, again):

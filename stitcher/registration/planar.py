@@ -16,6 +16,7 @@ least-squares solve with the reference fixed places every tile at once; a few re
 from __future__ import annotations
 
 from collections.abc import Mapping, Sequence
+from dataclasses import replace
 
 import numpy as np
 
@@ -224,20 +225,39 @@ def planar_choice(fits: Mapping[str, float], factor: float = PLANAR_FACTOR, marg
         "the pairs' own affine maps already miss them: not a flat mosaic"
 
 
+def pair_map(kind: str, x: np.ndarray, y: np.ndarray) -> np.ndarray:
+    """(3, 3): the least-squares map under ``kind`` taking points ``x`` (M, 2) of image i to
+    their partners ``y`` (M, 2) in image j."""
+    D = _design(kind, x).reshape(-1, PARAMETERS[kind])
+    rhs = (y - x if kind == "translation" else y).reshape(-1)
+    theta, *_ = np.linalg.lstsq(D, rhs, rcond=None)
+    return matrix_of(kind, theta)
+
+
 class PlanarModel(HomographyModel):
     """Translation, similarity or affine maps onto the reference image's plane (see the module's
-    text): chained and checked as the homography model is, then solved over every verified pair
-    of the component at once, not only along the tree."""
+    text): chained and checked as the homography model is — each pair by its own map under this
+    model, fitted to its inliers (``features``, which the pairs index) — then solved over every
+    verified pair of the component at once, not only along the tree."""
 
-    def __init__(self, kind: str, projection: PlaneProjection) -> None:
+    def __init__(self, kind: str, projection: PlaneProjection, features: Mapping[int, Features] | None = None) -> None:
         if kind not in PLANAR_MODELS:
             raise ValueError(f"unknown planar model {kind!r}; use one of {', '.join(PLANAR_MODELS)}")
         super().__init__(projection)
         self.name = kind
+        self.features = features  # the features the pairs index (None: chained by their homographies)
 
     def chain(self, members, edges, shapes):
-        # a flat mosaic holds every tile: the reference is the graph centre, with no plane's
-        # stretch weighed for every candidate (900 tiles: 810 000 stretches, minutes)
+        # each pair's map under this model, not its homography: a homography fitted on a strip
+        # 100 px thick has loose perspective terms, which compound along a long chain (on a 30 x
+        # 30 grid the chained maps put true neighbours 7000 px apart, and the loop check took out
+        # 512 true pairs); and a flat mosaic holds every tile, so the reference is the graph
+        # centre, with no plane's stretch weighed for every candidate (900 tiles: 810 000 stretches)
+        f = self.features
+        if f is not None:
+            edges = [replace(e, H=pair_map(self.name, f[e.i].keypoints[e.pairs[:, 0]].astype(np.float64),
+                                           f[e.j].keypoints[e.pairs[:, 1]].astype(np.float64)))
+                     if len(e.pairs) >= 3 else e for e in edges]
         return chain_on_reference(members, edges, shapes, None)
 
     def held(self, transforms, shapes) -> dict:

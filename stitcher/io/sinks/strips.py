@@ -42,6 +42,8 @@ TIFF_TILE = 256
 BUFFER_BYTES = 32 * 2**20
 #: Past this many bytes a TIFF is written as BigTIFF (classic TIFF offsets are 32-bit).
 BIGTIFF_BYTES = 2**32 - 2**25
+#: An OME-TIFF's first reduced level larger than this (bytes) is kept in a file, not in memory.
+HALF_IN_MEMORY = 64 * 2**20
 #: An OME-TIFF's reduced levels halve until the longer side is at most this.
 OME_SMALLEST = 1024
 
@@ -193,8 +195,16 @@ class TiffSink(StripSink):
         physical = ome_pixel_size(pixel_size)
         levels = _ome_levels(height, width) if self._ome else 0
         self._half = None  # an OME-TIFF's first reduced level, filled as the strips pass
+        self._half_file = None
         if levels:
-            self._half = np.zeros((-(-height // 2), -(-width // 2)) + shape[2:], self.dtype)
+            half = (-(-height // 2), -(-width // 2)) + shape[2:]
+            if np.prod(half) * self.dtype.itemsize > HALF_IN_MEMORY:
+                # a large mosaic's (a 771 MP grid: 385 MB) on disk beside the output, paged by the
+                # system, not held in memory beside the strips
+                self._half_file = temporary_beside(self.path)
+                self._half = np.lib.format.open_memmap(self._half_file, mode="w+", dtype=self.dtype, shape=half)
+            else:
+                self._half = np.zeros(half, self.dtype)
 
         def write() -> None:
             try:
@@ -266,6 +276,9 @@ class TiffSink(StripSink):
                     raise write_error(self.path, exc) from None
         finally:
             Path(self._tmp).unlink(missing_ok=True)
+            if self._half_file is not None:
+                self._half = None
+                Path(self._half_file).unlink(missing_ok=True)
 
 
 #: Rows of an array in memory fed to a sink at a time (:func:`stream_array`; a multiple of
