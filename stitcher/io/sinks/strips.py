@@ -54,6 +54,17 @@ def is_ome(path: str | os.PathLike) -> bool:
     return name.endswith(".ome.tif") or name.endswith(".ome.tiff")
 
 
+def _halve_in_bands(level: np.ndarray, rows: int = 2048) -> np.ndarray:
+    """:func:`~.tiling.halve` of ``level`` a band of (an even number of) rows at a time, so a
+    large level kept in a file is not copied into memory whole (a 771 MP mosaic's first reduced
+    level, halved at once: about 2 GB of temporaries)."""
+    out = np.empty((-(-level.shape[0] // 2), -(-level.shape[1] // 2)) + level.shape[2:], level.dtype)
+    for r in range(0, level.shape[0], rows):
+        band = halve(np.asarray(level[r:r + rows]))
+        out[r // 2:r // 2 + len(band)] = band
+    return out
+
+
 def ome_pixel_size(pixel_size: float | None) -> dict:
     """OME-XML's physical pixel size fields for ``pixel_size`` micrometres (none when unknown)."""
     if not pixel_size:
@@ -224,7 +235,7 @@ class TiffSink(StripSink):
                     level = self._half
                     for n in range(levels):
                         if n:
-                            level = halve(level)
+                            level = _halve_in_bands(level)
                         tw.write(level, subfiletype=1, **options)
             except BaseException as exc:  # reported by done()/close() in the rendering thread
                 self._error = exc
