@@ -23,7 +23,7 @@ CANDIDATES = tuple((f, m) for f in (1.0, 1.25, 1.5, 2.0) for m in (0.1, 0.25, 0.
 #: The real sets' labels: the true map between their images.  newspaper: two flat-bed scans of
 #: one page (rigid: a similarity).  budapest: views of a map whose pairs' own homographies explain
 #: the matches clearly better than affine maps do (median 0.75 px against 1.16), and whose
-#: homography panorama the fidelity benchmark scores higher (0.89 against 0.86): not parallel to
+#: homography panorama the fidelity benchmark scores higher (ssim 0.855 against 0.829): not parallel to
 #: the page, whatever OpenCV's samples stitch it with (SCANS mode, affine).
 REAL_LABELS = {"newspaper": "similarity", "budapest": "homography"}
 
