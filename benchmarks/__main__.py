@@ -45,6 +45,11 @@ def build_parser(parser: argparse.ArgumentParser | None = None) -> argparse.Argu
                         "each a fresh process, with stitcher's time by stage")
     q.add_argument("--profile", metavar="SET",
                    help="with --cli: cProfile and import times of one `stitcher stitch` run on SET")
+    q.add_argument("--small", action="store_true",
+                   help="with --cli: also ten small hand-held sets (2-6 photos) cut from the real and parallax sets")
+    q.add_argument("--before", metavar="DIR",
+                   help="with --cli: also run the stitcher of another source checkout (e.g. a worktree of the "
+                        "last release), interleaved in the same run, for before/after ratios")
     q.set_defaults(func=_lazy("pipeline", "bench_pipeline"))
     o = sub.add_parser("rotation", help="pair verification's RANSAC: 4-point homography vs 2-point rotation")
     o.add_argument("sets", nargs="*", help="set names (default: halfdome, diamondhead, parrington, boat)")

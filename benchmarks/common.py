@@ -127,7 +127,7 @@ class Process:
 
 
 def run_process(cmd: list[str], env: dict | None = None, time_limit: float | None = None,
-                address_space: int | None = None) -> Process:
+                address_space: int | None = None, cwd: str | Path | None = None) -> Process:
     """Run ``cmd`` as a fresh process and wait for it.  A run longer than ``time_limit`` seconds is
     killed; with ``address_space`` (bytes) its allocations beyond that fail (as on a machine that
     small).  Its max RSS starts from this process's size at the fork (Linux), so callers keep small."""
@@ -141,7 +141,7 @@ def run_process(cmd: list[str], env: dict | None = None, time_limit: float | Non
 
     t0 = time.perf_counter()
     proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.DEVNULL,
-                            preexec_fn=limit if address_space else None, env=env)
+                            preexec_fn=limit if address_space else None, env=env, cwd=cwd)
     expired = threading.Event()
     timer = None
     if time_limit:

@@ -96,7 +96,7 @@ def bench_pipeline(args) -> int:
 # --------------------------------------------------------------------------------------------
 # What a user waits for: `stitcher stitch` as a fresh process against a cv2.Stitcher script
 # --------------------------------------------------------------------------------------------
-STAGES = ("read", "features", "matching", "alignment", "warps", "blending")
+STAGES = ("read", "features", "matching", "alignment", "warps", "overview", "blending", "fidelity")
 
 
 def _cli_env() -> dict:
@@ -113,14 +113,42 @@ def _stitcher_command() -> list[str]:
     return [str(script)] if script.is_file() else [sys.executable, "-m", "stitcher"]
 
 
-def _run_cli(method: str, files: list[Path], work: Path, env: dict) -> dict:
+#: Ten small hand-held sets (2-6 photos) cut from the real and parallax sets: (name, folder under
+#: the data root, first and last photo by sorted name or None for all).
+SMALL_SETS = (
+    ("boat", "real/boat", None), ("barcode", "real/barcode", None), ("temple", "parallax/temple", None),
+    ("railtracks", "parallax/railtracks", None), ("palace_01-05", "parallax/palace", (0, 5)),
+    ("palace_09-13", "parallax/palace", (8, 13)), ("palace_18-22", "parallax/palace", (17, 22)),
+    ("diamondhead_01-05", "real/adobe_diamondhead", (0, 5)), ("parrington_01-06", "real/parrington", (0, 6)),
+    ("halfdome_08-12", "real/adobe_halfdome", (7, 12)),
+)
+
+
+def small_sets(real: Path) -> list[tuple[str, list[Path]]]:
+    """:data:`SMALL_SETS`' photos (the data root is the real sets' folder's parent); sets whose
+    folder is missing are left out."""
+    out = []
+    for name, folder, cut in SMALL_SETS:
+        d = real.parent / folder
+        if d.is_dir():
+            files = set_files(d.parent, d.name)
+            out.append((name, files if cut is None else files[cut[0]:cut[1]]))
+    return out
+
+
+def _run_cli(method: str, files: list[Path], work: Path, env: dict, before: str | None = None) -> dict:
     out = work / f"{method}.jpg"
     out.unlink(missing_ok=True)
-    if method == "stitcher":
+    if method in ("stitcher", "before"):
         rep = work / "report.json"
         rep.unlink(missing_ok=True)
-        run = run_process(_stitcher_command() + ["stitch", *map(str, files), "-o", str(out), "--report", str(rep),
-                                                  "--quiet"], env)
+        command = _stitcher_command()
+        if method == "before":  # another checkout's stitcher, run from its source
+            command = [sys.executable, "-m", "stitcher"]
+            env = dict(env, PYTHONPATH=str(Path(before).resolve()))
+        # from the work folder: ``python -m`` puts the current folder first on the path
+        run = run_process(command + ["stitch", *map(str, files), "-o", str(out), "--report", str(rep),
+                                     "--quiet"], env, cwd=work)
         code = run.code
         res = {"seconds": run.wall, "peak_mb": run.peak_mb, "ok": code == 0 and out.is_file(), "included": 0,
                "timings": {}}
@@ -144,36 +172,41 @@ def _run_cli(method: str, files: list[Path], work: Path, env: dict) -> dict:
 
 
 def bench_pipeline_cli(args) -> int:
-    """`stitcher stitch ... -o pano.jpg` against a cv2.Stitcher script, each a fresh process."""
+    """`stitcher stitch ... -o pano.jpg` against a cv2.Stitcher script, each a fresh process (and,
+    with ``--before DIR``, the stitcher of another checkout beside them)."""
     root = need_real_data(args.real_data)
     if root is None:
         return 2
-    sets = args.sets or sorted(p.name for p in root.iterdir() if p.is_dir())
+    names = args.sets or ([] if args.small else sorted(p.name for p in root.iterdir() if p.is_dir()))
+    cases = [(name, set_files(root, name)) for name in names] + (small_sets(root) if args.small else [])
+    methods = PIPELINE_METHODS + (("before",) if args.before else ())
     env = _cli_env()
     reps = max(1, args.repeats)
     print(f"# python -m benchmarks pipeline --cli: process wall seconds (start to exit) of `stitcher stitch FILES -o "
           f"out.jpg` and of a script running cv2.Stitcher (read, stitch, imwrite), each a fresh process, "
           f"both at their defaults, bytecode cached; median of {reps} interleaved runs after one warm-up; "
-          f"peak = max RSS")
-    print(f"{'set':<20s} {'n':>3s} | {'stitcher: incl  wall s  peak MB':>32s} | "
-          f"{'cv2.Stitcher: incl  wall s  peak MB':>36s} | time ratio  mem ratio")
-    ratios_t, ratios_m, breakdown = [], [], []
+          f"peak = max RSS" + (f"; before = the stitcher of {args.before}" if args.before else ""))
+    header = (f"{'set':<20s} {'n':>3s} | {'stitcher: incl  wall s  peak MB':>32s} | "
+              f"{'cv2.Stitcher: incl  wall s  peak MB':>36s} | time ratio  mem ratio")
+    if args.before:
+        header += f" | {'before: incl  wall s  peak MB':>32s} | vs before: time  mem"
+    print(header)
+    ratios_t, ratios_m, ratios_b, breakdown = [], [], [], []
     with tempfile.TemporaryDirectory(prefix="bench_cli_") as tmp:
         work = Path(tmp)
         warmed = False
-        for name in sets:
-            files = set_files(root, name)
+        for name, files in cases:
             n = len(files)
             if n < 2:
                 continue
-            if not warmed:  # compiles the bytecode and fills the page cache with both libraries
-                for m in PIPELINE_METHODS:
-                    _run_cli(m, files, work, env)
+            if not warmed:  # compiles the bytecode and fills the page cache with the libraries
+                for m in methods:
+                    _run_cli(m, files, work, env, args.before)
                 warmed = True
-            runs = {m: [] for m in PIPELINE_METHODS}
+            runs = {m: [] for m in methods}
             for _ in range(reps):
-                for m in PIPELINE_METHODS:
-                    runs[m].append(_run_cli(m, files, work, env))
+                for m in methods:
+                    runs[m].append(_run_cli(m, files, work, env, args.before))
             r = summarise(runs)
             a, b = r["stitcher"], r["cv2_stitcher"]
             if a["ok"]:
@@ -183,11 +216,21 @@ def bench_pipeline_cli(args) -> int:
             if a["ok"] and b["ok"]:
                 ratios_t.append(tr)
                 ratios_m.append(mr)
-            print(f"{name:<20s} {n:>3d} | {cell(a, n):>32s} | {cell(b, n):>36s} | {tr:10.2f} {mr:10.2f}", flush=True)
+            line = f"{name:<20s} {n:>3d} | {cell(a, n):>32s} | {cell(b, n):>36s} | {tr:10.2f} {mr:10.2f}"
+            if args.before:
+                c = r["before"]
+                br = ratios(a, c)
+                if a["ok"] and c["ok"]:
+                    ratios_b.append(br)
+                line += f" | {cell(c, n):>32s} | {br[0]:10.2f} {br[1]:5.2f}"
+            print(line, flush=True)
             if a["ok"]:
                 breakdown.append((name, a["seconds"], a["timings"]))
     if ratios_t:
         print(f"geometric mean over sets both stitched: time ratio {geo(ratios_t):.2f}, memory ratio {geo(ratios_m):.2f}")
+    if ratios_b:
+        print(f"geometric mean against before: time ratio {geo([x[0] for x in ratios_b]):.2f}, "
+              f"memory ratio {geo([x[1] for x in ratios_b]):.2f}")
     if breakdown:
         print("\n# stitcher's process wall by stage (the report's timings, medians); outside = start-up, imports, "
               "the report and exit")

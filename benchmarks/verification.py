@@ -308,6 +308,7 @@ def case_rows(case: Case, cfg) -> tuple[list[dict], dict]:
     from stitcher.io.read.video import expand_videos
     from stitcher.run.pipeline import _camera_priors
     from stitcher.registration.align import register
+    from stitcher.registration.cascade import doubtful_images
     from stitcher.registration.features import detect
     from stitcher.registration.graph import components
     from stitcher.registration.matching import putative
@@ -318,30 +319,41 @@ def case_rows(case: Case, cfg) -> tuple[list[dict], dict]:
     images = [as_image(it, k) for k, it in enumerate(items)]
     if case.truth == "track":
         case = replace(case, truth=track_truth(videos[0].track))
-    feats = [detect(im.pixels, k, detector=cfg.detector, work_megapix=cfg.work_megapix, max_features=cfg.max_features)
-             for k, im in enumerate(images)]
+    feats = [detect(im.pixels, k, detector=cfg.detector, work_megapix=cfg.first_pass_megapix,
+                    max_features=cfg.max_features) for k, im in enumerate(images)]
     priors = pair_priors(images)
-    rows, pairs = [], []
     n = len(images)
-    for i in range(n):
-        for j in range(i + 1, n):
-            g = pair_geometry(feats[i], feats[j], putative(feats[i], feats[j], ratio=cfg.ratio), images[i].shape, cfg,
-                              images[j].shape, priors.get((i, j)))
-            pairs.append(g)
-            if case.truth == "consensus":
-                lab, share, err = ("true" if g.H is not None else "missed"), None, None
-            else:
-                lab, share, err = label_pair(case, images, feats, g)
-            row = {"set": case.name, "group": case.group, "i": i, "j": j, "names": [images[i].name, images[j].name],
-                   "label": lab, "share": share, "err": err, "verified": g.verified,
-                   "code": None if g.code is None else g.code.value, "inliers": g.inliers,
-                   "H": None if g.H is None else np.asarray(g.H).tolist(), "shapes": [images[i].shape, images[j].shape]}
-            if g.evidence is not None:
-                ev = g.evidence
-                row.update(support=ev.support, inlier_support=ev.inliers / max(ev.overlap_features, 1),
-                           coverage=ev.coverage, photometric=ev.photometric, agreement=ev.agreement, prior=ev.prior,
-                           motion=ev.motion, score=ev.score, parallax=ev.parallax)
-            rows.append(row)
+    everyone = [(i, j) for i in range(n) for j in range(i + 1, n)]
+
+    def verify(i, j):
+        return pair_geometry(feats[i], feats[j], putative(feats[i], feats[j], ratio=cfg.ratio), images[i].shape, cfg,
+                             images[j].shape, priors.get((i, j)))
+
+    found = {q: verify(*q) for q in everyone}
+    redo = doubtful_images(n, list(found.values()), cfg.min_inliers) if cfg.cascade else []
+    for k in redo:  # the cascade's second pass, as stitch() runs it
+        feats[k] = detect(images[k].pixels, k, detector=cfg.detector, work_megapix=cfg.work_megapix,
+                          max_features=cfg.max_features)
+    found.update({q: verify(*q) for q in everyone if set(q) & set(redo)})
+    rows, pairs = [], []
+    for i, j in everyone:
+        g = found[i, j]
+        pairs.append(g)
+        if case.truth == "consensus":
+            lab, share, err = ("true" if g.H is not None else "missed"), None, None
+        else:
+            lab, share, err = label_pair(case, images, feats, g)
+        row = {"set": case.name, "group": case.group, "i": i, "j": j, "names": [images[i].name, images[j].name],
+               "label": lab, "share": share, "err": err, "verified": g.verified,
+               "code": None if g.code is None else g.code.value, "inliers": g.inliers,
+               "H": None if g.H is None else np.asarray(g.H).tolist(), "shapes": [images[i].shape, images[j].shape],
+               "redetected": [i in redo, j in redo]}
+        if g.evidence is not None:
+            ev = g.evidence
+            row.update(support=ev.support, inlier_support=ev.inliers / max(ev.overlap_features, 1),
+                       coverage=ev.coverage, photometric=ev.photometric, agreement=ev.agreement, prior=ev.prior,
+                       motion=ev.motion, score=ev.score, parallax=ev.parallax)
+        rows.append(row)
     groups = [g for g in components(n, pairs) if len(g) > 1]
     after = {}
     if groups:
@@ -461,6 +473,13 @@ def report_rows(rows: list[dict], fit: bool) -> int:
     print(f"chance pairs admitted by pair verification: {sum(r['verified'] for r in c)}/{len(c)} "
           f"(repeated-content scenes {sum(r['verified'] for r in rep)}/{len(rep)}); after the match graph "
           f"{sum(r['after_graph'] for r in c)}/{len(c)} (repeated {sum(r['after_graph'] for r in rep)}/{len(rep)})")
+    seen = {}
+    for r in rows:
+        if "redetected" in r:
+            seen[(r["set"], r["i"])], seen[(r["set"], r["j"])] = r["redetected"]
+    if seen:
+        print(f"detection cascade: {sum(seen.values())}/{len(seen)} images detected again at the work resolution "
+              f"(the rest only at the first pass's)")
     below = [r for r in scored if not passes_bar(r)]
     bt = [r for r in below if r["label"] == "true"]
     bc = [r for r in below if r["label"] == "chance"]

@@ -13,6 +13,7 @@ points.  An optional distractor image shows unrelated content and belongs to no 
 
 from __future__ import annotations
 
+import functools
 import json
 import math
 from dataclasses import dataclass
@@ -182,11 +183,17 @@ def repeat_content(world: np.ndarray, ppr: float, lat0: float, repeat: int = 0, 
 def _radial_inverse(d: np.ndarray, k1: float, k2: float) -> np.ndarray:
     """Undistorted focal-normalised points n (N, 2) with ``n (1 + k1 |n|² + k2 |n|⁴) = d``, by
     fixed-point iteration (written here, independent of the code under test)."""
-    n = d.copy()
-    for _ in range(50):
-        r2 = (n * n).sum(1, keepdims=True)
-        n = d / (1 + k1 * r2 + k2 * r2 * r2)
-    return n
+    dx, dy = d[:, 0], d[:, 1]
+    x, y = dx.copy(), dy.copy()
+    for _ in range(50):  # until the points stop moving (about 15 rounds at k1 = -0.05)
+        r2 = x * x + y * y
+        s = 1.0 / (1 + k1 * r2 + k2 * r2 * r2)
+        nx, ny = dx * s, dy * s
+        moved = max(float(np.abs(nx - x).max(initial=0)), float(np.abs(ny - y).max(initial=0)))
+        x, y = nx, ny
+        if moved < 1e-13:
+            break
+    return np.stack([x, y], 1)
 
 
 def _finish_view(img: np.ndarray, rng, noise: float, gain: float, vignetting: float) -> np.ndarray:
@@ -254,13 +261,22 @@ class RotatingSpec:
     pitch_ramp_deg: float = 0.0
 
 
+@functools.lru_cache(maxsize=4)
+def _rays(fx: float, fy: float, cx: float, cy: float, w: int, h: int, k1: float, k2: float) -> np.ndarray:
+    """Camera rays (h · w, 3) of each pixel of a view (the views of a set share them)."""
+    ys, xs = np.mgrid[0:h, 0:w].astype(np.float64)
+    d = np.stack([(xs - cx) / fx, (ys - cy) / fy], -1).reshape(-1, 2)
+    n = _radial_inverse(d, k1, k2) if (k1 or k2) else d
+    rays = np.c_[n, np.ones(len(n))]
+    rays.setflags(write=False)
+    return rays
+
+
 def _directions(K: np.ndarray, R: np.ndarray, size, k1: float, k2: float) -> np.ndarray:
     """World directions (h, w, 3) seen by each pixel of a view."""
     w, h = size
-    ys, xs = np.mgrid[0:h, 0:w].astype(np.float64)
-    d = np.stack([(xs - K[0, 2]) / K[0, 0], (ys - K[1, 2]) / K[1, 1]], -1).reshape(-1, 2)
-    n = _radial_inverse(d, k1, k2) if (k1 or k2) else d
-    return (np.c_[n, np.ones(len(n))] @ R).reshape(h, w, 3)
+    rays = _rays(float(K[0, 0]), float(K[1, 1]), float(K[0, 2]), float(K[1, 2]), int(w), int(h), float(k1), float(k2))
+    return (rays @ R).reshape(h, w, 3)
 
 
 def render_rotating(out: str | Path, spec: RotatingSpec = RotatingSpec()) -> dict:

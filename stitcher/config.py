@@ -43,6 +43,11 @@ class StitchConfig:
     work_megapix : float
         Resolution at which features are detected (≤ 0: full resolution); 0.6 MP, as OpenCV's
         stitcher registers, is as accurate as 1 MP on the test sets and a third faster.
+    first_megapix : float
+        The detection cascade's first pass (megapixels): every image is detected at this
+        resolution first, and again at ``work_megapix`` only where its pairs are left in doubt
+        (:mod:`stitcher.registration.cascade`); at or above ``work_megapix``, or ≤ 0: one pass at
+        ``work_megapix``.
     max_features : int
         Cap on features per image, strongest first (0: the detector's own default); 2000 keeps
         exhaustive matching of a pair well under a tenth of a second.  SIFT keeps every
@@ -173,6 +178,7 @@ class StitchConfig:
 
     detector: str = "sift"
     work_megapix: float = 0.6
+    first_megapix: float = 0.3
     max_features: int = 2000
     ratio: float = 0.8
     sigma: float = 1.0
@@ -217,6 +223,7 @@ class StitchConfig:
         # "number" any real number; both refuse bools, strings and non-finite values
         rules = [
             ("work_megapix", "number", False, lambda v: v <= 1000, "at most 1000 (≤ 0: full resolution)"),
+            ("first_megapix", "number", False, lambda v: v <= 1000, "at most 1000 (≤ 0: no first pass)"),
             ("max_features", "int", False, lambda v: v >= 0, "0 (the detector's default) or more"),
             ("ratio", "number", False, lambda v: 0 < v <= 1, "in (0, 1]"),
             ("sigma", "number", False, lambda v: v > 0, "above 0 (pixels)"),
@@ -294,6 +301,18 @@ class StitchConfig:
         if self.model == "auto" and self.grid is not None:
             return "translation"
         return self.model
+
+    @property
+    def first_pass_megapix(self) -> float:
+        """The first detection's resolution: ``first_megapix`` where it is below
+        ``work_megapix`` (a cascade), else ``work_megapix`` (one pass)."""
+        w, f = self.work_megapix, self.first_megapix
+        return w if f <= 0 or (w > 0 and f >= w) else f
+
+    @property
+    def cascade(self) -> bool:
+        """Features are detected in two passes (see ``first_megapix``)."""
+        return self.first_pass_megapix != self.work_megapix
 
     @property
     def read_options(self):

@@ -189,15 +189,15 @@ def test_lens_distortion_known_and_estimated(tmp_path):
     with the coefficients given (--lens) the cameras come out as without distortion; with k1
     estimated, k1 is recovered and the rotations as well."""
     files, names, truth = _render(tmp_path, views=5, step_deg=22.0, focal=450.0, k1=-0.08, k2=0.01, seed=6)
-    known = stitch(files, StitchConfig(lens=(-0.08, 0.01)))
+    known = stitch(files, StitchConfig(lens=(-0.08, 0.01), scale=0.25))
     _check(known, truth, names, rot_median=0.05, rot_worst=0.2)
     assert all(known.alignment.transforms[k].distortion == (-0.08, 0.01, 0.0) for k in known.alignment.members)
-    est = stitch(files, StitchConfig(lens=(0.0, 0.01), estimate_distortion=True))
+    est = stitch(files, StitchConfig(lens=(0.0, 0.01), estimate_distortion=True, scale=0.25))
     _check(est, truth, names, rot_median=0.05, rot_worst=0.2)
     k1 = est.alignment.transforms[est.alignment.reference].distortion[0]
     assert k1 == pytest.approx(-0.08, abs=0.005)
     # without the model, the pinhole fit is worse
-    plain = stitch(files)
+    plain = stitch(files, StitchConfig(scale=0.25))
     assert plain.alignment.rms > 2 * known.alignment.rms
 
 

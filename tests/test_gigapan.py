@@ -88,7 +88,7 @@ def _angle(R) -> float:
 def test_a_100_frame_grid_registers_to_its_ground_truth(grid100):
     folder, truth = grid100
     files = sorted(folder.glob("*.jpg"))
-    pano = stitch(files)
+    pano = stitch(files, StitchConfig(scale=0.25))  # geometry only
     al = pano.alignment
     assert len(al.members) == len(files), "every frame included"
     T = truth["images"]

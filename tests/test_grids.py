@@ -437,9 +437,10 @@ def test_keypoints_found_at_a_reduced_resolution_map_back_exactly(tmp_path):
 
     truth = render_large_grid(tmp_path, rows=2, cols=3, tile=1024, seed=1)
     files = sorted(tmp_path.glob("*.png"))
-    pano = stitch(files, StitchConfig(grid=(2, 3), grid_overlap=0.1))
-    assert abs(pano.features[0].work_scale - 0.7565) < 1e-3
-    rep = report(pano, None, files)
-    maps = {Path(i["path"]).name: i["homography_to_reference"] for i in rep["images"] if i["included"]}
-    e = np.array(list(tile_errors(truth, list(maps), maps).values()))
-    assert len(e) == 6 and e.max() <= 0.1, e
+    for first, scale in ((0, 0.7565), (0.3, 0.5350)):  # one pass at 0.6 MP; the cascade's first pass (0.3 MP)
+        pano = stitch(files, StitchConfig(grid=(2, 3), grid_overlap=0.1, first_megapix=first))
+        assert abs(pano.features[0].work_scale - scale) < 1e-3
+        rep = report(pano, None, files)
+        maps = {Path(i["path"]).name: i["homography_to_reference"] for i in rep["images"] if i["included"]}
+        e = np.array(list(tile_errors(truth, list(maps), maps).values()))
+        assert len(e) == 6 and e.max() <= 0.1, (first, e)

@@ -428,7 +428,7 @@ def test_a_30_view_strip_with_repeated_crops(tmp_path):
     must not be verified (the overlap-support test), and the strip must come out whole."""
     truth = render_planar(tmp_path, PlanarSpec(views=30, seed=4, distractor=True))
     files = sorted(tmp_path.glob("*.png"))
-    pano = stitch(files)
+    pano = stitch(files, StitchConfig(scale=0.25))  # geometry only
     _assert_verified_pairs_are_true(pano, files, truth)
     errors = _check_against_truth(report(pano, None, files), truth, tol=60.0)
     assert len(errors) == 30 and np.median(errors) < 8.0, errors

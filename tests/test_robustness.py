@@ -12,9 +12,13 @@ import numpy as np
 import pytest
 
 from datasets_synth.render import CourtyardSpec, RotatingSpec, render_courtyard, render_rotating, sphere_spec
-from stitcher import stitch
+from stitcher import StitchConfig, stitch
 from stitcher.errors import InputError
 from stitcher.types import Reason
+
+#: The panorama at a quarter of its resolution: these tests check the geometry, which compositing
+#: does not change (and is most of a large set's time).
+GEOMETRY = StitchConfig(scale=0.25)
 
 
 def _angle(R) -> float:
@@ -58,7 +62,7 @@ def test_a_full_turn_whose_scene_repeats_itself(tmp_path, content):
     façades fill a third of a view) pass pair verification, and the cameras the other pairs agree
     on take them out."""
     files, names, truth = _render(tmp_path, RotatingSpec(**TURN, **content))
-    pano = stitch(files)
+    pano = stitch(files, GEOMETRY)
     assert sorted(pano.alignment.members) == list(range(12)), pano.excluded
     assert pano.alignment.model == "rotation" and pano.wrap, pano.alignment.note
     errors = _rotation_errors(pano, truth, names)
@@ -82,7 +86,7 @@ def test_a_90_view_sphere_with_repeated_pictures_and_a_tiled_floor(tmp_path):
     """Three rows of 30 views (bench scale's sphere) in a scene with four copies of each of three
     pictures and a tiled floor: all 90 views, each within a tenth of a degree."""
     files, names, truth = _render(tmp_path, replace(sphere_spec(3, 30), repeat=4, pattern="floor"))
-    pano = stitch(files)
+    pano = stitch(files, GEOMETRY)
     assert len(pano.alignment.members) == 90, pano.excluded
     errors = _rotation_errors(pano, truth, names)
     assert np.median(errors) <= 0.1, (np.median(errors), max(errors))
@@ -97,7 +101,7 @@ def test_a_hand_held_turn_with_parallax_keeps_every_image(tmp_path):
     fit: the rotation model keeps all 24, and the report says why."""
     truth = render_courtyard(tmp_path, CourtyardSpec(views=24, offset=0.55, radius=4.5, wobble=0.1, seed=1))
     files = sorted(tmp_path.glob("*.png"))
-    pano = stitch(files)
+    pano = stitch(files, GEOMETRY)
     note = pano.alignment.note
     assert pano.alignment.model == "rotation" and len(pano.alignment.members) == 24, (note, pano.excluded)
     assert "fits too poorly, but a flat panorama of homographies would leave out" in note, note
@@ -118,7 +122,7 @@ def test_an_undeclared_distorting_lens_is_estimated(tmp_path):
     (3 of 12 images).  auto now estimates k1 first, takes it, says so, and recovers it."""
     files, names, truth = _render(tmp_path, RotatingSpec(views=12, full_turn=True, size=(900, 600), focal=632.0,
                                                          k1=-0.05, jitter_deg=1.0, seed=4))
-    pano = stitch(files)
+    pano = stitch(files, GEOMETRY)
     al = pano.alignment
     assert al.model == "rotation" and len(al.members) == 12, (al.note, pano.excluded)
     assert "distortion estimated (k1 = -0.05" in al.note, al.note
@@ -238,7 +242,7 @@ def test_an_exif_focal_length_the_matches_contradict_does_not_break_the_loop(tmp
     truth = render_courtyard(tmp_path, spec)
     files = _with_exif(tmp_path, 5 * spec.focal)
     names = [f.with_suffix(".png").name for f in files]
-    pano = stitch(files)
+    pano = stitch(files, GEOMETRY)
     assert len(pano.alignment.members) == 16 and pano.wrap, pano.excluded
     lost = [(names[p.i], names[p.j], p.inliers) for p in pano.pairs
             if p.code in (Reason.BREAKS_LOOP, Reason.INCONSISTENT) and _apart(truth, names, p) < 60]

@@ -51,6 +51,10 @@ def _add_settings(s) -> None:
                         "resolution; below 1: a quick preview")
     g.add_argument("--work-megapix", type=float, default=d.work_megapix,
                    help=f"feature detection resolution (default {d.work_megapix})")
+    g.add_argument("--first-megapix", type=float, default=d.first_megapix,
+                   help=f"the detection cascade's first pass: every image detected at this resolution first, and "
+                        f"again at --work-megapix where its pairs are in doubt (default {d.first_megapix}; 0: one pass "
+                        f"at --work-megapix)")
     g.add_argument("--detector", choices=sorted(DETECTORS), default=d.detector, help=f"feature detector (default {d.detector})")
     g.add_argument("--max-features", type=int, default=d.max_features, help=f"features per image (default {d.max_features})")
     g.add_argument("--min-inliers", type=int, default=d.min_inliers, help=f"inliers a pair needs (default {d.min_inliers})")
@@ -134,7 +138,8 @@ def _grid(text: str) -> tuple[int, int]:
 def _config(args):
     from ..config import StitchConfig
 
-    return StitchConfig(detector=args.detector, work_megapix=args.work_megapix, max_features=args.max_features,
+    return StitchConfig(detector=args.detector, work_megapix=args.work_megapix, first_megapix=args.first_megapix,
+                        max_features=args.max_features,
                         min_inliers=args.min_inliers, min_overlap_support=args.min_overlap_support,
                         max_canvas_megapix=args.max_canvas_megapix, scale=args.scale, model=args.model,
                         projection=args.projection, lens=args.lens, estimate_distortion=args.estimate_distortion,

@@ -261,9 +261,6 @@ def _luma(p: np.ndarray) -> np.ndarray:
 
 def _block_gains(overlaps: list[_Overlap], keys, channel: dict, shapes) -> dict:
     """The block-gain grids: sums over overlapping overview pixels per (image, cell) pair."""
-    from scipy.sparse import coo_matrix
-    from scipy.sparse.linalg import spsolve
-
     B = BLOCKS
     lut = {k: n for n, k in enumerate(keys)}
     nb = B * B
@@ -284,19 +281,19 @@ def _block_gains(overlaps: list[_Overlap], keys, channel: dict, shapes) -> dict:
         acc.setdefault((i, j), []).append((order // nb, order % nb, n, mi, mj))
     # the system, row blocks at once: data terms (g_i,a · mean_i − g_j,b · mean_j) / σ_N per cell
     # pair, priors (g − 1) / σ_g and smoothness (g − g_neighbour) / σ_s per cell
-    rows, cols, vals, rhs = [], [], [], []
-    r = 0
+    # the normal equations AᵀA g = Aᵀb, summed row block by row block (each row has one or two terms)
+    P = len(keys) * nb
+    ata_idx, ata_val, atb_idx, atb_val = [], [], [], []
 
     def add(cols_by_term, vals_by_term, values):
-        nonlocal r
         m = len(values)
-        idx = r + np.arange(m)
-        for c, v in zip(cols_by_term, vals_by_term):
-            rows.append(idx)
-            cols.append(np.broadcast_to(c, (m,)))
-            vals.append(np.broadcast_to(v, (m,)))
-        rhs.append(np.broadcast_to(values, (m,)))
-        r += m
+        terms = [(np.broadcast_to(c, (m,)), np.broadcast_to(v, (m,))) for c, v in zip(cols_by_term, vals_by_term)]
+        for ca, va in terms:
+            atb_idx.append(ca)
+            atb_val.append(va * values)
+            for cb, vb in terms:
+                ata_idx.append(ca.astype(np.int64) * P + cb)
+                ata_val.append(va * vb)
 
     for (i, j), parts in acc.items():
         for ci, cj, n, si, sj in parts:
@@ -315,11 +312,28 @@ def _block_gains(overlaps: list[_Overlap], keys, channel: dict, shapes) -> dict:
     for nxt, ok in ((cells + 1, x + 1 < B), (cells + B, y + 1 < B)):
         a, b = cells[ok], nxt[ok]
         add([a, b], [np.full(len(a), 1.0 / SIGMA_SMOOTH), np.full(len(a), -1.0 / SIGMA_SMOOTH)], np.zeros(len(a)))
-    A = coo_matrix((np.concatenate(vals), (np.concatenate(rows), np.concatenate(cols))),
-                   shape=(r, len(keys) * nb)).tocsr()
-    # solved directly (normal equations: a few thousand unknowns at most) for the log gains
-    g = np.exp(spsolve((A.T @ A).tocsc(), A.T @ np.concatenate(rhs)))
+    g = np.exp(_solve_normal(np.concatenate(ata_idx), np.concatenate(ata_val), np.concatenate(atb_idx),
+                             np.concatenate(atb_val), P))
     return {k: g[lut[k] * nb:(lut[k] + 1) * nb].reshape(B, B) for k in keys}
+
+
+#: Block-gain systems up to this many unknowns (64 per image: 62 images) are solved dense, without
+#: SciPy's import (0.15 s of a small set's start); larger ones sparse.
+DENSE_UNKNOWNS = 4000
+
+
+def _solve_normal(ata_idx: np.ndarray, ata_val: np.ndarray, atb_idx: np.ndarray, atb_val: np.ndarray,
+                  P: int) -> np.ndarray:
+    """x (P,) of the normal equations AᵀA x = Aᵀb given as summed entries: AᵀA's flat indices
+    (row · P + column) with values, Aᵀb's indices with values (the priors make AᵀA definite)."""
+    atb = np.bincount(atb_idx, weights=atb_val, minlength=P)
+    if P <= DENSE_UNKNOWNS:
+        return np.linalg.solve(np.bincount(ata_idx, weights=ata_val, minlength=P * P).reshape(P, P), atb)
+    from scipy.sparse import coo_matrix
+    from scipy.sparse.linalg import spsolve
+
+    ata = coo_matrix((ata_val, (ata_idx // P, ata_idx % P)), shape=(P, P)).tocsc()
+    return spsolve(ata, atb)
 
 
 def _vignetting(overlaps: list[_Overlap], keys, shapes) -> tuple[float, float] | None:

@@ -8,7 +8,7 @@ across the grid (a poster of 4 × 5 scans chained by homographies came out 15 % 
 corner).  Here each image k has a map ``M_k(x) = A_k x + t_k`` onto the reference image's pixels
 (``A_k`` the identity for translation, ``[[a, −b], [b, a]]`` for similarity, free for affine) and
 the maps are found together: the inliers ``(x, y)`` of every verified pair (i, j) must land on
-the same point, ``M_i(x) = M_j(y)``, which is linear in the parameters, so one sparse
+the same point, ``M_i(x) = M_j(y)``, which is linear in the parameters, so one
 least-squares solve with the reference fixed places every tile at once; a few reweighted solves
 (Huber's loss, its scale from the residuals' median) keep a stray correspondence from pulling.
 """
@@ -96,6 +96,15 @@ def parameters_of(kind: str, H: np.ndarray) -> dict:
     return out
 
 
+def _points(e: PairGeometry, features: Mapping[int, Features], index: np.ndarray | None = None
+            ) -> tuple[np.ndarray, np.ndarray]:
+    """The inlier points of pair ``e`` in image i and in image j ((M, 2) float64 each; those of
+    the inliers ``index`` selects, when given)."""
+    pairs = e.pairs if index is None else e.pairs[index]
+    return (features[e.i].keypoints[pairs[:, 0]].astype(np.float64),
+            features[e.j].keypoints[pairs[:, 1]].astype(np.float64))
+
+
 def _sample(n: int, most: int) -> np.ndarray:
     return np.arange(n) if n <= most else np.linspace(0, n - 1, most).round().astype(int)
 
@@ -111,9 +120,6 @@ def solve_planar(kind: str, reference: int, members: Sequence[int], edges: Seque
     keeps the identity (the caller's graph is connected)."""
     if kind not in PARAMETERS:
         raise ValueError(f"unknown planar model {kind!r}; use one of {', '.join(PLANAR_MODELS)}")
-    import scipy.sparse as sp  # only flat work pays for SciPy's import (a stitch of photos does not)
-    from scipy.sparse.linalg import spsolve
-
     members = sorted(members)
     free = [k for k in members if k != reference]
     col = {k: n for n, k in enumerate(free)}
@@ -122,9 +128,7 @@ def solve_planar(kind: str, reference: int, members: Sequence[int], edges: Seque
     for e in edges:
         if e.i not in col and e.i != reference or e.j not in col and e.j != reference or not len(e.pairs):
             continue
-        s = _sample(len(e.pairs), max_per_pair)
-        blocks.append((e.i, e.j, features[e.i].keypoints[e.pairs[s, 0]].astype(np.float64),
-                       features[e.j].keypoints[e.pairs[s, 1]].astype(np.float64)))
+        blocks.append((e.i, e.j, *_points(e, features, _sample(len(e.pairs), max_per_pair))))
     maps = {k: np.eye(3) for k in members}
     if not blocks or not free:
         return maps, float("nan")
@@ -146,14 +150,12 @@ def solve_planar(kind: str, reference: int, members: Sequence[int], edges: Seque
             vals.append(sign * D.ravel())
         rhs.append(b.ravel())
         r0 += 2 * m
-    A = sp.csr_matrix((np.concatenate(vals), (np.concatenate(rows), np.concatenate(cols))), shape=(r0, P * len(free)))
+    A, solve = _system(np.concatenate(rows), np.concatenate(cols), np.concatenate(vals), (r0, P * len(free)))
     rhs = np.concatenate(rhs)
     w = np.ones(r0)
     theta = None
     for _ in range(PASSES + 1):
-        Aw = sp.diags(w) @ A
-        N = (Aw.T @ Aw).tocsc() + sp.identity(A.shape[1], format="csc") * 1e-9
-        theta = spsolve(N, Aw.T @ (w * rhs))
+        theta = solve(w, rhs)
         res = (A @ theta - rhs).reshape(-1, 2)
         e = np.hypot(res[:, 0], res[:, 1])
         sigma = max(1.4826 * float(np.median(e)), 1e-3)
@@ -165,11 +167,41 @@ def solve_planar(kind: str, reference: int, members: Sequence[int], edges: Seque
     return maps, rms
 
 
-def _pair_affine_error(x: np.ndarray, y: np.ndarray) -> float:
-    """Median distance of ``y`` (M, 2) from the least-squares affine map of ``x`` (M, 2)."""
-    X = np.column_stack([x, np.ones(len(x))])
-    coef, *_ = np.linalg.lstsq(X, y, rcond=None)
-    return float(np.median(np.hypot(*(X @ coef - y).T)))
+#: Systems up to this many matrix entries are solved dense: a small set (photos the auto model
+#: weighs, a few tiles) pays no SciPy import (0.15-0.4 s of its start); larger ones sparse.
+DENSE_ENTRIES = 4_000_000
+
+
+def _system(rows: np.ndarray, cols: np.ndarray, vals: np.ndarray, shape: tuple[int, int]):
+    """The design matrix A (M, P) of ``shape`` from its entries (dense when small, else SciPy's
+    sparse), and ``solve(w, b)`` → θ (P,) of the weighted least squares min ‖diag(w)(Aθ − b)‖."""
+    if shape[0] * shape[1] <= DENSE_ENTRIES:
+        A = np.zeros(shape)
+        np.add.at(A, (rows, cols), vals)
+
+        def solve(w: np.ndarray, b: np.ndarray) -> np.ndarray:
+            Aw = A * w[:, None]
+            return np.linalg.solve(Aw.T @ Aw + np.eye(shape[1]) * 1e-9, Aw.T @ (w * b))
+
+        return A, solve
+    import scipy.sparse as sp
+    from scipy.sparse.linalg import spsolve
+
+    A = sp.csr_matrix((vals, (rows, cols)), shape=shape)
+
+    def solve_sparse(w: np.ndarray, b: np.ndarray) -> np.ndarray:
+        Aw = sp.diags(w) @ A
+        N = (Aw.T @ Aw).tocsc() + sp.identity(shape[1], format="csc") * 1e-9
+        return spsolve(N, Aw.T @ (w * b))
+
+    return A, solve_sparse
+
+
+def _median_transfer(H: np.ndarray, x: np.ndarray, y: np.ndarray) -> float:
+    """Median distance of ``y`` (M, 2) from ``H`` (3, 3) applied to ``x`` (M, 2)."""
+    from ..geometry.homography import apply_homography
+
+    return float(np.median(np.hypot(*(apply_homography(H, x) - y).T)))
 
 
 def planar_fits(reference: int, members: Sequence[int], edges: Sequence[PairGeometry],
@@ -183,27 +215,23 @@ def planar_fits(reference: int, members: Sequence[int], edges: Sequence[PairGeom
     The planar models are left out (absent) where the pairs' own affine maps already miss the
     loosest rule weighed (``_LOOSEST``).
     """
-    from ..geometry.homography import apply_homography
-
     edges = [e for e in edges if len(e.pairs) >= 3]
     if not edges:
         return {}
-    pts = {}
-    for e in edges:
-        pts[(e.i, e.j)] = (features[e.i].keypoints[e.pairs[:, 0]].astype(np.float64),
-                           features[e.j].keypoints[e.pairs[:, 1]].astype(np.float64),
-                           min(features[e.i].work_scale, features[e.j].work_scale))
+    pts = {(e.i, e.j): _points(e, features) for e in edges}
+    scale = {(e.i, e.j): min(features[e.i].work_scale, features[e.j].work_scale) for e in edges}
 
-    def over_pairs(err) -> float:
-        return float(np.median([err(e, *pts[(e.i, e.j)][:2]) * pts[(e.i, e.j)][2] for e in edges]))
+    def over_pairs(map_of) -> float:
+        """The median over pairs of ``map_of(e, x, y)``'s median transfer error (feature pixels)."""
+        return float(np.median([_median_transfer(map_of(e, *pts[(e.i, e.j)]), *pts[(e.i, e.j)]) * scale[(e.i, e.j)]
+                                for e in edges]))
 
-    out = {"homography": over_pairs(lambda e, x, y: np.median(np.hypot(*(apply_homography(np.asarray(e.H), x) - y).T)))}
-    if over_pairs(lambda e, x, y: _pair_affine_error(x, y)) > _LOOSEST[0] * out["homography"] + _LOOSEST[1]:
+    out = {"homography": over_pairs(lambda e, x, y: np.asarray(e.H))}
+    if over_pairs(lambda e, x, y: pair_map("affine", x, y)) > _LOOSEST[0] * out["homography"] + _LOOSEST[1]:
         return out
     for kind in PLANAR_MODELS:
         maps, _ = solve_planar(kind, reference, members, edges, features)
-        out[kind] = over_pairs(lambda e, x, y: np.median(np.hypot(*(
-            apply_homography(np.linalg.inv(maps[e.j]) @ maps[e.i], x) - y).T)))
+        out[kind] = over_pairs(lambda e, x, y: np.linalg.inv(maps[e.j]) @ maps[e.i])
     return out
 
 
@@ -255,9 +283,7 @@ class PlanarModel(HomographyModel):
         # centre, with no plane's stretch weighed for every candidate (900 tiles: 810 000 stretches)
         f = self.features
         if f is not None:
-            edges = [replace(e, H=pair_map(self.name, f[e.i].keypoints[e.pairs[:, 0]].astype(np.float64),
-                                           f[e.j].keypoints[e.pairs[:, 1]].astype(np.float64)))
-                     if len(e.pairs) >= 3 else e for e in edges]
+            edges = [replace(e, H=pair_map(self.name, *_points(e, f))) if len(e.pairs) >= 3 else e for e in edges]
         return chain_on_reference(members, edges, shapes, None)
 
     def held(self, transforms, shapes) -> dict:

@@ -241,11 +241,11 @@ def _columns(plan, rows: int) -> list[tuple[int, int]]:
 
 
 def _detect(spec, index: int, mask, cfg):
-    """One image's features on a worker (at the stitch's detection settings), from its source
+    """One image's features on a worker (the detection cascade's first pass), from its source
     (read there) or the pixels sent."""
     from ..registration.features import detect
 
-    return detect(_pixels(spec, cfg.read_options), index, detector=cfg.detector, work_megapix=cfg.work_megapix,
+    return detect(_pixels(spec, cfg.read_options), index, detector=cfg.detector, work_megapix=cfg.first_pass_megapix,
                   mask=mask, max_features=cfg.max_features)
 
 

@@ -26,6 +26,7 @@ from ..config import StitchConfig
 from ..errors import InputError
 from ..io import Image, SourceCache, as_image
 from .ordering import digest
+from ..registration.cascade import doubtful_images
 from ..registration.features import detect, to_gray8
 from ..registration.matching import putative
 from ..registration.pairs import pair_geometry
@@ -130,9 +131,12 @@ def read_all(images, masks, cfg: StitchConfig, pool: ThreadPoolExecutor, report_
     pool), or by ``detect_on(image, mask) → Future`` (a cluster's workers:
     :func:`stitcher.run.cluster.cluster_detector`); ``cache`` memory-maps the images beyond its budget.
 
-    Returns ``(images, digests, detecting, read_end)`` in the caller's order: ``detecting``
-    holds the detection futures (:class:`Features` indexed by caller position), ``read_end`` is
-    when the last image had been read.  When several inputs are bad, the first in the caller's
+    The detections are the cascade's first pass (``cfg.first_pass_megapix``; see
+    :func:`detect_doubtful`).
+
+    Returns ``(images, masks, digests, detecting, read_end)`` in the caller's order: ``masks``
+    the feature masks (or None), ``detecting`` the detection futures (:class:`Features` indexed
+    by caller position), ``read_end`` when the last image had been read.  When several inputs are bad, the first in the caller's
     list is the one reported, and no detection is left running.
     """
     if isinstance(images, (str, Path, np.ndarray)):
@@ -153,7 +157,7 @@ def read_all(images, masks, cfg: StitchConfig, pool: ThreadPoolExecutor, report_
         before = cv2.getNumThreads()
         cv2.setNumThreads(cfg.workers)  # the pool's tasks run without OpenCV threads; this one has them all
         try:
-            return detect(img.pixels, img.index, detector=cfg.detector, work_megapix=cfg.work_megapix, mask=mask,
+            return detect(img.pixels, img.index, detector=cfg.detector, work_megapix=cfg.first_pass_megapix, mask=mask,
                           max_features=cfg.max_features)
         finally:
             cv2.setNumThreads(before)
@@ -179,8 +183,8 @@ def read_all(images, masks, cfg: StitchConfig, pool: ThreadPoolExecutor, report_
                 f.cancel()
             wait([*reads, *detecting.values()])
     results = [f.result() for f in reads]  # the first failure (before any cancelled task) raises
-    return ([r[0] for r in results], [r[2] for r in results], [detecting[k] for k in range(len(reads))],
-            max(r[3] for r in results))
+    return ([r[0] for r in results], [r[1] for r in results], [r[2] for r in results],
+            [detecting[k] for k in range(len(reads))], max(r[3] for r in results))
 
 
 def detect_and_match(detecting: list[Future], imgs: list[Image], early: list[tuple[int, int]], cfg: StitchConfig,
@@ -253,6 +257,43 @@ def match_pairs(feats, imgs, cands: list[tuple[int, int]], cfg: StitchConfig, po
                                    priors.get((i, j))))
         report_progress("matching", len(pairs), len(cands))
     return pairs
+
+
+def detect_doubtful(feats: list[Features], imgs: list[Image], masks: list, pairs: list[PairGeometry],
+                    cfg: StitchConfig, pool: ThreadPoolExecutor, report_progress: Progress,
+                    priors: dict | None = None) -> tuple[list[Features], list[PairGeometry], list[int]]:
+    """The detection cascade's second pass (:mod:`stitcher.registration.cascade`): the images
+    whose pairs the first pass leaves in doubt detected again at ``cfg.work_megapix`` (one at a
+    time, on all of OpenCV's threads: one scale space in memory), and their pairs verified again
+    (putative matching on the pool, verification here, as :func:`match_pairs`).
+
+    Returns ``(features, pairs, redetected)``: ``pairs`` in their order."""
+    if not cfg.cascade:
+        return feats, pairs, []
+    redo = doubtful_images(len(feats), pairs, cfg.min_inliers)
+    if not redo:
+        return feats, pairs, []
+    priors = priors or {}
+
+    def full(k: int) -> Features:
+        before = cv2.getNumThreads()
+        cv2.setNumThreads(cfg.workers)
+        try:
+            f = detect(imgs[k].pixels, k, detector=cfg.detector, work_megapix=cfg.work_megapix, mask=masks[k],
+                       max_features=cfg.max_features)
+        finally:
+            cv2.setNumThreads(before)
+        report_progress("features", redo.index(k) + 1, len(redo))
+        return f
+
+    feats = list(feats)
+    for k in redo:
+        feats[k] = full(k)
+    again = set(redo)
+    todo = [(p.i, p.j) for p in pairs if p.i in again or p.j in again]
+    with pool_threads_only(cfg.workers):
+        redone = dict(zip(todo, match_pairs(feats, imgs, todo, cfg, pool, report_progress, priors)))
+    return feats, [redone.get((p.i, p.j), p) for p in pairs], redo
 
 
 def load_mask(item: object | None, img: Image) -> np.ndarray | None:

@@ -44,6 +44,7 @@ from .ordering import canonical_order, distinct, duplicates, to_caller_order
 from .parallel import (
     Progress,
     detect_and_match,
+    detect_doubtful,
     detection_pool,
     match_pairs,
     noop,
@@ -157,8 +158,8 @@ def stitch(
                 from .cluster import cluster_detector
 
                 detect_on = cluster_detector(client, cfg, lambda im: _worker_source(im, im))
-            given, digests, detecting, read_end = read_all(images, masks, cfg, pool, progress, cache, detector,
-                                                           detect_on)
+            given, given_masks, digests, detecting, read_end = read_all(images, masks, cfg, pool, progress, cache,
+                                                                        detector, detect_on)
             # processing in an order fixed by the pixels: any input order gives the same panorama
             order = canonical_order(given, digests)
             imgs = [replace(given[p], index=k, input_index=p) for k, p in enumerate(order)]
@@ -190,6 +191,13 @@ def stitch(
             else:
                 with pool_threads_only(cfg.workers):
                     pairs = match_pairs(feats, imgs, cands, cfg, pool, progress, priors)
+        # the cascade: images the first detection leaves in doubt detected again at the work resolution
+        second = time.perf_counter()
+        feats, pairs, redetected = detect_doubtful(feats, imgs, [given_masks[p] for p in order], pairs, cfg, pool,
+                                                   progress, priors)
+        if redetected:
+            timings["features"] = round(timings["features"] + time.perf_counter() - second, 4)
+            clock += time.perf_counter() - second  # the pairs verified again count as features too
         if videos:  # a video is a sequence: where neighbouring keyframes do not match, frames between them
             imgs, feats, pairs, videos = bridge_video_gaps(imgs, feats, pairs, videos, cfg, pool, cache, progress)
             order = order + list(range(len(order), len(imgs)))  # added frames keep their processing positions
