@@ -308,7 +308,7 @@ def case_rows(case: Case, cfg) -> tuple[list[dict], dict]:
     from stitcher.io.read.video import expand_videos
     from stitcher.run.pipeline import _camera_priors
     from stitcher.registration.align import register
-    from stitcher.registration.cascade import doubtful_images
+    from stitcher.registration.cascade import detection_megapix, second_pass
     from stitcher.registration.features import detect
     from stitcher.registration.graph import components
     from stitcher.registration.matching import putative
@@ -319,8 +319,9 @@ def case_rows(case: Case, cfg) -> tuple[list[dict], dict]:
     images = [as_image(it, k) for k, it in enumerate(items)]
     if case.truth == "track":
         case = replace(case, truth=track_truth(videos[0].track))
-    feats = [detect(im.pixels, k, detector=cfg.detector, work_megapix=cfg.first_pass_megapix,
-                    max_features=cfg.max_features) for k, im in enumerate(images)]
+    megapix = [detection_megapix(im.shape, cfg.first_pass_megapix, cfg.work_megapix) for im in images]
+    feats = [detect(im.pixels, k, detector=cfg.detector, work_megapix=megapix[k], max_features=cfg.max_features)
+             for k, im in enumerate(images)]
     priors = pair_priors(images)
     n = len(images)
     everyone = [(i, j) for i in range(n) for j in range(i + 1, n)]
@@ -330,11 +331,17 @@ def case_rows(case: Case, cfg) -> tuple[list[dict], dict]:
                              images[j].shape, priors.get((i, j)))
 
     found = {q: verify(*q) for q in everyone}
-    redo = doubtful_images(n, list(found.values()), cfg.min_inliers) if cfg.cascade else []
-    for k in redo:  # the cascade's second pass, as stitch() runs it
-        feats[k] = detect(images[k].pixels, k, detector=cfg.detector, work_megapix=cfg.work_megapix,
-                          max_features=cfg.max_features)
-    found.update({q: verify(*q) for q in everyone if set(q) & set(redo)})
+    redo = []
+    if cfg.cascade:  # the cascade's second pass, as stitch() runs it
+        def redetect(todo):
+            for k in todo:
+                feats[k] = detect(images[k].pixels, k, detector=cfg.detector, work_megapix=cfg.work_megapix,
+                                  max_features=cfg.max_features)
+
+        again, redo = second_pass([found[q] for q in everyone], cfg.min_inliers, redetect,
+                                  lambda todo: [verify(*q) for q in todo],
+                                  {k for k in range(n) if megapix[k] == cfg.work_megapix})
+        found = dict(zip(everyone, again))
     rows, pairs = [], []
     for i, j in everyone:
         g = found[i, j]

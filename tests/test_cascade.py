@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from stitcher import StitchConfig, stitch
-from stitcher.registration.cascade import STRONG_INLIERS, doubtful_images
+from stitcher.registration.cascade import STRONG_INLIERS, detection_megapix, doubtful_images, second_pass
 from stitcher.registration.features import work_scale_for
 from stitcher.types import PairGeometry, Reason
 
@@ -21,18 +21,59 @@ def _pair(i, j, inliers, verified=True, code=None):
                         verified, code=code)
 
 
-def test_doubtful_images_are_the_weak_the_rejected_consensus_and_their_partners():
+def test_doubtful_images_are_the_weak_and_the_rejected_consensus():
     strong = STRONG_INLIERS
-    # a chain 0-1-2 held strongly, 3 matched only weakly to 2: 3 and its partner 2 are redone
+    # a chain 0-1-2 held strongly, 3 matched only weakly to 2: 3 is in doubt
     pairs = [_pair(0, 1, strong + 10), _pair(1, 2, strong), _pair(2, 3, 20), _pair(0, 3, 0, False, Reason.FEW_MATCHES)]
-    assert doubtful_images(4, pairs, 15) == [0, 2, 3]  # 0 was matched with 3
+    assert doubtful_images(pairs, 15) == [3]
     # every image held strongly, but a consensus of 40 inliers rejected as a repeated pattern: a hard pair
     pairs = [_pair(0, 1, 200), _pair(1, 2, 200), _pair(0, 2, 40, False, Reason.REPEATED_PATTERN)]
-    assert doubtful_images(3, pairs, 15) == [0, 1, 2]
+    assert doubtful_images(pairs, 15) == [0, 2]
     # a handful of chance inliers rejected by Brown & Lowe's test is no doubt; nor is no consensus
     pairs = [_pair(0, 1, 200), _pair(1, 2, 200), _pair(0, 2, 6, False, Reason.FEW_INLIERS),
              _pair(0, 2, 0, False, Reason.NO_CONSENSUS)]
-    assert doubtful_images(3, pairs, 15) == []
+    assert doubtful_images(pairs, 15) == []
+
+
+def test_a_pair_whose_outcome_changes_is_decided_with_both_images_detected_again():
+    """Image 3 is weak at the first pass (its best pair, with 2, has 30 inliers) and is detected
+    again.  Then its pair with 1 is newly verified, its pair with 0 finds a consensus the tests
+    reject, and its pair with 2, not held strongly before, verifies again: 0, 1 and 2 are
+    detected again, so each of those pairs is decided with both images at the work resolution.
+    Against 4 it finds nothing either time, and 4's pairs were held strongly: 4 keeps its first
+    pass."""
+    first = [_pair(0, 1, 300), _pair(1, 2, 300), _pair(0, 4, 300), _pair(2, 4, 300), _pair(2, 3, 30),
+             _pair(1, 3, 10, False, Reason.FEW_INLIERS), _pair(0, 3, 0, False, Reason.FEW_MATCHES),
+             _pair(3, 4, 0, False, Reason.FEW_MATCHES)]
+    assert doubtful_images(first, 15) == [3]
+    second = {(2, 3): _pair(2, 3, 35), (1, 3): _pair(1, 3, 40), (0, 3): _pair(0, 3, 30, False, Reason.REPEATED_PATTERN)}
+    detected, verified = [], []
+
+    def reverify(todo):
+        verified.append(sorted(todo))
+        return [second.get(q, next(p for p in first if (p.i, p.j) == q)) for q in todo]
+
+    pairs, redone = second_pass(first, 15, lambda images: detected.append(list(images)), reverify)
+    assert detected == [[3], [0, 1, 2]] and redone == [0, 1, 2, 3]
+    assert verified[0] == [(0, 3), (1, 3), (2, 3), (3, 4)]
+    assert verified[1] == [(0, 1), (0, 3), (0, 4), (1, 2), (1, 3), (2, 3), (2, 4)]
+    assert [(p.i, p.j) for p in pairs] == [(p.i, p.j) for p in first]  # in their order
+    # held strongly at the first pass and verified again: nothing to redo
+    assert second_pass([_pair(0, 1, 300), _pair(1, 2, 300)], 15, detected.append, reverify)[1] == []
+
+
+def test_an_image_the_first_pass_would_save_little_is_detected_at_the_work_resolution_at_once():
+    assert detection_megapix((480, 640), 0.3, 0.6) == 0.6  # 0.31 MP: the first pass would be 0.99 of its scale
+    assert detection_megapix((800, 1200), 0.3, 0.6) == 0.3  # 0.96 MP: 0.56 against 0.79
+    assert detection_megapix((4000, 6000), 0.3, 0) == 0.3  # full resolution asked: a first pass at 0.3 MP
+    # a doubtful image detected at the work resolution already is not detected again, and its
+    # pairs with images held strongly stand
+    first = [_pair(0, 1, 300), _pair(1, 2, 20)]
+    detected = []
+    same = {(p.i, p.j): p for p in first}
+    pairs, redone = second_pass(first, 15, detected.append, lambda todo: [same[q] for q in todo], full={2})
+    # 2 is weak but full already; its weak pair with 1 (first pass) is decided with 1 detected again
+    assert detected == [[1]] and redone == [1]
 
 
 def _rotation_errors(pano, truth, files) -> list[float]:
@@ -65,12 +106,10 @@ def test_images_left_in_doubt_are_detected_again_and_placed_as_truly(rendered, m
     """With a bar no first pass can clear (a million inliers), every image is in doubt: each is
     detected again at the work resolution, its pairs verified again, and the cameras are as
     accurate as one pass makes them."""
-    import functools
-
-    import stitcher.run.parallel as parallel
+    from stitcher.registration import cascade
 
     _, files, truth = rendered(**LARGE)
-    monkeypatch.setattr(parallel, "doubtful_images", functools.partial(doubtful_images, strong=10**6))
+    monkeypatch.setattr(cascade, "doubtful_images", lambda pairs, min_inliers, strong: doubtful_images(pairs, min_inliers, 10**6))
     pano = stitch(files, StitchConfig(scale=0.25))
     work = work_scale_for((800, 1200), 0.6)
     assert all(f.work_scale == pytest.approx(work, abs=0.002) for f in pano.features), \

@@ -2,27 +2,31 @@
 work resolution only where that first pass leaves its pairs in doubt.
 
 SIFT's cost grows with the pixels it is given (its scale space starts at twice the image's
-size): at ``StitchConfig.first_megapix`` (0.3 MP) an image takes about 40 % of the time and
-memory it takes at the work resolution (0.6 MP), and most pairs of a photo set are verified by
-a wide margin at either.  An image is detected again at ``work_megapix`` when the first pass
-leaves it *weak* — no verified pair with :data:`STRONG_INLIERS` inliers — or when one of its pairs
-found a consensus of ``min_inliers`` or more that the verification tests then rejected (a hard
-pair: the full detection decides it); so is every image it was matched with, and every pair of
-an image detected again is matched and verified again.  A small set matches all its pairs, so one doubtful image there
-means the whole set at the work resolution (what one pass costs, plus the first); a large set
-redoes the neighbourhood.  The rule was chosen on the labelled verification corpus
+size): at ``StitchConfig.first_megapix`` (0.3 MP) an image takes about half the time and memory
+it takes at the work resolution (0.6 MP), and most pairs of a photo set are verified by a wide
+margin at either.  An image is detected again at ``work_megapix`` when the first pass leaves it
+in doubt (:func:`doubtful_images`): *weak* — no verified pair with :data:`STRONG_INLIERS`
+inliers — or in a pair whose consensus of ``min_inliers`` or more the verification tests
+rejected (a hard pair: the full detection decides it).  Its pairs are then verified again; where
+that changes a pair's outcome, the partner is detected again too (:func:`unconfirmed`), so a
+pair decided differently from the first pass is always decided at the work resolution.  The rule was chosen on the labelled verification corpus
 (``python -m benchmarks verification``, which runs it), the Adobe ground truth and the fidelity
 benchmark (see docs/performance.md).
 """
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 
 from ..types import PairGeometry, Reason
+from .features import work_scale_for
 
-__all__ = ["STRONG_INLIERS", "doubtful_images"]
+__all__ = ["STRONG_INLIERS", "MIN_SAVING", "detection_megapix", "doubtful_images", "unconfirmed", "second_pass"]
 
+#: An image whose first-pass scale would be above this share of its work scale (under about a
+#: third fewer pixels: a 640 x 480 photo, whose 0.31 MP are about the first pass's 0.3) is
+#: detected at the work resolution at once: a first pass would save it nothing.
+MIN_SAVING = 0.8
 #: A verified pair with at least this many inliers leaves no doubt about its images.
 STRONG_INLIERS = 50
 #: Rejections by the verification tests, which a consensus of ``min_inliers`` or more may have
@@ -30,22 +34,72 @@ STRONG_INLIERS = 50
 _TESTED = (Reason.FEW_INLIERS, Reason.REPEATED_PATTERN, Reason.IMPLAUSIBLE)
 
 
-def doubtful_images(n: int, pairs: Sequence[PairGeometry], min_inliers: int, strong: int = STRONG_INLIERS
-                    ) -> list[int]:
-    """The images (of ``0 … n − 1``) to detect again: those the first pass leaves in doubt —
-    without a verified pair of at least ``strong`` inliers, or in a pair whose consensus of at
-    least ``min_inliers`` inliers the verification tests rejected — and every image they were
-    matched with (``pairs``: all the pairs tried)."""
-    strong_ok = [False] * n
-    doubt = set()
+def detection_megapix(shape: tuple[int, ...], first_megapix: float, work_megapix: float) -> float:
+    """The resolution an image of ``shape`` is first detected at: ``first_megapix``, or
+    ``work_megapix`` where the first pass would save little (:data:`MIN_SAVING`)."""
+    first, work = work_scale_for(shape, first_megapix), work_scale_for(shape, work_megapix)
+    return work_megapix if first > MIN_SAVING * work else first_megapix
+
+
+def _signal(p: PairGeometry, min_inliers: int) -> bool:
+    """The pair was verified, or found a consensus of ``min_inliers`` that the tests rejected."""
+    return p.verified or (p.code in _TESTED and len(p.pairs) >= min_inliers)
+
+
+def doubtful_images(pairs: Sequence[PairGeometry], min_inliers: int, strong: int = STRONG_INLIERS) -> list[int]:
+    """The images of ``pairs`` (every pair tried) the first pass leaves in doubt: those without a
+    verified pair of at least ``strong`` inliers, and both images of a pair whose consensus of at
+    least ``min_inliers`` inliers the verification tests rejected."""
+    tried, held, doubt = set(), set(), set()
     for p in pairs:
+        tried.update((p.i, p.j))
         if p.verified and len(p.pairs) >= strong:
-            strong_ok[p.i] = strong_ok[p.j] = True
-        elif not p.verified and p.code in _TESTED and len(p.pairs) >= min_inliers:
+            held.update((p.i, p.j))
+        elif not p.verified and _signal(p, min_inliers):
             doubt.update((p.i, p.j))
-    doubt |= {k for k in range(n) if not strong_ok[k]}
-    # their pairs are verified again with both images at the work resolution: a doubtful image's
-    # full features against a partner's first-pass ones found a chance consensus on sea waves
-    # (diamondhead-04 against -05: placed 27 px off, where one pass leaves it out)
-    partners = {q for p in pairs for a, q in ((p.i, p.j), (p.j, p.i)) if a in doubt}
-    return sorted(doubt | partners)
+    return sorted(doubt | (tried - held))
+
+
+def unconfirmed(pairs: Sequence[PairGeometry], redone: set[int], first_strong: set[tuple[int, int]],
+                min_inliers: int) -> list[int]:
+    """The images to detect again because of a pair between one image detected again (in
+    ``redone``) and one not: its outcome stands only where the first pass held the pair strongly
+    (``first_strong``) and it is verified still, or where neither found anything; a pair that
+    changed (newly verified, rejected or in doubt) is decided with both images at the work
+    resolution.  (One doubtful image's full features against a partner's first-pass ones found a
+    chance consensus on sea waves: diamondhead-04 against -05, placed 27 px off, where one pass
+    leaves it out.)"""
+    out = set()
+    for p in pairs:
+        if (p.i in redone) == (p.j in redone) or not _signal(p, min_inliers):
+            continue
+        if p.verified and (p.i, p.j) in first_strong:
+            continue
+        out.add(p.j if p.i in redone else p.i)
+    return sorted(out)
+
+
+def second_pass(pairs: Sequence[PairGeometry], min_inliers: int, redetect: Callable[[list[int]], None],
+                reverify: Callable[[list[tuple[int, int]]], list[PairGeometry]], full: set[int] = frozenset(),
+                strong: int = STRONG_INLIERS) -> tuple[list[PairGeometry], list[int]]:
+    """The cascade's second pass over the first pass's ``pairs`` (every pair tried; the images
+    ``full`` were detected at the work resolution already): the doubtful images detected again
+    (``redetect(images)``, which replaces their features), every pair touching them verified
+    again (``reverify(pairs) → PairGeometry`` each, on the features as they stand), then the
+    images :func:`unconfirmed` names, until none is left.
+
+    Returns the pairs (in their order) and the images detected again."""
+    first_strong = {(p.i, p.j) for p in pairs if p.verified and len(p.pairs) >= strong}
+    current = {(p.i, p.j): p for p in pairs}
+    redone = set(full)
+    todo = [k for k in doubtful_images(pairs, min_inliers, strong) if k not in redone]
+    while True:
+        if todo:
+            redetect(todo)
+            redone |= set(todo)
+            again = [q for q in current if q[0] in todo or q[1] in todo]
+            current.update(zip(again, reverify(again)))
+        todo = unconfirmed(list(current.values()), redone, first_strong, min_inliers) if redone else []
+        if not todo:
+            break
+    return [current[(p.i, p.j)] for p in pairs], sorted(redone - set(full))

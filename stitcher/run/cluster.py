@@ -243,10 +243,12 @@ def _columns(plan, rows: int) -> list[tuple[int, int]]:
 def _detect(spec, index: int, mask, cfg):
     """One image's features on a worker (the detection cascade's first pass), from its source
     (read there) or the pixels sent."""
+    from ..registration.cascade import detection_megapix
     from ..registration.features import detect
 
-    return detect(_pixels(spec, cfg.read_options), index, detector=cfg.detector, work_megapix=cfg.first_pass_megapix,
-                  mask=mask, max_features=cfg.max_features)
+    pixels = _pixels(spec, cfg.read_options)
+    return detect(pixels, index, detector=cfg.detector, mask=mask, max_features=cfg.max_features,
+                  work_megapix=detection_megapix(pixels.shape, cfg.first_pass_megapix, cfg.work_megapix))
 
 
 def cluster_detector(client, cfg, sources: Callable) -> Callable:

@@ -26,7 +26,7 @@ from ..config import StitchConfig
 from ..errors import InputError
 from ..io import Image, SourceCache, as_image
 from .ordering import digest
-from ..registration.cascade import doubtful_images
+from ..registration.cascade import detection_megapix, second_pass
 from ..registration.features import detect, to_gray8
 from ..registration.matching import putative
 from ..registration.pairs import pair_geometry
@@ -157,7 +157,8 @@ def read_all(images, masks, cfg: StitchConfig, pool: ThreadPoolExecutor, report_
         before = cv2.getNumThreads()
         cv2.setNumThreads(cfg.workers)  # the pool's tasks run without OpenCV threads; this one has them all
         try:
-            return detect(img.pixels, img.index, detector=cfg.detector, work_megapix=cfg.first_pass_megapix, mask=mask,
+            megapix = detection_megapix(img.shape, cfg.first_pass_megapix, cfg.work_megapix)
+            return detect(img.pixels, img.index, detector=cfg.detector, work_megapix=megapix, mask=mask,
                           max_features=cfg.max_features)
         finally:
             cv2.setNumThreads(before)
@@ -262,38 +263,36 @@ def match_pairs(feats, imgs, cands: list[tuple[int, int]], cfg: StitchConfig, po
 def detect_doubtful(feats: list[Features], imgs: list[Image], masks: list, pairs: list[PairGeometry],
                     cfg: StitchConfig, pool: ThreadPoolExecutor, report_progress: Progress,
                     priors: dict | None = None) -> tuple[list[Features], list[PairGeometry], list[int]]:
-    """The detection cascade's second pass (:mod:`stitcher.registration.cascade`): the images
-    whose pairs the first pass leaves in doubt detected again at ``cfg.work_megapix`` (one at a
+    """The detection cascade's second pass (:func:`stitcher.registration.cascade.second_pass`):
+    the images the first pass leaves in doubt detected again at ``cfg.work_megapix`` (one at a
     time, on all of OpenCV's threads: one scale space in memory), and their pairs verified again
     (putative matching on the pool, verification here, as :func:`match_pairs`).
 
     Returns ``(features, pairs, redetected)``: ``pairs`` in their order."""
     if not cfg.cascade:
         return feats, pairs, []
-    redo = doubtful_images(len(feats), pairs, cfg.min_inliers)
-    if not redo:
-        return feats, pairs, []
     priors = priors or {}
+    feats = list(feats)
 
-    def full(k: int) -> Features:
+    def redetect(images: list[int]) -> None:
         before = cv2.getNumThreads()
         cv2.setNumThreads(cfg.workers)
         try:
-            f = detect(imgs[k].pixels, k, detector=cfg.detector, work_megapix=cfg.work_megapix, mask=masks[k],
-                       max_features=cfg.max_features)
+            for n, k in enumerate(images, 1):
+                feats[k] = detect(imgs[k].pixels, k, detector=cfg.detector, work_megapix=cfg.work_megapix,
+                                  mask=masks[k], max_features=cfg.max_features)
+                report_progress("features", n, len(images))
         finally:
             cv2.setNumThreads(before)
-        report_progress("features", redo.index(k) + 1, len(redo))
-        return f
 
-    feats = list(feats)
-    for k in redo:
-        feats[k] = full(k)
-    again = set(redo)
-    todo = [(p.i, p.j) for p in pairs if p.i in again or p.j in again]
-    with pool_threads_only(cfg.workers):
-        redone = dict(zip(todo, match_pairs(feats, imgs, todo, cfg, pool, report_progress, priors)))
-    return feats, [redone.get((p.i, p.j), p) for p in pairs], redo
+    def reverify(todo: list[tuple[int, int]]) -> list[PairGeometry]:
+        with pool_threads_only(cfg.workers):
+            return match_pairs(feats, imgs, todo, cfg, pool, report_progress, priors)
+
+    full = {k for k, im in enumerate(imgs) if detection_megapix(im.shape, cfg.first_pass_megapix, cfg.work_megapix)
+            == cfg.work_megapix}
+    pairs, redone = second_pass(pairs, cfg.min_inliers, redetect, reverify, full)
+    return feats, pairs, redone
 
 
 def load_mask(item: object | None, img: Image) -> np.ndarray | None:
