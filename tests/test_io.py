@@ -246,3 +246,30 @@ def test_jpeg_written_as_imageio_writes_it(tmp_path):
         write_image(tmp_path / "ours.jpg", data)
         iio.imwrite(tmp_path / "theirs.jpg", data, extension=".jpg")
         assert (tmp_path / "ours.jpg").read_bytes() == (tmp_path / "theirs.jpg").read_bytes()
+
+
+def test_one_channel_of_a_stack_is_read_from_its_own_page(tmp_path):
+    """A TIFF with a page per channel (CYX) gives one channel by decoding that page alone; a
+    stack with the channels interleaved (YXC) by taking them apart; the same pixels either way."""
+    import tifffile
+
+    from stitcher.io.read.stacks import read_stack
+
+    rng = np.random.default_rng(0)
+    planes = rng.integers(0, 65535, (3, 40, 50), np.uint16)
+    tifffile.imwrite(tmp_path / "cyx.tif", planes, photometric="minisblack", metadata={"axes": "CYX"})
+    with tifffile.TiffFile(tmp_path / "cyx.tif") as tf:
+        assert len(tf.pages) == 3  # a page per channel, as microscopes write them
+    tifffile.imwrite(tmp_path / "yxc.tif", np.moveaxis(np.concatenate([planes, planes[:2]]), 0, -1),
+                     photometric="minisblack", planarconfig="contig", metadata={"axes": "YXC"})
+    whole = read_stack(tmp_path / "cyx.tif")
+    assert whole.shape == (40, 50, 3)
+    for c in range(3):
+        assert np.array_equal(read_stack(tmp_path / "cyx.tif", c), planes[c])
+        assert np.array_equal(read_stack(tmp_path / "yxc.tif", c), planes[c])
+    with pytest.raises(IndexError):
+        read_stack(tmp_path / "cyx.tif", 3)
+    from unittest import mock
+
+    with mock.patch.object(tifffile.TiffPageSeries, "asarray", side_effect=AssertionError("the whole stack read")):
+        assert np.array_equal(read_stack(tmp_path / "cyx.tif", 2), planes[2])  # its page alone

@@ -56,7 +56,12 @@ def channel_plan(images: Sequence[object], register_channel: int | None, pixel_s
     counts, a channel a stack does not have, and an output format that cannot hold the channels."""
     infos = [stack_info(it) for it in images]
     stacks = [(k, i) for k, i in enumerate(infos) if i is not None]
-    size = pixel_size if pixel_size is not None else next((s for it in images[:1] if (s := pixel_size_of(it))), None)
+    if pixel_size is not None:
+        size = pixel_size
+    elif stacks:  # the first tile's, read with its channels
+        size = infos[0].pixel_size if infos[0] is not None else None
+    else:
+        size = next((s for it in images[:1] if (s := pixel_size_of(it))), None)
     if not stacks:
         if register_channel is None:
             return None

@@ -95,20 +95,34 @@ def stack_info(item) -> StackInfo | None:
     return StackInfo(n, names, size)
 
 
-def read_stack(item) -> np.ndarray:
-    """(H, W, C) pixels of a multi-channel image (see :func:`stack_info`)."""
+def read_stack(item, channel: int | None = None) -> np.ndarray:
+    """(H, W, C) pixels of a multi-channel image (see :func:`stack_info`), or with ``channel``
+    that channel's (H, W) alone: a TIFF with a page per channel (CYX) decodes that page only.
+    Raises IndexError for a channel the image does not hold."""
     if isinstance(item, np.ndarray):
-        return item
-    import tifffile
+        a = item
+    else:
+        import tifffile
 
-    with tifffile.TiffFile(item) as tf:
-        axes, _ = _axes(tf)
-        a = tf.series[0].asarray()
-    keep = [k for k, n in enumerate(a.shape) if n > 1 or axes[k] in "YX"]
-    a = a.reshape([a.shape[k] for k in keep])
-    axes = "".join(axes[k] for k in keep)
-    c = next(k for k, x in enumerate(axes) if x not in "YX")
-    return np.moveaxis(a, c, -1)
+        with tifffile.TiffFile(item) as tf:
+            series = tf.series[0]
+            axes = series.axes
+            dims = [(x, n) for x, n in zip(axes, series.shape) if n > 1 or x in "YX"]
+            if channel is not None and dims[0][0] not in "YX" and len(series.pages) == dims[0][1] \
+                    and [x for x, _ in dims[1:]] == ["Y", "X"]:
+                if not 0 <= channel < dims[0][1]:
+                    raise IndexError(f"channel {channel} of {dims[0][1]}")
+                return series.pages[channel].asarray()
+            a = series.asarray()
+        keep = [k for k, n in enumerate(a.shape) if n > 1 or axes[k] in "YX"]
+        a = a.reshape([a.shape[k] for k in keep])
+        axes = "".join(axes[k] for k in keep)
+        a = np.moveaxis(a, next(k for k, x in enumerate(axes) if x not in "YX"), -1)
+    if channel is None:
+        return a
+    if not 0 <= channel < a.shape[2]:
+        raise IndexError(f"channel {channel} of {a.shape[2]}")
+    return a[..., channel]
 
 
 def pixel_size_of(item) -> float | None:
@@ -150,16 +164,16 @@ class ChannelSource:
         what = f"image {index} ({self.name})"
         if self.stack:
             try:
-                pixels = read_stack(self.item)
+                plane = read_stack(self.item, self.channel)  # that channel's page alone, where it has one
+            except IndexError:
+                n = (stack_info(self.item) or StackInfo(0, ())).channels
+                raise InputError(f"{what}: has {n} channels, so channel {self.channel} does not exist; "
+                                 f"give --register-channel from 0 to {n - 1}") from None
             except Exception as exc:
                 raise InputError(f"{what}: cannot be read as a multi-channel image ({type(exc).__name__}: {exc})"
                                  ) from None
-            if not 0 <= self.channel < pixels.shape[2]:
-                raise InputError(f"{what}: has {pixels.shape[2]} channels, so channel {self.channel} does not exist; "
-                                 f"give --register-channel from 0 to {pixels.shape[2] - 1}")
-            image = Image(index, self.name if self.path is not None else f"array {index}",
-                          check_pixels(np.ascontiguousarray(pixels[..., self.channel]), what), self.path)
-            return image
+            return Image(index, self.name if self.path is not None else f"array {index}",
+                         check_pixels(np.ascontiguousarray(plane), what), self.path)
         image = as_image(self.item, index, options)
         channels = 1 if image.pixels.ndim == 2 else min(3, image.pixels.shape[2])  # alpha is no channel
         if not 0 <= self.channel < channels:

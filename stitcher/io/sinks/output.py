@@ -15,8 +15,6 @@ from .strips import TiffSink, is_ome, ome_pixel_size, stream_array
 __all__ = ["write_image", "write_stack"]
 
 
-
-
 def write_stack(path: str | os.PathLike, stack: np.ndarray, names: tuple[str, ...], *,
                 pixel_size: float | None = None, protect: tuple[Path, ...] = ()) -> Path:
     """Write a multi-channel mosaic ((H, W, C), channel ``names``) to a TIFF atomically, one page
@@ -26,8 +24,7 @@ def write_stack(path: str | os.PathLike, stack: np.ndarray, names: tuple[str, ..
     import tifffile
 
     from ..write.files import publish, temporary_beside, write_error
-    from .strips import TIFF_TILE, _ome_levels
-    from .tiling import halve
+    from .strips import TIFF_TILE, _halve_in_bands, _ome_levels
 
     out = writable(path, protect)
     planes = np.ascontiguousarray(np.moveaxis(stack, -1, 0))
@@ -43,7 +40,7 @@ def write_stack(path: str | os.PathLike, stack: np.ndarray, names: tuple[str, ..
                          | ome_pixel_size(pixel_size), **options)
                 level = stack
                 for _ in range(levels):
-                    level = halve(level)
+                    level = _halve_in_bands(level)  # a band of rows at a time, as TiffSink halves
                     tw.write(np.ascontiguousarray(np.moveaxis(level, -1, 0)), subfiletype=1, **options)
         else:
             tifffile.imwrite(tmp, planes, bigtiff=big, metadata={"axes": "CYX"}, **options)
