@@ -35,30 +35,26 @@ def test_doubtful_images_are_the_weak_and_the_rejected_consensus():
     assert doubtful_images(pairs, 15) == []
 
 
-def test_a_pair_whose_outcome_changes_is_decided_with_both_images_detected_again():
-    """Image 3 is weak at the first pass (its best pair, with 2, has 30 inliers) and is detected
-    again.  Then its pair with 1 is newly verified, its pair with 0 finds a consensus the tests
-    reject, and its pair with 2, not held strongly before, verifies again: 0, 1 and 2 are
-    detected again, so each of those pairs is decided with both images at the work resolution.
-    Against 4 it finds nothing either time, and 4's pairs were held strongly: 4 keeps its first
-    pass."""
-    first = [_pair(0, 1, 300), _pair(1, 2, 300), _pair(0, 4, 300), _pair(2, 4, 300), _pair(2, 3, 30),
-             _pair(1, 3, 10, False, Reason.FEW_INLIERS), _pair(0, 3, 0, False, Reason.FEW_MATCHES),
-             _pair(3, 4, 0, False, Reason.FEW_MATCHES)]
+def test_a_doubtful_image_and_every_image_it_was_matched_with_are_detected_again():
+    """Image 3 is weak at the first pass (its best pair, with 2, has 30 inliers): it and the
+    images it was matched with (0, 1, 2, 4) are detected again, and every pair touching one of
+    them verified again; 0-1 was held strongly, but both its images were detected again, so it
+    is verified again on their new features."""
+    first = [_pair(0, 1, 300), _pair(1, 2, 300), _pair(2, 3, 30), _pair(1, 3, 10, False, Reason.FEW_INLIERS),
+             _pair(0, 3, 0, False, Reason.FEW_MATCHES), _pair(5, 6, 300)]
     assert doubtful_images(first, 15) == [3]
-    second = {(2, 3): _pair(2, 3, 35), (1, 3): _pair(1, 3, 40), (0, 3): _pair(0, 3, 30, False, Reason.REPEATED_PATTERN)}
     detected, verified = [], []
 
     def reverify(todo):
-        verified.append(sorted(todo))
-        return [second.get(q, next(p for p in first if (p.i, p.j) == q)) for q in todo]
+        verified.append(list(todo))
+        return [_pair(i, j, 77) for i, j in todo]
 
     pairs, redone = second_pass(first, 15, lambda images: detected.append(list(images)), reverify)
-    assert detected == [[3], [0, 1, 2]] and redone == [0, 1, 2, 3]
-    assert verified[0] == [(0, 3), (1, 3), (2, 3), (3, 4)]
-    assert verified[1] == [(0, 1), (0, 3), (0, 4), (1, 2), (1, 3), (2, 3), (2, 4)]
-    assert [(p.i, p.j) for p in pairs] == [(p.i, p.j) for p in first]  # in their order
-    # held strongly at the first pass and verified again: nothing to redo
+    assert detected == [[0, 1, 2, 3]] and redone == [0, 1, 2, 3]
+    assert verified == [[(0, 1), (1, 2), (2, 3), (1, 3), (0, 3)]]
+    assert [(p.i, p.j, p.inliers) for p in pairs] == [(0, 1, 77), (1, 2, 77), (2, 3, 77), (1, 3, 77), (0, 3, 77),
+                                                      (5, 6, 300)]  # in their order; 5-6 untouched
+    # held strongly at the first pass: nothing to redo
     assert second_pass([_pair(0, 1, 300), _pair(1, 2, 300)], 15, detected.append, reverify)[1] == []
 
 
@@ -66,13 +62,12 @@ def test_an_image_the_first_pass_would_save_little_is_detected_at_the_work_resol
     assert detection_megapix((480, 640), 0.3, 0.6) == 0.6  # 0.31 MP: the first pass would be 0.99 of its scale
     assert detection_megapix((800, 1200), 0.3, 0.6) == 0.3  # 0.96 MP: 0.56 against 0.79
     assert detection_megapix((4000, 6000), 0.3, 0) == 0.3  # full resolution asked: a first pass at 0.3 MP
-    # a doubtful image detected at the work resolution already is not detected again, and its
-    # pairs with images held strongly stand
+    # a doubtful image detected at the work resolution already is not detected again; the images
+    # it was matched with are, so its pairs are decided with both at the work resolution
     first = [_pair(0, 1, 300), _pair(1, 2, 20)]
     detected = []
     same = {(p.i, p.j): p for p in first}
     pairs, redone = second_pass(first, 15, detected.append, lambda todo: [same[q] for q in todo], full={2})
-    # 2 is weak but full already; its weak pair with 1 (first pass) is decided with 1 detected again
     assert detected == [[1]] and redone == [1]
 
 

@@ -7,9 +7,12 @@ it takes at the work resolution (0.6 MP), and most pairs of a photo set are veri
 margin at either.  An image is detected again at ``work_megapix`` when the first pass leaves it
 in doubt (:func:`doubtful_images`): *weak* — no verified pair with :data:`STRONG_INLIERS`
 inliers — or in a pair whose consensus of ``min_inliers`` or more the verification tests
-rejected (a hard pair: the full detection decides it).  Its pairs are then verified again; where
-that changes a pair's outcome, the partner is detected again too (:func:`unconfirmed`), so a
-pair decided differently from the first pass is always decided at the work resolution.  The rule was chosen on the labelled verification corpus
+rejected (a hard pair: the full detection decides it).  So is every image it was matched with
+(:func:`partners`), and every pair of an image detected again is verified again: a doubtful
+image's pairs are decided with both images at the work resolution.  A small set matches all its
+pairs, so one doubtful image there means the whole set at the work resolution (what one pass
+costs, plus the first); a large set redoes the neighbourhood.  Photos of under about 0.47 MP are
+detected at the work resolution at once (:data:`MIN_SAVING`).  The rule was chosen on the labelled verification corpus
 (``python -m benchmarks verification``, which runs it), the Adobe ground truth and the fidelity
 benchmark (see docs/performance.md).
 """
@@ -21,7 +24,7 @@ from collections.abc import Callable, Sequence
 from ..types import PairGeometry, Reason
 from .features import work_scale_for
 
-__all__ = ["STRONG_INLIERS", "MIN_SAVING", "detection_megapix", "doubtful_images", "unconfirmed", "second_pass"]
+__all__ = ["STRONG_INLIERS", "MIN_SAVING", "detection_megapix", "doubtful_images", "partners", "second_pass"]
 
 #: An image whose first-pass scale would be above this share of its work scale (under about a
 #: third fewer pixels: a 640 x 480 photo, whose 0.31 MP are about the first pass's 0.3) is
@@ -60,46 +63,33 @@ def doubtful_images(pairs: Sequence[PairGeometry], min_inliers: int, strong: int
     return sorted(doubt | (tried - held))
 
 
-def unconfirmed(pairs: Sequence[PairGeometry], redone: set[int], first_strong: set[tuple[int, int]],
-                min_inliers: int) -> list[int]:
-    """The images to detect again because of a pair between one image detected again (in
-    ``redone``) and one not: its outcome stands only where the first pass held the pair strongly
-    (``first_strong``) and it is verified still, or where neither found anything; a pair that
-    changed (newly verified, rejected or in doubt) is decided with both images at the work
-    resolution.  (One doubtful image's full features against a partner's first-pass ones found a
-    chance consensus on sea waves: diamondhead-04 against -05, placed 27 px off, where one pass
-    leaves it out.)"""
-    out = set()
-    for p in pairs:
-        if (p.i in redone) == (p.j in redone) or not _signal(p, min_inliers):
-            continue
-        if p.verified and (p.i, p.j) in first_strong:
-            continue
-        out.add(p.j if p.i in redone else p.i)
-    return sorted(out)
+def partners(pairs: Sequence[PairGeometry], doubtful: set[int]) -> list[int]:
+    """The images a doubtful image was matched with (``pairs``: every pair tried), not doubtful
+    themselves.  Detected again with it, so that each of its pairs is decided with both images
+    at the work resolution: one doubtful image's full features against a partner's first-pass
+    ones found a chance consensus on sea waves (diamondhead-04 against -05, placed 27 px off,
+    where one pass leaves it out); and verifying again only the pairs that still link it (its
+    verified ones and rejected consensus) lost 4 of diamondhead's 57 true pairs on the labelled
+    corpus."""
+    return sorted({b for p in pairs for a, b in ((p.i, p.j), (p.j, p.i)) if a in doubtful and b not in doubtful})
 
 
 def second_pass(pairs: Sequence[PairGeometry], min_inliers: int, redetect: Callable[[list[int]], None],
                 reverify: Callable[[list[tuple[int, int]]], list[PairGeometry]], full: set[int] = frozenset(),
                 strong: int = STRONG_INLIERS) -> tuple[list[PairGeometry], list[int]]:
     """The cascade's second pass over the first pass's ``pairs`` (every pair tried; the images
-    ``full`` were detected at the work resolution already): the doubtful images detected again
-    (``redetect(images)``, which replaces their features), every pair touching them verified
-    again (``reverify(pairs) → PairGeometry`` each, on the features as they stand), then the
-    images :func:`unconfirmed` names, until none is left.
+    ``full`` were detected at the work resolution already): the doubtful images
+    (:func:`doubtful_images`) and their :func:`partners` detected again (``redetect(images)``,
+    which replaces their features), and every pair touching them verified again
+    (``reverify(pairs) → PairGeometry`` each, on the features as they stand).
 
     Returns the pairs (in their order) and the images detected again."""
-    first_strong = {(p.i, p.j) for p in pairs if p.verified and len(p.pairs) >= strong}
-    current = {(p.i, p.j): p for p in pairs}
-    redone = set(full)
-    todo = [k for k in doubtful_images(pairs, min_inliers, strong) if k not in redone]
-    while True:
-        if todo:
-            redetect(todo)
-            redone |= set(todo)
-            again = [q for q in current if q[0] in todo or q[1] in todo]
-            current.update(zip(again, reverify(again)))
-        todo = unconfirmed(list(current.values()), redone, first_strong, min_inliers) if redone else []
-        if not todo:
-            break
-    return [current[(p.i, p.j)] for p in pairs], sorted(redone - set(full))
+    doubtful = set(doubtful_images(pairs, min_inliers, strong))
+    todo = sorted((doubtful | set(partners(pairs, doubtful))) - set(full))
+    if not todo:
+        return list(pairs), []
+    redetect(todo)
+    again = set(todo)
+    touching = [(p.i, p.j) for p in pairs if p.i in again or p.j in again]
+    redone = dict(zip(touching, reverify(touching)))
+    return [redone.get((p.i, p.j), p) for p in pairs], todo

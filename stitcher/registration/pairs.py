@@ -361,8 +361,6 @@ def local_inliers(fi: Features, fj: Features, H: np.ndarray, pairs: np.ndarray, 
     return current, mesh
 
 
-
-
 def overlap_support(e: PairGeometry, features, shapes) -> float:
     """A pair's inliers over the features in the overlap its map implies (see :func:`pair_geometry`)."""
     n_ov = overlap_features(e.H, features[e.i], features[e.j], shapes[e.i], shapes[e.j],
