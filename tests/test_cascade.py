@@ -36,10 +36,10 @@ def test_doubtful_images_are_the_weak_and_the_rejected_consensus():
 
 
 def test_a_doubtful_image_and_every_image_it_was_matched_with_are_detected_again():
-    """Image 3 is weak at the first pass (its best pair, with 2, has 30 inliers): it and the
-    images it was matched with (0, 1, 2, 4) are detected again, and every pair touching one of
-    them verified again; 0-1 was held strongly, but both its images were detected again, so it
-    is verified again on their new features."""
+    """Image 3 is weak at the first pass (its best pair, with 2, has 30 inliers).  It is detected
+    again, and its pairs verified again link it to the others: so the images it was matched with
+    (0, 1, 2) are detected again too, and every pair touching one of them verified again (0-1
+    was held strongly, but both its images have new features).  5-6 is untouched."""
     first = [_pair(0, 1, 300), _pair(1, 2, 300), _pair(2, 3, 30), _pair(1, 3, 10, False, Reason.FEW_INLIERS),
              _pair(0, 3, 0, False, Reason.FEW_MATCHES), _pair(5, 6, 300)]
     assert doubtful_images(first, 15) == [3]
@@ -50,12 +50,24 @@ def test_a_doubtful_image_and_every_image_it_was_matched_with_are_detected_again
         return [_pair(i, j, 77) for i, j in todo]
 
     pairs, redone = second_pass(first, 15, lambda images: detected.append(list(images)), reverify)
-    assert detected == [[0, 1, 2, 3]] and redone == [0, 1, 2, 3]
-    assert verified == [[(0, 1), (1, 2), (2, 3), (1, 3), (0, 3)]]
+    assert detected == [[3], [0, 1, 2]] and redone == [0, 1, 2, 3]
+    assert verified == [[(2, 3), (1, 3), (0, 3)], [(0, 1), (1, 2), (2, 3), (1, 3), (0, 3)]]
     assert [(p.i, p.j, p.inliers) for p in pairs] == [(0, 1, 77), (1, 2, 77), (2, 3, 77), (1, 3, 77), (0, 3, 77),
-                                                      (5, 6, 300)]  # in their order; 5-6 untouched
+                                                      (5, 6, 300)]  # in their order
     # held strongly at the first pass: nothing to redo
     assert second_pass([_pair(0, 1, 300), _pair(1, 2, 300)], 15, detected.append, reverify)[1] == []
+
+
+def test_a_doubtful_image_that_links_to_nothing_costs_its_own_detection():
+    """A photo of something else: weak at the first pass, and detected again it still finds no
+    consensus with any image; the others keep their first pass."""
+    first = [_pair(0, 1, 300), _pair(1, 2, 300), _pair(0, 3, 0, False, Reason.FEW_MATCHES),
+             _pair(1, 3, 6, False, Reason.FEW_INLIERS), _pair(2, 3, 0, False, Reason.NO_CONSENSUS)]
+    detected = []
+    same = {(p.i, p.j): p for p in first}
+    pairs, redone = second_pass(first, 15, lambda images: detected.append(list(images)),
+                                lambda todo: [same[q] for q in todo])
+    assert detected == [[3]] and redone == [3]
 
 
 def test_an_image_the_first_pass_would_save_little_is_detected_at_the_work_resolution_at_once():

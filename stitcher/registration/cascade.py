@@ -7,11 +7,12 @@ it takes at the work resolution (0.6 MP), and most pairs of a photo set are veri
 margin at either.  An image is detected again at ``work_megapix`` when the first pass leaves it
 in doubt (:func:`doubtful_images`): *weak* — no verified pair with :data:`STRONG_INLIERS`
 inliers — or in a pair whose consensus of ``min_inliers`` or more the verification tests
-rejected (a hard pair: the full detection decides it).  So is every image it was matched with
-(:func:`partners`), and every pair of an image detected again is verified again: a doubtful
-image's pairs are decided with both images at the work resolution.  A small set matches all its
-pairs, so one doubtful image there means the whole set at the work resolution (what one pass
-costs, plus the first); a large set redoes the neighbourhood.  Photos of under about 0.47 MP are
+rejected (a hard pair: the full detection decides it).  Where its pairs, verified again, link
+it to any image, every image it was matched with (:func:`partners`) is detected again too, and
+their pairs verified again: a doubtful image's pairs are decided with both images at the work
+resolution.  A small set matches all its pairs, so a doubtful image that links to anything means
+the whole set at the work resolution (what one pass costs, plus the first); a large set redoes
+the neighbourhood; a photo of something else costs its own detection.  Photos of under about 0.47 MP are
 detected at the work resolution at once (:data:`MIN_SAVING`).  The rule was chosen on the labelled verification corpus
 (``python -m benchmarks verification``, which runs it), the Adobe ground truth and the fidelity
 benchmark (see docs/performance.md).
@@ -78,18 +79,28 @@ def second_pass(pairs: Sequence[PairGeometry], min_inliers: int, redetect: Calla
                 reverify: Callable[[list[tuple[int, int]]], list[PairGeometry]], full: set[int] = frozenset(),
                 strong: int = STRONG_INLIERS) -> tuple[list[PairGeometry], list[int]]:
     """The cascade's second pass over the first pass's ``pairs`` (every pair tried; the images
-    ``full`` were detected at the work resolution already): the doubtful images
-    (:func:`doubtful_images`) and their :func:`partners` detected again (``redetect(images)``,
-    which replaces their features), and every pair touching them verified again
-    (``reverify(pairs) → PairGeometry`` each, on the features as they stand).
+    ``full`` were detected at the work resolution already).  The doubtful images
+    (:func:`doubtful_images`) are detected again (``redetect(images)``, which replaces their
+    features) and every pair touching them verified again (``reverify(pairs) → PairGeometry``
+    each, on the features as they stand).  A doubtful image that then links to any image (a
+    verified pair, or a consensus of ``min_inliers`` the tests rejected) has its
+    :func:`partners` detected again too, and their pairs verified again, so its pairs are
+    decided with both images at the work resolution; one that links to none (a photo of
+    something else) costs its own detection only.
 
     Returns the pairs (in their order) and the images detected again."""
+    current = {(p.i, p.j): p for p in pairs}
+    done = set(full)
+
+    def again(todo: list[int]) -> None:
+        if todo:
+            redetect(todo)
+            done.update(todo)
+            touching = [q for q in current if q[0] in todo or q[1] in todo]
+            current.update(zip(touching, reverify(touching)))
+
     doubtful = set(doubtful_images(pairs, min_inliers, strong))
-    todo = sorted((doubtful | set(partners(pairs, doubtful))) - set(full))
-    if not todo:
-        return list(pairs), []
-    redetect(todo)
-    again = set(todo)
-    touching = [(p.i, p.j) for p in pairs if p.i in again or p.j in again]
-    redone = dict(zip(touching, reverify(touching)))
-    return [redone.get((p.i, p.j), p) for p in pairs], todo
+    again(sorted(doubtful - done))
+    linked = {k for p in current.values() if _signal(p, min_inliers) for k in (p.i, p.j) if k in doubtful}
+    again(sorted(set(partners(pairs, linked)) - done))
+    return [current[(p.i, p.j)] for p in pairs], sorted(done - set(full))
