@@ -77,7 +77,7 @@ def partners(pairs: Sequence[PairGeometry], doubtful: set[int]) -> list[int]:
 
 def second_pass(pairs: Sequence[PairGeometry], min_inliers: int, redetect: Callable[[list[int]], None],
                 reverify: Callable[[list[tuple[int, int]]], list[PairGeometry]], full: set[int] = frozenset(),
-                strong: int = STRONG_INLIERS) -> tuple[list[PairGeometry], list[int]]:
+                strong: int = STRONG_INLIERS, everything: bool = False) -> tuple[list[PairGeometry], list[int]]:
     """The cascade's second pass over the first pass's ``pairs`` (every pair tried; the images
     ``full`` were detected at the work resolution already).  The doubtful images
     (:func:`doubtful_images`) are detected again (``redetect(images)``, which replaces their
@@ -87,6 +87,9 @@ def second_pass(pairs: Sequence[PairGeometry], min_inliers: int, redetect: Calla
     :func:`partners` detected again too, and their pairs verified again, so its pairs are
     decided with both images at the work resolution; one that links to none (a photo of
     something else) costs its own detection only.
+
+    With ``everything``, every image of ``pairs`` is detected at the work resolution (see
+    :func:`stitcher.run.pipeline.stitch`: a planar model's choice).
 
     Returns the pairs (in their order) and the images detected again."""
     current = {(p.i, p.j): p for p in pairs}
@@ -99,7 +102,7 @@ def second_pass(pairs: Sequence[PairGeometry], min_inliers: int, redetect: Calla
             touching = [q for q in current if q[0] in todo or q[1] in todo]
             current.update(zip(touching, reverify(touching)))
 
-    doubtful = set(doubtful_images(pairs, min_inliers, strong))
+    doubtful = {k for p in pairs for k in (p.i, p.j)} if everything else set(doubtful_images(pairs, min_inliers, strong))
     again(sorted(doubtful - done))
     linked = {k for p in current.values() if _signal(p, min_inliers) for k in (p.i, p.j) if k in doubtful}
     again(sorted(set(partners(pairs, linked)) - done))

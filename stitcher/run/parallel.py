@@ -27,7 +27,7 @@ from ..errors import InputError
 from ..io import Image, SourceCache, as_image
 from .ordering import digest
 from ..registration.cascade import detection_megapix, second_pass
-from ..registration.features import detect, to_gray8
+from ..registration.features import detect, to_gray8, work_scale_for
 from ..registration.matching import putative
 from ..registration.pairs import pair_geometry
 from ..types import Features, PairGeometry
@@ -262,11 +262,14 @@ def match_pairs(feats, imgs, cands: list[tuple[int, int]], cfg: StitchConfig, po
 
 def detect_doubtful(feats: list[Features], imgs: list[Image], masks: list, pairs: list[PairGeometry],
                     cfg: StitchConfig, pool: ThreadPoolExecutor, report_progress: Progress,
-                    priors: dict | None = None) -> tuple[list[Features], list[PairGeometry], list[int]]:
+                    priors: dict | None = None, everything: bool = False
+                    ) -> tuple[list[Features], list[PairGeometry], list[int]]:
     """The detection cascade's second pass (:func:`stitcher.registration.cascade.second_pass`):
     the images the first pass leaves in doubt detected again at ``cfg.work_megapix`` (one at a
     time, on all of OpenCV's threads: one scale space in memory), and their pairs verified again
     (putative matching on the pool, verification here, as :func:`match_pairs`).
+
+    With ``everything``, every image still at the first pass's resolution is detected again.
 
     Returns ``(features, pairs, redetected)``: ``pairs`` in their order."""
     if not cfg.cascade:
@@ -291,7 +294,9 @@ def detect_doubtful(feats: list[Features], imgs: list[Image], masks: list, pairs
 
     full = {k for k, im in enumerate(imgs) if detection_megapix(im.shape, cfg.first_pass_megapix, cfg.work_megapix)
             == cfg.work_megapix}
-    pairs, redone = second_pass(pairs, cfg.min_inliers, redetect, reverify, full)
+    full |= {k for k, f in enumerate(feats) if f is not None and f.work_scale == work_scale_for(imgs[k].shape,
+                                                                                              cfg.work_megapix)}
+    pairs, redone = second_pass(pairs, cfg.min_inliers, redetect, reverify, full, everything=everything)
     return feats, pairs, redone
 
 

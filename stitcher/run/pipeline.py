@@ -33,6 +33,7 @@ from ..registration.align import CameraPriors, register
 from ..registration.exclusions import exclusions, no_pair_message
 from ..registration.graph import components
 from ..registration.matching import all_pairs, candidate_pairs
+from ..registration.planar import PLANAR_MODELS
 from ..registration.priors import pair_priors
 from ..registration.stage import correlate_neighbours, neighbours, place_on_stage, stage_error, stage_positions
 from ..registration.warps import local_warps
@@ -213,7 +214,19 @@ def stitch(
         if not groups:
             raise RegistrationError(no_pair_message(imgs, feats, pairs, cfg))
         by_index = dict(enumerate(feats))
+        tried = pairs
         alignments, pairs = register(groups, pairs, by_index, shapes, cfg, _camera_priors(imgs, cfg))
+        if cfg.cascade and cfg.model == "auto" and stage is None and not videos and \
+                any(a.model in PLANAR_MODELS for a in alignments):
+            # auto's planar rule was chosen on features at the work resolution (benchmarks models):
+            # fits on coarser keypoints move toward a planar map (budapest: affine at 0.3 MP,
+            # homography at 0.6), so a planar choice is made again there
+            feats, tried, again = detect_doubtful(feats, imgs, [given_masks[p] for p in order], tried, cfg, pool,
+                                                  progress, priors, everything=True)
+            regrouped = [g for g in components(len(imgs), tried) if len(g) > 1]
+            if again and regrouped:
+                by_index = dict(enumerate(feats))
+                alignments, pairs = register(regrouped, tried, by_index, shapes, cfg, _camera_priors(imgs, cfg))
         if stage is not None:  # a tile no pair reaches: at its stage position
             alignments = place_on_stage(alignments, stage, imgs)
         if flat_note:
