@@ -113,6 +113,8 @@ def build_parser(parser: argparse.ArgumentParser | None = None) -> argparse.Argu
     y.add_argument("--fit", action="store_true", help="fit the rule's weights and the priors' log-odds on the corpus")
     y.add_argument("--work-megapix", type=float, default=None,
                    help="detection resolution to measure the corpus at (default stitcher's own)")
+    y.add_argument("--first-megapix", type=float, default=None,
+                   help="measure the detection cascade with this first pass (e.g. 0.3; default: one pass)")
     y.set_defaults(func=_lazy("verification", "bench_verification"))
     fd = sub.add_parser("fidelity", help="how faithfully each stitcher's panorama shows every photo (SSIM after "
                                           "finding the photo in it): stitcher, cv2.Stitcher, Hugin")

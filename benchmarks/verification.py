@@ -543,7 +543,8 @@ def bench_verification(args) -> int:
     from stitcher.config import StitchConfig
 
     real = real_data_dir(args.real_data)
-    cfg = StitchConfig() if args.work_megapix is None else StitchConfig(work_megapix=args.work_megapix)
+    cfg = StitchConfig(**{k: v for k, v in (("work_megapix", args.work_megapix), ("first_megapix", args.first_megapix))
+                          if v is not None})
     if args.rows and Path(args.rows).is_file() and not args.refresh:
         rows = json.loads(Path(args.rows).read_text())
     else:

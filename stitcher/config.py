@@ -44,10 +44,12 @@ class StitchConfig:
         Resolution at which features are detected (≤ 0: full resolution); 0.6 MP, as OpenCV's
         stitcher registers, is as accurate as 1 MP on the test sets and a third faster.
     first_megapix : float
-        The detection cascade's first pass (megapixels): every image is detected at this
-        resolution first, and again at ``work_megapix`` only where its pairs are left in doubt
-        (:mod:`stitcher.registration.cascade`); at or above ``work_megapix``, or ≤ 0: one pass at
-        ``work_megapix``.
+        The detection cascade's first pass (megapixels; e.g. 0.3): every image is detected at
+        this resolution first, and again at ``work_megapix`` only where its pairs are left in
+        doubt (:mod:`stitcher.registration.cascade`); ≤ 0 (the default) or at least
+        ``work_megapix``: one pass at ``work_megapix``.  On the small photo sets of
+        ``benchmarks pipeline --cli --small`` it saved as much on clear sets as it cost on sets
+        with a doubtful photo (1.01x one pass's time), so it is not the default.
     max_features : int
         Cap on features per image, strongest first (0: the detector's own default); 2000 keeps
         exhaustive matching of a pair well under a tenth of a second.  SIFT keeps every
@@ -178,7 +180,7 @@ class StitchConfig:
 
     detector: str = "sift"
     work_megapix: float = 0.6
-    first_megapix: float = 0.3
+    first_megapix: float = 0.0
     max_features: int = 2000
     ratio: float = 0.8
     sigma: float = 1.0

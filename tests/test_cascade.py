@@ -12,6 +12,8 @@ from stitcher.registration.cascade import STRONG_INLIERS, detection_megapix, dou
 from stitcher.registration.features import work_scale_for
 from stitcher.types import PairGeometry, Reason
 
+#: The cascade (a first pass at 0.3 MP), the panorama at a quarter scale (these tests check geometry).
+CASCADE = StitchConfig(first_megapix=0.3, scale=0.25)
 #: Four views of 1200 × 800 (0.96 MP): the first pass (0.3 MP) and the work resolution (0.6 MP) differ.
 LARGE = dict(views=4, step_deg=18.0, seed=3, size=(1200, 800), focal=1000.0)
 
@@ -99,8 +101,8 @@ def _rotation_errors(pano, truth, files) -> list[float]:
 
 def test_a_clear_set_is_registered_on_the_first_pass_alone_as_accurately(rendered):
     _, files, truth = rendered(**LARGE)
-    cascade = stitch(files, StitchConfig(scale=0.25))
-    one_pass = stitch(files, StitchConfig(scale=0.25, first_megapix=0))
+    cascade = stitch(files, CASCADE)
+    one_pass = stitch(files, StitchConfig(scale=0.25))  # the default: one pass
     first, work = work_scale_for((800, 1200), 0.3), work_scale_for((800, 1200), 0.6)
     assert all(f.work_scale == pytest.approx(first, abs=0.002) for f in cascade.features)
     assert all(f.work_scale == pytest.approx(work, abs=0.002) for f in one_pass.features)
@@ -117,7 +119,7 @@ def test_images_left_in_doubt_are_detected_again_and_placed_as_truly(rendered, m
 
     _, files, truth = rendered(**LARGE)
     monkeypatch.setattr(cascade, "doubtful_images", lambda pairs, min_inliers, strong: doubtful_images(pairs, min_inliers, 10**6))
-    pano = stitch(files, StitchConfig(scale=0.25))
+    pano = stitch(files, CASCADE)
     work = work_scale_for((800, 1200), 0.6)
     assert all(f.work_scale == pytest.approx(work, abs=0.002) for f in pano.features), \
         [f.work_scale for f in pano.features]
@@ -129,3 +131,16 @@ def test_images_left_in_doubt_are_detected_again_and_placed_as_truly(rendered, m
             h = np.c_[xi, np.ones(len(xi))] @ np.asarray(p.H).T
             assert np.median(np.hypot(*(h[:, :2] / h[:, 2:] - xj).T)) < 1.5, (p.i, p.j)
     assert max(_rotation_errors(pano, truth, files)) < 0.05
+
+
+@pytest.mark.slow
+def test_a_planar_choice_is_made_again_at_the_work_resolution(real_data):
+    """budapest, labelled homography (``benchmarks models``): on the first pass's features auto's
+    planar rule, chosen at 0.6 MP, takes affine maps; the cascade then detects every photo at the
+    work resolution and chooses again, as one pass does."""
+    from stitcher.io import list_images
+
+    files = list_images(real_data / "budapest")
+    pano = stitch(files, CASCADE)
+    assert pano.alignment.model == "homography", pano.alignment.note
+    assert all(f.work_scale == pytest.approx(0.807, abs=0.002) for f in pano.features)

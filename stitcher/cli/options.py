@@ -52,9 +52,9 @@ def _add_settings(s) -> None:
     g.add_argument("--work-megapix", type=float, default=d.work_megapix,
                    help=f"feature detection resolution (default {d.work_megapix})")
     g.add_argument("--first-megapix", type=float, default=d.first_megapix,
-                   help=f"the detection cascade's first pass: every image detected at this resolution first, and "
-                        f"again at --work-megapix where its pairs are in doubt (default {d.first_megapix}; 0: one pass "
-                        f"at --work-megapix)")
+                   help="the detection cascade's first pass, e.g. 0.3: every image detected at this resolution "
+                        "first, and again at --work-megapix where its pairs are in doubt (default 0: one pass at "
+                        "--work-megapix)")
     g.add_argument("--detector", choices=sorted(DETECTORS), default=d.detector, help=f"feature detector (default {d.detector})")
     g.add_argument("--max-features", type=int, default=d.max_features, help=f"features per image (default {d.max_features})")
     g.add_argument("--min-inliers", type=int, default=d.min_inliers, help=f"inliers a pair needs (default {d.min_inliers})")
