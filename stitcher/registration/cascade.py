@@ -12,10 +12,10 @@ it to any image, every image it was matched with (:func:`partners`) is detected 
 their pairs verified again: a doubtful image's pairs are decided with both images at the work
 resolution.  A small set matches all its pairs, so a doubtful image that links to anything means
 the whole set at the work resolution (what one pass costs, plus the first); a large set redoes
-the neighbourhood; a photo of something else costs its own detection.  Photos of under about 0.47 MP are
-detected at the work resolution at once (:data:`MIN_SAVING`).  The rule was chosen on the labelled verification corpus
-(``python -m benchmarks verification``, which runs it), the Adobe ground truth and the fidelity
-benchmark (see docs/performance.md).
+the neighbourhood; a photo of something else costs its own detection.  Photos of under about
+0.47 MP are detected at the work resolution at once (:data:`MIN_SAVING`).  The rule was chosen
+on the labelled verification corpus (``python -m benchmarks verification --first-megapix 0.3``,
+which runs it), the Adobe ground truth and the fidelity benchmark (see docs/performance.md).
 """
 
 from __future__ import annotations

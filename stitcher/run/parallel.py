@@ -292,10 +292,8 @@ def detect_doubtful(feats: list[Features], imgs: list[Image], masks: list, pairs
         with pool_threads_only(cfg.workers):
             return match_pairs(feats, imgs, todo, cfg, pool, report_progress, priors)
 
-    full = {k for k, im in enumerate(imgs) if detection_megapix(im.shape, cfg.first_pass_megapix, cfg.work_megapix)
-            == cfg.work_megapix}
-    full |= {k for k, f in enumerate(feats) if f is not None and f.work_scale == work_scale_for(imgs[k].shape,
-                                                                                              cfg.work_megapix)}
+    # the images at the work resolution already (at once, or by an earlier second pass)
+    full = {k for k, f in enumerate(feats) if f.work_scale == work_scale_for(imgs[k].shape, cfg.work_megapix)}
     pairs, redone = second_pass(pairs, cfg.min_inliers, redetect, reverify, full, everything=everything)
     return feats, pairs, redone
 

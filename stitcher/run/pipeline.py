@@ -194,8 +194,8 @@ def stitch(
                     pairs = match_pairs(feats, imgs, cands, cfg, pool, progress, priors)
         # the cascade: images the first detection leaves in doubt detected again at the work resolution
         second = time.perf_counter()
-        feats, pairs, redetected = detect_doubtful(feats, imgs, [given_masks[p] for p in order], pairs, cfg, pool,
-                                                   progress, priors)
+        masks_in_order = [given_masks[p] for p in order]
+        feats, pairs, redetected = detect_doubtful(feats, imgs, masks_in_order, pairs, cfg, pool, progress, priors)
         if redetected:
             timings["features"] = round(timings["features"] + time.perf_counter() - second, 4)
             clock += time.perf_counter() - second  # the pairs verified again count as features too
@@ -221,8 +221,8 @@ def stitch(
             # auto's planar rule was chosen on features at the work resolution (benchmarks models):
             # fits on coarser keypoints move toward a planar map (budapest: affine at 0.3 MP,
             # homography at 0.6), so a planar choice is made again there
-            feats, tried, again = detect_doubtful(feats, imgs, [given_masks[p] for p in order], tried, cfg, pool,
-                                                  progress, priors, everything=True)
+            feats, tried, again = detect_doubtful(feats, imgs, masks_in_order, tried, cfg, pool, progress, priors,
+                                                  everything=True)
             regrouped = [g for g in components(len(imgs), tried) if len(g) > 1]
             if again and regrouped:
                 by_index = dict(enumerate(feats))
