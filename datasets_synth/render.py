@@ -38,8 +38,9 @@ def rotation(yaw_deg: float, pitch_deg: float = 0.0, roll_deg: float = 0.0) -> n
     return Rz @ Rx @ Ry
 
 
-def _sources() -> list[np.ndarray]:
-    """RGB uint8 photos bundled with scikit-image (no download)."""
+@functools.lru_cache(maxsize=1)
+def _sources() -> tuple[np.ndarray, ...]:
+    """RGB uint8 photos bundled with scikit-image (no download), read once (read-only)."""
     from skimage import data
 
     out = []
@@ -53,8 +54,25 @@ def _sources() -> list[np.ndarray]:
             continue
         if a.ndim == 2:
             a = np.repeat(a[..., None], 3, axis=2)
-        out.append(a[..., :3].astype(np.uint8))
-    return out
+        a = np.ascontiguousarray(a[..., :3], dtype=np.uint8)
+        a.setflags(write=False)
+        out.append(a)
+    return tuple(out)
+
+
+@functools.lru_cache(maxsize=1)
+def _source_levels() -> tuple[tuple[np.ndarray, ...], ...]:
+    """Each of :func:`_sources`' photos and its halvings down to 64 pixels (read-only)."""
+    out = []
+    for a in _sources():
+        levels = [a]
+        while min(levels[-1].shape[:2]) >= 128:
+            h, w = levels[-1].shape[:2]
+            b = cv2.resize(levels[-1], (w // 2, h // 2), interpolation=cv2.INTER_AREA)
+            b.setflags(write=False)
+            levels.append(b)
+        out.append(tuple(levels))
+    return tuple(out)
 
 
 def world_texture(width: int, height: int, seed: int = 0, tile: int | None = None) -> np.ndarray:
@@ -69,16 +87,22 @@ def world_texture(width: int, height: int, seed: int = 0, tile: int | None = Non
     """
     rng = np.random.default_rng(seed)
     world = np.zeros((height, width, 3), np.float32)
-    photos = _sources()
+    photos = _source_levels()
     tile = max(64, min(width, height) // 3) if tile is None else int(tile)
     for y0 in range(0, height, tile):
         for x0 in range(0, width, tile):
-            src = photos[rng.integers(len(photos))]
-            s = tile / min(src.shape[:2]) * rng.uniform(1.0, 1.6)
-            big = cv2.resize(src, None, fx=s, fy=s, interpolation=cv2.INTER_AREA if s < 1 else cv2.INTER_LINEAR)
-            oy = rng.integers(0, big.shape[0] - tile + 1)
-            ox = rng.integers(0, big.shape[1] - tile + 1)
-            patch = big[oy : oy + tile, ox : ox + tile].astype(np.float32)
+            src = photos[rng.integers(len(photos))]  # the photo and its halvings
+            s = tile / min(src[0].shape[:2]) * rng.uniform(1.0, 1.6)
+            # a square of the photo, scaled by s to the tile's side: only that square is resized,
+            # from the photo's halving no smaller than the tile needs
+            n = min(min(src[0].shape[:2]), max(1, int(round(tile / s))))
+            oy = rng.integers(0, src[0].shape[0] - n + 1)
+            ox = rng.integers(0, src[0].shape[1] - n + 1)
+            level = max(0, min(len(src) - 1, int(np.floor(np.log2(max(1.0, n / tile))))))
+            a, d = src[level], 2**level
+            m = max(1, n // d)
+            patch = cv2.resize(a[oy // d : oy // d + m, ox // d : ox // d + m], (tile, tile),
+                               interpolation=cv2.INTER_AREA if m > tile else cv2.INTER_LINEAR).astype(np.float32)
             if rng.random() < 0.5:
                 patch = patch[:, ::-1]
             h = min(tile, height - y0)

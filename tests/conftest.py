@@ -3,7 +3,10 @@ rendered synthetic sets (and their default stitch) made once a session, whicheve
 
 from __future__ import annotations
 
+import hashlib
+import json
 import os
+import shutil
 from pathlib import Path
 
 import pytest
@@ -22,17 +25,48 @@ def real_data() -> Path:
     return p
 
 
+def shared_render(tmp_path_factory, name: str, make) -> Path:
+    """The folder ``name`` filled by ``make(folder)`` once a test run: with pytest-xdist the
+    workers share it (the first to ask renders it while the others wait), so a rendered set
+    costs its time once, not once per worker.  Tests must not write into it."""
+    base = tmp_path_factory.getbasetemp()
+    root = (base.parent if os.environ.get("PYTEST_XDIST_WORKER") else base) / "shared-renders"
+    root.mkdir(exist_ok=True)
+    folder, done = root / name, root / f"{name}.done"
+    try:
+        import fcntl
+    except ImportError:  # no file locks: each worker renders its own
+        folder = tmp_path_factory.mktemp(name)
+        make(folder)
+        return folder
+    with open(root / f"{name}.lock", "w") as lock:
+        fcntl.flock(lock, fcntl.LOCK_EX)
+        if not done.exists():
+            shutil.rmtree(folder, ignore_errors=True)
+            folder.mkdir()
+            make(folder)
+            done.write_text("")
+    return folder
+
+
+def spec_name(prefix: str, spec: dict) -> str:
+    """A folder name for a rendered set's spec (the same spec, the same name)."""
+    return f"{prefix}-{hashlib.sha1(repr(sorted(spec.items())).encode()).hexdigest()[:12]}"
+
+
 @pytest.fixture(scope="session")
 def rendered(tmp_path_factory):
     """``rendered(**spec)`` → ``(folder, files, truth)`` of the rotating set of
-    ``RotatingSpec(**spec)``, rendered once a session (tests must not write into the folder)."""
+    ``RotatingSpec(**spec)``, rendered once a test run (:func:`shared_render`; tests must not
+    write into the folder)."""
     cache: dict = {}
 
     def make(**spec):
         key = tuple(sorted(spec.items()))
         if key not in cache:
-            d = tmp_path_factory.mktemp("rendered")
-            truth = render_rotating(d, RotatingSpec(**spec))
+            d = shared_render(tmp_path_factory, spec_name("rotating", spec),
+                              lambda folder: render_rotating(folder, RotatingSpec(**spec)))
+            truth = json.loads((d / "truth.json").read_text())
             cache[key] = (d, sorted(d.glob("*.png")), truth)
         return cache[key]
 

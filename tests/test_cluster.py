@@ -76,7 +76,7 @@ def test_a_stitch_on_the_cluster_finds_the_same_features_geometry_and_pixels(fou
 
 
 def test_a_large_set_s_pairs_verified_on_the_cluster_are_the_pairs_of_one_machine(rendered, cluster):
-    _, files, _ = rendered(views=6, step_deg=18.0, seed=5)
+    _, files, _ = rendered(views=6, step_deg=18.0, seed=7)  # a scene where 4 pairs are chosen
     _, client = cluster
     cfg = StitchConfig(candidate_pairs=1)  # past 3 images the pairs are chosen: the path of a large set
     one, spread = stitch(files, cfg), stitch(files, cfg, client=client)

@@ -56,9 +56,10 @@ def test_the_world_is_the_same_wherever_it_is_sampled():
 
 @pytest.fixture(scope="module")
 def grid100(tmp_path_factory):
-    folder = tmp_path_factory.mktemp("grid100")
-    truth = render_gigapan(folder, GigapanSpec(rows=10, cols=10, seed=0))
-    return folder, truth
+    from conftest import shared_render
+
+    folder = shared_render(tmp_path_factory, "grid100", lambda d: render_gigapan(d, GigapanSpec(rows=10, cols=10, seed=0)))
+    return folder, json.loads((folder / "truth.json").read_text())
 
 
 @pytest.mark.slow

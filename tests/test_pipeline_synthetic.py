@@ -435,13 +435,13 @@ def test_a_30_view_strip_with_repeated_crops(tmp_path):
 
 
 def test_a_chance_pair_closing_a_false_loop_is_rejected_before_refinement(tmp_path):
-    """10 views in a row with 30 % overlap: a repeated crop gives a chance pair between the 2nd
-    and the 10th view (82 inliers, 16 % overlap support: at a 15 % threshold it passes every
-    pair test).  Left in, the joint refinement bent the strip to fit it, pushed three views
+    """10 views in a row with 30 % overlap: a repeated crop gives a chance pair between two views
+    far apart (over 60 inliers, but below a fifth of the overlap its map implies: at a 15 %
+    threshold it passes every pair test; the seed is one whose texture holds such a crop).  Left in, the joint refinement bent the strip to fit it, pushed three views
     beyond the reference plane's horizon and hid it from the loop check; the spanning tree's
     chain contradicts it by four image diagonals, and it is the weakest pair of that loop, so it
     is rejected first."""
-    truth = render_planar(tmp_path, PlanarSpec(views=10, seed=22, overlap=0.3, distractor=True))
+    truth = render_planar(tmp_path, PlanarSpec(views=10, seed=44, overlap=0.3, distractor=True))
     files = sorted(tmp_path.glob("*.png"))
     # SIFT's default overlap-support threshold (20 %) already rejects this pair on its own; at
     # 15 % it passes, and the chain check has to catch it

@@ -53,7 +53,7 @@ TURN = dict(views=12, full_turn=True, focal=361.7, jitter_deg=1.0, gain_range=(0
 
 
 @pytest.mark.parametrize("content", [dict(repeat=3, seed=1), dict(pattern="facades", seed=2),
-                                     dict(pattern="floor", seed=2)], ids=["posters", "facades", "floor"])
+                                     dict(pattern="floor", seed=3)], ids=["posters", "facades", "floor"])
 def test_a_full_turn_whose_scene_repeats_itself(tmp_path, content):
     """Views 90–180° apart share a picture, a façade or the floor's tiles and reach a consensus
     with hundreds of inliers; every view still lands where it belongs, and the chance pairs are
