@@ -169,6 +169,14 @@ def build_parser(parser: argparse.ArgumentParser | None = None) -> argparse.Argu
                                        "the error rates of the rule and its neighbours")
     mo.add_argument("--real-data", default=None, help="the real sets folder (default $STITCHER_REAL_DATA)")
     mo.set_defaults(func=_lazy("models", "bench_models"))
+    br = sub.add_parser("brackets", help="bracketed sets: stitcher's fused and radiance panoramas against their truth, "
+                                         "beside Hugin's scripted pipeline")
+    br.add_argument("sets", nargs="*", help="park, interior, sunset, warehouse (default: all)")
+    br.add_argument("--data", default=None, help="folder for the rendered sets (kept and reused)")
+    br.add_argument("--no-hugin", action="store_true", help="leave Hugin's pipeline out")
+    br.add_argument("--time-limit", type=float, default=600.0, help="seconds a run may take (default 600)")
+    br.add_argument("--json", default=None, help="also write the measurements to this JSON file")
+    br.set_defaults(func=_lazy("brackets", "bench_brackets"))
     return p
 
 

@@ -1,10 +1,11 @@
-"""``python -m datasets_synth rotating|planar|courtyard|handheld|gigapan --out DIR ...``: write a synthetic set + truth.json."""
+"""``python -m datasets_synth rotating|planar|courtyard|handheld|gigapan|brackets --out DIR ...``: write a synthetic set + truth.json."""
 
 from __future__ import annotations
 
 import argparse
 import sys
 
+from .brackets import BracketSpec, render_brackets
 from .documents import PlanarSpec, render_planar
 from .gigapan import GigapanSpec, render_gigapan
 from .render import CourtyardSpec, HandheldSpec, RotatingSpec, render_courtyard, render_handheld, render_rotating
@@ -99,6 +100,20 @@ def main(argv: list[str] | None = None) -> int:
     g.add_argument("--missing", type=int, default=0, help="frames the head skipped (at random)")
     g.add_argument("--row-order", action="store_true", help="files row by row, each left to right (not serpentine)")
     g.add_argument("--seed", type=int, default=0)
+    b = sub.add_parser("brackets", help="a bracketed turn: every position shot at several exposures (JPEG + EXIF), "
+                                        "with the true radiance")
+    b.add_argument("--out", required=True)
+    b.add_argument("--positions", type=int, default=BracketSpec.positions, help="camera positions in the turn")
+    b.add_argument("--step-deg", type=float, default=BracketSpec.step_deg)
+    b.add_argument("--rows", type=int, default=BracketSpec.rows)
+    b.add_argument("--evs", type=float, nargs="+", default=list(BracketSpec.evs), help="EV offsets of the brackets")
+    b.add_argument("--size", type=_size, default=BracketSpec.size, help="WxH, e.g. 640x480")
+    b.add_argument("--focal", type=float, default=BracketSpec.focal, help="focal length, pixels")
+    b.add_argument("--scene", choices=("interior", "sun"), default=BracketSpec.scene)
+    b.add_argument("--curve", choices=("gamma", "filmic"), default=BracketSpec.curve, help="the camera's response")
+    b.add_argument("--handheld-deg", type=float, default=0.0, help="each bracket's own rotation jitter (0: a tripod)")
+    b.add_argument("--ghost", action="store_true", help="a person-like object in one bracket of the middle stack")
+    b.add_argument("--seed", type=int, default=0)
     v = sub.add_parser("video", help="a panning video (30 fps, motion blur, noise, a pause, a shaky stretch)")
     v.add_argument("--out", required=True, help="the video file (.mp4, .mkv, ...); the truth goes to OUT.json")
     v.add_argument("--seconds", type=float, default=VideoSpec.seconds)
@@ -122,6 +137,11 @@ def main(argv: list[str] | None = None) -> int:
                             moving_object=a.moving_object, repeat=a.repeat, pattern=a.pattern, texture=a.texture,
                             wind_px=a.wind, blur_px=a.blur, pitch_ramp_deg=a.pitch_ramp)
         truth = render_rotating(a.out, spec)
+    elif a.kind == "brackets":
+        truth = render_brackets(a.out, BracketSpec(positions=a.positions, step_deg=a.step_deg, rows=a.rows,
+                                                   evs=tuple(a.evs), size=a.size, focal=a.focal, scene=a.scene,
+                                                   curve=a.curve, handheld_deg=a.handheld_deg, ghost=a.ghost,
+                                                   seed=a.seed))
     elif a.kind == "gigapan":
         truth = render_gigapan(a.out, GigapanSpec(rows=a.rows, cols=a.cols, size=a.size, focal=a.focal,
                                                   overlap=a.overlap, missing=a.missing, serpentine=not a.row_order,

@@ -32,7 +32,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from ._version import __version__
-from .config import StitchConfig
+from .config import StitchConfig, available_cores
 from .errors import CANNOT_WRITE_MORE, InputError, OutputError, StitchError
 from .io import IMAGE_SUFFIXES, OUTPUT_SUFFIXES, TEMP_MARK, write_error, write_json
 from .io.read.readers import VIDEO_SUFFIXES
@@ -409,7 +409,7 @@ def stitch_batch(
     try:
         _remove_leftovers(out_dir)
         local = executor is None
-        n_workers = max(1, workers or (os.cpu_count() or 1))
+        n_workers = max(1, workers or available_cores())
         # each job single-threaded: jobs side by side use the cores better than threads inside one
         job_cfg = dataclasses.replace(cfg, threads=1)
         jobs = discover(root, out_dir, pattern=pattern, settings=_settings(cfg, ext))
@@ -514,7 +514,7 @@ def _run(todo: deque, out_dir: Path, cfg: StitchConfig, ext: str, executor: Exec
     while (todo or suspects) and not stopped():
         alone = bool(suspects)
         queue = suspects if alone else todo
-        pool = executor or ProcessPoolExecutor(max_workers=1 if alone else (limit or os.cpu_count() or 1),
+        pool = executor or ProcessPoolExecutor(max_workers=1 if alone else (limit or available_cores()),
                                                mp_context=_worker_context())
         running: dict[Future, Job] = {}
         try:

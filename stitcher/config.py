@@ -30,6 +30,16 @@ EXPOSURE_MODES = ("gain", "channels", "vignetting", "blocks", "none")
 SEAM_METHODS = ("dp", "graphcut", "none")
 BLENDS = ("multiband", "feather", "none")
 WARPS = ("auto", "global", "local")
+#: What a set of bracketed stacks becomes (:mod:`stitcher.run.brackets`).
+HDR_MODES = ("auto", "fused", "radiance", "none")
+
+
+def available_cores() -> int:
+    """The cores this process may run on (its CPU affinity where the system has one)."""
+    try:
+        return len(os.sched_getaffinity(0)) or 1
+    except (AttributeError, OSError):
+        return os.cpu_count() or 1
 
 
 @dataclass(frozen=True)
@@ -121,6 +131,13 @@ class StitchConfig:
         held-out error shows that the global model leaves mild misalignment (1 to 3 px) and the
         local warp removes a clear part of it; stronger parallax is left to the seams
         (:mod:`stitcher.registration.warps`).
+    hdr : {"auto", "fused", "radiance", "none"}
+        Bracketed shots (several exposures of each camera position, found from their EXIF and
+        confirmed by the images; :mod:`stitcher.run.brackets`): ``fused`` blends each stack's
+        brackets by exposure fusion into one picture that holds both the windows and the shadows;
+        ``radiance`` merges them to scene radiance through the camera's response, for a
+        ``.exr`` or ``.hdr`` output; ``auto``: radiance for those outputs, else fused; ``none``:
+        every shot is a photo of its own.
     crop : bool or None
         Crop to the largest rectangle inside the covered area; None: yes unless the panorama is a
         full turn.
@@ -199,6 +216,7 @@ class StitchConfig:
     seams: str = "dp"
     blend: str = "multiband"
     warp: str = "auto"
+    hdr: str = "auto"
     crop: bool | None = None
     alpha: bool = False
     tile_format: str = "jpg"
@@ -260,7 +278,7 @@ class StitchConfig:
         if self.crop is not None and not isinstance(self.crop, (bool, np.bool_)):
             raise InputError(f"invalid setting crop={self.crop!r}: must be True, False or None (not for a full turn)")
         for name, allowed in (("model", MODELS), ("projection", PROJECTION_NAMES), ("exposure", EXPOSURE_MODES),
-                              ("seams", SEAM_METHODS), ("blend", BLENDS), ("warp", WARPS), ("raw", RAW_MODES),
+                              ("seams", SEAM_METHODS), ("blend", BLENDS), ("warp", WARPS), ("hdr", HDR_MODES), ("raw", RAW_MODES),
                               ("tile_format", TILE_FORMATS), ("grid_order", GRID_ORDERS)):
             if not isinstance(getattr(self, name), str) or getattr(self, name) not in allowed:
                 raise InputError(f"invalid setting {name}={getattr(self, name)!r}: must be one of {', '.join(allowed)}")
@@ -323,8 +341,9 @@ class StitchConfig:
 
     @property
     def workers(self) -> int:
-        """Threads to use (``threads``, or one per core when it is 0 or None)."""
-        return self.threads or os.cpu_count() or 1
+        """Threads to use (``threads``, or one per core this process may run on when it is 0 or
+        None: a process limited to some cores, by ``taskset`` or a container, uses those)."""
+        return self.threads or available_cores()
 
     @property
     def memory_bytes(self) -> int:

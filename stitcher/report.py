@@ -111,7 +111,7 @@ class ImageEntry:
 #: Fields a report may lack (written before they were added): their defaults apply.
 OPTIONAL_FIELDS = frozenset({"frame", "time_s", "sharpness", "videos", "local_inliers", "note", "heldout_global_px",
                              "heldout_local_px", "warp", "warp_note", "heldout_px", "warps", "crop_note", "evidence",
-                             "size", "control_points", "fidelity", "parameters"})
+                             "size", "control_points", "fidelity", "parameters", "stacks"})
 
 
 @dataclass(frozen=True)
@@ -223,6 +223,7 @@ class Report:
     crop_note: str | None = None
     fidelity: dict | None = None
     pyramid: dict | None = None
+    stacks: list = field(default_factory=list)
     schema_version: int = SCHEMA_VERSION
 
     def to_json(self) -> dict:
@@ -391,7 +392,8 @@ def report(pano: Panorama, output: str | None = None, paths: Sequence[object] | 
         settings=None if pano.config is None else settings_to_json(pano.config),
         vignetting=None if pano.vignetting is None else [float(v) for v in pano.vignetting],
         timings=dict(pano.timings), videos=[v.to_json() for v in pano.videos], crop_note=pano.crop_note or None,
-        fidelity=_fidelity_summary(pano.fidelity), pyramid=_pyramid(output, pano))
+        fidelity=_fidelity_summary(pano.fidelity), pyramid=_pyramid(output, pano),
+        stacks=[list(s) for s in pano.stacks])
     return rep.to_json()
 
 

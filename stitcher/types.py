@@ -360,6 +360,10 @@ class Panorama:
     notes : tuple of str or None
         Per image: what its reader said of the file (a HEIF file holding several images, of
         which the primary one is stitched), else None (empty when no reader said anything).
+    stacks : tuple of tuple of str
+        Bracketed stacks (:mod:`stitcher.run.brackets`): per stack the file names of its shots,
+        darkest first.  The images of the panorama are then one per stack (named by its
+        reference shot, the best exposed) and the shots in no stack; empty without brackets.
     """
 
     image: np.ndarray
@@ -390,6 +394,7 @@ class Panorama:
     notes: tuple = ()
     sizes: tuple = ()
     fidelity: Mapping = field(default_factory=dict)
+    stacks: tuple = ()
 
     def __post_init__(self) -> None:
         if not self.shape and self.image is not None:

@@ -55,7 +55,7 @@ def test_valid_values_are_normalised():
     assert cfg.alpha is True
     import os
 
-    assert cfg.threads is None and cfg.workers == (os.cpu_count() or 1)
+    assert cfg.threads is None and cfg.workers == len(os.sched_getaffinity(0))  # the cores it may run on
     assert StitchConfig(threads=0).workers == cfg.workers and StitchConfig(threads=3).workers == 3
 
 

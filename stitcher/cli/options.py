@@ -23,6 +23,7 @@ def _add_settings(s) -> None:
         DETECTORS,
         EXPOSURE_MODES,
         GRID_ORDERS,
+        HDR_MODES,
         MODELS,
         PROJECTION_NAMES,
         RAW_MODES,
@@ -77,6 +78,11 @@ def _add_settings(s) -> None:
                    help="local warps for photos taken from slightly different places (parallax): local, global (one "
                         "transform per image), or auto: local where the held-out error shows mild misalignment "
                         "(1-3 px) that they remove (default auto; the report says which and why)")
+    g.add_argument("--hdr", choices=HDR_MODES, default=d.hdr,
+                   help="bracketed shots (several exposures of each position, found from EXIF and the images): "
+                        "fused (each stack's brackets blended by exposure fusion), radiance (merged to scene "
+                        "radiance, for -o .exr or .hdr, with a tone-mapped preview), none (every shot a photo), "
+                        "or auto: radiance for .exr/.hdr outputs, else fused (default auto)")
     g.add_argument("--crop", dest="crop", action="store_true", default=None,
                    help="crop to the largest rectangle inside the covered area (the default, but for a full turn)")
     g.add_argument("--no-crop", dest="crop", action="store_false", help="keep the whole canvas")
@@ -143,7 +149,7 @@ def _config(args):
                         min_inliers=args.min_inliers, min_overlap_support=args.min_overlap_support,
                         max_canvas_megapix=args.max_canvas_megapix, scale=args.scale, model=args.model,
                         projection=args.projection, lens=args.lens, estimate_distortion=args.estimate_distortion,
-                        exposure=args.exposure, seams=args.seams, blend=args.blend, warp=args.warp, crop=args.crop,
+                        exposure=args.exposure, seams=args.seams, blend=args.blend, warp=args.warp, hdr=args.hdr, crop=args.crop,
                         alpha=args.alpha, tile_format=args.tile_format, tile_size=args.tile_size,
                         memory_limit=args.memory_limit, seed=args.seed,
                         frame_overlap=args.frame_overlap, frame_step=args.frame_step, max_frames=args.max_frames,

@@ -14,6 +14,13 @@ def _summary(pano, out: Path, n_files: int) -> str:
         kind += (f", local warps: held-out error {held['global']:.1f} -> {held['local']:.1f} px" if held.get("local")
                  else ", local warps")
     line = f"stitched {len(pano.alignment.members)} of {n_files} images into {out} ({w}x{h}, {kind})"
+    if pano.stacks:  # bracketed: an image of the panorama is a stack, and every shot counts
+        shots = [next((len(st) for st in pano.stacks if name in st), 1) for name in pano.names]
+        held = sum(shots[k] for k in pano.alignment.members)
+        sizes = "/".join(map(str, sorted({len(st) for st in pano.stacks})))
+        mode = "merged to radiance" if "merged to radiance" in (pano.alignment.note or "") else "fused"
+        line = (f"stitched {held} of {sum(shots)} shots ({len(pano.stacks)} bracketed stacks of {sizes} exposures, "
+                f"{mode}) into {out} ({w}x{h}, {kind})")
     from ..fidelity import overall
 
     o = overall(pano.fidelity)

@@ -128,6 +128,13 @@ def stitch(
     progress = progress or noop
     output, protect = checked_output(output, tuple(protect) + tuple(p for p in images if isinstance(p, (str, os.PathLike))),
                                      cfg.alpha)
+    if cfg.hdr != "none" and positions is None and masks is None and client is None:
+        from .brackets import stitch_brackets  # bracketed stacks: fused or merged, then one panorama
+
+        bracketed = stitch_brackets(list(images), cfg, progress=progress, output=output, protect=protect,
+                                    stitch=stitch, compose=compose)
+        if bracketed is not None:
+            return bracketed
     plan = channel_plan(list(images), cfg.register_channel, cfg.pixel_size, output)
     if plan is not None:  # registered on one channel, composed on all (a stack's) or in colour (photos')
         return _stitch_channels(plan, list(images), replace(cfg, pixel_size=plan.pixel_size), masks, progress,

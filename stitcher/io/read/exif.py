@@ -8,7 +8,10 @@ from pathlib import Path
 
 import numpy as np
 
-__all__ = ["exif_camera", "camera_from_tags", "exif_orientation", "orientation_of", "oriented"]
+from .image import Exposure
+
+__all__ = ["exif_camera", "camera_from_tags", "exposure_from_tags", "exif_exposure", "exif_orientation",
+           "orientation_of", "oriented"]
 
 
 def orientation_of(im) -> int:
@@ -38,10 +41,18 @@ def exif_orientation(p: Path) -> int:
 _MM_PER_UNIT = {2: 25.4, 3: 10.0, 4: 1.0, 5: 0.001}
 
 
-def exif_camera(p: Path, shape: tuple[int, ...]) -> tuple[float | None, str | None, float | None]:
+def exif_camera(p: Path, shape: tuple[int, ...]) -> tuple[float | None, str | None, float | None, Exposure | None]:
     """The focal length in pixels of an image file of ``shape`` (h, w, as shown), a string naming
-    its camera and focal length, and when it was taken, from the EXIF tags Pillow reads
-    (:func:`camera_from_tags`); None for each it does not give."""
+    its camera and focal length, when it was taken (:func:`camera_from_tags`) and its exposure
+    (:func:`exposure_from_tags`), from the EXIF tags Pillow reads; None for each it does not give."""
+    tags = _tags(p)
+    if tags is None:
+        return None, None, None, None
+    return (*camera_from_tags(*tags, shape), exposure_from_tags(*tags))
+
+
+def _tags(p) -> tuple[dict, dict] | None:
+    """A file's main IFD and EXIF sub-IFD as Pillow reads them (None when it cannot)."""
     from PIL import Image as PILImage
 
     try:
@@ -49,10 +60,44 @@ def exif_camera(p: Path, shape: tuple[int, ...]) -> tuple[float | None, str | No
             warnings.simplefilter("ignore")
             with PILImage.open(p) as im:
                 exif = im.getexif()
-                sub = exif.get_ifd(0x8769)
+                return dict(exif), dict(exif.get_ifd(0x8769))
     except Exception:
-        return None, None, None
-    return camera_from_tags(dict(exif), dict(sub), shape)
+        return None
+
+
+def exif_exposure(p) -> tuple[Exposure | None, float | None, str | None, tuple[int, int] | None]:
+    """What finding brackets needs of a file before its pixels are decoded: its exposure, when it
+    was taken, its camera and its (height, width) as shown; None for each it does not give."""
+    from PIL import Image as PILImage
+
+    try:
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")
+            with PILImage.open(p) as im:
+                if im.format == "PNG" and "exif" not in im.info:
+                    return None, None, None, None  # Pillow would decode the whole image to look further
+                exif = im.getexif()
+                ifd0, sub = dict(exif), dict(exif.get_ifd(0x8769))
+                w, h = im.size
+                if orientation_of(im) in (5, 6, 7, 8):
+                    w, h = h, w
+    except Exception:
+        return None, None, None, None
+    _, camera, taken = camera_from_tags(ifd0, sub, (h, w))
+    return exposure_from_tags(ifd0, sub), taken, camera, (h, w)
+
+
+def exposure_from_tags(ifd0: dict, sub: dict) -> Exposure | None:
+    """ExposureTime, FNumber, ISO and ExposureBiasValue from a file's tags by number (as
+    :func:`camera_from_tags` reads them); None when it gives neither a time nor a bias."""
+    def get(tag):
+        return _number(sub.get(tag, ifd0.get(tag)))
+
+    time_s, f_number, iso, bias = get(0x829A), get(0x829D), get(0x8827), get(0x9204)
+    positive = [v if v is not None and v > 0 and np.isfinite(v) else None for v in (time_s, f_number, iso)]
+    if positive[0] is None and (bias is None or not np.isfinite(bias)):
+        return None
+    return Exposure(*positive, bias if bias is not None and np.isfinite(bias) else None)
 
 
 def camera_from_tags(ifd0: dict, sub: dict, shape: tuple[int, ...]) -> tuple[float | None, str | None, float | None]:

@@ -51,7 +51,7 @@ def _tags(info: dict) -> tuple[dict, dict]:
 
 def read(p: Path, index: int, options) -> Image:
     """One HEIF file's primary image as an :class:`Image` (see the module's docstring)."""
-    from .exif import camera_from_tags
+    from .exif import camera_from_tags, exposure_from_tags
 
     pillow_heif = _library()
     heif = pillow_heif.open_heif(p, convert_hdr_to_8bit=False)
@@ -60,7 +60,9 @@ def read(p: Path, index: int, options) -> Image:
     if a.ndim == 3 and a.shape[2] == 1:
         a = a[..., 0]
     a = check_pixels(a, f"image {index} ({p.name})")
-    focal, camera, taken = camera_from_tags(*_tags(primary.info), a.shape)
+    found = _tags(primary.info)
+    focal, camera, taken = camera_from_tags(*found, a.shape)
     note = (f"{p.name} holds {len(heif)} images; its primary one (image {heif.primary_index + 1}) is stitched"
             if len(heif) > 1 else None)
-    return Image(index, p.name, a, p, focal=focal, camera=camera, taken=taken, note=note)
+    return Image(index, p.name, a, p, focal=focal, camera=camera, taken=taken, exposure=exposure_from_tags(*found),
+                 note=note)

@@ -9,7 +9,28 @@ import numpy as np
 
 from ...errors import InputError
 
-__all__ = ["Image", "check_pixels"]
+__all__ = ["Image", "Exposure", "check_pixels"]
+
+
+@dataclass(frozen=True)
+class Exposure:
+    """A shot's exposure as its EXIF gives it (None for a tag it lacks): ExposureTime (seconds),
+    FNumber, ISO (PhotographicSensitivity) and ExposureBiasValue (EV)."""
+
+    time_s: float | None = None
+    f_number: float | None = None
+    iso: float | None = None
+    bias_ev: float | None = None
+
+    @property
+    def value(self) -> float | None:
+        """Relative exposure: time × ISO / 100 / f-number² (a missing ISO or f-number counts as
+        the same for every shot), or 2 ** bias without a time; None without either."""
+        if self.time_s:
+            return self.time_s * (self.iso or 100.0) / 100.0 / (self.f_number or 1.0) ** 2
+        if self.bias_ev is not None:
+            return 2.0 ** self.bias_ev
+        return None
 
 
 @dataclass(frozen=True)
@@ -41,6 +62,9 @@ class Image:
     taken : float or None
         When the photo was taken (EXIF DateTimeOriginal, seconds since 1970, as the camera's clock
         says); None without it.
+    exposure : Exposure or None
+        The exposure settings EXIF gives (brackets are found from them:
+        :mod:`stitcher.registration.brackets`); None without any.
     note : str or None
         What the reader has to say of the file (a HEIF file holding several images, of which
         the primary one is used).
@@ -58,6 +82,7 @@ class Image:
     sharpness: float | None = None
     track: tuple[float, float] | None = None
     taken: float | None = None
+    exposure: Exposure | None = None
     note: str | None = None
 
     @property

@@ -77,9 +77,11 @@ def tags(p: Path) -> tuple[dict, dict]:
 
 def read(p: Path, index: int, options) -> Image:
     """One raw file as an :class:`Image` (see the module's docstring)."""
-    from .exif import camera_from_tags
+    from .exif import camera_from_tags, exposure_from_tags
 
     rgb, stamp = decode(p, getattr(options, "raw", "srgb"))
     a = check_pixels(rgb, f"image {index} ({p.name})")
-    focal, camera, taken = camera_from_tags(*tags(p), a.shape)
-    return Image(index, p.name, a, p, focal=focal, camera=camera, taken=taken if taken is not None else stamp)
+    found = tags(p)
+    focal, camera, taken = camera_from_tags(*found, a.shape)
+    return Image(index, p.name, a, p, focal=focal, camera=camera, taken=taken if taken is not None else stamp,
+                 exposure=exposure_from_tags(*found))

@@ -121,8 +121,8 @@ def _photo(p: Path, index: int, options: ReadOptions) -> Image:
     if a.ndim == 4:  # multi-frame (GIF, multi-page TIFF): the first frame
         a = a[0]
     a = check_pixels(a, f"image {index} ({p.name})")
-    focal, camera, taken = exif_camera(p, a.shape)
-    return Image(index, p.name, a, p, focal=focal, camera=camera, taken=taken)
+    focal, camera, taken, exposure = exif_camera(p, a.shape)
+    return Image(index, p.name, a, p, focal=focal, camera=camera, taken=taken, exposure=exposure)
 
 
 def _avif(p: Path, index: int, options: ReadOptions) -> Image:

@@ -13,7 +13,7 @@ import numpy as np
 
 from ...errors import InputError, OutputError
 
-__all__ = ["TEMP_MARK", "OUTPUT_SUFFIXES", "publish", "writable", "write_flat", "write_error", "temporary_beside",
+__all__ = ["TEMP_MARK", "OUTPUT_SUFFIXES", "RADIANCE_SUFFIXES", "publish", "writable", "write_flat", "write_error", "temporary_beside",
            "write_text", "write_json", "checked_output", "check_output"]
 
 #: Temporary files are named ``.<final name>.part-<random><suffix>`` in the destination folder:
@@ -21,7 +21,9 @@ __all__ = ["TEMP_MARK", "OUTPUT_SUFFIXES", "publish", "writable", "write_flat", 
 TEMP_MARK = ".part-"
 
 #: The image formats a panorama can be written in.
-OUTPUT_SUFFIXES = (".jpg", ".jpeg", ".png", ".tif", ".tiff", ".bmp", ".webp", ".dzi")
+OUTPUT_SUFFIXES = (".jpg", ".jpeg", ".png", ".tif", ".tiff", ".bmp", ".webp", ".dzi", ".exr", ".hdr")
+#: Formats of radiance (float): OpenEXR (half, or float past half's range) and Radiance RGBE.
+RADIANCE_SUFFIXES = (".exr", ".hdr")
 
 
 def publish(tmp: str | os.PathLike, out: str | os.PathLike) -> None:
@@ -85,7 +87,9 @@ def write_flat(path: str | os.PathLike, pixels: np.ndarray, *, protect: tuple[Pa
         data = (data >> 8).astype(np.uint8)  # 8-bit formats
     if suffix in (".jpg", ".jpeg") and data.ndim == 3 and data.shape[2] == 4:
         data = data[..., :3]
-    if data.dtype.kind == "f" and suffix not in (".tif", ".tiff"):  # TIFF holds float32 as it is
+    if suffix in RADIANCE_SUFFIXES:
+        data = _as_radiance(data)
+    elif data.dtype.kind == "f" and suffix not in (".tif", ".tiff"):  # TIFF holds float32 as it is
         data = to_8bit(data)
     tmp = temporary_beside(out)
     try:
@@ -94,6 +98,13 @@ def write_flat(path: str | os.PathLike, pixels: np.ndarray, *, protect: tuple[Pa
             import imageio.v3 as iio
 
             iio.imwrite(tmp, data, plugin="opencv")
+        elif suffix == ".hdr":
+            import cv2
+
+            if not cv2.imwrite(tmp, cv2.cvtColor(data, cv2.COLOR_RGB2BGR)):
+                raise OSError("OpenCV could not write the Radiance file")
+        elif suffix == ".exr":
+            _write_exr(tmp, data)
         elif suffix in (".jpg", ".jpeg"):
             # Pillow directly, as imageio would call it (its defaults: quality 75), without
             # imageio's plugin discovery and Pillow's every format module (~0.1 s of a small stitch)
@@ -114,6 +125,35 @@ def write_flat(path: str | os.PathLike, pixels: np.ndarray, *, protect: tuple[Pa
         Path(tmp).unlink(missing_ok=True)
         raise write_error(out, exc) from None
     return out
+
+
+def _as_radiance(pixels: np.ndarray) -> np.ndarray:
+    """RGB float32 (H, W, 3) of a panorama for a radiance file: float as it is, integers scaled
+    to 0–1 (white 1.0), grey repeated, alpha dropped."""
+    a = pixels
+    if a.ndim == 3 and a.shape[2] == 4:
+        a = a[..., :3]
+    if a.dtype == np.uint8:
+        a = a.astype(np.float32) / 255.0
+    elif a.dtype == np.uint16:
+        a = a.astype(np.float32) / 65535.0
+    a = np.asarray(a, np.float32)
+    if a.ndim == 2:
+        a = np.repeat(a[..., None], 3, axis=2)
+    return np.ascontiguousarray(a)
+
+
+def _write_exr(path: str, rgb: np.ndarray) -> None:
+    """An OpenEXR file of RGB radiance (ZIP compressed): half floats when every value fits
+    half's range, else 32-bit floats."""
+    try:
+        import OpenEXR
+    except ImportError:
+        raise InputError("writing OpenEXR needs the openexr package: pip install openexr") from None
+    half = float(np.abs(rgb).max(initial=0)) < 65000
+    header = {"compression": OpenEXR.ZIP_COMPRESSION, "type": OpenEXR.scanlineimage}
+    with OpenEXR.File(header, {"RGB": rgb.astype(np.float16 if half else np.float32)}) as f:
+        f.write(path)
 
 
 def write_error(out: Path, exc: BaseException) -> OutputError:
