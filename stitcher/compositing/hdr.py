@@ -221,7 +221,7 @@ def fusion_weights(img: np.ndarray, contrast: float = 0.0, saturation: float = 0
     its grey, the standard deviation of its channels and a Gaussian around mid-grey per channel,
     each raised to its power and multiplied (the powers enfuse uses by default: exposure 1,
     saturation 0.2, contrast 0).  A pixel with a channel clipped at white or black weighs
-    nothing (:func:`fuse` gives the brackets back their weight where every one is clipped)."""
+    nothing (where every bracket is, :func:`fuse` weighs them alike)."""
     grey = img.mean(2) if img.ndim == 3 else img
     w = np.ones(grey.shape, np.float32)
     if contrast:
@@ -253,7 +253,8 @@ def fuse(shots: Sequence[np.ndarray], valid: Sequence[np.ndarray | None] | None 
         weights.append(wk)
     total = np.sum(weights, axis=0)
     none = total <= 1e-12
-    if none.any():  # nothing well exposed: the brackets alike
+    if none.any():  # every bracket clipped or black there: the brackets alike (the darkest alone
+        # measured 1.58 % of interior's recordable pixels clipped against 1.47 %)
         for wk in weights:
             wk[none] = 1.0
         total = np.sum(weights, axis=0)
@@ -276,8 +277,8 @@ def ghost_masks(shots: Sequence[np.ndarray], log_times: Sequence[float], respons
     difference beyond ``noise`` (ln units, averaged over 7 × 7 pixels, the ghost grown by a few
     pixels) marks a ghost; where
     the reference is clipped white, its value is a lower bound on the radiance, and a bracket
-    that says the place is darker than that by more than noise is a ghost (a person in front of
-    a window); black, an upper bound.  The reference agrees with itself everywhere."""
+    that says the place is darker than that by more than three times the noise is a ghost (a
+    person in front of a window); black, an upper bound.  The reference agrees with itself everywhere."""
     lo, hi = TRUSTED
     ref = shots[reference]
     ref_ln = response.exposure(np.clip(ref, lo, hi)) - np.float32(log_times[reference])
@@ -298,10 +299,12 @@ def ghost_masks(shots: Sequence[np.ndarray], log_times: Sequence[float], respons
         diff = np.where(den > 0.3, np.abs(num) / np.maximum(den, 1e-6), 0.0)
         white = (ref_white & trusted).astype(np.float32)
         darker = cv2.blur((ref_ln - ln) * white, (7, 7)) / np.maximum(cv2.blur(white, (7, 7)), 1e-6)
-        diff = np.maximum(diff, np.where(cv2.blur(white, (7, 7)) > 0.3, darker, 0.0))
+        # a bound is only as good as the response's shoulder (a filmic curve compresses stops
+        # there): past it by three times the noise
+        diff = np.maximum(diff, np.where(cv2.blur(white, (7, 7)) > 0.3, darker / 3, 0.0))
         black = (ref_black & trusted).astype(np.float32)
         brighter = cv2.blur((ln - ref_ln) * black, (7, 7)) / np.maximum(cv2.blur(black, (7, 7)), 1e-6)
-        diff = np.maximum(diff, np.where(cv2.blur(black, (7, 7)) > 0.3, brighter, 0.0))
+        diff = np.maximum(diff, np.where(cv2.blur(black, (7, 7)) > 0.3, brighter / 3, 0.0))
         bad = cv2.dilate((diff.max(2) > noise).astype(np.uint8), np.ones((7, 7), np.uint8))
         out.append(bad == 0)
     return out

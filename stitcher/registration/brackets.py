@@ -160,41 +160,56 @@ def _correlation(a: np.ndarray, b: np.ndarray, side: int = 128) -> tuple[float, 
 def align_stack(images: Sequence[Image], group: Sequence[int], megapix: float = 0.3) -> tuple[Stack | None, list[int]]:
     """Confirm a candidate stack by its images and find each shot's map to the reference.
 
+    The reference is the best exposed of the middle exposures (the one or two at the median).
+    The other shots are confirmed in order of their distance in stops from it, each against the
+    confirmed shot nearest to it in exposure (its map then composed with that shot's), so a
+    bracket 4 EV from the reference is compared with one 2 EV from it, as alike as brackets get.
+
     Returns ``(stack, left)``: the stack (None when fewer than two shots confirm) and the shots
     that did not confirm (photos of their own)."""
     from ..geometry.homography.estimation import find_homography
 
-    ref = max(group, key=lambda k: (well_exposed(images[k].pixels), -abs(k - group[len(group) // 2])))
-    ref_grey = _grey(images[ref].pixels)
-    ref_feats = detect(ref_grey, ref, work_megapix=megapix)
-    kept, maps, left = [], {}, []
-    for k in group:
-        if k == ref:
-            kept.append(k)
-            maps[k] = np.eye(3)
-            continue
-        grey = _grey(images[k].pixels)
-        ln_exp = math.log(images[k].exposure.value / images[ref].exposure.value)
+    by_exposure = sorted(group, key=lambda k: images[k].exposure.value)
+    n = len(by_exposure)
+    middle = by_exposure[(n - 1) // 2:n // 2 + 1]
+    ref = max(middle, key=lambda k: well_exposed(images[k].pixels))
+    greys = {k: _grey(images[k].pixels) for k in group}
+    feats = {ref: detect(greys[ref], ref, work_megapix=megapix)}
+    kept, maps, left = [ref], {ref: np.eye(3)}, []
+
+    def stops(a: int, b: int) -> float:
+        return abs(math.log2(images[a].exposure.value / images[b].exposure.value))
+
+    for k in sorted((k for k in group if k != ref), key=lambda k: stops(k, ref)):
+        base = min(kept, key=lambda j: stops(k, j))  # the confirmed shot nearest in exposure
+        grey, base_grey = greys[k], greys[base]
+        ln_exp = math.log(images[k].exposure.value / images[base].exposure.value)
         # brightness must follow the exposure (a brighter exposure, a brighter image)
-        bright = _brighter(grey, ref_grey)
+        bright = _brighter(grey, base_grey)
         if abs(ln_exp) > 0.3 and np.sign(bright) != np.sign(ln_exp):
             left.append(k)
             continue
-        move, peak = _correlation(grey, ref_grey)  # the same view at all? (cheap, before features)
+        move, peak = _correlation(grey, base_grey)  # the same view at all? (cheap, before features)
         if peak < MIN_CORRELATION or move > MAX_MOVE:
             left.append(k)
             continue
+        if base not in feats:
+            feats[base] = detect(base_grey, base, work_megapix=megapix)
         f = detect(grey, k, work_megapix=megapix)
-        m = putative(f, ref_feats)
+        m = putative(f, feats[base])
         H = None
         if len(m.pairs) >= MIN_INLIERS:
-            fit = find_homography(f.keypoints[m.pairs[:, 0]], ref_feats.keypoints[m.pairs[:, 1]], sigma=1.5,
+            fit = find_homography(f.keypoints[m.pairs[:, 0]], feats[base].keypoints[m.pairs[:, 1]], sigma=1.5,
                                   scores=m.scores, seed=0)
-            if fit.success and int(fit.inliers.sum()) >= MIN_INLIERS and _corner_move(fit.H, images[k].shape) <= MAX_MOVE:
-                H = fit.H
+            if fit.success and int(fit.inliers.sum()) >= MIN_INLIERS:
+                H = maps[base] @ fit.H
+                H = H / H[2, 2]
+                if _corner_move(H, images[k].shape) > MAX_MOVE:
+                    H = None
         if H is None:
             left.append(k)
             continue
+        feats[k] = f
         # a tripod's shots: the identity when the map moves nothing by more than half a pixel
         if _corner_move(H, images[k].shape) * math.hypot(*images[k].shape) < 0.5:
             H = np.eye(3)
