@@ -198,31 +198,37 @@ def bench_brackets(args) -> int:
     print("# python -m benchmarks brackets: stitcher (CLI, fresh process) beside Hugin's scripted pipeline "
           f"({'run' if hugin else 'not run: its tools are missing or --no-hugin'})")
     print(f"{'set':10s} {'method':18s} {'shots':>9s} {'time s':>7s} {'peak MB':>8s} {'clipped %':>9s}  truth")
-    rows = {}
+    rows, rendered = {}, {}
+    # every fresh process first: a child's peak memory counts this process's pages at the fork,
+    # so the in-process truth measures (which grow it) come after
     for name in names:
-        files, truth = _render(name, sets[name], data)
-        n = len(files)
+        files, truth = rendered[name] = _render(name, sets[name], data)
         work = Path(tempfile.mkdtemp(prefix=f"brackets_{name}_"))
         try:
-            fused = _stitcher(files, work, ".tif", args.time_limit)
-            radiance = _stitcher(files, work, ".exr", args.time_limit)
-            measures = _truth_measures(files, truth)
-            rows[name] = {"stitcher_fused": fused, "stitcher_radiance": radiance, "truth": measures}
-            print(f"{name:10s} {'stitcher fused':18s} {fused['included']:>4d}/{n:<4d} {fused['seconds']:7.2f} "
-                  f"{fused['peak_mb']:8.0f} {100 * fused.get('clipped', math.nan):9.3f}  clipped of recordable "
-                  f"{100 * measures['clipped_recordable']:.3f} %, structure {measures['structure']:.3f}")
-            print(f"{name:10s} {'stitcher radiance':18s} {radiance['included']:>4d}/{n:<4d} {radiance['seconds']:7.2f} "
-                  f"{radiance['peak_mb']:8.0f} {'':>9s}  log2 luminance RMSE {measures['radiance_rmse_1']:.3f} "
-                  f"stops per pixel, {measures['radiance_rmse_2']:.3f} over 2x2")
+            rows[name] = {"stitcher_fused": _stitcher(files, work, ".tif", args.time_limit),
+                          "stitcher_radiance": _stitcher(files, work, ".exr", args.time_limit)}
             if hugin:
                 for kind, label in (("BF", "Hugin fused"), ("HDR", "Hugin HDR")):
-                    h = _hugin(files, work, kind, args.time_limit)
-                    rows[name][label] = h
-                    clipped = f"{100 * h['clipped']:9.3f}" if "clipped" in h else f"{'':>9s}"
-                    print(f"{name:10s} {label:18s} {h['included']:>4d}/{n:<4d} {h['seconds']:7.2f} {h['peak_mb']:8.0f} "
-                          f"{clipped}  {'' if h['ok'] else h['error']}")
+                    rows[name][label] = _hugin(files, work, kind, args.time_limit)
         finally:
             shutil.rmtree(work, ignore_errors=True)
+    for name in names:
+        files, truth = rendered[name]
+        n = len(files)
+        measures = rows[name]["truth"] = _truth_measures(files, truth)
+        fused, radiance = rows[name]["stitcher_fused"], rows[name]["stitcher_radiance"]
+        print(f"{name:10s} {'stitcher fused':18s} {fused['included']:>4d}/{n:<4d} {fused['seconds']:7.2f} "
+              f"{fused['peak_mb']:8.0f} {100 * fused.get('clipped', math.nan):9.3f}  clipped of recordable "
+              f"{100 * measures['clipped_recordable']:.3f} %, structure {measures['structure']:.3f}")
+        print(f"{name:10s} {'stitcher radiance':18s} {radiance['included']:>4d}/{n:<4d} {radiance['seconds']:7.2f} "
+              f"{radiance['peak_mb']:8.0f} {'':>9s}  log2 luminance RMSE {measures['radiance_rmse_1']:.3f} "
+              f"stops per pixel, {measures['radiance_rmse_2']:.3f} over 2x2")
+        for label in ("Hugin fused", "Hugin HDR"):
+            if label in rows[name]:
+                h = rows[name][label]
+                clipped = f"{100 * h['clipped']:9.3f}" if "clipped" in h else f"{'':>9s}"
+                print(f"{name:10s} {label:18s} {h['included']:>4d}/{n:<4d} {h['seconds']:7.2f} {h['peak_mb']:8.0f} "
+                      f"{clipped}  {'' if h['ok'] else h['error']}")
     if hugin and rows:
         ratios = [r["stitcher_fused"]["seconds"] / r["Hugin fused"]["seconds"] for r in rows.values()
                   if r.get("Hugin fused", {}).get("ok") and r["stitcher_fused"]["ok"]]
