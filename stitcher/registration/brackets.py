@@ -34,7 +34,7 @@ from ..io.read.image import Image
 from .features import detect
 from .matching import putative
 
-__all__ = ["Stack", "exif_groups", "align_stack", "well_exposed", "MAX_GAP_S", "MIN_STEP_EV"]
+__all__ = ["Stack", "exif_groups", "looks_alike", "align_stack", "well_exposed", "MAX_GAP_S", "MIN_STEP_EV"]
 
 #: Seconds a bracket may follow the end of the shot before it (continuous drive, long exposures).
 MAX_GAP_S = 3.0
@@ -155,6 +155,19 @@ def _correlation(a: np.ndarray, b: np.ndarray, side: int = 128) -> tuple[float, 
     A, B = prep(a), prep(b)
     (dx, dy), peak = cv2.phaseCorrelate(A, B, cv2.createHanningWindow(A.shape[::-1], cv2.CV_32F))
     return float(math.hypot(dx, dy) / scale / math.hypot(*a.shape)), float(peak)
+
+
+def looks_alike(thumbnails: Sequence[np.ndarray], exposures: Sequence[float]) -> bool:
+    """Whether any shot of a candidate stack looks like the same view as the one next to it in
+    exposure (grey thumbnails, e.g. a JPEG decoded at an eighth of its size): the phase
+    correlation test of :func:`align_stack`, before any image is decoded whole.  A group EXIF
+    proposes from a hand-held turn fails here at the cost of its thumbnails."""
+    order = np.argsort(exposures)
+    for a, b in zip(order, order[1:]):
+        move, peak = _correlation(thumbnails[b], thumbnails[a])
+        if peak >= MIN_CORRELATION and move <= MAX_MOVE:
+            return True
+    return False
 
 
 def align_stack(images: Sequence[Image], group: Sequence[int], megapix: float = 0.3) -> tuple[Stack | None, list[int]]:

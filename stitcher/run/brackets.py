@@ -31,7 +31,7 @@ from ..config import StitchConfig
 from ..io import Image, as_image, write_image
 from ..io.write.files import RADIANCE_SUFFIXES, write_flat
 from ..io.read.exif import exif_exposure
-from ..registration.brackets import Stack, align_stack, exif_groups
+from ..registration.brackets import Stack, align_stack, exif_groups, looks_alike
 
 __all__ = ["BracketPlan", "plan_brackets", "stack_images", "stitch_brackets"]
 
@@ -72,6 +72,9 @@ def plan_brackets(items: list, cfg: StitchConfig) -> BracketPlan | None:
     stacks, singles, samples, linear = [], set(range(len(items))), [], False
     per = max(20, 400 // len(groups))  # response samples per stack
     for group in groups:
+        thumbs = [_thumbnail(items[k]) for k in group]
+        if all(t is not None for t in thumbs) and not looks_alike(thumbs, [metas[k].exposure.value for k in group]):
+            continue  # not one view (a turn shot at changing exposures): no image decoded whole
         imgs = [as_image(items[k], k, cfg.read_options) for k in group]
         stack, _ = align_stack(imgs, list(range(len(group))))
         if stack is None:
@@ -90,6 +93,22 @@ def plan_brackets(items: list, cfg: StitchConfig) -> BracketPlan | None:
     span = f"{spans[0]:g} EV" if len(spans) == 1 else f"{spans[0]:g}-{spans[-1]:g} EV"
     note = f"{len(stacks)} bracketed stack{'s' if len(stacks) != 1 else ''} of {sizes} exposures ({span})"
     return BracketPlan(tuple(stacks), tuple(sorted(singles)), response, note)
+
+
+def _thumbnail(path) -> np.ndarray | None:
+    """A grey thumbnail of a photo, about 256 pixels wide (a JPEG decoded at a fraction of its
+    size), upright as EXIF says; None when Pillow cannot make one."""
+    from PIL import Image as PILImage
+    from PIL import ImageOps
+
+    try:
+        with PILImage.open(path) as im:
+            im.draft("L", (max(1, im.width // 8), max(1, im.height // 8)))
+            im = ImageOps.exif_transpose(im.convert("L"))
+            im.thumbnail((256, 256))
+            return np.asarray(im)
+    except Exception:
+        return None
 
 
 def _unit(pixels: np.ndarray) -> np.ndarray:
