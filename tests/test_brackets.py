@@ -112,7 +112,7 @@ def test_a_stacks_radiance_is_the_truth_within_a_fifth_of_a_stop(tripod, tripod_
     files, plan = tripod_plan
     s = plan.stacks[0]
     shots = [_unit(files[k]) for k in s.members]
-    rad = merge_radiance(shots, s.log_exposures, plan.response, None, s.members.index(s.reference))
+    rad = merge_radiance(shots, s.log_exposures, plan.response)
     name = files[s.reference].name
     K = np.asarray(truth["images"][name]["K"])
     w, h = truth["size"]

@@ -42,10 +42,10 @@ TRUSTED = (0.05, 0.9)
 @dataclass(frozen=True)
 class Response:
     """A camera's log inverse response per channel: ``log_inverse[c, z]`` = ln exposure of value
-    ``z`` (0–255 bins of the 0–1 range) in channel ``c``; ``linear`` for raws and float inputs."""
+    ``z`` (0–255 bins of the 0–1 range) in channel ``c`` (:func:`linear_response` for raws and
+    float inputs)."""
 
     log_inverse: np.ndarray  # (channels, 256) float64
-    linear: bool = False
 
     def exposure(self, values: np.ndarray) -> np.ndarray:
         """ln exposure (H, W, C) of values (H, W, C) 0–1 (interpolated between the bins)."""
@@ -58,7 +58,6 @@ class Response:
             g = self.log_inverse[min(c, len(self.log_inverse) - 1)].astype(np.float32)
             out[..., c] = g[lo[..., c]] * (1 - t[..., c]) + g[hi[..., c]] * t[..., c]
         return out
-
 
     def value(self, log_exposure: np.ndarray) -> np.ndarray:
         """Values 0–1 (H, W, C) of ln exposures (H, W, C): the response itself (clipped at its ends)."""
@@ -84,7 +83,7 @@ def deghost(shots: Sequence[np.ndarray], log_times: Sequence[float], response: R
             continue
         s = s.copy()
         bad = ~agree[k]
-        s[bad] = response.value(ref_ln + np.float32(lt))[bad]
+        s[bad] = response.value((ref_ln[bad] + np.float32(lt))[None])[0]
         out.append(s)
     return out
 
@@ -92,7 +91,7 @@ def deghost(shots: Sequence[np.ndarray], log_times: Sequence[float], response: R
 def linear_response(channels: int = 3) -> Response:
     """The response of linear data (raws): exposure = value."""
     z = np.maximum(np.arange(256) / 255.0, 1e-4)
-    return Response(np.tile(np.log(z), (channels, 1)), linear=True)
+    return Response(np.tile(np.log(z), (channels, 1)))
 
 
 def _hat(values: np.ndarray) -> np.ndarray:
@@ -109,15 +108,15 @@ def sample_stack(shots: Sequence[np.ndarray], count: int = 100, seed: int = 0, r
     at pixels of smooth content (where a pixel's value is its neighbours')."""
     rng = np.random.default_rng(seed)
     h, w = shots[0].shape[:2]
-    ref = shots[len(shots) // 2 if reference is None else reference]
+    r = len(shots) // 2 if reference is None else reference
     n = count * 20
     ys = rng.integers(2, max(3, h - 2), n)
     xs = rng.integers(2, max(3, w - 2), n)
     smooth = [cv2.blur(s, (5, 5)) for s in shots]
     vals = np.stack([s[ys, xs] for s in smooth])  # (P, n, C)
     # how far a pixel is from its neighbourhood's mean: low where the content is smooth
-    rough = np.abs(ref[ys, xs] - smooth[len(shots) // 2 if reference is None else reference][ys, xs]).max(1)
-    level = np.clip((vals[len(shots) // 2 if reference is None else reference].mean(1) * 16).astype(int), 0, 15)
+    rough = np.abs(shots[r][ys, xs] - smooth[r][ys, xs]).max(1)
+    level = np.clip((vals[r].mean(1) * 16).astype(int), 0, 15)
     take = []
     per = max(1, count // 16)
     for b in range(16):
@@ -184,7 +183,7 @@ def estimate_response(samples: Sequence[np.ndarray], log_times: Sequence[Sequenc
 
 
 def merge_radiance(shots: Sequence[np.ndarray], log_times: Sequence[float], response: Response,
-                   valid: Sequence[np.ndarray | None] | None = None, reference: int = 0) -> np.ndarray:
+                   valid: Sequence[np.ndarray | None] | None = None) -> np.ndarray:
     """A stack's radiance (H, W, C) float32 from its aligned brackets.
 
     Each bracket's exposure from the response, divided by its time, averaged with the hat
@@ -208,9 +207,6 @@ def merge_radiance(shots: Sequence[np.ndarray], log_times: Sequence[float], resp
         bright = darkest >= 0.5
         fill = np.where(bright, response.exposure(darkest) - np.float32(log_times[order[0]]),
                         response.exposure(brightest) - np.float32(log_times[order[-1]]))
-        if valid is not None and valid[reference] is not None:
-            ref = response.exposure(shots[reference]) - np.float32(log_times[reference])
-            fill = np.where(valid[order[0]][..., None] if valid[order[0]] is not None else True, fill, ref)
         out[hole] = fill[hole]
     return np.exp(out).astype(np.float32)
 
@@ -291,23 +287,24 @@ def ghost_masks(shots: Sequence[np.ndarray], log_times: Sequence[float], respons
             continue
         ln = response.exposure(s) - np.float32(lt)
         trusted = (s > lo) & (s < hi)
-        both = (ref_ok & trusted).astype(np.float32)
         # the difference averaged over 7 x 7 where both are trusted (noise and a JPEG's artefacts
-        # average out; a person does not), then the bounds where the reference is clipped
-        num = cv2.blur((ln - ref_ln) * both, (7, 7))
-        den = cv2.blur(both, (7, 7))
-        diff = np.where(den > 0.3, np.abs(num) / np.maximum(den, 1e-6), 0.0)
-        white = (ref_white & trusted).astype(np.float32)
-        darker = cv2.blur((ref_ln - ln) * white, (7, 7)) / np.maximum(cv2.blur(white, (7, 7)), 1e-6)
-        # a bound is only as good as the response's shoulder (a filmic curve compresses stops
-        # there): past it by three times the noise
-        diff = np.maximum(diff, np.where(cv2.blur(white, (7, 7)) > 0.3, darker / 3, 0.0))
-        black = (ref_black & trusted).astype(np.float32)
-        brighter = cv2.blur((ln - ref_ln) * black, (7, 7)) / np.maximum(cv2.blur(black, (7, 7)), 1e-6)
-        diff = np.maximum(diff, np.where(cv2.blur(black, (7, 7)) > 0.3, brighter / 3, 0.0))
+        # average out; a person does not), then the bounds where the reference is clipped: a
+        # bound is only as good as the response's shoulder (a filmic curve compresses stops
+        # there), so it counts past three times the noise
+        diff = np.abs(_local_mean(ln - ref_ln, ref_ok & trusted))
+        diff = np.maximum(diff, _local_mean(ref_ln - ln, ref_white & trusted) / 3)  # darker than the bound
+        diff = np.maximum(diff, _local_mean(ln - ref_ln, ref_black & trusted) / 3)  # brighter than the bound
         bad = cv2.dilate((diff.max(2) > noise).astype(np.uint8), np.ones((7, 7), np.uint8))
         out.append(bad == 0)
     return out
+
+
+def _local_mean(values: np.ndarray, where: np.ndarray, side: int = 7) -> np.ndarray:
+    """The mean of ``values`` (H, W, C) over the ``where`` (H, W, C) bool pixels of each
+    side × side window; 0 where they are under 30 % of the window."""
+    w = where.astype(np.float32)
+    den = cv2.blur(w, (side, side))
+    return np.where(den > 0.3, cv2.blur(values * w, (side, side)) / np.maximum(den, 1e-6), 0.0)
 
 
 def tone_map(radiance: np.ndarray, key: float = 0.18) -> np.ndarray:

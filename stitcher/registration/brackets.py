@@ -31,7 +31,7 @@ import cv2
 import numpy as np
 
 from ..io.read.image import Image
-from .features import detect
+from .features import detect, to_gray8
 from .matching import putative
 
 __all__ = ["Stack", "exif_groups", "looks_alike", "align_stack", "well_exposed", "MAX_GAP_S", "MIN_STEP_EV"]
@@ -114,15 +114,6 @@ def well_exposed(pixels: np.ndarray) -> float:
     return float(((v > 0.04) & (v < 0.96)).mean())
 
 
-def _grey(pixels: np.ndarray) -> np.ndarray:
-    a = pixels[..., :3] if pixels.ndim == 3 else pixels
-    if a.dtype == np.uint16:
-        a = (a // 257).astype(np.uint8)
-    elif a.dtype != np.uint8:
-        a = np.clip(a * 255.0, 0, 255).astype(np.uint8)
-    return cv2.cvtColor(a, cv2.COLOR_RGB2GRAY) if a.ndim == 3 else a
-
-
 def _corner_move(H: np.ndarray, shape: tuple[int, int]) -> float:
     """Largest move of the image's corners under H, as a share of its diagonal."""
     h, w = shape
@@ -186,7 +177,7 @@ def align_stack(images: Sequence[Image], group: Sequence[int], megapix: float = 
     n = len(by_exposure)
     middle = by_exposure[(n - 1) // 2:n // 2 + 1]
     ref = max(middle, key=lambda k: well_exposed(images[k].pixels))
-    greys = {k: _grey(images[k].pixels) for k in group}
+    greys = {k: to_gray8(images[k].pixels) for k in group}
     feats = {ref: detect(greys[ref], ref, work_megapix=megapix)}
     kept, maps, left = [ref], {ref: np.eye(3)}, []
 

@@ -7,8 +7,8 @@
 2. The camera's response is estimated from the stacks (Debevec–Malik; linear for float inputs).
 3. Each stack becomes one image on its reference shot's grid: the Mertens fusion of its brackets
    (the default, for 8- and 16-bit outputs), or its radiance (``--hdr radiance``, and for
-   ``.exr``/``.hdr`` outputs), with the brackets that disagree with the reference shot (a person
-   who moved) left out where they do.
+   ``.exr``/``.hdr`` outputs); where a bracket disagrees with the reference shot (a person who
+   moved), the reference decides.
 4. The stacks' fused images (and the shots in no stack) are registered and composited as photos
    are: one pose per stack; a radiance panorama is composed with that geometry from the stacks'
    radiance, with a tone-mapped preview beside it.
@@ -29,6 +29,8 @@ from ..compositing.hdr import (Response, deghost, estimate_response, fuse, ghost
                               sample_stack, tone_map)
 from ..config import StitchConfig
 from ..io import Image, as_image, write_image
+from ..io.read.image import unit_rgb
+from ..io.read.readers import read_thumbnail
 from ..io.write.files import RADIANCE_SUFFIXES, write_flat
 from ..io.read.exif import exif_exposure
 from ..registration.brackets import Stack, align_stack, exif_groups, looks_alike
@@ -49,30 +51,24 @@ class BracketPlan:
 
 
 class _Meta:
-    """What grouping needs of a shot before its pixels are read: EXIF exposure, time, camera, size."""
+    """What grouping needs of a shot before its pixels are read: EXIF exposure, time, camera, shape."""
 
-    def __init__(self, item, index: int) -> None:
-        self.index = index
-        self.exposure, self.taken, self.camera, self.size = exif_exposure(item)
-
-    @property
-    def shape(self):
-        return self.size
+    def __init__(self, item) -> None:
+        self.exposure, self.taken, self.camera, self.shape = exif_exposure(item)
 
 
 def plan_brackets(items: list, cfg: StitchConfig) -> BracketPlan | None:
     """The stacks of ``items`` (paths), confirmed by their images; None when there are none."""
-    paths = [it for it in items if isinstance(it, (str, os.PathLike))]
-    if len(paths) < len(items) or len(items) < 2:
+    if len(items) < 2 or not all(isinstance(it, (str, os.PathLike)) for it in items):
         return None
-    metas = [_Meta(p, k) for k, p in enumerate(items)]
+    metas = [_Meta(p) for p in items]
     groups = exif_groups(metas)
     if not groups:
         return None
     stacks, singles, samples, linear = [], set(range(len(items))), [], False
     per = max(20, 400 // len(groups))  # response samples per stack
     for group in groups:
-        thumbs = [_thumbnail(items[k]) for k in group]
+        thumbs = [read_thumbnail(items[k]) for k in group]
         if all(t is not None for t in thumbs) and not looks_alike(thumbs, [metas[k].exposure.value for k in group]):
             continue  # not one view (a turn shot at changing exposures): no image decoded whole
         imgs = [as_image(items[k], k, cfg.read_options) for k in group]
@@ -95,39 +91,13 @@ def plan_brackets(items: list, cfg: StitchConfig) -> BracketPlan | None:
     return BracketPlan(tuple(stacks), tuple(sorted(singles)), response, note)
 
 
-def _thumbnail(path) -> np.ndarray | None:
-    """A grey thumbnail of a photo, about 256 pixels wide (a JPEG decoded at a fraction of its
-    size), upright as EXIF says; None when Pillow cannot make one."""
-    from PIL import Image as PILImage
-    from PIL import ImageOps
-
-    try:
-        with PILImage.open(path) as im:
-            im.draft("L", (max(1, im.width // 8), max(1, im.height // 8)))
-            im = ImageOps.exif_transpose(im.convert("L"))
-            im.thumbnail((256, 256))
-            return np.asarray(im)
-    except Exception:
-        return None
-
-
-def _unit(pixels: np.ndarray) -> np.ndarray:
-    """RGB float32 0–1 of an image's pixels (grey repeated; alpha dropped)."""
-    a = pixels[..., :3] if pixels.ndim == 3 else np.repeat(pixels[..., None], 3, axis=2)
-    if a.dtype == np.uint8:
-        return a.astype(np.float32) / 255.0
-    if a.dtype == np.uint16:
-        return a.astype(np.float32) / 65535.0
-    return a.astype(np.float32)
-
-
 def _warped(imgs: dict, stack: Stack) -> tuple[list[np.ndarray], list[np.ndarray | None]]:
     """Each bracket on the reference's grid (0–1 float) and where it has pixels (None: all)."""
     ref = imgs[stack.reference]
     h, w = ref.shape
     shots, valid = [], []
     for k, H in zip(stack.members, stack.maps):
-        u = _unit(imgs[k].pixels)
+        u = unit_rgb(imgs[k].pixels)
         if np.allclose(H, np.eye(3)):
             shots.append(u)
             valid.append(None)
@@ -157,9 +127,8 @@ def stack_images(items: list, plan: BracketPlan, cfg: StitchConfig, radiance: bo
         # where a bracket disagrees with the reference shot (a person moved), the reference decides
         ghosts = ghost_masks(shots, stack.log_exposures, response, ref_pos)
         shots = deghost(shots, stack.log_exposures, response, ref_pos, ghosts)
-        valid = inside
         ref = imgs[stack.reference]
-        f = fuse(shots, valid)
+        f = fuse(shots, inside)
         depth = 65535.0 if ref.pixels.dtype == np.uint16 else 255.0
         pixels = np.clip(np.rint(f * depth), 0, depth).astype(np.uint16 if depth > 255 else np.uint8)
         names = ", ".join(imgs[k].name for k in stack.members)
@@ -167,7 +136,7 @@ def stack_images(items: list, plan: BracketPlan, cfg: StitchConfig, radiance: bo
         fused.append(replace(ref, pixels=pixels, note=note))
         if radiance:
             times = [t - offset for t in stack.log_exposures]
-            rad = merge_radiance(shots, times, response, valid, ref_pos)
+            rad = merge_radiance(shots, times, response, inside)
             rads.append(replace(ref, pixels=np.log(np.maximum(rad, 1e-8)).astype(np.float32),
                                 note=note.replace("fused", "merged to radiance")))
     for k in plan.singles:
@@ -175,7 +144,7 @@ def stack_images(items: list, plan: BracketPlan, cfg: StitchConfig, radiance: bo
         fused.append(im)
         if radiance:
             lt = (math.log(im.exposure.value) if im.exposure is not None and im.exposure.value else offset) - offset
-            rads.append(replace(im, pixels=(response.exposure(_unit(im.pixels)) - np.float32(lt)).astype(np.float32)))
+            rads.append(replace(im, pixels=(response.exposure(unit_rgb(im.pixels)) - np.float32(lt)).astype(np.float32)))
     return fused, rads
 
 
@@ -211,7 +180,7 @@ def stitch_brackets(items: list, cfg: StitchConfig, *, progress, output: Path | 
         note = f"{plan.note}, merged to radiance"
         if output is not None:  # a tone-mapped preview beside the radiance file
             preview = Path(output).with_name(Path(output).stem + "_preview.jpg")
-            mapped = tone_map(np.where(pano.mask[..., None], image[..., :3], 0))
+            mapped = tone_map(image[..., :3])  # black where nothing is covered
             write_flat(preview, np.clip(np.rint(mapped * 255), 0, 255).astype(np.uint8), protect=protect)
             note += f" (a tone-mapped preview in {preview.name})"
     alignment = replace(pano.alignment, note="; ".join(x for x in (pano.alignment.note, note) if x))

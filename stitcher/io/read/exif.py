@@ -48,19 +48,27 @@ def exif_camera(p: Path, shape: tuple[int, ...]) -> tuple[float | None, str | No
     tags = _tags(p)
     if tags is None:
         return None, None, None, None
-    return (*camera_from_tags(*tags, shape), exposure_from_tags(*tags))
+    ifd0, sub, _ = tags
+    return (*camera_from_tags(ifd0, sub, shape), exposure_from_tags(ifd0, sub))
 
 
-def _tags(p) -> tuple[dict, dict] | None:
-    """A file's main IFD and EXIF sub-IFD as Pillow reads them (None when it cannot)."""
+def _tags(p, png_header_only: bool = False) -> tuple[dict, dict, tuple[int, int]] | None:
+    """A file's main IFD, EXIF sub-IFD and (height, width) as shown, as Pillow reads them (None
+    when it cannot).  ``png_header_only``: a PNG whose EXIF is not before its pixels counts as
+    having none (Pillow would decode the whole image to look behind them)."""
     from PIL import Image as PILImage
 
     try:
         with warnings.catch_warnings():
             warnings.simplefilter("ignore")
             with PILImage.open(p) as im:
+                if png_header_only and im.format == "PNG" and "exif" not in im.info:
+                    return None
                 exif = im.getexif()
-                return dict(exif), dict(exif.get_ifd(0x8769))
+                w, h = im.size
+                if orientation_of(im) in (5, 6, 7, 8):
+                    w, h = h, w
+                return dict(exif), dict(exif.get_ifd(0x8769)), (h, w)
     except Exception:
         return None
 
@@ -68,23 +76,12 @@ def _tags(p) -> tuple[dict, dict] | None:
 def exif_exposure(p) -> tuple[Exposure | None, float | None, str | None, tuple[int, int] | None]:
     """What finding brackets needs of a file before its pixels are decoded: its exposure, when it
     was taken, its camera and its (height, width) as shown; None for each it does not give."""
-    from PIL import Image as PILImage
-
-    try:
-        with warnings.catch_warnings():
-            warnings.simplefilter("ignore")
-            with PILImage.open(p) as im:
-                if im.format == "PNG" and "exif" not in im.info:
-                    return None, None, None, None  # Pillow would decode the whole image to look further
-                exif = im.getexif()
-                ifd0, sub = dict(exif), dict(exif.get_ifd(0x8769))
-                w, h = im.size
-                if orientation_of(im) in (5, 6, 7, 8):
-                    w, h = h, w
-    except Exception:
+    tags = _tags(p, png_header_only=True)
+    if tags is None:
         return None, None, None, None
-    _, camera, taken = camera_from_tags(ifd0, sub, (h, w))
-    return exposure_from_tags(ifd0, sub), taken, camera, (h, w)
+    ifd0, sub, shape = tags
+    _, camera, taken = camera_from_tags(ifd0, sub, shape)
+    return exposure_from_tags(ifd0, sub), taken, camera, shape
 
 
 def exposure_from_tags(ifd0: dict, sub: dict) -> Exposure | None:

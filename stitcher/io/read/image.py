@@ -9,7 +9,7 @@ import numpy as np
 
 from ...errors import InputError
 
-__all__ = ["Image", "Exposure", "check_pixels"]
+__all__ = ["Image", "Exposure", "check_pixels", "unit_rgb"]
 
 
 @dataclass(frozen=True)
@@ -118,3 +118,14 @@ def check_pixels(a: np.ndarray, what: str) -> np.ndarray:
             raise InputError(f"{what}: image contains NaN or infinite values")
         return a.astype(np.float32)
     raise InputError(f"{what}: unsupported pixel type {a.dtype}")
+
+
+def unit_rgb(pixels: np.ndarray) -> np.ndarray:
+    """RGB float32 (H, W, 3) of an image's pixels on a 0–1 scale (white 1.0): integers divided by
+    their type's white, float as it is; grey repeated into three channels, alpha dropped."""
+    a = pixels[..., :3] if pixels.ndim == 3 else np.repeat(pixels[..., None], 3, axis=2)
+    if a.dtype == np.uint8:
+        return a.astype(np.float32) / 255.0
+    if a.dtype == np.uint16:
+        return a.astype(np.float32) / 65535.0
+    return np.ascontiguousarray(a, np.float32)

@@ -25,7 +25,7 @@ from .image import Image, check_pixels
 from .suffixes import VIDEO_SUFFIXES
 
 __all__ = ["ReadOptions", "Reader", "READERS", "IMAGE_SUFFIXES", "INPUT_SUFFIXES", "read_image", "as_image", "list_images",
-           "RAW_MODES", "VIDEO_SUFFIXES"]
+           "read_thumbnail", "RAW_MODES", "VIDEO_SUFFIXES"]
 
 #: A reader: ``(path, index, options) -> Image``.  It may raise anything for a file it cannot
 #: decode; :func:`read_image` turns that into an InputError naming the file.
@@ -123,6 +123,23 @@ def _photo(p: Path, index: int, options: ReadOptions) -> Image:
     a = check_pixels(a, f"image {index} ({p.name})")
     focal, camera, taken, exposure = exif_camera(p, a.shape)
     return Image(index, p.name, a, p, focal=focal, camera=camera, taken=taken, exposure=exposure)
+
+
+def read_thumbnail(path, side: int = 256) -> np.ndarray | None:
+    """A grey (h, w) uint8 thumbnail of a photo, its longest side at most ``side`` pixels, upright
+    as EXIF says: a JPEG is decoded at a fraction of its size (Pillow's draft mode), so it costs a
+    fraction of a full read; None when Pillow cannot make one."""
+    from PIL import Image as PILImage
+    from PIL import ImageOps
+
+    try:
+        with PILImage.open(path) as im:
+            im.draft("L", (max(1, im.width // 8), max(1, im.height // 8)))
+            im = ImageOps.exif_transpose(im.convert("L"))
+            im.thumbnail((side, side))
+            return np.asarray(im)
+    except Exception:
+        return None
 
 
 def _avif(p: Path, index: int, options: ReadOptions) -> Image:

@@ -12,6 +12,7 @@ from pathlib import Path
 import numpy as np
 
 from ...errors import InputError, OutputError
+from ..read.image import unit_rgb
 
 __all__ = ["TEMP_MARK", "OUTPUT_SUFFIXES", "RADIANCE_SUFFIXES", "publish", "writable", "write_flat", "write_error", "temporary_beside",
            "write_text", "write_json", "checked_output", "check_output"]
@@ -88,7 +89,7 @@ def write_flat(path: str | os.PathLike, pixels: np.ndarray, *, protect: tuple[Pa
     if suffix in (".jpg", ".jpeg") and data.ndim == 3 and data.shape[2] == 4:
         data = data[..., :3]
     if suffix in RADIANCE_SUFFIXES:
-        data = _as_radiance(data)
+        data = np.ascontiguousarray(unit_rgb(data))  # RGB float, white 1.0
     elif data.dtype.kind == "f" and suffix not in (".tif", ".tiff"):  # TIFF holds float32 as it is
         data = to_8bit(data)
     tmp = temporary_beside(out)
@@ -125,22 +126,6 @@ def write_flat(path: str | os.PathLike, pixels: np.ndarray, *, protect: tuple[Pa
         Path(tmp).unlink(missing_ok=True)
         raise write_error(out, exc) from None
     return out
-
-
-def _as_radiance(pixels: np.ndarray) -> np.ndarray:
-    """RGB float32 (H, W, 3) of a panorama for a radiance file: float as it is, integers scaled
-    to 0–1 (white 1.0), grey repeated, alpha dropped."""
-    a = pixels
-    if a.ndim == 3 and a.shape[2] == 4:
-        a = a[..., :3]
-    if a.dtype == np.uint8:
-        a = a.astype(np.float32) / 255.0
-    elif a.dtype == np.uint16:
-        a = a.astype(np.float32) / 65535.0
-    a = np.asarray(a, np.float32)
-    if a.ndim == 2:
-        a = np.repeat(a[..., None], 3, axis=2)
-    return np.ascontiguousarray(a)
 
 
 def _write_exr(path: str, rgb: np.ndarray) -> None:
