@@ -177,6 +177,13 @@ def build_parser(parser: argparse.ArgumentParser | None = None) -> argparse.Argu
     br.add_argument("--time-limit", type=float, default=600.0, help="seconds a run may take (default 600)")
     br.add_argument("--json", default=None, help="also write the measurements to this JSON file")
     br.set_defaults(func=_lazy("brackets", "bench_brackets"))
+    gh = sub.add_parser("ghosts", help="the ghost rule of bracketed stacks on a labelled corpus (ghosts pasted into "
+                                       "the bracketed sets), with the error rates of the rule and its neighbours")
+    gh.add_argument("sets", nargs="*", help="park, interior, sunset, warehouse (default: all)")
+    gh.add_argument("--data", default=None, help="folder for the rendered sets (kept and reused)")
+    gh.add_argument("--seed", type=int, default=0, help="where the ghosts go (default 0)")
+    gh.add_argument("--json", default=None, help="also write the tallies to this JSON file")
+    gh.set_defaults(func=_lazy("ghosts", "bench_ghosts"))
     return p
 
 

@@ -222,3 +222,77 @@ def test_a_person_in_one_bracket_is_left_out_of_the_fused_stack(tmp_path):
     shots = [_unit(files[k]) for k in stack.members]
     naive = hdr.fuse(shots)[y:y + h, x:x + w] * 255
     assert np.abs(naive - fused["clean"]).mean() > 2 * np.abs(fused["ghost"] - fused["clean"]).mean() + 4.0
+
+
+def test_a_clean_stack_has_no_ghosts_and_its_windows_keep_their_radiance(tmp_path):
+    """No one moved in this stack (the truth has no ghost): the ghost rule marks under 2 % of a bracket,
+    and the merged radiance, windows and lamps included, is the truth within 0.15 stop.  Marking
+    JPEG ringing as ghosts and carrying the clipped reference into the dark shots there
+    darkened windows by a stop in blocks (0.2 stop RMS on this scene)."""
+    from stitcher.compositing import hdr
+    from stitcher.run.brackets import _warped, stack_images
+
+    spec = BracketSpec(positions=1, scene="interior", evs=(-4.0, -2.0, 0.0, 2.0, 4.0), curve="filmic", seed=12,
+                       **SMALL)
+    truth = render_brackets(tmp_path, spec)
+    files = _files(tmp_path)
+    plan = plan_brackets(files, StitchConfig())
+    assert plan is not None and len(plan.stacks) == 1
+    stack = plan.stacks[0]
+    imgs = {k: as_image(files[k], k) for k in stack.members}
+    shots, _ = _warped(imgs, stack)
+    ref = stack.members.index(stack.reference)
+    agree = hdr.ghost_masks(shots, stack.log_exposures, plan.response, ref)
+    marked = [float(1 - a.mean()) for k, a in enumerate(agree) if k != ref]
+    assert max(marked) < 0.02, marked  # without the size test: 3.5-10.6 %
+    _, rads = stack_images(files, plan, StitchConfig(), radiance=True)
+    name = files[stack.reference].name
+    w, h = truth["size"]
+    xs, ys = np.meshgrid(np.arange(w), np.arange(h))
+    rays = np.stack([xs, ys, np.ones_like(xs)], -1) @ np.linalg.inv(truth["images"][name]["K"]).T
+    true = true_radiance(truth, rays, name)
+    ok = _recordable(true, truth)
+    d = np.log2(np.exp(rads[0].pixels).mean(2)[ok]) - np.log2(true.mean(2)[ok])
+    d -= np.median(d)
+    bright = true.mean(2)[ok] > np.quantile(true.mean(2)[ok], 0.9)  # the windows and lamps
+    assert np.sqrt(np.mean(d**2)) < 0.15 and np.sqrt(np.mean(d[bright] ** 2)) < 0.3, (
+        np.sqrt(np.mean(d**2)), np.sqrt(np.mean(d[bright] ** 2)))
+
+
+def test_a_fused_set_writes_a_deep_zoom_pyramid_and_a_360_page_of_the_fused_panorama(tripod, tmp_path):
+    """``-o pano.dzi`` of a bracketed set on the sphere: the pyramid's full level is the fused
+    panorama pixel for pixel (the one ``stitch`` returns in memory), and its 360° page spans the
+    sphere that panorama covers."""
+    from test_pyramid import _level, _sphere_config
+
+    from stitcher.io.read.xmp import photo_sphere
+    from stitcher.io.sinks.pyramid import dzi_levels
+    from stitcher.io.sinks.viewer_page import sphere_view
+
+    folder, truth = tripod
+    cfg = StitchConfig(scale=0.5, projection="spherical", tile_format="png", tile_size=254)
+    fused = stitch(_files(folder), cfg)
+    pano = stitch(_files(folder), cfg, output=tmp_path / "pano.dzi")
+    assert sorted(sorted(s) for s in pano.stacks) == sorted(sorted(s) for s in truth["stacks"])
+    h, w = fused.image.shape[:2]
+    assert pano.size == (w, h) and f'<Size Width="{w}" Height="{h}"/>' in (tmp_path / "pano.dzi").read_text()
+    top = _level(tmp_path / "pano_files", len(dzi_levels(w, h)) - 1, (w, h))
+    assert np.array_equal(top[..., :3], fused.image)
+    x, y = pano.crop[:2] if pano.crop is not None else (0, 0)
+    sphere = photo_sphere("spherical", (pano.offset[0] + x / pano.scale, pano.offset[1] + y / pano.scale),
+                          pano.scale, pano.size)
+    config = _sphere_config(tmp_path / "pano.html")
+    assert config["type"] == "equirectangular"
+    for k, v in sphere_view(sphere).items():
+        assert config[k] == pytest.approx(v, abs=1e-3), k
+
+
+def test_stacks_asked_for_with_feature_masks_are_refused_with_the_reason(tripod):
+    """Stacks are not looked for with feature masks; asking for fused stacks then says so."""
+    from stitcher.errors import InputError
+
+    folder, _ = tripod
+    files = _files(folder)
+    masks = [(str(f), None) for f in files]
+    with pytest.raises(InputError, match="cannot be stitched with feature masks"):
+        stitch(files, StitchConfig(hdr="fused"), masks=masks)

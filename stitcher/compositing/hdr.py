@@ -265,16 +265,21 @@ def fuse(shots: Sequence[np.ndarray], valid: Sequence[np.ndarray | None] | None 
 
 
 def ghost_masks(shots: Sequence[np.ndarray], log_times: Sequence[float], response: Response, reference: int,
-                noise: float = 0.35) -> list[np.ndarray]:
+                noise: float = 0.35, smallest: int = 5, bound_factor: float = 3.0) -> list[np.ndarray]:
     """Per bracket, where it agrees with the reference shot (H, W) bool.
 
     The bracket's ln radiance is compared with the reference's where the bracket is trusted
     (:data:`TRUSTED`: neither near black nor near white): where the reference is trusted too, a
-    difference beyond ``noise`` (ln units, averaged over 7 × 7 pixels, the ghost grown by a few
-    pixels) marks a ghost; where
-    the reference is clipped white, its value is a lower bound on the radiance, and a bracket
-    that says the place is darker than that by more than three times the noise is a ghost (a
-    person in front of a window); black, an upper bound.  The reference agrees with itself everywhere."""
+    difference beyond ``noise`` (ln units, averaged over 7 × 7 pixels) marks a ghost; where the
+    reference is clipped white, its value is a lower bound on the radiance, and a bracket that
+    says the place is darker than that by more than ``bound_factor`` times ``noise`` is a ghost
+    (a person in front of a window); black, an upper bound.  Marks that do not fill a
+    ``smallest`` × ``smallest`` square anywhere are dropped (a JPEG's ringing at an edge, not a
+    person), the rest grown by 3 pixels.  The reference agrees with itself everywhere.
+
+    The defaults were chosen on a labelled corpus (``python -m benchmarks ghosts``): without
+    the size test, 4.3 % of a clean stack's pixels were marked (each mark costs that bracket
+    there), against 0.5 % with it, for 1 point more of the ghosts' pixels missed."""
     lo, hi = TRUSTED
     ref = shots[reference]
     ref_ln = response.exposure(np.clip(ref, lo, hi)) - np.float32(log_times[reference])
@@ -290,11 +295,14 @@ def ghost_masks(shots: Sequence[np.ndarray], log_times: Sequence[float], respons
         # the difference averaged over 7 x 7 where both are trusted (noise and a JPEG's artefacts
         # average out; a person does not), then the bounds where the reference is clipped: a
         # bound is only as good as the response's shoulder (a filmic curve compresses stops
-        # there), so it counts past three times the noise
+        # there), so it counts past bound_factor times the noise
         diff = np.abs(_local_mean(ln - ref_ln, ref_ok & trusted))
-        diff = np.maximum(diff, _local_mean(ref_ln - ln, ref_white & trusted) / 3)  # darker than the bound
-        diff = np.maximum(diff, _local_mean(ln - ref_ln, ref_black & trusted) / 3)  # brighter than the bound
-        bad = cv2.dilate((diff.max(2) > noise).astype(np.uint8), np.ones((7, 7), np.uint8))
+        diff = np.maximum(diff, _local_mean(ref_ln - ln, ref_white & trusted) / bound_factor)  # darker than the bound
+        diff = np.maximum(diff, _local_mean(ln - ref_ln, ref_black & trusted) / bound_factor)  # brighter than the bound
+        bad = (diff.max(2) > noise).astype(np.uint8)
+        if smallest > 1:
+            bad = cv2.morphologyEx(bad, cv2.MORPH_OPEN, np.ones((smallest, smallest), np.uint8))
+        bad = cv2.dilate(bad, np.ones((7, 7), np.uint8))
         out.append(bad == 0)
     return out
 
