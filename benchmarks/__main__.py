@@ -184,6 +184,14 @@ def build_parser(parser: argparse.ArgumentParser | None = None) -> argparse.Argu
     gh.add_argument("--seed", type=int, default=0, help="where the ghosts go (default 0)")
     gh.add_argument("--json", default=None, help="also write the tallies to this JSON file")
     gh.set_defaults(func=_lazy("ghosts", "bench_ghosts"))
+    pp = sub.add_parser("people", help="figures that move between shots (datasets_synth.people): ghosts, cut and "
+                                       "doubled figures of stitcher's seams, Hugin's enblend beside them")
+    pp.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2, 3], help="the rendered sets (default 0 1 2 3)")
+    pp.add_argument("--data", default=None, help="folder for the rendered sets (kept and reused)")
+    pp.add_argument("--no-hugin", action="store_true", help="leave Hugin's pipeline out")
+    pp.add_argument("--time-limit", type=float, default=600.0, help="seconds a Hugin step may take (default 600)")
+    pp.add_argument("--json", default=None, help="also write the measurements to this JSON file")
+    pp.set_defaults(func=_lazy("people", "bench_people"))
     return p
 
 

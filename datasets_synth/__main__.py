@@ -1,4 +1,4 @@
-"""``python -m datasets_synth rotating|planar|courtyard|handheld|gigapan|brackets --out DIR ...``: write a synthetic set + truth.json."""
+"""``python -m datasets_synth rotating|planar|courtyard|handheld|gigapan|brackets|people --out DIR ...``: write a synthetic set + truth.json."""
 
 from __future__ import annotations
 
@@ -6,6 +6,7 @@ import argparse
 import sys
 
 from .brackets import BracketSpec, render_brackets
+from .people import PeopleSpec, render_people
 from .documents import PlanarSpec, render_planar
 from .gigapan import GigapanSpec, render_gigapan
 from .render import CourtyardSpec, HandheldSpec, RotatingSpec, render_courtyard, render_handheld, render_rotating
@@ -114,6 +115,14 @@ def main(argv: list[str] | None = None) -> int:
     b.add_argument("--handheld-deg", type=float, default=0.0, help="each bracket's own rotation jitter (0: a tripod)")
     b.add_argument("--ghost", action="store_true", help="a person-like object in one bracket of the middle stack")
     b.add_argument("--seed", type=int, default=0)
+    pe = sub.add_parser("people", help="a rotating set with person-like figures that stand somewhere else in every "
+                                       "shot, the empty views and each view's labels beside it")
+    pe.add_argument("--out", required=True)
+    pe.add_argument("--views", type=int, default=6)
+    pe.add_argument("--step-deg", type=float, default=20.0, help="yaw between views")
+    pe.add_argument("--people", type=int, default=PeopleSpec.people, help="how many walk through")
+    pe.add_argument("--walk-deg", type=float, default=PeopleSpec.step_deg, help="how far a person moves between shots")
+    pe.add_argument("--seed", type=int, default=0)
     v = sub.add_parser("video", help="a panning video (30 fps, motion blur, noise, a pause, a shaky stretch)")
     v.add_argument("--out", required=True, help="the video file (.mp4, .mkv, ...); the truth goes to OUT.json")
     v.add_argument("--seconds", type=float, default=VideoSpec.seconds)
@@ -142,6 +151,9 @@ def main(argv: list[str] | None = None) -> int:
                                                    evs=tuple(a.evs), size=a.size, focal=a.focal, scene=a.scene,
                                                    curve=a.curve, handheld_deg=a.handheld_deg, ghost=a.ghost,
                                                    seed=a.seed))
+    elif a.kind == "people":
+        rotating = RotatingSpec(views=a.views, step_deg=a.step_deg, seed=a.seed + 3)
+        truth = render_people(a.out, PeopleSpec(rotating=rotating, people=a.people, step_deg=a.walk_deg, seed=a.seed))
     elif a.kind == "gigapan":
         truth = render_gigapan(a.out, GigapanSpec(rows=a.rows, cols=a.cols, size=a.size, focal=a.focal,
                                                   overlap=a.overlap, missing=a.missing, serpentine=not a.row_order,
