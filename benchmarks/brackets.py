@@ -34,6 +34,8 @@ from pathlib import Path
 import cv2
 import numpy as np
 
+from datasets_synth.brackets import recordable
+
 from .common import run_process
 from .pipeline import _cli_env, _stitcher_command
 
@@ -78,21 +80,6 @@ def _clipped(img: np.ndarray) -> float:
     return float((img[covered].max(1) >= 254).mean()) if covered.any() else math.nan
 
 
-def _rays(pano) -> np.ndarray:
-    h, w = pano.image.shape[:2]
-    cx, cy = pano.crop[:2] if pano.crop else (0, 0)
-    c, r = np.meshgrid(np.arange(w) + cx, np.arange(h) + cy)
-    uv = np.asarray(pano.offset) + np.c_[c.ravel(), r.ravel()] / pano.scale
-    return (pano.projection.inverse(uv) @ pano.alignment.transforms[pano.alignment.reference].R.T).reshape(h, w, 3)
-
-
-def _recordable(true: np.ndarray, truth: dict) -> np.ndarray:
-    from datasets_synth.brackets import response
-
-    lo, hi = 2.0 ** min(truth["evs"]), 2.0 ** max(truth["evs"])
-    return (response(true * lo, truth["curve"]).max(2) < 0.97) & (response(true * hi, truth["curve"]).min(2) > 0.05)
-
-
 def _structure(a: np.ndarray, b: np.ndarray, mask: np.ndarray) -> float:
     """SSIM's structure term (local correlation over 7 × 7 Gaussian windows) of a and b, mean over mask."""
     a, b = a.astype(np.float64), b.astype(np.float64)
@@ -110,7 +97,7 @@ def _structure(a: np.ndarray, b: np.ndarray, mask: np.ndarray) -> float:
 def _fused_measures(image: np.ndarray, mask: np.ndarray, true: np.ndarray, truth: dict) -> dict:
     """A fused panorama (h, w, 3) uint8 against the true radiance (h, w, 3) at its pixels: the clipped
     share of the pixels the brackets can record, and the local structure against the log luminance."""
-    rec = _recordable(true, truth) & mask
+    rec = recordable(true, truth) & mask
     grey = cv2.cvtColor(image, cv2.COLOR_RGB2GRAY)
     inner = mask & (cv2.erode(mask.astype(np.uint8), np.ones((7, 7), np.uint8)) > 0)
     return {"clipped_recordable": float((image[rec].max(1) >= 254).mean()),
@@ -120,7 +107,7 @@ def _fused_measures(image: np.ndarray, mask: np.ndarray, true: np.ndarray, truth
 def _radiance_measures(image: np.ndarray, mask: np.ndarray, true: np.ndarray, truth: dict) -> dict:
     """A radiance panorama (h, w, 3) against the truth: log2-luminance RMSE after one global scale,
     per pixel and over 2 × 2 pixels, where the brackets can record."""
-    ok = _recordable(true, truth) & mask
+    ok = recordable(true, truth) & mask
     out = {}
     for side in (1, 2):
         k = np.ones((side, side), np.float32) / side**2
@@ -136,13 +123,14 @@ def _radiance_measures(image: np.ndarray, mask: np.ndarray, true: np.ndarray, tr
 def _truth_measures(files: list[Path], truth: dict) -> dict:
     """stitcher's fused and radiance panoramas (in this process) against the truth."""
     from datasets_synth.brackets import true_radiance
+    from datasets_synth.metrics import panorama_rays
     from stitcher import StitchConfig, stitch
 
     fused = stitch(files, StitchConfig(hdr="fused"))
-    out = _fused_measures(fused.image, fused.mask, true_radiance(truth, _rays(fused),
+    out = _fused_measures(fused.image, fused.mask, true_radiance(truth, panorama_rays(fused),
                                                                  fused.names[fused.alignment.reference]), truth)
     rad = stitch(files, StitchConfig(hdr="radiance"))
-    true = true_radiance(truth, _rays(rad), rad.names[rad.alignment.reference])
+    true = true_radiance(truth, panorama_rays(rad), rad.names[rad.alignment.reference])
     return out | _radiance_measures(rad.image, rad.mask, true, truth)
 
 

@@ -80,16 +80,10 @@ def _paste(shot: np.ndarray, truth: dict, exposure: float, rng) -> tuple[np.ndar
 
 def _true_luminance(truth: dict, name: str) -> tuple[np.ndarray, np.ndarray]:
     """The true log2 luminance (H, W) of photo ``name``'s pixels, and where the brackets record it."""
-    from datasets_synth.brackets import true_radiance
+    from datasets_synth.brackets import recordable, true_radiance, view_rays
 
-    from .brackets import _recordable
-
-    t = truth["images"][name]
-    W, H = truth["size"]
-    xs, ys = np.meshgrid(np.arange(W), np.arange(H))
-    rays = np.dstack([xs, ys, np.ones_like(xs)]).astype(np.float64) @ np.linalg.inv(t["K"]).T
-    true = true_radiance(truth, rays, name)
-    return np.log2(true.mean(2)), _recordable(true, truth)
+    true = true_radiance(truth, view_rays(truth, name), name)
+    return np.log2(true.mean(2)), recordable(true, truth)
 
 
 def _stack_rmse(rad: np.ndarray, true: tuple[np.ndarray, np.ndarray]) -> tuple[float, int]:

@@ -43,13 +43,13 @@ def _stitcher(folder: Path, truth: dict, seams: str) -> dict:
     from datasets_synth.people import people_measures
     from stitcher import StitchConfig, stitch
 
-    from .brackets import _rays
+    from datasets_synth.metrics import panorama_rays
 
     files = sorted(folder.glob("*.png"))
     t0 = time.perf_counter()
     pano = stitch(files, StitchConfig(seams=seams))
     seconds = time.perf_counter() - t0
-    m = people_measures(folder, truth, _rays(pano), pano.names[pano.alignment.reference], pano.image, pano.mask)
+    m = people_measures(folder, truth, panorama_rays(pano), pano.names[pano.alignment.reference], pano.image, pano.mask)
     return m | {"seconds": seconds, "included": len(pano.alignment.members)}
 
 

@@ -27,7 +27,8 @@ import numpy as np
 
 from .render import _directions, rotation, world_texture
 
-__all__ = ["BracketSpec", "render_brackets", "bracket_world", "true_radiance", "response", "inverse_response"]
+__all__ = ["BracketSpec", "render_brackets", "bracket_world", "true_radiance", "recordable", "view_rays", "response",
+           "inverse_response"]
 
 
 @dataclass(frozen=True)
@@ -131,6 +132,22 @@ def true_radiance(truth: dict, rays: np.ndarray, view: str | None = None) -> np.
     out = np.concatenate([cv2.remap(world, mx[r:r + side], my[r:r + side], cv2.INTER_LINEAR, borderMode=cv2.BORDER_WRAP)
                           for r in range(0, len(mx), side)]).reshape(-1, 3)[:n]
     return out.reshape(np.shape(rays)[:-1] + (3,))
+
+
+def recordable(true: np.ndarray, truth: dict) -> np.ndarray:
+    """Where a set's brackets can record the true radiance (..., 3): the darkest shot does not
+    clip there and the brightest is not black ((...) bool)."""
+    darkest, brightest = 2.0 ** min(truth["evs"]), 2.0 ** max(truth["evs"])
+    return (response(true * darkest, truth["curve"]).max(-1) < 0.97) & \
+        (response(true * brightest, truth["curve"]).min(-1) > 0.05)
+
+
+def view_rays(truth: dict, name: str) -> np.ndarray:
+    """(h, w, 3) rays of shot ``name``'s pixels in its own camera's frame (its true K), for
+    :func:`true_radiance` with ``view=name``."""
+    w, h = truth["size"]
+    xs, ys = np.meshgrid(np.arange(w), np.arange(h))
+    return np.stack([xs, ys, np.ones_like(xs)], -1).astype(np.float64) @ np.linalg.inv(truth["images"][name]["K"]).T
 
 
 def _exif(time_s: float, ev: float, taken: float, sub: int) -> bytes:

@@ -11,7 +11,7 @@ import numpy as np
 
 from .depth import true_correspondence
 
-__all__ = ["apply", "grid", "grid_distance", "overlap_distances", "overlap_error", "overlap_summary"]
+__all__ = ["apply", "grid", "grid_distance", "overlap_distances", "overlap_error", "overlap_summary", "panorama_rays"]
 
 
 def apply(H: np.ndarray, p: np.ndarray) -> np.ndarray:
@@ -86,3 +86,18 @@ def overlap_summary(folder, truth: dict, project, members, n: int = 40, pairs=No
     """``(RMS, median)`` px of :func:`overlap_distances` over all its pairs together."""
     e = np.concatenate(list(overlap_distances(folder, truth, project, members, n, pairs).values()) or [np.zeros(0)])
     return (float(np.sqrt(np.mean(e ** 2))), float(np.median(e))) if len(e) else (float("nan"), float("nan"))
+
+
+def panorama_rays(pano, K: np.ndarray | None = None) -> np.ndarray:
+    """(h, w, 3) viewing directions of a panorama's pixels in its reference camera's frame (what
+    :func:`datasets_synth.render.true_view` and ``brackets.true_radiance`` render along).  A
+    homography panorama's world is its reference image's pixel plane: give that image's true
+    ``K`` for it."""
+    h, w = pano.image.shape[:2]
+    cx, cy = pano.crop[:2] if pano.crop else (0, 0)
+    c, r = np.meshgrid(np.arange(w) + cx, np.arange(h) + cy)
+    uv = np.asarray(pano.offset) + np.c_[c.ravel(), r.ravel()] / pano.scale
+    X = pano.projection.inverse(uv)
+    t = pano.alignment.transforms[pano.alignment.reference]
+    d = X @ t.R.T if hasattr(t, "R") else X @ np.linalg.inv(K).T
+    return d.reshape(h, w, 3)

@@ -12,7 +12,9 @@ import cv2
 import numpy as np
 import pytest
 
-from datasets_synth.brackets import BracketSpec, inverse_response, render_brackets, true_radiance
+from datasets_synth.brackets import (BracketSpec, inverse_response, recordable, render_brackets, true_radiance,
+                                     view_rays)
+from datasets_synth.metrics import panorama_rays
 from stitcher import StitchConfig, stitch
 from stitcher.compositing.hdr import merge_radiance
 from stitcher.io import as_image
@@ -114,11 +116,7 @@ def test_a_stacks_radiance_is_the_truth_within_a_fifth_of_a_stop(tripod, tripod_
     shots = [_unit(files[k]) for k in s.members]
     rad = merge_radiance(shots, s.log_exposures, plan.response)
     name = files[s.reference].name
-    K = np.asarray(truth["images"][name]["K"])
-    w, h = truth["size"]
-    xs, ys = np.meshgrid(np.arange(w), np.arange(h))
-    rays = np.stack([xs, ys, np.ones_like(xs)], -1).reshape(-1, 3) @ np.linalg.inv(K).T
-    true = true_radiance(truth, rays.reshape(h, w, 3), name)
+    true = true_radiance(truth, view_rays(truth, name), name)
     lum, tl = rad.mean(2), true.mean(2)
     # recordable: not clipped in the darkest shot, not black in the brightest
     darkest = shots[0].max(2) < 0.97
@@ -128,28 +126,8 @@ def test_a_stacks_radiance_is_the_truth_within_a_fifth_of_a_stop(tripod, tripod_
     assert np.sqrt(np.mean(d**2)) < 0.2, np.sqrt(np.mean(d**2))
 
 
-def _pano_rays(pano) -> np.ndarray:
-    """(h, w, 3) viewing directions of a rotation-model panorama's pixels in its reference
-    camera's frame."""
-    h, w = pano.image.shape[:2]
-    cx, cy = pano.crop[:2] if pano.crop else (0, 0)
-    c, r = np.meshgrid(np.arange(w) + cx, np.arange(h) + cy)
-    uv = np.asarray(pano.offset) + np.c_[c.ravel(), r.ravel()] / pano.scale
-    X = pano.projection.inverse(uv)
-    return (X @ pano.alignment.transforms[pano.alignment.reference].R.T).reshape(h, w, 3)
-
-
 def _truth_of(pano, truth) -> np.ndarray:
-    return true_radiance(truth, _pano_rays(pano), pano.names[pano.alignment.reference])
-
-
-def _recordable(true: np.ndarray, truth: dict) -> np.ndarray:
-    """Where the darkest bracket does not clip and the brightest is not black (H, W) bool."""
-    from datasets_synth.brackets import response
-
-    darkest, brightest = 2.0 ** min(truth["evs"]), 2.0 ** max(truth["evs"])
-    return (response(true * darkest, truth["curve"]).max(2) < 0.97) & \
-        (response(true * brightest, truth["curve"]).min(2) > 0.05)
+    return true_radiance(truth, panorama_rays(pano), pano.names[pano.alignment.reference])
 
 
 def test_a_bracketed_turn_stitches_every_bracket_into_one_fused_panorama(tripod):
@@ -161,11 +139,11 @@ def test_a_bracketed_turn_stitches_every_bracket_into_one_fused_panorama(tripod)
     assert sorted(sorted(s) for s in pano.stacks) == sorted(sorted(s) for s in truth["stacks"])
     assert len(pano.alignment.members) == 4 and not pano.excluded, pano.excluded
     assert "4 bracketed stacks of 3 exposures (4 EV), fused" in pano.alignment.note
-    rec = _recordable(_truth_of(pano, truth), truth) & pano.mask
+    rec = recordable(_truth_of(pano, truth), truth) & pano.mask
     fused_clipped = float((pano.image[rec].max(1) >= 254).mean())
     middle = [folder / s[1] for s in truth["stacks"]]  # the middle exposure alone, stitched as photos
     plain = stitch(middle, StitchConfig(scale=0.5, hdr="none"))
-    rec_plain = _recordable(_truth_of(plain, truth), truth) & plain.mask
+    rec_plain = recordable(_truth_of(plain, truth), truth) & plain.mask
     plain_clipped = float((plain.image[rec_plain].max(1) >= 254).mean())
     assert fused_clipped < 0.002 and plain_clipped > 0.02, (fused_clipped, plain_clipped)
 
@@ -181,7 +159,7 @@ def test_a_radiance_panorama_is_the_true_radiance_within_a_fifth_of_a_stop(tripo
     pano = stitch(_files(folder), output=out)
     assert pano.image.dtype == np.float32 and out.exists() and (tmp_path / "pano_preview.jpg").exists()
     true = _truth_of(pano, truth)
-    ok = _recordable(true, truth) & pano.mask
+    ok = recordable(true, truth) & pano.mask
     for side, limit in ((1, 0.2), (2, 0.15)):
         k = np.ones((side, side), np.float32) / side**2
         got, want = cv2.filter2D(pano.image.mean(2), -1, k), cv2.filter2D(true.mean(2), -1, k)
@@ -247,11 +225,8 @@ def test_a_clean_stack_has_no_ghosts_and_its_windows_keep_their_radiance(tmp_pat
     assert max(marked) < 0.02, marked  # without the size test: 3.5-10.6 %
     _, rads = stack_images(files, plan, StitchConfig(), radiance=True)
     name = files[stack.reference].name
-    w, h = truth["size"]
-    xs, ys = np.meshgrid(np.arange(w), np.arange(h))
-    rays = np.stack([xs, ys, np.ones_like(xs)], -1) @ np.linalg.inv(truth["images"][name]["K"]).T
-    true = true_radiance(truth, rays, name)
-    ok = _recordable(true, truth)
+    true = true_radiance(truth, view_rays(truth, name), name)
+    ok = recordable(true, truth)
     d = np.log2(np.exp(rads[0].pixels).mean(2)[ok]) - np.log2(true.mean(2)[ok])
     d -= np.median(d)
     bright = true.mean(2)[ok] > np.quantile(true.mean(2)[ok], 0.9)  # the windows and lamps

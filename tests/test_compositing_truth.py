@@ -16,6 +16,7 @@ import imageio.v3 as iio
 import numpy as np
 import pytest
 
+from datasets_synth.metrics import panorama_rays
 from datasets_synth.render import OBJECT_RGB, RotatingSpec, render_rotating, true_view
 from stitcher import StitchConfig, compose, stitch
 from stitcher.compositing.crop import largest_rectangle
@@ -28,18 +29,10 @@ from stitcher.compositing.render import Settings, compose_panorama
 # --------------------------------------------------------------------------------------------
 def rays(pano, truth, files) -> np.ndarray:
     """(h, w, 3) viewing directions of the panorama's pixels in its reference camera's frame."""
-    h, w = pano.image.shape[:2]
-    cx, cy = pano.crop[:2] if pano.crop else (0, 0)
-    c, r = np.meshgrid(np.arange(w) + cx, np.arange(h) + cy)
-    uv = np.asarray(pano.offset) + np.c_[c.ravel(), r.ravel()] / pano.scale
-    X = pano.projection.inverse(uv)
-    t = pano.alignment.transforms[pano.alignment.reference]
-    if hasattr(t, "R"):
-        d = X @ t.R.T
-    else:  # the homography model's world is the reference image's pixel plane
-        K = np.asarray(truth["images"][Path(files[pano.alignment.reference]).name]["K"])
-        d = X @ np.linalg.inv(K).T
-    return d.reshape(h, w, 3)
+    if hasattr(pano.alignment.transforms[pano.alignment.reference], "R"):
+        return panorama_rays(pano)
+    # the homography model's world is the reference image's pixel plane
+    return panorama_rays(pano, np.asarray(truth["images"][Path(files[pano.alignment.reference]).name]["K"]))
 
 
 def truth_of(pano, truth, files) -> np.ndarray:

@@ -197,25 +197,22 @@ def align_stack(images: Sequence[Image], group: Sequence[int], megapix: float = 
         if peak < MIN_CORRELATION or move > MAX_MOVE:
             left.append(k)
             continue
-        if base not in feats:
-            feats[base] = detect(base_grey, base, work_megapix=megapix)
-        f = detect(grey, k, work_megapix=megapix)
+        f = detect(grey, k, work_megapix=megapix)  # every confirmed shot's features are in feats
         m = putative(f, feats[base])
-        H = None
+        H, move = None, math.inf
         if len(m.pairs) >= MIN_INLIERS:
             fit = find_homography(f.keypoints[m.pairs[:, 0]], feats[base].keypoints[m.pairs[:, 1]], sigma=1.5,
                                   scores=m.scores, seed=0)
             if fit.success and int(fit.inliers.sum()) >= MIN_INLIERS:
                 H = maps[base] @ fit.H
                 H = H / H[2, 2]
-                if _corner_move(H, images[k].shape) > MAX_MOVE:
-                    H = None
-        if H is None:
+                move = _corner_move(H, images[k].shape)
+        if H is None or move > MAX_MOVE:
             left.append(k)
             continue
         feats[k] = f
         # a tripod's shots: the identity when the map moves nothing by more than half a pixel
-        if _corner_move(H, images[k].shape) * math.hypot(*images[k].shape) < 0.5:
+        if move * math.hypot(*images[k].shape) < 0.5:
             H = np.eye(3)
         kept.append(k)
         maps[k] = H

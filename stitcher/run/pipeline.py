@@ -128,11 +128,12 @@ def stitch(
     progress = progress or noop
     output, protect = checked_output(output, tuple(protect) + tuple(p for p in images if isinstance(p, (str, os.PathLike))),
                                      cfg.alpha)
-    if cfg.hdr in ("fused", "radiance") and (positions is not None or masks is not None or client is not None):
-        given = "stage positions" if positions is not None else "feature masks" if masks is not None else "a cluster"
+    given = "stage positions" if positions is not None else "feature masks" if masks is not None else \
+        "a cluster" if client is not None else None  # stacks are not looked for with these (yet)
+    if given is not None and cfg.hdr in ("fused", "radiance"):
         raise InputError(f"bracketed stacks (hdr={cfg.hdr}) cannot be stitched with {given} yet; stitch without "
                          f"them, or with hdr none to treat every shot as a photo")
-    if cfg.hdr != "none" and positions is None and masks is None and client is None:
+    if given is None and cfg.hdr != "none":
         from .brackets import stitch_brackets  # bracketed stacks: fused or merged, then one panorama
 
         bracketed = stitch_brackets(list(images), cfg, progress=progress, output=output, protect=protect,
