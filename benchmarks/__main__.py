@@ -186,11 +186,18 @@ def build_parser(parser: argparse.ArgumentParser | None = None) -> argparse.Argu
     gh.set_defaults(func=_lazy("ghosts", "bench_ghosts"))
     pp = sub.add_parser("people", help="figures that move between shots (datasets_synth.people): ghosts, cut and "
                                        "doubled figures of stitcher's seams, Hugin's enblend beside them")
-    pp.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2, 3], help="the rendered sets (default 0 1 2 3)")
+    pp.add_argument("--seeds", type=int, nargs="*", default=[0, 1, 2, 3],
+                    help="the rendered sets (default 0 1 2 3; none: only the pasted ones)")
     pp.add_argument("--data", default=None, help="folder for the rendered sets (kept and reused)")
     pp.add_argument("--no-hugin", action="store_true", help="leave Hugin's pipeline out")
     pp.add_argument("--time-limit", type=float, default=600.0, help="seconds a Hugin step may take (default 600)")
     pp.add_argument("--json", default=None, help="also write the measurements to this JSON file")
+    pp.add_argument("--real", action="store_true", help="also the real and parallax sets with figures pasted in")
+    pp.add_argument("--paste-seed", type=int, default=0, help="where the pasted figures go (default 0)")
+    pp.add_argument("--rules", action="store_true", help="also score the disagreement rule and its neighbours on the "
+                                                        "rendered and pasted sets (missed and false shares)")
+    pp.add_argument("--real-data", default=None, help="the real sets (default $STITCHER_REAL_DATA); its sibling "
+                                                      "parallax/ is read too")
     pp.set_defaults(func=_lazy("people", "bench_people"))
     return p
 

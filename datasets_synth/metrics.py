@@ -101,3 +101,16 @@ def panorama_rays(pano, K: np.ndarray | None = None) -> np.ndarray:
     t = pano.alignment.transforms[pano.alignment.reference]
     d = X @ t.R.T if hasattr(t, "R") else X @ np.linalg.inv(K).T
     return d.reshape(h, w, 3)
+
+
+def panorama_tables(pano) -> dict:
+    """Per member image of a stitcher panorama (by its name): the (x, y) positions in that image
+    ((h, w) float32 each, −1 where it does not reach) of the panorama's pixels, through the
+    panorama's own geometry (any model, local warps included)."""
+    from stitcher.compositing.warping import Canvas, remap_tables
+
+    h, w = pano.image.shape[:2]
+    cx, cy = (int(v) for v in (pano.crop[:2] if pano.crop else (0, 0)))
+    canvas = Canvas(tuple(float(v) for v in pano.offset), cx + w, cy + h, float(pano.scale))
+    return {pano.names[k]: remap_tables(pano.alignment.transforms[k], pano.projection, canvas, (cx, cy, cx + w, cy + h))
+            for k in pano.alignment.members}

@@ -16,7 +16,9 @@ Written beside the views (``out``):
   the box (x, y, w, h) of each person in it.
 
 The empty scene as a panorama is :func:`datasets_synth.render.true_view` (the texture at gain 1):
-a panorama of the set with the people removed should match it.
+a panorama of the set with the people removed should match it.  :func:`paste_people` pastes the
+same figures into real photos instead; :func:`figure_measures` reads any panorama of either
+against its empty views.
 """
 
 from __future__ import annotations
@@ -116,63 +118,153 @@ def render_people(out: str | Path, spec: PeopleSpec = PeopleSpec()) -> dict:
     return truth
 
 
+def paste_people(files, out: str | Path, people: int = 3, height: float = 0.3, seed: int = 0) -> dict:
+    """Real photos with person-like figures pasted in, each somewhere else in every shot.
+
+    Into each photo of ``files`` (in that order), ``people`` figures (:func:`_figure`, ``height``
+    × the photo's height tall, one colour per person) are pasted at places drawn anew for every
+    shot, so that where two photos overlap one shows a figure where the other shows the scene.
+    Written into ``out`` as PNG (lossless, so that outside the figures a photo is its original
+    exactly): the photos, ``empty/NAME`` (the originals), ``people/NAME`` (labels: j + 1 where
+    person j is) and ``truth.json`` (``order``, and per view the figures' boxes); returns it."""
+    out = Path(out)
+    (out / "empty").mkdir(parents=True, exist_ok=True)
+    (out / "people").mkdir(exist_ok=True)
+    rng = np.random.default_rng(seed + 29)
+    colours = rng.uniform(40, 235, (people, 3))
+    order, views = [], {}
+    for f in files:
+        from stitcher.io import read_image
+
+        img = np.asarray(read_image(f).pixels)
+        if img.dtype != np.uint8:
+            img = np.clip(np.rint(img.astype(np.float64) * (255.0 / np.iinfo(img.dtype).max
+                                                            if img.dtype.kind in "ui" else 255.0)), 0, 255)
+        if img.ndim == 2:
+            img = np.repeat(img[..., None], 3, axis=2)
+        img = np.ascontiguousarray(img[..., :3]).astype(np.uint8)
+        name = Path(f).stem + ".png"
+        cv2.imwrite(str(out / "empty" / name), img[..., ::-1])
+        h, w = img.shape[:2]
+        ph = max(12, int(round(height * h)))
+        pw = max(4, ph // 3)
+        labels = np.zeros((h, w), np.uint8)
+        boxes = []
+        for j in range(people):
+            x0, y0 = int(rng.integers(0, max(1, w - pw))), int(rng.integers(0, max(1, h - ph)))
+            fig, m = _figure(ph, pw, colours[j])
+            region = img[y0:y0 + ph, x0:x0 + pw]
+            m = m[:region.shape[0], :region.shape[1]]
+            region[m] = fig[:region.shape[0], :region.shape[1]][m]
+            labels[y0:y0 + ph, x0:x0 + pw][m & (labels[y0:y0 + ph, x0:x0 + pw] == 0)] = j + 1
+            boxes.append({"person": j, "box": [x0, y0, pw, ph]})
+        cv2.imwrite(str(out / name), img[..., ::-1])
+        cv2.imwrite(str(out / "people" / name), labels)
+        order.append(name)
+        views[name] = boxes
+    truth = {"order": order, "people": {"views": views, "height": height}}
+    (out / "truth.json").write_text(json.dumps(truth, indent=2))
+    return truth
+
+
 def people_measures(folder: str | Path, truth: dict, rays: np.ndarray, view: str, image: np.ndarray,
-                    mask: np.ndarray) -> dict:
-    """How a panorama of a people set shows the people, against the truth.
-
-    ``rays`` (h, w, 3): the viewing direction of each of the panorama's pixels in the camera
-    frame of image ``view``; ``image`` (h, w, 3) uint8 RGB, ``mask`` (h, w) bool its coverage.
-
-    Every place where some view shows a person (its labels carried into the panorama through the
-    view's true camera) is judged where that person's colour differs from the empty scene's by
-    more than 40 levels: the panorama's pixel P, after one global gain, is read as the blend
-    α·O + (1 − α)·B of the person O (the view's pixel) and the empty scene B, α by least squares.
-
-    Returns ``ghost_ratio`` (the share of judged pixels with 0.1 < α < 0.9: half-blended),
-    ``shown`` (person instances — a person in one view — more than 90 % shown), ``cut``
-    (instances 10–90 % shown: a seam through them), ``doubled`` (people with two instances
-    shown), ``instances`` (instances with 200 judged pixels or more) and ``judged`` (pixels)."""
-    from .render import true_view
-
-    folder = Path(folder)
+                    mask: np.ndarray, ghosts_out: np.ndarray | None = None, smooth: float = 1.0) -> dict:
+    """How a panorama of a rendered people set shows the people, against the truth: the views'
+    pixels at the panorama's pixels through their true cameras (``rays`` (h, w, 3): the viewing
+    direction of each of the panorama's pixels in the camera frame of image ``view``), then
+    :func:`figure_measures`."""
     h, w = image.shape[:2]
     world = rays.reshape(-1, 3) @ np.asarray(truth["images"][view]["R"])
-    background = true_view(truth, rays, view).reshape(-1, 3)
-    P = image.reshape(-1, 3).astype(np.float32)
-    inside = mask.ravel()
-    W, H = truth["size"]
-    anyone = np.zeros(len(world), bool)
-    per = []  # (view index, labels at the panorama's pixels, the view's colours there)
-    for k, name in enumerate(truth["order"]):
+    tables = {}
+    for name in truth["order"]:
         t = truth["images"][name]
         c = world @ np.asarray(t["R"]).T
         front = c[:, 2] > 1e-6
         pix = np.full((len(c), 2), -1.0, np.float32)
         pix[front] = (c[front] @ np.asarray(t["K"]).T)[:, :2] / c[front, 2:3]
-        mx, my = pix[:, 0].reshape(h, w), pix[:, 1].reshape(h, w)
+        tables[name] = (pix[:, 0].reshape(h, w), pix[:, 1].reshape(h, w))
+    return figure_measures(folder, tables, image, mask, ghosts_out, smooth)
+
+
+def figure_measures(folder: str | Path, tables: dict, image: np.ndarray, mask: np.ndarray,
+                    ghosts_out: np.ndarray | None = None, smooth: float = 1.0) -> dict:
+    """How a panorama shows the people of a people set (rendered, or pasted into real photos).
+
+    ``tables``: per view name, the (x, y) positions in that view (each (h, w) float32, off the
+    view where it does not reach) of the panorama's pixels; ``image`` (h, w, 3) uint8 RGB,
+    ``mask`` (h, w) bool its coverage.
+
+    Every place where some view shows a person (its labels carried into the panorama) is judged
+    where that person's colour differs from the view's empty scene (``empty/NAME``) by more than
+    40 levels and no other view shows someone there: the panorama's pixel P, after the
+    panorama's gain against that view in a ring around the person, is read as the blend
+    α·O + (1 − α)·B of the person O (the view's pixel) and the empty scene B, α by least squares.
+    All images are smoothed first (Gaussian of σ = ``smooth`` panorama pixels, within the
+    panorama's coverage), so that the fraction of a pixel a panorama's registration may be off
+    by at a sharp edge is not read as a blend.
+
+    Returns ``ghost_ratio`` (the share of judged pixels with 0.1 < α < 0.9: half-blended),
+    ``shown`` (person instances — a person in one view — more than 90 % shown), ``cut``
+    (instances 10–90 % shown: a seam through them), ``doubled`` (people with two instances
+    shown), ``instances`` (instances with 200 judged pixels or more) and ``judged`` (pixels).
+    ``ghosts_out`` ((h, w) uint8, optional) is set to 1 at judged pixels, 2 at half-blended ones."""
+    folder = Path(folder)
+    h, w = image.shape[:2]
+    cover = mask.astype(np.float32)
+    norm_cover = cv2.GaussianBlur(cover, (0, 0), smooth) if smooth > 0 else cover
+
+    def smoothed(a: np.ndarray) -> np.ndarray:
+        a = a.astype(np.float32)
+        if smooth <= 0:
+            return a.reshape(-1, 3)
+        b = cv2.GaussianBlur(a * cover[..., None], (0, 0), smooth) / np.maximum(norm_cover, 1e-6)[..., None]
+        return b.reshape(-1, 3)
+
+    P = smoothed(image)
+    inside = mask.ravel()
+    anyone = np.zeros(h * w, bool)
+    crowd = np.zeros(h * w, np.int32)  # how many views show someone there
+    per = []  # (labels at the panorama's pixels, the view's colours there, its empty scene there)
+    for name, (mx, my) in tables.items():
+        mx, my = np.asarray(mx, np.float32), np.asarray(my, np.float32)
         labels = cv2.imread(str(folder / "people" / name), cv2.IMREAD_UNCHANGED)
         lab = cv2.remap(labels, mx, my, cv2.INTER_NEAREST, borderMode=cv2.BORDER_CONSTANT, borderValue=0).ravel()
         if not lab.any():
             continue
         shot = cv2.imread(str(folder / name), cv2.IMREAD_COLOR)[..., ::-1]
-        colour = cv2.remap(shot, mx, my, cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT).reshape(-1, 3)
-        per.append((k, lab, colour.astype(np.float32) / np.float32(t["gain"])))
+        empty = cv2.imread(str(folder / "empty" / name), cv2.IMREAD_COLOR)[..., ::-1]
+        colour = smoothed(cv2.remap(shot, mx, my, cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT))
+        scene = smoothed(cv2.remap(empty, mx, my, cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT))
+        per.append((lab, colour, scene))
         anyone |= lab > 0
-    plain = inside & ~anyone & (background.min(1) > 20)
-    gain = float(np.median((P[plain] / np.maximum(background[plain], 1e-3)).mean(1))) if plain.any() else 1.0
+        crowd += lab > 0
     out = {"ghost_ratio": 0.0, "shown": 0, "cut": 0, "doubled": 0, "instances": 0, "judged": 0}
     ghosts = judged = 0
     shown_by_person: dict[int, int] = {}
-    for k, lab, O in per:
+    for lab, O, B in per:
+        plain = inside & ~anyone & (B.min(1) > 20)
         for j in np.unique(lab[lab > 0]):
-            at = (lab == j) & inside
-            diff = O[at] - background[at]
+            # judged where no other view shows someone (there the panorama may rightly show
+            # either), after the panorama's gain against this view in a ring around the person
+            # (exposure compensation varies over a panorama)
+            at = (lab == j) & inside & (crowd == 1)
+            ring = cv2.dilate(at.reshape(h, w).astype(np.uint8), np.ones((31, 31), np.uint8)).ravel().astype(bool)
+            ring &= plain
+            if ring.sum() < 100:
+                continue
+            g = float(np.median((P[ring] / np.maximum(B[ring], 1e-3)).mean(1)))
+            diff = O[at] - B[at]
             norm = (diff**2).sum(1)
             ok = norm > 40.0**2
             if ok.sum() < 200:
                 continue
-            alpha = ((P[at][ok] / gain - background[at][ok]) * diff[ok]).sum(1) / norm[ok]
-            ghosts += int(((alpha > 0.1) & (alpha < 0.9)).sum())
+            alpha = ((P[at][ok] / g - B[at][ok]) * diff[ok]).sum(1) / norm[ok]
+            half = (alpha > 0.1) & (alpha < 0.9)
+            ghosts += int(half.sum())
+            if ghosts_out is not None:
+                flat = ghosts_out.reshape(-1)
+                where = np.flatnonzero(at)[ok]
+                flat[where] = np.maximum(flat[where], np.where(half, 2, 1).astype(np.uint8))
             judged += int(ok.sum())
             f = float((alpha > 0.5).mean())
             out["instances"] += 1

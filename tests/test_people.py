@@ -103,3 +103,32 @@ def test_the_people_measures_tell_a_seam_from_a_blend_and_an_empty_scene(tmp_pat
     assert got["empty"]["ghost_ratio"] < 0.01, got["empty"]
     assert got["nearest"]["ghost_ratio"] < 0.03 and got["nearest"]["shown"] + got["nearest"]["cut"] >= 1, got["nearest"]
     assert got["mean"]["ghost_ratio"] > 0.5, got["mean"]
+
+
+def test_default_seams_show_moving_people_whole_once_and_unblended(tmp_path, monkeypatch):
+    """A turn where four figures walk between shots (a set on which seams from colour alone
+    half-blend 4.7 % of the figures' pixels): stitched with the defaults, no figure is cut, none
+    is shown twice, and under 1 % of the figures' pixels are half-blended — the residue of a
+    registration a fraction of a pixel off at the figures' edges."""
+    import stitcher.compositing.seams as seams
+    from datasets_synth.metrics import panorama_rays
+    from datasets_synth.people import people_measures
+    from stitcher import stitch
+
+    spec = PeopleSpec(rotating=RotatingSpec(views=5, step_deg=20.0, size=(480, 360), focal=450.0, seed=5), people=4,
+                      step_deg=8.0, seed=3)
+    truth = render_people(tmp_path, spec)
+    files = [tmp_path / n for n in truth["order"]]
+
+    def measured():
+        pano = stitch(files)
+        assert len(pano.alignment.members) == len(files)
+        return people_measures(tmp_path, truth, panorama_rays(pano), pano.names[pano.alignment.reference],
+                               pano.image, pano.mask)
+
+    got = measured()
+    assert got["instances"] >= 6 and got["cut"] == 0 and got["doubled"] == 0, got
+    assert got["ghost_ratio"] < 0.01, got
+    monkeypatch.setattr(seams, "whole_objects", lambda labels, *a, **k: labels)
+    before = measured()
+    assert before["ghost_ratio"] > 0.02, before

@@ -263,7 +263,9 @@ def plan_strips(
         whites = {k: _WHITE.get(np.asarray(images[k]).dtype, 1.0) for k in sources}
         ov = build_overview({k: images[k] for k in sources}, transforms, projection, canvas, factor, whites)
         gains = compensator.solve(ov, shapes)
-        seams = seam_finder.find(ov, gains, settings.seam_pixels)
+        # a blob where photos disagree is grown by the blender's reach: no transition runs into it
+        reach = 2**settings.bands if settings.blend == "multiband" else 2
+        seams = seam_finder.find(ov, gains, settings.seam_pixels, int(np.ceil(reach * ov.factor)) + 1)
         if settings.crop:
             crop, crop_note = _crop(ov, canvas, lambda box: _covered(list(sources.values()), projection, canvas, box))
             if crop is not None:

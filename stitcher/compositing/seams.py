@@ -15,6 +15,7 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
+from .objects import whole_objects
 from .overview import Overview
 
 __all__ = ["SEAM_FINDERS", "Seams", "OpenCVSeamFinder", "NoSeams", "find_seams"]
@@ -136,12 +137,14 @@ class OpenCVSeamFinder:
             return cv2.detail_GraphCutSeamFinder("COST_COLOR")
         return cv2.detail_DpSeamFinder("COLOR_GRAD")
 
-    def find(self, ov: Overview, gains=None, max_pixels: int = SEAM_PIXELS) -> Seams | None:
+    def find(self, ov: Overview, gains=None, max_pixels: int = SEAM_PIXELS, grow: int = 0) -> Seams | None:
         """The seams of the overview's images (None for fewer than two).
 
         ``gains`` (:class:`~stitcher.compositing.exposure.Gains`) are applied to the overview
         first, so that an exposure difference is not taken for a difference of content.  Past
         ``max_pixels`` of views the views are shrunk onto a coarser grid, exactly registered.
+        Where the photos disagree (a person who moved), each place goes whole to one photo,
+        grown by ``grow`` overview pixels (the blender's reach) (:mod:`~stitcher.compositing.objects`).
         """
         if len(ov.views) < 2:
             return None
@@ -189,7 +192,7 @@ class OpenCVSeamFinder:
             spare = (v.weight > bw) & ~cl
             lab[spare] = k
             np.maximum(bw, v.weight, out=bw)
-        return Seams(labels, ov.factor, sorted(ov.views))
+        return Seams(whole_objects(labels, ov, gains, grow), ov.factor, sorted(ov.views))
 
 
 @dataclass(frozen=True)
@@ -198,7 +201,7 @@ class NoSeams:
 
     name: str = "none"
 
-    def find(self, ov: Overview, gains=None, max_pixels: int = SEAM_PIXELS) -> None:
+    def find(self, ov: Overview, gains=None, max_pixels: int = SEAM_PIXELS, grow: int = 0) -> None:
         return None
 
 

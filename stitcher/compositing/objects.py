@@ -1,0 +1,185 @@
+"""Whole objects: where overlapping photos disagree, one photo shows the place.
+
+A person who walked between two shots stands in one photo where the other shows the empty
+scene.  A seam chosen from colour differences alone may run through such a place (the person
+cut in half), or give the two places where the person stood in the two photos to different
+photos (the person shown twice).  This stage finds, on the exposure-corrected overview, the
+places where the photos covering them disagree beyond noise — blobs of at least an object's
+size, not the thin lines a slight misregistration leaves along edges — grows each by the
+blender's reach, so that no transition band runs into it, and gives each whole to one photo:
+
+- covered by three or more photos, to the photo that agrees best with the others (the person
+  seen by one photo is outvoted by the empty scene the others show);
+- covered by two, every blob that pair of photos disagrees on goes to the same photo — the one
+  the seam finder gave most of them — so that the person stands once, where that photo saw him,
+  or not at all.
+
+A blob that no photo covers whole is left to the seam finder.
+"""
+
+from __future__ import annotations
+
+import cv2
+import numpy as np
+
+from .overview import Overview, meeting
+
+__all__ = ["Disagreement", "find_disagreement", "whole_objects", "DIFFERENCE", "OPENING", "MIN_AREA"]
+
+#: Exposure-corrected difference (0–1 scale, largest channel) beyond which two photos disagree.
+DIFFERENCE = 0.1
+#: The opening (overview pixels, square) that drops the thin lines of misregistered edges.
+OPENING = 5
+#: A blob's least area, as a share of the median view's area (smaller: noise, not an object).
+MIN_AREA = 0.002
+
+
+class Disagreement:
+    """Where photos disagree: ``mask`` (H, W) bool over the overview, ``blobs`` (H, W) int32 its
+    connected blobs (1 … ``count``, 0 elsewhere), ``boxes`` (count, 4) each blob's (x, y, w, h)."""
+
+    def __init__(self, mask: np.ndarray, blobs: np.ndarray, count: int, boxes: np.ndarray) -> None:
+        self.mask, self.blobs, self.count, self.boxes = mask, blobs, count, boxes
+
+
+def _pair_views(ov: Overview):
+    """(i, vi, j, vj, intersection box) for each pair of views whose boxes meet."""
+    for i, j in meeting(ov.views):
+        for vi in ov.views[i]:
+            for vj in ov.views[j]:
+                c0, r0 = max(vi.box[0], vj.box[0]), max(vi.box[1], vj.box[1])
+                c1, r1 = min(vi.box[2], vj.box[2]), min(vi.box[3], vj.box[3])
+                if c0 < c1 and r0 < r1:
+                    yield i, vi, j, vj, (c0, r0, c1, r1)
+
+
+def _crop(v, box):
+    c0, r0, c1, r1 = box
+    ys, xs = slice(r0 - v.box[1], r1 - v.box[1]), slice(c0 - v.box[0], c1 - v.box[0])
+    return v.pixels[ys, xs], v.weight[ys, xs]
+
+
+def find_disagreement(ov: Overview, gains=None, difference: float = DIFFERENCE, opening: int = OPENING,
+                      min_area: float = MIN_AREA) -> Disagreement:
+    """The blobs where overlapping photos disagree (see the module's text), before growing."""
+    H, W = ov.canvas.height, ov.canvas.width
+    mask = np.zeros((H, W), bool)
+    kernel = np.ones((opening, opening), np.uint8)
+    areas = [v.weight.size for vs in ov.views.values() for v in vs]
+    least = max(4.0, min_area * float(np.median(areas))) if areas else 4.0
+    for i, vi, j, vj, box in _pair_views(ov):
+        pi, wi = _crop(vi, box)
+        pj, wj = _crop(vj, box)
+        both = (wi > 0) & (wj > 0)
+        if not both.any():
+            continue
+        gi = gains.channel[i].astype(np.float32) if gains is not None else np.float32(1)
+        gj = gains.channel[j].astype(np.float32) if gains is not None else np.float32(1)
+        d = np.abs(pi * gi - pj * gj).max(axis=2)
+        bad = ((d > difference) & both).astype(np.uint8)
+        if not bad.any():
+            continue
+        # thin lines (misregistered edges) dropped, an object's gaps (where it happens to match
+        # the scene behind it) closed and its holes filled
+        bad = cv2.morphologyEx(cv2.morphologyEx(bad, cv2.MORPH_OPEN, kernel), cv2.MORPH_CLOSE, kernel)
+        bad = _fill_holes(bad)
+        n, lab, stats, _ = cv2.connectedComponentsWithStats(bad, connectivity=8)
+        keep = np.flatnonzero(stats[1:, cv2.CC_STAT_AREA] >= least) + 1
+        if not len(keep):
+            continue
+        c0, r0, c1, r1 = box
+        mask[r0:r1, c0:c1] |= np.isin(lab, keep)
+    count, blobs, stats, _ = cv2.connectedComponentsWithStats(mask.astype(np.uint8), connectivity=8)
+    return Disagreement(mask, blobs, count - 1, stats[1:, :4].copy())
+
+
+def _fill_holes(m: np.ndarray) -> np.ndarray:
+    """(h, w) uint8 0/1 with the holes of its blobs (what the outside cannot reach) set to 1."""
+    h, w = m.shape
+    pad = np.zeros((h + 2, w + 2), np.uint8)
+    pad[1:-1, 1:-1] = m
+    cv2.floodFill(pad, np.zeros((h + 4, w + 4), np.uint8), (0, 0), 2)
+    return (pad[1:-1, 1:-1] != 2).astype(np.uint8)
+
+
+def _parts(ov: Overview, k: int, ys: slice, xs: slice):
+    """For each of image k's views meeting the box ys, xs: (the box's part, the view's part),
+    each a pair of slices (rows, columns)."""
+    for v in ov.views.get(k, ()):
+        c0, r0, c1, r1 = v.box
+        y0, y1 = max(ys.start, r0), min(ys.stop, r1)
+        x0, x1 = max(xs.start, c0), min(xs.stop, c1)
+        if y0 < y1 and x0 < x1:
+            yield v, (slice(y0 - ys.start, y1 - ys.start), slice(x0 - xs.start, x1 - xs.start)), \
+                (slice(y0 - r0, y1 - r0), slice(x0 - c0, x1 - c0))
+
+
+def _coverage(ov: Overview, k: int, ys: slice, xs: slice) -> np.ndarray:
+    """(h, w) bool over the box ys, xs: where image k's views reach."""
+    cov = np.zeros((ys.stop - ys.start, xs.stop - xs.start), bool)
+    for v, box, own in _parts(ov, k, ys, xs):
+        cov[box] |= v.weight[own] > 0
+    return cov
+
+
+def _values(ov: Overview, k: int, ys: slice, xs: slice, inside: np.ndarray, gains) -> np.ndarray:
+    """Image k's exposure-corrected pixels at ``inside`` ((n, C) float32; k covers them all)."""
+    out = np.zeros(inside.shape + (ov.channels,), np.float32)
+    g = gains.channel[k].astype(np.float32) if gains is not None else np.float32(1)
+    for v, box, own in _parts(ov, k, ys, xs):
+        w = v.weight[own] > 0
+        out[box][w] = (v.pixels[own] * g)[w]
+    return out[inside]
+
+
+def whole_objects(labels: np.ndarray, ov: Overview, gains=None, grow: int = 0,
+                  found: Disagreement | None = None) -> np.ndarray:
+    """The seam labels (H, W) int32 with every disagreement blob, grown by ``grow`` overview
+    pixels, given whole to one image (see the module's text); a new array."""
+    found = found if found is not None else find_disagreement(ov, gains)
+    if found.count == 0:
+        return labels
+    out = labels.copy()
+    territory = found.blobs
+    if grow > 0:
+        # every pixel within ``grow`` of a blob belongs to the nearest blob
+        dist, comp = cv2.distanceTransformWithLabels(np.where(found.mask, 0, 255).astype(np.uint8), cv2.DIST_L2, 5,
+                                                     labelType=cv2.DIST_LABEL_CCOMP)
+        to_blob = np.zeros(int(comp.max()) + 1, np.int32)
+        to_blob[comp[found.mask]] = found.blobs[found.mask]
+        territory = np.where(dist <= grow, to_blob[comp], 0)
+    H, W = labels.shape
+    decided: dict[int, tuple] = {}
+    by_pair: dict[tuple[int, int], list[int]] = {}
+    for b, (x, y, w, h) in enumerate(found.boxes, start=1):
+        # the blob's territory lies within its box grown by ``grow``
+        ys = slice(max(0, y - grow), min(H, y + h + grow))
+        xs = slice(max(0, x - grow), min(W, x + w + grow))
+        blob = found.blobs[ys, xs] == b
+        # the images that cover the blob whole (of those whose boxes meet it)
+        near = [k for k in sorted(ov.views) if any(v.box[0] < xs.stop and v.box[2] > xs.start and v.box[1] < ys.stop
+                                                   and v.box[3] > ys.start for v in ov.views[k])]
+        cover = {k: _coverage(ov, k, ys, xs) for k in near}
+        cand = [k for k, c in cover.items() if c[blob].all()]
+        if not cand:
+            continue
+        decided[b] = (ys, xs, blob, cand, cover)
+        if len(cand) == 2:
+            by_pair.setdefault((cand[0], cand[1]), []).append(b)
+    choice: dict[int, int] = {}
+    for b, (ys, xs, blob, cand, _) in decided.items():
+        if len(cand) == 1:
+            choice[b] = cand[0]
+        elif len(cand) >= 3:
+            vals = {k: _values(ov, k, ys, xs, blob, gains) for k in cand}
+            cost = {k: sum(float(np.abs(vals[k] - vals[u]).mean()) for u in cand if u != k) for k in cand}
+            choice[b] = min(cand, key=lambda k: (cost[k], k))
+    for pair, bs in by_pair.items():
+        area = {k: sum(int((labels[decided[b][0], decided[b][1]][decided[b][2]] == k).sum()) for b in bs) for k in pair}
+        k = max(pair, key=lambda k: (area[k], -k))
+        for b in bs:
+            choice[b] = k
+    for b, k in choice.items():
+        ys, xs, blob, _, cover = decided[b]
+        out[ys, xs][(territory[ys, xs] == b) & cover[k]] = k
+    return out
