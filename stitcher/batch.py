@@ -1,7 +1,7 @@
 """Batch stitching: every image folder under a root, as independent jobs on an executor.
 
 Every folder under ROOT that holds at least two images is a job.  Each job runs the same
-:func:`stitcher.run.pipeline.stitch_to_files` as the ``stitch`` command and writes, under OUTDIR at the
+:func:`stitcher.run.files.stitch_to_files` as the ``stitch`` command and writes, under OUTDIR at the
 folder's relative path, ``panorama.<ext>`` (and ``panorama_2.<ext>``, … for further panoramas),
 ``panorama.json`` (the report) and small ``*.thumb.jpg`` previews, every file atomically.
 
@@ -223,7 +223,7 @@ def run_job(job: Job, out_root: str, config: StitchConfig, ext: str = ".jpg") ->
     becomes a ``"failed"`` result with the message), so one bad folder cannot stop the others.
     """
     from .run.parallel import arrays_from_the_heap, one_thread
-    from .run.pipeline import stitch_to_files
+    from .run.files import stitch_to_files
 
     t0 = time.perf_counter()
     out_dir = Path(out_root) / job.rel

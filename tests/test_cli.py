@@ -380,12 +380,12 @@ def test_compose_refuses_a_curved_projection_for_homographies(tmp_path, capsys):
 def test_a_defect_is_one_line_and_exit_3_not_a_traceback(views, tmp_path, capsys, monkeypatch):
     """Were stitcher itself to fail (anything but a StitchError), the command says so in one line
     naming where, and exits 3, rather than print a traceback at the user."""
-    from stitcher.run import pipeline
+    from stitcher.run import files as stitching_files
 
     def broken(*a, **k):
         raise TypeError("unsupported operand type(s) for *: 'NoneType' and 'NoneType'")
 
-    monkeypatch.setattr(pipeline, "stitch", broken)
+    monkeypatch.setattr(stitching_files, "stitch", broken)
     files = sorted(views[0].glob("*.png"))[:2]
     assert main(["stitch", *map(str, files), "-o", str(tmp_path / "p.jpg")]) == 3
     err = capsys.readouterr().err

@@ -223,12 +223,22 @@ def test_what_stitcher_does_not_render_is_refused_by_name(tmp_path, old, new, ma
         layout_from_project(parse_pto(text), tmp_path)
 
 
-def test_masks_are_ignored_with_a_note_and_a_missing_image_is_named(tmp_path):
+def test_masks_are_read_as_regions_and_a_missing_image_is_named(tmp_path):
+    """A k line's polygon becomes its image's remove (t0) or keep (t1) region, pixel centres
+    inside it; t4 spreads over the images of the lens."""
     cv2.imwrite(str(tmp_path / "a.jpg"), np.zeros((40, 60, 3), np.uint8))
     text = ("p f2 w800 h400 v360 E0 R0 n\"TIFF\"\ni w60 h40 f0 v50 y0 p0 r0 n\"a.jpg\"\n"
-            "i w60 h40 f0 v50 y20 p0 r0 n\"a.jpg\"\nk i0 t0 p\"1 1 5 5 9 1\"\n")
+            "i w60 h40 f0 v=0 y20 p0 r0 n\"a.jpg\"\nk i0 t0 p\"10 5 30 5 30 25 10 25\"\n"
+            "k i1 t1 p\"0 0 59 0 59 9 0 9\"\n")
     layout = layout_from_project(parse_pto(text), tmp_path)
-    assert any("mask" in n for n in layout.notes)
+    box = np.zeros((40, 60), bool)
+    box[5:26, 10:31] = True
+    assert np.array_equal(layout.remove[0], box) and set(layout.remove) == {0}
+    assert layout.keep[1][:10].all() and not layout.keep[1][10:].any()
+    lens = layout_from_project(parse_pto(text.replace("k i0 t0", "k i0 t4")), tmp_path)
+    assert set(lens.remove) == {0, 1} and np.array_equal(lens.remove[1], box)
+    with pytest.raises(InputError, match="t9"):
+        layout_from_project(parse_pto(text.replace("k i0 t0", "k i0 t9")), tmp_path)
     with pytest.raises(InputError, match="gone.jpg"):
         layout_from_project(parse_pto(text.replace('n"a.jpg"\nk', 'n"gone.jpg"\nk')), tmp_path)
 

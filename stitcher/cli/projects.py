@@ -19,12 +19,14 @@ def _check_pto_path(pto: Path, protect) -> None:
         raise InputError(f"refusing to write {pto} over an input file; choose another path")
 
 
-def _write_pto(rep: dict, pto: Path, protect, report_dir) -> str:
-    """Write a report's main panorama as a Hugin project; what to say of it."""
+def _write_pto(rep: dict, pto: Path, protect, report_dir, masks=None) -> str:
+    """Write a report's main panorama as a Hugin project (``masks``: per image its keep and
+    remove regions, as ``k`` lines); what to say of it."""
     from ..io.projects.hugin_export import export_project
 
-    project, notes = export_project(rep, pto, report_dir=report_dir, protect=tuple(protect))
-    said = (f"\n  Hugin project: {pto} ({len(project.images)} images, {len(project.control_points)} control points)")
+    project, notes = export_project(rep, pto, report_dir=report_dir, protect=tuple(protect), masks=masks)
+    said = (f"\n  Hugin project: {pto} ({len(project.images)} images, {len(project.control_points)} control points"
+            + (f", {len(project.masks)} mask polygons" if project.masks else "") + ")")
     return said + "".join(f"\n  note: {n}" for n in notes)
 
 
@@ -116,9 +118,10 @@ def _compose_seconds(pano) -> float:
     return pano.timings["blending"] + pano.timings.get("overview", 0.0)
 
 
-def _compose_files(args, sources, alignment, cfg, src: Path, files: list, layout=None):
+def _compose_files(args, sources, alignment, cfg, src: Path, files: list, layout=None, masks=None):
     """Compose into ``args.output`` with a progress bar, and write ``args.report`` if asked; the
-    inputs (``src`` and the image ``files``) are never written over."""
+    inputs (``src`` and the image ``files``) are never written over.  ``masks``: keep and remove
+    masks (compose's arguments)."""
     from ..io import write_json
     from ..run.pipeline import compose
     from ..report import report
@@ -128,7 +131,7 @@ def _compose_files(args, sources, alignment, cfg, src: Path, files: list, layout
     try:
         with _client(args) as client:
             pano = compose(list(sources), alignment, cfg, progress=progress, output=out, protect=[src, *files],
-                           layout=layout, client=client)
+                           layout=layout, client=client, **(masks or {}))
     finally:
         done()
     if args.report:
@@ -157,8 +160,14 @@ def _compose_pto(args) -> int:
     out = Path(args.output)
     files = [im.path for im in layout.images]
     check_output(out, files + [src], cfg.alpha)
-    pano = _compose_files(args, layout.images, layout.alignment, cfg, src, files, (layout.projection, layout.canvas))
+    n = len(layout.images)
+    masks = {name: [regions.get(k) for k in range(n)] for name, regions in (("keep", layout.keep),
+                                                                             ("remove", layout.remove)) if regions}
+    pano = _compose_files(args, layout.images, layout.alignment, cfg, src, files, (layout.projection, layout.canvas),
+                          masks)
     print(f"composed {len(pano.alignment.members)} images of {src.name} into {out} ({pano.size[0]}x{pano.size[1]}, "
           f"{pano.projection.name}{', a full turn' if pano.wrap else ''}) in {_compose_seconds(pano):.1f} s"
+          + (f"\n  masks: the project's k lines on {len(set(layout.keep) | set(layout.remove))} image(s), "
+             "include regions kept, exclude regions removed" if layout.keep or layout.remove else "")
           + "".join(f"\n  note: {n}" for n in layout.notes))
     return 0

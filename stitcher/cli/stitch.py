@@ -20,6 +20,16 @@ def _add_stitch(sub) -> None:
     s.add_argument("--pto", metavar="PROJECT", help="also write the alignment as a Hugin project (.pto) to this file")
     s.add_argument("--debug-dir", help="write pictures of matches, match graph and outlines here")
     s.add_argument("--masks", nargs="+", help="feature masks, one per input image in the same order (white = use)")
+    s.add_argument("--keep", nargs="+", metavar="MASK",
+                   help="compositing masks, one per input image in the same order: white where that photo is to show "
+                        "the place (it wins the seam); 'none' for an image without one")
+    s.add_argument("--remove", nargs="+", metavar="MASK",
+                   help="compositing masks, one per input image in the same order: white where that photo must not "
+                        "show anything (a tripod, a passer-by): another photo shows the place, or there is a hole; "
+                        "'none' for an image without one")
+    s.add_argument("--compose-masks", nargs="+", metavar="MASK",
+                   help="--keep and --remove in one grey mask per input image: white keep, black remove, grey "
+                        "neutral; 'none' for an image without one")
     s.add_argument("--largest-only", action="store_true",
                    help="write only the largest panorama (by default every set of overlapping images found is written: "
                         "OUT, OUT_2, OUT_3, ...)")
@@ -37,7 +47,7 @@ def _add_stitch(sub) -> None:
 
 def _cmd_stitch(args) -> int:
     from ..io import IMAGE_SUFFIXES, check_output, list_images
-    from ..run.pipeline import stitch_to_files
+    from ..run.files import stitch_to_files
 
     cfg = _config(args)
     files = []
@@ -55,7 +65,12 @@ def _cmd_stitch(args) -> int:
                                  "a video); "
                                  "need at least 2 to stitch")
     out = Path(args.output)
-    check_output(out, files + [Path(m) for m in (args.masks or [])], args.alpha)  # before any work
+    shown = {name: None if getattr(args, name) is None else [None if m.lower() == "none" else m
+                                                             for m in getattr(args, name)]
+             for name in ("keep", "remove", "compose_masks")}
+    check_output(out, files + [Path(m) for m in (args.masks or [])] + [Path(m) for ms in shown.values()
+                                                                      for m in (ms or []) if m is not None],
+                 args.alpha)  # before any work
     pto = Path(args.pto) if args.pto else None
     if pto is not None:
         _check_pto_path(pto, files + [out])
@@ -69,13 +84,17 @@ def _cmd_stitch(args) -> int:
         with _client(args) as client:
             written = stitch_to_files(files, out, cfg, report_path=Path(args.report) if args.report else None,
                                       masks=args.masks, largest_only=args.largest_only, progress=progress,
-                                      keep_report=pto is not None, client=client, positions=positions)
+                                      keep_report=pto is not None, client=client, positions=positions, **shown)
     finally:
         done()
     pano = written.panorama
     if args.positions_out:
         _write_positions(pano, Path(args.positions_out), files + [out])
-    exported = _write_pto(written.report, pto, files + [out], None) if pto is not None else ""
+    exported = ""
+    if pto is not None:
+        from ..run.masking import mask_regions
+
+        exported = _write_pto(written.report, pto, files + [out], None, mask_regions(len(files), **shown))
     if args.debug_dir:
         from ..debug import write_debug
 

@@ -16,10 +16,12 @@ covered.  Never raises: an empty mask has no crop; holes and several pieces are 
 
 from __future__ import annotations
 
+from collections.abc import Callable
+
 import numpy as np
 
-__all__ = ["largest_rectangle", "crop_rectangle", "sweep", "thickness", "SEARCH_PIXELS", "SWEEP_ASPECT",
-           "SWEEP_SHARE", "PICTURE_SHARE", "MIN_SWEEP_SHARE"]
+__all__ = ["overview_crop", "largest_rectangle", "crop_rectangle", "sweep", "thickness", "SEARCH_PIXELS",
+           "SWEEP_ASPECT", "SWEEP_SHARE", "PICTURE_SHARE", "MIN_SWEEP_SHARE"]
 
 #: Pixels of the mask the exhaustive search runs on.
 SEARCH_PIXELS = 250_000
@@ -187,3 +189,89 @@ def _rectangle(mask: np.ndarray, keep_sweep: bool) -> tuple[tuple[int, int, int,
             y1 += 1
             grew = True
     return (int(x0), int(y0), int(x1 - x0), int(y1 - y0)), ""
+
+
+def overview_crop(ov, canvas, covered: Callable) -> tuple[tuple[int, int, int, int] | None, str]:
+    """The largest covered rectangle (x, y, w, h) in canvas pixels that keeps a sweep's span
+    and keeps a picture (:func:`~stitcher.compositing.crop.crop_rectangle`), and a note of what it
+    kept (or why there is none): found on
+    the overview, one overview pixel inside its coverage, then each side moved at full resolution
+    to the last row or column that is wholly covered (``covered(box)``), so the crop does not
+    depend on the overview's resolution."""
+    coverage = ov.coverage()
+    rect, why = crop_rectangle(coverage)
+    if rect is None:
+        return None, why
+    x, y, w, h = rect
+    fx = ov.canvas.width / canvas.width
+    fy = ov.canvas.height / canvas.height
+    x0, y0 = int(np.ceil((x + 1) / fx)), int(np.ceil((y + 1) / fy))
+    x1, y1 = int(np.floor((x + w - 1) / fx)), int(np.floor((y + h - 1) / fy))
+    x0, y0 = min(max(x0, 0), canvas.width - 1), min(max(y0, 0), canvas.height - 1)
+    x1, y1 = max(min(x1, canvas.width), x0 + 1), max(min(y1, canvas.height), y0 + 1)
+    reach = int(np.ceil(2 / min(fx, fy))) + 2  # the overview's uncertainty, in canvas pixels
+    r = [x0, y0, x1, y1]
+    limits = (0, 0, canvas.width, canvas.height)
+    for _ in range(2):  # a side that moved can let its neighbours move again
+        for side in range(4):
+            r[side] = _move_side(r, side, reach, limits[side], covered)
+    x0, y0, x1, y1 = r
+    if x1 <= x0 or y1 <= y0:
+        return None, ""
+    return (x0, y0, x1 - x0, y1 - y0), _crop_note(coverage, (x0 * fx, y0 * fy, (x1 - x0) * fx, (y1 - y0) * fy))
+
+
+def _crop_note(coverage: np.ndarray, rect) -> str:
+    """What a crop ``rect`` (x, y, w, h, in pixels of ``coverage``) keeps of the covered area: of a
+    sweep, its share of the longest covered span along the sweep and of the strip's thickness
+    across it; of anything else, its share of the covered area."""
+    direction, span = sweep(coverage)
+    x, y, w, h = rect
+    ys, xs = np.nonzero(coverage)
+    if not len(xs):
+        return ""
+    if direction:
+        along, across = (w, h) if direction == "horizontal" else (h, w)
+        thick = thickness(coverage, direction)
+        return (f"a {direction} sweep: the crop keeps {100 * min(1.0, along / max(span, 1)):.0f}% of its longest covered "
+                f"span and {100 * min(1.0, across / max(thick, 1)):.0f}% of the strip's thickness across it")
+    return f"the crop keeps {100 * min(1.0, w * h / len(xs)):.0f}% of the covered area"
+
+
+def _move_side(r: list, side: int, reach: int, limit: int, covered: Callable) -> int:
+    """Side ``side`` (0 left, 1 top, 2 right, 3 bottom) of rectangle ``r`` (x0, y0, x1, y1, exclusive
+    ends) moved outwards as far as the strip it adds stays covered (bisection over ``reach``
+    pixels: a wider strip holds a narrower one), or inwards until its edge line is covered."""
+    outward = -1 if side < 2 else 1
+
+    def strip(d: int):  # the box between the side's position now and d pixels further out (d < 0: in)
+        x0, y0, x1, y1 = r
+        p = r[side]
+        q = p + outward * d
+        if side == 0:
+            return (min(p, q), y0, max(p, q), y1) if d > 0 else (q, y0, q + 1, y1)
+        if side == 1:
+            return (x0, min(p, q), x1, max(p, q)) if d > 0 else (x0, q, x1, q + 1)
+        if side == 2:
+            return (min(p, q), y0, max(p, q), y1) if d > 0 else (q - 1, y0, q, y1)
+        return (x0, min(p, q), x1, max(p, q)) if d > 0 else (x0, q - 1, x1, q)
+
+    p = r[side]
+    room = abs(limit - p)
+    if room == 0 or not covered(strip(1)):
+        # not even one more line: check the edge itself and move in while it is uncovered
+        extent = (r[2] - r[0]) if side in (0, 2) else (r[3] - r[1])
+        d = 0
+        while d < min(reach, extent - 1) and not covered(strip(-d)):
+            d += 1
+        return p - outward * d
+    lo, hi = 1, min(reach, room)  # strip(lo) covered; find the widest covered strip up to hi
+    if covered(strip(hi)):
+        return p + outward * hi
+    while hi - lo > 1:
+        mid = (lo + hi) // 2
+        if covered(strip(mid)):
+            lo = mid
+        else:
+            hi = mid
+    return p + outward * lo

@@ -92,7 +92,7 @@ def build_overview(images: Mapping[int, np.ndarray], transforms: Mapping[int, Tr
     # the height may leave a fraction of a pixel off
     fx = ow / canvas.width
     small = Canvas(canvas.offset, ow, oh, canvas.scale * fx, canvas.wrap)
-    channels = 3 if any(np.asarray(p).ndim == 3 for p in images.values()) else 1
+    channels = 3 if any(np.asarray(p).ndim == 3 and np.asarray(p).shape[2] >= 3 for p in images.values()) else 1
     views: dict[int, list[View]] = {}
     for k, pixels in images.items():
         pixels = np.asarray(pixels)

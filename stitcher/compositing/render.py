@@ -27,10 +27,11 @@ from ..geometry.projections import Projection
 from ..geometry.transforms import Transform
 from ..io.sinks.strips import ArraySink
 from .blending import BLENDERS, MultiBandBlender
-from .crop import crop_rectangle, sweep, thickness
+from .crop import overview_crop
 from .exposure import COMPENSATORS, Gains, NoCompensator, within_white
+from .masks import keep_at, keep_in_labels, kept_shares, split, without_removed
 from .overview import build_overview, overview_factor
-from .seams import SEAM_FINDERS, SEAM_PIXELS, NoSeams
+from .seams import SEAM_FINDERS, SEAM_PIXELS, NoSeams, Seams
 from .warping import Canvas, feather_weights, image_boxes, premultiply, remap_tables, warp
 
 __all__ = ["output_format", "render", "Settings", "Composite", "compose_panorama", "PREVIEW_SIDE", "StripPlan",
@@ -53,7 +54,7 @@ _WHITE = {np.dtype(np.uint8): 255.0, np.dtype(np.uint16): 65535.0}
 def output_format(images: Sequence[np.ndarray]) -> tuple[int, np.dtype, float]:
     """Channels (1 or 3), dtype and white level of a panorama of these images: colour if any
     is, and the deepest of their types (float32 > uint16 > uint8)."""
-    colour = any(im.ndim == 3 for im in images)
+    colour = any(im.ndim == 3 and im.shape[2] >= 3 for im in images)  # grey + alpha is grey
     dtypes = {im.dtype for im in images}
     channels = 3 if colour else 1
     if np.dtype(np.float32) in dtypes:
@@ -185,6 +186,7 @@ class StripPlan:
     rows: int
     margin: int
     align: int
+    keep: dict = field(default_factory=dict)  # index → (h, w) bool: the kept region (masks.py)
 
     @property
     def width(self) -> int:
@@ -236,10 +238,11 @@ def plan_strips(
     canvas: Canvas,
     settings: Settings = Settings(),
     native: Mapping[int, float] | None = None,
+    keep: Mapping[int, np.ndarray] | None = None,
 ) -> tuple[StripPlan, dict, tuple | None, str]:
     """The low-resolution pass — gains, seams, crop on the overview — and the strips: the
     :class:`StripPlan`, the images ready to warp (index → source), the crop (x, y, w, h) or None
-    and its note."""
+    and its note.  ``keep``: per image its kept region ((h, w) bool, :mod:`~stitcher.compositing.masks`)."""
     # the stages, chosen once from the settings
     for name, choices in (("blend", BLENDERS), ("exposure", COMPENSATORS), ("seams", SEAM_FINDERS)):
         if getattr(settings, name) not in choices:
@@ -266,8 +269,11 @@ def plan_strips(
         # a blob where photos disagree is grown by the blender's reach: no transition runs into it
         reach = 2**settings.bands if settings.blend == "multiband" else 2
         seams = seam_finder.find(ov, gains, settings.seam_pixels, int(np.ceil(reach * ov.factor)) + 1)
+        if keep and seams is not None:  # a kept region wins the seam
+            seams = Seams(keep_in_labels(seams.labels, ov.views, keep), seams.factor, sorted(ov.views))
         if settings.crop:
-            crop, crop_note = _crop(ov, canvas, lambda box: _covered(list(sources.values()), projection, canvas, box))
+            crop, crop_note = overview_crop(ov, canvas,
+                                            lambda box: _covered(list(sources.values()), projection, canvas, box))
             if crop is not None:
                 x, y, w, h = crop
                 region = (x, y, x + w, y + h)
@@ -283,7 +289,8 @@ def plan_strips(
         rows = max(8, settings.strip_pixels // max(width, 1))
     plan = StripPlan(settings, projection, canvas, tuple(sources), {k: transforms[k] for k in sources},
                      {k: density[k] for k in sources}, {k: s.boxes for k, s in sources.items()}, channels,
-                     np.dtype(dtype), white, gains, seams, region, tile, rows, probe.margin, probe.align)
+                     np.dtype(dtype), white, gains, seams, region, tile, rows, probe.margin, probe.align,
+                     {k: m for k, m in (keep or {}).items() if k in sources})
     return plan, sources, crop, crop_note
 
 
@@ -299,7 +306,7 @@ def render_tile(plan: StripPlan, sources: Mapping[int, _Source], box: tuple, out
     f0 = max(0, (r0 - margin) // align * align)
     roi = (e0, f0, min(canvas.width, c1 + margin), min(canvas.height, r1 + margin))
     blender.prepare(roi)
-    parts = []
+    parts, kept = [], []
     # how far beyond its seam an image's pixels count: the blender's reach, or the softened seam
     pad = margin if margin else (int(np.ceil(6 / seams.factor)) if seams else 0)
     for k in plan.members:  # the same order for every tile, thread and process
@@ -332,7 +339,8 @@ def render_tile(plan: StripPlan, sources: Mapping[int, _Source], box: tuple, out
             if plan.channels == 1:
                 g = g.reshape(-1)[0]
             parts.append((k, b, warped, cov, g))
-    for (k, b, warped, weight, g), (*_, cov, _g) in zip(_shares(parts, seams, blender), parts):
+            kept.append(keep_at(plan.keep[k], mx, my) & (cov > 0) if k in plan.keep else None)
+    for (k, b, warped, weight, g), (*_, cov, _g) in zip(kept_shares(_shares(parts, seams, blender), kept), parts):
         # the image's own pixels (a blender with a reach fills its bands in beyond them)
         blender.feed(warped, weight, (b[0], b[1]), g, support=cov >= 1.0)
     blender.blend(out, mask, inner=(c0, r0, c1, r1))
@@ -374,11 +382,15 @@ def compose_panorama(
     sink_factory: Callable | None = None,
     run: Callable | None = None,
     farm: Callable | None = None,
+    masks: Mapping[int, np.ndarray] | None = None,
 ) -> Composite:
     """Composite the panorama of ``images`` (index → pixels) with their ``transforms``.
 
     Parameters
     ----------
+    masks : mapping int → (h, w) uint8, optional
+        Compositing masks (:mod:`~stitcher.compositing.masks`: white keep, black remove, grey
+        neutral), each its image's size.
     native : mapping int → float, optional
         Each image's native scale (canvas units, :func:`stitcher.geometry.projections.native_scales`),
         which sizes the overview.
@@ -397,7 +409,11 @@ def compose_panorama(
     Composite
     """
     t0 = time.perf_counter()
-    plan, sources, crop, crop_note = plan_strips(images, transforms, projection, canvas, settings, native)
+    keep = {}
+    if masks:  # a removed region is transparent from here on; a kept one is handed to the plan
+        images = {k: without_removed(p, masks[k]) if k in masks else p for k, p in images.items()}
+        keep = {k: kept for k, m in masks.items() if k in images and (kept := split(m)[0]).any()}
+    plan, sources, crop, crop_note = plan_strips(images, transforms, projection, canvas, settings, native, keep)
     overview_seconds = time.perf_counter() - t0
     height, width = plan.height, plan.width
     region, out_channels = plan.region, plan.out_channels
@@ -501,92 +517,6 @@ def _covered(sources: Sequence[_Source], projection: Projection, canvas: Canvas,
             if not need.any():
                 return True
     return not need.any()
-
-
-def _crop(ov, canvas: Canvas, covered: Callable) -> tuple[tuple[int, int, int, int] | None, str]:
-    """The largest covered rectangle (x, y, w, h) in canvas pixels that keeps a sweep's span
-    and keeps a picture (:func:`~stitcher.compositing.crop.crop_rectangle`), and a note of what it
-    kept (or why there is none): found on
-    the overview, one overview pixel inside its coverage, then each side moved at full resolution
-    to the last row or column that is wholly covered (``covered(box)``), so the crop does not
-    depend on the overview's resolution."""
-    coverage = ov.coverage()
-    rect, why = crop_rectangle(coverage)
-    if rect is None:
-        return None, why
-    x, y, w, h = rect
-    fx = ov.canvas.width / canvas.width
-    fy = ov.canvas.height / canvas.height
-    x0, y0 = int(np.ceil((x + 1) / fx)), int(np.ceil((y + 1) / fy))
-    x1, y1 = int(np.floor((x + w - 1) / fx)), int(np.floor((y + h - 1) / fy))
-    x0, y0 = min(max(x0, 0), canvas.width - 1), min(max(y0, 0), canvas.height - 1)
-    x1, y1 = max(min(x1, canvas.width), x0 + 1), max(min(y1, canvas.height), y0 + 1)
-    reach = int(np.ceil(2 / min(fx, fy))) + 2  # the overview's uncertainty, in canvas pixels
-    r = [x0, y0, x1, y1]
-    limits = (0, 0, canvas.width, canvas.height)
-    for _ in range(2):  # a side that moved can let its neighbours move again
-        for side in range(4):
-            r[side] = _move_side(r, side, reach, limits[side], covered)
-    x0, y0, x1, y1 = r
-    if x1 <= x0 or y1 <= y0:
-        return None, ""
-    return (x0, y0, x1 - x0, y1 - y0), _crop_note(coverage, (x0 * fx, y0 * fy, (x1 - x0) * fx, (y1 - y0) * fy))
-
-
-def _crop_note(coverage: np.ndarray, rect) -> str:
-    """What a crop ``rect`` (x, y, w, h, in pixels of ``coverage``) keeps of the covered area: of a
-    sweep, its share of the longest covered span along the sweep and of the strip's thickness
-    across it; of anything else, its share of the covered area."""
-    direction, span = sweep(coverage)
-    x, y, w, h = rect
-    ys, xs = np.nonzero(coverage)
-    if not len(xs):
-        return ""
-    if direction:
-        along, across = (w, h) if direction == "horizontal" else (h, w)
-        thick = thickness(coverage, direction)
-        return (f"a {direction} sweep: the crop keeps {100 * min(1.0, along / max(span, 1)):.0f}% of its longest covered "
-                f"span and {100 * min(1.0, across / max(thick, 1)):.0f}% of the strip's thickness across it")
-    return f"the crop keeps {100 * min(1.0, w * h / len(xs)):.0f}% of the covered area"
-
-
-def _move_side(r: list, side: int, reach: int, limit: int, covered: Callable) -> int:
-    """Side ``side`` (0 left, 1 top, 2 right, 3 bottom) of rectangle ``r`` (x0, y0, x1, y1, exclusive
-    ends) moved outwards as far as the strip it adds stays covered (bisection over ``reach``
-    pixels: a wider strip holds a narrower one), or inwards until its edge line is covered."""
-    outward = -1 if side < 2 else 1
-
-    def strip(d: int):  # the box between the side's position now and d pixels further out (d < 0: in)
-        x0, y0, x1, y1 = r
-        p = r[side]
-        q = p + outward * d
-        if side == 0:
-            return (min(p, q), y0, max(p, q), y1) if d > 0 else (q, y0, q + 1, y1)
-        if side == 1:
-            return (x0, min(p, q), x1, max(p, q)) if d > 0 else (x0, q, x1, q + 1)
-        if side == 2:
-            return (min(p, q), y0, max(p, q), y1) if d > 0 else (q - 1, y0, q, y1)
-        return (x0, min(p, q), x1, max(p, q)) if d > 0 else (x0, q - 1, x1, q)
-
-    p = r[side]
-    room = abs(limit - p)
-    if room == 0 or not covered(strip(1)):
-        # not even one more line: check the edge itself and move in while it is uncovered
-        extent = (r[2] - r[0]) if side in (0, 2) else (r[3] - r[1])
-        d = 0
-        while d < min(reach, extent - 1) and not covered(strip(-d)):
-            d += 1
-        return p - outward * d
-    lo, hi = 1, min(reach, room)  # strip(lo) covered; find the widest covered strip up to hi
-    if covered(strip(hi)):
-        return p + outward * hi
-    while hi - lo > 1:
-        mid = (lo + hi) // 2
-        if covered(strip(mid)):
-            lo = mid
-        else:
-            hi = mid
-    return p + outward * lo
 
 
 def render(images, transforms, projection, canvas, alpha: bool = False, run=None, strip_pixels: int = STRIP_PIXELS):

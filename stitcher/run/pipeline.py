@@ -26,9 +26,9 @@ from ..compositing.render import Settings, compose_panorama
 from ..config import StitchConfig
 from ..errors import InputError, RegistrationError
 from ..fidelity import PanoramaIndex, placed_fidelity
-from ..io import Image, SourceCache, as_image, check_output, checked_output, write_image, write_json
+from ..io import Image, SourceCache, as_image, checked_output, write_image
 from ..io.read.stacks import pixel_size_of
-from ..io.read.video import FrameRef, expand_videos, frame_entry, frame_refs, with_pixels
+from ..io.read.video import FrameRef, expand_videos, frame_entry, with_pixels
 from ..registration.align import CameraPriors, register
 from ..registration.exclusions import exclusions, no_pair_message
 from ..registration.graph import components
@@ -37,10 +37,10 @@ from ..registration.planar import PLANAR_MODELS
 from ..registration.priors import pair_priors
 from ..registration.stage import correlate_neighbours, neighbours, place_on_stage, stage_error, stage_positions
 from ..registration.warps import local_warps
-from ..report import report
 from ..types import Alignment, Exclusion, Panorama, Reason
 from ..io.sinks.output import write_stack
 from .channels import ChannelPlan, channel_plan, stack_planes
+from .masking import compose_masks as read_compose_masks
 from .ordering import canonical_order, distinct, duplicates, to_caller_order
 from .parallel import (
     Progress,
@@ -56,7 +56,7 @@ from .parallel import (
 )
 from .videos import bridge_video_gaps
 
-__all__ = ["stitch", "compose", "stitch_to_files", "Written"]
+__all__ = ["stitch", "compose"]
 
 
 def stitch(
@@ -69,6 +69,9 @@ def stitch(
     protect: Sequence[object] = (),
     client: object | None = None,
     positions: Mapping[str, tuple[float, float]] | None = None,
+    keep: Sequence[object | None] | None = None,
+    remove: Sequence[object | None] | None = None,
+    compose_masks: Sequence[object | None] | None = None,
 ) -> Panorama:
     """Stitch overlapping photos into a panorama: cameras or homographies found from the images,
     then composited on the plane, a cylinder, the sphere or a stereographic plane.
@@ -97,6 +100,12 @@ def stitch(
         CSV), matched to the images by file name: only neighbours are registered (features, or
         phase correlation), a tile that matches nothing keeps its position, and
         ``model="auto"`` means ``translation`` (:mod:`stitcher.registration.stage`).
+    keep, remove : sequence of (path, ndarray or None), optional
+        Per image, where it is to show the place (``keep``: it wins the seam) or must not
+        (``remove``: another photo shows the place, or there is a hole): white marks the region.
+    compose_masks : sequence of (path, ndarray or None), optional
+        Both in one grey mask per image instead: white keep, black remove, grey neutral
+        (:mod:`stitcher.compositing.masks`).
     client : distributed.Client, optional
         A Dask cluster to work on (:mod:`stitcher.run.cluster`): every image's features, the
         candidate pairs' verification (a set large enough to choose its pairs) and the
@@ -128,8 +137,11 @@ def stitch(
     progress = progress or noop
     output, protect = checked_output(output, tuple(protect) + tuple(p for p in images if isinstance(p, (str, os.PathLike))),
                                      cfg.alpha)
+    composing = not (keep is None and remove is None and compose_masks is None)
+    if composing and client is not None:
+        raise InputError("compositing masks (keep, remove) cannot be used with a cluster yet; stitch on this machine")
     given = "stage positions" if positions is not None else "feature masks" if masks is not None else \
-        "a cluster" if client is not None else None  # stacks are not looked for with these (yet)
+        "a cluster" if client is not None else "compositing masks" if composing else None  # no stacks with these (yet)
     if given is not None and cfg.hdr in ("fused", "radiance"):
         raise InputError(f"bracketed stacks (hdr={cfg.hdr}) cannot be stitched with {given} yet; stitch without "
                          f"them, or with hdr none to treat every shot as a photo")
@@ -142,6 +154,8 @@ def stitch(
             return bracketed
     plan = channel_plan(list(images), cfg.register_channel, cfg.pixel_size, output)
     if plan is not None:  # registered on one channel, composed on all (a stack's) or in colour (photos')
+        if composing:
+            raise InputError("compositing masks (keep, remove) cannot be used with multi-channel images yet")
         return _stitch_channels(plan, list(images), replace(cfg, pixel_size=plan.pixel_size), masks, progress,
                                 output, protect, client, positions)
     if cfg.pixel_size is None and images and (size := pixel_size_of(images[0])):
@@ -151,8 +165,8 @@ def stitch(
     # a video stands for its keyframes, chosen in one streamed pass
     images, videos = expand_videos(images, cfg.frame_overlap, cfg.frame_step, cfg.max_frames)
     if videos:
-        if masks is not None:
-            raise InputError("feature masks cannot be given with a video input; stitch the video without --masks")
+        if masks is not None or composing:
+            raise InputError("masks cannot be given with a video input; stitch the video without them")
         timings["frames"] = round(time.perf_counter() - clock, 4)
         clock = time.perf_counter()
 
@@ -176,6 +190,8 @@ def stitch(
             # processing in an order fixed by the pixels: any input order gives the same panorama
             order = canonical_order(given, digests)
             imgs = [replace(given[p], index=k, input_index=p) for k, p in enumerate(order)]
+            by_input = read_compose_masks(dict(enumerate(given)), len(given), keep, remove, compose_masks)
+            shown = {k: by_input[p] for k, p in enumerate(order) if p in by_input}
             copies = duplicates(imgs, [digests[p] for p in order])
             matched = distinct(imgs, copies)  # neither copies nor slivers are matched
             priors = pair_priors(imgs)  # how the images were taken: video keyframes, photo sequences
@@ -253,6 +269,7 @@ def stitch(
 
         with pool_threads_only(cfg.workers):
             view = _compose(imgs, alignments[0], cfg, excluded, pool, progress, output, protect, client=client,
+                            masks=shown,
                             sources=None if client is None else {k: _worker_source(im, im) for k, im in enumerate(imgs)})
         lap("blending")
         timings["overview"] = round(view.overview_seconds, 4)  # gains, seams and crop: its own line
@@ -280,6 +297,9 @@ def compose(
     tuning: Mapping[str, object] | None = None,
     layout: tuple | None = None,
     client: object | None = None,
+    keep: Sequence[object | None] | None = None,
+    remove: Sequence[object | None] | None = None,
+    compose_masks: Sequence[object | None] | None = None,
 ) -> Panorama:
     """Render a panorama from geometry found before, without features or matching.
 
@@ -308,6 +328,8 @@ def compose(
         ``config`` (a Hugin project's panorama: :func:`stitcher.io.projects.hugin_import.layout_from_project`).
     client : distributed.Client, optional
         A Dask cluster to composite on (see :func:`stitch`).
+    keep, remove, compose_masks : sequences of (path, ndarray or None), optional
+        Compositing masks, one per image of ``images`` (see :func:`stitch`).
 
     Returns
     -------
@@ -319,7 +341,12 @@ def compose(
     sources = tuple(getattr(p, "path", p) for p in items)  # a video's frame, a project's image: its file
     output, protect = checked_output(output, tuple(protect) + tuple(p for p in sources if isinstance(p, (str, os.PathLike))),
                                      cfg.alpha)
+    composing = not (keep is None and remove is None and compose_masks is None)
+    if composing and client is not None:
+        raise InputError("compositing masks (keep, remove) cannot be used with a cluster yet; compose on this machine")
     plan = channel_plan(items, None, cfg.pixel_size, output)
+    if plan is not None and composing:
+        raise InputError("compositing masks (keep, remove) cannot be used with multi-channel images yet")
     if plan is not None:  # multi-channel tiles: every channel composed with the geometry, stacked
         views = [compose(channel, alignment, cfg, progress=progress, tuning=tuning, layout=layout, client=client)
                  for channel in plan.compose]
@@ -341,10 +368,12 @@ def compose(
         imgs = {k: cache.keep(as_image(items[k], k, cfg.read_options)) for k in alignment.members}
         if (cfg.flatfield or "none") != "none":  # as stitch() divided it out
             imgs = dict(zip(imgs, flatten(list(imgs.values()), cfg.flatfield)[0]))
+        shown = read_compose_masks(imgs, len(items), keep, remove, compose_masks)
         with ThreadPoolExecutor(max_workers=cfg.workers) as pool, pool_threads_only(cfg.workers):
             view = _compose(imgs, alignment, cfg, excluded, pool, progress or noop, output, protect, tuning, layout,
                             client=client,
-                            sources=None if client is None else {k: _worker_source(items[k], imgs[k]) for k in imgs})
+                            sources=None if client is None else {k: _worker_source(items[k], imgs[k]) for k in imgs},
+                            masks=shown)
     names = tuple(imgs[k].name if k in imgs else f"image {k}" for k in range(len(items)))
     paths = tuple(str(p) if isinstance(p, (str, os.PathLike)) else None for p in sources)
     return _panorama(view, cfg, names, paths, panoramas=(alignment,), exclusions=excluded, pairs=(),
@@ -456,10 +485,12 @@ def _worker_source(item, image: Image):
 def _compose(imgs, alignment: Alignment, cfg: StitchConfig, excluded: dict[int, Exclusion],
              pool: ThreadPoolExecutor, progress: Progress, output: Path | None = None,
              protect: Sequence[Path] = (), tuning: Mapping[str, object] | None = None,
-             layout: tuple | None = None, *, client=None, sources: Mapping | None = None) -> _View:
+             layout: tuple | None = None, *, client=None, sources: Mapping | None = None,
+             masks: Mapping[int, np.ndarray] | None = None) -> _View:
     """Choose the projection, leave out what it cannot hold, plan the canvas (or take
     ``layout``'s), render (into memory, or into ``output`` as it is rendered when that is a TIFF;
-    on ``client``'s workers, which read ``sources``, when a cluster is given)."""
+    on ``client``'s workers, which read ``sources``, when a cluster is given); ``masks``: the
+    images' compositing masks (:mod:`stitcher.compositing.masks`)."""
     shapes = {k: imgs[k].shape for k in alignment.members}
     labels = {k: imgs[k].label for k in alignment.members}
     rendered, projection, canvas, native = plan(alignment, shapes, labels, cfg, excluded, layout)
@@ -483,7 +514,8 @@ def _compose(imgs, alignment: Alignment, cfg: StitchConfig, excluded: dict[int, 
         farm = strip_farm(client, {k: sources[k] for k in rendered.members}, cfg.read_options,
                           lambda done, total: progress("blending", done, total))
     c = compose_panorama(pixels, rendered.transforms, projection, canvas, settings, native,
-                         sink_factory=sink_factory, run=run, farm=farm)
+                         sink_factory=sink_factory, run=run, farm=farm,
+                         masks={k: m for k, m in (masks or {}).items() if k in pixels})
     if output is not None and c.image is not None:
         write_image(output, c.image, protect=tuple(protect), xmp=_sphere_xmp(projection, canvas, c),
                     pixel_size=None if cfg.pixel_size is None else cfg.pixel_size / cfg.scale)
@@ -525,58 +557,3 @@ def _fidelity(pixels: Mapping[int, np.ndarray], rendered: Alignment, projection,
 
 # --------------------------------------------------------------------------------------------
 # Files: every panorama of a set written, with its report
-# --------------------------------------------------------------------------------------------
-@dataclass(frozen=True)
-class Written:
-    """What :func:`stitch_to_files` wrote: the main panorama, every panorama with its file (the
-    main one first), and the report (a dict) when one was written."""
-
-    panorama: Panorama
-    outputs: tuple
-    report: dict | None
-
-
-def stitch_to_files(
-    files: Sequence[Path],
-    out: Path,
-    config: StitchConfig | None = None,
-    *,
-    report_path: Path | None = None,
-    masks: Sequence[object | None] | None = None,
-    largest_only: bool = False,
-    progress: Progress | None = None,
-    keep_report: bool = False,
-    client: object | None = None,
-    positions: Mapping[str, tuple[float, float]] | None = None,
-) -> Written:
-    """Stitch ``files`` and write every panorama found: the largest to ``out``, the others to
-    ``out_2``, ``out_3``, … (unless ``largest_only``), and the report to ``report_path``
-    (``keep_report``: the report is made, and returned, without a path too).
-
-    Every file is written atomically; inputs (and masks) are never written over.  ``client``:
-    a Dask cluster to composite on (see :func:`stitch`).
-    """
-    cfg = config or StitchConfig()
-    out = Path(out)
-    protect = tuple(Path(f) for f in files) + tuple(Path(m) for m in (masks or []) if isinstance(m, (str, Path)))
-    check_output(out, protect, cfg.alpha)
-    pano = stitch(files, cfg, masks=masks, progress=progress, output=out, protect=protect, client=client,
-                  positions=positions)
-    if pano.frames:  # the images a video stood for, as compose needs them
-        files = frame_refs(pano.paths, pano.frames)
-    written = [(out, pano)]
-    outputs: list[str | None] = [str(out)]
-    for n, alignment in enumerate(pano.panoramas[1:], 2):
-        if largest_only or len(alignment.members) < 2:
-            outputs.append(None)
-            continue
-        extra = out.with_name(f"{out.stem}_{n}{out.suffix}")
-        other = compose(files, alignment, cfg, output=extra, protect=protect, client=client)
-        outputs.append(str(extra))
-        written.append((extra, other))
-    rep = None
-    if report_path is not None or keep_report:
-        rep = report(pano, str(out), files, outputs)
-    if report_path is not None:
-        write_json(report_path, rep, protect=protect + tuple(p for p, _ in written))
-    return Written(pano, tuple(written), rep)

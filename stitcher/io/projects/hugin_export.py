@@ -10,12 +10,14 @@ from __future__ import annotations
 import math
 import os
 from collections.abc import Mapping
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
 
 from ...errors import InputError
 from .hugin import TO_HUGIN, ControlPoint, Project, PtoImage, PtoPanorama, write_pto
+from .hugin_masks import mask_lines
 
 __all__ = ["project_from_report", "export_project", "HUGIN_READS"]
 
@@ -277,14 +279,17 @@ def _needs_copy(path) -> bool:
 
 
 def export_project(rep: Mapping, pto: str | os.PathLike, panorama: int = 0,
-                   report_dir: str | os.PathLike | None = None, protect: tuple = ()) -> tuple[Project, list[str]]:
+                   report_dir: str | os.PathLike | None = None, protect: tuple = (),
+                   masks: Mapping | None = None) -> tuple[Project, list[str]]:
     """Write a report's panorama as a Hugin project at ``pto`` (:func:`project_from_report`).
 
     Images Hugin cannot read as stitcher read them (:func:`_needs_copy`: HEIC, AVIF, camera raws
     as developed with the report's ``--raw`` mode, a video's keyframes, photos turned by EXIF) are
     written as TIFF copies in the folder ``<project name>_images`` beside it, and the project
     names the copies; with a 16-bit copy among them, 8-bit images are copied at 16 bits too
-    (Hugin renders one pixel type per project).  Returns the project and the notes on what it cannot hold.
+    (Hugin renders one pixel type per project).  ``masks``: per image (the report's index) its
+    keep and remove regions ((h, w) bool or None each), written as ``k`` lines (include, exclude:
+    :func:`~.hugin_masks.mask_lines`).  Returns the project and the notes on what it cannot hold.
     """
     from ...report import Report
     from ..sinks.output import write_image
@@ -316,6 +321,11 @@ def export_project(rep: Mapping, pto: str | os.PathLike, panorama: int = 0,
     # the project first: a report it cannot hold is refused before any copy is written
     project, notes = project_from_report(rep, panorama, base=pto.parent, report_dir=report_dir,
                                          image_paths={k: os.path.relpath(d, pto.parent) for k, d in copies.items()})
+    if masks:  # the project's images are the panorama's members, in order
+        at = {k: n for n, k in enumerate(members)}
+        lines = mask_lines({at[k]: m[0] for k, m in masks.items() if k in at and m[0] is not None},
+                           {at[k]: m[1] for k, m in masks.items() if k in at and m[1] is not None})
+        project = replace(project, masks=tuple(lines))
     for k, dest in copies.items():
         folder.mkdir(parents=True, exist_ok=True)
         write_image(dest, pixels[k], protect=protect)

@@ -9,13 +9,14 @@ from __future__ import annotations
 
 import math
 import os
-from dataclasses import dataclass, replace
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 
 import numpy as np
 
 from ...errors import InputError
 from .hugin import LENS_NAMES, OTHER_PROJECTIONS, PANORAMA_PROJECTIONS, Project, PtoImage, PtoPanorama
+from .hugin_masks import parse_masks, project_masks
 
 __all__ = ["layout_from_project", "Layout", "ProjectImage", "EMOR_GAMMA"]
 
@@ -121,7 +122,8 @@ def _with_crop(pixels: np.ndarray, crop, ellipse: bool) -> np.ndarray:
 class Layout:
     """What :func:`~stitcher.run.pipeline.compose` needs to render a project: the images
     (:class:`ProjectImage`), their alignment, the projection and canvas of the ``p`` line, and
-    notes on what was left out or approximated."""
+    notes on what was left out or approximated; ``keep`` and ``remove``: the project's masks
+    (``k`` lines, :mod:`.hugin_masks`), per image index its region ((h, w) bool)."""
 
     images: tuple
     alignment: object
@@ -129,6 +131,8 @@ class Layout:
     canvas: object
     notes: tuple = ()
     names: tuple = ()
+    keep: dict = field(default_factory=dict)
+    remove: dict = field(default_factory=dict)
 
 
 def layout_from_project(project: Project, base: str | os.PathLike) -> Layout:
@@ -169,9 +173,6 @@ def layout_from_project(project: Project, base: str | os.PathLike) -> Layout:
         raise InputError(f"the project stacks images (bracketed exposures: image {stacks[0]} is in the stack of image "
                          f"{project.images[stacks[0]].links['j']}), which Hugin merges or fuses; stitcher does not: "
                          "remove the stacks' extra exposures from the project")
-    if project.masks:
-        notes.append(f"the project's {len(project.masks)} mask(s) (k lines) are ignored: stitcher's seams choose "
-                     "what each image shows")
     sources, transforms, names = [], {}, []
     for k, im in enumerate(project.images):
         label = f"image {k} ({Path(im.path).name})"
@@ -209,7 +210,11 @@ def layout_from_project(project: Project, base: str | os.PathLike) -> Layout:
     ref = project.reference if 0 <= project.reference < len(project.images) else 0
     alignment = Alignment(ref, tuple(range(len(project.images))), transforms, projection.name, model="rotation",
                           note="a Hugin project's geometry")
-    return Layout(tuple(sources), alignment, projection, canvas, tuple(dict.fromkeys(notes)), tuple(names))
+    keep, remove = project_masks(parse_masks(project.masks, len(project.images)),
+                                 [(im.width, im.height) for im in project.images],
+                                 [im.links.get("v", k) for k, im in enumerate(project.images)])
+    return Layout(tuple(sources), alignment, projection, canvas, tuple(dict.fromkeys(notes)), tuple(names),
+                  keep, remove)
 
 
 def _photometric(im: PtoImage, path: Path, p: PtoPanorama, lens: int, notes: list, label: str) -> ProjectImage:
