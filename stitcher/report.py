@@ -88,7 +88,8 @@ class ImageEntry:
     """One input image: where it was read from, whether the main panorama includes it (and which
     panorama does), why not, its geometry and gains in the main panorama, and what its reader
     said of the file (``note``: a HEIF file holding several images); ``size`` its [width,
-    height] in pixels."""
+    height] in pixels; ``masks`` the compositing masks it was given as files (kind → absolute
+    path: ``keep``, ``remove``, ``compose_masks``)."""
 
     path: str
     included: bool
@@ -106,12 +107,14 @@ class ImageEntry:
     size: list | None = None
     fidelity: dict | None = None
     parameters: dict | None = None
+    masks: dict | None = None
 
 
 #: Fields a report may lack (written before they were added): their defaults apply.
 OPTIONAL_FIELDS = frozenset({"frame", "time_s", "sharpness", "videos", "local_inliers", "note", "heldout_global_px",
                              "heldout_local_px", "warp", "warp_note", "heldout_px", "warps", "crop_note", "evidence",
-                             "size", "control_points", "fidelity", "parameters", "stacks"})
+                             "size", "control_points", "fidelity", "parameters", "stacks",
+                             "masks"})
 
 
 @dataclass(frozen=True)
@@ -324,13 +327,14 @@ def _control_points(p, features) -> list | None:
 
 
 def report(pano: Panorama, output: str | None = None, paths: Sequence[object] | None = None,
-           outputs: Sequence[str | None] | None = None) -> dict:
+           outputs: Sequence[str | None] | None = None, masks: Mapping[str, Sequence] | None = None) -> dict:
     """The JSON report of a panorama (a plain dict, :class:`Report`'s ``to_json``): see README,
     "Report".
 
     ``paths`` are the images as the caller gave them (default: the paths :func:`stitch` read,
     or the names of images given as arrays); they are written absolute.  ``outputs`` names the
-    file written for each of ``pano.panoramas`` (the first is ``output``).
+    file written for each of ``pano.panoramas`` (the first is ``output``); ``masks`` the
+    compositing masks the stitch was given (kind → one per image; files are recorded).
     """
     if pano.frames:  # a video gave several images: the caller's list does not line up with them
         paths = None
@@ -361,7 +365,9 @@ def report(pano: Panorama, output: str | None = None, paths: Sequence[object] | 
             note=pano.notes[k] if k < len(pano.notes) else None,
             size=list(pano.sizes[k]) if k < len(pano.sizes) and pano.sizes[k] else None,
             fidelity=_fidelity_entry(pano.fidelity.get(k)),
-            parameters=own.get(k) if own is not None and k in main.members else None))
+            parameters=own.get(k) if own is not None and k in main.members else None,
+            masks={kind: str(Path(ms[k]).resolve()) for kind, ms in (masks or {}).items()
+                   if ms is not None and k < len(ms) and isinstance(ms[k], (str, os.PathLike))} or None))
     heldout = {key: v for a in pano.panoramas for key, v in a.pair_heldout.items()}
     pairs = [PairEntry(p.i, p.j, p.matches, p.inliers, list(p.rounds), p.verified, p.reason or None,
                        None if p.code is None else p.code.value, _mat(p.H) if p.verified else None,

@@ -149,7 +149,7 @@ def test_the_cli_names_a_wrong_mask_without_a_traceback(turn, tmp_path, capsys):
 
 def test_masks_go_out_and_come_back_as_hugin_k_lines(turn, tmp_path, capsys):
     """stitch --pto writes the --remove mask as an exclude polygon (k … t0) on its image, which
-    reads back as the same region; compose --from-pto of that project removes the block as the
+    reads back as the same region, and so does export from the stitch's report; compose --from-pto of that project removes the block as the
     stitch did, and without the k line it shows."""
     from stitcher.cli import main
     from stitcher.io.projects.hugin import read_pto
@@ -163,11 +163,15 @@ def test_masks_go_out_and_come_back_as_hugin_k_lines(turn, tmp_path, capsys):
         cv2.imwrite(str(files[-1]), px[..., ::-1])
     cv2.imwrite(str(tmp_path / "mask.png"), turn["mask"])
     pto = tmp_path / "p.pto"
+    rep = tmp_path / "p.json"
     assert main(["stitch", *map(str, files), "-o", str(tmp_path / "p.png"), "-q", "--pto", str(pto),
-                 "--remove", "none", str(tmp_path / "mask.png"), "none"]) == 0
+                 "--report", str(rep), "--remove", "none", str(tmp_path / "mask.png"), "none"]) == 0
     assert "mask polygons" in capsys.readouterr().out
     project = read_pto(pto)
     assert len(project.masks) == 1 and " t0 " in project.masks[0]
+    # the report records the mask, and export writes it as the stitch did
+    assert main(["export", "--from-report", str(rep), "-o", str(tmp_path / "again.pto")]) == 0
+    assert read_pto(tmp_path / "again.pto").masks == project.masks
     layout = layout_from_project(project, pto.parent)
     k = [n for n, im in enumerate(project.images) if Path(im.path).name == files[1].name][0]
     assert np.array_equal(layout.remove[k], turn["mask"] > 0) and not layout.keep

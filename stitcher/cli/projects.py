@@ -19,11 +19,20 @@ def _check_pto_path(pto: Path, protect) -> None:
         raise InputError(f"refusing to write {pto} over an input file; choose another path")
 
 
-def _write_pto(rep: dict, pto: Path, protect, report_dir, masks=None) -> str:
-    """Write a report's main panorama as a Hugin project (``masks``: per image its keep and
-    remove regions, as ``k`` lines); what to say of it."""
+def _write_pto(rep: dict, pto: Path, protect, report_dir) -> str:
+    """Write a report's main panorama as a Hugin project, the compositing masks it records as
+    ``k`` lines; what to say of it."""
     from ..io.projects.hugin_export import export_project
+    from ..run.masking import mask_regions
 
+    images = rep.get("images", [])
+    kinds = {kind for im in images for kind in (im.get("masks") or {})}
+    given = {kind: [(im.get("masks") or {}).get(kind) for im in images] for kind in kinds}
+    for paths in given.values():
+        for path in paths:
+            if path is not None and not Path(path).is_file():
+                raise InputError(f"the report's mask {path} was not found; it is needed for the project's k lines")
+    masks = mask_regions(len(images), **given) if given else None
     project, notes = export_project(rep, pto, report_dir=report_dir, protect=tuple(protect), masks=masks)
     said = (f"\n  Hugin project: {pto} ({len(project.images)} images, {len(project.control_points)} control points"
             + (f", {len(project.masks)} mask polygons" if project.masks else "") + ")")

@@ -90,11 +90,7 @@ def _cmd_stitch(args) -> int:
     pano = written.panorama
     if args.positions_out:
         _write_positions(pano, Path(args.positions_out), files + [out])
-    exported = ""
-    if pto is not None:
-        from ..run.masking import mask_regions
-
-        exported = _write_pto(written.report, pto, files + [out], None, mask_regions(len(files), **shown))
+    exported = _write_pto(written.report, pto, files + [out], None) if pto is not None else ""
     if args.debug_dir:
         from ..debug import write_debug
 

@@ -74,7 +74,7 @@ def stitch_to_files(
         written.append((extra, other))
     rep = None
     if report_path is not None or keep_report:
-        rep = report(pano, str(out), files, outputs)
+        rep = report(pano, str(out), files, outputs, masks=shown)
     if report_path is not None:
         write_json(report_path, rep, protect=protect + tuple(p for p, _ in written))
     return Written(pano, tuple(written), rep)
