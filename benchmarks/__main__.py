@@ -193,6 +193,9 @@ def build_parser(parser: argparse.ArgumentParser | None = None) -> argparse.Argu
     pp.add_argument("--time-limit", type=float, default=600.0, help="seconds a Hugin step may take (default 600)")
     pp.add_argument("--json", default=None, help="also write the measurements to this JSON file")
     pp.add_argument("--real", action="store_true", help="also the real and parallax sets with figures pasted in")
+    pp.add_argument("--moving", action="store_true", help="also --remove-moving on turns shot with much overlap, "
+                                                         "hugin_stacker --mode median beside it")
+    pp.add_argument("--moving-seeds", type=int, nargs="+", default=[0, 1], help="those turns (default 0 1)")
     pp.add_argument("--paste-seed", type=int, default=0, help="where the pasted figures go (default 0)")
     pp.add_argument("--rules", action="store_true", help="also score the disagreement rule and its neighbours on the "
                                                         "rendered and pasted sets (missed and false shares)")

@@ -227,6 +227,8 @@ def bench_people(args) -> int:
                 _row(folder.name, method, m)
         _total(pasted, "all pasted")
     rows = {"rendered": rendered, "pasted": pasted}
+    if args.moving:
+        rows["moving"] = bench_moving(data, args.moving_seeds, hugin, args.time_limit)
     if args.rules:
         rows["rules"] = bench_rules([_set(data, seed)[0] for seed in args.seeds],
                                     [_pasted(data, r, args.paste_seed)[0] for r in real])
@@ -370,4 +372,111 @@ def found_tables(image: np.ndarray, mask: np.ndarray, photos: dict, step: int = 
         mx, my = np.meshgrid(np.arange(w, dtype=np.float32) / step, np.arange(h, dtype=np.float32) / step)
         out[name] = tuple(cv2.remap(xy[..., c], mx, my, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
                           for c in range(2))
+    return out
+
+
+def _moving_set(data: Path, seed: int) -> tuple[Path, dict]:
+    """A turn shot with much overlap (7 views 5° apart: three or more cover most places), four
+    figures walking 8° between shots."""
+    from datasets_synth.people import PeopleSpec, render_people
+    from datasets_synth.render import RotatingSpec
+
+    folder = data / f"moving-{seed}"
+    if not (folder / "truth.json").is_file():
+        render_people(folder, PeopleSpec(rotating=RotatingSpec(views=7, step_deg=5.0, size=(480, 360), focal=450.0,
+                                                               seed=seed + 7), people=4, step_deg=8.0, seed=seed))
+    return folder, json.loads((folder / "truth.json").read_text())
+
+
+def _empty_psnr(truth: dict, rays: np.ndarray, view: str, image: np.ndarray, mask: np.ndarray) -> tuple[float, int]:
+    """PSNR (dB) of a panorama against the empty scene (one gain matched), over its pixels that
+    three or more views cover (through the true cameras), and how many there are."""
+    from datasets_synth.render import true_view
+
+    world = rays.reshape(-1, 3) @ np.asarray(truth["images"][view]["R"])
+    W, H = truth["size"]
+    count = np.zeros(len(world), np.int32)
+    for name in truth["order"]:
+        t = truth["images"][name]
+        c = world @ np.asarray(t["R"]).T
+        front = c[:, 2] > 1e-6
+        p = np.full((len(c), 2), -1.0)
+        p[front] = (c[front] @ np.asarray(t["K"]).T)[:, :2] / c[front, 2:3]
+        count += front & (p[:, 0] >= 0) & (p[:, 0] <= W - 1) & (p[:, 1] >= 0) & (p[:, 1] <= H - 1)
+    judged = mask.ravel() & (count >= 3)
+    empty = true_view(truth, rays, view).reshape(-1, 3)[judged]
+    P = image.reshape(-1, 3)[judged].astype(np.float64)
+    g = float(np.median(P.mean(1) / np.maximum(empty.mean(1), 1.0)))
+    mse = float(((P / g - empty) ** 2).mean())
+    return 10 * np.log10(255.0**2 / max(mse, 1e-9)), int(judged.sum())
+
+
+def _hugin_median(folder: Path, truth: dict, time_limit: float) -> dict:
+    """Hugin's pipeline, then its layers (nona -m TIFF_m) stacked by hugin_stacker --mode=median."""
+    import re
+
+    from .brackets import _hugin as run_hugin
+    from .brackets import _hugin_rays
+    from .common import run_process
+
+    files = [folder / n for n in truth["order"]]
+    work = Path(tempfile.mkdtemp(prefix="people_stacker_"))
+    try:
+        res = run_hugin(sorted(files), work, "N", time_limit)
+        if not res["ok"]:
+            return {"error": res.get("error", "no output")}
+        project = work / "h_N_mod.pto"
+        seconds = res["seconds"]
+        for cmd in (lambda: ["nona", "-m", "TIFF_m", "-o", str(work / "layer_"), str(project)],
+                    lambda: ["hugin_stacker", "--mode=median", f"--output={work / 'median.tif'}",
+                             *sorted(str(p) for p in work.glob("layer_*.tif"))]):  # the layers nona wrote
+            cmd = cmd()
+            run = run_process(cmd, time_limit=time_limit, cwd=work)
+            seconds += run.wall
+            if run.expired or run.code != 0:
+                return {"error": f"{cmd[0]} {'timed out' if run.expired else f'exit {run.code}'}"}
+        img = cv2.imread(str(work / "median.tif"), cv2.IMREAD_UNCHANGED)
+        rgb = cv2.cvtColor(img[..., :3], cv2.COLOR_BGR2RGB)
+        mask = img[..., 3] > 0 if img.ndim == 3 and img.shape[2] == 4 else rgb.max(2) > 0
+        crop = re.search(r"^p .*? S(\d+),\d+,(\d+),", project.read_text(), re.M)
+        offset = (int(crop[1]), int(crop[2])) if crop else (0, 0)
+        rays = _hugin_rays(project, sorted(files, key=lambda f: f.name), truth, img.shape[:2], offset)
+        psnr, n = _empty_psnr(truth, rays, truth["reference"], rgb, mask)
+        return {"psnr": psnr, "judged": n, "seconds": seconds}
+    finally:
+        shutil.rmtree(work, ignore_errors=True)
+
+
+def bench_moving(data: Path, seeds: list[int], hugin: bool, time_limit: float) -> dict:
+    """--remove-moving against the empty scene, with hugin_stacker --mode median beside it."""
+    from datasets_synth.metrics import panorama_rays
+    from datasets_synth.people import people_measures
+    from stitcher import StitchConfig, stitch
+
+    print("\n# passers-by removed: PSNR to the empty scene where three or more photos cover (dB), figures shown")
+    print(f"{'set':12s} {'method':34s} {'PSNR dB':>8s} {'pixels':>9s} {'shown':>6s} {'of':>4s} {'seconds':>8s}")
+    out = {}
+    for seed in seeds:
+        folder, truth = _moving_set(data, seed)
+        files = [folder / n for n in truth["order"]]
+        rows = {}
+        for label, rm in (("stitcher (seams)", False), ("stitcher --remove-moving", True)):
+            t0 = time.perf_counter()
+            pano = stitch(files, StitchConfig(remove_moving=rm))
+            seconds = time.perf_counter() - t0
+            rays = panorama_rays(pano)
+            ref = pano.names[pano.alignment.reference]
+            psnr, n = _empty_psnr(truth, rays, ref, pano.image, pano.mask)
+            m = people_measures(folder, truth, rays, ref, pano.image, pano.mask)
+            rows[label] = {"psnr": psnr, "judged": n, "shown": m["shown"], "instances": m["instances"],
+                           "seconds": seconds}
+        if hugin:
+            rows["hugin_stacker --mode median"] = _hugin_median(folder, truth, time_limit)
+        for label, r in rows.items():
+            if "error" in r:
+                print(f"{folder.name:12s} {label:34s} {r['error']}")
+                continue
+            shown = f"{r['shown']:>6d} {r['instances']:>4d}" if "shown" in r else f"{'':>6s} {'':>4s}"
+            print(f"{folder.name:12s} {label:34s} {r['psnr']:8.2f} {r['judged']:>9d} {shown} {r['seconds']:8.2f}")
+        out[folder.name] = rows
     return out

@@ -196,8 +196,11 @@ def figure_measures(folder: str | Path, tables: dict, image: np.ndarray, mask: n
 
     Every place where some view shows a person (its labels carried into the panorama) is judged
     where that person's colour differs from the view's empty scene (``empty/NAME``) by more than
-    40 levels and no other view shows someone there: the panorama's pixel P, after the
-    panorama's gain against that view in a ring around the person, is read as the blend
+    40 levels and 4 times the scene's texture there (its local standard deviation: where the
+    scene is busy, a registration a pixel off changes B as much), and no other view shows
+    someone there: the panorama's pixel P, after the
+    panorama's gain against that view there (P / B where no one is, spread smoothly), is read as
+    the blend
     α·O + (1 − α)·B of the person O (the view's pixel) and the empty scene B, α by least squares.
     All images are smoothed first (Gaussian of σ = ``smooth`` panorama pixels, within the
     panorama's coverage), so that the fraction of a pixel a panorama's registration may be off
@@ -242,23 +245,33 @@ def figure_measures(folder: str | Path, tables: dict, image: np.ndarray, mask: n
     ghosts = judged = 0
     shown_by_person: dict[int, int] = {}
     for lab, O, B in per:
-        plain = inside & ~anyone & (B.min(1) > 20)
+        # the panorama's gain against this view: P / B where no one is, spread smoothly over the
+        # places someone is (normalised convolution, σ 25 px): exposure compensation, vignetting
+        # and the blend vary over a panorama
+        plain = inside & ~anyone & (B.min(1) > 20) & (B.mean(1) > 50)  # dark pixels' ratios are noise
+        ratio = np.where(plain, np.clip(P.sum(1) / np.maximum(B.sum(1), 1e-3), 0.25, 4.0), 0.0)
+        ratio = ratio.astype(np.float32).reshape(h, w)
+        weight = cv2.GaussianBlur(plain.astype(np.float32).reshape(h, w), (0, 0), 25.0)
+        field = (cv2.GaussianBlur(ratio, (0, 0), 25.0) / np.maximum(weight, 1e-9)).ravel()
+        weight = weight.ravel()
+        # the scene's texture (local standard deviation, 7 × 7): where it is strong a registration
+        # off by a pixel moves B by as much, which is no blend
+        grey = B.mean(1).reshape(h, w)
+        mean = cv2.blur(grey, (7, 7))
+        texture = np.sqrt(np.maximum(cv2.blur(grey * grey, (7, 7)) - mean * mean, 0.0)).ravel()
         for j in np.unique(lab[lab > 0]):
             # judged where no other view shows someone (there the panorama may rightly show
-            # either), after the panorama's gain against this view in a ring around the person
-            # (exposure compensation varies over a panorama)
-            at = (lab == j) & inside & (crowd == 1)
-            ring = cv2.dilate(at.reshape(h, w).astype(np.uint8), np.ones((31, 31), np.uint8)).ravel().astype(bool)
-            ring &= plain
-            if ring.sum() < 100:
+            # either) and the gain is known from near by
+            at = (lab == j) & inside & (crowd == 1) & (weight > 1e-4)
+            if not at.any():
                 continue
-            g = float(np.median((P[ring] / np.maximum(B[ring], 1e-3)).mean(1)))
+            g = field[at][:, None]
             diff = O[at] - B[at]
             norm = (diff**2).sum(1)
-            ok = norm > 40.0**2
+            ok = norm > np.maximum(40.0, 4.0 * texture[at]) ** 2
             if ok.sum() < 200:
                 continue
-            alpha = ((P[at][ok] / g - B[at][ok]) * diff[ok]).sum(1) / norm[ok]
+            alpha = ((P[at][ok] / g[ok] - B[at][ok]) * diff[ok]).sum(1) / norm[ok]
             half = (alpha > 0.1) & (alpha < 0.9)
             ghosts += int(half.sum())
             if ghosts_out is not None:

@@ -143,6 +143,9 @@ class StitchConfig:
         full turn.
     alpha : bool
         Transparent uncovered area (PNG/TIFF output, or a Deep Zoom pyramid of PNG tiles).
+    remove_moving : bool
+        Where three or more photos cover a place, show the median of their pixels (what most of
+        them agree on), so that people walking through vanish (:mod:`stitcher.compositing.median`).
     tile_format : {"jpg", "png"}
         Tiles of a Deep Zoom (``.dzi``) output.
     tile_size : {254, 510}
@@ -219,6 +222,7 @@ class StitchConfig:
     hdr: str = "auto"
     crop: bool | None = None
     alpha: bool = False
+    remove_moving: bool = False
     tile_format: str = "jpg"
     tile_size: int = 254
     memory_limit: float | None = None
@@ -271,7 +275,7 @@ class StitchConfig:
             if value is None and nullable:
                 continue
             object.__setattr__(self, name, _checked(name, value, kind, ok, rule))
-        for name in ("alpha", "estimate_distortion"):
+        for name in ("alpha", "estimate_distortion", "remove_moving"):
             if not isinstance(getattr(self, name), (bool, np.bool_)):
                 raise InputError(f"invalid setting {name}={getattr(self, name)!r}: must be True or False")
             object.__setattr__(self, name, bool(getattr(self, name)))

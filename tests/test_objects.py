@@ -80,6 +80,16 @@ def test_with_three_photos_the_odd_one_out_is_outvoted():
     assert len(np.unique(place)) == 1 and place[0, 0] in (0, 2)
 
 
+def test_a_person_at_the_edge_of_a_photo_goes_to_the_photo_that_shows_all_of_him():
+    """The first photo shows someone across the second photo's left edge (columns 92–108; the
+    second begins at 100): only the first can show him whole, so the place goes to it even where
+    the seam gave it to the second."""
+    spans = [(0, 200), (100, 300)]
+    ov = _overview(spans, {0: [(92, 30, 16, 50)]})
+    out = whole_objects(_seam(spans, 101), ov, None, grow=8)
+    assert (out[30:80, 92:108] == 0).all()
+
+
 def test_thin_lines_of_misregistered_edges_are_not_objects():
     """A one-pixel column of difference (an edge a fraction of a pixel off) is no object."""
     spans = [(0, 200), (100, 300)]
@@ -98,7 +108,7 @@ def test_property_every_person_is_shown_at_most_once_and_never_cut(x0, x1, cut, 
     w = 12
     figs = {0: [(x0, y0, w, h)], 1: [(x1 + 38, y1, w, h)]}
     ov = _overview(spans, figs)
-    out = whole_objects(_seam(spans, cut), ov, None, grow=3)
+    out = whole_objects(_seam(spans, cut), ov, None, grow=8)  # the blend's reach on a 0.1 MP overview: 10-19
     a = out[y0:y0 + h, x0:x0 + w]
     b = out[y1:y1 + h, x1 + 38:x1 + 38 + w]
     overlapping = not (x0 + w <= x1 + 38 or x1 + 38 + w <= x0 or y0 + h <= y1 or y1 + h <= y0)

@@ -132,3 +132,33 @@ def test_default_seams_show_moving_people_whole_once_and_unblended(tmp_path, mon
     monkeypatch.setattr(seams, "whole_objects", lambda labels, *a, **k: labels)
     before = measured()
     assert before["ghost_ratio"] > 0.02, before
+
+
+def test_remove_moving_shows_the_empty_scene_where_three_photos_cover(tmp_path):
+    """Seven views 5° apart (three or more cover most places), four figures walking through:
+    with remove_moving the panorama matches the empty scene there (the photos' median): at most
+    one figure still shown, against several with the seams alone, under 2 % of the figures'
+    pixels half-blended, and the error against the empty scene well under the seams'."""
+    from datasets_synth.metrics import panorama_rays
+    from datasets_synth.people import people_measures
+    from datasets_synth.render import true_view
+    from stitcher import StitchConfig, stitch
+
+    spec = PeopleSpec(rotating=RotatingSpec(views=7, step_deg=5.0, size=(360, 270), focal=340.0, seed=7), people=4,
+                      step_deg=8.0, seed=0)
+    truth = render_people(tmp_path, spec)
+    files = [tmp_path / n for n in truth["order"]]
+    got = {}
+    for rm in (False, True):
+        pano = stitch(files, StitchConfig(remove_moving=rm))
+        rays = panorama_rays(pano)
+        ref = pano.names[pano.alignment.reference]
+        m = people_measures(tmp_path, truth, rays, ref, pano.image, pano.mask)
+        empty = true_view(truth, rays, ref)
+        err = np.abs(pano.image[pano.mask].astype(float) - empty[pano.mask]).mean()
+        got[rm] = (m, err)
+    (seams, seams_err), (removed, removed_err) = got[False], got[True]
+    assert seams["shown"] >= 3, seams
+    # (a figure standing where the cover drops from three photos to two may be cut there)
+    assert removed["shown"] <= 1 and removed["ghost_ratio"] < 0.02, removed
+    assert removed_err < 0.6 * seams_err, (removed_err, seams_err)

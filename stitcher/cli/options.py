@@ -87,6 +87,9 @@ def _add_settings(s) -> None:
                    help="crop to the largest rectangle inside the covered area (the default, but for a full turn)")
     g.add_argument("--no-crop", dest="crop", action="store_false", help="keep the whole canvas")
     g.add_argument("--alpha", action="store_true", help="transparent background (PNG/TIFF, .dzi with PNG tiles)")
+    g.add_argument("--remove-moving", action="store_true",
+                   help="where three or more photos cover a place, show what most of them agree on (their median), "
+                        "so people walking through vanish")
     g.add_argument("--tile-format", choices=TILE_FORMATS, default=d.tile_format,
                    help="tiles of a Deep Zoom output (-o pano.dzi: pano.dzi and pano_files/; default jpg)")
     g.add_argument("--tile-size", type=int, choices=TILE_SIZES, default=d.tile_size,
@@ -150,7 +153,7 @@ def _config(args):
                         max_canvas_megapix=args.max_canvas_megapix, scale=args.scale, model=args.model,
                         projection=args.projection, lens=args.lens, estimate_distortion=args.estimate_distortion,
                         exposure=args.exposure, seams=args.seams, blend=args.blend, warp=args.warp, hdr=args.hdr, crop=args.crop,
-                        alpha=args.alpha, tile_format=args.tile_format, tile_size=args.tile_size,
+                        alpha=args.alpha, remove_moving=args.remove_moving, tile_format=args.tile_format, tile_size=args.tile_size,
                         memory_limit=args.memory_limit, seed=args.seed,
                         frame_overlap=args.frame_overlap, frame_step=args.frame_step, max_frames=args.max_frames,
                         raw=args.raw, grid=args.grid, grid_overlap=args.overlap, grid_order=args.order,

@@ -59,8 +59,8 @@ def _cmd_export(args) -> int:
 
 
 #: The settings ``stitcher compose`` may change (the rest render as the report says).
-_COMPOSE_SETTINGS = ("projection", "scale", "exposure", "seams", "blend", "crop", "alpha", "memory_limit",
-                     "max_canvas_megapix", "tile_format", "tile_size")
+_COMPOSE_SETTINGS = ("projection", "scale", "exposure", "seams", "blend", "crop", "alpha", "remove_moving",
+                     "memory_limit", "max_canvas_megapix", "tile_format", "tile_size")
 
 
 def _add_compose(sub) -> None:
@@ -90,6 +90,8 @@ def _add_compose(sub) -> None:
     c.add_argument("--crop", dest="crop", action="store_true", default=None, help="crop to the largest covered rectangle")
     c.add_argument("--no-crop", dest="crop", action="store_false", help="keep the whole canvas")
     c.add_argument("--alpha", action="store_true", default=None, help="transparent background (PNG/TIFF)")
+    c.add_argument("--remove-moving", action="store_true", default=None,
+                   help="where three or more photos cover a place, show their median (people walking through vanish)")
     c.add_argument("--tile-format", choices=TILE_FORMATS, default=None, help="tiles of a .dzi output")
     c.add_argument("--tile-size", type=int, choices=TILE_SIZES, default=None, help="side of a .dzi output's tiles")
     c.add_argument("--memory-limit", type=_memory, default=None, metavar="SIZE", help="e.g. 2G or 500M")

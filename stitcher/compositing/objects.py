@@ -149,12 +149,13 @@ def whole_objects(labels: np.ndarray, ov: Overview, gains=None, grow: int = 0,
         to_blob[comp[found.mask]] = found.blobs[found.mask]
         territory = np.where(dist <= grow, to_blob[comp], 0)
     H, W = labels.shape
+    pad = max(grow, 3)
+    ring = np.ones((5, 5), np.uint8)
     decided: dict[int, tuple] = {}
-    by_pair: dict[tuple[int, int], list[int]] = {}
     for b, (x, y, w, h) in enumerate(found.boxes, start=1):
         # the blob's territory lies within its box grown by ``grow``
-        ys = slice(max(0, y - grow), min(H, y + h + grow))
-        xs = slice(max(0, x - grow), min(W, x + w + grow))
+        ys = slice(max(0, y - pad), min(H, y + h + pad))
+        xs = slice(max(0, x - pad), min(W, x + w + pad))
         blob = found.blobs[ys, xs] == b
         # the images that cover the blob whole (of those whose boxes meet it)
         near = [k for k in sorted(ov.views) if any(v.box[0] < xs.stop and v.box[2] > xs.start and v.box[1] < ys.stop
@@ -163,23 +164,35 @@ def whole_objects(labels: np.ndarray, ov: Overview, gains=None, grow: int = 0,
         cand = [k for k, c in cover.items() if c[blob].all()]
         if not cand:
             continue
-        decided[b] = (ys, xs, blob, cand, cover)
-        if len(cand) == 2:
-            by_pair.setdefault((cand[0], cand[1]), []).append(b)
+        # a blob at the edge of a photo's frame, where another photo goes on: the object may go on
+        # beyond that edge, in the other photo alone, which must then show it whole
+        beside = cv2.dilate(blob.astype(np.uint8), ring).astype(bool)
+        anyone = np.logical_or.reduce(list(cover.values()))
+        safe = [k for k in cand if not (beside & ~cover[k] & anyone).any()]
+        decided[b] = (ys, xs, blob, cand, safe or cand, cover)
     choice: dict[int, int] = {}
-    for b, (ys, xs, blob, cand, _) in decided.items():
-        if len(cand) == 1:
-            choice[b] = cand[0]
-        elif len(cand) >= 3:
-            vals = {k: _values(ov, k, ys, xs, blob, gains) for k in cand}
-            cost = {k: sum(float(np.abs(vals[k] - vals[u]).mean()) for u in cand if u != k) for k in cand}
-            choice[b] = min(cand, key=lambda k: (cost[k], k))
+    by_pair: dict[tuple[int, int], list[int]] = {}
+    votes: dict[tuple[int, int], dict[int, int]] = {}  # per pair: the blobs only one of them may show
+    for b, (ys, xs, blob, cand, safe, _) in decided.items():
+        if len(safe) >= 3:
+            vals = {k: _values(ov, k, ys, xs, blob, gains) for k in safe}
+            cost = {k: sum(float(np.abs(vals[k] - vals[u]).mean()) for u in safe if u != k) for k in safe}
+            choice[b] = min(safe, key=lambda k: (cost[k], k))
+        elif len(safe) == 2:
+            by_pair.setdefault((safe[0], safe[1]), []).append(b)
+        else:
+            choice[b] = safe[0]
+            if len(cand) == 2:
+                tally = votes.setdefault((cand[0], cand[1]), {})
+                tally[safe[0]] = tally.get(safe[0], 0) + 1
     for pair, bs in by_pair.items():
+        # the pair's blobs all to one photo: the one its edge blobs had to go to, else the seam's
+        tally = votes.get(pair, {})
         area = {k: sum(int((labels[decided[b][0], decided[b][1]][decided[b][2]] == k).sum()) for b in bs) for k in pair}
-        k = max(pair, key=lambda k: (area[k], -k))
+        k = max(pair, key=lambda k: (tally.get(k, 0), area[k], -k))
         for b in bs:
             choice[b] = k
     for b, k in choice.items():
-        ys, xs, blob, _, cover = decided[b]
+        ys, xs, blob, _, _, cover = decided[b]
         out[ys, xs][(territory[ys, xs] == b) & cover[k]] = k
     return out

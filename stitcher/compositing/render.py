@@ -30,6 +30,7 @@ from .blending import BLENDERS, MultiBandBlender
 from .crop import overview_crop
 from .exposure import COMPENSATORS, Gains, NoCompensator, within_white
 from .masks import keep_at, keep_in_labels, kept_shares, split, without_removed
+from .median import median_over
 from .overview import build_overview, overview_factor
 from .seams import SEAM_FINDERS, SEAM_PIXELS, NoSeams, Seams
 from .warping import Canvas, feather_weights, image_boxes, premultiply, remap_tables, warp
@@ -72,7 +73,9 @@ class Settings:
     to the largest rectangle inside the covered area, ``alpha`` channel, ``tile`` side of the
     tiles of a tiled blender (each blended with its margin around it), ``strip_pixels`` about
     as many pixels in a strip of an untiled one, ``seam_pixels`` the most overview pixels the seam
-    finder works on, ``prefilter`` the coarsening beyond which an image is area-averaged first."""
+    finder works on, ``prefilter`` the coarsening beyond which an image is area-averaged first,
+    ``remove_moving`` the median of the photos where three or more cover a place
+    (:mod:`~stitcher.compositing.median`)."""
 
     exposure: str = "gain"
     seams: str = "dp"
@@ -84,6 +87,7 @@ class Settings:
     strip_pixels: int = STRIP_PIXELS
     seam_pixels: int = SEAM_PIXELS
     prefilter: float = PREFILTER
+    remove_moving: bool = False
 
 
 @dataclass(frozen=True)
@@ -344,6 +348,8 @@ def render_tile(plan: StripPlan, sources: Mapping[int, _Source], box: tuple, out
         # the image's own pixels (a blender with a reach fills its bands in beyond them)
         blender.feed(warped, weight, (b[0], b[1]), g, support=cov >= 1.0)
     blender.blend(out, mask, inner=(c0, r0, c1, r1))
+    if plan.settings.remove_moving:  # passers-by: the photos' median where three or more cover
+        median_over(parts, (c0, r0, c1, r1), out, plan.channels, plan.white, kept)
 
 
 def render_rows(plan: StripPlan, sources: Mapping[int, _Source], y0: int, y1: int,

@@ -506,6 +506,7 @@ def _compose(imgs, alignment: Alignment, cfg: StitchConfig, excluded: dict[int, 
     if unknown:
         raise InputError(f"unknown compositing tuning {', '.join(unknown)}")
     settings = Settings(exposure=cfg.exposure, seams=cfg.seams, blend=cfg.blend, crop=crop, alpha=cfg.alpha,
+                        remove_moving=cfg.remove_moving,
                         **({"tile": tile} | tuned))
     farm = None
     if client is not None:
