@@ -29,7 +29,7 @@ __all__ = ["Disagreement", "find_disagreement", "whole_objects", "DIFFERENCE", "
 #: Exposure-corrected difference (0–1 scale, largest channel) beyond which two photos disagree.
 DIFFERENCE = 0.1
 #: The opening (overview pixels, square) that drops the thin lines of misregistered edges.
-OPENING = 5
+OPENING = 3
 #: A blob's least area, as a share of the median view's area (smaller: noise, not an object).
 MIN_AREA = 0.002
 
