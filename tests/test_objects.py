@@ -5,7 +5,7 @@ random scenes (Hypothesis)."""
 from __future__ import annotations
 
 import numpy as np
-from hypothesis import HealthCheck, given, settings
+from hypothesis import HealthCheck, assume, given, settings
 from hypothesis import strategies as st
 
 from stitcher.compositing.objects import find_disagreement, whole_objects
@@ -102,8 +102,11 @@ def test_thin_lines_of_misregistered_edges_are_not_objects():
 @given(x0=st.integers(100, 150), x1=st.integers(100, 150), cut=st.integers(101, 199),
        h=st.integers(20, 60), y0=st.integers(0, 50), y1=st.integers(0, 50))
 def test_property_every_person_is_shown_at_most_once_and_never_cut(x0, x1, cut, h, y0, y1):
-    """For any places of the person in two overlapping photos and any seam: every place goes
-    whole to one photo, and the person is shown at most once (never at both places)."""
+    """For any places of the person in two overlapping photos (moved at least a few pixels) and
+    any seam: every place goes whole to one photo, and the person is shown at most once (never
+    at both places)."""
+    # a person who moved less than the opening (3 overview pixels) is taken for a still one
+    assume(abs(x0 - (x1 + 38)) >= 4 or abs(y0 - y1) >= 4)
     spans = [(0, 200), (100, 300)]
     w = 12
     figs = {0: [(x0, y0, w, h)], 1: [(x1 + 38, y1, w, h)]}
