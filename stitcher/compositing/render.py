@@ -317,8 +317,8 @@ def render_tile(plan: StripPlan, sources: Mapping[int, _Source], box: tuple, out
         src = sources.get(k)
         for bx in plan.boxes[k]:
             b = _intersect(bx, roi)
-            if b is not None and seams is not None:
-                b = seams.extent(k, b, pad)
+            if b is not None and seams is not None and not plan.settings.remove_moving:
+                b = seams.extent(k, b, pad)  # (the median takes every photo that covers a place)
             if b is None:
                 continue
             if src is None:
