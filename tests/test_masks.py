@@ -166,7 +166,7 @@ def test_masks_go_out_and_come_back_as_hugin_k_lines(turn, tmp_path, capsys):
     rep = tmp_path / "p.json"
     assert main(["stitch", *map(str, files), "-o", str(tmp_path / "p.png"), "-q", "--pto", str(pto),
                  "--report", str(rep), "--remove", "none", str(tmp_path / "mask.png"), "none"]) == 0
-    assert "mask polygons" in capsys.readouterr().out
+    assert "1 mask polygon)" in capsys.readouterr().out
     project = read_pto(pto)
     assert len(project.masks) == 1 and " t0 " in project.masks[0]
     # the report records the mask, and export writes it as the stitch did

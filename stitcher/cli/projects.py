@@ -35,7 +35,8 @@ def _write_pto(rep: dict, pto: Path, protect, report_dir) -> str:
     masks = mask_regions(len(images), **given) if given else None
     project, notes = export_project(rep, pto, report_dir=report_dir, protect=tuple(protect), masks=masks)
     said = (f"\n  Hugin project: {pto} ({len(project.images)} images, {len(project.control_points)} control points"
-            + (f", {len(project.masks)} mask polygons" if project.masks else "") + ")")
+            + (f", {len(project.masks)} mask polygon{'s' if len(project.masks) != 1 else ''}" if project.masks else "")
+            + ")")
     return said + "".join(f"\n  note: {n}" for n in notes)
 
 

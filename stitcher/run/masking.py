@@ -52,8 +52,8 @@ def _checked(items, n: int, what: str):
         return None
     items = list(items)
     if len(items) != n:
-        raise InputError(f"got {len(items)} {what} masks for {n} images; give one mask (or None) per image, "
-                         "in the images' order")
+        raise InputError(f"got {len(items)} {what} masks for {n} images; give one mask per image, in the images' "
+                         "order (none, or None in Python, for an image without one)")
     return items
 
 
