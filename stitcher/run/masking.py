@@ -24,23 +24,14 @@ from ..compositing.masks import combine, split
 from ..errors import InputError
 from ..io import Image, as_image
 from ..registration.features import to_gray8
+from .parallel import mask_pixels
 
 __all__ = ["compose_masks", "mask_files", "mask_regions"]
 
 
-def _read(item, img: Image, what: str) -> np.ndarray | None:
-    """A mask (h, w) uint8 grey from a path or array, checked against its image; None stays None."""
-    if item is None:
-        return None
-    try:
-        pixels = as_image(item, img.index).pixels
-    except InputError as exc:  # its message would name the mask as if it were the image
-        name = Path(item).name if isinstance(item, (str, os.PathLike)) else "array"
-        raise InputError(f"{what} mask {name} of {img.label}: {str(exc).split(': ', 1)[-1]}") from None
-    if pixels.shape[:2] != img.shape:
-        raise InputError(f"{what} mask of {img.label} is {pixels.shape[1]}x{pixels.shape[0]}, but the image is "
-                         f"{img.shape[1]}x{img.shape[0]}; a mask must have its image's size")
-    if pixels.ndim == 3 and pixels.shape[2] in (2, 4):  # an alpha channel: transparent is neutral
+def _grey(pixels: np.ndarray) -> np.ndarray:
+    """A mask's pixels as (h, w) uint8 grey; where it has an alpha channel, transparent is neutral."""
+    if pixels.ndim == 3 and pixels.shape[2] in (2, 4):
         alpha = pixels[..., -1] > 0
         grey = to_gray8(pixels[..., :-1] if pixels.shape[2] == 4 else pixels[..., 0])
         return np.where(alpha, grey, np.uint8(128))
@@ -57,24 +48,37 @@ def _checked(items, n: int, what: str):
     return items
 
 
-def compose_masks(images: Mapping[int, Image], n: int, keep=None, remove=None, masks=None) -> dict:
-    """Per image of ``images`` (by its position among the ``n`` the caller gave) its compositing
-    mask ((h, w) uint8: 255 keep, 0 remove, 128 neutral), where it has one."""
+def _given(n: int, keep, remove, masks) -> tuple:
+    """The three groups as lists (None where not given), checked: one mask per image, and the
+    grey form not mixed with keep and remove."""
     keep, remove, masks = _checked(keep, n, "keep"), _checked(remove, n, "remove"), _checked(masks, n, "compositing")
     if masks is not None and (keep is not None or remove is not None):
         raise InputError("give compositing masks either as keep and remove masks or as one grey mask per image "
                          "(white keep, black remove), not both")
+    return keep, remove, masks
+
+
+def _regions(k: int, keep, remove, masks, read) -> tuple | None:
+    """Image k's keep and remove regions ((h, w) bool or None each), or None without a mask;
+    ``read(item, kind)`` gives a mask's grey pixels."""
+    if masks is not None:
+        return None if masks[k] is None else split(read(masks[k], "compositing"))
+    kept = read(keep[k], "keep") if keep is not None and keep[k] is not None else None
+    removed = read(remove[k], "remove") if remove is not None and remove[k] is not None else None
+    if kept is None and removed is None:
+        return None
+    return None if kept is None else kept > 0, None if removed is None else removed > 0
+
+
+def compose_masks(images: Mapping[int, Image], n: int, keep=None, remove=None, masks=None) -> dict:
+    """Per image of ``images`` (by its position among the ``n`` the caller gave) its compositing
+    mask ((h, w) uint8: 255 keep, 0 remove, 128 neutral), where it has one."""
+    groups = _given(n, keep, remove, masks)
     out = {}
     for k, img in images.items():
-        if masks is not None:
-            grey = _read(masks[k], img, "compositing")
-            if grey is not None:
-                out[k] = combine(*split(grey), img.shape)
-            continue
-        kept = _read(keep[k], img, "keep") if keep is not None else None
-        removed = _read(remove[k], img, "remove") if remove is not None else None
-        if kept is not None or removed is not None:
-            out[k] = combine(None if kept is None else kept > 0, None if removed is None else removed > 0, img.shape)
+        regions = _regions(k, *groups, lambda item, kind: _grey(mask_pixels(item, img, kind)))
+        if regions is not None:
+            out[k] = combine(*regions, img.shape)
     return out
 
 
@@ -87,18 +91,10 @@ def mask_regions(n: int, keep=None, remove=None, compose_masks=None) -> dict:
     """Per image position (of ``n``) its keep and remove regions ((h, w) bool or None each), from
     masks :func:`compose_masks` has checked already (a Hugin project's ``k`` lines are written
     from them: :func:`stitcher.io.projects.hugin_masks.mask_lines`)."""
-    keep, remove = _checked(keep, n, "keep"), _checked(remove, n, "remove")
-    masks = _checked(compose_masks, n, "compositing")
+    groups = _given(n, keep, remove, compose_masks)
     out = {}
     for k in range(n):
-        def grey(items):
-            return None if items is None or items[k] is None else to_gray8(as_image(items[k], k).pixels)
-        if masks is not None:
-            g = grey(masks)
-            if g is not None:
-                out[k] = split(g)
-            continue
-        kept, removed = grey(keep), grey(remove)
-        if kept is not None or removed is not None:
-            out[k] = (None if kept is None else kept > 0, None if removed is None else removed > 0)
+        regions = _regions(k, *groups, lambda item, kind, k=k: _grey(as_image(item, k).pixels))
+        if regions is not None:
+            out[k] = regions
     return out

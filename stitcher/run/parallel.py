@@ -33,7 +33,7 @@ from ..registration.pairs import pair_geometry
 from ..types import Features, PairGeometry
 
 __all__ = ["Progress", "noop", "pool_threads_only", "detection_pool", "return_freed_memory", "ordered", "read_all",
-           "detect_and_match", "match_pairs", "load_mask"]
+           "detect_and_match", "match_pairs", "load_mask", "mask_pixels"]
 
 Progress = Callable[[str, int, int], None]
 
@@ -298,21 +298,26 @@ def detect_doubtful(feats: list[Features], imgs: list[Image], masks: list, pairs
     return feats, pairs, redone
 
 
-def load_mask(item: object | None, img: Image) -> np.ndarray | None:
-    """A feature mask (bool, the image's size) from a path or array; ``None`` stays ``None``."""
-    if item is None:
-        return None
+def mask_pixels(item: object, img: Image, kind: str = "") -> np.ndarray:
+    """A mask's pixels from a path or array, checked to have its image's size; errors name it
+    as the ``kind`` mask of its image (a feature mask: no kind; ``"keep"``, …)."""
+    what = f"{kind} mask" if kind else "mask"
     try:
         mi = as_image(item, img.index).pixels
     except InputError as exc:  # its message would name the mask as if it were the image
-        what = Path(item).name if isinstance(item, (str, os.PathLike)) else "array"
-        raise InputError(f"mask {what} of {img.label}: {str(exc).split(': ', 1)[-1]}") from None
+        name = Path(item).name if isinstance(item, (str, os.PathLike)) else "array"
+        raise InputError(f"{what} {name} of {img.label}: {str(exc).split(': ', 1)[-1]}") from None
     if mi.shape[:2] != img.shape:
         raise InputError(
-            f"mask of {img.label} is {mi.shape[1]}x{mi.shape[0]}, but the image is "
+            f"{what} of {img.label} is {mi.shape[1]}x{mi.shape[0]}, but the image is "
             f"{img.shape[1]}x{img.shape[0]}; a mask must have its image's size"
         )
-    return to_gray8(mi) > 0
+    return mi
+
+
+def load_mask(item: object | None, img: Image) -> np.ndarray | None:
+    """A feature mask (bool, the image's size) from a path or array; ``None`` stays ``None``."""
+    return None if item is None else to_gray8(mask_pixels(item, img)) > 0
 
 
 #: glibc's mallopt parameters, and what a job sets them to (see :func:`arrays_from_the_heap`).
