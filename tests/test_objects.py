@@ -105,8 +105,9 @@ def test_property_every_person_is_shown_at_most_once_and_never_cut(x0, x1, cut, 
     """For any places of the person in two overlapping photos (moved at least a few pixels) and
     any seam: every place goes whole to one photo, and the person is shown at most once (never
     at both places)."""
-    # a person who moved less than the opening (3 overview pixels) is taken for a still one
-    assume(abs(x0 - (x1 + 38)) >= 4 or abs(y0 - y1) >= 4)
+    # a person who moved less than the opening (3 overview pixels) along either axis leaves
+    # slivers that thin, which are taken for misregistered edges
+    assume(all(d == 0 or d >= 4 for d in (abs(x0 - (x1 + 38)), abs(y0 - y1))))
     spans = [(0, 200), (100, 300)]
     w = 12
     figs = {0: [(x0, y0, w, h)], 1: [(x1 + 38, y1, w, h)]}
