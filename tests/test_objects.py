@@ -119,3 +119,16 @@ def test_property_every_person_is_shown_at_most_once_and_never_cut(x0, x1, cut, 
     assert len(np.unique(a)) == 1 and len(np.unique(b)) == 1
     if not overlapping:
         assert int(a[0, 0] == 0) + int(b[0, 0] == 1) <= 1
+
+
+def test_a_person_at_each_photos_edge_in_turn_is_shown_once():
+    """The person stood just inside the second photo's left edge in the first shot (columns
+    100–112) and just inside the first photo's right edge in the second (187–199): each place
+    is at a frame's edge, but the scene runs on across both edges, so neither place forces its
+    photo, and the two go to one photo (the person once, whole)."""
+    spans = [(0, 200), (100, 300)]
+    ov = _overview(spans, {0: [(100, 0, 12, 20)], 1: [(187, 0, 12, 20)]})
+    out = whole_objects(_seam(spans, 150), ov, None, grow=8)
+    a, b = out[0:20, 100:112], out[0:20, 187:199]
+    assert len(np.unique(a)) == 1 and len(np.unique(b)) == 1
+    assert int(a[0, 0] == 0) + int(b[0, 0] == 1) <= 1

@@ -12,7 +12,9 @@ blender's reach, so that no transition band runs into it, and gives each whole t
   seen by one photo is outvoted by the empty scene the others show);
 - covered by two, every blob that pair of photos disagrees on goes to the same photo — the one
   the seam finder gave most of them — so that the person stands once, where that photo saw him,
-  or not at all.
+  or not at all;
+- at the edge of one photo's frame, where another photo goes on and shows something else just
+  past the edge (the object may go on there), to the other photo, which may show it whole.
 
 A blob that no photo covers whole is left to the seam finder.
 """
@@ -122,14 +124,40 @@ def _coverage(ov: Overview, k: int, ys: slice, xs: slice) -> np.ndarray:
     return cov
 
 
-def _values(ov: Overview, k: int, ys: slice, xs: slice, inside: np.ndarray, gains) -> np.ndarray:
-    """Image k's exposure-corrected pixels at ``inside`` ((n, C) float32; k covers them all)."""
-    out = np.zeros(inside.shape + (ov.channels,), np.float32)
+def _image(ov: Overview, k: int, ys: slice, xs: slice, gains) -> np.ndarray:
+    """(h, w, C) float32 over the box ys, xs: image k's exposure-corrected pixels (0 where it
+    does not reach)."""
+    out = np.zeros((ys.stop - ys.start, xs.stop - xs.start, ov.channels), np.float32)
     g = gains.channel[k].astype(np.float32) if gains is not None else np.float32(1)
     for v, box, own in _parts(ov, k, ys, xs):
         w = v.weight[own] > 0
         out[box][w] = (v.pixels[own] * g)[w]
-    return out[inside]
+    return out
+
+
+def _values(ov: Overview, k: int, ys: slice, xs: slice, inside: np.ndarray, gains) -> np.ndarray:
+    """Image k's exposure-corrected pixels at ``inside`` ((n, C) float32; k covers them all)."""
+    return _image(ov, k, ys, xs, gains)[inside]
+
+
+def _goes_on(ov: Overview, k: int, ys: slice, xs: slice, beyond: np.ndarray, cover: dict, gains) -> bool:
+    """Whether the other photos show something other than the scene k shows at its frame's
+    edge, at ``beyond`` ((h, w) bool over the box: pixels just past k's edge that others cover)
+    — the object may go on past the edge.  Each pixel past the edge is read against k's pixel
+    nearest it within k's frame; where most of them agree with it (the scene runs on across the
+    edge), the object ends at the edge and k may show the place."""
+    inside = cover[k]
+    if not inside.any():
+        return True
+    _, nearest = cv2.distanceTransformWithLabels((~inside).astype(np.uint8), cv2.DIST_L2, 5,
+                                                 labelType=cv2.DIST_LABEL_PIXEL)
+    own = _image(ov, k, ys, xs, gains).reshape(-1, ov.channels)[np.flatnonzero(inside)[nearest[beyond] - 1]]
+    seen = np.zeros((int(beyond.sum()), ov.channels), np.float32)
+    for u, c in cover.items():
+        at = c[beyond]
+        if u != k and at.any():
+            seen[at] = _image(ov, u, ys, xs, gains)[beyond][at]
+    return float((np.abs(seen - own).max(axis=1) > DIFFERENCE).mean()) >= 0.5
 
 
 def whole_objects(labels: np.ndarray, ov: Overview, gains=None, grow: int = 0,
@@ -165,10 +193,12 @@ def whole_objects(labels: np.ndarray, ov: Overview, gains=None, grow: int = 0,
         if not cand:
             continue
         # a blob at the edge of a photo's frame, where another photo goes on: the object may go on
-        # beyond that edge, in the other photo alone, which must then show it whole
+        # beyond that edge, in the other photo alone, which must then show it whole (unless the
+        # scene runs on across the edge: the object ends there)
         beside = cv2.dilate(blob.astype(np.uint8), ring).astype(bool)
         anyone = np.logical_or.reduce(list(cover.values()))
-        safe = [k for k in cand if not (beside & ~cover[k] & anyone).any()]
+        safe = [k for k in cand if not ((beyond := beside & ~cover[k] & anyone).any()
+                                        and _goes_on(ov, k, ys, xs, beyond, cover, gains))]
         decided[b] = (ys, xs, blob, cand, safe or cand, cover)
     choice: dict[int, int] = {}
     by_pair: dict[tuple[int, int], list[int]] = {}
