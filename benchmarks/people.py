@@ -237,8 +237,12 @@ def bench_people(args) -> int:
     return 0
 
 
-#: The disagreement rule's neighbours scored beside it: (difference, opening, least area).
-RULES = [(d, o, 0.002) for d in (0.06, 0.1, 0.15) for o in (3, 5, 7)] + [(0.1, 5, 0.0005), (0.1, 5, 0.008)]
+#: The disagreement rule's neighbours scored beside it: (difference, opening, least area, block
+#: of the smooth ratio taken out).
+RULES = ([(d, o, 0.002, 0.0, 0) for d in (0.06, 0.1, 0.15) for o in (1, 3, 5, 7)]
+         + [(0.1, 5, 0.0005, 0.0, 0), (0.1, 5, 0.008, 0.0, 0)]
+         + [(d, o, 0.002, b, s) for b in (0.0, 0.25, 0.5) for s in (0, 1, 2, 3) for d in (0.06, 0.1) for o in (1, 3)
+            if b or s] + [(0.06, 5, 0.002, 0.25, 2), (0.06, 5, 0.002, 0.0, 2)])
 
 
 def _overview(files: list[Path]):
@@ -318,7 +322,7 @@ def bench_rules(rendered: list[Path], pasted: list[Path]) -> dict:
     corpus: the share of the figures' overlapping pixels it misses and the share of the overlaps
     away from any figure it marks, on the rendered and the pasted sets.  On a pasted set a false
     mark is parallax, a misregistration or something that really moved."""
-    from stitcher.compositing.objects import DIFFERENCE, MIN_AREA, OPENING
+    from stitcher.compositing.objects import BLOCK, DIFFERENCE, MIN_AREA, OPENING, SHIFT
 
     sums = {kind: {r: {"missed": 0, "figures": 0, "false": 0, "overlap": 0} for r in RULES}
             for kind in ("rendered", "pasted")}
@@ -327,10 +331,10 @@ def bench_rules(rendered: list[Path], pasted: list[Path]) -> dict:
             for r, t in _rule_tallies(folder).items():
                 for key, v in t.items():
                     sums[kind][r][key] += v
-    chosen = (DIFFERENCE, OPENING, MIN_AREA)
+    chosen = (DIFFERENCE, OPENING, MIN_AREA, BLOCK, SHIFT)
     print(f"\n# the disagreement rule on a labelled corpus ({len(rendered)} rendered, {len(pasted)} pasted sets): "
           "figures' overlapping pixels missed, overlaps away from figures marked")
-    print(f"{'difference':>10s} {'opening':>7s} {'area':>7s} {'rendered missed %':>18s} {'false %':>8s} "
+    print(f"{'difference':>10s} {'opening':>7s} {'area':>7s} {'block':>5s} {'shift':>5s} {'rendered missed %':>18s} {'false %':>8s} "
           f"{'pasted missed %':>16s} {'false %':>8s} {'sum':>7s}")
     out = {}
     for r in RULES:
@@ -339,7 +343,7 @@ def bench_rules(rendered: list[Path], pasted: list[Path]) -> dict:
             t = sums[kind][r]
             shares += [100 * t["missed"] / max(1, t["figures"]), 100 * t["false"] / max(1, t["overlap"])]
         out[str(r)] = shares
-        print(f"{r[0]:10.2f} {r[1]:7d} {r[2]:7.4f} {shares[0]:18.2f} {shares[1]:8.2f} {shares[2]:16.2f} "
+        print(f"{r[0]:10.2f} {r[1]:7d} {r[2]:7.4f} {r[3]:5.2f} {r[4]:5d} {shares[0]:18.2f} {shares[1]:8.2f} {shares[2]:16.2f} "
               f"{shares[3]:8.2f} {sum(shares):7.2f}" + (" <- the rule" if r == chosen else ""))
     return out
 

@@ -4,6 +4,7 @@ random scenes (Hypothesis)."""
 
 from __future__ import annotations
 
+import cv2
 import numpy as np
 from hypothesis import HealthCheck, assume, given, settings
 from hypothesis import strategies as st
@@ -90,14 +91,6 @@ def test_a_person_at_the_edge_of_a_photo_goes_to_the_photo_that_shows_all_of_him
     assert (out[30:80, 92:108] == 0).all()
 
 
-def test_thin_lines_of_misregistered_edges_are_not_objects():
-    """A one-pixel column of difference (an edge a fraction of a pixel off) is no object."""
-    spans = [(0, 200), (100, 300)]
-    ov = _overview(spans, {})
-    ov.views[1][0].pixels[:, 50] += 0.4  # column 150 of the canvas
-    assert find_disagreement(ov).count == 0
-
-
 @settings(max_examples=40, deadline=None, suppress_health_check=[HealthCheck.too_slow])
 @given(x0=st.integers(100, 150), x1=st.integers(100, 150), cut=st.integers(101, 199),
        h=st.integers(20, 60), y0=st.integers(0, 50), y1=st.integers(0, 50))
@@ -105,9 +98,9 @@ def test_property_every_person_is_shown_at_most_once_and_never_cut(x0, x1, cut, 
     """For any places of the person in two overlapping photos (moved at least a few pixels) and
     any seam: every place goes whole to one photo, and the person is shown at most once (never
     at both places)."""
-    # a person who moved less than the opening (3 overview pixels) along either axis leaves
-    # slivers that thin, which are taken for misregistered edges
-    assume(all(d == 0 or d >= 4 for d in (abs(x0 - (x1 + 38)), abs(y0 - y1))))
+    # a person who moved by a pixel or two along either axis leaves slivers that thin, which are
+    # partly forgiven as misregistration (SHIFT)
+    assume(all(d == 0 or d >= 3 for d in (abs(x0 - (x1 + 38)), abs(y0 - y1))))
     spans = [(0, 200), (100, 300)]
     w = 12
     figs = {0: [(x0, y0, w, h)], 1: [(x1 + 38, y1, w, h)]}
@@ -132,3 +125,34 @@ def test_a_person_at_each_photos_edge_in_turn_is_shown_once():
     a, b = out[0:20, 100:112], out[0:20, 187:199]
     assert len(np.unique(a)) == 1 and len(np.unique(b)) == 1
     assert int(a[0, 0] == 0) + int(b[0, 0] == 1) <= 1
+
+
+def test_glare_that_one_photo_has_is_no_object_but_the_person_in_it_is():
+    """The second photo has a soft glare over the overlap (up to 35 % brighter, fading over 40
+    columns), which its one gain cannot take out, and someone stands in the first photo inside
+    it: the person is found, the glare is not."""
+    spans = [(0, 200), (100, 300)]
+    ov = _overview(spans, {0: [(150, 40, 12, 40)]})
+    x = np.arange(100, 300, dtype=np.float32)
+    ov.views[1][0].pixels[:] *= (1.0 + 0.35 * np.exp(-((x - 140.0) ** 2) / (2 * 40.0**2)))[None, :, None]
+    plain = find_disagreement(ov, block=0.0)
+    found = find_disagreement(ov)
+    person = np.zeros((H, W), bool)
+    person[40:80, 150:162] = True
+    assert plain.mask[~person].sum() > 1000  # compared in place, the glare disagrees
+    assert found.count == 1 and found.mask[person].mean() > 0.95
+    assert not found.mask[~cv2.dilate(person.astype(np.uint8), np.ones((5, 5), np.uint8)).astype(bool)].any()
+
+
+def test_an_edge_a_pixel_off_is_no_object():
+    """The second photo sees the scene one pixel to the right of where the first does (a
+    misregistration of one overview pixel): every sharp edge differs along a line, which is no
+    object."""
+    spans = [(0, 200), (100, 300)]
+    ov = _overview(spans, {})
+    p = ov.views[1][0].pixels
+    p[:, :, :] = np.where((np.arange(200) // 9 % 2 == 0)[None, :, None], np.float32(0.8), np.float32(0.3))
+    q = ov.views[0][0].pixels
+    q[:, 100:, :] = np.where((np.arange(1, 101) // 9 % 2 == 0)[None, :, None], np.float32(0.8), np.float32(0.3))
+    assert find_disagreement(ov, opening=1, shift=0).count > 0  # compared in place, stripes of difference
+    assert find_disagreement(ov).count == 0

@@ -5,8 +5,10 @@ scene.  A seam chosen from colour differences alone may run through such a place
 cut in half), or give the two places where the person stood in the two photos to different
 photos (the person shown twice).  This stage finds, on the exposure-corrected overview, the
 places where the photos covering them disagree beyond noise — blobs of at least an object's
-size, not the thin lines a slight misregistration leaves along edges — grows each by the
-blender's reach, so that no transition band runs into it, and gives each whole to one photo:
+size, where neither photo shows anything like the other's pixel within a pixel of it (so the
+thin lines a slight misregistration leaves along edges are not marked) once the smooth part of
+their ratio (glare, vignetting, a sky's gradient the gains leave) is taken out — grows each by
+the blender's reach, so that no transition band runs into it, and gives each whole to one photo:
 
 - covered by three or more photos, to the photo that agrees best with the others (the person
   seen by one photo is outvoted by the empty scene the others show);
@@ -26,14 +28,23 @@ import numpy as np
 
 from .overview import Overview, meeting
 
-__all__ = ["Disagreement", "find_disagreement", "whole_objects", "DIFFERENCE", "OPENING", "MIN_AREA"]
+__all__ = ["Disagreement", "find_disagreement", "whole_objects", "DIFFERENCE", "OPENING", "MIN_AREA", "BLOCK",
+           "SHIFT"]
 
 #: Exposure-corrected difference (0–1 scale, largest channel) beyond which two photos disagree.
 DIFFERENCE = 0.1
-#: The opening (overview pixels, square) that drops the thin lines of misregistered edges.
-OPENING = 3
+#: The opening and closing (overview pixels, square) of the marks; 1: none (the forgiven
+#: misregistration, :data:`SHIFT`, already drops the thin lines of edges a little off).
+OPENING = 1
 #: A blob's least area, as a share of the median view's area (smaller: noise, not an object).
 MIN_AREA = 0.002
+#: The block (a share of the median view's shorter side) over which the smooth part of two
+#: photos' ratio (glare, vignetting, a sky's gradient) is taken out before they are compared; 0:
+#: not taken out.
+BLOCK = 0.25
+#: The misregistration (overview pixels) a difference is forgiven for: a pixel disagrees only
+#: where the other photo shows nothing like it within this distance; 0: compared in place.
+SHIFT = 1
 
 
 class Disagreement:
@@ -61,14 +72,75 @@ def _crop(v, box):
     return v.pixels[ys, xs], v.weight[ys, xs]
 
 
+def _smooth_ratio(a: np.ndarray, b: np.ndarray, both: np.ndarray, block: int) -> np.ndarray:
+    """(h, w, C) float32: the smooth part of the ratio a / b of two photos' pixels ((h, w, C)
+    each, over ``both`` (h, w) bool) — the per-channel median of the ratio over blocks of
+    ``block`` pixels, spread over blocks neither covers and smoothed over neighbouring blocks,
+    then carried to every pixel.  A median over a block is not moved by an object covering less
+    than half of it; glare, vignetting and a sky's gradient, which the photos' single gains
+    leave, vary smoothly and are."""
+    h, w, C = a.shape
+    by, bx = -(-h // block), -(-w // block)
+    r = np.where(both[..., None], np.log(np.maximum(a, 1e-3)) - np.log(np.maximum(b, 1e-3)), np.nan)
+    r = np.pad(r, ((0, by * block - h), (0, bx * block - w), (0, 0)), constant_values=np.nan)
+    r = r.reshape(by, block, bx, block, C).transpose(0, 2, 1, 3, 4).reshape(by, bx, block * block, C)
+    n = (~np.isnan(r[..., 0])).sum(axis=2)
+    seen = n >= block * block // 8  # enough pixels for a median
+    med = np.zeros((by, bx, C), np.float32)
+    if seen.any():
+        # each block's median over its pixels (the NaNs, where one photo does not reach, sort last)
+        vals = np.sort(r[seen], axis=1)
+        cnt = n[seen][:, None, None]
+        lo = np.take_along_axis(vals, (cnt - 1) // 2, axis=1)[:, 0]
+        hi = np.take_along_axis(vals, cnt // 2, axis=1)[:, 0]
+        med[seen] = 0.5 * (lo + hi)
+    # blocks with too few pixels take their neighbours' (normalised convolution), then smoothed
+    wgt = cv2.GaussianBlur(seen.astype(np.float32), (0, 0), 1.0, borderType=cv2.BORDER_REPLICATE)
+    med = cv2.GaussianBlur(med * seen[..., None], (0, 0), 1.0, borderType=cv2.BORDER_REPLICATE).reshape(by, bx, C)
+    med = med / np.maximum(wgt, 1e-6)[..., None]
+    full = cv2.resize(med, (bx * block, by * block), interpolation=cv2.INTER_LINEAR).reshape(by * block, bx * block, C)
+    return np.exp(full[:h, :w])
+
+
+def _largest(e: np.ndarray) -> np.ndarray:
+    """(h, w): the largest channel of (h, w, C) ``e`` (faster than ``e.max(axis=2)``)."""
+    if e.ndim == 2:
+        return e
+    out = e[..., 0].copy()
+    for c in range(1, e.shape[2]):
+        np.maximum(out, e[..., c], out=out)
+    return out
+
+
+def _unexplained(a: np.ndarray, b: np.ndarray, shift: int) -> np.ndarray:
+    """(h, w) float32: how far (largest channel) each pixel of a lies outside the range of b's
+    pixels within ``shift`` pixels of it, or b's outside a's, whichever is more — what no
+    misregistration of up to ``shift`` pixels explains."""
+    k = np.ones((2 * shift + 1, 2 * shift + 1), np.uint8)
+    d = np.zeros(a.shape[:2], np.float32)
+    for x, y in ((a, b), (b, a)):
+        lo, hi = cv2.erode(y, k), cv2.dilate(y, k)
+        if lo.ndim == 2:
+            lo, hi, x = lo[..., None], hi[..., None], x[..., None]
+        for c in range(x.shape[2]):
+            np.maximum(d, lo[..., c] - x[..., c], out=d)
+            np.maximum(d, x[..., c] - hi[..., c], out=d)
+    return d
+
+
 def find_disagreement(ov: Overview, gains=None, difference: float = DIFFERENCE, opening: int = OPENING,
-                      min_area: float = MIN_AREA) -> Disagreement:
-    """The blobs where overlapping photos disagree (see the module's text), before growing."""
+                      min_area: float = MIN_AREA, block: float = BLOCK, shift: int = SHIFT) -> Disagreement:
+    """The blobs where overlapping photos disagree (see the module's text), before growing.
+    ``block`` (a share of the median view's shorter side; 0: none): the block over which the
+    smooth part of two photos' ratio is taken out first; ``shift`` (overview pixels; 0: none):
+    the misregistration a difference is forgiven for."""
     H, W = ov.canvas.height, ov.canvas.width
     mask = np.zeros((H, W), bool)
-    kernel = np.ones((opening, opening), np.uint8)
+    kernel = np.ones((opening, opening), np.uint8) if opening > 1 else None
     areas = [v.weight.size for vs in ov.views.values() for v in vs]
     least = max(4.0, min_area * float(np.median(areas))) if areas else 4.0
+    side = float(np.median([min(v.weight.shape) for vs in ov.views.values() for v in vs])) if areas else 0.0
+    size = max(8, int(round(block * side))) if block > 0 else 0
     for i, vi, j, vj, box in _pair_views(ov):
         pi, wi = _crop(vi, box)
         pj, wj = _crop(vj, box)
@@ -77,13 +149,24 @@ def find_disagreement(ov: Overview, gains=None, difference: float = DIFFERENCE, 
             continue
         gi = gains.channel[i].astype(np.float32) if gains is not None else np.float32(1)
         gj = gains.channel[j].astype(np.float32) if gains is not None else np.float32(1)
-        d = np.abs(pi * gi - pj * gj).max(axis=2)
+        a, b = pi * gi, pj * gj
+        diff = (lambda a, b: _unexplained(a, b, shift)) if shift > 0 else (lambda a, b: _largest(np.abs(a - b)))
+        d = diff(a, b)
+        if size and ((d > difference) & both).any():
+            # where the smooth ratio explains the difference, no disagreement (a field thrown off by
+            # misregistered edges adds none)
+            d = np.minimum(d, diff(a, b * _smooth_ratio(a, b, both, size)))
         bad = ((d > difference) & both).astype(np.uint8)
         if not bad.any():
             continue
+        if shift > 0:
+            # an object's outline, which the forgiveness took off, back from the plain difference
+            plain = _largest(np.abs(a - b)) > difference
+            bad = (cv2.dilate(bad, np.ones((2 * shift + 1,) * 2, np.uint8)).astype(bool) & plain & both).astype(np.uint8)
         # thin lines (misregistered edges) dropped, an object's gaps (where it happens to match
         # the scene behind it) closed and its holes filled
-        bad = cv2.morphologyEx(cv2.morphologyEx(bad, cv2.MORPH_OPEN, kernel), cv2.MORPH_CLOSE, kernel)
+        if kernel is not None:
+            bad = cv2.morphologyEx(cv2.morphologyEx(bad, cv2.MORPH_OPEN, kernel), cv2.MORPH_CLOSE, kernel)
         bad = _fill_holes(bad)
         n, lab, stats, _ = cv2.connectedComponentsWithStats(bad, connectivity=8)
         keep = np.flatnonzero(stats[1:, cv2.CC_STAT_AREA] >= least) + 1
