@@ -156,3 +156,15 @@ def test_an_edge_a_pixel_off_is_no_object():
     q[:, 100:, :] = np.where((np.arange(1, 101) // 9 % 2 == 0)[None, :, None], np.float32(0.8), np.float32(0.3))
     assert find_disagreement(ov, opening=1, shift=0).count > 0  # compared in place, stripes of difference
     assert find_disagreement(ov).count == 0
+
+
+def test_grey_photos_are_compared_too():
+    """One channel (grey photos' overview): the person is found, misregistration forgiven as in
+    colour."""
+    spans = [(0, 200), (100, 300)]
+    ov = _overview(spans, {0: [(150, 40, 12, 40)]})
+    views = {k: [View(v.pixels[..., 1:2].copy(), v.weight, v.mx, v.my, v.box) for v in vs] for k, vs in ov.views.items()}
+    grey = Overview(ov.canvas, ov.factor, views, 1)
+    found = find_disagreement(grey)
+    assert found.count == 1 and found.mask[40:80, 150:162].mean() > 0.95
+    assert whole_objects(_seam(spans, 156), grey, None, grow=4)[40:80, 150:162].std() == 0

@@ -119,9 +119,8 @@ def _unexplained(a: np.ndarray, b: np.ndarray, shift: int) -> np.ndarray:
     k = np.ones((2 * shift + 1, 2 * shift + 1), np.uint8)
     d = np.zeros(a.shape[:2], np.float32)
     for x, y in ((a, b), (b, a)):
-        lo, hi = cv2.erode(y, k), cv2.dilate(y, k)
-        if lo.ndim == 2:
-            lo, hi, x = lo[..., None], hi[..., None], x[..., None]
+        x = x if x.ndim == 3 else x[..., None]
+        lo, hi = cv2.erode(y, k).reshape(x.shape), cv2.dilate(y, k).reshape(x.shape)  # OpenCV drops a lone channel
         for c in range(x.shape[2]):
             np.maximum(d, lo[..., c] - x[..., c], out=d)
             np.maximum(d, x[..., c] - hi[..., c], out=d)
