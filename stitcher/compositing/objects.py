@@ -80,12 +80,18 @@ def _smooth_ratio(a: np.ndarray, b: np.ndarray, both: np.ndarray, block: int) ->
     than half of it; glare, vignetting and a sky's gradient, which the photos' single gains
     leave, vary smoothly and are."""
     h, w, C = a.shape
-    by, bx = -(-h // block), -(-w // block)
+    # the medians over every second pixel each way (a block's median is the same, at a quarter of the sort)
+    step = 2 if block >= 16 else 1
+    sb = block // step
+    block = sb * step
+    a, b, both = a[::step, ::step], b[::step, ::step], both[::step, ::step]
+    hs, ws = both.shape
+    by, bx = -(-hs // sb), -(-ws // sb)
     r = np.where(both[..., None], np.log(np.maximum(a, 1e-3)) - np.log(np.maximum(b, 1e-3)), np.nan)
-    r = np.pad(r, ((0, by * block - h), (0, bx * block - w), (0, 0)), constant_values=np.nan)
-    r = r.reshape(by, block, bx, block, C).transpose(0, 2, 1, 3, 4).reshape(by, bx, block * block, C)
+    r = np.pad(r, ((0, by * sb - hs), (0, bx * sb - ws), (0, 0)), constant_values=np.nan)
+    r = r.reshape(by, sb, bx, sb, C).transpose(0, 2, 1, 3, 4).reshape(by, bx, sb * sb, C)
     n = (~np.isnan(r[..., 0])).sum(axis=2)
-    seen = n >= block * block // 8  # enough pixels for a median
+    seen = n >= sb * sb // 8  # enough pixels for a median
     med = np.zeros((by, bx, C), np.float32)
     if seen.any():
         # each block's median over its pixels (the NaNs, where one photo does not reach, sort last)
