@@ -238,7 +238,7 @@ def bench_people(args) -> int:
 
 
 #: The disagreement rule's neighbours scored beside it: (difference, opening, least area, block
-#: of the smooth ratio taken out).
+#: of the smooth ratio taken out, forgiven shift) — the arguments of ``find_disagreement``.
 RULES = ([(d, o, 0.002, 0.0, 0) for d in (0.06, 0.1, 0.15) for o in (1, 3, 5, 7)]
          + [(0.1, 5, 0.0005, 0.0, 0), (0.1, 5, 0.008, 0.0, 0)]
          + [(d, o, 0.002, b, s) for b in (0.0, 0.25, 0.5) for s in (0, 1, 2, 3) for d in (0.06, 0.1) for o in (1, 3)
