@@ -395,19 +395,10 @@ def _moving_set(data: Path, seed: int) -> tuple[Path, dict]:
 def _empty_psnr(truth: dict, rays: np.ndarray, view: str, image: np.ndarray, mask: np.ndarray) -> tuple[float, int]:
     """PSNR (dB) of a panorama against the empty scene (one gain matched), over its pixels that
     three or more views cover (through the true cameras), and how many there are."""
+    from datasets_synth.people import views_covering
     from datasets_synth.render import true_view
 
-    world = rays.reshape(-1, 3) @ np.asarray(truth["images"][view]["R"])
-    W, H = truth["size"]
-    count = np.zeros(len(world), np.int32)
-    for name in truth["order"]:
-        t = truth["images"][name]
-        c = world @ np.asarray(t["R"]).T
-        front = c[:, 2] > 1e-6
-        p = np.full((len(c), 2), -1.0)
-        p[front] = (c[front] @ np.asarray(t["K"]).T)[:, :2] / c[front, 2:3]
-        count += front & (p[:, 0] >= 0) & (p[:, 0] <= W - 1) & (p[:, 1] >= 0) & (p[:, 1] <= H - 1)
-    judged = mask.ravel() & (count >= 3)
+    judged = mask.ravel() & (views_covering(truth, rays, view).ravel() >= 3)
     empty = true_view(truth, rays, view).reshape(-1, 3)[judged]
     P = image.reshape(-1, 3)[judged].astype(np.float64)
     g = float(np.median(P.mean(1) / np.maximum(empty.mean(1), 1.0)))

@@ -167,6 +167,32 @@ def paste_people(files, out: str | Path, people: int = 3, height: float = 0.3, s
     return truth
 
 
+def view_positions(truth: dict, rays: np.ndarray, view: str) -> dict:
+    """Per view name of a rendered set, the (x, y) positions ((n, 2) float64, −1 behind the
+    camera) in that view, through its true camera, of ``rays`` ((h, w, 3) viewing directions in
+    the camera frame of image ``view``; n = h·w)."""
+    world = rays.reshape(-1, 3) @ np.asarray(truth["images"][view]["R"])
+    out = {}
+    for name in truth["order"]:
+        t = truth["images"][name]
+        c = world @ np.asarray(t["R"]).T
+        front = c[:, 2] > 1e-6
+        pix = np.full((len(c), 2), -1.0)
+        pix[front] = (c[front] @ np.asarray(t["K"]).T)[:, :2] / c[front, 2:3]
+        out[name] = pix
+    return out
+
+
+def views_covering(truth: dict, rays: np.ndarray, view: str) -> np.ndarray:
+    """(h, w) int32: how many views of a rendered set see each of ``rays`` (as in
+    :func:`view_positions`) inside their frames."""
+    W, H = truth["size"]
+    count = np.zeros(rays.shape[:2], np.int32).reshape(-1)
+    for p in view_positions(truth, rays, view).values():
+        count += (p[:, 0] >= 0) & (p[:, 0] <= W - 1) & (p[:, 1] >= 0) & (p[:, 1] <= H - 1)
+    return count.reshape(rays.shape[:2])
+
+
 def people_measures(folder: str | Path, truth: dict, rays: np.ndarray, view: str, image: np.ndarray,
                     mask: np.ndarray, ghosts_out: np.ndarray | None = None, smooth: float = 1.0) -> dict:
     """How a panorama of a rendered people set shows the people, against the truth: the views'
@@ -174,15 +200,8 @@ def people_measures(folder: str | Path, truth: dict, rays: np.ndarray, view: str
     direction of each of the panorama's pixels in the camera frame of image ``view``), then
     :func:`figure_measures`."""
     h, w = image.shape[:2]
-    world = rays.reshape(-1, 3) @ np.asarray(truth["images"][view]["R"])
-    tables = {}
-    for name in truth["order"]:
-        t = truth["images"][name]
-        c = world @ np.asarray(t["R"]).T
-        front = c[:, 2] > 1e-6
-        pix = np.full((len(c), 2), -1.0, np.float32)
-        pix[front] = (c[front] @ np.asarray(t["K"]).T)[:, :2] / c[front, 2:3]
-        tables[name] = (pix[:, 0].reshape(h, w), pix[:, 1].reshape(h, w))
+    tables = {name: (p[:, 0].astype(np.float32).reshape(h, w), p[:, 1].astype(np.float32).reshape(h, w))
+              for name, p in view_positions(truth, rays, view).items()}
     return figure_measures(folder, tables, image, mask, ghosts_out, smooth)
 
 

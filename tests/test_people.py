@@ -141,7 +141,7 @@ def test_remove_moving_shows_the_empty_scene_where_three_photos_cover(tmp_path):
     photos cover them), under 2 % of the figures' pixels half-blended, and the error against the
     empty scene there well under the seams'."""
     from datasets_synth.metrics import panorama_rays
-    from datasets_synth.people import people_measures
+    from datasets_synth.people import people_measures, views_covering
     from datasets_synth.render import true_view
     from stitcher import StitchConfig, stitch
 
@@ -157,14 +157,7 @@ def test_remove_moving_shows_the_empty_scene_where_three_photos_cover(tmp_path):
         m = people_measures(tmp_path, truth, rays, ref, pano.image, pano.mask)
         empty = true_view(truth, rays, ref)
         # the error where three or more views cover (through the true cameras)
-        world = rays.reshape(-1, 3) @ np.asarray(truth["images"][ref]["R"])
-        W, H = truth["size"]
-        count = np.zeros(len(world), int)
-        for name in truth["order"]:
-            c = world @ np.asarray(truth["images"][name]["R"]).T
-            p = (c @ np.asarray(truth["images"][name]["K"]).T)[:, :2] / np.maximum(c[:, 2:3], 1e-9)
-            count += (c[:, 2] > 0) & (p[:, 0] >= 0) & (p[:, 0] <= W - 1) & (p[:, 1] >= 0) & (p[:, 1] <= H - 1)
-        judged = pano.mask & (count.reshape(pano.mask.shape) >= 3)
+        judged = pano.mask & (views_covering(truth, rays, ref) >= 3)
         err = np.abs(pano.image[judged].astype(float) - empty[judged]).mean()
         got[rm] = (m, err)
     (seams, seams_err), (removed, removed_err) = got[False], got[True]
