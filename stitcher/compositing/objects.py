@@ -146,6 +146,7 @@ def find_disagreement(ov: Overview, gains=None, difference: float = DIFFERENCE, 
     least = max(4.0, min_area * float(np.median(areas))) if areas else 4.0
     side = float(np.median([min(v.weight.shape) for vs in ov.views.values() for v in vs])) if areas else 0.0
     size = max(8, int(round(block * side))) if block > 0 else 0
+    diff = (lambda a, b: _unexplained(a, b, shift)) if shift > 0 else (lambda a, b: _largest(np.abs(a - b)))
     for i, vi, j, vj, box in _pair_views(ov):
         pi, wi = _crop(vi, box)
         pj, wj = _crop(vj, box)
@@ -155,7 +156,6 @@ def find_disagreement(ov: Overview, gains=None, difference: float = DIFFERENCE, 
         gi = gains.channel[i].astype(np.float32) if gains is not None else np.float32(1)
         gj = gains.channel[j].astype(np.float32) if gains is not None else np.float32(1)
         a, b = pi * gi, pj * gj
-        diff = (lambda a, b: _unexplained(a, b, shift)) if shift > 0 else (lambda a, b: _largest(np.abs(a - b)))
         d = diff(a, b)
         if size and ((d > difference) & both).any():
             # where the smooth ratio explains the difference, no disagreement (a field thrown off by
